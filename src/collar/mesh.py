@@ -1,0 +1,99 @@
+"""Triangle meshes as arrays: the data contract between the steps.
+
+A :class:`TriMesh` holds
+
+- ``vertices`` : (n, 3) float64, original coordinates (never shifted or rounded)
+- ``faces`` : (m, 3) int64, indices into ``vertices``, counter-clockwise seen from above
+  where the surface is 2.5D
+- ``vertex_data`` : dict of name -> (n,) or (n, k) arrays (colour, z_low, d_n, ...)
+- ``face_data`` : dict of name -> (m,) or (m, k) arrays (part, colour, ...)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from collar.errors import MeshError
+
+
+@dataclass
+class TriMesh:
+    vertices: NDArray[np.float64]
+    faces: NDArray[np.int64]
+    vertex_data: dict[str, np.ndarray] = field(default_factory=dict)
+    face_data: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.vertices = np.ascontiguousarray(self.vertices, dtype=np.float64)
+        self.faces = np.ascontiguousarray(self.faces, dtype=np.int64)
+
+    @property
+    def n_vertices(self) -> int:
+        return int(self.vertices.shape[0])
+
+    @property
+    def n_faces(self) -> int:
+        return int(self.faces.shape[0])
+
+    def validate(self) -> "TriMesh":
+        """Check shapes, finiteness and index range; raise :class:`MeshError` otherwise."""
+        validate_arrays(self.vertices, self.faces)
+        for name, arr in self.vertex_data.items():
+            if len(arr) != self.n_vertices:
+                raise MeshError(f"vertex property {name!r} has {len(arr)} rows for {self.n_vertices} vertices")
+        for name, arr in self.face_data.items():
+            if len(arr) != self.n_faces:
+                raise MeshError(f"face property {name!r} has {len(arr)} rows for {self.n_faces} faces")
+        return self
+
+
+def validate_arrays(vertices: np.ndarray, faces: np.ndarray) -> None:
+    """Raise :class:`MeshError` unless vertices are (n, 3) finite and faces (m, 3) in range."""
+    if vertices.ndim != 2 or vertices.shape[1] != 3:
+        raise MeshError(f"vertices must be (n, 3), got shape {vertices.shape}")
+    if faces.ndim != 2 or faces.shape[1] != 3:
+        raise MeshError(f"faces must be (m, 3) triangles, got shape {faces.shape}")
+    bad = ~np.isfinite(vertices).all(axis=1)
+    if bad.any():
+        first = int(np.flatnonzero(bad)[0])
+        raise MeshError(
+            f"{int(bad.sum())} vertices have NaN or infinite coordinates (first: vertex {first})",
+            hint="remove or fix those vertices before loading",
+        )
+    if faces.size:
+        lo, hi = int(faces.min()), int(faces.max())
+        if lo < 0 or hi >= len(vertices):
+            nbad = int(((faces < 0) | (faces >= len(vertices))).any(axis=1).sum())
+            raise MeshError(
+                f"{nbad} faces reference vertex indices outside 0..{len(vertices) - 1} (seen {lo}..{hi})",
+                hint="the face list does not match the vertex list; re-export the mesh",
+            )
+
+
+def degenerate_faces(faces: np.ndarray) -> np.ndarray:
+    """Boolean mask (m,) of faces that repeat a vertex index."""
+    return (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 0] == faces[:, 2])
+
+
+def signed_area_2d(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Plan-view signed area (m,) float64; positive for counter-clockwise faces."""
+    a = vertices[faces[:, 0], :2]
+    b = vertices[faces[:, 1], :2]
+    c = vertices[faces[:, 2], :2]
+    return 0.5 * ((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
+
+
+def edges_of(faces: np.ndarray) -> np.ndarray:
+    """Directed half-edges (3m, 2) int64 in face order: (a,b), (b,c), (c,a) for every face."""
+    return np.stack([faces, np.roll(faces, -1, axis=1)], axis=2).reshape(-1, 2)
+
+
+def boundary_edges(faces: np.ndarray) -> np.ndarray:
+    """Directed edges (k, 2) used by exactly one face, oriented as in that face."""
+    he = edges_of(faces)
+    key = np.sort(he, axis=1)
+    _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    return he[counts[inverse.ravel()] == 1]

@@ -1,0 +1,203 @@
+"""The ``collar`` command line: thin; parses, calls, prints.
+
+Every command that needs a database takes ``--dsn`` (or ``$COLLAR_DSN`` / the ``PG*``
+variables) and otherwise uses the embedded cluster, starting it if needed. Errors print one
+line on stderr and exit non-zero (2 bad input, 3 database, 4 failed run, 1 other).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+from pathlib import Path
+
+import click
+
+from collar.errors import CollarError
+
+log = logging.getLogger("collar")
+
+
+def _setup_logging(verbose: int, quiet: bool) -> None:
+    level = logging.WARNING if quiet else (logging.DEBUG if verbose else logging.INFO)
+    if sys.stderr.isatty():
+        from rich.logging import RichHandler
+
+        handler: logging.Handler = RichHandler(show_path=False, show_time=False)
+        fmt = "%(message)s"
+    else:
+        handler = logging.StreamHandler(sys.stderr)
+        fmt = "%(asctime)s %(levelname)s %(name)s: %(message)s"
+    handler.setFormatter(logging.Formatter(fmt))
+    root = logging.getLogger()
+    root.handlers[:] = [handler]
+    root.setLevel(level)
+
+
+dsn_option = click.option(
+    "--dsn", envvar="COLLAR_DSN", default=None,
+    help="PostgreSQL connection URL (default: $COLLAR_DSN, the PG* variables, else the embedded cluster).",
+)
+data_dir_option = click.option(
+    "--data-dir", envvar="COLLAR_DATA_DIR", type=click.Path(path_type=Path), default=None,
+    help="Folder of the embedded cluster (default: ~/.local/share/collar/cluster; /var/lib/collar/cluster as root).",
+)
+
+
+def _connect(dsn: str | None, data_dir: Path | None = None):
+    from collar.db.connect import connect, resolve_dsn
+
+    return connect(resolve_dsn(dsn, data_dir=data_dir))
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.option("-v", "--verbose", count=True, help="More log output.")
+@click.option("-q", "--quiet", is_flag=True, help="Only warnings and errors.")
+@click.version_option(package_name="collar")
+def cli(verbose: int, quiet: bool) -> None:
+    """Embed a high-resolution mesh into a terrain TIN with a seamless transition surface."""
+    _setup_logging(verbose, quiet)
+
+
+# -- db ------------------------------------------------------------------------------------
+@cli.group()
+def db() -> None:
+    """Manage the embedded local PostGIS cluster and the schema."""
+
+
+def _cluster(data_dir: Path | None, port: int, listen: str):
+    from collar.db.cluster import Cluster, default_data_dir
+
+    return Cluster(data_dir or default_data_dir(), port=port, listen=listen)
+
+
+_port_option = click.option("--port", type=int, default=5439, show_default=True, help="Port number (also names the socket).")
+
+
+@db.command("up")
+@data_dir_option
+@_port_option
+@click.option("--listen", default="", help="Also listen on these TCP addresses (e.g. localhost).")
+def db_up(data_dir: Path | None, port: int, listen: str) -> None:
+    """Initialise (once) and start the embedded cluster, then apply migrations."""
+    from collar.db.connect import connect
+
+    cluster = _cluster(data_dir, port, listen)
+    cluster.up()
+    connect(cluster.url()).close()
+    click.echo(cluster.url())
+
+
+@db.command("down")
+@data_dir_option
+@_port_option
+def db_down(data_dir: Path | None, port: int) -> None:
+    """Stop the embedded cluster (its data stays)."""
+    _cluster(data_dir, port, "").down()
+
+
+@db.command("status")
+@data_dir_option
+@_port_option
+def db_status(data_dir: Path | None, port: int) -> None:
+    """Print the embedded cluster's state as JSON; exit 1 if it is not running."""
+    status = _cluster(data_dir, port, "").status()
+    click.echo(json.dumps(status, indent=2))
+    sys.exit(0 if status["running"] else 1)
+
+
+@db.command("url")
+@data_dir_option
+@_port_option
+def db_url(data_dir: Path | None, port: int) -> None:
+    """Print the connection URL of the embedded cluster."""
+    click.echo(_cluster(data_dir, port, "").url())
+
+
+@db.command("migrate")
+@dsn_option
+@data_dir_option
+def db_migrate(dsn: str | None, data_dir: Path | None) -> None:
+    """Apply pending migrations and SQL functions (a no-op when up to date)."""
+    from collar.db.connect import connect, resolve_dsn
+    from collar.db.migrate import migrate
+
+    conn = connect(resolve_dsn(dsn, data_dir=data_dir), migrate=False)
+    applied = migrate(conn)
+    conn.commit()
+    click.echo(f"applied {len(applied)} migration(s)" + (f": {', '.join(map(str, applied))}" if applied else ""))
+
+
+# -- models --------------------------------------------------------------------------------
+@cli.command("load")
+@click.argument("kind", type=click.Choice(["hr", "lr"]))
+@click.argument("file", type=click.Path(path_type=Path))
+@click.option("--name", required=True, help="Model name (unique per kind).")
+@click.option("--srid", type=int, default=0, show_default=True, help="EPSG code of the coordinates; 0 = local.")
+@click.option("--replace", is_flag=True, help="Overwrite a model of the same name.")
+@click.option("--drop-degenerate", is_flag=True, help="Drop degenerate faces instead of failing.")
+@dsn_option
+@data_dir_option
+def load(kind: str, file: Path, name: str, srid: int, replace: bool, drop_degenerate: bool,
+         dsn: str | None, data_dir: Path | None) -> None:
+    """Load a PLY mesh as an HR or LR model."""
+    from collar.db.meshes import load_mesh
+    from collar.ply import read_ply
+
+    mesh = read_ply(file, drop_degenerate=drop_degenerate)
+    conn = _connect(dsn, data_dir)
+    info = load_mesh(conn, kind, mesh, name, srid=srid, source_file=str(file), replace=replace)
+    click.echo(f"loaded {kind} model {info.name!r} (id {info.model_id}): {info.n_points} vertices, {info.n_faces} faces")
+
+
+@cli.command("export")
+@click.argument("kind", type=click.Choice(["hr", "lr"]))
+@click.argument("name")
+@click.option("-o", "--output", type=click.Path(path_type=Path), required=True, help="PLY file to write.")
+@dsn_option
+@data_dir_option
+def export(kind: str, name: str, output: Path, dsn: str | None, data_dir: Path | None) -> None:
+    """Write a loaded model back to a PLY file."""
+    from collar.db.meshes import export_mesh
+    from collar.ply import write_ply
+
+    mesh = export_mesh(_connect(dsn, data_dir), kind, name)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    write_ply(output, mesh)
+    click.echo(f"wrote {output}: {mesh.n_vertices} vertices, {mesh.n_faces} faces")
+
+
+@cli.command("models")
+@click.argument("kind", type=click.Choice(["hr", "lr"]), required=False)
+@dsn_option
+@data_dir_option
+def models(kind: str | None, dsn: str | None, data_dir: Path | None) -> None:
+    """List loaded models."""
+    from collar.db.meshes import list_models
+
+    conn = _connect(dsn, data_dir)
+    for k in [kind] if kind else ["hr", "lr"]:
+        for m in list_models(conn, k):
+            click.echo(f"{k}\t{m.name}\tid={m.model_id}\tsrid={m.srid}\tvertices={m.n_points}\tfaces={m.n_faces}")
+
+
+def main() -> None:
+    try:
+        cli.main(standalone_mode=False)
+    except click.exceptions.Abort:
+        click.echo("collar: aborted", err=True)
+        sys.exit(130)
+    except click.ClickException as exc:
+        exc.show()
+        sys.exit(exc.exit_code)
+    except CollarError as exc:
+        click.echo(f"collar: error: {exc.one_line()}", err=True)
+        sys.exit(exc.exit_code)
+    except KeyboardInterrupt:
+        click.echo("collar: interrupted", err=True)
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

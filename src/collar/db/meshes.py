@@ -1,0 +1,193 @@
+"""Meshes in and out of ``hr_model`` / ``lr_model``: registry row, points and faces by binary COPY.
+
+A load is one transaction: a failure leaves no half-loaded model behind.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import psycopg
+from psycopg import sql
+
+from collar.db.connect import translate
+from collar.db.geometry import copy_rows, parse_copy, pointz_ewkb, trianglez_ewkb
+from collar.errors import InputError, ModelExistsError, ModelNotFoundError
+from collar.mesh import TriMesh
+
+log = logging.getLogger(__name__)
+
+KINDS = ("hr", "lr")
+_VERTEX_EXTRA_KIND = {"red": "int2", "green": "int2", "blue": "int2", "alpha": "int2",
+                      "nx": "float4", "ny": "float4", "nz": "float4"}
+_FACE_EXTRA_KIND = {"red": "int2", "green": "int2", "blue": "int2", "alpha": "int2"}
+_PLY_DTYPE = {"int2": np.uint8, "float4": np.float32}
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    model_id: int
+    name: str
+    srid: int
+    n_points: int
+    n_faces: int
+    source_file: str | None
+
+
+def schema(kind: str) -> str:
+    if kind not in KINDS:
+        raise InputError(f"model kind must be 'hr' or 'lr', got {kind!r}")
+    return f"{kind}_model"
+
+
+def load_mesh(
+    conn: psycopg.Connection,
+    kind: str,
+    mesh: TriMesh,
+    name: str,
+    *,
+    srid: int = 0,
+    source_file: str | None = None,
+    replace: bool = False,
+) -> ModelInfo:
+    """Store ``mesh`` as model ``name`` in one transaction and return its registry row."""
+    mesh.validate()
+    s = sql.Identifier(schema(kind))
+    vprops = [k for k in _VERTEX_EXTRA_KIND if k in mesh.vertex_data]
+    fprops = [k for k in _FACE_EXTRA_KIND if k in mesh.face_data]
+    try:
+        with conn.transaction():
+            old = conn.execute(sql.SQL("SELECT model_id FROM {}.models WHERE name = %s FOR UPDATE").format(s), (name,)).fetchone()
+            if old and not replace:
+                raise ModelExistsError(
+                    f"{kind.upper()} model {name!r} is already loaded",
+                    hint="pass --replace to overwrite it, or choose another --name",
+                )
+            if old:
+                conn.execute("SELECT model.drop_model(%s, %s)", (kind, name))
+            model_id = conn.execute(
+                sql.SQL("INSERT INTO {}.models (name, srid, source_file, properties) VALUES (%s, %s, %s, %s) RETURNING model_id").format(s),
+                (name, srid, source_file, vprops + [f"face_{p}" for p in fprops]),
+            ).fetchone()[0]
+            points = _new_partition(conn, s, "points", model_id)
+            _copy_points(conn, points, model_id, mesh, srid, vprops)
+            faces = _new_partition(conn, s, "faces", model_id)
+            _copy_faces(conn, faces, model_id, mesh, srid, fprops)
+            for table, key in ((points, "vertex_id"), (faces, "face_id")):
+                conn.execute(sql.SQL("ALTER TABLE {} ADD PRIMARY KEY (model_id, {})").format(table, sql.Identifier(key)))
+                conn.execute(sql.SQL("ALTER TABLE {} ADD CHECK (ST_SRID(geom) = {})").format(table, sql.Literal(srid)))
+            conn.execute(sql.SQL("CREATE INDEX ON {} USING gist (geom)").format(faces))
+            for table, parent in ((points, "points"), (faces, "faces")):
+                conn.execute(sql.SQL("ALTER TABLE {}.{} ATTACH PARTITION {} FOR VALUES IN ({})").format(
+                    s, sql.Identifier(parent), table, sql.Literal(model_id)))
+            conn.execute(
+                sql.SQL("UPDATE {}.models SET n_points = %s, n_faces = %s WHERE model_id = %s").format(s),
+                (mesh.n_vertices, mesh.n_faces, model_id),
+            )
+    except psycopg.Error as exc:
+        raise translate(exc) from exc
+    for table in (points, faces):
+        conn.execute(sql.SQL("ANALYZE {}").format(table))
+    if not conn.autocommit:
+        conn.commit()
+    return ModelInfo(model_id, name, srid, mesh.n_vertices, mesh.n_faces, source_file)
+
+
+def _new_partition(conn: psycopg.Connection, s: sql.Identifier, parent: str, model_id: int) -> sql.Composed:
+    """A bare table shaped like ``parent`` (no indexes yet: they are built once, after COPY)."""
+    table = sql.SQL("{}.{}").format(s, sql.Identifier(f"{parent}_m{model_id}"))
+    conn.execute(sql.SQL("CREATE TABLE {} (LIKE {}.{} INCLUDING DEFAULTS, CHECK (model_id = {}))").format(
+        table, s, sql.Identifier(parent), sql.Literal(model_id)))
+    return table
+
+
+def _copy_points(conn: psycopg.Connection, table: sql.Composable, model_id: int, mesh: TriMesh, srid: int, props: list[str]) -> None:
+    n = mesh.n_vertices
+    cols: list[tuple[str, str, np.ndarray]] = [
+        ("model_id", "int8", np.full(n, model_id)),
+        ("vertex_id", "int4", np.arange(n)),
+        ("x", "float8", mesh.vertices[:, 0]),
+        ("y", "float8", mesh.vertices[:, 1]),
+        ("z", "float8", mesh.vertices[:, 2]),
+    ]
+    cols += [(p, _VERTEX_EXTRA_KIND[p], mesh.vertex_data[p]) for p in props]
+    cols.append(("geom", "bytes", pointz_ewkb(mesh.vertices, srid)))
+    _copy_in(conn, table, cols)
+
+
+def _copy_faces(conn: psycopg.Connection, table: sql.Composable, model_id: int, mesh: TriMesh, srid: int, props: list[str]) -> None:
+    m = mesh.n_faces
+    if not m:
+        return
+    f = mesh.faces
+    cols: list[tuple[str, str, np.ndarray]] = [
+        ("model_id", "int8", np.full(m, model_id)),
+        ("face_id", "int4", np.arange(m)),
+        ("v1", "int4", f[:, 0]),
+        ("v2", "int4", f[:, 1]),
+        ("v3", "int4", f[:, 2]),
+    ]
+    cols += [(p, _FACE_EXTRA_KIND[p], mesh.face_data[p]) for p in props]
+    cols.append(("geom", "bytes", trianglez_ewkb(mesh.vertices[f], srid)))
+    _copy_in(conn, table, cols)
+
+
+def _copy_in(conn: psycopg.Connection, table: sql.Composable, cols: list[tuple[str, str, np.ndarray]], chunk: int = 500_000) -> None:
+    names = sql.SQL(", ").join(sql.Identifier(c[0]) for c in cols)
+    n = len(cols[0][2])
+    with conn.cursor().copy(sql.SQL("COPY {} ({}) FROM STDIN (FORMAT binary)").format(table, names)) as cp:
+        # one COPY, fed in chunks so peak memory stays bounded for national-scale meshes
+        for start in range(0, max(n, 1), chunk):
+            part = [(c, k, v[start:start + chunk]) for c, k, v in cols]
+            body = copy_rows(part)
+            if start:
+                body = body[19:]  # header only once
+            if start + chunk < n:
+                body = body[:-2]  # trailer only once
+            cp.write(body)
+
+
+def model_info(conn: psycopg.Connection, kind: str, name: str) -> ModelInfo:
+    s = sql.Identifier(schema(kind))
+    row = conn.execute(
+        sql.SQL("SELECT model_id, name, srid, n_points, n_faces, source_file FROM {}.models WHERE name = %s").format(s), (name,)
+    ).fetchone()
+    if row is None:
+        raise ModelNotFoundError(f"{kind.upper()} model {name!r} not found", hint=f"load it first: collar load {kind} FILE.ply --name {name}")
+    return ModelInfo(*row)
+
+
+def list_models(conn: psycopg.Connection, kind: str) -> list[ModelInfo]:
+    s = sql.Identifier(schema(kind))
+    rows = conn.execute(sql.SQL("SELECT model_id, name, srid, n_points, n_faces, source_file FROM {}.models ORDER BY name").format(s))
+    return [ModelInfo(*r) for r in rows]
+
+
+def export_mesh(conn: psycopg.Connection, kind: str, name: str) -> TriMesh:
+    """Read model ``name`` back as a TriMesh (vertices in vertex_id order, faces in face_id order)."""
+    info = model_info(conn, kind, name)
+    s = sql.Identifier(schema(kind))
+    props = conn.execute(sql.SQL("SELECT properties FROM {}.models WHERE model_id = %s").format(s), (info.model_id,)).fetchone()[0]
+    vprops = [p for p in _VERTEX_EXTRA_KIND if p in props]
+    fprops = [p for p in _FACE_EXTRA_KIND if f"face_{p}" in props]
+    vcols = [("x", "float8"), ("y", "float8"), ("z", "float8")] + [(p, _VERTEX_EXTRA_KIND[p]) for p in vprops]
+    pts = _copy_out(conn, sql.SQL("SELECT {} FROM {}.points WHERE model_id = {} ORDER BY vertex_id").format(
+        sql.SQL(", ").join(sql.Identifier(c) for c, _ in vcols), s, sql.Literal(info.model_id)), vcols)
+    fcols = [("v1", "int4"), ("v2", "int4"), ("v3", "int4")] + [(p, _FACE_EXTRA_KIND[p]) for p in fprops]
+    fcs = _copy_out(conn, sql.SQL("SELECT {} FROM {}.faces WHERE model_id = {} ORDER BY face_id").format(
+        sql.SQL(", ").join(sql.Identifier(c) for c, _ in fcols), s, sql.Literal(info.model_id)), fcols)
+    vertices = np.column_stack([pts["x"], pts["y"], pts["z"]]).astype(np.float64)
+    faces = np.column_stack([fcs["v1"], fcs["v2"], fcs["v3"]]).astype(np.int64) if len(fcs) else np.empty((0, 3), np.int64)
+    vdata = {p: pts[p].astype(_PLY_DTYPE[_VERTEX_EXTRA_KIND[p]]) for p in vprops}
+    fdata = {p: fcs[p].astype(_PLY_DTYPE[_FACE_EXTRA_KIND[p]]) for p in fprops}
+    return TriMesh(vertices, faces, vdata, fdata)
+
+
+def _copy_out(conn: psycopg.Connection, query: sql.Composable, cols: list[tuple[str, str]]) -> np.ndarray:
+    buf = bytearray()
+    with conn.cursor().copy(sql.SQL("COPY ({}) TO STDOUT (FORMAT binary)").format(query)) as cp:
+        for block in cp:
+            buf += block
+    return parse_copy(bytes(buf), cols)

@@ -1,0 +1,134 @@
+"""Schema migrations and SQL functions.
+
+``migrations/NNNN_what.sql`` are versioned, ordered and immutable: each is applied once, in one
+transaction with its record in ``model.schema_migrations``. Then every ``sql/*.sql`` file
+(``CREATE OR REPLACE``, one concern per file) is applied, but only when their combined checksum
+changed, so routine commands never take locks on busy tables.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import psycopg
+
+from collar.errors import DatabaseError
+
+log = logging.getLogger(__name__)
+
+_MIGRATION_NAME = re.compile(r"^(\d{4})_([a-z0-9_]+)\.sql$")
+# any constant will do: serialises concurrent migrators (workers starting together)
+_LOCK_KEY = 0x636F6C6C6172
+
+
+def resource_root() -> Path:
+    """The folder holding ``migrations/`` and ``sql/`` (the repository root when installed editable)."""
+    if env := os.environ.get("COLLAR_SQL_ROOT"):
+        return Path(env)
+    here = Path(__file__).resolve()
+    for parent in here.parents:
+        if (parent / "migrations").is_dir() and (parent / "sql").is_dir():
+            return parent
+    raise DatabaseError("cannot find the migrations/ and sql/ folders", hint="set COLLAR_SQL_ROOT to the collar source tree")
+
+
+@dataclass(frozen=True)
+class Migration:
+    version: int
+    name: str
+    path: Path
+
+    @property
+    def sql(self) -> str:
+        return self.path.read_text()
+
+    @property
+    def checksum(self) -> str:
+        return hashlib.sha256(self.path.read_bytes()).hexdigest()
+
+
+def migrations(root: Path | None = None) -> list[Migration]:
+    folder = (root or resource_root()) / "migrations"
+    found = []
+    for path in sorted(folder.glob("*.sql")):
+        m = _MIGRATION_NAME.match(path.name)
+        if not m:
+            raise DatabaseError(f"migration file name {path.name!r} is not NNNN_name.sql")
+        found.append(Migration(int(m.group(1)), m.group(2), path))
+    versions = [m.version for m in found]
+    if len(set(versions)) != len(versions):
+        raise DatabaseError("two migrations share a version number")
+    return found
+
+
+def sql_files(root: Path | None = None) -> list[Path]:
+    return sorted(((root or resource_root()) / "sql").glob("*.sql"))
+
+
+def migrate(conn: psycopg.Connection, *, upto: int | None = None, root: Path | None = None) -> list[int]:
+    """Apply pending migrations (up to ``upto``) and, if changed, the SQL functions.
+
+    Runs in its own transaction on ``conn``; returns the versions applied now.
+    """
+    applied_now: list[int] = []
+    with conn.transaction():
+        conn.execute("SELECT pg_advisory_xact_lock(%s)", (_LOCK_KEY,))
+        conn.execute("CREATE SCHEMA IF NOT EXISTS model")
+        conn.execute(
+            """CREATE TABLE IF NOT EXISTS model.schema_migrations (
+                 version integer PRIMARY KEY,
+                 name text NOT NULL,
+                 checksum text NOT NULL,
+                 applied_at timestamptz NOT NULL DEFAULT now())"""
+        )
+        done = {v: c for v, c in conn.execute("SELECT version, checksum FROM model.schema_migrations")}
+        for mig in migrations(root):
+            if upto is not None and mig.version > upto:
+                break
+            if mig.version in done:
+                if done[mig.version] != mig.checksum:
+                    raise DatabaseError(
+                        f"migration {mig.path.name} changed after it was applied",
+                        hint="migrations are immutable: add a new migration instead of editing an applied one",
+                    )
+                continue
+            log.info("applying migration %s", mig.path.name)
+            conn.execute(mig.sql)
+            conn.execute(
+                "INSERT INTO model.schema_migrations (version, name, checksum) VALUES (%s, %s, %s)",
+                (mig.version, mig.name, mig.checksum),
+            )
+            applied_now.append(mig.version)
+        if upto is None:
+            _apply_sql_functions(conn, root)
+    return applied_now
+
+
+def _apply_sql_functions(conn: psycopg.Connection, root: Path | None) -> None:
+    files = sql_files(root)
+    digest = hashlib.sha256(b"".join(p.name.encode() + p.read_bytes() for p in files)).hexdigest()
+    conn.execute("CREATE TABLE IF NOT EXISTS model.sql_functions_state (checksum text NOT NULL)")
+    row = conn.execute("SELECT checksum FROM model.sql_functions_state").fetchone()
+    if row and row[0] == digest:
+        return
+    for path in files:
+        log.info("applying %s", path.name)
+        try:
+            conn.execute(path.read_text())
+        except psycopg.Error as exc:
+            raise DatabaseError(f"sql/{path.name} failed to apply: {exc}") from exc
+    conn.execute("DELETE FROM model.sql_functions_state")
+    conn.execute("INSERT INTO model.sql_functions_state VALUES (%s)", (digest,))
+
+
+def pending(conn: psycopg.Connection, root: Path | None = None) -> list[Migration]:
+    exists = conn.execute("SELECT to_regclass('model.schema_migrations') IS NOT NULL").fetchone()[0]
+    done = set()
+    if exists:
+        done = {v for (v,) in conn.execute("SELECT version FROM model.schema_migrations")}
+    return [m for m in migrations(root) if m.version not in done]

@@ -1,0 +1,252 @@
+"""The one PLY reader and writer of collar.
+
+Reading uses plyfile with its fast paths (memory-mapped binary bodies, fixed triangle list
+length); only when a face is not a triangle does it fall back to the general parser and
+fan-triangulate convex polygons. Writing packs the header and one numpy buffer per element
+ourselves, which is byte-identical to plyfile's output and far faster for list properties.
+
+Vertex coordinates are always returned as float64. Known extra properties are kept:
+
+- vertex: ``red green blue alpha`` (uint8), ``nx ny nz`` (float32)
+- face: ``red green blue alpha`` (uint8)
+
+Examples
+--------
+>>> import numpy as np, tempfile, os
+>>> from collar.mesh import TriMesh
+>>> m = TriMesh(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 1.5]]), np.array([[0, 1, 2]]))
+>>> path = os.path.join(tempfile.mkdtemp(), "t.ply")
+>>> write_ply(path, m)
+>>> back = read_ply(path)
+>>> bool((back.vertices == m.vertices).all() and (back.faces == m.faces).all())
+True
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from pathlib import Path
+
+import numpy as np
+import plyfile
+
+from collar.errors import MeshError, PlyFormatError
+from collar.mesh import TriMesh, degenerate_faces, validate_arrays
+
+log = logging.getLogger(__name__)
+
+#: extra vertex properties the database has columns for, with their PLY/numpy type
+VERTEX_EXTRAS: dict[str, str] = {
+    "red": "u1", "green": "u1", "blue": "u1", "alpha": "u1",
+    "nx": "f4", "ny": "f4", "nz": "f4",
+}
+#: extra face properties the database has columns for
+FACE_EXTRAS: dict[str, str] = {"red": "u1", "green": "u1", "blue": "u1", "alpha": "u1"}
+
+_FACE_LIST_NAMES = ("vertex_indices", "vertex_index")
+_PLY_TYPE = {
+    "i1": "char", "u1": "uchar", "i2": "short", "u2": "ushort", "i4": "int", "u4": "uint",
+    "f4": "float", "f8": "double",
+}
+
+
+def read_ply(path: str | Path, *, drop_degenerate: bool = False) -> TriMesh:
+    """Read a triangle mesh from an ASCII or binary (either endianness) PLY file.
+
+    Parameters
+    ----------
+    path : path of the file.
+    drop_degenerate : drop faces that repeat a vertex or have zero area instead of failing.
+
+    Returns
+    -------
+    TriMesh with ``vertices`` (n, 3) float64, ``faces`` (m, 3) int64 and the known extra
+    properties in ``vertex_data`` / ``face_data``.
+
+    Raises
+    ------
+    PlyFormatError : missing file, not a PLY, truncated or malformed body, no vertex element.
+    MeshError : NaN/inf coordinates, indices out of range, non-convex polygons, degenerate faces.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise PlyFormatError(f"{path}: no such file")
+    data = _parse(path)
+    if "vertex" not in data:
+        raise PlyFormatError(f"{path}: the PLY has no 'vertex' element")
+    vert = data["vertex"].data
+    names = vert.dtype.names or ()
+    missing = [c for c in "xyz" if c not in names]
+    if missing:
+        raise PlyFormatError(f"{path}: vertex element lacks coordinate(s) {', '.join(missing)}")
+    vertices = np.column_stack([np.asarray(vert[c], dtype=np.float64) for c in "xyz"])
+    _warn_float32_georef(path, vert, vertices)
+    vertex_data = {k: np.asarray(vert[k], dtype=t) for k, t in VERTEX_EXTRAS.items() if k in names}
+    dropped = [k for k in names if k not in "xyz" and k not in VERTEX_EXTRAS]
+    if dropped:
+        log.warning("%s: vertex properties not kept (no column for them): %s", path, ", ".join(dropped))
+
+    faces = np.empty((0, 3), dtype=np.int64)
+    face_data: dict[str, np.ndarray] = {}
+    polygon_of: np.ndarray | None = None
+    if "face" in data:
+        faces, face_data, polygon_of = _faces(path, data["face"].data)
+    try:
+        validate_arrays(vertices, faces)
+    except MeshError as exc:
+        raise MeshError(f"{path}: {exc.message}", hint=exc.hint) from None
+    if polygon_of is not None:
+        _check_convex(path, vertices, faces, polygon_of)
+    bad = degenerate_faces(faces) | _zero_area(vertices, faces)
+    if bad.any():
+        if not drop_degenerate:
+            raise MeshError(
+                f"{path}: {int(bad.sum())} degenerate faces (repeated vertex or zero area), "
+                f"first is face {int(np.flatnonzero(bad)[0])}",
+                hint="clean the mesh, or pass --drop-degenerate to drop them",
+            )
+        log.warning("%s: dropped %d degenerate faces", path, int(bad.sum()))
+        faces = faces[~bad]
+        face_data = {k: v[~bad] for k, v in face_data.items()}
+    return TriMesh(vertices, faces, vertex_data, face_data)
+
+
+def write_ply(path: str | Path, mesh: TriMesh, *, comments: list[str] | None = None) -> None:
+    """Write ``mesh`` as a binary little-endian PLY.
+
+    Vertices are written as ``double x, y, z`` followed by every ``vertex_data`` column in its
+    own dtype; faces as ``uchar``-counted ``int`` ``vertex_indices`` followed by every
+    ``face_data`` column. Column names become property names.
+    """
+    mesh.validate()
+    n, m = mesh.n_vertices, mesh.n_faces
+    if m and int(mesh.faces.max()) > np.iinfo(np.int32).max:
+        raise MeshError("too many vertices for int32 face indices")
+    vfields = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")]
+    vfields += [(k, "<" + np.asarray(v).dtype.str[1:]) for k, v in mesh.vertex_data.items()]
+    vbuf = np.empty(n, dtype=vfields)
+    vbuf["x"], vbuf["y"], vbuf["z"] = mesh.vertices.T
+    for k, v in mesh.vertex_data.items():
+        vbuf[k] = v
+    ffields = [("count", "u1"), ("vertex_indices", "<i4", (3,))]
+    ffields += [(k, "<" + np.asarray(v).dtype.str[1:]) for k, v in mesh.face_data.items()]
+    fbuf = np.empty(m, dtype=ffields)
+    fbuf["count"] = 3
+    fbuf["vertex_indices"] = mesh.faces
+    for k, v in mesh.face_data.items():
+        fbuf[k] = v
+
+    lines = ["ply", "format binary_little_endian 1.0"]
+    lines += [f"comment {c}" for c in (comments or [])]
+    lines.append(f"element vertex {n}")
+    lines += [f"property {_ply_type(t)} {name}" for name, t in vfields]
+    lines.append(f"element face {m}")
+    lines.append("property list uchar int vertex_indices")
+    lines += [f"property {_ply_type(t)} {name}" for name, t, *_ in ffields[2:]]
+    lines.append("end_header")
+    header = ("\n".join(lines) + "\n").encode("ascii")
+    with open(path, "wb") as fh:
+        fh.write(header)
+        fh.write(vbuf.tobytes())
+        fh.write(fbuf.tobytes())
+
+
+def _ply_type(dtype_str: str) -> str:
+    key = np.dtype(dtype_str).str[1:]
+    if key not in _PLY_TYPE:
+        raise MeshError(f"no PLY type for numpy dtype {dtype_str}")
+    return _PLY_TYPE[key]
+
+
+def _parse(path: Path) -> plyfile.PlyData:
+    """Parse with the triangle fast path, falling back to variable-length faces."""
+    with open(path, "rb") as fh:
+        magic = fh.read(4)
+    if magic[:3] != b"ply":
+        raise PlyFormatError(f"{path}: not a PLY file (it does not start with 'ply')")
+    try:
+        for name in _FACE_LIST_NAMES:
+            try:
+                return plyfile.PlyData.read(path, mmap=True, known_list_len={"face": {name: 3}})
+            except plyfile.PlyElementParseError as exc:
+                if "unexpected list length" in str(exc):
+                    break  # polygons present: use the general parser below
+                raise
+            except KeyError:
+                continue
+        return plyfile.PlyData.read(path, mmap=True)
+    except plyfile.PlyHeaderParseError as exc:
+        raise PlyFormatError(f"{path}: malformed PLY header: {exc}") from None
+    except plyfile.PlyElementParseError as exc:
+        raise PlyFormatError(
+            f"{path}: PLY body is truncated or malformed ({exc})",
+            hint="the file may have been cut off during transfer; export it again",
+        ) from None
+    except (ValueError, EOFError) as exc:
+        raise PlyFormatError(f"{path}: PLY body is truncated or malformed ({exc})") from None
+
+
+def _faces(path: Path, face: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray | None]:
+    """Triangles (m, 3) int64, their extra columns, and for fanned polygons the source face of each."""
+    names = face.dtype.names or ()
+    list_name = next((n for n in _FACE_LIST_NAMES if n in names), None)
+    if list_name is None:
+        raise PlyFormatError(f"{path}: face element has no vertex_indices list")
+    face_data = {k: np.asarray(face[k], dtype=t) for k, t in FACE_EXTRAS.items() if k in names}
+    col = face[list_name]
+    if col.dtype != object:  # fast path: (m, 3) array
+        return np.asarray(col, dtype=np.int64).reshape(-1, 3), face_data, None
+    return _fan_triangulate(path, col, face_data)
+
+
+def _fan_triangulate(
+    path: Path, lists: np.ndarray, face_data: dict[str, np.ndarray]
+) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
+    """Fan-triangulate polygons from their first vertex; convexity is checked by the caller."""
+    lengths = np.fromiter((len(p) for p in lists), dtype=np.int64, count=len(lists))
+    if (lengths < 3).any():
+        raise MeshError(f"{path}: {int((lengths < 3).sum())} faces have fewer than 3 vertices")
+    flat = np.concatenate([np.asarray(p, dtype=np.int64) for p in lists]) if len(lists) else np.empty(0, np.int64)
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    ntri = lengths - 2
+    owner = np.repeat(np.arange(len(lists)), ntri)
+    k = np.arange(ntri.sum()) - np.repeat(np.cumsum(ntri) - ntri, ntri)
+    first = flat[starts[owner]]
+    tris = np.column_stack([first, flat[starts[owner] + k + 1], flat[starts[owner] + k + 2]])
+    npoly = int((lengths > 3).sum())
+    if npoly:
+        log.warning("%s: %d polygons with more than 3 vertices were fan-triangulated", path, npoly)
+    return tris, {k2: v[owner] for k2, v in face_data.items()}, owner
+
+
+def _check_convex(path: Path, vertices: np.ndarray, tris: np.ndarray, owner: np.ndarray) -> None:
+    """A fan of a convex planar-ish polygon has all its triangle normals on one side."""
+    a, b, c = (vertices[tris[:, i]] for i in range(3))
+    normals = np.cross(b - a, c - a)
+    total = np.zeros((int(owner.max()) + 1 if len(owner) else 0, 3))
+    np.add.at(total, owner, normals)
+    dots = np.einsum("ij,ij->i", normals, total[owner])
+    bad = np.unique(owner[dots < 0])
+    if len(bad):
+        raise MeshError(
+            f"{path}: {len(bad)} polygon faces are not convex (first: face {int(bad[0])}); "
+            "only triangles and convex polygons can be loaded",
+            hint="triangulate the mesh in your modelling tool before loading",
+        )
+
+
+def _zero_area(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    if not len(faces):
+        return np.zeros(0, dtype=bool)
+    a, b, c = (vertices[faces[:, i]] for i in range(3))
+    return ~np.any(np.cross(b - a, c - a) != 0.0, axis=1)
+
+
+def _warn_float32_georef(path: Path, vert: np.ndarray, vertices: np.ndarray) -> None:
+    if vert.dtype["x"].itemsize == 4 and len(vertices) and np.abs(vertices[:, :2]).max() > 1e5:
+        log.warning(
+            "%s: coordinates are float32 at magnitude %.0f: they carry only ~%.2g units of "
+            "precision; export the mesh with double coordinates to keep millimetres",
+            path, np.abs(vertices[:, :2]).max(), np.spacing(np.float32(np.abs(vertices[:, :2]).max())),
+        )

@@ -1,0 +1,87 @@
+"""Test set-up: one throwaway PostGIS cluster per test session, one database per test.
+
+The cluster is collar's own embedded cluster (``collar.db.cluster``) in a temporary folder,
+started as the ``postgres`` user when the tests run as root (PostgreSQL refuses root). Every
+test that asks for ``db`` gets a fresh database cloned from a template that already has
+PostGIS, the migrations and the SQL functions, so tests cannot see each other's data.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import psycopg
+import pytest
+from pytest_postgresql import factories
+
+from collar.db.cluster import Cluster
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_DATA = Path(os.environ.get("COLLAR_SHARED_DATA", REPO.parent / "shared" / "data"))
+SAMPLES = REPO / "src" / "collar" / "samples"
+
+_CLUSTER_DIR = Path(tempfile.gettempdir()) / f"collar-test-{os.getpid()}"
+_PORT = 5440
+CLUSTER = Cluster(_CLUSTER_DIR, port=_PORT)
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    if hasattr(config, "workerinput"):
+        return
+    os.chmod(tempfile.gettempdir(), os.stat(tempfile.gettempdir()).st_mode | 0o001)
+    CLUSTER.up()
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    if hasattr(config, "workerinput"):
+        return
+    try:
+        CLUSTER.down()
+    finally:
+        shutil.rmtree(_CLUSTER_DIR, ignore_errors=True)
+
+
+def _prepare_template(**kwargs: object) -> None:
+    """PostGIS + all migrations + SQL functions, once, in the template database."""
+    from collar.db.migrate import migrate
+
+    with psycopg.connect(host=kwargs["host"], port=kwargs["port"], user=kwargs["user"], dbname=kwargs["dbname"]) as conn:
+        conn.execute("CREATE EXTENSION IF NOT EXISTS postgis")
+        conn.commit()
+        migrate(conn)
+        conn.commit()
+
+
+postgresql_proc = factories.postgresql_noproc(
+    host=str(_CLUSTER_DIR), port=_PORT, user="postgres", dbname="collar_test", load=[_prepare_template]
+)
+postgresql = factories.postgresql("postgresql_proc")
+
+
+@pytest.fixture
+def db(postgresql: psycopg.Connection) -> psycopg.Connection:
+    """A connection to a fresh, migrated PostGIS database."""
+    return postgresql
+
+
+@pytest.fixture
+def dsn(postgresql: psycopg.Connection) -> str:
+    """Connection URL of the fresh test database (for code that opens its own connections)."""
+    info = postgresql.info
+    return f"postgresql://{info.user}@/{info.dbname}?host={info.host}&port={info.port}"
+
+
+@pytest.fixture
+def maintenance_dsn() -> str:
+    return CLUSTER.url("postgres")
+
+
+@pytest.fixture
+def shared_data() -> Path:
+    """../shared/data, or a skip with the reason when this checkout has no such folder."""
+    if not SHARED_DATA.is_dir():
+        pytest.skip(f"real data folder {SHARED_DATA} is absent (set COLLAR_SHARED_DATA to run these)")
+    return SHARED_DATA

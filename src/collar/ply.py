@@ -89,15 +89,15 @@ def read_ply(path: str | Path, *, drop_degenerate: bool = False) -> TriMesh:
 
     faces = np.empty((0, 3), dtype=np.int64)
     face_data: dict[str, np.ndarray] = {}
-    polygon_of: np.ndarray | None = None
+    polygons: tuple[np.ndarray, np.ndarray] | None = None
     if "face" in data:
-        faces, face_data, polygon_of = _faces(path, data["face"].data)
+        faces, face_data, polygons = _faces(path, data["face"].data)
     try:
         validate_arrays(vertices, faces)
     except MeshError as exc:
         raise MeshError(f"{path}: {exc.message}", hint=exc.hint) from None
-    if polygon_of is not None:
-        _check_convex(path, vertices, faces, polygon_of)
+    if polygons is not None:
+        _check_convex(path, vertices, *polygons)
     bad = degenerate_faces(faces) | _zero_area(vertices, faces)
     if bad.any():
         if not drop_degenerate:
@@ -187,8 +187,10 @@ def _parse(path: Path) -> plyfile.PlyData:
         raise PlyFormatError(f"{path}: PLY body is truncated or malformed ({exc})") from None
 
 
-def _faces(path: Path, face: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray | None]:
-    """Triangles (m, 3) int64, their extra columns, and for fanned polygons the source face of each."""
+def _faces(
+    path: Path, face: np.ndarray
+) -> tuple[np.ndarray, dict[str, np.ndarray], tuple[np.ndarray, np.ndarray] | None]:
+    """Triangles (m, 3) int64, their extra columns, and (flat indices, lengths) when polygons were fanned."""
     names = face.dtype.names or ()
     list_name = next((n for n in _FACE_LIST_NAMES if n in names), None)
     if list_name is None:
@@ -202,7 +204,7 @@ def _faces(path: Path, face: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarr
 
 def _fan_triangulate(
     path: Path, lists: np.ndarray, face_data: dict[str, np.ndarray]
-) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
+) -> tuple[np.ndarray, dict[str, np.ndarray], tuple[np.ndarray, np.ndarray]]:
     """Fan-triangulate polygons from their first vertex; convexity is checked by the caller."""
     lengths = np.fromiter((len(p) for p in lists), dtype=np.int64, count=len(lists))
     if (lengths < 3).any():
@@ -217,17 +219,24 @@ def _fan_triangulate(
     npoly = int((lengths > 3).sum())
     if npoly:
         log.warning("%s: %d polygons with more than 3 vertices were fan-triangulated", path, npoly)
-    return tris, {k2: v[owner] for k2, v in face_data.items()}, owner
+    return tris, {k2: v[owner] for k2, v in face_data.items()}, (flat, lengths)
 
 
-def _check_convex(path: Path, vertices: np.ndarray, tris: np.ndarray, owner: np.ndarray) -> None:
-    """A fan of a convex planar-ish polygon has all its triangle normals on one side."""
-    a, b, c = (vertices[tris[:, i]] for i in range(3))
-    normals = np.cross(b - a, c - a)
-    total = np.zeros((int(owner.max()) + 1 if len(owner) else 0, 3))
-    np.add.at(total, owner, normals)
-    dots = np.einsum("ij,ij->i", normals, total[owner])
-    bad = np.unique(owner[dots < 0])
+def _check_convex(path: Path, vertices: np.ndarray, flat: np.ndarray, lengths: np.ndarray) -> None:
+    """Every corner of a convex polygon turns the same way about the polygon's normal."""
+    if flat.size and (flat.min() < 0 or flat.max() >= len(vertices)):
+        return  # index errors are reported by validate_arrays
+    starts = np.repeat(np.cumsum(lengths) - lengths, lengths)
+    pos = np.arange(len(flat)) - starts
+    n = np.repeat(lengths, lengths)
+    prev = flat[starts + (pos - 1) % n]
+    nxt = flat[starts + (pos + 1) % n]
+    p = vertices[flat]
+    turn = np.cross(p - vertices[prev], vertices[nxt] - p)  # (k, 3)
+    owner = np.repeat(np.arange(len(lengths)), lengths)
+    normal = np.zeros((len(lengths), 3))
+    np.add.at(normal, owner, np.cross(p, vertices[nxt]))  # Newell's normal
+    bad = np.unique(owner[np.einsum("ij,ij->i", turn, normal[owner]) < 0])
     if len(bad):
         raise MeshError(
             f"{path}: {len(bad)} polygon faces are not convex (first: face {int(bad[0])}); "

@@ -246,10 +246,23 @@ def _check_convex(path: Path, vertices: np.ndarray, flat: np.ndarray, lengths: n
 
 
 def _zero_area(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Faces whose corners are collinear or coincident (3D cross product exactly zero).
+
+    A face with non-zero plan area cannot be degenerate, so the 3D test runs only on the few
+    faces whose plan cross product is zero (vertical faces and true degenerates).
+    """
     if not len(faces):
         return np.zeros(0, dtype=bool)
-    a, b, c = (vertices[faces[:, i]] for i in range(3))
-    return ~np.any(np.cross(b - a, c - a) != 0.0, axis=1)
+    x, y = vertices[:, 0].copy(), vertices[:, 1].copy()
+    i0, i1, i2 = (faces[:, k].copy() for k in range(3))  # contiguous: take() is fastest on these
+    x0, y0 = x.take(i0), y.take(i0)
+    plan = (x.take(i1) - x0) * (y.take(i2) - y0) - (y.take(i1) - y0) * (x.take(i2) - x0)
+    bad = np.zeros(len(faces), dtype=bool)
+    cand = np.flatnonzero(plan == 0.0)
+    if len(cand):
+        c = vertices.take(faces[cand], axis=0)
+        bad[cand] = ~np.any(np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]) != 0.0, axis=1)
+    return bad
 
 
 def _warn_float32_georef(path: Path, vert: np.ndarray, vertices: np.ndarray) -> None:

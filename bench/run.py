@@ -1,0 +1,197 @@
+"""`make bench`: speed figures, each beside a baseline measured in the same run.
+
+Writes ``bench/results.json`` and a readable ``bench/results.md``. Times are medians of a
+few repeats; the ratios against the baselines are what to compare across machines.
+
+    python bench/run.py [--out bench/results.json] [--only io,db,...] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from collar.mesh import TriMesh  # noqa: E402
+
+
+def timed(fn: Callable[[], object], repeat: int = 3) -> float:
+    """Median wall time of ``repeat`` calls, in seconds."""
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times)
+
+
+def grid_mesh(n_side: int, x0: float = 500000.0, y0: float = 5820000.0) -> TriMesh:
+    """A georeferenced terrain-like grid mesh: n_side² vertices, 2(n_side−1)² faces."""
+    xs, ys = np.meshgrid(np.arange(n_side) * 0.5, np.arange(n_side) * 0.5)
+    z = 100 + 3 * np.sin(xs / 17.0) * np.cos(ys / 23.0)
+    v = np.column_stack([x0 + xs.ravel(), y0 + ys.ravel(), z.ravel()])
+    idx = np.arange(n_side * n_side).reshape(n_side, n_side)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    return TriMesh(v, np.concatenate([np.column_stack([a, b, c]), np.column_stack([a, c, d])]))
+
+
+# -- issue 2: PLY and database I/O ---------------------------------------------------------------
+def bench_io(quick: bool) -> dict:
+    from collar.ply import read_ply, write_ply
+
+    mesh = grid_mesh(300 if quick else 1000)
+    tmp = Path(tempfile.mkdtemp())
+    path = tmp / "m.ply"
+    write_ply(path, mesh)
+    raw = path.read_bytes()
+    header_len = raw.index(b"end_header\n") + len(b"end_header\n")
+    vdt = np.dtype([("x", "<f8"), ("y", "<f8"), ("z", "<f8")])
+    fdt = np.dtype([("n", "u1"), ("v", "<i4", (3,))])
+    nv, nf = mesh.n_vertices, mesh.n_faces
+
+    def raw_read() -> None:
+        buf = np.fromfile(path, dtype=np.uint8)
+        vs = buf[header_len:header_len + nv * vdt.itemsize].view(vdt)
+        fs = buf[header_len + nv * vdt.itemsize:].view(fdt)
+        np.column_stack([vs["x"], vs["y"], vs["z"]]), fs["v"].astype(np.int64)
+
+    body = raw[header_len:]
+
+    def raw_write() -> None:
+        with open(tmp / "raw.bin", "wb") as fh:
+            fh.write(raw[:header_len])
+            fh.write(np.frombuffer(body, np.uint8).tobytes())
+
+    t_read, t_read_raw = timed(lambda: read_ply(path)), timed(raw_read)
+    t_write, t_write_raw = timed(lambda: write_ply(tmp / "w.ply", mesh)), timed(raw_write)
+    return {
+        "mesh": {"vertices": nv, "faces": nf, "bytes": len(raw)},
+        "ply_read_s": t_read, "ply_read_raw_numpy_s": t_read_raw, "ply_read_ratio": t_read / t_read_raw,
+        "ply_write_s": t_write, "ply_write_raw_numpy_s": t_write_raw, "ply_write_ratio": t_write / t_write_raw,
+        "target": "PLY read within 3x raw numpy",
+        "met": t_read / t_read_raw <= 3.0,
+    }
+
+
+def bench_db(quick: bool, dsn: str) -> dict:
+    import psycopg
+    from psycopg import sql
+
+    from collar.db.connect import connect
+    from collar.db.geometry import pointz_ewkb, trianglez_ewkb
+    from collar.db.meshes import _copy_in, export_mesh, load_mesh
+
+    mesh = grid_mesh(300 if quick else 1000)
+    conn = connect(dsn)
+    nv, nf = mesh.n_vertices, mesh.n_faces
+
+    def our_load() -> None:
+        load_mesh(conn, "lr", mesh, "bench", srid=25832, replace=True)
+
+    def baseline_copy() -> None:
+        # the same rows, binary COPY into bare tables: no registry, no indexes, no constraints
+        with conn.transaction():
+            conn.execute("DROP TABLE IF EXISTS bench_points, bench_faces")
+            conn.execute("CREATE TABLE bench_points (model_id int8, vertex_id int4, x float8, y float8, z float8, geom geometry)")
+            conn.execute("CREATE TABLE bench_faces (model_id int8, face_id int4, v1 int4, v2 int4, v3 int4, geom geometry)")
+            _copy_in(conn, sql.SQL("bench_points"), [
+                ("model_id", "int8", np.ones(nv, np.int64)), ("vertex_id", "int4", np.arange(nv)),
+                ("x", "float8", mesh.vertices[:, 0]), ("y", "float8", mesh.vertices[:, 1]), ("z", "float8", mesh.vertices[:, 2]),
+                ("geom", "bytes", pointz_ewkb(mesh.vertices, 25832))])
+            f = mesh.faces
+            _copy_in(conn, sql.SQL("bench_faces"), [
+                ("model_id", "int8", np.ones(nf, np.int64)), ("face_id", "int4", np.arange(nf)),
+                ("v1", "int4", f[:, 0]), ("v2", "int4", f[:, 1]), ("v3", "int4", f[:, 2]),
+                ("geom", "bytes", trianglez_ewkb(mesh.vertices[f], 25832))])
+
+    def baseline_copy_out() -> None:
+        for q in ("COPY (SELECT x, y, z FROM bench_points ORDER BY vertex_id) TO STDOUT (FORMAT binary)",
+                  "COPY (SELECT v1, v2, v3 FROM bench_faces ORDER BY face_id) TO STDOUT (FORMAT binary)"):
+            with conn.cursor().copy(q) as cp:
+                for _ in cp:
+                    pass
+
+    t_load = timed(our_load, 2)
+    t_copy = timed(baseline_copy, 2)
+    t_export = timed(lambda: export_mesh(conn, "lr", "bench"), 3)
+    t_copy_out = timed(baseline_copy_out, 3)
+    conn.execute("DROP TABLE IF EXISTS bench_points, bench_faces")
+    conn.execute("SELECT model.drop_model('lr', 'bench')")
+    conn.commit()
+    conn.close()
+    return {
+        "mesh": {"vertices": nv, "faces": nf},
+        "load_s": t_load, "load_vertices_per_s": nv / t_load,
+        "baseline_binary_copy_same_rows_s": t_copy, "load_ratio": t_load / t_copy,
+        "export_s": t_export, "baseline_copy_out_s": t_copy_out, "export_ratio": t_export / t_copy_out,
+        "target": "load >= 500k vertices/s",
+        "met": nv / t_load >= 500_000,
+    }
+
+
+SUITES: dict[str, Callable[..., dict]] = {}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=Path("bench/results.json"))
+    ap.add_argument("--only", default="", help="comma-separated suites: io,db,transition,simplify")
+    ap.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
+    ap.add_argument("--dsn", default=None)
+    args = ap.parse_args()
+    only = set(filter(None, args.only.split(",")))
+
+    from collar.db.connect import resolve_dsn
+
+    results: dict[str, object] = {"quick": args.quick, "started": time.strftime("%Y-%m-%dT%H:%M:%S")}
+    want = lambda name: not only or name in only  # noqa: E731
+    if want("io"):
+        results["io"] = bench_io(args.quick)
+        print("io", json.dumps(results["io"]))
+    dsn = None
+    if want("db") or want("transition"):
+        dsn = resolve_dsn(args.dsn)
+    if want("db"):
+        results["db"] = bench_db(args.quick, dsn)
+        print("db", json.dumps(results["db"]))
+    for name, fn in SUITES.items():
+        if want(name):
+            results[name] = fn(args.quick, dsn) if name == "transition" else fn(args.quick)
+            print(name, json.dumps(results[name], default=str))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(results, indent=2, default=str))
+    args.out.with_suffix(".md").write_text(to_markdown(results))
+    print(f"wrote {args.out} and {args.out.with_suffix('.md')}")
+
+
+def to_markdown(results: dict) -> str:
+    lines = ["# collar benchmark results", "", f"started {results.get('started')}, quick={results.get('quick')}", ""]
+    for suite, figures in results.items():
+        if not isinstance(figures, dict):
+            continue
+        lines += [f"## {suite}", "", "| figure | value |", "|---|---|"]
+        for k, v in _flatten(figures):
+            lines.append(f"| {k} | {v:.4g} |" if isinstance(v, float) else f"| {k} | {v} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _flatten(d: dict, prefix: str = ""):
+    for k, v in d.items():
+        if isinstance(v, dict):
+            yield from _flatten(v, f"{prefix}{k}.")
+        else:
+            yield f"{prefix}{k}", v
+
+
+if __name__ == "__main__":
+    main()

@@ -130,7 +130,9 @@ def _copy_faces(conn: psycopg.Connection, table: sql.Composable, model_id: int, 
         ("v3", "int4", f[:, 2]),
     ]
     cols += [(p, _FACE_EXTRA_KIND[p], mesh.face_data[p]) for p in props]
-    cols.append(("geom", "bytes", trianglez_ewkb(mesh.vertices[f], srid)))
+    corners = mesh.vertices.take(f, axis=0)  # (m, 3, 3)
+    cols += [(f"{c}{axis}", "float8", corners[:, i, j]) for i, c in enumerate("abc") for j, axis in enumerate("xyz")]
+    cols.append(("geom", "bytes", trianglez_ewkb(corners, srid)))
     _copy_in(conn, table, cols)
 
 

@@ -1,0 +1,88 @@
+-- Step 1b: the imported LR faces and the vertical projections both ways (eq. 1: dz = z_high - z_low).
+-- A z lookup finds candidate triangles through the GiST index on box(geom) and tests them
+-- with barycentric arithmetic on the corner columns (no geometry functions per candidate).
+-- SQLSTATE CL030: a vertex with no face of the other model under / over it.
+
+-- Height at (x, y) of the triangle with corners a, b, c, or NULL when (x, y) is outside it.
+-- Coordinates are taken relative to c so georeferenced values keep their precision.
+CREATE OR REPLACE FUNCTION model._tri_z(x float8, y float8,
+    ax float8, ay float8, az float8, bx float8, by float8, bz float8, cx float8, cy float8, cz float8)
+RETURNS float8 LANGUAGE sql IMMUTABLE PARALLEL SAFE AS $$
+  SELECT CASE WHEN l1 >= -1e-12 AND l2 >= -1e-12 AND 1 - l1 - l2 >= -1e-12
+              THEN l1 * az + l2 * bz + (1 - l1 - l2) * cz END
+    FROM (SELECT ((by - cy) * (x - cx) + (cx - bx) * (y - cy)) / d AS l1,
+                 ((cy - ay) * (x - cx) + (ax - cx) * (y - cy)) / d AS l2
+            FROM (SELECT (by - cy) * (ax - cx) + (cx - bx) * (ay - cy) AS d) dd
+           WHERE d <> 0) l
+$$;
+
+CREATE OR REPLACE FUNCTION model._project_heights(p_run_id bigint) RETURNS void
+LANGUAGE plpgsql AS $$
+DECLARE
+  r model.runs;
+  zc geometry := model.zone_c((SELECT name FROM hr_model.models m JOIN model.runs x ON x.hr_model_id = m.model_id WHERE x.run_id = p_run_id),
+                              (SELECT border_set FROM model.runs WHERE run_id = p_run_id));
+  outer_box geometry;
+  missing record;
+BEGIN
+  SELECT * INTO r FROM model.runs WHERE run_id = p_run_id;
+  outer_box := ST_Envelope(zc);
+
+  -- LR faces intersecting zone C or a border (the closure of zone C holds both borders)
+  INSERT INTO model.run_lr_faces (run_id, face_id)
+  SELECT p_run_id, f.face_id FROM lr_model.faces f
+   WHERE f.model_id = r.lr_model_id AND f.geom && outer_box AND ST_Intersects(f.geom, zc);
+
+  INSERT INTO model.run_lr_points (run_id, vertex_id, in_zone_c)
+  SELECT p_run_id, p.vertex_id, ST_Intersects(ST_Force2D(p.geom), zc)
+    FROM (SELECT DISTINCT unnest(ARRAY[f.v1, f.v2, f.v3]) AS vertex_id
+            FROM model.run_lr_faces s JOIN lr_model.faces f ON f.model_id = r.lr_model_id AND f.face_id = s.face_id
+           WHERE s.run_id = p_run_id) v
+    JOIN lr_model.points p ON p.model_id = r.lr_model_id AND p.vertex_id = v.vertex_id;
+
+  -- HR collar vertices get z_low from the LR surface below them
+  INSERT INTO model.run_hr_points (run_id, vertex_id, z_low)
+  SELECT p_run_id, p.vertex_id, lr.z
+    FROM (SELECT DISTINCT unnest(ARRAY[f.v1, f.v2, f.v3]) AS vertex_id
+            FROM model.run_hr_faces s JOIN hr_model.faces f ON f.model_id = r.hr_model_id AND f.face_id = s.face_id
+           WHERE s.run_id = p_run_id AND s.zone = 'C') v
+    JOIN hr_model.points p ON p.model_id = r.hr_model_id AND p.vertex_id = v.vertex_id
+    LEFT JOIN LATERAL (
+      SELECT z FROM (
+        SELECT model._tri_z(p.x, p.y, f.ax, f.ay, f.az, f.bx, f.by, f.bz, f.cx, f.cy, f.cz) AS z
+          FROM lr_model.faces f
+         WHERE f.model_id = r.lr_model_id AND box(f.geom) @> box(point(p.x, p.y))) c
+       WHERE z IS NOT NULL LIMIT 1) lr ON true;
+
+  SELECT count(*) AS n, min(format('(%s, %s)', p.x, p.y)) AS at INTO missing
+    FROM model.run_hr_points h JOIN hr_model.points p ON p.model_id = r.hr_model_id AND p.vertex_id = h.vertex_id
+   WHERE h.run_id = p_run_id AND h.z_low IS NULL;
+  IF missing.n > 0 THEN
+    RAISE EXCEPTION '% HR collar vertices have no LR face below them', missing.n
+      USING ERRCODE = 'CL030',
+            DETAIL = format('The LR model does not cover the collar; first uncovered vertex at %s.', missing.at),
+            HINT = 'Load an LR model that covers the whole outer border, or draw the outer border inside the LR coverage.';
+  END IF;
+
+  -- LR vertices inside zone C get z_high from the HR collar above them
+  UPDATE model.run_lr_points l SET z_high = hr.z
+    FROM lr_model.points p
+    CROSS JOIN LATERAL (
+      SELECT z FROM (
+        SELECT model._tri_z(p.x, p.y, f.ax, f.ay, f.az, f.bx, f.by, f.bz, f.cx, f.cy, f.cz) AS z
+          FROM hr_model.faces f
+          JOIN model.run_hr_faces s ON s.run_id = p_run_id AND s.face_id = f.face_id AND s.zone = 'C'
+         WHERE f.model_id = r.hr_model_id AND box(f.geom) @> box(point(p.x, p.y))) c
+       WHERE z IS NOT NULL LIMIT 1) hr
+   WHERE l.run_id = p_run_id AND l.in_zone_c AND p.model_id = r.lr_model_id AND p.vertex_id = l.vertex_id;
+
+  SELECT count(*) AS n, min(format('(%s, %s)', p.x, p.y)) AS at INTO missing
+    FROM model.run_lr_points l JOIN lr_model.points p ON p.model_id = r.lr_model_id AND p.vertex_id = l.vertex_id
+   WHERE l.run_id = p_run_id AND l.in_zone_c AND l.z_high IS NULL;
+  IF missing.n > 0 THEN
+    RAISE EXCEPTION '% LR vertices inside zone C have no HR collar face above them', missing.n
+      USING ERRCODE = 'CL030',
+            DETAIL = format('The HR collar has a hole; first uncovered LR vertex at %s.', missing.at),
+            HINT = 'Fill the hole in the HR mesh, or put it inside an inner border.';
+  END IF;
+END $$;

@@ -1,0 +1,44 @@
+-- Run status, cancellation, and the queue a worker reads.
+-- SQLSTATE CL040: no such run / run not cancellable.
+
+CREATE OR REPLACE FUNCTION model.cancel_run(run_id bigint) RETURNS text
+LANGUAGE plpgsql AS $$
+DECLARE s text;
+BEGIN
+  SELECT status INTO s FROM model.runs r WHERE r.run_id = cancel_run.run_id FOR UPDATE;
+  IF s IS NULL THEN
+    RAISE EXCEPTION 'run % does not exist', run_id
+      USING ERRCODE = 'CL040', DETAIL = 'No row in model.runs has this run_id.',
+            HINT = 'List runs with: SELECT run_id, status FROM model.runs ORDER BY run_id DESC;';
+  END IF;
+  IF s IN ('done', 'failed', 'cancelled') THEN
+    RAISE EXCEPTION 'run % is already %', run_id, s
+      USING ERRCODE = 'CL040', DETAIL = 'Only queued or running runs can be cancelled.',
+            HINT = 'Delete finished runs with DELETE FROM model.runs WHERE run_id = ...;';
+  END IF;
+  UPDATE model.runs r SET status = 'cancelled', finished_at = now(), step = 'cancelled by user'
+   WHERE r.run_id = cancel_run.run_id;
+  PERFORM pg_notify('collar_runs', 'cancel:' || run_id);
+  RETURN 'cancelled';
+END $$;
+COMMENT ON FUNCTION model.cancel_run(bigint) IS
+  'Cancel a queued or running transition run. A running worker notices at its next heartbeat and stops without writing results.';
+
+CREATE OR REPLACE FUNCTION model.run_status(run_id bigint)
+RETURNS TABLE (status text, progress real, step text, error text, worker text, heartbeat_at timestamptz)
+LANGUAGE sql STABLE AS $$
+  SELECT r.status, r.progress, r.step, r.error, r.worker, r.heartbeat_at FROM model.runs r WHERE r.run_id = run_status.run_id
+$$;
+COMMENT ON FUNCTION model.run_status(bigint) IS 'Status, progress (0-1), current step, error text and worker of a transition run.';
+
+-- Runs whose worker stopped heartbeating go back to the queue (called by every worker).
+CREATE OR REPLACE FUNCTION model.requeue_stale_runs(stale_after interval DEFAULT '2 minutes') RETURNS integer
+LANGUAGE sql AS $$
+  WITH s AS (
+    UPDATE model.runs SET status = 'queued', worker = NULL, step = 'requeued: worker stopped heartbeating'
+     WHERE status = 'running' AND heartbeat_at < now() - stale_after
+    RETURNING run_id)
+  SELECT count(*)::integer FROM s
+$$;
+COMMENT ON FUNCTION model.requeue_stale_runs(interval) IS
+  'Put running runs whose worker has not sent a heartbeat for stale_after back in the queue; returns how many.';

@@ -182,6 +182,160 @@ def models(kind: str | None, dsn: str | None, data_dir: Path | None) -> None:
             click.echo(f"{k}\t{m.name}\tid={m.model_id}\tsrid={m.srid}\tvertices={m.n_points}\tfaces={m.n_faces}")
 
 
+# -- borders, runs, worker -----------------------------------------------------------------
+@cli.group()
+def borders() -> None:
+    """Borders of an HR model (inner = object outline, outer = collar limit)."""
+
+
+@borders.command("load")
+@click.argument("hr_name")
+@click.argument("file", type=click.Path(path_type=Path))
+@click.option("--set", "border_set", default="default", show_default=True, help="Name of the border set.")
+@click.option("--replace", is_flag=True, help="Overwrite a border set of the same name.")
+@dsn_option
+@data_dir_option
+def borders_load(hr_name: str, file: Path, border_set: str, replace: bool, dsn: str | None, data_dir: Path | None) -> None:
+    """Snap GeoJSON borders (role inner/outer, outer may be "auto") to the HR mesh and store them."""
+    from collar.db.borders import load_borders_file
+
+    loops = load_borders_file(_connect(dsn, data_dir), hr_name, file, border_set=border_set, replace=replace)
+    click.echo(f"stored border set {border_set!r} of {hr_name!r}: outer loop of {len(loops.outer)} vertices, "
+               f"{len(loops.inner)} inner loop(s) of {', '.join(str(len(lp)) for lp in loops.inner)} vertices")
+
+
+_weight_option = click.option("--weight", default="spline", show_default=True,
+                              help="Blend weight: spline (eq. 3), linear, or power:A.")
+_eps_options = [
+    click.option("--eps-strategy", type=click.Choice(["none", "sigma-h", "lr-irregularity", "curve", "value"]),
+                 default=None, help="How to choose eps_max for simplification (default: value if --eps-max, "
+                                    "sigma-h if --sigma-h, else none)."),
+    click.option("--eps-max", type=float, default=None, help="Fixed eps_max in data units."),
+    click.option("--sigma-h", type=float, default=None, help="LR height accuracy (eps_max = sigma_H)."),
+    click.option("--simplify", type=click.Choice(["auto", "none"]), default="auto", show_default=True,
+                 help="none: skip step 4 whatever the eps options say."),
+    click.option("--density-floor", is_flag=True, help="Keep edges shorter than a bound growing from HR to LR spacing."),
+]
+
+
+def eps_options(fn):
+    for opt in reversed(_eps_options):
+        fn = opt(fn)
+    return fn
+
+
+def _eps_strategy(eps_strategy: str | None, eps_max: float | None, sigma_h: float | None, simplify: str) -> str:
+    if simplify == "none":
+        return "none"
+    if eps_strategy:
+        return eps_strategy
+    return "value" if eps_max is not None else ("sigma-h" if sigma_h is not None else "none")
+
+
+@cli.command("build")
+@click.option("--hr", "hr_name", required=True, help="HR model name.")
+@click.option("--lr", "lr_name", required=True, help="LR model name.")
+@click.option("--set", "border_set", default="default", show_default=True, help="Border set.")
+@_weight_option
+@eps_options
+@dsn_option
+@data_dir_option
+def build(hr_name: str, lr_name: str, border_set: str, weight: str, eps_strategy: str | None, eps_max: float | None,
+          sigma_h: float | None, simplify: str, density_floor: bool, dsn: str | None, data_dir: Path | None) -> None:
+    """Queue a transition run (SQL model.build_transition) and print its id; a worker does the rest."""
+    conn = _connect(dsn, data_dir)
+    strategy = _eps_strategy(eps_strategy, eps_max, sigma_h, simplify)
+    from collar.db.runs import build_transition
+
+    click.echo(build_transition(conn, hr_name, lr_name, border_set=border_set, weight=weight, eps_strategy=strategy,
+                                eps_max=eps_max, sigma_h=sigma_h, density_floor=density_floor))
+
+
+@cli.command("worker")
+@click.option("--once", is_flag=True, help="Work the queued runs, then exit.")
+@click.option("--poll", type=float, default=30.0, show_default=True, help="Seconds between queue polls without NOTIFY.")
+@dsn_option
+@data_dir_option
+def worker_cmd(once: bool, poll: float, dsn: str | None, data_dir: Path | None) -> None:
+    """Claim queued runs (FOR UPDATE SKIP LOCKED) and compute them; woken by LISTEN/NOTIFY."""
+    from collar.db.connect import resolve_dsn
+    from collar.worker import run_worker
+
+    url = resolve_dsn(dsn, data_dir=data_dir)
+    _connect(url).close()  # migrations
+    n = run_worker(url, once=once, poll_s=poll)
+    click.echo(f"worked {n} run(s)")
+
+
+@cli.command("status")
+@click.argument("run_id", type=int)
+@dsn_option
+@data_dir_option
+def status(run_id: int, dsn: str | None, data_dir: Path | None) -> None:
+    """Print a run's status as JSON."""
+    from collar.db.results import run_row
+
+    row = run_row(_connect(dsn, data_dir), run_id)
+    if row is None:
+        raise CollarError(f"run {run_id} does not exist")
+    click.echo(json.dumps({k: v for k, v in row.items() if k != "report"}, default=str, indent=2))
+
+
+@cli.command("cancel")
+@click.argument("run_id", type=int)
+@dsn_option
+@data_dir_option
+def cancel(run_id: int, dsn: str | None, data_dir: Path | None) -> None:
+    """Cancel a queued or running run."""
+    import psycopg
+
+    from collar.db.connect import translate
+
+    conn = _connect(dsn, data_dir)
+    try:
+        conn.execute("SELECT model.cancel_run(%s)", (run_id,))
+        conn.commit()
+    except psycopg.Error as exc:
+        raise translate(exc) from exc
+    click.echo(f"run {run_id} cancelled")
+
+
+@cli.command("run")
+@click.option("--hr", "hr_file", type=click.Path(path_type=Path), required=True, help="HR mesh (PLY).")
+@click.option("--lr", "lr_file", type=click.Path(path_type=Path), required=True, help="LR terrain TIN (PLY).")
+@click.option("--borders", "borders_file", type=click.Path(path_type=Path), required=True, help="Borders (GeoJSON).")
+@click.option("--out", "out_dir", type=click.Path(path_type=Path), required=True, help="Output folder.")
+@click.option("--srid", type=int, default=0, show_default=True, help="EPSG code of both meshes.")
+@click.option("--hr-name", default=None, help="HR model name (default: file stem); replaced if it exists.")
+@click.option("--lr-name", default=None, help="LR model name (default: file stem); replaced if it exists.")
+@_weight_option
+@eps_options
+@dsn_option
+@data_dir_option
+def run_cmd(hr_file: Path, lr_file: Path, borders_file: Path, out_dir: Path, srid: int, hr_name: str | None,
+            lr_name: str | None, weight: str, eps_strategy: str | None, eps_max: float | None, sigma_h: float | None,
+            simplify: str, density_floor: bool, dsn: str | None, data_dir: Path | None) -> None:
+    """One shot: load HR + LR + borders, build the transition, export PLYs and report.json to --out."""
+    from collar.oneshot import one_shot
+
+    strategy = _eps_strategy(eps_strategy, eps_max, sigma_h, simplify)
+    summary = one_shot(hr_file=hr_file, lr_file=lr_file, borders_file=borders_file, out_dir=out_dir, srid=srid,
+                       hr_name=hr_name, lr_name=lr_name, weight=weight, eps_strategy=strategy, eps_max=eps_max,
+                       sigma_h=sigma_h, density_floor=density_floor, dsn=dsn, data_dir=data_dir)
+    click.echo(summary)
+
+
+@cli.command("demo")
+@click.option("--out", "out_dir", type=click.Path(path_type=Path), default=Path("out/demo"), show_default=True)
+@dsn_option
+@data_dir_option
+def demo(out_dir: Path, dsn: str | None, data_dir: Path | None) -> None:
+    """Run the main job on the bundled real sample (Minnesota LiDAR DEM) with the embedded PostGIS."""
+    from collar.oneshot import demo as run_demo
+
+    click.echo(run_demo(out_dir, dsn=dsn, data_dir=data_dir))
+
+
 def main() -> None:
     try:
         cli.main(standalone_mode=False)

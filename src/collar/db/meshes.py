@@ -13,7 +13,8 @@ import psycopg
 from psycopg import sql
 
 from collar.db.connect import translate
-from collar.db.geometry import copy_rows, parse_copy, pointz_ewkb, trianglez_ewkb
+from collar.db.bulk import attach_partition, copy_in, copy_out, new_partition
+from collar.db.geometry import pointz_ewkb, trianglez_ewkb
 from collar.errors import InputError, ModelExistsError, ModelNotFoundError
 from collar.mesh import TriMesh
 
@@ -71,17 +72,16 @@ def load_mesh(
                 sql.SQL("INSERT INTO {}.models (name, srid, source_file, properties) VALUES (%s, %s, %s, %s) RETURNING model_id").format(s),
                 (name, srid, source_file, vprops + [f"face_{p}" for p in fprops]),
             ).fetchone()[0]
-            points = _new_partition(conn, s, "points", model_id)
+            points = new_partition(conn, s, "points", f"m{model_id}", "model_id", model_id)
             _copy_points(conn, points, model_id, mesh, srid, vprops)
-            faces = _new_partition(conn, s, "faces", model_id)
+            faces = new_partition(conn, s, "faces", f"m{model_id}", "model_id", model_id)
             _copy_faces(conn, faces, model_id, mesh, srid, fprops)
             for table, key in ((points, "vertex_id"), (faces, "face_id")):
                 conn.execute(sql.SQL("ALTER TABLE {} ADD PRIMARY KEY (model_id, {})").format(table, sql.Identifier(key)))
                 conn.execute(sql.SQL("ALTER TABLE {} ADD CHECK (ST_SRID(geom) = {})").format(table, sql.Literal(srid)))
             conn.execute(sql.SQL("CREATE INDEX ON {} USING gist (geom)").format(faces))
-            for table, parent in ((points, "points"), (faces, "faces")):
-                conn.execute(sql.SQL("ALTER TABLE {}.{} ATTACH PARTITION {} FOR VALUES IN ({})").format(
-                    s, sql.Identifier(parent), table, sql.Literal(model_id)))
+            attach_partition(conn, s, "points", points, model_id)
+            attach_partition(conn, s, "faces", faces, model_id)
             conn.execute(
                 sql.SQL("UPDATE {}.models SET n_points = %s, n_faces = %s WHERE model_id = %s").format(s),
                 (mesh.n_vertices, mesh.n_faces, model_id),
@@ -95,14 +95,6 @@ def load_mesh(
     return ModelInfo(model_id, name, srid, mesh.n_vertices, mesh.n_faces, source_file)
 
 
-def _new_partition(conn: psycopg.Connection, s: sql.Identifier, parent: str, model_id: int) -> sql.Composed:
-    """A bare table shaped like ``parent`` (no indexes yet: they are built once, after COPY)."""
-    table = sql.SQL("{}.{}").format(s, sql.Identifier(f"{parent}_m{model_id}"))
-    conn.execute(sql.SQL("CREATE TABLE {} (LIKE {}.{} INCLUDING DEFAULTS, CHECK (model_id = {}))").format(
-        table, s, sql.Identifier(parent), sql.Literal(model_id)))
-    return table
-
-
 def _copy_points(conn: psycopg.Connection, table: sql.Composable, model_id: int, mesh: TriMesh, srid: int, props: list[str]) -> None:
     n = mesh.n_vertices
     cols: list[tuple[str, str, np.ndarray]] = [
@@ -114,7 +106,7 @@ def _copy_points(conn: psycopg.Connection, table: sql.Composable, model_id: int,
     ]
     cols += [(p, _VERTEX_EXTRA_KIND[p], mesh.vertex_data[p]) for p in props]
     cols.append(("geom", "bytes", pointz_ewkb(mesh.vertices, srid)))
-    _copy_in(conn, table, cols)
+    copy_in(conn, table, cols)
 
 
 def _copy_faces(conn: psycopg.Connection, table: sql.Composable, model_id: int, mesh: TriMesh, srid: int, props: list[str]) -> None:
@@ -133,22 +125,7 @@ def _copy_faces(conn: psycopg.Connection, table: sql.Composable, model_id: int, 
     corners = mesh.vertices.take(f, axis=0)  # (m, 3, 3)
     cols += [(f"{c}{axis}", "float8", corners[:, i, j]) for i, c in enumerate("abc") for j, axis in enumerate("xyz")]
     cols.append(("geom", "bytes", trianglez_ewkb(corners, srid)))
-    _copy_in(conn, table, cols)
-
-
-def _copy_in(conn: psycopg.Connection, table: sql.Composable, cols: list[tuple[str, str, np.ndarray]], chunk: int = 500_000) -> None:
-    names = sql.SQL(", ").join(sql.Identifier(c[0]) for c in cols)
-    n = len(cols[0][2])
-    with conn.cursor().copy(sql.SQL("COPY {} ({}) FROM STDIN (FORMAT binary)").format(table, names)) as cp:
-        # one COPY, fed in chunks so peak memory stays bounded for national-scale meshes
-        for start in range(0, max(n, 1), chunk):
-            part = [(c, k, v[start:start + chunk]) for c, k, v in cols]
-            body = copy_rows(part)
-            if start:
-                body = body[19:]  # header only once
-            if start + chunk < n:
-                body = body[:-2]  # trailer only once
-            cp.write(body)
+    copy_in(conn, table, cols)
 
 
 def model_info(conn: psycopg.Connection, kind: str, name: str) -> ModelInfo:
@@ -175,21 +152,13 @@ def export_mesh(conn: psycopg.Connection, kind: str, name: str) -> TriMesh:
     vprops = [p for p in _VERTEX_EXTRA_KIND if p in props]
     fprops = [p for p in _FACE_EXTRA_KIND if f"face_{p}" in props]
     vcols = [("x", "float8"), ("y", "float8"), ("z", "float8")] + [(p, _VERTEX_EXTRA_KIND[p]) for p in vprops]
-    pts = _copy_out(conn, sql.SQL("SELECT {} FROM {}.points WHERE model_id = {} ORDER BY vertex_id").format(
+    pts = copy_out(conn, sql.SQL("SELECT {} FROM {}.points WHERE model_id = {} ORDER BY vertex_id").format(
         sql.SQL(", ").join(sql.Identifier(c) for c, _ in vcols), s, sql.Literal(info.model_id)), vcols)
     fcols = [("v1", "int4"), ("v2", "int4"), ("v3", "int4")] + [(p, _FACE_EXTRA_KIND[p]) for p in fprops]
-    fcs = _copy_out(conn, sql.SQL("SELECT {} FROM {}.faces WHERE model_id = {} ORDER BY face_id").format(
+    fcs = copy_out(conn, sql.SQL("SELECT {} FROM {}.faces WHERE model_id = {} ORDER BY face_id").format(
         sql.SQL(", ").join(sql.Identifier(c) for c, _ in fcols), s, sql.Literal(info.model_id)), fcols)
     vertices = np.column_stack([pts["x"], pts["y"], pts["z"]]).astype(np.float64)
     faces = np.column_stack([fcs["v1"], fcs["v2"], fcs["v3"]]).astype(np.int64) if len(fcs) else np.empty((0, 3), np.int64)
     vdata = {p: pts[p].astype(_PLY_DTYPE[_VERTEX_EXTRA_KIND[p]]) for p in vprops}
     fdata = {p: fcs[p].astype(_PLY_DTYPE[_FACE_EXTRA_KIND[p]]) for p in fprops}
     return TriMesh(vertices, faces, vdata, fdata)
-
-
-def _copy_out(conn: psycopg.Connection, query: sql.Composable, cols: list[tuple[str, str]]) -> np.ndarray:
-    buf = bytearray()
-    with conn.cursor().copy(sql.SQL("COPY ({}) TO STDOUT (FORMAT binary)").format(query)) as cp:
-        for block in cp:
-            buf += block
-    return parse_copy(bytes(buf), cols)

@@ -1,0 +1,199 @@
+"""Named queries of the run queue and the worker's bulk reads and writes."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import psycopg
+from psycopg import sql
+from psycopg.rows import dict_row
+
+from collar.db.borders import fetch_loops
+from collar.db.bulk import attach_partition, copy_in, copy_out, new_partition
+from collar.db.geometry import pointz_ewkb, trianglez_ewkb
+
+CHANNEL = "collar_runs"
+
+CLAIM = """
+UPDATE model.runs r
+   SET status = 'running', worker = %(worker)s, started_at = now(), heartbeat_at = now(),
+       attempts = attempts + 1, step = 'claimed'
+ WHERE r.run_id = (SELECT run_id FROM model.runs
+                    WHERE status = 'queued' AND (%(run_id)s::bigint IS NULL OR run_id = %(run_id)s)
+                    ORDER BY run_id FOR UPDATE SKIP LOCKED LIMIT 1)
+RETURNING r.*
+"""
+
+HEARTBEAT = """
+UPDATE model.runs SET heartbeat_at = now(), progress = %(progress)s, step = %(step)s
+ WHERE run_id = %(run_id)s AND worker = %(worker)s
+RETURNING status
+"""
+
+FAIL = """
+UPDATE model.runs SET status = 'failed', error = %(error)s, finished_at = now(), step = %(step)s
+ WHERE run_id = %(run_id)s AND status = 'running' AND worker = %(worker)s
+"""
+
+LOCK_FOR_FINISH = "SELECT status, worker FROM model.runs WHERE run_id = %s FOR UPDATE"
+
+FINISH = """
+UPDATE model.runs SET status = 'done', progress = 1, step = 'done', finished_at = now(),
+       counts = counts || %(counts)s, timings = timings || %(timings)s, report = %(report)s
+ WHERE run_id = %(run_id)s
+"""
+
+
+@dataclass
+class Run:
+    run_id: int
+    hr_model_id: int
+    lr_model_id: int
+    border_set: str
+    srid: int
+    params: dict[str, Any]
+    status: str
+    counts: dict[str, Any]
+    timings: dict[str, Any]
+
+    @classmethod
+    def from_row(cls, row: dict[str, Any]) -> "Run":
+        return cls(**{k: row[k] for k in cls.__dataclass_fields__})
+
+
+def build_transition(conn: psycopg.Connection, hr_model: str, lr_model: str, *, border_set: str = "default",
+                     weight: str = "spline", eps_strategy: str = "none", eps_max: float | None = None,
+                     sigma_h: float | None = None, density_floor: bool = False) -> int:
+    """Call ``model.build_transition`` (validation + step 1 + queue) and commit; returns the run id."""
+    from collar.db.connect import translate
+
+    try:
+        run_id = conn.execute(
+            "SELECT model.build_transition(hr_model => %s, lr_model => %s, border_set => %s, weight => %s, "
+            "eps_strategy => %s, eps_max => %s, sigma_h => %s, density_floor => %s)",
+            (hr_model, lr_model, border_set, weight, eps_strategy, eps_max, sigma_h, density_floor)).fetchone()[0]
+        conn.commit()
+    except psycopg.Error as exc:
+        conn.rollback()
+        raise translate(exc) from exc
+    return int(run_id)
+
+
+def claim(conn: psycopg.Connection, worker: str, run_id: int | None = None) -> Run | None:
+    if not conn.autocommit:
+        conn.commit()  # so the claim below is its own transaction, visible to other sessions at once
+    with conn.transaction():
+        row = conn.cursor(row_factory=dict_row).execute(CLAIM, {"worker": worker, "run_id": run_id}).fetchone()
+    return Run.from_row(row) if row else None
+
+
+def requeue_stale(conn: psycopg.Connection, stale_after_s: float) -> int:
+    return conn.execute("SELECT model.requeue_stale_runs(make_interval(secs => %s))", (stale_after_s,)).fetchone()[0]
+
+
+@dataclass
+class StepOneData:
+    """What step 1 left for the worker, as arrays indexed like the model tables' ids."""
+
+    hr_vertex_id: np.ndarray  # (n,) int64, sorted
+    hr_xyz: np.ndarray  # (n, 3) float64
+    hr_z_low: np.ndarray  # (n,) float64
+    lr_vertex_id: np.ndarray  # (m,) int64, sorted
+    lr_xyz: np.ndarray  # (m, 3) float64
+    lr_z_high: np.ndarray  # (m,) float64, NaN outside zone C
+    lr_faces: np.ndarray  # (k, 3) int64 indices into lr arrays
+    lr_face_id: np.ndarray  # (k,) int64
+    inner_loops: list[np.ndarray]  # indices into hr arrays
+    outer_loop: np.ndarray
+
+
+def fetch_step_one(conn: psycopg.Connection, run: Run) -> StepOneData:
+    hr = copy_out(conn, """
+        SELECT h.vertex_id::int8, p.x, p.y, p.z, h.z_low FROM model.run_hr_points h
+          JOIN hr_model.points p ON p.model_id = %s AND p.vertex_id = h.vertex_id
+         WHERE h.run_id = %s ORDER BY h.vertex_id""",
+        [("id", "int8"), ("x", "float8"), ("y", "float8"), ("z", "float8"), ("z_low", "float8")],
+        (run.hr_model_id, run.run_id))
+    lr = copy_out(conn, """
+        SELECT l.vertex_id::int8, p.x, p.y, p.z, coalesce(l.z_high, 'NaN') FROM model.run_lr_points l
+          JOIN lr_model.points p ON p.model_id = %s AND p.vertex_id = l.vertex_id
+         WHERE l.run_id = %s ORDER BY l.vertex_id""",
+        [("id", "int8"), ("x", "float8"), ("y", "float8"), ("z", "float8"), ("z_high", "float8")],
+        (run.lr_model_id, run.run_id))
+    lf = copy_out(conn, """
+        SELECT f.face_id::int8, f.v1::int8, f.v2::int8, f.v3::int8 FROM model.run_lr_faces s
+          JOIN lr_model.faces f ON f.model_id = %s AND f.face_id = s.face_id
+         WHERE s.run_id = %s ORDER BY s.face_id""",
+        [("id", "int8"), ("v1", "int8"), ("v2", "int8"), ("v3", "int8")], (run.lr_model_id, run.run_id))
+    hr_ids = hr["id"].astype(np.int64)
+    lr_ids = lr["id"].astype(np.int64)
+    loops = fetch_loops(conn, run.hr_model_id, run.border_set)
+    to_hr = lambda ids: np.searchsorted(hr_ids, ids)  # noqa: E731  (ids are sorted, all present)
+    faces = np.searchsorted(lr_ids, np.column_stack([lf["v1"], lf["v2"], lf["v3"]]).astype(np.int64))
+    return StepOneData(
+        hr_vertex_id=hr_ids, hr_xyz=np.column_stack([hr["x"], hr["y"], hr["z"]]), hr_z_low=hr["z_low"].astype(np.float64),
+        lr_vertex_id=lr_ids, lr_xyz=np.column_stack([lr["x"], lr["y"], lr["z"]]), lr_z_high=lr["z_high"].astype(np.float64),
+        lr_faces=faces, lr_face_id=lf["id"].astype(np.int64),
+        inner_loops=[to_hr(lp) for lp in loops.inner], outer_loop=to_hr(loops.outer),
+    )
+
+
+def fetch_face_ids(conn: psycopg.Connection, run_id: int, table: str, zone: str | None = None) -> np.ndarray:
+    """Face ids of ``model.run_hr_faces`` (with zone) or ``model.run_lr_faces``."""
+    where = sql.SQL(" AND zone = {}").format(sql.Literal(zone)) if zone else sql.SQL("")
+    q = sql.SQL("SELECT face_id::int8 FROM model.{} WHERE run_id = {}{} ORDER BY face_id").format(
+        sql.Identifier(table), sql.Literal(run_id), where)
+    return copy_out(conn, q, [("id", "int8")])["id"].astype(np.int64)
+
+
+def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: dict[str, np.ndarray],
+                  faces: np.ndarray, counts: dict, timings: dict, report: dict) -> bool:
+    """Write the transition surface and set the run done, in one transaction.
+
+    Returns False (writing nothing) when the run was cancelled or taken over meanwhile.
+    ``vertices`` holds (N,) arrays x, y, z, z_low, z_high, dz, d_n, lambda, eps, origin, source_vertex_id.
+    """
+    m = sql.Identifier("model")
+    rid = run.run_id
+    with conn.transaction():
+        status, owner = conn.execute(LOCK_FOR_FINISH, (rid,)).fetchone()
+        if status != "running" or owner != worker:
+            return False
+        n = len(vertices["x"])
+        xyz = np.column_stack([vertices["x"], vertices["y"], vertices["z"]])
+        pts = new_partition(conn, m, "transition_points", f"r{rid}", "run_id", rid)
+        cols = [("run_id", "int8", np.full(n, rid)), ("vertex_id", "int4", np.arange(n))]
+        cols += [(k, "float8", vertices[k]) for k in ("x", "y", "z", "z_low", "z_high", "dz", "d_n", "lambda", "eps")]
+        cols += [("origin", "int2", vertices["origin"]), ("source_vertex_id", "int4", vertices["source_vertex_id"]),
+                 ("geom", "bytes", pointz_ewkb(xyz, run.srid))]
+        copy_in(conn, pts, cols)
+        # NaN marks "undefined" in the arrays; the tables say NULL
+        conn.execute(sql.SQL("UPDATE {} SET z_high = CASE WHEN z_high = 'NaN' THEN NULL ELSE z_high END, "
+                             "dz = CASE WHEN dz = 'NaN' THEN NULL ELSE dz END, eps = CASE WHEN eps = 'NaN' THEN NULL ELSE eps END, "
+                             "source_vertex_id = NULLIF(source_vertex_id, -1) "
+                             "WHERE z_high = 'NaN' OR dz = 'NaN' OR eps = 'NaN' OR source_vertex_id = -1").format(pts))
+        fcs = new_partition(conn, m, "transition_faces", f"r{rid}", "run_id", rid)
+        corners = xyz.take(faces, axis=0)
+        copy_in(conn, fcs, [("run_id", "int8", np.full(len(faces), rid)), ("face_id", "int4", np.arange(len(faces))),
+                            ("v1", "int4", faces[:, 0]), ("v2", "int4", faces[:, 1]), ("v3", "int4", faces[:, 2]),
+                            ("geom", "bytes", trianglez_ewkb(corners, run.srid))])
+        for table, key in ((pts, "vertex_id"), (fcs, "face_id")):
+            conn.execute(sql.SQL("ALTER TABLE {} ADD PRIMARY KEY (run_id, {})").format(table, sql.Identifier(key)))
+        conn.execute(sql.SQL("CREATE INDEX ON {} USING gist (geom)").format(fcs))
+        attach_partition(conn, m, "transition_points", pts, rid)
+        attach_partition(conn, m, "transition_faces", fcs, rid)
+        conn.execute("SELECT model._create_run_views(%s)", (rid,))
+        conn.execute(FINISH, {"run_id": rid, "counts": json.dumps(counts), "timings": json.dumps(timings),
+                              "report": json.dumps(report, default=_json_default)})
+    return True
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(type(o))

@@ -1,0 +1,145 @@
+"""``collar run``: load, build, work, export, in one command (the main job; ``make demo`` uses it)."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+from typing import Iterator
+
+from collar.db import runs as q
+from collar.db.borders import load_borders_file
+from collar.db.connect import connect, resolve_dsn
+from collar.db.meshes import load_mesh
+from collar.db.results import fetch_transition, get_run, run_row, transition_mesh
+from collar.errors import RunFailedError
+from collar.ply import read_ply, write_ply
+from collar.worker import assemble_integrated, process_run, worker_name
+
+log = logging.getLogger(__name__)
+
+
+@contextlib.contextmanager
+def _progress_display() -> Iterator:
+    """A rich progress bar per step on a terminal; plain log lines otherwise."""
+    if not sys.stderr.isatty():
+        last: dict[str, float] = {}
+
+        def plain(step: str, frac: float) -> None:
+            if frac == 0.0 or frac >= 1.0 or frac - last.get(step, 0.0) >= 0.25:
+                last[step] = frac
+                log.info("step %s %.0f%%", step, 100 * frac)
+
+        yield plain
+        return
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(TextColumn("{task.description:>12}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+                  TimeElapsedColumn(), transient=False) as bar:
+        tasks: dict[str, int] = {}
+
+        def show(step: str, frac: float) -> None:
+            for name, tid in tasks.items():
+                if name != step:
+                    bar.update(tid, completed=100)
+            if step not in tasks:
+                tasks[step] = bar.add_task(step, total=100)
+            bar.update(tasks[step], completed=100 * frac)
+
+        yield show
+        for tid in tasks.values():
+            bar.update(tid, completed=100)
+
+
+def one_shot(*, hr_file: Path, lr_file: Path, borders_file: Path, out_dir: Path, srid: int = 0,
+             hr_name: str | None = None, lr_name: str | None = None, weight: str = "spline",
+             eps_strategy: str = "none", eps_max: float | None = None, sigma_h: float | None = None,
+             density_floor: bool = False, dsn: str | None = None, data_dir: Path | None = None) -> str:
+    """Run the whole job; returns a one-paragraph summary. Writes transition.ply, integrated.ply, report.json."""
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+    url = resolve_dsn(dsn, data_dir=data_dir)
+    conn = connect(url)
+    hr_name = hr_name or Path(hr_file).stem
+    lr_name = lr_name or Path(lr_file).stem
+
+    t = time.perf_counter()
+    hr = read_ply(hr_file)
+    lr = read_ply(lr_file)
+    timings["read_ply_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    load_mesh(conn, "hr", hr, hr_name, srid=srid, source_file=str(hr_file), replace=True)
+    load_mesh(conn, "lr", lr, lr_name, srid=srid, source_file=str(lr_file), replace=True)
+    timings["load_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    load_borders_file(conn, hr_name, borders_file, replace=True)
+    timings["borders_s"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    run_id = q.build_transition(conn, hr_name, lr_name, weight=weight, eps_strategy=eps_strategy, eps_max=eps_max,
+                                sigma_h=sigma_h, density_floor=density_floor)
+    timings["step1_sql_s"] = time.perf_counter() - t
+    log.info("queued run %s", run_id)
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    name = worker_name()
+    run = q.claim(conn, name, run_id)
+    t = time.perf_counter()
+    if run is not None:  # nobody else took it: work it here
+        with _progress_display() as show:
+            process_run(url, run, name, progress=show, curve_png=out_dir / "simplification_curve.png")
+    else:
+        _wait(conn, run_id)
+    timings["worker_s"] = time.perf_counter() - t
+    row = run_row(conn, run_id)
+    if row["status"] != "done":
+        raise RunFailedError(f"run {run_id} {row['status']}: {row['error'] or row['step']}")
+
+    t = time.perf_counter()
+    vertices, faces = fetch_transition(conn, run_id)
+    write_ply(out_dir / "transition.ply", transition_mesh(vertices, faces), comments=[f"collar run {run_id}"])
+    integrated, *_ = assemble_integrated(conn, get_run(conn, run_id), vertices, faces, lr_scope="all")
+    integrated.vertex_data.clear()
+    write_ply(out_dir / "integrated.ply", integrated, comments=[f"collar run {run_id}", "part: 0 LR, 1 transition, 2 HR"])
+    timings["export_s"] = time.perf_counter() - t
+    timings["total_s"] = time.perf_counter() - t_start
+
+    report = dict(row["report"] or {})
+    report["command_timings"] = timings
+    report["files"] = {"transition": "transition.ply", "integrated": "integrated.ply"}
+    report["inputs"] = {"hr": str(hr_file), "lr": str(lr_file), "borders": str(borders_file), "srid": srid}
+    (out_dir / "report.json").write_text(json.dumps(report, indent=2, default=str))
+    passed = sum(1 for c in report.get("checks", []) if c.get("passed") is True)
+    failed = [c["name"] for c in report.get("checks", []) if c.get("passed") is False]
+    return (f"run {run_id}: {len(faces)} transition faces, {len(vertices['x'])} vertices; "
+            f"integrated model {integrated.n_faces} faces; checks passed {passed}"
+            + (f", FAILED: {', '.join(failed)}" if failed else "") + f"; wrote {out_dir}/")
+
+
+def _wait(conn, run_id: int, timeout_s: float = 3600.0) -> None:
+    """Another worker claimed the run: wait for it to finish."""
+    conn.autocommit = True
+    conn.execute(f"LISTEN {q.CHANNEL}")
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        status = conn.execute("SELECT status FROM model.runs WHERE run_id = %s", (run_id,)).fetchone()[0]
+        if status in ("done", "failed", "cancelled"):
+            return
+        for _ in conn.notifies(timeout=2.0, stop_after=1):
+            pass
+    raise RunFailedError(f"run {run_id} did not finish within {timeout_s:.0f} s")
+
+
+def demo(out_dir: Path, *, dsn: str | None = None, data_dir: Path | None = None) -> str:
+    """The main job on the bundled real sample (see ``src/collar/samples/minnesota/README.md``)."""
+    from collar.samples import bundled_sample_dir
+
+    folder = bundled_sample_dir()
+    meta = json.loads((folder / "case.json").read_text()) if (folder / "case.json").exists() else {}
+    srid = int(meta.get("srid", 26915))
+    return one_shot(hr_file=folder / "hr.ply", lr_file=folder / "lr.ply", borders_file=folder / "borders.geojson",
+                    out_dir=out_dir, srid=srid, hr_name="demo_hr", lr_name="demo_lr",
+                    eps_strategy="none", dsn=dsn, data_dir=data_dir)

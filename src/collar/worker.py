@@ -1,0 +1,239 @@
+"""The worker: claims queued runs, runs steps 2–4, checks the result, writes it back.
+
+Claims use ``FOR UPDATE SKIP LOCKED`` so many workers on many machines share one database; a
+worker sleeps on ``LISTEN collar_runs`` between runs, sends a heartbeat from a side thread (which
+also notices cancellation), and puts runs of workers that stopped heartbeating back in the queue.
+Results and the ``done`` status are written in one transaction.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import psycopg
+
+from collar.db import runs as q
+from collar.db.bulk import copy_out
+from collar.db.connect import connect
+from collar.db.meshes import export_mesh
+from collar.errors import CollarError
+from collar.integrate import integrate
+from collar.mesh import TriMesh
+from collar.quality import run_checks
+from collar.transition import TransitionParams, TransitionResult, build_transition_surface
+from collar.triangulate import CollarInput
+
+log = logging.getLogger(__name__)
+
+HEARTBEAT_S = 5.0
+STALE_AFTER_S = 120.0
+
+Progress = Callable[[str, float], None]
+
+
+class RunCancelled(CollarError):
+    """The run was cancelled while it was being worked on."""
+
+
+def worker_name() -> str:
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
+@dataclass
+class _Beat:
+    """Shared between the run and its heartbeat thread."""
+
+    step: str = "claimed"
+    progress: float = 0.0
+    cancelled: threading.Event = field(default_factory=threading.Event)
+    stop: threading.Event = field(default_factory=threading.Event)
+
+
+# overall progress: each step owns a slice of 0..1
+_SLICES = {"fetch": (0.10, 0.15), "triangulate": (0.15, 0.35), "blend": (0.35, 0.50),
+           "simplify": (0.50, 0.80), "check": (0.80, 0.90), "write": (0.90, 1.0)}
+
+
+def _heartbeat(dsn: str, run_id: int, worker: str, beat: _Beat) -> None:
+    with psycopg.connect(dsn, autocommit=True) as conn:
+        while not beat.stop.wait(HEARTBEAT_S):
+            row = conn.execute(q.HEARTBEAT, {"progress": beat.progress, "step": beat.step,
+                                             "run_id": run_id, "worker": worker}).fetchone()
+            if row is None or row[0] != "running":
+                beat.cancelled.set()
+                return
+
+
+def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None = None,
+                curve_png: Path | None = None) -> bool:
+    """Work one claimed run to ``done`` (True) or ``failed``/``cancelled`` (False)."""
+    beat = _Beat()
+
+    def report(step: str, frac: float) -> None:
+        lo, hi = _SLICES.get(step, (beat.progress, beat.progress))
+        beat.step, beat.progress = step, lo + (hi - lo) * min(max(frac, 0.0), 1.0)
+        if beat.cancelled.is_set():
+            raise RunCancelled(f"run {run.run_id} was cancelled")
+        if progress:
+            progress(step, frac)
+
+    thread = threading.Thread(target=_heartbeat, args=(dsn, run.run_id, worker, beat), daemon=True)
+    thread.start()
+    # autocommit: each `with conn.transaction()` below is then a real transaction, not a savepoint
+    conn = connect(dsn, migrate=False, autocommit=True)
+    try:
+        t0 = time.perf_counter()
+        report("fetch", 0.0)
+        data = q.fetch_step_one(conn, run)
+        inp = CollarInput(hr_xyz=data.hr_xyz, hr_id=data.hr_vertex_id, hr_z_low=data.hr_z_low,
+                          lr_xyz=data.lr_xyz, lr_id=data.lr_vertex_id, lr_z_high=data.lr_z_high,
+                          lr_faces=data.lr_faces, inner_loops=data.inner_loops, outer_loop=data.outer_loop)
+        fetch_s = time.perf_counter() - t0
+        params = TransitionParams.from_dict(run.params)
+        result = build_transition_surface(inp, params, progress=report, curve_png=curve_png)
+        report("check", 0.0)
+        t = time.perf_counter()
+        checks = check_result(conn, run, result, data)
+        result.timings["check_s"] = time.perf_counter() - t
+        result.timings["fetch_s"] = fetch_s
+        report("write", 0.0)
+        t = time.perf_counter()
+        rep = make_report(run, result, checks)
+        written = q.write_results(conn, run, worker, vertices=result.vertices, faces=result.faces,
+                                  counts=result.counts, timings={**result.timings, "write_s": time.perf_counter() - t},
+                                  report=rep)
+        if not written:
+            log.info("run %s was cancelled or taken over; results discarded", run.run_id)
+            return False
+        log.info("run %s done: %d transition faces", run.run_id, len(result.faces))
+        return True
+    except RunCancelled:
+        log.info("run %s cancelled", run.run_id)
+        return False
+    except Exception as exc:  # the run row must say why, whatever broke
+        message = exc.one_line() if isinstance(exc, CollarError) else f"{type(exc).__name__}: {exc}"
+        log.error("run %s failed: %s", run.run_id, message)
+        conn.execute(q.FAIL, {"error": message, "run_id": run.run_id, "worker": worker, "step": f"failed in {beat.step}"})
+        return False
+    finally:
+        beat.stop.set()
+        conn.close()
+
+
+def check_result(conn: psycopg.Connection, run: q.Run, result: TransitionResult, data: q.StepOneData) -> list[dict]:
+    """The checks of DESIGN §5 on the integrated model around the collar."""
+    integrated, lr, lr_keep, hr, hr_object = assemble_integrated(conn, run, result.vertices, result.faces, lr_scope="local")
+    outer_xy = data.hr_xyz[data.outer_loop, :2]
+    return run_checks(
+        integrated, lr=lr, lr_keep_face=lr_keep, hr=hr, hr_object_face=hr_object,
+        transition_xyz=np.column_stack([result.vertices["x"], result.vertices["y"], result.vertices["z"]]),
+        transition_faces=result.faces, n_inner_borders=len(data.inner_loops), outer_border_xy=outer_xy,
+        d_n=result.vertices["d_n"], unsimplified=result.unsimplified,
+    )
+
+
+def assemble_integrated(conn: psycopg.Connection, run: q.Run, vertices: dict[str, np.ndarray], faces: np.ndarray, *,
+                        lr_scope: str = "local") -> tuple[TriMesh, TriMesh, np.ndarray, TriMesh, np.ndarray]:
+    """Integrated model + the inputs it was made of: (integrated, lr, lr_keep_face, hr, hr_object_face).
+
+    ``vertices`` needs x, y, z, origin, source_vertex_id (N,) arrays; ``faces`` (F, 3) indexes them.
+    ``lr_scope='local'`` reads only the LR faces near the collar (enough to check the seam);
+    ``'all'`` reads the whole LR model (for the integrated PLY).
+    """
+    hr = _model_by_id(conn, "hr", run.hr_model_id)
+    object_ids = q.fetch_face_ids(conn, run.run_id, "run_hr_faces", "A")
+    hr_object = np.zeros(hr.n_faces, dtype=bool)
+    hr_object[object_ids] = True
+    lr, lr_vertex_ids, lr_face_ids = _lr_faces(conn, run, local=lr_scope == "local")
+    imported = q.fetch_face_ids(conn, run.run_id, "run_lr_faces")
+    lr_keep = ~np.isin(lr_face_ids, imported)
+    origin = np.asarray(vertices["origin"], dtype=np.uint8)
+    source = np.asarray(vertices["source_vertex_id"], dtype=np.int64).copy()
+    is_lr = origin == 1
+    source[is_lr] = np.searchsorted(lr_vertex_ids, source[is_lr])
+    xyz = np.column_stack([vertices["x"], vertices["y"], vertices["z"]])
+    integrated = integrate(lr, lr_keep, hr, hr_object, xyz, faces, origin, source)
+    return integrated, lr, lr_keep, hr, hr_object
+
+
+def _model_by_id(conn: psycopg.Connection, kind: str, model_id: int) -> TriMesh:
+    name = conn.execute(f"SELECT name FROM {kind}_model.models WHERE model_id = %s", (model_id,)).fetchone()[0]
+    return export_mesh(conn, kind, name)
+
+
+def _lr_faces(conn: psycopg.Connection, run: q.Run, *, local: bool) -> tuple[TriMesh, np.ndarray, np.ndarray]:
+    """LR faces (all, or those within one imported-face size of the imported ones), compacted."""
+    where = ""
+    if local:
+        where = """AND f.geom && (SELECT ST_Expand(ST_Extent(g.geom)::geometry,
+                                   greatest(max(ST_XMax(g.geom) - ST_XMin(g.geom)), max(ST_YMax(g.geom) - ST_YMin(g.geom))))
+                                   FROM model.run_lr_faces s JOIN lr_model.faces g ON g.model_id = %(lr)s AND g.face_id = s.face_id
+                                  WHERE s.run_id = %(run)s)"""
+    fc = copy_out(conn, f"SELECT f.face_id::int8, f.v1::int8, f.v2::int8, f.v3::int8 FROM lr_model.faces f "
+                        f"WHERE f.model_id = %(lr)s {where} ORDER BY f.face_id",
+                  [("id", "int8"), ("v1", "int8"), ("v2", "int8"), ("v3", "int8")],
+                  {"lr": run.lr_model_id, "run": run.run_id})
+    face_vids = np.column_stack([fc["v1"], fc["v2"], fc["v3"]]).astype(np.int64)
+    cols = [("id", "int8"), ("x", "float8"), ("y", "float8"), ("z", "float8")]
+    if local:
+        vids = np.unique(face_vids)
+        pts = copy_out(conn, "SELECT vertex_id::int8, x, y, z FROM lr_model.points WHERE model_id = %(lr)s "
+                             "AND vertex_id = ANY(%(ids)s) ORDER BY vertex_id", cols,
+                       {"lr": run.lr_model_id, "ids": vids.astype(np.int32).tolist()})
+    else:
+        pts = copy_out(conn, "SELECT vertex_id::int8, x, y, z FROM lr_model.points WHERE model_id = %(lr)s "
+                             "ORDER BY vertex_id", cols, {"lr": run.lr_model_id})
+        vids = pts["id"].astype(np.int64)
+    mesh = TriMesh(np.column_stack([pts["x"], pts["y"], pts["z"]]), np.searchsorted(vids, face_vids))
+    return mesh, vids, fc["id"].astype(np.int64)
+
+
+def make_report(run: q.Run, result: TransitionResult, checks: list[dict]) -> dict:
+    counts = {**run.counts, **result.counts}
+    timings = {**run.timings, **result.timings}
+    d_n = result.vertices["d_n"]
+    return {
+        "run_id": run.run_id,
+        "params": run.params,
+        "counts": counts,
+        "timings": timings,
+        "epsilon": result.epsilon,
+        "simplify": result.simplify_stats,
+        "checks": checks,
+        "all_checks_passed": all(c.get("passed") is not False for c in checks),
+        "d_n": {"min": float(d_n.min()), "max": float(d_n.max())} if len(d_n) else {},
+    }
+
+
+def run_worker(dsn: str, *, once: bool = False, poll_s: float = 30.0, run_id: int | None = None,
+               progress: Progress | None = None, curve_png: Path | None = None) -> int:
+    """Work runs until stopped (or, with ``once``, until the queue is empty). Returns runs worked."""
+    name = worker_name()
+    listener = psycopg.connect(dsn, autocommit=True)
+    listener.execute(f"LISTEN {q.CHANNEL}")
+    worked = 0
+    try:
+        while True:
+            q.requeue_stale(listener, STALE_AFTER_S)
+            run = q.claim(listener, name, run_id)
+            if run is None:
+                if once:
+                    return worked
+                for _ in listener.notifies(timeout=poll_s, stop_after=1):
+                    pass
+                continue
+            log.info("claimed run %s", run.run_id)
+            process_run(dsn, run, name, progress=progress, curve_png=curve_png)
+            worked += 1
+            if run_id is not None:
+                return worked
+    finally:
+        listener.close()

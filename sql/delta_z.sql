@@ -4,20 +4,29 @@
 -- SQLSTATE CL030: a vertex with no face of the other model under / over it.
 
 -- Height at (x, y) of the triangle with corners a, b, c, or NULL when (x, y) is outside it.
--- Coordinates are taken relative to c so georeferenced values keep their precision.
+-- Coordinates are taken relative to c so georeferenced values keep their precision. One
+-- expression without FROM, so PostgreSQL inlines it into the lookup query (a function call per
+-- candidate triangle cost 4x the index probe).
 CREATE OR REPLACE FUNCTION model._tri_z(x float8, y float8,
     ax float8, ay float8, az float8, bx float8, by float8, bz float8, cx float8, cy float8, cz float8)
 RETURNS float8 LANGUAGE sql IMMUTABLE PARALLEL SAFE AS $$
-  SELECT CASE WHEN l1 >= -1e-12 AND l2 >= -1e-12 AND 1 - l1 - l2 >= -1e-12
-              THEN l1 * az + l2 * bz + (1 - l1 - l2) * cz END
-    FROM (SELECT ((by - cy) * (x - cx) + (cx - bx) * (y - cy)) / d AS l1,
-                 ((cy - ay) * (x - cx) + (ax - cx) * (y - cy)) / d AS l2
-            FROM (SELECT (by - cy) * (ax - cx) + (cx - bx) * (ay - cy) AS d) dd
-           WHERE d <> 0) l
+  SELECT CASE
+    WHEN ((by - cy) * (ax - cx) + (cx - bx) * (ay - cy)) = 0 THEN NULL
+    WHEN sign((by - cy) * (ax - cx) + (cx - bx) * (ay - cy)) * ((by - cy) * (x - cx) + (cx - bx) * (y - cy))
+           >= -1e-12 * abs((by - cy) * (ax - cx) + (cx - bx) * (ay - cy))
+     AND sign((by - cy) * (ax - cx) + (cx - bx) * (ay - cy)) * ((cy - ay) * (x - cx) + (ax - cx) * (y - cy))
+           >= -1e-12 * abs((by - cy) * (ax - cx) + (cx - bx) * (ay - cy))
+     AND sign((by - cy) * (ax - cx) + (cx - bx) * (ay - cy)) * (((by - cy) * (ax - cx) + (cx - bx) * (ay - cy))
+           - ((by - cy) * (x - cx) + (cx - bx) * (y - cy)) - ((cy - ay) * (x - cx) + (ax - cx) * (y - cy)))
+           >= -1e-12 * abs((by - cy) * (ax - cx) + (cx - bx) * (ay - cy))
+    THEN cz + (((by - cy) * (x - cx) + (cx - bx) * (y - cy)) * (az - cz)
+             + ((cy - ay) * (x - cx) + (ax - cx) * (y - cy)) * (bz - cz))
+             / ((by - cy) * (ax - cx) + (cx - bx) * (ay - cy))
+  END
 $$;
 
 CREATE OR REPLACE FUNCTION model._project_heights(p_run_id bigint) RETURNS void
-LANGUAGE plpgsql AS $$
+LANGUAGE plpgsql SET jit = off AS $$
 DECLARE
   r model.runs;
   zc geometry := model.zone_c((SELECT name FROM hr_model.models m JOIN model.runs x ON x.hr_model_id = m.model_id WHERE x.run_id = p_run_id),
@@ -40,19 +49,24 @@ BEGIN
            WHERE s.run_id = p_run_id) v
     JOIN lr_model.points p ON p.model_id = r.lr_model_id AND p.vertex_id = v.vertex_id;
 
-  -- HR collar vertices get z_low from the LR surface below them
+  ANALYZE model.run_lr_faces;
+  ANALYZE model.run_lr_points;
+  -- HR collar vertices get z_low from the LR surface below them. Dynamic SQL with literal ids
+  -- gives a custom plan with partition pruning (a generic plan probed every partition).
+  EXECUTE format($q$
   INSERT INTO model.run_hr_points (run_id, vertex_id, z_low)
-  SELECT p_run_id, p.vertex_id, lr.z
+  SELECT %1$s, p.vertex_id, lr.z
     FROM (SELECT DISTINCT unnest(ARRAY[f.v1, f.v2, f.v3]) AS vertex_id
-            FROM model.run_hr_faces s JOIN hr_model.faces f ON f.model_id = r.hr_model_id AND f.face_id = s.face_id
-           WHERE s.run_id = p_run_id AND s.zone = 'C') v
-    JOIN hr_model.points p ON p.model_id = r.hr_model_id AND p.vertex_id = v.vertex_id
+            FROM model.run_hr_faces s JOIN hr_model.faces f ON f.model_id = %2$s AND f.face_id = s.face_id
+           WHERE s.run_id = %1$s AND s.zone = 'C') v
+    JOIN hr_model.points p ON p.model_id = %2$s AND p.vertex_id = v.vertex_id
     LEFT JOIN LATERAL (
       SELECT z FROM (
         SELECT model._tri_z(p.x, p.y, f.ax, f.ay, f.az, f.bx, f.by, f.bz, f.cx, f.cy, f.cz) AS z
           FROM lr_model.faces f
-         WHERE f.model_id = r.lr_model_id AND box(f.geom) @> box(point(p.x, p.y))) c
-       WHERE z IS NOT NULL LIMIT 1) lr ON true;
+         WHERE f.model_id = %3$s AND box(f.geom) @> box(point(p.x, p.y))) c
+       WHERE z IS NOT NULL LIMIT 1) lr ON true
+  $q$, p_run_id, r.hr_model_id, r.lr_model_id);
 
   SELECT count(*) AS n, min(format('(%s, %s)', p.x, p.y)) AS at INTO missing
     FROM model.run_hr_points h JOIN hr_model.points p ON p.model_id = r.hr_model_id AND p.vertex_id = h.vertex_id
@@ -64,17 +78,23 @@ BEGIN
             HINT = 'Load an LR model that covers the whole outer border, or draw the outer border inside the LR coverage.';
   END IF;
 
-  -- LR vertices inside zone C get z_high from the HR collar above them
+  -- LR vertices inside zone C get z_high from the HR collar above them (the zone C points are
+  -- selected first: letting the planner drive the lookup from all LR points cost 40x)
+  EXECUTE format($q$
   UPDATE model.run_lr_points l SET z_high = hr.z
-    FROM lr_model.points p
-    CROSS JOIN LATERAL (
-      SELECT z FROM (
-        SELECT model._tri_z(p.x, p.y, f.ax, f.ay, f.az, f.bx, f.by, f.bz, f.cx, f.cy, f.cz) AS z
-          FROM hr_model.faces f
-          JOIN model.run_hr_faces s ON s.run_id = p_run_id AND s.face_id = f.face_id AND s.zone = 'C'
-         WHERE f.model_id = r.hr_model_id AND box(f.geom) @> box(point(p.x, p.y))) c
-       WHERE z IS NOT NULL LIMIT 1) hr
-   WHERE l.run_id = p_run_id AND l.in_zone_c AND p.model_id = r.lr_model_id AND p.vertex_id = l.vertex_id;
+    FROM (SELECT l2.vertex_id,
+                 (SELECT z FROM (
+                    SELECT model._tri_z(p.x, p.y, f.ax, f.ay, f.az, f.bx, f.by, f.bz, f.cx, f.cy, f.cz) AS z
+                      FROM hr_model.faces f
+                     WHERE f.model_id = %2$s AND box(f.geom) @> box(point(p.x, p.y))
+                       AND EXISTS (SELECT 1 FROM model.run_hr_faces s
+                                    WHERE s.run_id = %1$s AND s.face_id = f.face_id AND s.zone = 'C')) c
+                   WHERE z IS NOT NULL LIMIT 1) AS z
+            FROM model.run_lr_points l2
+            JOIN lr_model.points p ON p.model_id = %3$s AND p.vertex_id = l2.vertex_id
+           WHERE l2.run_id = %1$s AND l2.in_zone_c) hr
+   WHERE l.run_id = %1$s AND l.vertex_id = hr.vertex_id
+  $q$, p_run_id, r.hr_model_id, r.lr_model_id);
 
   SELECT count(*) AS n, min(format('(%s, %s)', p.x, p.y)) AS at INTO missing
     FROM model.run_lr_points l JOIN lr_model.points p ON p.model_id = r.lr_model_id AND p.vertex_id = l.vertex_id

@@ -45,7 +45,7 @@ COMMENT ON FUNCTION model.zone_c(text, text) IS
 -- flood fills over shared edges that never cross a border edge. Seeds are the faces on the
 -- inner side of each directed border edge (loops are counter-clockwise, so "inner side" = left).
 CREATE OR REPLACE FUNCTION model._classify_hr_faces(p_run_id bigint) RETURNS void
-LANGUAGE plpgsql AS $$
+LANGUAGE plpgsql SET jit = off AS $$
 DECLARE
   r model.runs;
   n_both bigint;
@@ -116,6 +116,7 @@ BEGIN
   END IF;
 
   INSERT INTO model.run_hr_faces (run_id, face_id, zone) SELECT p_run_id, face_id, zone FROM _fill;
+  ANALYZE model.run_hr_faces;  -- fresh rows: the lookups below plan well only with statistics
   SELECT count(*) INTO n_collar FROM _fill WHERE zone = 'C';
   IF n_collar = 0 THEN
     RAISE EXCEPTION 'no HR collar faces between the borders'

@@ -78,6 +78,7 @@ CREATE TABLE model.run_hr_points (
 CREATE TABLE model.run_lr_faces (
   run_id  bigint NOT NULL REFERENCES model.runs ON DELETE CASCADE,
   face_id integer NOT NULL,
+  zone    char(1) NOT NULL CHECK (zone IN ('A', 'C')),  -- C: imported for the transition; A: under the object, dropped
   PRIMARY KEY (run_id, face_id)
 );
 CREATE TABLE model.run_lr_points (

@@ -70,7 +70,8 @@ BEGIN
       'hr_collar_faces', (SELECT count(*) FROM model.run_hr_faces WHERE run_id = new_run AND zone = 'C'),
       'hr_object_faces', (SELECT count(*) FROM model.run_hr_faces WHERE run_id = new_run AND zone = 'A'),
       'hr_collar_vertices', (SELECT count(*) FROM model.run_hr_points WHERE run_id = new_run),
-      'lr_imported_faces', (SELECT count(*) FROM model.run_lr_faces WHERE run_id = new_run),
+      'lr_imported_faces', (SELECT count(*) FROM model.run_lr_faces WHERE run_id = new_run AND zone = 'C'),
+      'lr_faces_under_object', (SELECT count(*) FROM model.run_lr_faces WHERE run_id = new_run AND zone = 'A'),
       'lr_imported_vertices', (SELECT count(*) FROM model.run_lr_points WHERE run_id = new_run),
       'lr_vertices_in_zone_c', (SELECT count(*) FROM model.run_lr_points WHERE run_id = new_run AND in_zone_c))
   WHERE run_id = new_run;

@@ -37,16 +37,19 @@ BEGIN
   SELECT * INTO r FROM model.runs WHERE run_id = p_run_id;
   outer_box := ST_Envelope(zc);
 
-  -- LR faces intersecting zone C or a border (the closure of zone C holds both borders)
-  INSERT INTO model.run_lr_faces (run_id, face_id)
-  SELECT p_run_id, f.face_id FROM lr_model.faces f
-   WHERE f.model_id = r.lr_model_id AND f.geom && outer_box AND ST_Intersects(f.geom, zc);
+  -- LR faces intersecting zone C or a border (the closure of zone C holds both borders) are
+  -- imported (C); those inside an inner border only are under the object and dropped (A);
+  -- all others are zone B.
+  INSERT INTO model.run_lr_faces (run_id, face_id, zone)
+  SELECT p_run_id, f.face_id, CASE WHEN ST_Intersects(f.geom, zc) THEN 'C' ELSE 'A' END
+    FROM lr_model.faces f
+   WHERE f.model_id = r.lr_model_id AND f.geom && outer_box AND ST_Intersects(f.geom, ST_MakePolygon(ST_ExteriorRing(zc)));
 
   INSERT INTO model.run_lr_points (run_id, vertex_id, in_zone_c)
   SELECT p_run_id, p.vertex_id, ST_Intersects(ST_Force2D(p.geom), zc)
     FROM (SELECT DISTINCT unnest(ARRAY[f.v1, f.v2, f.v3]) AS vertex_id
             FROM model.run_lr_faces s JOIN lr_model.faces f ON f.model_id = r.lr_model_id AND f.face_id = s.face_id
-           WHERE s.run_id = p_run_id) v
+           WHERE s.run_id = p_run_id AND s.zone = 'C') v
     JOIN lr_model.points p ON p.model_id = r.lr_model_id AND p.vertex_id = v.vertex_id;
 
   ANALYZE model.run_lr_faces;

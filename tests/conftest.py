@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import sys
 import tempfile
 from pathlib import Path
 
@@ -20,6 +21,8 @@ from pytest_postgresql import factories
 from collar.db.cluster import Cluster
 
 REPO = Path(__file__).resolve().parents[1]
+# synthetic case builders (tests/unit/synthetic.py) are shared by unit, db and case tests
+sys.path.insert(0, str(REPO / "tests" / "unit"))
 SHARED_DATA = Path(os.environ.get("COLLAR_SHARED_DATA", REPO.parent / "shared" / "data"))
 SAMPLES = REPO / "src" / "collar" / "samples"
 

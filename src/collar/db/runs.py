@@ -126,7 +126,7 @@ def fetch_step_one(conn: psycopg.Connection, run: Run) -> StepOneData:
     lf = copy_out(conn, """
         SELECT f.face_id::int8, f.v1::int8, f.v2::int8, f.v3::int8 FROM model.run_lr_faces s
           JOIN lr_model.faces f ON f.model_id = %s AND f.face_id = s.face_id
-         WHERE s.run_id = %s ORDER BY s.face_id""",
+         WHERE s.run_id = %s AND s.zone = 'C' ORDER BY s.face_id""",
         [("id", "int8"), ("v1", "int8"), ("v2", "int8"), ("v3", "int8")], (run.lr_model_id, run.run_id))
     hr_ids = hr["id"].astype(np.int64)
     lr_ids = lr["id"].astype(np.int64)

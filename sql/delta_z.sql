@@ -40,10 +40,13 @@ BEGIN
   -- LR faces intersecting zone C or a border (the closure of zone C holds both borders) are
   -- imported (C); those inside an inner border only are under the object and dropped (A);
   -- all others are zone B.
+  -- "Intersects" is taken with a margin of tol.merge + tol.on_segment (collar.tolerance, 2 mm):
+  -- step 2 merges points that close, so a face that near zone C must be imported too.
   INSERT INTO model.run_lr_faces (run_id, face_id, zone)
-  SELECT p_run_id, f.face_id, CASE WHEN ST_Intersects(f.geom, zc) THEN 'C' ELSE 'A' END
+  SELECT p_run_id, f.face_id, CASE WHEN ST_DWithin(f.geom, zc, 0.002) THEN 'C' ELSE 'A' END
     FROM lr_model.faces f
-   WHERE f.model_id = r.lr_model_id AND f.geom && outer_box AND ST_Intersects(f.geom, ST_MakePolygon(ST_ExteriorRing(zc)));
+   WHERE f.model_id = r.lr_model_id AND f.geom && ST_Expand(outer_box, 0.002)
+     AND ST_DWithin(f.geom, ST_MakePolygon(ST_ExteriorRing(zc)), 0.002);
 
   INSERT INTO model.run_lr_points (run_id, vertex_id, in_zone_c)
   SELECT p_run_id, p.vertex_id, ST_Intersects(ST_Force2D(p.geom), zc)

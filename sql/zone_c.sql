@@ -74,7 +74,8 @@ BEGIN
   CREATE INDEX ON _hr_edge (face_id);
   ANALYZE _hr_edge;
 
-  -- seeds: for each directed border edge u->v, the face u,v,w with w to the left of u->v
+  -- seeds: for each directed border edge u->v, the face u,v,w with w to the left of u->v; on an
+  -- inner border also a face with w straight above the edge in plan (the foot of a vertical wall)
   DROP TABLE IF EXISTS _seed;
   CREATE TEMP TABLE _seed ON COMMIT DROP AS
     SELECT DISTINCT CASE WHEN be.role = 'outer' THEN 'C' ELSE 'A' END AS zone, e.face_id
@@ -83,7 +84,8 @@ BEGIN
       JOIN hr_model.points pu ON pu.model_id = r.hr_model_id AND pu.vertex_id = be.u
       JOIN hr_model.points pv ON pv.model_id = r.hr_model_id AND pv.vertex_id = be.v
       JOIN hr_model.points pw ON pw.model_id = r.hr_model_id AND pw.vertex_id = e.w
-     WHERE (pv.x - pu.x) * (pw.y - pu.y) - (pv.y - pu.y) * (pw.x - pu.x) > 0;
+     WHERE (pv.x - pu.x) * (pw.y - pu.y) - (pv.y - pu.y) * (pw.x - pu.x) > 0
+        OR (be.role = 'inner' AND (pv.x - pu.x) * (pw.y - pu.y) - (pv.y - pu.y) * (pw.x - pu.x) = 0);
   -- the collar also lies to the right of each inner edge
   INSERT INTO _seed
     SELECT DISTINCT 'C', e.face_id

@@ -120,7 +120,10 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
         return False
     except Exception as exc:  # the run row must say why, whatever broke
         message = exc.one_line() if isinstance(exc, CollarError) else f"{type(exc).__name__}: {exc}"
-        log.error("run %s failed: %s", run.run_id, message)
+        if isinstance(exc, CollarError):
+            log.error("run %s failed: %s", run.run_id, message)
+        else:  # a bug, not bad input: keep the traceback in the log
+            log.exception("run %s failed: %s", run.run_id, message)
         conn.execute(q.FAIL, {"error": message, "run_id": run.run_id, "worker": worker, "step": f"failed in {beat.step}"})
         return False
     finally:
@@ -148,10 +151,13 @@ def assemble_integrated(conn: psycopg.Connection, run: q.Run, vertices: dict[str
     ``lr_scope='local'`` reads only the LR faces near the collar (enough to check the seam);
     ``'all'`` reads the whole LR model (for the integrated PLY).
     """
-    hr = _model_by_id(conn, "hr", run.hr_model_id)
+    full_hr = _model_by_id(conn, "hr", run.hr_model_id)
+    # HR faces in neither zone (outside a user-given outer border, or not connected to the
+    # object or the collar) are not part of the result
     object_ids = q.fetch_face_ids(conn, run.run_id, "run_hr_faces", "A")
-    hr_object = np.zeros(hr.n_faces, dtype=bool)
-    hr_object[object_ids] = True
+    used = np.union1d(object_ids, q.fetch_face_ids(conn, run.run_id, "run_hr_faces", "C"))
+    hr = TriMesh(full_hr.vertices, full_hr.faces[used])
+    hr_object = np.isin(used, object_ids)
     lr, lr_vertex_ids, lr_face_ids = _lr_faces(conn, run, local=lr_scope == "local")
     imported = q.fetch_face_ids(conn, run.run_id, "run_lr_faces")
     lr_keep = ~np.isin(lr_face_ids, imported)

@@ -1,0 +1,206 @@
+"""Step 3 (blend.py): geodesic distances against closed forms, weights, blended heights."""
+
+from __future__ import annotations
+
+import heapq
+
+import numpy as np
+import pytest
+import shapely
+
+from collar.blend import blend, geodesic_distances, normalised_distance, weight
+from collar.errors import InputError
+from collar.triangulate import triangulate_transition
+
+from synthetic import U_INNER, U_OUTER, annulus_case, two_inner_case, u_case
+
+# The stated accuracy of collar.blend.geodesic_distances: |d - d_true| <= REL * d_true + ABS_H * h
+REL, ABS_H = 0.01, 0.5
+
+
+def _local_h(mesh, xy):
+    """Longest edge (N,) of the zone-C triangles at each vertex."""
+    f = mesh.faces[mesh.face_in_zone_c]
+    h = np.zeros(len(xy))
+    for i, j in [(0, 1), (1, 2), (2, 0)]:
+        L = np.hypot(*(xy[f[:, i]] - xy[f[:, j]]).T)
+        np.maximum.at(h, f[:, i], L)
+        np.maximum.at(h, f[:, j], L)
+    return h
+
+
+@pytest.fixture(scope="module")
+def annulus():
+    case = annulus_case(h=0.4)
+    mesh = triangulate_transition(case.inp)
+    return case, mesh, geodesic_distances(mesh)
+
+
+def test_annulus_closed_form(annulus):
+    case, m, (d_in, d_out) = annulus
+    xy = m.xyz[:, :2] - case.offset
+    zc = m.in_zone_c
+    pts = shapely.points(xy[zc])
+    # exact distance to the polygonal borders (the mesh edges); circle: r - r_in, r_out - r
+    t_in = shapely.distance(pts, case.inner_polygons[0].exterior)
+    t_out = shapely.distance(pts, case.outer_polygon.exterior)
+    r = np.hypot(*xy[zc].T)
+    sag = case.h**2 / (8 * case.meta["r_in"])  # polygon vs circle
+    assert np.abs(t_in - (r - case.meta["r_in"])).max() < sag + 1e-9
+    h = _local_h(m, xy)[zc]
+    for d, t in [(d_in[zc], t_in), (d_out[zc], t_out)]:
+        err = np.abs(d - t)
+        assert (err <= REL * t + ABS_H * h).all(), err.max()
+        assert np.mean(err) < 0.05 * case.h
+    # plain straight-line distance is right here; check the closed form too
+    np.testing.assert_allclose(d_in[zc], r - case.meta["r_in"], atol=REL * 5 + ABS_H * h.max())
+    assert (d_in[m.on_inner_border] == 0).all() and (d_out[m.on_outer_border] == 0).all()
+    assert (d_out[~zc] == 0).all() and np.isnan(d_in[~zc]).all()
+
+
+def _exact_geodesic(domain: shapely.Polygon, source: shapely.Geometry, corners: np.ndarray,
+                    q: np.ndarray, step: float = 0.01) -> np.ndarray:
+    """Exact shortest path inside `domain` from points q (k,2) to `source` (polygon boundary).
+
+    Paths bend only at domain corners; the last leg goes to the nearest *visible* source point
+    (source sampled every `step`, error <= step/2 on the last leg's length is second order).
+    """
+    dom = domain.buffer(1e-9)
+    shapely.prepare(dom)
+    samp = np.asarray([source.interpolate(s).coords[0] for s in np.arange(0, source.length, step)])
+
+    def vis(a, b):
+        return dom.covers(shapely.LineString([a, b]))
+
+    def direct(p):
+        d = np.hypot(*(samp - p).T)
+        for k in np.argsort(d)[:400]:
+            if vis(p, samp[k]):
+                return d[k]
+        return np.inf
+
+    nc = len(corners)
+    base = np.array([direct(c) for c in corners])
+    # Dijkstra over corners
+    D = base.copy()
+    heap = [(D[i], i) for i in range(nc)]
+    heapq.heapify(heap)
+    done = np.zeros(nc, bool)
+    while heap:
+        dv, v = heapq.heappop(heap)
+        if done[v]:
+            continue
+        done[v] = True
+        for u in range(nc):
+            if not done[u] and vis(corners[v], corners[u]):
+                du = dv + np.hypot(*(corners[u] - corners[v]))
+                if du < D[u]:
+                    D[u] = du
+                    heapq.heappush(heap, (du, u))
+    out = np.empty(len(q))
+    for i, p in enumerate(q):
+        best = direct(p)
+        for v in range(nc):
+            if vis(p, corners[v]):
+                best = min(best, np.hypot(*(p - corners[v])) + D[v])
+        out[i] = best
+    return out
+
+
+def test_u_shape_geodesic_vs_straight_line():
+    case = u_case()
+    m = triangulate_transition(case.inp)
+    d_in, d_out = geodesic_distances(m)
+    xy = m.xyz[:, :2] - case.offset
+    zc = m.in_zone_c & ~m.on_inner_border & ~m.on_outer_border
+    rng = np.random.default_rng(1)
+    idx = rng.choice(np.flatnonzero(zc), 60, replace=False)
+    # make sure the far arm (behind the notch) is sampled
+    far = np.flatnonzero(zc & (xy[:, 0] > 7.5) & (xy[:, 1] > 7))
+    idx = np.unique(np.r_[idx, far[:: max(1, len(far) // 15)]])
+    domain = case.zone_c
+    corners = np.vstack([U_OUTER, U_INNER])
+    t_in = _exact_geodesic(domain, case.inner_polygons[0].exterior, corners, xy[idx])
+    t_out = _exact_geodesic(domain, case.outer_polygon.exterior, corners, xy[idx])
+    h = _local_h(m, xy)[idx]
+    for d, t in [(d_in[idx], t_in), (d_out[idx], t_out)]:
+        assert (np.abs(d - t) <= REL * t + ABS_H * h).all(), np.abs(d - t).max()
+    straight = shapely.distance(shapely.points(xy[idx]), case.inner_polygons[0].exterior)
+    wrong = np.abs(straight - t_in) / t_in
+    assert wrong.max() > 0.2  # the straight line is badly wrong somewhere ...
+    bad = wrong > 0.2
+    assert (np.abs(d_in[idx][bad] - t_in[bad]) / t_in[bad] < 0.03).all()  # ... and we are not
+
+
+def test_two_inner_borders():
+    case = two_inner_case()
+    m = triangulate_transition(case.inp)
+    d_in, d_out = geodesic_distances(m)
+    xy = m.xyz[:, :2] - case.offset
+    zc = m.in_zone_c
+    pts = shapely.points(xy[zc])
+    t_in = np.minimum(*[shapely.distance(pts, p.exterior) for p in case.inner_polygons])
+    h = _local_h(m, xy)[zc]
+    assert (np.abs(d_in[zc] - t_in) <= REL * t_in + ABS_H * h).all()
+
+
+# ---------------------------------------------------------------------------------------
+def test_weight_spline_eq3():
+    d = np.array([0.0, 0.25, 0.5, 0.75, 1.0])
+    np.testing.assert_allclose(weight(d), [0.0, 0.125, 0.5, 0.875, 1.0])
+    assert weight(0.0) == 0.0 and weight(1.0) == 1.0
+    e = 1e-6
+    # C1 at 0.5, zero slope at both ends
+    left = (weight(0.5) - weight(0.5 - e)) / e
+    right = (weight(0.5 + e) - weight(0.5)) / e
+    assert left == pytest.approx(2.0, rel=1e-4) and right == pytest.approx(2.0, rel=1e-4)
+    assert (weight(e) - weight(0.0)) / e == pytest.approx(0.0, abs=1e-5)
+    assert (weight(1.0) - weight(1.0 - e)) / e == pytest.approx(0.0, abs=1e-5)
+    x = np.linspace(0, 1, 101)
+    assert (np.diff(weight(x)) >= 0).all()
+
+
+def test_weight_other_kinds():
+    x = np.linspace(0, 1, 11)
+    np.testing.assert_array_equal(weight(x, "linear"), x)
+    np.testing.assert_allclose(weight(x, "power:2.5"), x**2.5)
+    for bad in ["cubic", "power:-1", "power:x", "power:0"]:
+        with pytest.raises(InputError):
+            weight(x, bad)
+
+
+def test_normalised_distance_ends():
+    d_in = np.array([0.0, 1.0, 3.0, np.nan])
+    d_out = np.array([2.0, 0.0, 1.0, 0.0])
+    dn = normalised_distance(d_in, d_out, np.array([True, True, True, False]))
+    np.testing.assert_array_equal(dn, [1.0, 0.0, 0.25, 0.0])
+
+
+@pytest.mark.parametrize("kind", ["spline", "linear", "power:3"])
+def test_blend_heights(annulus, kind):
+    case, m, _ = annulus
+    res = blend(m, kind)
+    ib, ob = m.on_inner_border, m.on_outer_border
+    assert (res.d_n[ib] == 1.0).all() and (res.d_n[ob] == 0.0).all()
+    assert (res.d_n[~m.in_zone_c] == 0.0).all()
+    np.testing.assert_array_equal(res.z[ib], m.xyz[ib, 2])  # HR z, bit for bit
+    np.testing.assert_array_equal(res.z[ob], m.z_low[ob])  # LR z
+    np.testing.assert_array_equal(res.z[~m.in_zone_c], m.z_low[~m.in_zone_c])
+    zc = m.in_zone_c
+    lo = np.minimum(m.z_low[zc], m.z_high[zc]) - 1e-12
+    hi = np.maximum(m.z_low[zc], m.z_high[zc]) + 1e-12
+    assert ((res.z[zc] >= lo) & (res.z[zc] <= hi)).all()
+    # d_n follows the annulus: (r_out - r) / (r_out - r_in)
+    xy = m.xyz[:, :2] - case.offset
+    r = np.hypot(*xy.T)
+    expect = (case.meta["r_out"] - r[zc]) / (case.meta["r_out"] - case.meta["r_in"])
+    assert np.abs(res.d_n[zc] - expect).max() < 0.05
+    # outside the outer border the surface is the LR surface
+    out_v = np.unique(m.faces[~m.face_in_zone_c].ravel())
+    np.testing.assert_allclose(res.z[out_v], case.lr_z(m.xyz[out_v, :2]), atol=1e-9)
+
+
+def test_blend_unknown_weight(annulus):
+    _, m, _ = annulus
+    with pytest.raises(InputError, match="unknown weight"):
+        blend(m, "cosine")

@@ -24,7 +24,7 @@ demo: deps venv
 	$(VENV)/bin/collar demo --out out/demo
 
 bench: deps venv
-	$(PY) -m pip install -q pymeshlab
+	$(PY) -m pip install -q -e '.[dev,bench]'
 	$(PY) bench/run.py --out bench/results.json
 
 clean:

@@ -1001,8 +1001,11 @@ _BUNDLED_ATTRIBUTION = """\
 The files hr.ply, lr.ply and borders.geojson in this folder are derived from the DEM
 lidar/data/dem.tif of the Python package `lidar`, version 0.8.4, by Qiusheng Wu
 (https://github.com/opengeos/lidar, https://pypi.org/project/lidar/), which is distributed under
-the MIT License. The licence text and copyright line are those in the LICENSE file of that
-package; the MIT permission notice reads:
+the MIT License (LICENSE file of lidar-0.8.4-py2.py3-none-any.whl):
+
+MIT License
+
+Copyright (c) 2018, Qiusheng Wu
 
 Permission is hereby granted, free of charge, to any person obtaining a copy of this software and
 associated documentation files (the "Software"), to deal in the Software without restriction,

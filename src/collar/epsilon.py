@@ -1,0 +1,461 @@
+"""Choosing eps_max, the tolerance at the outer border (paper §3.4.1).
+
+Strategies
+----------
+``sigma-h``
+    eps_max = sigma_H, the LR model's known vertical accuracy (§3.4.1.1).
+``lr-irregularity``
+    The smallest eps at which the imported LR triangles alone lose a vertex (§3.4.1.2),
+    computed directly: for every interior LR vertex, the best removal error over the
+    retriangulations :func:`collar.simplify.simplify` tries (Delaunay-like ear clipping, then
+    every valid fan), minimised over vertices: simplifying the LR triangles with a constant
+    eps removes a vertex exactly when eps >= this value.
+``curve``
+    The simplification curve (triangle count versus eps_max over a sweep, §3.4.1.3) with its
+    knee, where it turns linear, picked automatically.
+``none``
+    No simplification (the caller skips step 4).
+a number
+    Used as given.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from collar.errors import InputError
+from collar.mesh import signed_area_2d, validate_arrays
+from collar.simplify import _FANMAX, _KMAX, _adjacency, _ear_clip, _fan, _ring, njit, simplify, tolerance_field
+from collar.tolerance import DEFAULT
+
+__all__ = [
+    "EpsChoice",
+    "Curve",
+    "sigma_h",
+    "lr_irregularity",
+    "simplification_curve",
+    "find_knee",
+    "plot_curve",
+    "choose_eps_max",
+    "STRATEGIES",
+]
+
+STRATEGIES = ("sigma-h", "lr-irregularity", "curve", "none")
+
+
+@dataclass
+class Curve:
+    """A simplification curve.
+
+    Attributes
+    ----------
+    eps : (s,) float64
+        eps_max values of the sweep, increasing.
+    n_faces, n_vertices : (s,) int64
+        Triangles / vertices left after simplifying with each eps_max.
+    """
+
+    eps: NDArray[np.float64]
+    n_faces: NDArray[np.int64]
+    n_vertices: NDArray[np.int64]
+
+    def to_json(self) -> str:
+        return json.dumps(
+            {"eps": self.eps.tolist(), "n_faces": self.n_faces.tolist(), "n_vertices": self.n_vertices.tolist()}
+        )
+
+    @classmethod
+    def from_json(cls, text: str) -> "Curve":
+        d = json.loads(text)
+        return cls(np.asarray(d["eps"], float), np.asarray(d["n_faces"], np.int64), np.asarray(d["n_vertices"], np.int64))
+
+    def to_csv(self) -> str:
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(["eps_max", "n_faces", "n_vertices"])
+        for e, f, v in zip(self.eps.tolist(), self.n_faces.tolist(), self.n_vertices.tolist()):
+            w.writerow([repr(e), f, v])
+        return buf.getvalue()
+
+
+@dataclass
+class EpsChoice:
+    """eps_max with how and why it was chosen.
+
+    ``strategy`` is one of :data:`STRATEGIES` or ``"value"``; ``skip`` is True for ``none``.
+    ``curve`` holds the sweep for the ``curve`` strategy.
+    """
+
+    value: float
+    strategy: str
+    reason: str
+    curve: Curve | None = field(default=None, repr=False)
+
+    @property
+    def skip(self) -> bool:
+        return self.strategy == "none"
+
+
+# --------------------------------------------------------------------------------------------
+# sigma-h
+# --------------------------------------------------------------------------------------------
+
+
+def sigma_h(value: float) -> EpsChoice:
+    """eps_max = sigma_H (the LR model's vertical accuracy, in data units)."""
+    v = _positive(value, "sigma_H")
+    return EpsChoice(v, "sigma-h", f"eps_max = sigma_H = {v:g} (given LR vertical accuracy)")
+
+
+def _positive(value, what: str) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{what} must be a number, got {value!r}") from None
+    if not (math.isfinite(v) and v >= 0):
+        raise InputError(f"{what} must be a finite number >= 0, got {value!r}")
+    return v
+
+
+# --------------------------------------------------------------------------------------------
+# lr-irregularity
+# --------------------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def _tri_error(k, px, py, pz, vx, vy, vz, tris, ntri):
+    """Max |dz| of retriangulation `tris` of the star polygon against the star itself.
+
+    On the star, the original surface is the fan around v; the maximum of |dz| sits at v or at
+    a crossing of a new diagonal with a spoke v -> p_l (both surfaces linear in each overlay
+    cell). Returns inf if the triangulation is not CCW / non-degenerate.
+    """
+    err = 0.0
+    # v in the new triangulation
+    found = False
+    for j in range(ntri):
+        a = tris[j, 0]; b = tris[j, 1]; c = tris[j, 2]
+        d = (px[b] - px[a]) * (py[c] - py[a]) - (py[b] - py[a]) * (px[c] - px[a])
+        if not d > 0.0:
+            return np.inf
+        w0 = ((px[b] - vx) * (py[c] - vy) - (py[b] - vy) * (px[c] - vx)) / d
+        w1 = ((px[c] - vx) * (py[a] - vy) - (py[c] - vy) * (px[a] - vx)) / d
+        w2 = 1.0 - w0 - w1
+        if not found and min(w0, min(w1, w2)) >= -1e-12:
+            found = True
+            err = abs(w0 * pz[a] + w1 * pz[b] + w2 * pz[c] - vz)
+    if not found:
+        return np.inf
+    # diagonals x spokes
+    for j in range(ntri):
+        for e in range(3):
+            a = tris[j, e]; b = tris[j, (e + 1) % 3]
+            if b == (a + 1) % k or a == (b + 1) % k or a > b:
+                continue  # polygon edge, or diagonal seen from its other triangle
+            rx = px[b] - px[a]; ry = py[b] - py[a]
+            for l in range(k):
+                if l == a or l == b:
+                    continue
+                sx = px[l] - vx; sy = py[l] - vy
+                den = rx * sy - ry * sx
+                if den == 0.0:
+                    continue
+                apx = vx - px[a]; apy = vy - py[a]
+                t = (apx * sy - apy * sx) / den  # along the diagonal
+                u = (apx * ry - apy * rx) / den  # along the spoke v -> p_l
+                if t < 0.0 or t > 1.0 or u < 0.0 or u > 1.0:
+                    continue
+                zd = pz[a] + t * (pz[b] - pz[a])
+                zs = vz + u * (pz[l] - vz)
+                d = abs(zd - zs)
+                if d > err:
+                    err = d
+    return err
+
+
+@njit(cache=True)
+def _best_removal_errors(X, Y, Z, F, N, vtri, interior, sin_min, counts):
+    """Best single-removal error per interior vertex, over the triangulations simplify tries."""
+    n = X.shape[0]
+    out = np.full(n, np.inf)
+    kmax = _KMAX
+    ring_v = np.empty(kmax, dtype=np.int64); ring_t = np.empty(kmax, dtype=np.int64)
+    ring_i = np.empty(kmax, dtype=np.int64)
+    px = np.empty(kmax); py = np.empty(kmax); pz = np.empty(kmax); fl = np.zeros(kmax)
+    tris = np.empty((kmax, 3), dtype=np.int64); diag = np.empty((kmax, 2), dtype=np.int64)
+    prv = np.empty(kmax, dtype=np.int64); nx = np.empty(kmax, dtype=np.int64)
+    for v in range(n):
+        if not interior[v]:
+            continue
+        k = _ring(v, F, N, vtri, ring_v, ring_t, ring_i, kmax)
+        if k < 3 or k != counts[v]:  # open or pinched star: simplify freezes those
+            continue
+        for j in range(k):
+            px[j] = X[ring_v[j]]; py[j] = Y[ring_v[j]]; pz[j] = Z[ring_v[j]]
+        best = np.inf
+        nt = _ear_clip(k, px, py, X[v], Y[v], sin_min, False, fl, tris, diag, prv, nx)
+        if nt == k - 2:
+            best = _tri_error(k, px, py, pz, X[v], Y[v], Z[v], tris, nt)
+        for apex in range(k if 3 < k <= _FANMAX else 0):  # every valid fan, as simplify does
+            if not _fan(k, apex, px, py, sin_min, False, fl, tris, diag):
+                continue
+            e = _tri_error(k, px, py, pz, X[v], Y[v], Z[v], tris, k - 2)
+            if e < best:
+                best = e
+        out[v] = best
+    return out
+
+
+def lr_irregularity(lr_vertices: NDArray[np.float64], lr_faces: NDArray[np.int64]) -> EpsChoice:
+    """Smallest eps at which the LR triangles alone lose a vertex (paper §3.4.1.2).
+
+    Parameters
+    ----------
+    lr_vertices : (m, 3) float64
+    lr_faces : (k, 3) int64, CCW in plan
+
+    Returns
+    -------
+    EpsChoice
+        value = min over interior LR vertices of their best single-removal error.
+
+    Raises
+    ------
+    InputError
+        No interior LR vertex, or the minimum is 0 (LR is oversampled).
+    """
+    v = np.ascontiguousarray(lr_vertices, dtype=np.float64)
+    f = np.ascontiguousarray(lr_faces, dtype=np.int64)
+    validate_arrays(v, f)
+    if len(f) == 0:
+        raise InputError("lr-irregularity: no LR triangles given")
+    area = signed_area_2d(v, f)
+    f = np.where((area < 0)[:, None], f[:, ::-1], f)  # orientation does not matter here
+    f = f[area != 0]
+    n = len(v)
+    N, boundary = _adjacency(f, n)
+    used = np.zeros(n, bool)
+    used[f.ravel()] = True
+    interior = used & ~boundary
+    if not interior.any():
+        raise InputError(
+            "lr-irregularity: the imported LR triangles have no interior vertex, so no LR vertex "
+            "can be removed",
+            hint="import more LR triangles around the collar, or give --eps-max or --sigma-h",
+        )
+    flat = f.reshape(-1)
+    vtri = np.full(n, -1, dtype=np.int64)
+    vtri[flat[::-1]] = (np.arange(3 * len(f), dtype=np.int64) // 3)[::-1]
+    c = 0.5 * (v.min(axis=0) + v.max(axis=0))
+    sin_min = math.sin(math.radians(DEFAULT.sliver_angle_deg))
+    err = _best_removal_errors(v[:, 0] - c[0], v[:, 1] - c[1], v[:, 2] - c[2], f, N, vtri, interior, sin_min,
+                               np.bincount(f.ravel(), minlength=n))
+    finite = np.isfinite(err)
+    if not finite.any():
+        raise InputError(
+            "lr-irregularity: no interior LR vertex has a valid retriangulation",
+            hint="give --eps-max or --sigma-h",
+        )
+    i = int(np.argmin(np.where(finite, err, np.inf)))
+    val = float(err[i])
+    scale = max(1.0, float(np.ptp(v[:, 2])), float(np.ptp(v[:, 0])), float(np.ptp(v[:, 1])))
+    if val <= 1e-12 * scale:
+        raise InputError(
+            f"lr-irregularity gives eps_max = 0: LR is oversampled: some vertex lies exactly on the "
+            f"plane of its neighbours (LR vertex {i} at x={v[i, 0]:.3f}, y={v[i, 1]:.3f})",
+            hint="give --eps-max or --sigma-h",
+        )
+    return EpsChoice(
+        val,
+        "lr-irregularity",
+        f"smallest single-vertex removal error over {int(interior.sum())} interior LR vertices: "
+        f"{val:g} at LR vertex {i} (x={v[i, 0]:.3f}, y={v[i, 1]:.3f})",
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# simplification curve
+# --------------------------------------------------------------------------------------------
+
+_W: dict = {}
+
+
+def _worker_init(vertices, faces, d_n, frozen, kind):
+    _W.update(vertices=vertices, faces=faces, d_n=d_n, frozen=frozen, kind=kind)
+
+
+def _worker_run(e: float) -> tuple[int, int]:
+    eps = tolerance_field(_W["d_n"], e, _W["kind"])
+    r = simplify(_W["vertices"], _W["faces"], eps, _W["frozen"])
+    return int(len(r.faces)), int(r.keep.sum())
+
+
+def simplification_curve(
+    vertices: NDArray[np.float64],
+    faces: NDArray[np.int64],
+    d_n: NDArray[np.float64],
+    frozen: NDArray[np.bool_],
+    eps_values: NDArray[np.float64] | None = None,
+    workers: int | None = os.cpu_count(),
+    *,
+    kind: str = "spline",
+) -> Curve:
+    """Triangle count after simplification for each eps_max of a sweep (in parallel).
+
+    Parameters
+    ----------
+    vertices : (n, 3) float64, faces : (m, 3) int64
+        The unsimplified transition surface.
+    d_n : (n,) float64, frozen : (n,) bool
+        As for :func:`collar.simplify.simplify` (eps = f(1 - d_n) * eps_max).
+    eps_values : (s,) float64, optional
+        The sweep; default 21 values from 0 to 5 % of the height range.
+    workers : int
+        Processes (1 runs in this process).
+    """
+    vertices = np.ascontiguousarray(vertices, dtype=np.float64)
+    if eps_values is None:
+        eps_values = np.linspace(0.0, 0.05 * float(np.ptp(vertices[:, 2])), 21)
+    eps_values = np.sort(np.asarray(eps_values, dtype=np.float64))
+    if len(eps_values) == 0 or np.any(eps_values < 0) or not np.all(np.isfinite(eps_values)):
+        raise InputError("eps_values must be a non-empty list of finite numbers >= 0")
+    args = (vertices, np.asarray(faces, np.int64), np.asarray(d_n, np.float64), np.asarray(frozen, bool), kind)
+    workers = max(1, min(int(workers or 1), len(eps_values)))
+    if workers == 1:
+        _worker_init(*args)
+        res = [_worker_run(e) for e in eps_values.tolist()]
+    else:
+        import multiprocessing
+
+        # spawn: safe even when the caller has threads (a worker's heartbeat); numba's cache
+        # makes the start cheap
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                 initializer=_worker_init, initargs=args) as ex:
+            res = list(ex.map(_worker_run, eps_values.tolist()))
+    return Curve(eps_values, np.array([r[0] for r in res], np.int64), np.array([r[1] for r in res], np.int64))
+
+
+def find_knee(eps: NDArray[np.float64], counts: NDArray[np.int64]) -> tuple[float, int]:
+    """Where the simplification curve turns linear: max distance below the chord.
+
+    Both axes are normalised to [0, 1] (Kneedle, Satopää et al. 2011, for a decreasing convex
+    curve); the knee is the sample farthest below the straight line from the first to the last
+    sample. Returns (eps at the knee, its index). A curve without a knee (fewer than 3 samples,
+    flat, or nowhere more than 2 % of the normalised range below the chord) gives its first
+    sample: the safe, least simplified choice.
+    """
+    x = np.asarray(eps, dtype=np.float64)
+    y = np.asarray(counts, dtype=np.float64)
+    if len(x) != len(y) or len(x) == 0:
+        raise InputError("find_knee: eps and counts must be non-empty and of equal length")
+    order = np.argsort(x, kind="stable")
+    x, y = x[order], y[order]
+    if len(x) < 3 or np.ptp(x) == 0 or np.ptp(y) == 0:
+        return float(x[0]), int(order[0])
+    xn = (x - x[0]) / (x[-1] - x[0])
+    yn = (y - y.min()) / np.ptp(y)
+    chord = yn[0] + (yn[-1] - yn[0]) * xn
+    gap = chord - yn  # > 0 where the curve is below the chord
+    i = int(np.argmax(gap))
+    if gap[i] <= 0.02:  # (nearly) straight: no knee, stay at the safe end
+        return float(x[0]), int(order[0])
+    return float(x[i]), int(order[i])
+
+
+def plot_curve(curve: Curve, choice: EpsChoice | None, path_png: str | os.PathLike) -> None:
+    """Plot triangle count versus eps_max and mark the chosen eps_max (PNG, Agg backend)."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6, 4), dpi=100)
+    ax = fig.add_subplot(1, 1, 1)
+    ax.plot(curve.eps, curve.n_faces, "o-", color="tab:blue", ms=3, label="triangles")
+    if choice is not None:
+        y = np.interp(choice.value, curve.eps, curve.n_faces)
+        ax.plot([choice.value], [y], "o", mfc="none", mec="tab:red", ms=12, mew=2,
+                label=f"eps_max = {choice.value:g} ({choice.strategy})")
+    ax.set_xlabel("eps_max")
+    ax.set_ylabel("triangles after simplification")
+    ax.set_title("Simplification curve")
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(os.fspath(path_png))
+
+
+# --------------------------------------------------------------------------------------------
+# dispatcher
+# --------------------------------------------------------------------------------------------
+
+
+def choose_eps_max(
+    strategy: str | float,
+    *,
+    sigma_h_value: float | None = None,
+    lr_vertices: NDArray[np.float64] | None = None,
+    lr_faces: NDArray[np.int64] | None = None,
+    vertices: NDArray[np.float64] | None = None,
+    faces: NDArray[np.int64] | None = None,
+    d_n: NDArray[np.float64] | None = None,
+    frozen: NDArray[np.bool_] | None = None,
+    eps_values: NDArray[np.float64] | None = None,
+    workers: int | None = os.cpu_count(),
+    kind: str = "spline",
+    plot_path: str | os.PathLike | None = None,
+) -> EpsChoice:
+    """Pick eps_max by strategy name (``sigma-h``, ``lr-irregularity``, ``curve``, ``none``) or number.
+
+    ``sigma-h`` needs ``sigma_h_value``; ``lr-irregularity`` needs ``lr_vertices``/``lr_faces``;
+    ``curve`` needs ``vertices``, ``faces``, ``d_n``, ``frozen`` (and optionally ``eps_values``,
+    ``plot_path``).
+    """
+    if isinstance(strategy, (int, float)) and not isinstance(strategy, bool):
+        v = _positive(strategy, "eps_max")
+        return EpsChoice(v, "value", f"eps_max = {v:g} (given)")
+    s = str(strategy).strip().lower()
+    try:
+        v = float(s)
+    except ValueError:
+        pass
+    else:
+        v = _positive(v, "eps_max")
+        return EpsChoice(v, "value", f"eps_max = {v:g} (given)")
+    if s == "none":
+        return EpsChoice(0.0, "none", "no simplification requested")
+    if s == "sigma-h":
+        if sigma_h_value is None:
+            raise InputError("strategy sigma-h needs the LR vertical accuracy", hint="give --sigma-h VALUE")
+        return sigma_h(sigma_h_value)
+    if s == "lr-irregularity":
+        if lr_vertices is None or lr_faces is None:
+            raise InputError("strategy lr-irregularity needs the imported LR triangles")
+        return lr_irregularity(lr_vertices, lr_faces)
+    if s == "curve":
+        if vertices is None or faces is None or d_n is None or frozen is None:
+            raise InputError("strategy curve needs the transition surface, d_n and the frozen mask")
+        curve = simplification_curve(vertices, faces, d_n, frozen, eps_values, workers, kind=kind)
+        e, i = find_knee(curve.eps, curve.n_faces)
+        choice = EpsChoice(
+            e, "curve",
+            f"knee of the simplification curve over eps_max in [{curve.eps[0]:g}, {curve.eps[-1]:g}] "
+            f"({len(curve.eps)} samples): {curve.n_faces[i]} triangles at eps_max = {e:g}",
+            curve=curve,
+        )
+        if plot_path is not None:
+            plot_curve(curve, choice, plot_path)
+        return choice
+    raise InputError(
+        f"unknown eps_max strategy {strategy!r}",
+        hint="use sigma-h, lr-irregularity, curve, none or a number",
+    )

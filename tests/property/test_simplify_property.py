@@ -1,0 +1,65 @@
+"""Property tests for step 4: any height field, any eps_max, any collar shape -> checker passes."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from checker import annulus, check_simplification, ensure_blend_weight, jittered_grid  # noqa: E402
+
+from collar.simplify import simplify, tolerance_field  # noqa: E402
+
+ensure_blend_weight()
+
+# HYPOTHESIS_MAX_EXAMPLES=500 for a longer hunt
+SETTINGS = dict(max_examples=int(os.environ.get("HYPOTHESIS_MAX_EXAMPLES", "30")), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+
+def _height(xy, rng, kind, amp):
+    x, y = xy[:, 0], xy[:, 1]
+    if kind == 0:  # smooth
+        return amp * np.sin(x / 2.3) * np.cos(y / 3.1)
+    if kind == 1:  # noise
+        return amp * rng.normal(size=len(x))
+    if kind == 2:  # terraces: many exactly coplanar pieces
+        return amp * np.floor(x / 3.0)
+    return amp * (0.1 * x + np.abs(y - y.mean()) < 1.5)  # a step/ridge
+
+
+@settings(**SETTINGS)
+@given(seed=st.integers(0, 2**31 - 1), nx=st.integers(4, 14), ny=st.integers(4, 14),
+       kind=st.integers(0, 3), amp=st.floats(0.0, 5.0), eps_max=st.floats(0.0, 2.0),
+       variable=st.booleans())
+def test_height_fields(seed, nx, ny, kind, amp, eps_max, variable):
+    rng = np.random.default_rng(seed)
+    xy, f = jittered_grid(nx, ny, rng, jitter=0.35)
+    v = np.c_[xy, _height(xy, rng, kind, amp)]
+    eps = rng.uniform(0, eps_max, len(v)) if variable else np.full(len(v), eps_max)
+    frozen = rng.random(len(v)) < 0.05
+    r = simplify(v, f, eps, frozen)
+    check_simplification(v, f, eps, r.keep, r.faces, frozen=frozen, min_angle_deg=0.01)
+
+
+@settings(**SETTINGS)
+@given(seed=st.integers(0, 2**31 - 1), n_holes=st.integers(1, 2), r_in=st.floats(0.4, 1.5),
+       rings=st.integers(3, 6), kind=st.integers(0, 3), amp=st.floats(0.0, 2.0),
+       eps_max=st.floats(0.0, 1.0), weight=st.sampled_from(["spline", "linear", "power:3"]),
+       offset=st.booleans())
+def test_collars(seed, n_holes, r_in, rings, kind, amp, eps_max, weight, offset):
+    rng = np.random.default_rng(seed)
+    xy, f, d_n, border = annulus(r_in, 4.0, rings, rng, n_holes=n_holes)
+    z = _height(xy, rng, kind, amp)
+    if offset:  # georeferenced coordinates
+        xy = xy + np.array([390000.123, 5820000.456])
+        z = z + 312.25
+    v = np.c_[xy, z]
+    eps = tolerance_field(d_n, eps_max, weight)
+    r = simplify(v, f, eps, border)
+    check_simplification(v, f, eps, r.keep, r.faces, frozen=border, min_angle_deg=0.01)
+    assert r.keep[border].all()

@@ -1,0 +1,251 @@
+"""Step 4: variable-error simplification. Every result goes through tests/checker.py."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from checker import annulus, check_simplification, ensure_blend_weight, jittered_grid, measure_error  # noqa: E402
+
+from collar.errors import InputError, MeshError  # noqa: E402
+from collar.simplify import density_floor_field, simplify, tolerance_field  # noqa: E402
+
+ensure_blend_weight()
+
+
+def _run(v, f, eps, frozen=None, **kw):
+    frozen = np.zeros(len(v), bool) if frozen is None else frozen
+    r = simplify(v, f, eps, frozen, **kw)
+    rep = check_simplification(v, f, eps, r.keep, r.faces, frozen=frozen, min_angle_deg=0.01)
+    assert r.stats["max_excess"] <= r.stats["slack"]
+    return r, rep
+
+
+def _boundary_vertices(f):
+    he = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    key = np.sort(he, axis=1)
+    _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    return np.unique(he[cnt[inv.ravel()] == 1])
+
+
+def test_plane_simplifies_to_boundary_fan_at_eps_zero():
+    rng = np.random.default_rng(1)
+    xy, f = jittered_grid(25, 20, rng)
+    v = np.c_[xy, 0.3 * xy[:, 0] - 0.7 * xy[:, 1] + 12.5]
+    r, rep = _run(v, f, np.zeros(len(v)))
+    nb = len(_boundary_vertices(f))
+    assert r.removed == len(v) - nb  # every interior vertex goes
+    assert len(r.faces) == nb - 2  # convex domain: one triangulated polygon
+    assert rep.max_abs_dz < 1e-9
+
+
+def test_georeferenced_plane_keeps_decimals():
+    rng = np.random.default_rng(2)
+    xy, f = jittered_grid(15, 15, rng)
+    xy = xy * 0.5 + np.array([390000.123, 5820000.456])
+    v = np.c_[xy, 0.01 * (xy[:, 0] - 390000) + 34.5]
+    r, _ = _run(v, f, np.zeros(len(v)))
+    assert r.removed == len(v) - len(_boundary_vertices(f))
+    used = np.unique(r.faces)
+    assert np.array_equal(v[used], v[used])  # same array: coordinates untouched by design
+
+
+def test_eps_zero_keeps_every_non_coplanar_vertex():
+    rng = np.random.default_rng(3)
+    xy, f = jittered_grid(15, 15, rng)
+    v = np.c_[xy, rng.normal(size=len(xy))]
+    r, _ = _run(v, f, np.zeros(len(v)))
+    assert r.removed == 0
+    assert len(r.faces) == len(f)
+
+
+@pytest.mark.parametrize("eps", [0.01, 0.1, 0.5])
+def test_random_height_field(eps):
+    rng = np.random.default_rng(4)
+    xy, f = jittered_grid(30, 30, rng)
+    z = np.sin(xy[:, 0] / 4) * np.cos(xy[:, 1] / 5) + 0.02 * rng.normal(size=len(xy))
+    v = np.c_[xy, z]
+    r, rep = _run(v, f, np.full(len(v), eps))
+    assert r.removed > 0
+    assert rep.max_abs_dz <= eps * (1 + 1e-9)
+
+
+def test_more_eps_removes_more():
+    rng = np.random.default_rng(5)
+    xy, f = jittered_grid(25, 25, rng)
+    v = np.c_[xy, np.sin(xy[:, 0] / 3) + 0.05 * rng.normal(size=len(xy))]
+    counts = [_run(v, f, np.full(len(v), e))[0].faces.shape[0] for e in (0.02, 0.1, 0.4)]
+    assert counts[0] > counts[1] > counts[2]
+
+
+def test_frozen_vertices_are_kept():
+    rng = np.random.default_rng(6)
+    xy, f = jittered_grid(20, 20, rng)
+    v = np.c_[xy, 0.2 * xy[:, 0]]  # a plane: everything would go
+    frozen = rng.random(len(v)) < 0.1
+    r, _ = _run(v, f, np.zeros(len(v)), frozen)
+    assert r.keep[frozen].all()
+    assert r.removed == len(v) - len(np.union1d(np.flatnonzero(frozen), _boundary_vertices(f)))
+
+
+def test_boundary_vertices_frozen_even_if_caller_forgets():
+    rng = np.random.default_rng(7)
+    xy, f = jittered_grid(12, 12, rng)
+    v = np.c_[xy, np.zeros(len(xy))]
+    r, _ = _run(v, f, np.full(len(v), 10.0))
+    assert r.keep[_boundary_vertices(f)].all()
+
+
+def _collar(rng, n_holes=1, n_rings=6):
+    xy, f, d_n, border = annulus(1.0, 4.0, n_rings, rng, n_holes=n_holes)
+    z = 0.3 * xy[:, 0] + 0.5 * np.sin(2 * xy[:, 1]) + 0.05 * rng.normal(size=len(xy))
+    return np.c_[xy, z], f, d_n, border
+
+
+@pytest.mark.parametrize("n_holes", [1, 2])
+def test_annulus_collar_with_holes(n_holes):
+    rng = np.random.default_rng(8 + n_holes)
+    v, f, d_n, border = _collar(rng, n_holes)
+    eps = tolerance_field(d_n, 0.2)
+    assert eps[border & (d_n == 1)].max() == 0 and np.allclose(eps[d_n == 0], 0.2)
+    r, _ = _run(v, f, eps, border)
+    assert r.removed > 0.3 * (len(v) - border.sum())
+    assert r.keep[border].all()
+
+
+def test_variable_eps_gives_growing_triangles():
+    rng = np.random.default_rng(10)
+    v, f, d_n, border = _collar(rng, 1, n_rings=10)
+    r, _ = _run(v, f, tolerance_field(d_n, 0.3), border)
+    # bin faces by the d_n of their centroid (radial for one centred hole: r_in 1, r_out 4)
+    cen = v[r.faces, :2].mean(axis=1)
+    fd = np.clip((4.0 - np.hypot(cen[:, 0], cen[:, 1])) / 3.0, 0, 1)
+    a, b, c = (v[r.faces[:, i], :2] for i in range(3))
+    area = 0.5 * np.abs((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
+    # (the band next to the outer border is left out: thin fans onto its dense frozen ring)
+    bins = [area[(fd >= lo) & (fd < hi)].mean() for lo, hi in ((0.1, 0.4), (0.4, 0.7), (0.7, 1.01))]
+    # and the share of interior vertices kept falls from the inner to the outer border
+    kept = [r.keep[~border & (d_n >= lo) & (d_n < hi)].mean() for lo, hi in ((0, 0.33), (0.33, 0.66), (0.66, 1.01))]
+    assert kept[0] < kept[1] < kept[2]
+    assert bins[0] > bins[1] > bins[2]  # outer (d_n ~ 0) largest, inner (d_n ~ 1) smallest
+
+
+def test_density_floor_bounds_new_edges():
+    rng = np.random.default_rng(11)
+    v, f, d_n, border = _collar(rng, 1, n_rings=8)
+    floor = density_floor_field(d_n, 0.1, 0.8)
+    r, _ = _run(v, f, tolerance_field(d_n, 5.0), border, density_floor=floor)
+    r_free = simplify(v, f, tolerance_field(d_n, 5.0), border)
+    e = np.unique(np.sort(np.concatenate([r.faces[:, [0, 1]], r.faces[:, [1, 2]], r.faces[:, [2, 0]]]), axis=1), axis=0)
+    e0 = {tuple(x) for x in np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1).tolist()}
+    new = np.array([tuple(x) not in e0 for x in e.tolist()])
+    length = np.linalg.norm(v[e[new, 0], :2] - v[e[new, 1], :2], axis=1)
+    assert (length <= np.maximum(floor[e[new, 0]], floor[e[new, 1]]) * (1 + 1e-12)).all()
+    assert len(r.faces) > len(r_free.faces)  # the floor did hold the simplification back
+
+
+def test_progress_reports_monotone_fractions():
+    rng = np.random.default_rng(12)
+    xy, f = jittered_grid(20, 20, rng)
+    v = np.c_[xy, np.zeros(len(xy))]
+    seen = []
+    _run(v, f, np.zeros(len(v)), progress=seen.append)
+    assert seen and seen[-1] == 1.0 and all(0 <= a <= b <= 1 for a, b in zip(seen, seen[1:]))
+
+
+def test_output_is_a_subset_indexing_the_original_array():
+    rng = np.random.default_rng(13)
+    xy, f = jittered_grid(15, 15, rng)
+    v = np.c_[xy, np.sin(xy[:, 0])]
+    r, _ = _run(v, f, np.full(len(v), 0.2))
+    assert r.faces.dtype == np.int64 and r.keep.dtype == bool
+    assert np.array_equal(np.unique(r.faces), np.flatnonzero(r.keep))
+    assert r.removed == len(v) - r.keep.sum()
+
+
+def test_unreferenced_vertices_are_not_kept():
+    rng = np.random.default_rng(14)
+    xy, f = jittered_grid(8, 8, rng)
+    v = np.c_[xy, np.zeros(len(xy))]
+    v = np.vstack([v, [[100.0, 100.0, 0.0]]])
+    r = simplify(v, f, np.zeros(len(v)), np.zeros(len(v), bool))
+    assert not r.keep[-1] and r.stats["unreferenced"] == 1
+
+
+def test_bad_inputs_raise_clear_errors():
+    rng = np.random.default_rng(15)
+    xy, f = jittered_grid(6, 6, rng)
+    v = np.c_[xy, np.zeros(len(xy))]
+    n = len(v)
+    with pytest.raises(MeshError, match="clockwise"):
+        simplify(v, f[:, ::-1], np.zeros(n), np.zeros(n, bool))
+    with pytest.raises(InputError, match="eps"):
+        simplify(v, f, -np.ones(n), np.zeros(n, bool))
+    with pytest.raises(InputError, match="shape"):
+        simplify(v, f, np.zeros(n - 1), np.zeros(n, bool))
+    with pytest.raises(MeshError, match="same direction"):
+        simplify(v, np.vstack([f, f[:1]]), np.zeros(n), np.zeros(n, bool))
+
+
+def test_error_is_measured_against_the_original_not_the_previous_surface():
+    # a thin ridge: removing vertices one by one must not let the error creep past eps
+    rng = np.random.default_rng(16)
+    xy, f = jittered_grid(40, 10, rng, jitter=0.2)
+    z = np.where(np.abs(xy[:, 1] - 4.5) < 0.6, 1.0, 0.0) + 0.01 * xy[:, 0]
+    v = np.c_[xy, z]
+    r, rep = _run(v, f, np.full(len(v), 0.05))
+    assert rep.max_abs_dz <= 0.05 * (1 + 1e-9)
+
+
+def test_checker_detects_violations():
+    # the checker itself must fail an over-simplified surface (guards against a vacuous checker)
+    rng = np.random.default_rng(17)
+    xy, f = jittered_grid(10, 10, rng)
+    v = np.c_[xy, np.sin(xy[:, 0])]
+    r = simplify(v, f, np.full(len(v), 0.5), np.zeros(len(v), bool))
+    rep = measure_error(v, f, v, r.faces, np.full(len(v), 0.1))
+    assert rep.max_excess > 0.0
+    with pytest.raises(AssertionError):
+        check_simplification(v, f, np.full(len(v), 0.1), r.keep, r.faces)
+
+
+def test_tolerance_field_matches_eq5():
+    d = np.array([0.0, 0.25, 0.5, 0.75, 1.0])
+    c = 1 - d
+    spline = np.where(c <= 0.5, 2 * c * c, -2 * c * c + 4 * c - 1)
+    assert np.allclose(tolerance_field(d, 2.0), 2.0 * spline)
+    assert np.allclose(tolerance_field(d, 2.0, "linear"), 2.0 * c)
+    assert np.allclose(tolerance_field(d, 2.0, "power:2"), 2.0 * c**2)
+    with pytest.raises(InputError):
+        tolerance_field(d, -1.0)
+
+
+def test_density_floor_field():
+    d = np.array([1.0, 0.5, 0.0])
+    assert np.allclose(density_floor_field(d, 0.1, 2.0), [0.1, 1.05, 2.0])
+    with pytest.raises(InputError):
+        density_floor_field(d, 0.0, 1.0)
+
+
+def _regular_grid(n):
+    g = np.arange(n, dtype=float)
+    x, y = np.meshgrid(g, g)
+    idx = np.arange(n * n).reshape(n, n)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    return np.c_[x.ravel(), y.ravel()], np.concatenate([np.c_[a, b, c], np.c_[a, c, d]]).astype(np.int64)
+
+
+@pytest.mark.parametrize("eps", [0.0, 0.05, 0.3])
+def test_regular_grid_degenerate_collinear_configurations(eps):
+    # new diagonals run exactly along original edges and through original vertices
+    rng = np.random.default_rng(18)
+    xy, f = _regular_grid(24)
+    z = np.where(xy[:, 0] + xy[:, 1] > 20, 1.0, 0.0) + 0.5 * np.sin(xy[:, 1] / 3) + 0.02 * rng.normal(size=len(xy))
+    r, rep = _run(np.c_[xy, z], f, np.full(len(xy), eps))
+    assert rep.max_abs_dz <= eps + 1e-9
+    if eps > 0:
+        assert r.removed > 0

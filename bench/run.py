@@ -88,7 +88,8 @@ def bench_db(quick: bool, dsn: str) -> dict:
 
     from collar.db.connect import connect
     from collar.db.geometry import pointz_ewkb, trianglez_ewkb
-    from collar.db.meshes import _copy_in, export_mesh, load_mesh
+    from collar.db.bulk import copy_in as _copy_in
+    from collar.db.meshes import export_mesh, load_mesh
 
     mesh = grid_mesh(300 if quick else 1000)
     conn = connect(dsn)

@@ -105,11 +105,14 @@ def one_shot(*, hr_file: Path, lr_file: Path, borders_file: Path, out_dir: Path,
     integrated.vertex_data.clear()
     write_ply(out_dir / "integrated.ply", integrated, comments=[f"collar run {run_id}", "part: 0 LR, 1 transition, 2 HR"])
     timings["export_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    pictures = _pictures(out_dir, integrated, vertices, faces)
+    timings["pictures_s"] = time.perf_counter() - t
     timings["total_s"] = time.perf_counter() - t_start
 
     report = dict(row["report"] or {})
     report["command_timings"] = timings
-    report["files"] = {"transition": "transition.ply", "integrated": "integrated.ply"}
+    report["files"] = {"transition": "transition.ply", "integrated": "integrated.ply", **pictures}
     report["inputs"] = {"hr": str(hr_file), "lr": str(lr_file), "borders": str(borders_file), "srid": srid}
     (out_dir / "report.json").write_text(json.dumps(report, indent=2, default=str))
     passed = sum(1 for c in report.get("checks", []) if c.get("passed") is True)
@@ -117,6 +120,22 @@ def one_shot(*, hr_file: Path, lr_file: Path, borders_file: Path, out_dir: Path,
     return (f"run {run_id}: {len(faces)} transition faces, {len(vertices['x'])} vertices; "
             f"integrated model {integrated.n_faces} faces; checks passed {passed}"
             + (f", FAILED: {', '.join(failed)}" if failed else "") + f"; wrote {out_dir}/")
+
+
+def _pictures(out_dir: Path, integrated, vertices: dict, faces) -> dict[str, str]:
+    """Plan view, d_n map and density plot next to the PLYs (names relative to out_dir)."""
+    import numpy as np
+
+    from collar.plots import plot_d_n, plot_density, plot_plan
+
+    xyz = np.column_stack([vertices["x"], vertices["y"], vertices["z"]])
+    plot_plan(integrated, out_dir / "view.png")
+    plot_d_n(xyz, faces, vertices["d_n"], out_dir / "d_n.png")
+    plot_density(xyz, faces, vertices["d_n"], out_dir / "density.png")
+    files = {"view": "view.png", "d_n_map": "d_n.png", "density": "density.png"}
+    if (out_dir / "simplification_curve.png").exists():
+        files["simplification_curve"] = "simplification_curve.png"
+    return files
 
 
 def _wait(conn, run_id: int, timeout_s: float = 3600.0) -> None:
@@ -142,4 +161,4 @@ def demo(out_dir: Path, *, dsn: str | None = None, data_dir: Path | None = None)
     srid = int(meta.get("srid", 26915))
     return one_shot(hr_file=folder / "hr.ply", lr_file=folder / "lr.ply", borders_file=folder / "borders.geojson",
                     out_dir=out_dir, srid=srid, hr_name="demo_hr", lr_name="demo_lr",
-                    eps_strategy="none", dsn=dsn, data_dir=data_dir)
+                    eps_strategy="curve", dsn=dsn, data_dir=data_dir)

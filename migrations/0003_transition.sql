@@ -62,27 +62,28 @@ CREATE TABLE model.runs (
 CREATE INDEX runs_queued_idx ON model.runs (run_id) WHERE status = 'queued';
 COMMENT ON TABLE model.runs IS 'collar: one row per transition run; workers claim queued rows with FOR UPDATE SKIP LOCKED';
 
--- Step 1 selections, per run (read by the worker)
+-- Step 1 selections, per run (read by the worker). No foreign keys: a per-row check costs more
+-- than the insert itself on million-row selections; sql/runs.sql deletes them with their run.
 CREATE TABLE model.run_hr_faces (
-  run_id  bigint NOT NULL REFERENCES model.runs ON DELETE CASCADE,
+  run_id  bigint NOT NULL,
   face_id integer NOT NULL,
   zone    char(1) NOT NULL CHECK (zone IN ('A', 'C')),
   PRIMARY KEY (run_id, face_id)
 );
 CREATE TABLE model.run_hr_points (
-  run_id    bigint NOT NULL REFERENCES model.runs ON DELETE CASCADE,
+  run_id    bigint NOT NULL,
   vertex_id integer NOT NULL,
   z_low     float8,
   PRIMARY KEY (run_id, vertex_id)
 );
 CREATE TABLE model.run_lr_faces (
-  run_id  bigint NOT NULL REFERENCES model.runs ON DELETE CASCADE,
+  run_id  bigint NOT NULL,
   face_id integer NOT NULL,
   zone    char(1) NOT NULL CHECK (zone IN ('A', 'C')),  -- C: imported for the transition; A: under the object, dropped
   PRIMARY KEY (run_id, face_id)
 );
 CREATE TABLE model.run_lr_points (
-  run_id    bigint NOT NULL REFERENCES model.runs ON DELETE CASCADE,
+  run_id    bigint NOT NULL,
   vertex_id integer NOT NULL,
   in_zone_c boolean NOT NULL,
   z_high    float8,

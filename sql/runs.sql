@@ -81,3 +81,16 @@ BEGIN
   DELETE FROM model.runs r WHERE r.run_id = delete_run.run_id;
 END $$;
 COMMENT ON FUNCTION model.delete_run(bigint) IS 'Delete a run with its step-1 selections, results and view.';
+
+-- The step-1 selections have no foreign key (speed); they go with their run.
+CREATE OR REPLACE FUNCTION model._delete_run_selections() RETURNS trigger
+LANGUAGE plpgsql AS $$
+BEGIN
+  DELETE FROM model.run_hr_faces WHERE run_id IN (SELECT run_id FROM old_runs);
+  DELETE FROM model.run_hr_points WHERE run_id IN (SELECT run_id FROM old_runs);
+  DELETE FROM model.run_lr_faces WHERE run_id IN (SELECT run_id FROM old_runs);
+  DELETE FROM model.run_lr_points WHERE run_id IN (SELECT run_id FROM old_runs);
+  RETURN NULL;
+END $$;
+CREATE OR REPLACE TRIGGER runs_delete_selections AFTER DELETE ON model.runs
+  REFERENCING OLD TABLE AS old_runs FOR EACH STATEMENT EXECUTE FUNCTION model._delete_run_selections();

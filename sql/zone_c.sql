@@ -66,13 +66,16 @@ BEGIN
   -- undirected edges of the HR faces, each with its face and opposite corner
   DROP TABLE IF EXISTS _hr_edge;
   CREATE TEMP TABLE _hr_edge ON COMMIT DROP AS
-    SELECT least(e.u, e.v) AS a, greatest(e.u, e.v) AS b, e.u, e.v, e.w, f.face_id
+    SELECT least(e.u, e.v) AS a, greatest(e.u, e.v) AS b, e.u, e.v, e.w, f.face_id, false AS border
       FROM hr_model.faces f,
            LATERAL (VALUES (f.v1, f.v2, f.v3), (f.v2, f.v3, f.v1), (f.v3, f.v1, f.v2)) AS e(u, v, w)
      WHERE f.model_id = r.hr_model_id;
   CREATE INDEX ON _hr_edge (a, b);
-  CREATE INDEX ON _hr_edge (face_id);
+  -- the flood fill must not cross border edges: flag them once instead of probing per step
+  UPDATE _hr_edge e SET border = true FROM _border_edge be WHERE be.a = e.a AND be.b = e.b;
+  CREATE INDEX ON _hr_edge (face_id) INCLUDE (a, b, border);
   ANALYZE _hr_edge;
+  ANALYZE _border_edge;
 
   -- seeds: for each directed border edge u->v, the face u,v,w with w to the left of u->v; on an
   -- inner border also a face with w straight above the edge in plan (the foot of a vertical wall)
@@ -105,7 +108,7 @@ BEGIN
         FROM fill
         JOIN _hr_edge e ON e.face_id = fill.face_id
         JOIN _hr_edge n ON n.a = e.a AND n.b = e.b AND n.face_id <> e.face_id
-       WHERE NOT EXISTS (SELECT 1 FROM _border_edge be WHERE be.a = e.a AND be.b = e.b)
+       WHERE NOT e.border
   )
   SELECT zone, face_id FROM fill;
 

@@ -31,17 +31,26 @@ LANGUAGE sql STABLE AS $$
 $$;
 COMMENT ON FUNCTION model.run_status(bigint) IS 'Status, progress (0-1), current step, error text and worker of a transition run.';
 
--- Runs whose worker stopped heartbeating go back to the queue (called by every worker).
-CREATE OR REPLACE FUNCTION model.requeue_stale_runs(stale_after interval DEFAULT '2 minutes') RETURNS integer
+-- Runs whose worker stopped heartbeating go back to the queue (called by every worker); a run
+-- that has already killed max_attempts workers is failed instead of being retried forever.
+DROP FUNCTION IF EXISTS model.requeue_stale_runs(interval);
+CREATE OR REPLACE FUNCTION model.requeue_stale_runs(stale_after interval DEFAULT '2 minutes',
+                                                    max_attempts integer DEFAULT 3) RETURNS integer
 LANGUAGE sql AS $$
   WITH s AS (
-    UPDATE model.runs SET status = 'queued', worker = NULL, step = 'requeued: worker stopped heartbeating'
+    UPDATE model.runs
+       SET status = CASE WHEN attempts >= max_attempts THEN 'failed' ELSE 'queued' END,
+           error = CASE WHEN attempts >= max_attempts
+                        THEN format('%s workers stopped heartbeating while working this run', attempts) END,
+           finished_at = CASE WHEN attempts >= max_attempts THEN now() END,
+           worker = NULL,
+           step = CASE WHEN attempts >= max_attempts THEN 'failed: workers died' ELSE 'requeued: worker stopped heartbeating' END
      WHERE status = 'running' AND heartbeat_at < now() - stale_after
     RETURNING run_id)
   SELECT count(*)::integer FROM s
 $$;
-COMMENT ON FUNCTION model.requeue_stale_runs(interval) IS
-  'Put running runs whose worker has not sent a heartbeat for stale_after back in the queue; returns how many.';
+COMMENT ON FUNCTION model.requeue_stale_runs(interval, integer) IS
+  'Put running runs whose worker has not sent a heartbeat for stale_after back in the queue (or fail them after max_attempts); returns how many.';
 
 -- One view per finished run: the integrated model (zone B + transition + HR object) as
 -- POLYGON Z rows with a part column, ready as a QGIS layer.

@@ -381,8 +381,8 @@ def _triangulate(inp: CollarInput, tol: Tolerance, use_tree: bool) -> Transition
         proper &= ~ends_on & (dp > tol.on_segment) & (dq > tol.on_segment)
         if proper.any():
             ci, cj = ei[proper], sj[proper]
-            t = (c3 / (c3 - c4))[proper]
-            s = (c1 / (c1 - c2))[proper]
+            t = c3[proper] / (c3[proper] - c4[proper])  # divide only where the lines do cross
+            s = c1[proper] / (c1[proper] - c2[proper])
             la, lb = edges[ci, 0], edges[ci, 1]
             # original coordinates interpolated directly (no centre round trip needed)
             oa, ob = inp.lr_xyz[la], inp.lr_xyz[lb]

@@ -24,7 +24,7 @@ from collar.db import runs as q
 from collar.db.bulk import copy_out
 from collar.db.connect import connect
 from collar.db.meshes import export_mesh
-from collar.errors import CollarError
+from collar.errors import CollarError, TriangulationError
 from collar.integrate import integrate
 from collar.mesh import TriMesh
 from collar.quality import run_checks
@@ -98,7 +98,7 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
                           lr_faces=data.lr_faces, inner_loops=data.inner_loops, outer_loop=data.outer_loop)
         fetch_s = time.perf_counter() - t0
         params = TransitionParams.from_dict(run.params)
-        result = build_transition_surface(inp, params, progress=report, curve_png=curve_png)
+        result = _isolated(build_transition_surface, inp, params, progress=report, curve_png=curve_png)
         report("check", 0.0)
         t = time.perf_counter()
         checks = check_result(conn, run, result, data)
@@ -129,6 +129,52 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
     finally:
         beat.stop.set()
         conn.close()
+
+
+def _isolated(fn: Callable, *args: object, progress: Progress, **kwargs: object):
+    """Run steps 2–4 in a forked child so a crash inside Triangle (it can segfault on degenerate
+    input instead of raising) fails the run instead of killing the worker. Progress comes back
+    through a pipe."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("fork")
+    recv, send = ctx.Pipe(duplex=False)
+
+    def child() -> None:
+        try:
+            res = fn(*args, progress=lambda step, frac: send.send(("progress", step, frac)), **kwargs)
+            send.send(("result", res))
+        except BaseException as exc:  # noqa: BLE001 - everything goes back to the parent
+            send.send(("error", exc))
+        finally:
+            send.close()
+
+    proc = ctx.Process(target=child)  # not a daemon: the curve strategy starts its own pool
+    proc.start()
+    send.close()
+    try:
+        while True:
+            try:
+                msg = recv.recv()
+            except EOFError:
+                proc.join()
+                raise TriangulationError(
+                    f"the computation process died (exit code {proc.exitcode}; a negative code is a signal, "
+                    "-11 a segmentation fault inside Triangle)",
+                    hint="the collar likely holds duplicate points or a vertex lying on a border edge; "
+                         "check the HR mesh near the borders",
+                ) from None
+            if msg[0] == "progress":
+                progress(msg[1], msg[2])
+            elif msg[0] == "result":
+                return msg[1]
+            else:
+                raise msg[1]
+    finally:
+        if proc.is_alive():
+            proc.kill()
+        proc.join()
+        recv.close()
 
 
 def check_result(conn: psycopg.Connection, run: q.Run, result: TransitionResult, data: q.StepOneData) -> list[dict]:
@@ -212,11 +258,31 @@ def make_report(run: q.Run, result: TransitionResult, checks: list[dict]) -> dic
         "counts": counts,
         "timings": timings,
         "epsilon": result.epsilon,
-        "simplify": result.simplify_stats,
+        "simplification": _simplification_summary(result),
         "checks": checks,
         "all_checks_passed": all(c.get("passed") is not False for c in checks),
         "d_n": {"min": float(d_n.min()), "max": float(d_n.max())} if len(d_n) else {},
     }
+
+
+def _simplification_summary(result: TransitionResult) -> dict:
+    """Triangle counts before/after, and the deviation the simplifier measured (exactly, on the
+    overlay with the unsimplified surface) against the bound."""
+    st = result.simplify_stats
+    out: dict = {
+        "faces_before": result.counts["transition_faces_unsimplified"],
+        "faces_after": result.counts["transition_faces"],
+        "vertices_removed": int(st.get("removed", 0)),
+    }
+    eps_max = result.epsilon.get("value")
+    if st:
+        out["max_vertical_deviation"] = st.get("max_abs_dz")
+        out["max_deviation_minus_eps"] = st.get("max_excess")  # <= 0 (within float slack): bound held
+        out["float_slack"] = st.get("slack")
+        if eps_max:
+            out["max_deviation_over_eps_max"] = float(st.get("max_abs_dz", 0.0)) / float(eps_max)
+        out["seconds"] = st.get("seconds")
+    return out
 
 
 def run_worker(dsn: str, *, once: bool = False, poll_s: float = 30.0, run_id: int | None = None,

@@ -90,9 +90,11 @@ CREATE TABLE model.run_lr_points (
   PRIMARY KEY (run_id, vertex_id)
 );
 
--- Results: the transition surface, partitioned by run like the models
+-- Results: the transition surface, partitioned by run like the models. No foreign key to runs:
+-- attaching a partition would then lock model.runs against every heartbeat and claim; the
+-- partitions are dropped with their run (sql/runs.sql).
 CREATE TABLE model.transition_points (
-  run_id    bigint NOT NULL REFERENCES model.runs ON DELETE CASCADE,
+  run_id    bigint NOT NULL,
   vertex_id integer NOT NULL,
   x float8 NOT NULL, y float8 NOT NULL, z float8 NOT NULL,
   z_low float8, z_high float8, dz float8,
@@ -104,7 +106,7 @@ CREATE TABLE model.transition_points (
 ) PARTITION BY LIST (run_id);
 COMMENT ON COLUMN model.transition_points.origin IS '0 HR vertex, 1 LR vertex, 2 crossing of an LR edge with the outer border';
 CREATE TABLE model.transition_faces (
-  run_id  bigint NOT NULL REFERENCES model.runs ON DELETE CASCADE,
+  run_id  bigint NOT NULL,
   face_id integer NOT NULL,
   v1 integer NOT NULL, v2 integer NOT NULL, v3 integer NOT NULL,
   geom geometry(PolygonZ) NOT NULL,

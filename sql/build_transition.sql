@@ -29,7 +29,8 @@ BEGIN
             DETAIL = 'The transition is built in one coordinate system; collar does not reproject.',
             HINT = 'Reproject one model (e.g. with PDAL or QGIS) and load it again with the matching --srid.';
   END IF;
-  IF weight !~ '^(spline|linear|power:[0-9]*\.?[0-9]+)$' THEN
+  IF (CASE WHEN weight ~ '^power:[0-9]*\.?[0-9]+$' THEN substr(weight, 7)::float8 <= 0
+           ELSE weight NOT IN ('spline', 'linear') END) THEN
     RAISE EXCEPTION 'unknown weight "%"', weight
       USING ERRCODE = '22023',
             DETAIL = 'weight must be spline (eq. 3 of the paper), linear, or power:A with A > 0.',
@@ -42,13 +43,17 @@ BEGIN
             HINT = 'Pass eps_max => 0.1 with eps_strategy => ''value'' for a fixed bound.';
   END IF;
   IF eps_strategy = 'sigma-h' AND sigma_h IS NULL OR eps_strategy = 'value' AND eps_max IS NULL
-     OR coalesce(eps_max, 0) < 0 OR coalesce(sigma_h, 0) < 0 THEN
-    RAISE EXCEPTION 'eps_strategy "%" needs a non-negative %', eps_strategy,
+     OR coalesce(eps_max, 0) < 0 OR coalesce(sigma_h, 0) < 0
+     OR eps_max IN ('NaN', 'Infinity') OR sigma_h IN ('NaN', 'Infinity') THEN
+    RAISE EXCEPTION 'eps_strategy "%" needs a finite non-negative %', eps_strategy,
         CASE WHEN eps_strategy = 'sigma-h' THEN 'sigma_h' ELSE 'eps_max' END
       USING ERRCODE = '22023',
             DETAIL = 'sigma-h uses the LR height accuracy as the bound; value uses eps_max directly.',
             HINT = 'Pass sigma_h => 0.15 (metres) or eps_max => 0.1.';
   END IF;
+
+  -- borders first (CL020): without them the face classification below reports a misleading CL021
+  PERFORM model.zone_c(hr_model, border_set);
 
   INSERT INTO model.runs (hr_model_id, lr_model_id, border_set, srid, params, step)
   VALUES (hr_id, lr_id, border_set, hr_srid,

@@ -14,7 +14,7 @@ BEGIN
   IF s IN ('done', 'failed', 'cancelled') THEN
     RAISE EXCEPTION 'run % is already %', run_id, s
       USING ERRCODE = 'CL040', DETAIL = 'Only queued or running runs can be cancelled.',
-            HINT = 'Delete finished runs with DELETE FROM model.runs WHERE run_id = ...;';
+            HINT = format('Delete a finished run with its results and view: SELECT model.delete_run(%s);', run_id);
   END IF;
   UPDATE model.runs r SET status = 'cancelled', finished_at = now(), step = 'cancelled by user'
    WHERE r.run_id = cancel_run.run_id;
@@ -37,16 +37,21 @@ DROP FUNCTION IF EXISTS model.requeue_stale_runs(interval);
 CREATE OR REPLACE FUNCTION model.requeue_stale_runs(stale_after interval DEFAULT '2 minutes',
                                                     max_attempts integer DEFAULT 3) RETURNS integer
 LANGUAGE sql AS $$
-  WITH s AS (
-    UPDATE model.runs
+  -- a locked row is a run being finished (or cancelled) right now: skip it, never wait for it
+  WITH stale AS (
+    SELECT run_id FROM model.runs
+     WHERE status = 'running' AND heartbeat_at < now() - stale_after
+       FOR UPDATE SKIP LOCKED),
+  s AS (
+    UPDATE model.runs r
        SET status = CASE WHEN attempts >= max_attempts THEN 'failed' ELSE 'queued' END,
            error = CASE WHEN attempts >= max_attempts
                         THEN format('%s workers stopped heartbeating while working this run', attempts) END,
            finished_at = CASE WHEN attempts >= max_attempts THEN now() END,
            worker = NULL,
            step = CASE WHEN attempts >= max_attempts THEN 'failed: workers died' ELSE 'requeued: worker stopped heartbeating' END
-     WHERE status = 'running' AND heartbeat_at < now() - stale_after
-    RETURNING run_id)
+      FROM stale WHERE r.run_id = stale.run_id
+    RETURNING r.run_id)
   SELECT count(*)::integer FROM s
 $$;
 COMMENT ON FUNCTION model.requeue_stale_runs(interval, integer) IS
@@ -85,16 +90,20 @@ BEGIN
       USING ERRCODE = 'CL040', DETAIL = 'No row in model.runs has this run_id.',
             HINT = 'List runs with: SELECT run_id, status FROM model.runs ORDER BY run_id DESC;';
   END IF;
-  EXECUTE format('DROP VIEW IF EXISTS model.%I', 'run_' || run_id || '_integrated');
-  EXECUTE format('DROP TABLE IF EXISTS model.%I, model.%I', 'transition_points_r' || run_id, 'transition_faces_r' || run_id);
-  DELETE FROM model.runs r WHERE r.run_id = delete_run.run_id;
+  DELETE FROM model.runs r WHERE r.run_id = delete_run.run_id;  -- the trigger drops results and view
 END $$;
 COMMENT ON FUNCTION model.delete_run(bigint) IS 'Delete a run with its step-1 selections, results and view.';
 
--- The step-1 selections have no foreign key (speed); they go with their run.
+-- The step-1 selections and the result partitions have no foreign key (speed, and no lock on
+-- model.runs while results are attached); they go with their run, however it is deleted.
 CREATE OR REPLACE FUNCTION model._delete_run_selections() RETURNS trigger
 LANGUAGE plpgsql AS $$
+DECLARE id bigint;
 BEGIN
+  FOR id IN SELECT run_id FROM old_runs LOOP
+    EXECUTE format('DROP VIEW IF EXISTS model.%I', 'run_' || id || '_integrated');
+    EXECUTE format('DROP TABLE IF EXISTS model.%I, model.%I', 'transition_points_r' || id, 'transition_faces_r' || id);
+  END LOOP;
   DELETE FROM model.run_hr_faces WHERE run_id IN (SELECT run_id FROM old_runs);
   DELETE FROM model.run_hr_points WHERE run_id IN (SELECT run_id FROM old_runs);
   DELETE FROM model.run_lr_faces WHERE run_id IN (SELECT run_id FROM old_runs);

@@ -22,6 +22,13 @@ BEGIN
   SELECT m.srid INTO srid FROM hr_model.models m WHERE m.model_id = hr_id;
   SELECT model._loop_polygon(hr_id, b.vertex_ids, srid) INTO outer_poly
     FROM hr_model.borders b WHERE b.model_id = hr_id AND b.border_set = zone_c.border_set AND b.role = 'outer';
+  IF (SELECT count(*) FROM hr_model.borders b
+       WHERE b.model_id = hr_id AND b.border_set = zone_c.border_set AND b.role = 'outer') > 1 THEN
+    RAISE EXCEPTION 'HR model "%" has more than one outer border in border set "%"', hr_model, border_set
+      USING ERRCODE = 'CL020',
+            DETAIL = 'A border set has exactly one row with role = ''outer''.',
+            HINT = 'Delete the extra outer rows from hr_model.borders, or move them to another border set.';
+  END IF;
   IF outer_poly IS NULL THEN
     RAISE EXCEPTION 'HR model "%" has no outer border in border set "%"', hr_model, border_set
       USING ERRCODE = 'CL020',

@@ -105,6 +105,10 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
         result.timings["check_s"] = time.perf_counter() - t
         result.timings["fetch_s"] = fetch_s
         report("write", 0.0)
+        # write_results holds the run row until commit: a heartbeat waiting for it would deadlock
+        # with the partitions' ATTACH (SHARE ROW EXCLUSIVE on model.runs), so the beats stop here
+        beat.stop.set()
+        thread.join()
         t = time.perf_counter()
         rep = make_report(run, result, checks)
         written = q.write_results(conn, run, worker, vertices=result.vertices, faces=result.faces,
@@ -152,8 +156,12 @@ def _isolated(fn: Callable, *args: object, progress: Progress, **kwargs: object)
     proc = ctx.Process(target=child)  # not a daemon: the curve strategy starts its own pool
     proc.start()
     send.close()
+    last = ("triangulate", 0.0)
     try:
         while True:
+            if not recv.poll(1.0):
+                progress(*last)  # re-reports the last step: raises RunCancelled once cancelled
+                continue
             try:
                 msg = recv.recv()
             except EOFError:
@@ -165,7 +173,8 @@ def _isolated(fn: Callable, *args: object, progress: Progress, **kwargs: object)
                          "check the HR mesh near the borders",
                 ) from None
             if msg[0] == "progress":
-                progress(msg[1], msg[2])
+                last = (msg[1], msg[2])
+                progress(*last)
             elif msg[0] == "result":
                 return msg[1]
             else:

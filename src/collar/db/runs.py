@@ -29,7 +29,7 @@ RETURNING r.*
 
 HEARTBEAT = """
 UPDATE model.runs SET heartbeat_at = now(), progress = %(progress)s, step = %(step)s
- WHERE run_id = %(run_id)s AND worker = %(worker)s
+ WHERE run_id = %(run_id)s AND worker = %(worker)s AND status = 'running'
 RETURNING status
 """
 
@@ -159,8 +159,8 @@ def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: 
     m = sql.Identifier("model")
     rid = run.run_id
     with conn.transaction():
-        status, owner = conn.execute(LOCK_FOR_FINISH, (rid,)).fetchone()
-        if status != "running" or owner != worker:
+        row = conn.execute(LOCK_FOR_FINISH, (rid,)).fetchone()
+        if row is None or row[0] != "running" or row[1] != worker:  # cancelled, taken over or deleted
             return False
         n = len(vertices["x"])
         xyz = np.column_stack([vertices["x"], vertices["y"], vertices["z"]])

@@ -1,0 +1,201 @@
+"""The ``collar`` command line as a user runs it: a subprocess against the test database."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import psycopg
+import pytest
+from plyfile import PlyData
+
+import synthetic
+from collar.mesh import TriMesh
+from collar.samples import bundled_sample_dir
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "cases"))
+from support import load_case, rings_geojson  # noqa: E402
+
+SAMPLE = bundled_sample_dir()
+SAMPLE_SRID = 26915
+
+
+@pytest.fixture(autouse=True)
+def _schema_up_to_date(dsn: str) -> None:
+    """Apply pending sql/*.sql changes in-process first (the template database may predate an edit
+    of sql/), so the commands' stderr holds only what the test is about, not migration log lines."""
+    from collar.db.connect import connect
+
+    connect(dsn).close()
+
+
+def collar(*args: str | Path, dsn: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if k not in ("COLLAR_DSN", "PGHOST", "PGDATABASE", "PGSERVICE", "PGPORT")}
+    return subprocess.run([sys.executable, "-m", "collar.cli", *map(str, args), "--dsn", dsn],
+                          capture_output=True, text=True, timeout=timeout, env=env)
+
+
+def sample_run(tmp: Path, dsn: str, *extra: str) -> tuple[subprocess.CompletedProcess, Path]:
+    out = tmp / "out"
+    p = collar("run", "--hr", SAMPLE / "hr.ply", "--lr", SAMPLE / "lr.ply", "--borders", SAMPLE / "borders.geojson",
+               "--out", out, "--srid", str(SAMPLE_SRID), *extra, dsn=dsn)
+    assert p.returncode == 0, p.stderr
+    return p, out
+
+
+def props(ply: PlyData, element: str) -> dict[str, str]:
+    """Property name -> PLY type name as written in the header (list properties: 'list COUNT ITEM')."""
+    out: dict[str, str] = {}
+    current = None
+    for line in str(ply.header).splitlines():
+        words = line.split()
+        if words[:1] == ["element"]:
+            current = words[1]
+        elif words[:1] == ["property"] and current == element:
+            out[words[-1]] = " ".join(words[1:-1])
+    return out
+
+
+def check_names(report: dict) -> dict[str, bool | None]:
+    return {c["name"]: c.get("passed") for c in report["checks"]}
+
+
+def test_run_on_the_bundled_sample_writes_ply_and_report(tmp_path: Path, dsn: str, db: psycopg.Connection) -> None:
+    p, out = sample_run(tmp_path, dsn)
+    assert "transition faces" in p.stdout
+    # transition.ply: the vertex attributes of DESIGN §4, doubles, origin as uchar
+    tr = PlyData.read(str(out / "transition.ply"))
+    vprops = props(tr, "vertex")
+    for name in ("x", "y", "z", "z_low", "z_high", "dz", "d_n", "lambda"):
+        assert vprops.get(name) in ("double", "float64"), (name, vprops)
+    assert vprops["origin"] in ("uchar", "uint8")
+    assert "eps" not in vprops  # no simplification: no tolerance to report
+    assert list(props(tr, "face")) == ["vertex_indices"]
+    faces = np.vstack(tr["face"]["vertex_indices"])
+    assert faces.shape[1] == 3 and faces.max() < tr["vertex"].count
+    x = np.asarray(tr["vertex"]["x"])
+    assert x.min() > 429000 and x.max() < 430000  # georeferenced coordinates kept
+    origin = np.asarray(tr["vertex"]["origin"])
+    assert set(np.unique(origin)) <= {0, 1, 2} and (origin == 0).any() and (origin == 1).any()
+    d_n = np.asarray(tr["vertex"]["d_n"])
+    assert d_n.min() >= 0 and d_n.max() <= 1
+    # integrated.ply: per-face part and the paper's colours
+    integ = PlyData.read(str(out / "integrated.ply"))
+    fprops = props(integ, "face")
+    for name in ("part", "red", "green", "blue"):
+        assert fprops.get(name) in ("uchar", "uint8"), (name, fprops)
+    assert fprops["vertex_indices"].startswith("list")
+    assert set(np.unique(np.asarray(integ["face"]["part"]))) == {0, 1, 2}
+    # report.json: every check passed except the density one (no simplification was asked for)
+    report = json.loads((out / "report.json").read_text())
+    checks = check_names(report)
+    failed = {k for k, v in checks.items() if v is False}
+    assert failed == {"density_grows_outward"}, failed
+    assert all(v is True for k, v in checks.items() if k != "density_grows_outward"), checks
+    assert report["counts"]["transition_faces"] == len(faces)
+    assert report["inputs"]["srid"] == SAMPLE_SRID
+    assert report["epsilon"]["strategy"] == "none"
+    # the run is in the database too, done, with the sample's SRID
+    status, srid = db.execute("SELECT status, srid FROM model.runs ORDER BY run_id DESC LIMIT 1").fetchone()
+    assert (status, srid) == ("done", SAMPLE_SRID)
+
+
+def test_run_with_sigma_h_simplifies(tmp_path: Path, dsn: str) -> None:
+    _, simp = sample_run(tmp_path, dsn, "--sigma-h", "0.15")
+    report = json.loads((simp / "report.json").read_text())
+    # the unsimplified surface is what `collar run` without --sigma-h writes
+    n_plain = report["counts"]["transition_faces_unsimplified"]
+    tr = PlyData.read(str(simp / "transition.ply"))
+    assert tr["face"].count == report["counts"]["transition_faces"]
+    assert tr["face"].count < 0.5 * n_plain, (tr["face"].count, n_plain)
+    vprops = props(tr, "vertex")
+    assert vprops.get("eps") in ("double", "float64"), vprops
+    eps = np.asarray(tr["vertex"]["eps"])
+    assert np.nanmax(eps) == pytest.approx(0.15)
+    assert np.nanmin(eps) == pytest.approx(0.0)  # 0 at the inner border
+    checks = check_names(report)
+    assert checks["density_grows_outward"] is True
+    assert [k for k, v in checks.items() if v is False] == []
+    assert report["epsilon"]["strategy"] == "sigma-h" and report["epsilon"]["value"] == pytest.approx(0.15)
+
+
+def _one_error_line(p: subprocess.CompletedProcess) -> str:
+    assert p.returncode != 0
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, p.stderr
+    assert "Traceback" not in p.stderr
+    return lines[0]
+
+
+def test_run_with_a_missing_file_fails_with_one_line(tmp_path: Path, dsn: str) -> None:
+    p = collar("run", "--hr", tmp_path / "nope.ply", "--lr", SAMPLE / "lr.ply", "--borders", SAMPLE / "borders.geojson",
+               "--out", tmp_path / "out", "--srid", str(SAMPLE_SRID), dsn=dsn)
+    line = _one_error_line(p)
+    assert "nope.ply" in line
+    assert not (tmp_path / "out" / "report.json").exists()
+
+
+def test_run_with_bad_borders_fails_with_one_line(tmp_path: Path, dsn: str) -> None:
+    bad = tmp_path / "borders.geojson"
+    # an inner border far away from the HR patch: it cannot snap to HR edges
+    ring = [[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0], [0.0, 0.0]]
+    bad.write_text(json.dumps({"type": "FeatureCollection", "features": [
+        {"type": "Feature", "properties": {"role": "inner"}, "geometry": {"type": "LineString", "coordinates": ring}},
+        {"type": "Feature", "properties": {"role": "outer", "outer": "auto"}, "geometry": None}]}))
+    p = collar("run", "--hr", SAMPLE / "hr.ply", "--lr", SAMPLE / "lr.ply", "--borders", bad,
+               "--out", tmp_path / "out", "--srid", str(SAMPLE_SRID), dsn=dsn)
+    line = _one_error_line(p)
+    assert line.startswith("collar: error:")
+    assert p.returncode == 2  # bad input
+
+
+def test_run_with_unparsable_borders_fails_with_one_line(tmp_path: Path, dsn: str) -> None:
+    bad = tmp_path / "borders.geojson"
+    bad.write_text("{ not json")
+    p = collar("run", "--hr", SAMPLE / "hr.ply", "--lr", SAMPLE / "lr.ply", "--borders", bad,
+               "--out", tmp_path / "out", dsn=dsn)
+    line = _one_error_line(p)
+    assert "JSON" in line and p.returncode == 2
+
+
+def test_build_worker_status_round_trip(db: psycopg.Connection, dsn: str) -> None:
+    case = synthetic.annulus_case(r_in=3.0, r_out=6.0, h=0.5, lr_spacing=2.0)
+    load_case(db, TriMesh(case.hr_xyz, case.hr_faces), TriMesh(case.lr_xyz, case.lr_faces),
+              rings_geojson(case.outer_xy, case.inner_xy), srid=25832)
+    p = collar("build", "--hr", "case_hr", "--lr", "case_lr", "--weight", "linear", dsn=dsn)
+    assert p.returncode == 0, p.stderr
+    run_id = int(p.stdout.strip())
+    p = collar("status", str(run_id), dsn=dsn)
+    assert p.returncode == 0, p.stderr
+    st = json.loads(p.stdout)
+    assert (st["run_id"], st["status"], st["srid"]) == (run_id, "queued", 25832)
+    assert st["params"]["weight"] == "linear"
+    p = collar("worker", "--once", dsn=dsn)
+    assert p.returncode == 0, p.stderr
+    assert "worked 1 run(s)" in p.stdout
+    st = json.loads(collar("status", str(run_id), dsn=dsn).stdout)
+    assert (st["status"], st["step"], st["progress"]) == ("done", "done", 1.0)
+    assert st["counts"]["transition_faces"] > 0
+    assert "report" not in st
+    # nothing left to do
+    p = collar("worker", "--once", dsn=dsn)
+    assert p.returncode == 0 and "worked 0 run(s)" in p.stdout
+    # a done run cannot be cancelled: CL040 as one line, non-zero exit
+    p = collar("cancel", str(run_id), dsn=dsn)
+    line = _one_error_line(p)
+    assert "already done" in line
+
+
+def test_build_errors_are_one_line_with_the_hint(db: psycopg.Connection, dsn: str) -> None:
+    p = collar("build", "--hr", "nope", "--lr", "nada", dsn=dsn)
+    line = _one_error_line(p)
+    assert 'HR model "nope" not found' in line and "hint:" in line
+    assert p.returncode == 3  # ModelNotFoundError is a DatabaseError
+    p = collar("status", "424242", dsn=dsn)
+    assert "424242 does not exist" in _one_error_line(p)
+    p = collar("cancel", "424242", dsn=dsn)
+    assert "424242 does not exist" in _one_error_line(p)

@@ -1,8 +1,10 @@
 -- Borders, runs, step-1 selections and results of the transition surface.
 
 -- Triangle corners as plain columns: the point-in-triangle z lookup of step 1 is arithmetic
--- on these, found through a GiST index on PostgreSQL's own box type (measured 3-4x faster
--- than ST_Contains on the geometry index).
+-- on these. LR faces, where every HR collar vertex is looked up, also get a GiST index on
+-- PostgreSQL's own box type (measured 3x faster per lookup than the geometry index); HR faces
+-- serve only the few LR vertices inside zone C, so they keep just the geometry index (a box
+-- index cost 10 s of a 1M-vertex load).
 DO $$
 DECLARE s text;
 BEGIN
@@ -16,10 +18,11 @@ BEGIN
         FROM %1$I.points a, %1$I.points b, %1$I.points c
        WHERE a.model_id = f.model_id AND a.vertex_id = f.v1 AND b.model_id = f.model_id AND b.vertex_id = f.v2
          AND c.model_id = f.model_id AND c.vertex_id = f.v3;
-      CREATE INDEX %1$s_faces_box_idx ON %1$I.faces USING gist (box(geom));
     $f$, s);
   END LOOP;
 END $$;
+
+CREATE INDEX lr_model_faces_box_idx ON lr_model.faces USING gist (box(geom));
 
 CREATE TABLE hr_model.borders (
   border_id  bigint GENERATED ALWAYS AS IDENTITY PRIMARY KEY,

@@ -25,8 +25,9 @@ RETURNS float8 LANGUAGE sql IMMUTABLE PARALLEL SAFE AS $$
   END
 $$;
 
+-- bitmap scans cost 2x per probe here (one heap page per candidate): plain index scans instead
 CREATE OR REPLACE FUNCTION model._project_heights(p_run_id bigint) RETURNS void
-LANGUAGE plpgsql SET jit = off AS $$
+LANGUAGE plpgsql SET jit = off SET enable_bitmapscan = off AS $$
 DECLARE
   r model.runs;
   zc geometry := model.zone_c((SELECT name FROM hr_model.models m JOIN model.runs x ON x.hr_model_id = m.model_id WHERE x.run_id = p_run_id),
@@ -92,7 +93,7 @@ BEGIN
                  (SELECT z FROM (
                     SELECT model._tri_z(p.x, p.y, f.ax, f.ay, f.az, f.bx, f.by, f.bz, f.cx, f.cy, f.cz) AS z
                       FROM hr_model.faces f
-                     WHERE f.model_id = %2$s AND box(f.geom) @> box(point(p.x, p.y))
+                     WHERE f.model_id = %2$s AND f.geom ~ p.geom
                        AND EXISTS (SELECT 1 FROM model.run_hr_faces s
                                     WHERE s.run_id = %1$s AND s.face_id = f.face_id AND s.zone = 'C')) c
                    WHERE z IS NOT NULL LIMIT 1) AS z

@@ -63,13 +63,24 @@ _SLICES = {"fetch": (0.10, 0.15), "triangulate": (0.15, 0.35), "blend": (0.35, 0
 
 
 def _heartbeat(dsn: str, run_id: int, worker: str, beat: _Beat) -> None:
-    with psycopg.connect(dsn, autocommit=True) as conn:
-        while not beat.stop.wait(HEARTBEAT_S):
+    conn: psycopg.Connection | None = None
+    while not beat.stop.wait(HEARTBEAT_S):
+        try:
+            if conn is None or conn.closed:
+                conn = psycopg.connect(dsn, autocommit=True)
             row = conn.execute(q.HEARTBEAT, {"progress": beat.progress, "step": beat.step,
                                              "run_id": run_id, "worker": worker}).fetchone()
-            if row is None or row[0] != "running":
-                beat.cancelled.set()
-                return
+        except psycopg.Error as exc:  # a lost connection must not end the heartbeats
+            log.warning("heartbeat for run %s failed (%s); retrying", run_id, str(exc).strip())
+            if conn is not None:
+                conn.close()
+            conn = None
+            continue
+        if row is None:
+            beat.cancelled.set()  # cancelled, requeued to another worker, or deleted
+            break
+    if conn is not None:
+        conn.close()
 
 
 def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None = None,
@@ -105,15 +116,12 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
         result.timings["check_s"] = time.perf_counter() - t
         result.timings["fetch_s"] = fetch_s
         report("write", 0.0)
-        # write_results holds the run row until commit: a heartbeat waiting for it would deadlock
-        # with the partitions' ATTACH (SHARE ROW EXCLUSIVE on model.runs), so the beats stop here
+        # write_results holds the run row until it commits: a heartbeat could only queue behind it
         beat.stop.set()
         thread.join()
-        t = time.perf_counter()
         rep = make_report(run, result, checks)
         written = q.write_results(conn, run, worker, vertices=result.vertices, faces=result.faces,
-                                  counts=result.counts, timings={**result.timings, "write_s": time.perf_counter() - t},
-                                  report=rep)
+                                  counts=result.counts, timings=result.timings, report=rep)
         if not written:
             log.info("run %s was cancelled or taken over; results discarded", run.run_id)
             return False

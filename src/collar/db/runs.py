@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -158,6 +159,7 @@ def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: 
     """
     m = sql.Identifier("model")
     rid = run.run_id
+    t0 = time.perf_counter()
     with conn.transaction():
         row = conn.execute(LOCK_FOR_FINISH, (rid,)).fetchone()
         if row is None or row[0] != "running" or row[1] != worker:  # cancelled, taken over or deleted
@@ -186,6 +188,8 @@ def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: 
         attach_partition(conn, m, "transition_points", pts, rid)
         attach_partition(conn, m, "transition_faces", fcs, rid)
         conn.execute("SELECT model._create_run_views(%s)", (rid,))
+        timings = {**timings, "write_s": time.perf_counter() - t0}
+        report = {**report, "timings": {**report.get("timings", {}), "write_s": timings["write_s"]}}
         conn.execute(FINISH, {"run_id": rid, "counts": json.dumps(counts), "timings": json.dumps(timings),
                               "report": json.dumps(report, default=_json_default)})
     return True

@@ -79,8 +79,41 @@ def transition_surface(n_vertices: int, seed: int = 0, hole: bool = True):
     return np.c_[x, y, z], f, d_n, frozen, name
 
 
+def _quadric_collapse(v: np.ndarray, f: np.ndarray, target_faces: int, placement: bool = False):
+    """MeshLab quadric edge collapse to ``target_faces``; returns (vertices, faces, seconds)."""
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=v, face_matrix=f.astype(np.int32)))
+    t = time.perf_counter()
+    # every parameter given: pymeshlab keeps them between calls in one process
+    ms.meshing_decimation_quadric_edge_collapse(
+        targetfacenum=int(target_faces), targetperc=0.0, qualitythr=0.3, preserveboundary=True,
+        boundaryweight=1.0, preservenormal=True, preservetopology=True,
+        optimalplacement=placement, planarquadric=False, planarweight=0.001,
+        qualityweight=False, autoclean=True, selected=False,
+    )
+    dt = time.perf_counter() - t
+    m = ms.current_mesh()
+    return np.asarray(m.vertex_matrix(), np.float64), np.asarray(m.face_matrix(), np.int64), dt
+
+
+def _warm_up() -> None:
+    """Compile / load the numba kernels once so the first size does not pay for it."""
+    v, f, d_n, frozen, _ = transition_surface(400)
+    simplify(v, f, tolerance_field(d_n, 0.25), frozen)
+
+
 def bench_speed(sizes=(10_000, 100_000, 1_000_000), eps_max: float = 0.25) -> list[dict]:
+    """Removals per second of ``collar.simplify``; baseline: MeshLab's quadric collapse on the
+    same surface down to the same face count, timed in the same run (no error bound there)."""
     ensure_blend_weight()
+    try:
+        import pymeshlab  # noqa: F401
+        have_meshlab = True
+    except ImportError:
+        have_meshlab = False
+    _warm_up()
     out = []
     for n in sizes:
         v, f, d_n, frozen, name = transition_surface(n)
@@ -91,15 +124,26 @@ def bench_speed(sizes=(10_000, 100_000, 1_000_000), eps_max: float = 0.25) -> li
         dt = time.perf_counter() - t
         cpu = time.process_time() - c  # the machine is shared: CPU time is the steadier figure
         greedy = dt - r.stats["seconds_prepare"] - r.stats["seconds_initial_queue"]
-        out.append({
+        entry = {
             "vertices": int(len(v)), "faces_in": int(len(f)), "faces_out": int(len(r.faces)),
             "removed": r.removed, "seconds": round(dt, 3),
             "cpu_seconds": round(cpu, 3),
+            "seconds_prepare": round(r.stats["seconds_prepare"], 3),
+            "seconds_initial_queue": round(r.stats["seconds_initial_queue"], 3),
             "removals_per_s": round(r.removed / dt),
             "removals_per_cpu_s": round(r.removed / max(cpu, 1e-9)),
             "removals_per_s_greedy_phase": round(r.removed / max(greedy, 1e-9)),
             "evaluations": r.stats["evaluations"], "eps_max": eps_max, "source": name,
-        })
+            "target_removals_per_s": 50_000, "met": r.removed / dt >= 50_000,
+        }
+        if have_meshlab:
+            qv, qf, qdt = _quadric_collapse(v, f, len(r.faces))
+            q_removed = int(len(np.unique(f)) - len(np.unique(qf)))
+            entry["baseline_quadric_seconds"] = round(qdt, 3)
+            entry["baseline_quadric_faces_out"] = int(len(qf))
+            entry["baseline_quadric_removals_per_s"] = round(q_removed / qdt)
+            entry["ours_over_quadric_time"] = round(dt / qdt, 3)
+        out.append(entry)
     return out
 
 

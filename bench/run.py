@@ -4,6 +4,9 @@ Writes ``bench/results.json`` and a readable ``bench/results.md``. Times are med
 few repeats; the ratios against the baselines are what to compare across machines.
 
     python bench/run.py [--out bench/results.json] [--only io,db,...] [--quick]
+
+Suites: ``io`` (PLY), ``db`` (load/export), ``transition`` (steps 1-3 through the database,
+``bench/bench_transition.py``), ``simplify`` (step 4, ``bench/bench_simplify.py``).
 """
 
 from __future__ import annotations
@@ -139,7 +142,65 @@ def bench_db(quick: bool, dsn: str) -> dict:
     }
 
 
-SUITES: dict[str, Callable[..., dict]] = {}
+# -- issue 3: steps 1-3 through the database ----------------------------------------------------
+def bench_transition(quick: bool, dsn: str) -> dict:
+    import bench_transition
+
+    return bench_transition.run(dsn, (10_000, 100_000) if quick else (10_000, 100_000, 1_000_000))
+
+
+# -- issue 4: step 4, simplification --------------------------------------------------------------
+def bench_simplify(quick: bool) -> dict:
+    import bench_simplify as bs
+
+    res = bs.run((10_000, 100_000) if quick else (10_000, 100_000, 1_000_000))
+    res["summary"] = {
+        "removals_per_s": {str(e["vertices"]): e["removals_per_s"] for e in res["speed"]},
+        "baseline_quadric_removals_per_s": {str(e["vertices"]): e.get("baseline_quadric_removals_per_s")
+                                            for e in res["speed"]},
+        "target": "removals >= 50k/s at every size",
+        "met": all(e["removals_per_s"] >= 50_000 for e in res["speed"]),
+    }
+    return res
+
+
+BENCH_DB = "collar_bench"
+
+
+def bench_dsn(dsn: str | None) -> tuple[str, bool]:
+    """The database to measure in, and whether it is the bench's own (created fresh, dropped after).
+
+    With ``--dsn`` / ``$COLLAR_DSN`` / ``PG*`` that database is used as is. Otherwise the embedded
+    cluster is started and a fresh database ``collar_bench`` is made in it, so the figures do not
+    depend on what is loaded in (or which migrations were applied to) the user's ``collar`` database.
+    """
+    import os
+
+    import psycopg
+
+    from collar.db.cluster import Cluster, default_data_dir
+    from collar.db.connect import _PG_ENV, resolve_dsn
+
+    url = resolve_dsn(dsn)
+    if dsn or os.environ.get("COLLAR_DSN") or any(os.environ.get(k) for k in _PG_ENV):
+        return url, False
+    cluster = Cluster(default_data_dir())
+    with psycopg.connect(cluster.url("postgres"), autocommit=True) as conn:
+        conn.execute(f'DROP DATABASE IF EXISTS "{BENCH_DB}"')
+        conn.execute(f'CREATE DATABASE "{BENCH_DB}"')
+    return cluster.url(BENCH_DB), True
+
+
+def drop_bench_db() -> None:
+    import psycopg
+
+    from collar.db.cluster import Cluster, default_data_dir
+
+    with psycopg.connect(Cluster(default_data_dir()).url("postgres"), autocommit=True) as conn:
+        conn.execute(f'DROP DATABASE IF EXISTS "{BENCH_DB}"')
+
+
+SUITES: dict[str, Callable[..., dict]] = {"transition": bench_transition, "simplify": bench_simplify}
 
 
 def main() -> None:
@@ -151,31 +212,63 @@ def main() -> None:
     args = ap.parse_args()
     only = set(filter(None, args.only.split(",")))
 
-    from collar.db.connect import resolve_dsn
+    import os
 
-    results: dict[str, object] = {"quick": args.quick, "started": time.strftime("%Y-%m-%dT%H:%M:%S")}
+    results: dict[str, object] = {"quick": args.quick, "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
+                                  "cpu_count": os.cpu_count(), "loadavg_at_start": os.getloadavg()}
     want = lambda name: not only or name in only  # noqa: E731
     if want("io"):
         results["io"] = bench_io(args.quick)
         print("io", json.dumps(results["io"]))
-    dsn = None
+    dsn, own_db = None, False
     if want("db") or want("transition"):
-        dsn = resolve_dsn(args.dsn)
+        dsn, own_db = bench_dsn(args.dsn)
+        results["database"] = "embedded cluster, fresh database " + BENCH_DB if own_db else "given by --dsn / environment"
     if want("db"):
         results["db"] = bench_db(args.quick, dsn)
         print("db", json.dumps(results["db"]))
     for name, fn in SUITES.items():
         if want(name):
-            results[name] = fn(args.quick, dsn) if name == "transition" else fn(args.quick)
+            t = time.perf_counter()
+            try:
+                results[name] = fn(args.quick, dsn) if name == "transition" else fn(args.quick)
+            except Exception as exc:  # keep the other suites' figures; say what broke
+                import traceback
+
+                traceback.print_exc()
+                results[name] = {"error": f"{type(exc).__name__}: {exc}"}
+            results[name]["suite_seconds"] = time.perf_counter() - t
+            results[name]["loadavg_after"] = list(os.getloadavg())  # the machine may be shared
             print(name, json.dumps(results[name], default=str))
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(results, indent=2, default=str))
-    args.out.with_suffix(".md").write_text(to_markdown(results))
+            _write(args.out, results)  # after each suite: a late failure keeps the earlier figures
+    if own_db:
+        drop_bench_db()
+    results["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S")
+    _write(args.out, results)
     print(f"wrote {args.out} and {args.out.with_suffix('.md')}")
 
 
+def _write(out: Path, results: dict) -> None:
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(results, indent=2, default=str))
+    out.with_suffix(".md").write_text(to_markdown(results))
+
+
 def to_markdown(results: dict) -> str:
-    lines = ["# collar benchmark results", "", f"started {results.get('started')}, quick={results.get('quick')}", ""]
+    lines = ["# collar benchmark results", "", f"started {results.get('started')}, finished {results.get('finished')}, "
+             f"quick={results.get('quick')}", "", "## targets", "", "| suite | target | met |", "|---|---|---|"]
+    for suite, figures in results.items():
+        if not isinstance(figures, dict):
+            continue
+        if "error" in figures:
+            lines.append(f"| {suite} | (suite failed: {figures['error']}) | - |")
+        elif "target" in figures:
+            lines.append(f"| {suite} | {figures['target']} | {figures.get('met')} |")
+        for k, v in figures.get("summary", {}).get("targets", {}).items():
+            lines.append(f"| {suite} | {k} | {v} |")
+        if "target" in figures.get("summary", {}):
+            lines.append(f"| {suite} | {figures['summary']['target']} | {figures['summary'].get('met')} |")
+    lines.append("")
     for suite, figures in results.items():
         if not isinstance(figures, dict):
             continue
@@ -190,6 +283,9 @@ def _flatten(d: dict, prefix: str = ""):
     for k, v in d.items():
         if isinstance(v, dict):
             yield from _flatten(v, f"{prefix}{k}.")
+        elif isinstance(v, list) and v and all(isinstance(e, dict) for e in v):
+            for i, e in enumerate(v):
+                yield from _flatten(e, f"{prefix}{k}[{e.get('vertices', i)}].")
         else:
             yield f"{prefix}{k}", v
 

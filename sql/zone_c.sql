@@ -80,7 +80,6 @@ BEGIN
   CREATE INDEX ON _hr_edge (a, b);
   -- the flood fill must not cross border edges: flag them once instead of probing per step
   UPDATE _hr_edge e SET border = true FROM _border_edge be WHERE be.a = e.a AND be.b = e.b;
-  CREATE INDEX ON _hr_edge (face_id) INCLUDE (a, b, border);
   ANALYZE _hr_edge;
   ANALYZE _border_edge;
 
@@ -106,16 +105,24 @@ BEGIN
       JOIN hr_model.points pw ON pw.model_id = r.hr_model_id AND pw.vertex_id = e.w
      WHERE be.role = 'inner' AND (pv.x - pu.x) * (pw.y - pu.y) - (pv.y - pu.y) * (pw.x - pu.x) < 0;
 
+  -- face adjacency across non-border edges, built once set-based: the fill then costs one
+  -- index probe per face instead of six
+  DROP TABLE IF EXISTS _adj;
+  CREATE TEMP TABLE _adj ON COMMIT DROP AS
+    SELECT e.face_id, array_agg(n.face_id) AS nbrs
+      FROM _hr_edge e JOIN _hr_edge n ON n.a = e.a AND n.b = e.b AND n.face_id <> e.face_id
+     WHERE NOT e.border
+     GROUP BY e.face_id;
+  CREATE INDEX ON _adj (face_id) INCLUDE (nbrs);
+  ANALYZE _adj;
+
   DROP TABLE IF EXISTS _fill;
   CREATE TEMP TABLE _fill ON COMMIT DROP AS
   WITH RECURSIVE fill(zone, face_id) AS (
       SELECT DISTINCT zone, face_id FROM _seed
     UNION
-      SELECT fill.zone, n.face_id
-        FROM fill
-        JOIN _hr_edge e ON e.face_id = fill.face_id
-        JOIN _hr_edge n ON n.a = e.a AND n.b = e.b AND n.face_id <> e.face_id
-       WHERE NOT e.border
+      SELECT fill.zone, unnest(a.nbrs)
+        FROM fill JOIN _adj a ON a.face_id = fill.face_id
   )
   SELECT zone, face_id FROM fill;
 

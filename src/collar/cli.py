@@ -190,16 +190,22 @@ def borders() -> None:
 
 @borders.command("load")
 @click.argument("hr_name")
-@click.argument("file", type=click.Path(path_type=Path))
+@click.argument("file", type=click.Path(path_type=Path), required=False)
+@click.option("--from-table", default=None, help="Read borders drawn in QGIS from this PostGIS table (columns role, geom).")
 @click.option("--set", "border_set", default="default", show_default=True, help="Name of the border set.")
 @click.option("--replace", is_flag=True, help="Overwrite a border set of the same name.")
 @dsn_option
 @data_dir_option
-def borders_load(hr_name: str, file: Path, border_set: str, replace: bool, dsn: str | None, data_dir: Path | None) -> None:
-    """Snap GeoJSON borders (role inner/outer, outer may be "auto") to the HR mesh and store them."""
-    from collar.db.borders import load_borders_file
+def borders_load(hr_name: str, file: Path | None, from_table: str | None, border_set: str, replace: bool,
+                 dsn: str | None, data_dir: Path | None) -> None:
+    """Snap borders (GeoJSON FILE or --from-table; role inner/outer, outer may be "auto") to the HR mesh and store them."""
+    from collar.db.borders import drawn_layer_geojson, load_borders_file
 
-    loops = load_borders_file(_connect(dsn, data_dir), hr_name, file, border_set=border_set, replace=replace)
+    if (file is None) == (from_table is None):
+        raise click.UsageError("give either a GeoJSON FILE or --from-table")
+    conn = _connect(dsn, data_dir)
+    source = drawn_layer_geojson(conn, from_table) if from_table else file
+    loops = load_borders_file(conn, hr_name, source, border_set=border_set, replace=replace)
     click.echo(f"stored border set {border_set!r} of {hr_name!r}: outer loop of {len(loops.outer)} vertices, "
                f"{len(loops.inner)} inner loop(s) of {', '.join(str(len(lp)) for lp in loops.inner)} vertices")
 

@@ -144,3 +144,24 @@ def test_cli_errors_are_one_line_and_non_zero(dsn: str, tmp_path: Path) -> None:
     assert res.returncode == 3 and "--replace" in res.stderr and res.stderr.strip().count("\n") == 0
     res = _collar("load", "hr", str(src), "--name", "y", "--srid", "990099", dsn=dsn)
     assert res.returncode == 2 and "unknown SRID" in res.stderr
+
+
+def test_borders_drawn_in_a_postgis_table(db: psycopg.Connection) -> None:
+    """QGIS users draw borders into a table (role, geom); collar snaps them like GeoJSON ones."""
+    import synthetic
+    from collar.db.borders import drawn_layer_geojson, load_borders_file
+
+    case = synthetic.annulus_case()
+    load_mesh(db, "hr", TriMesh(case.hr_xyz, case.hr_faces), "drawn", srid=0)
+    db.execute("CREATE TABLE public.my_borders (role text, geom geometry(LineString))")
+    for role, ring in [("inner", case.inner_xy[0]), ("outer", case.outer_xy)]:
+        closed = np.vstack([ring, ring[:1]])
+        wkt = "LINESTRING (" + ", ".join(f"{x!r} {y!r}" for x, y in closed.tolist()) + ")"
+        db.execute("INSERT INTO public.my_borders VALUES (%s, ST_GeomFromText(%s))", (role, wkt))
+    db.commit()
+    loops = load_borders_file(db, "drawn", drawn_layer_geojson(db, "public.my_borders"))
+    assert len(loops.inner) == 1 and len(loops.outer) == len(case.outer_xy)
+    rows = db.execute("SELECT role, cardinality(vertex_ids) FROM hr_model.borders ORDER BY role").fetchall()
+    assert rows == [("inner", len(case.inner_xy[0])), ("outer", len(case.outer_xy))]
+    with pytest.raises(InputError, match="cannot read borders"):
+        drawn_layer_geojson(db, "public.no_such_table")

@@ -55,6 +55,21 @@ def load_borders_file(conn: psycopg.Connection, hr_name: str, path: str | Path |
     return loops
 
 
+def drawn_layer_geojson(conn: psycopg.Connection, table: str) -> dict:
+    """Borders drawn in QGIS into a PostGIS table (columns ``role`` and a line/polygon ``geom``)
+    as a GeoJSON FeatureCollection, for :func:`load_borders_file`."""
+    schema_name, _, name = table.rpartition(".")
+    ident = sql.SQL("{}.{}").format(sql.Identifier(schema_name or "public"), sql.Identifier(name))
+    try:
+        rows = conn.execute(sql.SQL("SELECT role, ST_AsGeoJSON(geom)::json FROM {} ORDER BY role").format(ident)).fetchall()
+    except psycopg.Error as exc:
+        conn.rollback()
+        raise InputError(f"cannot read borders from table {table}: {str(exc).strip().splitlines()[0]}",
+                         hint="the table needs a text column role ('inner'/'outer') and a geometry column geom") from None
+    return {"type": "FeatureCollection",
+            "features": [{"type": "Feature", "properties": {"role": r}, "geometry": g} for r, g in rows]}
+
+
 def fetch_loops(conn: psycopg.Connection, hr_model_id: int, border_set: str) -> BorderLoops:
     rows = conn.execute(
         sql.SQL("SELECT role, vertex_ids FROM hr_model.borders WHERE model_id = %s AND border_set = %s ORDER BY role, ordinal"),

@@ -75,20 +75,58 @@ def _result(name: str, passed: bool | None, value: Any, limit: Any, **extra: Any
 # --------------------------------------------------------------------------------------------
 
 
-def _edge_table(faces: np.ndarray) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
-    """Half-edges (3m, 2), the undirected edge id of each (3m,), and use count per edge id."""
-    he = edges_of(np.asarray(faces, dtype=np.int64))
-    key = np.sort(he, axis=1)
-    _, inv, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    return he, inv.ravel(), counts
+class _EdgeTable:
+    """Half-edges of a face array grouped into undirected edges, with one 1-D sort.
+
+    Each half-edge (a, b) gets the int64 key ``min(a, b) * n + max(a, b)`` (n = largest index + 1,
+    so keys order edges exactly as the sorted pairs would; n² < 2⁶³ for n < 3·10⁹); one argsort of
+    the keys replaces ``np.unique(axis=0)`` on pairs, which sorts structured rows and is ~10× slower.
+
+    Attributes
+    ----------
+    he : (3m, 2) int64
+        Directed half-edges in face order (:func:`collar.mesh.edges_of`).
+    inv : (3m,) int64
+        Undirected edge id of each half-edge (ids in ascending key order, as ``np.unique`` gives).
+    counts : (E,) int64
+        Half-edges per undirected edge.
+    forward : (E,) int64
+        Of those, how many run from the smaller to the larger index (``a < b``).
+    """
+
+    def __init__(self, faces: np.ndarray) -> None:
+        f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+        self.he = he = edges_of(f)
+        if len(he) == 0:
+            self.inv = np.zeros(0, dtype=np.int64)
+            self.counts = np.zeros(0, dtype=np.int64)
+            self.forward = np.zeros(0, dtype=np.int64)
+            return
+        a, b = he[:, 0], he[:, 1]
+        n = int(f.max()) + 1
+        key = np.minimum(a, b) * n + np.maximum(a, b)
+        order = np.argsort(key)
+        sk = key[order]
+        new = np.empty(len(sk), dtype=bool)
+        new[0] = True
+        np.not_equal(sk[1:], sk[:-1], out=new[1:])
+        gid = np.cumsum(new) - 1
+        self.inv = np.empty(len(sk), dtype=np.int64)
+        self.inv[order] = gid
+        starts = np.flatnonzero(new)
+        self.counts = np.diff(np.append(starts, len(sk)))
+        self.forward = np.bincount(self.inv, weights=(a < b), minlength=len(starts)).astype(np.int64)
+
+    def boundary_mask(self) -> NDArray[np.bool_]:
+        """(3m,) bool: half-edges whose undirected edge is used by exactly one face."""
+        return self.counts[self.inv] == 1
 
 
 def _boundary_halfedge_mask(faces: np.ndarray) -> NDArray[np.bool_]:
     """(3m,) bool: half-edges whose undirected edge is used by exactly one face."""
     if len(faces) == 0:
         return np.zeros(0, dtype=bool)
-    _, inv, counts = _edge_table(faces)
-    return counts[inv] == 1
+    return _EdgeTable(faces).boundary_mask()
 
 
 def _coord_edge_set(vertices: np.ndarray, edges: np.ndarray) -> set[tuple[float, ...]]:
@@ -115,12 +153,27 @@ class PlanLocator:
 
     Works in a local origin (the mean of the used vertices) so that georeferenced coordinates keep
     their precision.
+
+    Point location uses a uniform grid of buckets (cell ≈ the median face extent): each face is
+    listed in every cell its bounding box meets, and a query point tests the faces of its cell.
+    Building is one argsort over ~2–4 (face, cell) pairs per face, O(m log m) in numpy (~1 s for
+    2·10⁶ faces, where matplotlib's trapezoid map took 30 s); queries are vectorised. A face
+    contains a point when all three barycentric coordinates are ≥ −1e-10 (so a point on a shared
+    edge, or rounded off it by an ulp, is never lost between two faces); of several faces the one
+    with the largest smallest coordinate wins. Points outside every face give −1, like
+    matplotlib's ``TrapezoidMapTriFinder``.
+
+    ``near`` (k, 2), optional: the only points that will be asked for. Faces are then listed in
+    the grid cells holding one of them only, so building costs little more than the faces near
+    those points; results for points in those cells are the same as without ``near``, any other
+    point gives −1. Face indices always refer to ``faces`` as given.
     """
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray) -> None:
-        import matplotlib.tri as mtri
+    _BARY_TOL = 1e-10
+    _PAIRS_PER_CHUNK = 4_000_000
 
-        faces = np.asarray(faces, dtype=np.int64)
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, *, near: np.ndarray | None = None) -> None:
+        faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
         used = np.zeros(len(vertices), dtype=bool)
         used[faces.ravel()] = True
         remap = np.cumsum(used) - 1
@@ -128,13 +181,106 @@ class PlanLocator:
         self.f = remap[faces]
         self.origin = self.v[:, :2].mean(axis=0) if len(self.v) else np.zeros(2)
         loc = self.v[:, :2] - self.origin
-        self._tri = mtri.Triangulation(loc[:, 0], loc[:, 1], self.f)
-        self._finder = self._tri.get_trifinder()
+        m = len(self.f)
+        self._nx = self._ny = 0
+        if m == 0:
+            return
+        tri = loc[self.f]  # (m, 3, 2)
+        self._tri = np.ascontiguousarray(tri.reshape(m, 6))
+        a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+        self._det = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+        lo, hi = tri.min(axis=1), tri.max(axis=1)
+        x0, y0 = lo.min(axis=0)
+        x1, y1 = hi.max(axis=0)
+        ext = np.maximum(hi - lo, 0.0).max(axis=1)
+        h = float(np.median(ext))
+        span = max(x1 - x0, y1 - y0, 1e-300)
+        # no more cells than ~2 per face, and at most 4096 a side
+        h = max(h, math.sqrt(max(x1 - x0, 1e-300) * max(y1 - y0, 1e-300) / (2.0 * m)), span / 4096.0, 1e-300)
+        nx = int(min((x1 - x0) // h, 4095)) + 1
+        ny = int(min((y1 - y0) // h, 4095)) + 1
+        self._x0, self._y0, self._h, self._nx, self._ny = float(x0), float(y0), h, nx, ny
+        i0, j0 = self._cell_ij(lo)
+        i1, j1 = self._cell_ij(hi)
+        wi, wj = i1 - i0 + 1, j1 - j0 + 1
+        cnt = wi * wj
+        if near is not None:
+            # cells holding a point of `near`; a face is listed only in those (summed-area table
+            # of the occupied cells tells in O(1) whether its box meets one)
+            q = np.asarray(near, dtype=np.float64).reshape(-1, 2) - self.origin
+            q = q[np.isfinite(q).all(axis=1)]
+            qi, qj = self._cell_ij(q)
+            occ = np.zeros((ny, nx), dtype=bool)
+            occ[qj, qi] = True
+            sat = np.zeros((ny + 1, nx + 1), dtype=np.int64)
+            sat[1:, 1:] = occ.cumsum(0).cumsum(1)
+            hits = sat[j1 + 1, i1 + 1] - sat[j0, i1 + 1] - sat[j1 + 1, i0] + sat[j0, i0]
+            cnt = np.where(hits > 0, cnt, 0)
+        tid = np.repeat(np.arange(m, dtype=np.int64), cnt)
+        k = np.arange(len(tid), dtype=np.int64) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        w = wi[tid]
+        cell = (j0[tid] + k // w) * nx + i0[tid] + k % w
+        if near is not None:
+            inside = occ.ravel()[cell]
+            tid, cell = tid[inside], cell[inside]
+        order = np.argsort(cell)
+        self._cell_face = tid[order]
+        self._cell_ptr = np.zeros(nx * ny + 1, dtype=np.int64)
+        np.cumsum(np.bincount(cell, minlength=nx * ny), out=self._cell_ptr[1:])
+
+    def _cell_ij(self, p: np.ndarray) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        i = np.clip(np.floor((p[:, 0] - self._x0) / self._h), 0, self._nx - 1).astype(np.int64)
+        j = np.clip(np.floor((p[:, 1] - self._y0) / self._h), 0, self._ny - 1).astype(np.int64)
+        return i, j
 
     def find(self, xy: np.ndarray) -> NDArray[np.int64]:
         """Face index (k,) int64 under each point of ``xy`` (k, 2); −1 where none."""
-        p = np.asarray(xy, dtype=np.float64) - self.origin
-        return np.asarray(self._finder(p[:, 0], p[:, 1]), dtype=np.int64)
+        p = np.asarray(xy, dtype=np.float64).reshape(-1, 2) - self.origin
+        out = np.full(len(p), -1, dtype=np.int64)
+        if self._nx == 0 or len(p) == 0:
+            return out
+        ok = np.isfinite(p).all(axis=1)
+        i, j = self._cell_ij(np.where(ok[:, None], p, 0.0))
+        cell = j * self._nx + i
+        start = self._cell_ptr[cell]
+        cnt = np.where(ok, self._cell_ptr[cell + 1] - start, 0)
+        # chunks of queries holding about _PAIRS_PER_CHUNK (point, face) candidate pairs each
+        csum = np.cumsum(cnt)
+        cuts = [0]
+        if csum[-1] > self._PAIRS_PER_CHUNK:
+            cuts += np.searchsorted(csum, np.arange(self._PAIRS_PER_CHUNK, csum[-1], self._PAIRS_PER_CHUNK)).tolist()
+        cuts.append(len(p))
+        for q0, q1 in zip(cuts[:-1], cuts[1:]):
+            if q1 > q0:
+                self._find_chunk(p, start, cnt, q0, q1, out)
+        return out
+
+    def _find_chunk(self, p: np.ndarray, start: np.ndarray, cnt: np.ndarray, q0: int, q1: int, out: np.ndarray) -> None:
+        c = cnt[q0:q1]
+        tot = int(c.sum())
+        if tot == 0:
+            return
+        q = np.repeat(np.arange(q0, q1, dtype=np.int64), c)
+        off = np.arange(tot, dtype=np.int64) - np.repeat(np.cumsum(c) - c, c)
+        fi = self._cell_face[start[q] + off]
+        t = self._tri[fi]  # (k, 6): ax ay bx by cx cy
+        px, py = p[q, 0], p[q, 1]
+        ax, ay, bx, by, cx, cy = t.T
+        # barycentric coordinates times det: orient(b, c, p), orient(c, a, p), orient(a, b, p)
+        l0 = (cx - bx) * (py - by) - (cy - by) * (px - bx)
+        l1 = (ax - cx) * (py - cy) - (ay - cy) * (px - cx)
+        l2 = (bx - ax) * (py - ay) - (by - ay) * (px - ax)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            score = np.minimum(np.minimum(l0, l1), l2) / self._det[fi]
+        hit = score >= -self._BARY_TOL  # False for NaN (degenerate faces)
+        if not hit.any():
+            return
+        q, fi, score = q[hit], fi[hit], score[hit]
+        # of several faces under a point (on an edge or a vertex) keep the one it is deepest in
+        best = np.full(q1 - q0, -np.inf)
+        np.maximum.at(best, q - q0, score)
+        keep = score == best[q - q0]
+        out[q[keep]] = fi[keep]
 
     def z(self, xy: np.ndarray) -> NDArray[np.float64]:
         """Height (k,) float64 of the mesh at ``xy`` (k, 2) by barycentric interpolation; NaN outside."""
@@ -175,18 +321,26 @@ def _face_gradient(vertices: np.ndarray, faces: np.ndarray) -> NDArray[np.float6
 # --------------------------------------------------------------------------------------------
 
 
-def check_edges_manifold(mesh: TriMesh) -> dict[str, Any]:
-    """Every edge shared by at most two faces (``value`` = number of edges with more)."""
-    _, _, counts = _edge_table(mesh.faces)
+def check_edges_manifold(mesh: TriMesh, *, edges: _EdgeTable | None = None) -> dict[str, Any]:
+    """Every edge shared by at most two faces (``value`` = number of edges with more).
+
+    ``edges``: the mesh's :class:`_EdgeTable`, if already built (``run_checks`` shares one).
+    """
+    counts = (edges or _EdgeTable(mesh.faces)).counts
     bad = int((counts > 2).sum())
     return _result("edges_manifold", bad == 0, bad, 0, edges=len(counts), max_faces_per_edge=int(counts.max(initial=0)))
 
 
-def check_orientation(mesh: TriMesh) -> dict[str, Any]:
-    """Consistent orientation: no directed edge is used twice (``value`` = edges used twice one way)."""
-    he = edges_of(mesh.faces)
-    _, c = np.unique(he, axis=0, return_counts=True)
-    bad = int((c > 1).sum())
+def check_orientation(mesh: TriMesh, *, edges: _EdgeTable | None = None) -> dict[str, Any]:
+    """Consistent orientation: no directed edge is used twice (``value`` = edges used twice one way).
+
+    Counted from the undirected edge table: an edge used ``forward`` times from its smaller to its
+    larger vertex index and ``counts − forward`` times the other way contributes one directed
+    edge used twice for each of the two numbers above 1 (the same count as ``np.unique`` on the
+    directed pairs, without a second sort).
+    """
+    t = edges or _EdgeTable(mesh.faces)
+    bad = int((t.forward > 1).sum() + ((t.counts - t.forward) > 1).sum())
     return _result("orientation_consistent", bad == 0, bad, 0)
 
 
@@ -207,6 +361,8 @@ def check_seams(
     hr: TriMesh,
     hr_object_face: np.ndarray,
     tol: Tolerance = DEFAULT,
+    *,
+    edges: _EdgeTable | None = None,
 ) -> dict[str, Any]:
     """Boundary edges are only LR's own outer boundary and the HR object's own open edges.
 
@@ -215,14 +371,26 @@ def check_seams(
     object face, or if both lie on one LR boundary edge within ``tol.on_segment`` (the transition
     may reach LR's own outer boundary and split an edge there at a crossing). Every other boundary
     edge is counted as a crack; ``first_crack_at`` gives the coordinates of one end of one.
+
+    The HR boundary edges of object faces are found among the HR faces that touch an object
+    vertex only (every face holding an edge of an object face is among them, so the use counts of
+    those edges are exact) rather than over the whole HR model. ``edges``: the integrated mesh's
+    :class:`_EdgeTable`, if already built.
     """
-    bmask = _boundary_halfedge_mask(integrated.faces)
-    bedges = edges_of(integrated.faces)[bmask]
+    et = edges or _EdgeTable(integrated.faces)
+    bedges = et.he[et.boundary_mask()]
     allowed: set[tuple[float, ...]] = set()
     lr_b = edges_of(lr.faces)[_boundary_halfedge_mask(lr.faces)]
     allowed |= _coord_edge_set(lr.vertices, lr_b)
-    m = _boundary_halfedge_mask(hr.faces) & np.repeat(np.asarray(hr_object_face, dtype=bool), 3)
-    allowed |= _coord_edge_set(hr.vertices, edges_of(hr.faces)[m])
+    obj = np.asarray(hr_object_face, dtype=bool)
+    hf = np.asarray(hr.faces, dtype=np.int64)
+    if obj.any():
+        on_obj = np.zeros(hr.n_vertices, dtype=bool)
+        on_obj[hf[obj].ravel()] = True
+        near = on_obj[hf].any(axis=1)
+        sub = hf[near]
+        m = _boundary_halfedge_mask(sub) & np.repeat(obj[near], 3)
+        allowed |= _coord_edge_set(hr.vertices, edges_of(sub)[m])
     got = _coord_edge_set(integrated.vertices, bedges)
     cand = sorted(got - allowed)
     cracks = cand
@@ -319,11 +487,61 @@ def check_ccw(transition_xyz: np.ndarray, transition_faces: np.ndarray, tol: Tol
     return _result("height_field_ccw", bad == 0, bad, 0, min_signed_area=area.min(initial=np.inf))
 
 
-def check_no_overlap(transition_xyz: np.ndarray, transition_faces: np.ndarray, rel_limit: float = 1e-9) -> dict[str, Any]:
+def _boundary_chain(faces: np.ndarray, edges: _EdgeTable | None = None) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """The boundary 1-chain Σ ∂f of a face set: directed edges (k, 2) with multiplicities (k,).
+
+    Half-edges on the same undirected edge cancel in opposite pairs; what is left is kept as
+    (smaller, larger index) with multiplicity ``forward − backward`` (≠ 0). For a consistently
+    oriented manifold this is its boundary, one multiplicity ±1 per boundary edge.
+    """
+    t = edges if edges is not None else _EdgeTable(faces)
+    net = 2 * t.forward - t.counts
+    keep = np.flatnonzero(net != 0)
+    if len(keep) == 0:
+        return np.zeros((0, 2), dtype=np.int64), np.zeros(0, dtype=np.int64)
+    first = np.full(len(t.counts), -1, dtype=np.int64)
+    first[t.inv[::-1]] = np.arange(len(t.inv))[::-1]  # a half-edge of each edge
+    e = np.sort(t.he[first[keep]], axis=1)
+    return e, net[keep]
+
+
+def _winding(p: np.ndarray, a: np.ndarray, b: np.ndarray, mult: np.ndarray) -> NDArray[np.int64]:
+    """(k,) winding number about each point p (k, 2) of the chain Σ mult·(a → b) (e, 2) (Sunday's rule)."""
+    out = np.zeros(len(p), dtype=np.int64)
+    step = max(1, 4_000_000 // max(len(a), 1))
+    for i in range(0, len(p), step):
+        px, py = p[i : i + step, 0:1], p[i : i + step, 1:2]
+        side = (b[:, 0] - a[:, 0]) * (py - a[:, 1]) - (px - a[:, 0]) * (b[:, 1] - a[:, 1])
+        up = (a[:, 1] <= py) & (b[:, 1] > py) & (side > 0)
+        down = (b[:, 1] <= py) & (a[:, 1] > py) & (side < 0)
+        out[i : i + step] = ((up.astype(np.int64) - down) * mult).sum(axis=1)
+    return out
+
+
+def check_no_overlap(
+    transition_xyz: np.ndarray, transition_faces: np.ndarray, rel_limit: float = 1e-9, *, edges: _EdgeTable | None = None
+) -> dict[str, Any]:
     """No plan overlaps: the sum of the faces' plan areas equals the area of their union.
 
-    ``value`` = (Σ|area| − area(union)) / area(union); computed with shapely in a local origin.
-    Cost: ~4 s for 2·10⁵ triangles.
+    ``value`` = (Σ|area| − area(union)) / area(union) in a local origin, as ever; faces of zero
+    plan area are left out. The union is no longer built from the faces (shapely ``union_all``
+    took ~40 s for 1.8·10⁶ faces) but found exactly from the boundary chain:
+
+    For faces that are all counter-clockwise in plan, the number of faces over a point p (off
+    the edges) is the winding number W(p) about p of the chain Σ ∂f (interior edges used once in
+    each direction cancel; this holds for any face soup, manifold or not). So the union is
+    {W ≥ 1}, and W is constant on each face of the plane arrangement of the chain's edges. The
+    chain is noded with shapely (``union_all`` on its segments) and polygonised; W is evaluated
+    at a point inside each arrangement face; area(union) = Σ area of the arrangement faces with
+    W ≥ 1. Clockwise faces are counted by the chain of the clockwise faces reversed, W⁻, and
+    a point is covered where W⁺ + W⁻ ≥ 1. The result equals the old union area up to rounding
+    (both ~1e-16 relative on a good surface). An interior fold (a branch vertex with angle sum
+    4π), a face laid twice, or a separate piece over the surface all give W = 2 somewhere and
+    fail; a good surface passes.
+
+    Cost: one 1-D sort of the 3F half-edge keys (``edges``: the transition's
+    :class:`_EdgeTable`, if already built) plus shapely work on the chain only (the outer and
+    inner boundaries of a good surface): ~1 s for 1.8·10⁶ faces.
     """
     import shapely
 
@@ -332,13 +550,31 @@ def check_no_overlap(transition_xyz: np.ndarray, transition_faces: np.ndarray, r
     if len(f) == 0:
         return _result("height_field_no_overlap", True, 0.0, rel_limit)
     xy = v[:, :2] - v[np.unique(f), :2].mean(axis=0)
-    tris = xy[f]
-    total = float(np.abs(signed_area_2d(np.c_[xy, np.zeros(len(xy))], f)).sum())
-    polys = shapely.polygons(np.concatenate([tris, tris[:, :1]], axis=1))
-    polys = polys[shapely.area(polys) > 0]
-    union = float(shapely.area(shapely.union_all(polys))) if len(polys) else 0.0
+    area = signed_area_2d(np.c_[xy, np.zeros(len(xy))], f)
+    total = float(np.abs(area).sum())
+    pos, neg = area > 0, area < 0
+    chains = []
+    if pos.all():
+        chains.append(_boundary_chain(f, edges))
+    else:
+        chains.append(_boundary_chain(f[pos]))
+        chains.append(_boundary_chain(f[neg][:, ::-1]))
+    segs = np.concatenate([c[0] for c in chains])
+    union = 0.0
+    if len(segs):
+        lines = shapely.linestrings(xy[segs])
+        noded = shapely.union_all(lines)
+        cells = shapely.get_parts(shapely.polygonize(shapely.get_parts(noded)))
+        cells = cells[shapely.area(cells) > 0]
+        if len(cells):
+            rep = shapely.get_coordinates(shapely.point_on_surface(cells))
+            w = np.zeros(len(cells), dtype=np.int64)
+            for e, mult in chains:
+                w += _winding(rep, xy[e[:, 0]], xy[e[:, 1]], mult)
+            union = float(shapely.area(cells[w >= 1]).sum())
     rel = (total - union) / union if union > 0 else math.inf
-    return _result("height_field_no_overlap", rel <= rel_limit, rel, rel_limit, sum_area=total, union_area=union)
+    return _result("height_field_no_overlap", rel <= rel_limit, rel, rel_limit, sum_area=total, union_area=union,
+                   chain_edges=len(segs))
 
 
 def check_slivers(transition_xyz: np.ndarray, transition_faces: np.ndarray, tol: Tolerance = DEFAULT) -> dict[str, Any]:
@@ -353,15 +589,21 @@ def check_slivers(transition_xyz: np.ndarray, transition_faces: np.ndarray, tol:
         return _result("no_slivers", True, 180.0, tol.sliver_angle_deg)
 
     def min_angles(p: np.ndarray) -> np.ndarray:
+        corners = [p[f[:, i]] for i in range(3)]  # gathered once
         out = np.full(len(f), np.inf)
         for i in range(3):
-            a, b, c = p[f[:, i]], p[f[:, (i + 1) % 3]], p[f[:, (i + 2) % 3]]
+            a, b, c = corners[i], corners[(i + 1) % 3], corners[(i + 2) % 3]
             u, w = b - a, c - a
             if p.shape[1] == 2:
                 cr = np.abs(u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0])
-            else:
-                cr = np.linalg.norm(np.cross(u, w), axis=1)
-            out = np.minimum(out, np.degrees(np.arctan2(cr, (u * w).sum(axis=1))))
+                dot = u[:, 0] * w[:, 0] + u[:, 1] * w[:, 1]
+            else:  # |u × w|, written out (np.cross is several times slower)
+                cx = u[:, 1] * w[:, 2] - u[:, 2] * w[:, 1]
+                cy = u[:, 2] * w[:, 0] - u[:, 0] * w[:, 2]
+                cz = u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]
+                cr = np.sqrt(cx * cx + cy * cy + cz * cz)
+                dot = u[:, 0] * w[:, 0] + u[:, 1] * w[:, 1] + u[:, 2] * w[:, 2]
+            out = np.minimum(out, np.degrees(np.arctan2(cr, dot)))
         return out
 
     origin = v[f[0, 0]]
@@ -371,11 +613,19 @@ def check_slivers(transition_xyz: np.ndarray, transition_faces: np.ndarray, tol:
     return _result("no_slivers", below == 0, ang2.min(), tol.sliver_angle_deg, below=below, min_angle_3d_deg=ang3.min())
 
 
-def check_euler(transition_faces: np.ndarray, n_inner_borders: int) -> dict[str, Any]:
-    """Euler characteristic V − E + F of the transition surface equals 1 − (number of inner borders)."""
+def check_euler(transition_faces: np.ndarray, n_inner_borders: int, *, edges: _EdgeTable | None = None) -> dict[str, Any]:
+    """Euler characteristic V − E + F of the transition surface equals 1 − (number of inner borders).
+
+    ``edges``: the faces' :class:`_EdgeTable`, if already built (E = its number of edges).
+    """
     f = np.asarray(transition_faces, dtype=np.int64)
-    V = len(np.unique(f))
-    E = len(np.unique(np.sort(edges_of(f), axis=1), axis=0)) if len(f) else 0
+    if len(f):
+        seen = np.zeros(int(f.max()) + 1, dtype=bool)
+        seen[f.ravel()] = True
+        V = int(seen.sum())
+    else:
+        V = 0
+    E = len((edges or _EdgeTable(f)).counts) if len(f) else 0
     chi = V - E + len(f)
     return _result("euler_characteristic", chi == 1 - n_inner_borders, chi, 1 - n_inner_borders, V=V, E=E, F=len(f))
 
@@ -385,8 +635,8 @@ def check_euler(transition_faces: np.ndarray, n_inner_borders: int) -> dict[str,
 # --------------------------------------------------------------------------------------------
 
 
-def _collar_locator(hr: TriMesh, hr_object_face: np.ndarray) -> PlanLocator:
-    return PlanLocator(hr.vertices, hr.faces[~np.asarray(hr_object_face, dtype=bool)])
+def _collar_locator(hr: TriMesh, hr_object_face: np.ndarray, near: np.ndarray | None = None) -> PlanLocator:
+    return PlanLocator(hr.vertices, hr.faces[~np.asarray(hr_object_face, dtype=bool)], near=near)
 
 
 def _rel_departure(z: np.ndarray, target: np.ndarray, other: np.ndarray, tol: Tolerance) -> np.ndarray:
@@ -509,6 +759,24 @@ def check_follows_lr(
                    band=band, vertices=int(sel.sum()))
 
 
+def _kendall_tau_b_vs_rank(seq: np.ndarray) -> float:
+    """Kendall's τ-b between positions 0..n−1 and ``seq`` (n small), as ``scipy.stats.kendalltau``.
+
+    The same expression scipy evaluates, ``(P − Q) / sqrt(n0 − x_ties) / sqrt(n0 − y_ties)``, with
+    no ties in the positions; NaN when ``seq`` is constant. Spares the ~1 s import of scipy.stats.
+    """
+    y = np.asarray(seq, dtype=np.float64)
+    n = len(y)
+    i, j = np.triu_indices(n, 1)
+    sgn = np.sign(y[j] - y[i])
+    con_minus_dis = int(sgn.sum())
+    tot = n * (n - 1) // 2
+    ytie = int((sgn == 0).sum())
+    if tot - ytie == 0:
+        return math.nan
+    return min(1.0, max(-1.0, con_minus_dis / np.sqrt(tot) / np.sqrt(tot - ytie)))
+
+
 def check_density(
     transition_xyz: np.ndarray,
     transition_faces: np.ndarray,
@@ -531,8 +799,6 @@ def check_density(
     the border, fixed by constraints rather than by the simplification; they are left out unless
     ``include_outside``.
     """
-    from scipy.stats import kendalltau
-
     v = np.asarray(transition_xyz, dtype=np.float64)
     f = np.asarray(transition_faces, dtype=np.int64)
     dv = np.asarray(d_n, dtype=np.float64)[f]
@@ -548,7 +814,7 @@ def check_density(
     seq = np.array([m for m in means[::-1] if np.isfinite(m)])  # inner -> outer
     if len(seq) < 3:
         return _result("density_grows_outward", None, means, min_tau, counts=cnt, note="fewer than 3 non-empty d_n bins")
-    tau = float(kendalltau(np.arange(len(seq)), seq).statistic)
+    tau = _kendall_tau_b_vs_rank(seq)
     tau = tau if math.isfinite(tau) else 0.0
     ok = tau >= min_tau and seq[-1] > seq[0]
     return _result("density_grows_outward", ok, means, min_tau, tau=tau, counts=cnt)
@@ -602,17 +868,24 @@ def run_checks(
     band, rel_limit, slope_limit_deg
         Parameters of the near-border checks.
     overlap : bool
-        Run the (shapely union, slower) plan overlap check.
+        Run the plan overlap check (cheap now; kept for callers that turn it off).
+
+    Cost: at 10⁶ HR collar vertices (1.75·10⁶ transition faces) ~6 s, ~0.5 s at 10⁵. The edge
+    table of the integrated mesh is built once for the manifold, orientation and seam checks,
+    that of the transition once for the overlap and Euler checks; the HR collar locator lists
+    only the faces near the vertices it is asked about (d_n ≥ 1 − band or 0 < d_n ≤ band).
     """
     txyz = np.asarray(transition_xyz, dtype=np.float64)
     tf = np.asarray(transition_faces, dtype=np.int64)
+    integrated_edges = _EdgeTable(integrated.faces)
     out = [
-        check_edges_manifold(integrated),
-        check_orientation(integrated),
-        check_seams(integrated, lr, lr_keep_face, hr, hr_object_face, tol),
+        check_edges_manifold(integrated, edges=integrated_edges),
+        check_orientation(integrated, edges=integrated_edges),
+        check_seams(integrated, lr, lr_keep_face, hr, hr_object_face, tol, edges=integrated_edges),
         check_zone_b_unchanged(integrated, lr, lr_keep_face),
         check_zone_a_unchanged(integrated, hr, hr_object_face),
     ]
+    del integrated_edges
     lr_loc = PlanLocator(lr.vertices, lr.faces)
     if outer_border_xy is not None:
         u_xyz, u_f = unsimplified if unsimplified is not None else (txyz, tf)
@@ -620,11 +893,16 @@ def run_checks(
     else:
         out.append(_result("transition_on_lr", None, None, tol.height, note="no outer border given"))
     out += [check_ccw(txyz, tf, tol)]
+    t_edges = _EdgeTable(tf)
     if overlap:
-        out.append(check_no_overlap(txyz, tf))
-    out += [check_slivers(txyz, tf, tol), check_euler(tf, n_inner_borders)]
+        out.append(check_no_overlap(txyz, tf, edges=t_edges))
+    out += [check_slivers(txyz, tf, tol), check_euler(tf, n_inner_borders, edges=t_edges)]
+    del t_edges
     if d_n is not None:
-        hr_loc = _collar_locator(hr, hr_object_face)
+        d = np.asarray(d_n, dtype=np.float64)
+        # the HR collar is only ever asked for near the borders: locate in the faces there
+        queried = txyz[(d >= 1 - band) | ((d > 0) & (d <= band)), :2]
+        hr_loc = _collar_locator(hr, hr_object_face, near=queried)
         kw = dict(band=band, rel_limit=rel_limit, tol=tol, hr_locator=hr_loc, lr_locator=lr_loc)
         out += [
             check_follows_hr(txyz, d_n, hr, hr_object_face, lr, **kw),

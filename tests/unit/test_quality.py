@@ -324,3 +324,126 @@ def test_split_lr_boundary_edge_is_not_a_crack() -> None:
     m.vertices[1, 1] += 0.01  # now off LR's boundary: a gap
     r = q.check_seams(m, lr, np.zeros(1, bool), hr, np.zeros(0, bool))
     assert not r["passed"] and r["value"] == 2
+
+
+# --- the fast paths give the old answers --------------------------------------------------
+
+
+def _union_overlap(xyz: np.ndarray, faces: np.ndarray) -> float:
+    """The former definition, for reference: (Σ|area| − area(shapely union)) / area(union)."""
+    import shapely
+
+    from collar.mesh import signed_area_2d
+
+    xy = xyz[:, :2] - xyz[np.unique(faces), :2].mean(axis=0)
+    tris = xy[faces]
+    total = np.abs(signed_area_2d(np.c_[xy, np.zeros(len(xy))], faces)).sum()
+    polys = shapely.polygons(np.concatenate([tris, tris[:, :1]], axis=1))
+    union = shapely.area(shapely.union_all(polys[shapely.area(polys) > 0]))
+    return (total - union) / union
+
+
+def branched_fan() -> tuple[np.ndarray, np.ndarray]:
+    """A disc whose boundary winds twice around its centre: five CCW faces of 144° each.
+
+    Every face is counter-clockwise, every interior edge is used once each way, V − E + F = 1:
+    only the angle sum 4π at the centre (a branch point) tells it is a fold covering twice.
+    """
+    t = np.radians(144.0 * np.arange(5))  # 0, 144, 288, 432 (= 72), 576 (= 216)
+    ring = np.c_[10 * np.cos(t), 10 * np.sin(t)]
+    xy = np.vstack([[0.0, 0.0], ring]) + [500000.0, 5000000.0]
+    xyz = np.c_[xy, np.zeros(len(xy))]
+    faces = np.array([[0, 1 + i, 1 + (i + 1) % 5] for i in range(5)])
+    return xyz, faces
+
+
+def test_branched_fold_with_consistent_orientation_is_an_overlap() -> None:
+    xyz, f = branched_fan()
+    assert q.check_ccw(xyz, f)["passed"]
+    m = TriMesh(xyz, f, face_data={"part": np.ones(len(f), np.uint8)})
+    assert q.check_orientation(m)["passed"] and q.check_edges_manifold(m)["passed"]
+    assert q.check_euler(f, 0)["passed"]
+    r = q.check_no_overlap(xyz, f)
+    assert not r["passed"] and r["value"] == pytest.approx(_union_overlap(xyz, f), rel=1e-9)
+
+
+def test_separate_piece_laid_over_the_surface_is_an_overlap(toy: Toy) -> None:
+    # a CCW triangle with vertices of its own over the middle of the collar: every local test passes
+    k = interior_transition_face(toy)
+    c = toy.xyz[toy.faces[k]].mean(axis=0)
+    extra = c + np.array([[-2.0, -1.0, 0], [2.0, -1.0, 0], [0.0, 2.0, 0]])
+    xyz = np.vstack([toy.xyz, extra])
+    n = len(toy.xyz)
+    f = np.vstack([toy.faces, [[n, n + 1, n + 2]]])
+    assert q.check_ccw(xyz, f)["passed"]
+    r = q.check_no_overlap(xyz, f)
+    assert not r["passed"] and r["value"] == pytest.approx(_union_overlap(xyz, f), rel=1e-6)
+
+
+def test_overlap_value_is_the_union_definition(toy: Toy) -> None:
+    cases = {"good": (toy.xyz, toy.faces)}
+    k = interior_transition_face(toy)
+    cases["hole"] = (toy.xyz, np.delete(toy.faces, k, axis=0))
+    cases["face twice"] = (toy.xyz, np.concatenate([toy.faces, toy.faces[[k]][:, [1, 2, 0]]]))
+    moved = toy.xyz.copy()
+    moved[toy.faces[k, 0], 0] += 3.0  # CW faces: the mixed-sign path
+    cases["moved vertex"] = (moved, toy.faces)
+    mirrored = toy.xyz.copy()
+    mirrored[:, 0] = 2 * 500000.0 - mirrored[:, 0]  # every face clockwise, no overlap
+    cases["mirrored"] = (mirrored, toy.faces)
+    for name, (xyz, f) in cases.items():
+        r = q.check_no_overlap(xyz, f)
+        ref = _union_overlap(xyz, f)
+        assert r["passed"] == (ref <= 1e-9), name
+        assert abs(r["value"] - ref) <= 1e-9 * max(1.0, abs(ref)), (name, r["value"], ref)
+    assert not q.check_ccw(mirrored, toy.faces)["passed"]
+
+
+def test_edge_tables_match_unique_on_pairs(model: TriMesh) -> None:
+    from collar.mesh import edges_of
+
+    f = np.concatenate([model.faces, model.faces[[3, 7]], model.faces[[5]][:, ::-1], [[0, 0, 1]]])
+    m = TriMesh(model.vertices, f)
+    he = edges_of(f)
+    _, cu = np.unique(np.sort(he, axis=1), axis=0, return_counts=True)
+    _, cd = np.unique(he, axis=0, return_counts=True)
+    r = q.check_edges_manifold(m)
+    assert r["edges"] == len(cu) and r["value"] == int((cu > 2).sum()) and r["max_faces_per_edge"] == cu.max()
+    assert q.check_orientation(m)["value"] == int((cd > 1).sum()) > 0
+    assert q.check_euler(f, 1)["E"] == len(cu)
+
+
+def test_plan_locator_agrees_with_matplotlib(toy: Toy) -> None:
+    import matplotlib.tri as mtri
+
+    hr, obj = toy.hr, toy.hr_object_face
+    f = hr.faces[~obj]
+    loc = q.PlanLocator(hr.vertices, f)
+    rng = np.random.default_rng(3)
+    v = loc.v[:, :2]
+    edge_mid = 0.5 * (v[loc.f[:, 0]] + v[loc.f[:, 1]])
+    lo, hi = v.min(0), v.max(0)
+    pts = np.concatenate([v, edge_mid, loc.v[loc.f].mean(1)[:, :2], rng.uniform(lo - 1, hi + 1, (3000, 2))])
+    tri = mtri.Triangulation(v[:, 0] - loc.origin[0], v[:, 1] - loc.origin[1], loc.f)
+    want = tri.get_trifinder()(pts[:, 0] - loc.origin[0], pts[:, 1] - loc.origin[1])
+    got = loc.find(pts)
+    assert np.array_equal(got < 0, want < 0)
+    zi = mtri.LinearTriInterpolator(tri, loc.v[:, 2])(pts[:, 0] - loc.origin[0], pts[:, 1] - loc.origin[1])
+    assert np.allclose(loc.z(pts), zi.filled(np.nan), atol=1e-9, equal_nan=True)
+    # restricted to the points it will be asked for: the same answers there
+    near = pts[::7]
+    sub = q.PlanLocator(hr.vertices, f, near=near)
+    assert np.array_equal(sub.find(near) >= 0, got[::7] >= 0)
+    assert np.allclose(sub.z(near), loc.z(near), equal_nan=True, atol=0)
+
+
+def test_kendall_tau_matches_scipy() -> None:
+    from scipy.stats import kendalltau
+
+    rng = np.random.default_rng(5)
+    for n in range(3, 11):
+        for _ in range(20):
+            y = rng.integers(0, 4, n).astype(float) if rng.random() < 0.5 else rng.normal(size=n)
+            want = kendalltau(np.arange(n), y).statistic
+            got = q._kendall_tau_b_vs_rank(y)
+            assert (np.isnan(want) and np.isnan(got)) or got == want

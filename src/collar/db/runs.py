@@ -15,6 +15,7 @@ from psycopg.rows import dict_row
 from collar.db.borders import fetch_loops
 from collar.db.bulk import attach_partition, copy_in, copy_out, new_partition
 from collar.db.geometry import pointz_ewkb, trianglez_ewkb
+from collar.errors import InputError
 
 CHANNEL = "collar_runs"
 
@@ -129,6 +130,11 @@ def fetch_step_one(conn: psycopg.Connection, run: Run) -> StepOneData:
           JOIN lr_model.faces f ON f.model_id = %s AND f.face_id = s.face_id
          WHERE s.run_id = %s AND s.zone = 'C' ORDER BY s.face_id""",
         [("id", "int8"), ("v1", "int8"), ("v2", "int8"), ("v3", "int8")], (run.lr_model_id, run.run_id))
+    if not len(hr) or not len(lf):
+        raise InputError(
+            f"step 1 of run {run.run_id} left {len(hr)} HR collar vertices and {len(lf)} LR faces",
+            hint="the run's selection was changed or deleted after build_transition; build the run again",
+        )
     hr_ids = hr["id"].astype(np.int64)
     lr_ids = lr["id"].astype(np.int64)
     loops = fetch_loops(conn, run.hr_model_id, run.border_set)

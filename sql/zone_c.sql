@@ -58,6 +58,7 @@ DECLARE
   n_both bigint;
   n_collar bigint;
   flipped record;
+  turns record;
 BEGIN
   SELECT * INTO r FROM model.runs WHERE run_id = p_run_id;
 
@@ -125,16 +126,19 @@ BEGIN
         FROM fill JOIN _adj a ON a.face_id = fill.face_id
   )
   SELECT zone, face_id FROM fill;
+  ANALYZE _fill;
 
-  SELECT count(*) INTO n_both FROM (SELECT face_id FROM _fill GROUP BY face_id HAVING count(*) > 1) s;
-  IF n_both > 0 THEN
+  -- a face reached from both sides means the borders leak; the primary key of run_hr_faces
+  -- detects it during the insert, saving a separate pass over the fill
+  BEGIN
+    INSERT INTO model.run_hr_faces (run_id, face_id, zone) SELECT p_run_id, face_id, zone FROM _fill;
+  EXCEPTION WHEN unique_violation THEN
+    SELECT count(*) INTO n_both FROM (SELECT face_id FROM _fill GROUP BY face_id HAVING count(*) > 1) s;
     RAISE EXCEPTION 'the inner borders do not separate the object from the collar'
       USING ERRCODE = 'CL021',
             DETAIL = format('%s HR faces are reachable both from the outer border and from inside an inner border.', n_both),
             HINT = 'Each inner border must be a closed loop of HR mesh edges around the whole object; check for gaps.';
-  END IF;
-
-  INSERT INTO model.run_hr_faces (run_id, face_id, zone) SELECT p_run_id, face_id, zone FROM _fill;
+  END;
   ANALYZE model.run_hr_faces;  -- fresh rows: the lookups below plan well only with statistics
   SELECT count(*) INTO n_collar FROM _fill WHERE zone = 'C';
   IF n_collar = 0 THEN
@@ -144,15 +148,20 @@ BEGIN
             HINT = 'Check that the inner borders lie inside the outer border and that the loops run counter-clockwise.';
   END IF;
 
-  -- a 2.5D collar has every face turning the same way in plan; a flipped or vertical face is a fold
-  SELECT count(*) AS n, min(ST_AsText(ST_Centroid(f.geom))) AS at INTO flipped
-    FROM model.run_hr_faces z
-    JOIN hr_model.faces f ON f.model_id = r.hr_model_id AND f.face_id = z.face_id
-   WHERE z.run_id = p_run_id AND z.zone = 'C'
-     AND sign((f.bx - f.ax) * (f.cy - f.ay) - (f.by - f.ay) * (f.cx - f.ax)) <> (
-         SELECT sign(sum((g.bx - g.ax) * (g.cy - g.ay) - (g.by - g.ay) * (g.cx - g.ax)))
-           FROM model.run_hr_faces y JOIN hr_model.faces g ON g.model_id = r.hr_model_id AND g.face_id = y.face_id
-          WHERE y.run_id = p_run_id AND y.zone = 'C');
+  -- a 2.5D collar has every face turning the same way in plan; a flipped or vertical face is a
+  -- fold. One pass counts both turns; the location is looked up only when there is a fold.
+  SELECT count(*) FILTER (WHERE t > 0) AS ccw, count(*) FILTER (WHERE t < 0) AS cw,
+         count(*) FILTER (WHERE t = 0) AS flat INTO turns
+    FROM (SELECT (f.bx - f.ax) * (f.cy - f.ay) - (f.by - f.ay) * (f.cx - f.ax) AS t
+            FROM _fill z JOIN hr_model.faces f ON f.model_id = r.hr_model_id AND f.face_id = z.face_id
+           WHERE z.zone = 'C') a;
+  SELECT least(turns.ccw, turns.cw) + turns.flat AS n, NULL::text AS at INTO flipped;
+  IF flipped.n > 0 THEN
+    SELECT min(ST_AsText(ST_Centroid(f.geom))) INTO flipped.at
+      FROM _fill z JOIN hr_model.faces f ON f.model_id = r.hr_model_id AND f.face_id = z.face_id
+     WHERE z.zone = 'C' AND sign((f.bx - f.ax) * (f.cy - f.ay) - (f.by - f.ay) * (f.cx - f.ax))
+                            <> CASE WHEN turns.ccw >= turns.cw THEN 1 ELSE -1 END;
+  END IF;
   IF flipped.n > 0 THEN
     RAISE EXCEPTION 'the HR collar is not 2.5D: % collar faces are folded over or vertical in plan', flipped.n
       USING ERRCODE = 'CL031',

@@ -12,7 +12,10 @@ from collar.worker import _isolated
 
 
 def _crash(*, progress) -> None:
+    import faulthandler
+
     progress("triangulate", 0.5)
+    faulthandler.disable()  # pytest's handler would print a scary traceback for this deliberate crash
     os.kill(os.getpid(), signal.SIGSEGV)
 
 

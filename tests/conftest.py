@@ -23,8 +23,7 @@ from collar.db.cluster import Cluster
 REPO = Path(__file__).resolve().parents[1]
 # synthetic case builders (tests/unit/synthetic.py) are shared by unit, db and case tests
 sys.path.insert(0, str(REPO / "tests" / "unit"))
-SHARED_DATA = Path(os.environ.get("COLLAR_SHARED_DATA", REPO.parent / "shared" / "data"))
-SAMPLES = REPO / "src" / "collar" / "samples"
+sys.path.insert(0, str(REPO / "tests"))  # conftest_data
 
 _CLUSTER_DIR = Path(tempfile.gettempdir()) / f"collar-test-{os.getpid()}"
 _PORT = 5440
@@ -84,7 +83,7 @@ def maintenance_dsn() -> str:
 
 @pytest.fixture
 def shared_data() -> Path:
-    """../shared/data, or a skip with the reason when this checkout has no such folder."""
-    if not SHARED_DATA.is_dir():
-        pytest.skip(f"real data folder {SHARED_DATA} is absent (set COLLAR_SHARED_DATA to run these)")
-    return SHARED_DATA
+    """../shared/data (or $COLLAR_SHARED_DATA), or a skip with the reason where it is absent."""
+    from conftest_data import require_shared
+
+    return require_shared()

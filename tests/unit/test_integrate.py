@@ -15,8 +15,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import conftest_data  # noqa: E402,F401  (makes ``collar`` importable from a plain checkout)
 
 import triangle  # noqa: E402
 

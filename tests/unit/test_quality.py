@@ -8,9 +8,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import conftest_data  # noqa: E402,F401
 
 from test_integrate import Toy, build_toy, do_integrate, spline  # noqa: E402
 

@@ -10,7 +10,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from conftest_data import require_shared  # noqa: E402
 
 from collar.errors import BorderError, InputError  # noqa: E402

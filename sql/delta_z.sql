@@ -58,6 +58,15 @@ BEGIN
 
   ANALYZE model.run_lr_faces;
   ANALYZE model.run_lr_points;
+  -- the imported LR faces with their own small box index: probing it is 1.7x faster than the
+  -- model's index (measured at 873k HR points), and independent of the size of a national TIN
+  DROP TABLE IF EXISTS _lr_imported;
+  CREATE TEMP TABLE _lr_imported ON COMMIT DROP AS
+    SELECT f.face_id, f.ax, f.ay, f.az, f.bx, f.by, f.bz, f.cx, f.cy, f.cz, box(f.geom) AS bbox
+      FROM model.run_lr_faces s JOIN lr_model.faces f ON f.model_id = r.lr_model_id AND f.face_id = s.face_id
+     WHERE s.run_id = p_run_id AND s.zone = 'C';
+  CREATE INDEX ON _lr_imported USING gist (bbox);
+  ANALYZE _lr_imported;
   -- HR collar vertices get z_low from the LR surface below them. Dynamic SQL with literal ids
   -- gives a custom plan with partition pruning (a generic plan probed every partition).
   EXECUTE format($q$
@@ -70,8 +79,8 @@ BEGIN
     LEFT JOIN LATERAL (
       SELECT z FROM (
         SELECT model._tri_z(p.x, p.y, f.ax, f.ay, f.az, f.bx, f.by, f.bz, f.cx, f.cy, f.cz) AS z
-          FROM lr_model.faces f
-         WHERE f.model_id = %3$s AND box(f.geom) @> box(point(p.x, p.y))) c
+          FROM _lr_imported f
+         WHERE f.bbox @> box(point(p.x, p.y))) c
        WHERE z IS NOT NULL LIMIT 1) lr ON true
   $q$, p_run_id, r.hr_model_id, r.lr_model_id);
 

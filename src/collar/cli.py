@@ -188,16 +188,31 @@ def borders() -> None:
     """Borders of an HR model (inner = object outline, outer = collar limit)."""
 
 
+_snap_option = click.option("--snap", "snap", type=float, default=None,
+                            help="Largest plan distance from a drawn border vertex to its HR vertex (default 0.05, data units).")
+
+
+def _tolerance(snap: float | None):
+    from dataclasses import replace
+
+    from collar.tolerance import DEFAULT
+
+    if snap is not None and not snap > 0:
+        raise click.BadParameter("must be a positive distance", param_hint="--snap")
+    return DEFAULT if snap is None else replace(DEFAULT, snap=snap)
+
+
 @borders.command("load")
 @click.argument("hr_name")
 @click.argument("file", type=click.Path(path_type=Path), required=False)
 @click.option("--from-table", default=None, help="Read borders drawn in QGIS from this PostGIS table (columns role, geom).")
 @click.option("--set", "border_set", default="default", show_default=True, help="Name of the border set.")
 @click.option("--replace", is_flag=True, help="Overwrite a border set of the same name.")
+@_snap_option
 @dsn_option
 @data_dir_option
 def borders_load(hr_name: str, file: Path | None, from_table: str | None, border_set: str, replace: bool,
-                 dsn: str | None, data_dir: Path | None) -> None:
+                 snap: float | None, dsn: str | None, data_dir: Path | None) -> None:
     """Snap borders (GeoJSON FILE or --from-table; role inner/outer, outer may be "auto") to the HR mesh and store them."""
     from collar.db.borders import drawn_layer_geojson, load_borders_file
 
@@ -205,7 +220,7 @@ def borders_load(hr_name: str, file: Path | None, from_table: str | None, border
         raise click.UsageError("give either a GeoJSON FILE or --from-table")
     conn = _connect(dsn, data_dir)
     source = drawn_layer_geojson(conn, from_table) if from_table else file
-    loops = load_borders_file(conn, hr_name, source, border_set=border_set, replace=replace)
+    loops = load_borders_file(conn, hr_name, source, border_set=border_set, replace=replace, tol=_tolerance(snap))
     click.echo(f"stored border set {border_set!r} of {hr_name!r}: outer loop of {len(loops.outer)} vertices, "
                f"{len(loops.inner)} inner loop(s) of {', '.join(str(len(lp)) for lp in loops.inner)} vertices")
 
@@ -316,18 +331,20 @@ def cancel(run_id: int, dsn: str | None, data_dir: Path | None) -> None:
 @click.option("--lr-name", default=None, help="LR model name (default: file stem); replaced if it exists.")
 @_weight_option
 @eps_options
+@_snap_option
 @dsn_option
 @data_dir_option
 def run_cmd(hr_file: Path, lr_file: Path, borders_file: Path, out_dir: Path, srid: int, hr_name: str | None,
             lr_name: str | None, weight: str, eps_strategy: str | None, eps_max: float | None, sigma_h: float | None,
-            simplify: str, density_floor: bool, dsn: str | None, data_dir: Path | None) -> None:
+            simplify: str, density_floor: bool, snap: float | None, dsn: str | None, data_dir: Path | None) -> None:
     """One shot: load HR + LR + borders, build the transition, export PLYs and report.json to --out."""
     from collar.oneshot import one_shot
 
     strategy = _eps_strategy(eps_strategy, eps_max, sigma_h, simplify)
     summary = one_shot(hr_file=hr_file, lr_file=lr_file, borders_file=borders_file, out_dir=out_dir, srid=srid,
                        hr_name=hr_name, lr_name=lr_name, weight=weight, eps_strategy=strategy, eps_max=eps_max,
-                       sigma_h=sigma_h, density_floor=density_floor, dsn=dsn, data_dir=data_dir)
+                       sigma_h=sigma_h, density_floor=density_floor, dsn=dsn, data_dir=data_dir,
+                       tol=_tolerance(snap))
     click.echo(summary)
 
 

@@ -17,6 +17,7 @@ from collar.db.meshes import load_mesh
 from collar.db.results import fetch_transition, get_run, run_row, transition_mesh
 from collar.errors import RunFailedError
 from collar.ply import read_ply, write_ply
+from collar.tolerance import DEFAULT, Tolerance
 from collar.worker import assemble_integrated, process_run, worker_name
 
 log = logging.getLogger(__name__)
@@ -57,7 +58,8 @@ def _progress_display() -> Iterator:
 def one_shot(*, hr_file: Path, lr_file: Path, borders_file: Path, out_dir: Path, srid: int = 0,
              hr_name: str | None = None, lr_name: str | None = None, weight: str = "spline",
              eps_strategy: str = "none", eps_max: float | None = None, sigma_h: float | None = None,
-             density_floor: bool = False, dsn: str | None = None, data_dir: Path | None = None) -> str:
+             density_floor: bool = False, dsn: str | None = None, data_dir: Path | None = None,
+             tol: Tolerance = DEFAULT) -> str:
     """Run the whole job; returns a one-paragraph summary. Writes transition.ply, integrated.ply, report.json."""
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
@@ -75,7 +77,7 @@ def one_shot(*, hr_file: Path, lr_file: Path, borders_file: Path, out_dir: Path,
     load_mesh(conn, "lr", lr, lr_name, srid=srid, source_file=str(lr_file), replace=True)
     timings["load_s"] = time.perf_counter() - t
     t = time.perf_counter()
-    load_borders_file(conn, hr_name, borders_file, replace=True)
+    load_borders_file(conn, hr_name, borders_file, replace=True, tol=tol)
     timings["borders_s"] = time.perf_counter() - t
 
     t = time.perf_counter()

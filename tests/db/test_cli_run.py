@@ -199,3 +199,25 @@ def test_build_errors_are_one_line_with_the_hint(db: psycopg.Connection, dsn: st
     assert "424242 does not exist" in _one_error_line(p)
     p = collar("cancel", "424242", dsn=dsn)
     assert "424242 does not exist" in _one_error_line(p)
+
+
+def test_snap_tolerance_option_lets_loosely_drawn_borders_load(dsn: str, tmp_path: Path) -> None:
+    """A border drawn 8 cm off the HR vertices fails with the default 5 cm and loads with --snap 0.1."""
+    from collar.ply import write_ply
+
+    case = synthetic.annulus_case()
+    write_ply(tmp_path / "hr.ply", TriMesh(case.hr_xyz, case.hr_faces))
+    ring = case.inner_xy[0] + np.array([0.08, 0.0])
+    pts = [[float(x), float(y)] for x, y in ring] + [[float(ring[0, 0]), float(ring[0, 1])]]
+    gj = {"type": "FeatureCollection", "features": [
+        {"type": "Feature", "properties": {"role": "inner"}, "geometry": {"type": "LineString", "coordinates": pts}}]}
+    (tmp_path / "b.geojson").write_text(json.dumps(gj))
+    base = [sys.executable, "-m", "collar.cli", "-q"]
+    assert subprocess.run(base + ["load", "hr", str(tmp_path / "hr.ply"), "--name", "snapme", "--dsn", dsn],
+                          capture_output=True, text=True).returncode == 0
+    res = subprocess.run(base + ["borders", "load", "snapme", str(tmp_path / "b.geojson"), "--dsn", dsn],
+                         capture_output=True, text=True)
+    assert res.returncode == 2 and "snap tolerance 0.05" in res.stderr
+    res = subprocess.run(base + ["borders", "load", "snapme", str(tmp_path / "b.geojson"), "--snap", "0.1", "--dsn", dsn],
+                         capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr

@@ -14,7 +14,7 @@ from collar.db import runs as q
 from collar.db.borders import load_borders_file
 from collar.db.connect import connect, resolve_dsn
 from collar.db.meshes import load_mesh
-from collar.db.results import fetch_transition, get_run, run_row, transition_mesh
+from collar.db.results import fetch_transition, run_row, transition_mesh
 from collar.errors import RunFailedError
 from collar.ply import read_ply, write_ply
 from collar.tolerance import DEFAULT, Tolerance
@@ -103,7 +103,7 @@ def one_shot(*, hr_file: Path, lr_file: Path, borders_file: Path, out_dir: Path,
     t = time.perf_counter()
     vertices, faces = fetch_transition(conn, run_id)
     write_ply(out_dir / "transition.ply", transition_mesh(vertices, faces), comments=[f"collar run {run_id}"])
-    integrated, *_ = assemble_integrated(conn, get_run(conn, run_id), vertices, faces, lr_scope="all")
+    integrated, *_ = assemble_integrated(conn, q.Run.from_row(row), vertices, faces, lr_scope="all")
     integrated.vertex_data.clear()
     write_ply(out_dir / "integrated.ply", integrated, comments=[f"collar run {run_id}", "part: 0 LR, 1 transition, 2 HR"])
     timings["export_s"] = time.perf_counter() - t

@@ -17,14 +17,15 @@ from collar.db.bulk import attach_partition, copy_in, copy_out, new_partition
 from collar.db.geometry import pointz_ewkb, trianglez_ewkb
 from collar.errors import InputError, ModelExistsError, ModelNotFoundError
 from collar.mesh import TriMesh
+from collar.ply import FACE_EXTRAS, VERTEX_EXTRAS
 
 log = logging.getLogger(__name__)
 
 KINDS = ("hr", "lr")
-_VERTEX_EXTRA_KIND = {"red": "int2", "green": "int2", "blue": "int2", "alpha": "int2",
-                      "nx": "float4", "ny": "float4", "nz": "float4"}
-_FACE_EXTRA_KIND = {"red": "int2", "green": "int2", "blue": "int2", "alpha": "int2"}
-_PLY_DTYPE = {"int2": np.uint8, "float4": np.float32}
+# the extra properties are the PLY reader's; this only says which column type holds each
+_PG_KIND = {"u1": "int2", "f4": "float4"}  # PostgreSQL has no unsigned byte
+_VERTEX_EXTRA_KIND = {k: _PG_KIND[t] for k, t in VERTEX_EXTRAS.items()}
+_FACE_EXTRA_KIND = {k: _PG_KIND[t] for k, t in FACE_EXTRAS.items()}
 
 
 @dataclass(frozen=True)
@@ -159,6 +160,6 @@ def export_mesh(conn: psycopg.Connection, kind: str, name: str) -> TriMesh:
         sql.SQL(", ").join(sql.Identifier(c) for c, _ in fcols), s, sql.Literal(info.model_id)), fcols)
     vertices = np.column_stack([pts["x"], pts["y"], pts["z"]]).astype(np.float64)
     faces = np.column_stack([fcs["v1"], fcs["v2"], fcs["v3"]]).astype(np.int64) if len(fcs) else np.empty((0, 3), np.int64)
-    vdata = {p: pts[p].astype(_PLY_DTYPE[_VERTEX_EXTRA_KIND[p]]) for p in vprops}
-    fdata = {p: fcs[p].astype(_PLY_DTYPE[_FACE_EXTRA_KIND[p]]) for p in fprops}
+    vdata = {p: pts[p].astype(VERTEX_EXTRAS[p]) for p in vprops}
+    fdata = {p: fcs[p].astype(FACE_EXTRAS[p]) for p in fprops}
     return TriMesh(vertices, faces, vdata, fdata)

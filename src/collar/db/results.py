@@ -6,19 +6,10 @@ import numpy as np
 import psycopg
 from psycopg.rows import dict_row
 
-from collar.db import runs as q
 from collar.db.bulk import copy_out
-from collar.errors import RunFailedError
 from collar.mesh import TriMesh
 
 _FLOAT_COLUMNS = ("x", "y", "z", "z_low", "z_high", "dz", "d_n", "lambda", "eps")
-
-
-def get_run(conn: psycopg.Connection, run_id: int) -> q.Run:
-    row = conn.cursor(row_factory=dict_row).execute("SELECT * FROM model.runs WHERE run_id = %s", (run_id,)).fetchone()
-    if row is None:
-        raise RunFailedError(f"run {run_id} does not exist")
-    return q.Run.from_row(row)
 
 
 def run_row(conn: psycopg.Connection, run_id: int) -> dict:

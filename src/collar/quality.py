@@ -26,17 +26,18 @@ import numpy as np
 from numpy.typing import NDArray
 
 from collar.integrate import PART_HR, PART_LR
+from collar.locate import PlanLocator, face_gradient
 from collar.mesh import TriMesh, edges_of, signed_area_2d
 from collar.tolerance import DEFAULT, Tolerance
 
 __all__ = [
-    "PlanLocator",
     "check_edges_manifold",
     "check_orientation",
     "check_seams",
     "check_zone_b_unchanged",
     "check_zone_a_unchanged",
     "check_transition_on_lr",
+    "transition_outside_deviation",
     "check_ccw",
     "check_no_overlap",
     "check_slivers",
@@ -140,180 +141,6 @@ def _parts(integrated: TriMesh) -> NDArray[np.uint8]:
     if "part" not in integrated.face_data:
         raise ValueError("the integrated mesh has no face_data['part']")
     return np.asarray(integrated.face_data["part"])
-
-
-class PlanLocator:
-    """Point location and linear height interpolation on a 2.5D triangle mesh in plan.
-
-    Parameters
-    ----------
-    vertices : (n, 3) float64
-    faces : (m, 3) int
-        Faces forming a valid plan triangulation (no overlaps, no repeated xy among used vertices).
-
-    Works in a local origin (the mean of the used vertices) so that georeferenced coordinates keep
-    their precision.
-
-    Point location uses a uniform grid of buckets (cell ≈ the median face extent): each face is
-    listed in every cell its bounding box meets, and a query point tests the faces of its cell.
-    Building is one argsort over ~2–4 (face, cell) pairs per face, O(m log m) in numpy (~1 s for
-    2·10⁶ faces, where matplotlib's trapezoid map took 30 s); queries are vectorised. A face
-    contains a point when all three barycentric coordinates are ≥ −1e-10 (so a point on a shared
-    edge, or rounded off it by an ulp, is never lost between two faces); of several faces the one
-    with the largest smallest coordinate wins. Points outside every face give −1, like
-    matplotlib's ``TrapezoidMapTriFinder``.
-
-    ``near`` (k, 2), optional: the only points that will be asked for. Faces are then listed in
-    the grid cells holding one of them only, so building costs little more than the faces near
-    those points; results for points in those cells are the same as without ``near``, any other
-    point gives −1. Face indices always refer to ``faces`` as given.
-    """
-
-    _BARY_TOL = 1e-10
-    _PAIRS_PER_CHUNK = 4_000_000
-
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray, *, near: np.ndarray | None = None) -> None:
-        faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-        used = np.zeros(len(vertices), dtype=bool)
-        used[faces.ravel()] = True
-        remap = np.cumsum(used) - 1
-        self.v = np.asarray(vertices, dtype=np.float64)[used]
-        self.f = remap[faces]
-        self.origin = self.v[:, :2].mean(axis=0) if len(self.v) else np.zeros(2)
-        loc = self.v[:, :2] - self.origin
-        m = len(self.f)
-        self._nx = self._ny = 0
-        if m == 0:
-            return
-        tri = loc[self.f]  # (m, 3, 2)
-        self._tri = np.ascontiguousarray(tri.reshape(m, 6))
-        a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
-        self._det = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
-        lo, hi = tri.min(axis=1), tri.max(axis=1)
-        x0, y0 = lo.min(axis=0)
-        x1, y1 = hi.max(axis=0)
-        ext = np.maximum(hi - lo, 0.0).max(axis=1)
-        h = float(np.median(ext))
-        span = max(x1 - x0, y1 - y0, 1e-300)
-        # no more cells than ~2 per face, and at most 4096 a side
-        h = max(h, math.sqrt(max(x1 - x0, 1e-300) * max(y1 - y0, 1e-300) / (2.0 * m)), span / 4096.0, 1e-300)
-        nx = int(min((x1 - x0) // h, 4095)) + 1
-        ny = int(min((y1 - y0) // h, 4095)) + 1
-        self._x0, self._y0, self._h, self._nx, self._ny = float(x0), float(y0), h, nx, ny
-        i0, j0 = self._cell_ij(lo)
-        i1, j1 = self._cell_ij(hi)
-        wi, wj = i1 - i0 + 1, j1 - j0 + 1
-        cnt = wi * wj
-        if near is not None:
-            # cells holding a point of `near`; a face is listed only in those (summed-area table
-            # of the occupied cells tells in O(1) whether its box meets one)
-            q = np.asarray(near, dtype=np.float64).reshape(-1, 2) - self.origin
-            q = q[np.isfinite(q).all(axis=1)]
-            qi, qj = self._cell_ij(q)
-            occ = np.zeros((ny, nx), dtype=bool)
-            occ[qj, qi] = True
-            sat = np.zeros((ny + 1, nx + 1), dtype=np.int64)
-            sat[1:, 1:] = occ.cumsum(0).cumsum(1)
-            hits = sat[j1 + 1, i1 + 1] - sat[j0, i1 + 1] - sat[j1 + 1, i0] + sat[j0, i0]
-            cnt = np.where(hits > 0, cnt, 0)
-        tid = np.repeat(np.arange(m, dtype=np.int64), cnt)
-        k = np.arange(len(tid), dtype=np.int64) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-        w = wi[tid]
-        cell = (j0[tid] + k // w) * nx + i0[tid] + k % w
-        if near is not None:
-            inside = occ.ravel()[cell]
-            tid, cell = tid[inside], cell[inside]
-        order = np.argsort(cell)
-        self._cell_face = tid[order]
-        self._cell_ptr = np.zeros(nx * ny + 1, dtype=np.int64)
-        np.cumsum(np.bincount(cell, minlength=nx * ny), out=self._cell_ptr[1:])
-
-    def _cell_ij(self, p: np.ndarray) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-        i = np.clip(np.floor((p[:, 0] - self._x0) / self._h), 0, self._nx - 1).astype(np.int64)
-        j = np.clip(np.floor((p[:, 1] - self._y0) / self._h), 0, self._ny - 1).astype(np.int64)
-        return i, j
-
-    def find(self, xy: np.ndarray) -> NDArray[np.int64]:
-        """Face index (k,) int64 under each point of ``xy`` (k, 2); −1 where none."""
-        p = np.asarray(xy, dtype=np.float64).reshape(-1, 2) - self.origin
-        out = np.full(len(p), -1, dtype=np.int64)
-        if self._nx == 0 or len(p) == 0:
-            return out
-        ok = np.isfinite(p).all(axis=1)
-        i, j = self._cell_ij(np.where(ok[:, None], p, 0.0))
-        cell = j * self._nx + i
-        start = self._cell_ptr[cell]
-        cnt = np.where(ok, self._cell_ptr[cell + 1] - start, 0)
-        # chunks of queries holding about _PAIRS_PER_CHUNK (point, face) candidate pairs each
-        csum = np.cumsum(cnt)
-        cuts = [0]
-        if csum[-1] > self._PAIRS_PER_CHUNK:
-            cuts += np.searchsorted(csum, np.arange(self._PAIRS_PER_CHUNK, csum[-1], self._PAIRS_PER_CHUNK)).tolist()
-        cuts.append(len(p))
-        for q0, q1 in zip(cuts[:-1], cuts[1:]):
-            if q1 > q0:
-                self._find_chunk(p, start, cnt, q0, q1, out)
-        return out
-
-    def _find_chunk(self, p: np.ndarray, start: np.ndarray, cnt: np.ndarray, q0: int, q1: int, out: np.ndarray) -> None:
-        c = cnt[q0:q1]
-        tot = int(c.sum())
-        if tot == 0:
-            return
-        q = np.repeat(np.arange(q0, q1, dtype=np.int64), c)
-        off = np.arange(tot, dtype=np.int64) - np.repeat(np.cumsum(c) - c, c)
-        fi = self._cell_face[start[q] + off]
-        t = self._tri[fi]  # (k, 6): ax ay bx by cx cy
-        px, py = p[q, 0], p[q, 1]
-        ax, ay, bx, by, cx, cy = t.T
-        # barycentric coordinates times det: orient(b, c, p), orient(c, a, p), orient(a, b, p)
-        l0 = (cx - bx) * (py - by) - (cy - by) * (px - bx)
-        l1 = (ax - cx) * (py - cy) - (ay - cy) * (px - cx)
-        l2 = (bx - ax) * (py - ay) - (by - ay) * (px - ax)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            score = np.minimum(np.minimum(l0, l1), l2) / self._det[fi]
-        hit = score >= -self._BARY_TOL  # False for NaN (degenerate faces)
-        if not hit.any():
-            return
-        q, fi, score = q[hit], fi[hit], score[hit]
-        # of several faces under a point (on an edge or a vertex) keep the one it is deepest in
-        best = np.full(q1 - q0, -np.inf)
-        np.maximum.at(best, q - q0, score)
-        keep = score == best[q - q0]
-        out[q[keep]] = fi[keep]
-
-    def z(self, xy: np.ndarray) -> NDArray[np.float64]:
-        """Height (k,) float64 of the mesh at ``xy`` (k, 2) by barycentric interpolation; NaN outside."""
-        xy = np.asarray(xy, dtype=np.float64)
-        fi = self.find(xy)
-        out = np.full(len(xy), np.nan)
-        ok = fi >= 0
-        if ok.any():
-            tri = self.v[self.f[fi[ok]]]  # (k, 3, 3)
-            p = xy[ok] - self.origin
-            a, b, c = (tri[:, i, :2] - self.origin for i in range(3))
-            det = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
-            l1 = ((p[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (p[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])) / det
-            l2 = ((b[:, 0] - a[:, 0]) * (p[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (p[:, 0] - a[:, 0])) / det
-            out[ok] = (1 - l1 - l2) * tri[:, 0, 2] + l1 * tri[:, 1, 2] + l2 * tri[:, 2, 2]
-        return out
-
-    def gradient(self, face_index: np.ndarray) -> NDArray[np.float64]:
-        """Plane gradient (k, 2) float64 (dz/dx, dz/dy) of the given faces (−1 gives NaN)."""
-        fi = np.asarray(face_index, dtype=np.int64)
-        out = np.full((len(fi), 2), np.nan)
-        ok = fi >= 0
-        out[ok] = _face_gradient(self.v, self.f[fi[ok]])
-        return out
-
-
-def _face_gradient(vertices: np.ndarray, faces: np.ndarray) -> NDArray[np.float64]:
-    """(m, 2) plane gradient of each face; NaN for faces degenerate in plan."""
-    a, b, c = (vertices[faces[:, i]] for i in range(3))
-    e1, e2 = b - a, c - a
-    n = np.cross(e1, e2)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.stack([-n[:, 0] / n[:, 2], -n[:, 1] / n[:, 2]], axis=1)
 
 
 # --------------------------------------------------------------------------------------------
@@ -440,39 +267,115 @@ def check_zone_a_unchanged(integrated: TriMesh, hr: TriMesh, hr_object_face: np.
 # --------------------------------------------------------------------------------------------
 
 
+def _bary(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
+    """Barycentric coordinates (P, K, 3) of points p (P, K, 2) in triangles tri (P, 3, 2)."""
+    a, b, c = (tri[:, None, i, :] for i in range(3))
+    det = (b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        l1 = ((p[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1]) - (p[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0])) / det
+        l2 = ((b[..., 0] - a[..., 0]) * (p[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (p[..., 0] - a[..., 0])) / det
+    return np.stack([1.0 - l1 - l2, l1, l2], axis=-1)
+
+
+def _overlay_points(t: np.ndarray, lt: np.ndarray) -> np.ndarray:
+    """Candidate vertices (P, 15, 2) of the overlay of triangle pairs: both triangles' corners
+    and the 9 crossings of their edges (NaN where two edges do not cross)."""
+    pts = [t, lt]
+    for i in range(3):
+        a, b = t[:, i], t[:, (i + 1) % 3]
+        for j in range(3):
+            c, d = lt[:, j], lt[:, (j + 1) % 3]
+            r, q = b - a, d - c
+            den = r[:, 0] * q[:, 1] - r[:, 1] * q[:, 0]
+            w = c - a
+            with np.errstate(divide="ignore", invalid="ignore"):
+                s = (w[:, 0] * q[:, 1] - w[:, 1] * q[:, 0]) / den
+                u = (w[:, 0] * r[:, 1] - w[:, 1] * r[:, 0]) / den
+                ok = (den != 0) & (s >= 0) & (s <= 1) & (u >= 0) & (u <= 1)
+                x = np.where(ok[:, None], a + s[:, None] * r, np.nan)
+            pts.append(x[:, None, :])
+    return np.concatenate(pts, axis=1)
+
+
+def transition_outside_deviation(
+    transition_xyz: np.ndarray,
+    transition_faces: np.ndarray,
+    lr: TriMesh,
+    outer_border_xy: np.ndarray,
+    tol: Tolerance = DEFAULT,
+) -> dict[str, Any]:
+    """Largest vertical distance, at any point, between the transition faces outside the outer
+    border and the LR surface under them (an exact overlay, not a sampling).
+
+    A face is outside when its centroid is not inside the polygon ``outer_border_xy`` (the
+    border is a constraint of step 2, so a face is on one side of it). The difference of a face's
+    plane and the piecewise-linear LR surface is linear on each piece of their overlay, so its
+    maximum is reached at a vertex of the overlay: a corner of the face, an LR vertex inside it,
+    or a crossing of an LR edge with the face's edges. Those points are found per (face, LR face)
+    pair whose boxes meet (shapely STRtree) and the difference is evaluated there by
+    barycentric interpolation in a local origin (georeferenced data keeps its precision).
+    ``limit`` = :meth:`Tolerance.exact_height` of the transition vertices (plan extent of R +
+    height range). ``at`` = plan position of the worst point; ``uncovered`` = face corners with no
+    LR face under them (any fails the check).
+    """
+    import shapely
+
+    txyz = np.asarray(transition_xyz, dtype=np.float64)
+    tf = np.asarray(transition_faces, dtype=np.int64)
+    limit = tol.exact_height(txyz[np.unique(tf)] if len(tf) else txyz)
+    ring = np.asarray(outer_border_xy, dtype=np.float64)[:, :2]
+    # centroids and polygon in a local origin: a sliver under a crossing rounded 1e-10 off the
+    # border line must not change sides by the rounding of world coordinates (1e-9 at 5e6 m)
+    origin = np.round(ring.mean(axis=0)) if len(ring) else np.zeros(2)
+    poly = shapely.Polygon(ring - origin)
+    cen = (txyz[tf, :2] - origin).mean(axis=1) if len(tf) else np.zeros((0, 2))
+    out_f = tf[~shapely.contains_xy(poly, cen[:, 0], cen[:, 1])] if len(tf) else tf
+    base = {"faces": int(len(out_f)), "uncovered": 0, "at": None}
+    if len(out_f) == 0:
+        return {"value": 0.0, "limit": limit, **base}
+    lv = lr.vertices[:, :2] - origin
+    tv = txyz[:, :2] - origin
+    ltri = lv[lr.faces]
+    tree = shapely.STRtree(shapely.polygons(ltri))
+    lo, hi = tv[out_f].min(axis=1), tv[out_f].max(axis=1)
+    ti, li = tree.query(shapely.box(lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1]))
+    # every face corner must be over an LR face
+    corner_cov = np.zeros((len(out_f), 3), dtype=bool)
+    worst, at = 0.0, None
+    step = 200_000
+    for k in range(0, len(ti), step):
+        a, b = ti[k : k + step], li[k : k + step]
+        t, lt = tv[out_f[a]], ltri[b]
+        tz, lz = txyz[out_f[a], 2], lr.vertices[lr.faces[b], 2]
+        p = _overlay_points(t, lt)
+        bt, bl = _bary(p, t), _bary(p, lt)
+        eps = 1e-9
+        both = (bt >= -eps).all(axis=-1) & (bl >= -eps).all(axis=-1)
+        np.logical_or.at(corner_cov, a, both[:, :3])
+        d = np.abs((bt * tz[:, None, :]).sum(-1) - (bl * lz[:, None, :]).sum(-1))
+        d = np.where(both, d, -1.0)
+        i = int(np.argmax(d))
+        if d.flat[i] > worst:
+            worst = float(d.flat[i])
+            at = (p.reshape(-1, 2)[i] + origin).tolist()
+    base["uncovered"] = int((~corner_cov).sum())
+    base["at"] = at
+    return {"value": worst if base["uncovered"] == 0 else math.inf, "limit": limit, **base}
+
+
 def check_transition_on_lr(
     transition_xyz: np.ndarray,
     transition_faces: np.ndarray,
     lr: TriMesh,
     outer_border_xy: np.ndarray,
     tol: Tolerance = DEFAULT,
-    lr_locator: PlanLocator | None = None,
 ) -> dict[str, Any]:
-    """Outside (or on) the outer border the transition lies on the LR surface.
-
-    Tested at every transition vertex and face centroid not strictly inside the outer border
-    polygon ``outer_border_xy`` (k, 2): ``value`` = max |z − z_LR(x, y)|, ``limit`` =
-    ``tol.height``. A test point with no LR face under it fails the check.
-    """
-    import shapely
-
-    txyz = np.asarray(transition_xyz, dtype=np.float64)
-    tf = np.asarray(transition_faces, dtype=np.int64)
-    ring = np.asarray(outer_border_xy, dtype=np.float64)[:, :2]
-    poly = shapely.Polygon(ring)
-    pts = np.concatenate([txyz, txyz[tf].mean(axis=1)])
-    outside = ~shapely.contains_xy(poly, pts[:, 0], pts[:, 1])
-    p = pts[outside]
-    if len(p) == 0:
-        return _result("transition_on_lr", True, 0.0, tol.height, points=0)
-    loc = lr_locator or PlanLocator(lr.vertices, lr.faces)
-    zl = loc.z(p[:, :2])
-    uncovered = int(np.isnan(zl).sum())
-    dev = np.abs(p[:, 2] - zl)
-    worst = float(np.nanmax(dev)) if uncovered < len(p) else math.inf
-    return _result(
-        "transition_on_lr", uncovered == 0 and worst <= tol.height, worst, tol.height, points=len(p), uncovered=uncovered
-    )
+    """Outside the outer border the (unsimplified) transition is the LR surface cut by the border:
+    max vertical deviation at any point ≤ 1e-9 × (plan extent of R + its height range), see
+    :func:`transition_outside_deviation`."""
+    r = transition_outside_deviation(transition_xyz, transition_faces, lr, outer_border_xy, tol)
+    return _result("transition_on_lr", r["value"] <= r["limit"], r["value"], r["limit"], faces=r["faces"],
+                   uncovered=r["uncovered"], at=r["at"])
 
 
 # --------------------------------------------------------------------------------------------
@@ -713,8 +616,8 @@ def check_slope_follows_hr(
     vh = v[used].copy()
     vh[:, 2] = hl.z(vh[:, :2])
     fl = local.reshape(-1, 3)
-    g_t = _face_gradient(v, fs)
-    g_h = _face_gradient(vh, fl)
+    g_t = face_gradient(v, fs)
+    g_h = face_gradient(vh, fl)
     n_t = np.c_[-g_t, np.ones(len(g_t))]
     n_h = np.c_[-g_h, np.ones(len(g_h))]
     cosang = (n_t * n_h).sum(1) / (np.linalg.norm(n_t, axis=1) * np.linalg.norm(n_h, axis=1))
@@ -889,7 +792,7 @@ def run_checks(
     lr_loc = PlanLocator(lr.vertices, lr.faces)
     if outer_border_xy is not None:
         u_xyz, u_f = unsimplified if unsimplified is not None else (txyz, tf)
-        out.append(check_transition_on_lr(u_xyz, u_f, lr, outer_border_xy, tol, lr_locator=lr_loc))
+        out.append(check_transition_on_lr(u_xyz, u_f, lr, outer_border_xy, tol))
     else:
         out.append(_result("transition_on_lr", None, None, tol.height, note="no outer border given"))
     out += [check_ccw(txyz, tf, tol)]

@@ -49,6 +49,7 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from collar.errors import CoverageError, InputError, TriangulationError
+from collar.locate import face_gradient
 from collar.tolerance import DEFAULT, Tolerance
 
 ORIGIN_HR: int = 0
@@ -155,6 +156,9 @@ class TransitionMesh:
         The local origin used internally.
     stats : dict
         Counts (merged / dropped LR vertices, crossings, ...).
+    kept_near_hr : (N,) bool, optional
+        LR points within ``tol.merge`` of an HR point kept apart on purpose (merging them would
+        bend the LR surface outside the outer border).
     """
 
     xyz: NDArray[np.float64]
@@ -172,6 +176,7 @@ class TransitionMesh:
     inner_loops: list[NDArray[np.int64]]
     centre: NDArray[np.float64]
     stats: dict = field(default_factory=dict)
+    kept_near_hr: NDArray[np.bool_] | None = None
 
     @property
     def n_vertices(self) -> int:
@@ -212,7 +217,8 @@ def triangulate_transition(inp: CollarInput, tol: Tolerance = DEFAULT) -> Transi
     inp : CollarInput
         HR collar vertices, imported LR vertices / faces, borders.
     tol : Tolerance
-        ``merge`` and ``on_segment`` decide near-duplicates and points on segments.
+        ``merge`` and ``on_segment`` decide near-duplicates and points on segments,
+        ``exact_rel`` which of those merges leave the LR surface unbent outside the outer border.
 
     Returns
     -------
@@ -227,9 +233,9 @@ def triangulate_transition(inp: CollarInput, tol: Tolerance = DEFAULT) -> Transi
     TriangulationError
         Triangle failed or added Steiner points.
     """
-    # Fast path without a k-d tree over the (many) HR points: an LR point or crossing within
-    # tol.merge of an HR point is a Delaunay neighbour of it, so a too-short HR-LR edge in the
-    # result reveals it; only then is the triangulation redone with the tree (rare).
+    # Fast path without a k-d tree over the (many) HR points: an LR point within tol.merge of an
+    # HR point is a Delaunay neighbour of it, so a too-short HR-LR edge in the result reveals it;
+    # only then is the triangulation redone with the tree (rare).
     mesh = _triangulate(inp, tol, use_tree=False)
     if mesh is None or _has_near_duplicates(mesh, len(inp.hr_xyz), tol):
         mesh = _triangulate(inp, tol, use_tree=True)
@@ -237,6 +243,7 @@ def triangulate_transition(inp: CollarInput, tol: Tolerance = DEFAULT) -> Transi
 
 
 def _has_near_duplicates(mesh: "TransitionMesh", n_hr: int, tol: Tolerance) -> bool:
+    """A short HR–LR edge whose LR end could have been merged (not one kept on purpose)."""
     f = mesh.faces
     sel = f[(f[:, 0] >= n_hr) | (f[:, 1] >= n_hr) | (f[:, 2] >= n_hr)]  # faces touching an LR point or crossing (few)
     if len(sel) == 0:
@@ -244,9 +251,81 @@ def _has_near_duplicates(mesh: "TransitionMesh", n_hr: int, tol: Tolerance) -> b
     a = sel.ravel()
     b = np.roll(sel, -1, axis=1).ravel()
     mixed = (a < n_hr) != (b < n_hr)
+    a, b = a[mixed], b[mixed]
+    lr_end = np.where(a >= n_hr, a, b)
+    a, b = a[mesh.origin[lr_end] == ORIGIN_LR], b[mesh.origin[lr_end] == ORIGIN_LR]
+    lr_end = np.where(a >= n_hr, a, b)
     xy = mesh.xyz[:, :2] - mesh.centre
-    d = np.hypot(*(xy[a[mixed]] - xy[b[mixed]]).T)
-    return bool((d <= tol.merge).any())
+    d = np.hypot(*(xy[a] - xy[b]).T)
+    kept = mesh.kept_near_hr if mesh.kept_near_hr is not None else np.zeros(mesh.n_vertices, bool)
+    return bool(((d <= tol.merge) & ~kept[lr_end]).any())
+
+
+# --------------------------------------------------------------------------------------------
+# the phases of step 2, in order
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Frame:
+    """The collar in the local frame: plan coordinates and border polygons."""
+
+    centre: NDArray[np.float64]
+    hxy: NDArray[np.float64]
+    lxy: NDArray[np.float64]
+    outer: NDArray[np.int64]
+    p_out: shapely.Polygon
+    p_ins: list[shapely.Polygon]
+    zone_c: shapely.Polygon
+    free: float  # height change that counts as none outside the outer border (see _bend_limits)
+
+    @property
+    def n(self) -> int:
+        return len(self.hxy)
+
+
+@dataclass
+class _LrEdges:
+    """Undirected edges of the imported LR faces, with what the tolerance policy needs."""
+
+    edges: NDArray[np.int64]  # (E, 2) LR vertex indices
+    on_rb: NDArray[np.bool_]  # (E,) used by one imported face: boundary of R
+    rb_vertex: NDArray[np.bool_]  # (m,) LR vertex on the boundary of R
+    bend: NDArray[np.float64]  # (E,) |grad T1 - grad T2| of its two faces (inf on R's boundary)
+    spread: NDArray[np.float64]  # (m,) largest |grad Ti - grad Tj| among faces around an LR vertex
+
+
+@dataclass
+class _LrVertices:
+    """What the tolerance policy made of each imported LR vertex."""
+
+    merged: NDArray[np.bool_]
+    keep: NDArray[np.bool_]
+    dropped: NDArray[np.bool_]
+    kept_near_hr: NDArray[np.bool_]  # (m,) within tol.merge of an HR vertex, kept for exactness
+    moved: NDArray[np.bool_]  # (m,) merged outside the outer border (its edges move with it)
+    pidx: NDArray[np.int64]  # (m,) point index (-1 dropped)
+    on_ring: NDArray[np.bool_]
+    ring_seg: NDArray[np.int64]  # per on-ring vertex (in index order): ring segment and parameter
+    ring_s: NDArray[np.float64]
+
+    @property
+    def n_keep(self) -> int:
+        return int(self.keep.sum())
+
+
+@dataclass
+class _Splits:
+    """Points on LR edges (edge, parameter, point) and on the outer ring (segment, parameter, point)."""
+
+    e_seg: list[np.ndarray]
+    e_t: list[np.ndarray]
+    e_p: list[np.ndarray]
+    r_seg: list[np.ndarray]
+    r_s: list[np.ndarray]
+    r_p: list[np.ndarray]
+    cross_xyz: NDArray[np.float64]  # (nc, 3) original coordinates
+    cross_zh: NDArray[np.float64]
 
 
 def _triangulate(inp: CollarInput, tol: Tolerance, use_tree: bool) -> TransitionMesh | None:
@@ -255,7 +334,40 @@ def _triangulate(inp: CollarInput, tol: Tolerance, use_tree: bool) -> Transition
     Returns None (redo with the tree) when, without it, Triangle dropped an LR point or crossing
     as an exact duplicate.
     """
-    n = len(inp.hr_xyz)
+    _require_z_low(inp)
+    fr = _local_frame(inp, tol)
+    le = _lr_edges(inp, fr)
+    _refuse_border_near_r_boundary(fr, le, tol)
+    lv = _merge_drop_or_keep_lr_vertices(inp, fr, le, tol, use_tree)
+    sp = _split_lr_edges_at_outer_border(inp, fr, le, lv, tol)
+    n_keep, nc = lv.n_keep, len(sp.cross_xyz)
+    pts = np.vstack([fr.hxy, fr.lxy[lv.keep], sp.cross_xyz[:, :2] - fr.centre])
+    chain = _outer_chain(sp)
+    pieces, es, ep = _lr_pieces_outside(fr, le, lv, sp, chain, pts)
+    segs = [np.stack([chain, np.roll(chain, -1)], axis=1), pieces]
+    segs += [np.stack([lp, np.roll(lp, -1)], axis=1) for lp in inp.inner_loops]
+    seg_all = np.unique(np.sort(np.concatenate(segs), axis=1), axis=0)
+    seg_all = seg_all[seg_all[:, 0] != seg_all[:, 1]]
+    faces = _run_triangle(pts, seg_all, _hole_points(inp, fr), fr.centre)
+    mesh = _point_attributes(inp, fr, lv, sp, chain, faces, pts)
+    on_rb = np.zeros(len(pts), bool)
+    rb_recs = le.on_rb[es] & (ep >= 0)
+    on_rb[ep[rb_recs]] = True
+    mesh.on_r_boundary = on_rb & ~mesh.on_inner_border
+    mesh.stats = {
+        "hr_points": fr.n,
+        "lr_points": n_keep,
+        "crossings": nc,
+        "lr_merged": int(lv.merged.sum()),
+        "lr_dropped": int(lv.dropped.sum()),
+        "lr_kept_near_hr": int(lv.kept_near_hr.sum()),
+        "lr_on_outer_border": int(lv.on_ring.sum()),
+        "segments": int(len(seg_all)),
+    }
+    return _leave_out_duplicates(mesh, tol, use_tree)
+
+
+def _require_z_low(inp: CollarInput) -> None:
     bad = ~np.isfinite(inp.hr_z_low)
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
@@ -264,7 +376,10 @@ def _triangulate(inp: CollarInput, tol: Tolerance, use_tree: bool) -> Transition
             f"at {inp.hr_xyz[i, 0]:.3f}, {inp.hr_xyz[i, 1]:.3f})",
             hint="the imported LR model must cover the whole collar",
         )
-    # Local frame: an integer-valued centre, so x - centre is exact (Sterbenz) for nearby x.
+
+
+def _local_frame(inp: CollarInput, tol: Tolerance) -> _Frame:
+    # an integer-valued centre, so x - centre is exact (Sterbenz) for nearby x
     centre = np.round(inp.hr_xyz[:, :2].mean(axis=0))
     hxy = inp.hr_xyz[:, :2] - centre
     lxy = inp.lr_xyz[:, :2] - centre
@@ -274,18 +389,103 @@ def _triangulate(inp: CollarInput, tol: Tolerance, use_tree: bool) -> Transition
     zone_c = shapely.Polygon(hxy[outer], [hxy[lp] for lp in inp.inner_loops])
     for g in [p_out, zone_c]:
         shapely.prepare(g)
-    ring_a, ring_b = hxy[outer], hxy[np.roll(outer, -1)]
-    ring_lines = shapely.linestrings(np.stack([ring_a, ring_b], axis=1))
-    ring_tree = shapely.STRtree(ring_lines)
-    # Near-duplicates of HR points. Border vertices are always checked (small tree): an LR point
-    # on top of one would carry constraint segments through it, which Triangle does not survive.
-    # Other HR points only with use_tree (see triangulate_transition).
+    used = np.unique(inp.lr_faces)
+    # a quarter of the checked limit (quality.check_transition_on_lr), leaving room for rounding
+    free = 0.25 * tol.exact_height(np.vstack([inp.lr_xyz[used], inp.hr_xyz]))
+    return _Frame(centre, hxy, lxy, outer, p_out, p_ins, zone_c, free)
+
+
+def _lr_edges(inp: CollarInput, fr: _Frame) -> _LrEdges:
+    """Edges of the imported LR faces, the boundary of R, and how much the LR surface bends
+    across each edge and around each vertex (plane gradients of the faces, local frame)."""
+    m = len(fr.lxy)
+    f = inp.lr_faces
+    he = np.sort(np.stack([f, np.roll(f, -1, axis=1)], axis=2).reshape(-1, 2), axis=1)
+    edges, inv, counts = np.unique(he, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.ravel()
+    on_rb = counts == 1
+    rb_vertex = np.zeros(m, bool)
+    rb_vertex[edges[on_rb].ravel()] = True
+    g = face_gradient(np.c_[fr.lxy, inp.lr_xyz[:, 2]], f) if len(f) else np.zeros((0, 2))
+    g = np.where(np.isfinite(g), g, np.inf)
+    face_of = np.repeat(np.arange(len(f)), 3)
+    gmin = np.full((len(edges), 2), np.inf)
+    gmax = np.full((len(edges), 2), -np.inf)
+    np.minimum.at(gmin, inv, g[face_of])
+    np.maximum.at(gmax, inv, g[face_of])
+    with np.errstate(invalid="ignore"):
+        bend = np.hypot(*(gmax - gmin).T)
+    bend = np.where(on_rb | ~np.isfinite(bend), np.inf, bend)
+    vmin = np.full((m, 2), np.inf)
+    vmax = np.full((m, 2), -np.inf)
+    np.minimum.at(vmin, f.ravel(), np.repeat(g, 3, axis=0))
+    np.maximum.at(vmax, f.ravel(), np.repeat(g, 3, axis=0))
+    with np.errstate(invalid="ignore"):
+        spread = np.hypot(*(vmax - vmin).T)
+    spread = np.where(np.isfinite(spread), spread, np.inf)
+    return _LrEdges(edges, on_rb, rb_vertex, bend, spread)
+
+
+def _refuse_border_near_r_boundary(fr: _Frame, le: _LrEdges, tol: Tolerance) -> None:
+    """The boundary of R is the seam with zone B, never merged, split or moved: the outer border
+    must keep clear of it by more than the distances the policy may merge or split across."""
+    e = le.edges[le.on_rb]
+    rb_lines = shapely.linestrings(np.stack([fr.lxy[e[:, 0]], fr.lxy[e[:, 1]]], axis=1))
+    ring = shapely.linestrings(np.stack([fr.hxy[fr.outer], fr.hxy[np.roll(fr.outer, -1)]], axis=1))
+    gap = tol.merge + tol.on_segment
+    ri, _ = shapely.STRtree(rb_lines).query(ring, predicate="dwithin", distance=gap)
+    if len(ri):
+        p0 = fr.hxy[fr.outer[ri[0]]] + fr.centre
+        raise CoverageError(
+            f"the outer border comes within {gap:g} of the boundary of the imported LR faces "
+            f"(near {p0[0]:.3f}, {p0[1]:.3f}): the LR faces beyond it are missing",
+            hint=f"import the LR faces that intersect zone C buffered by {gap:g} (tol.merge + tol.on_segment)",
+        )
+
+
+def _merge_drop_or_keep_lr_vertices(inp: CollarInput, fr: _Frame, le: _LrEdges, tol: Tolerance,
+                                    use_tree: bool) -> _LrVertices:
+    """Merge an LR vertex into an HR vertex within ``tol.merge`` — inside the outer border always,
+    outside (or on) it only where the LR surface is flat enough around it that the move bends it
+    by no more than ``fr.free``; drop those in zone A; find those on the outer border."""
+    n, m = fr.n, len(fr.lxy)
+    used = np.zeros(m, bool)
+    used[inp.lr_faces.ravel()] = True
+    dist, nn = _near_hr(inp, fr, tol, use_tree)(fr.lxy)
+    near = used & (dist <= tol.merge) & ~le.rb_vertex
+    lr_pts = shapely.points(fr.lxy)
+    inside = shapely.contains_xy(fr.p_out, fr.lxy[:, 0], fr.lxy[:, 1])
+    # moving L by d to H changes the LR heights there by at most 2·d·spread (planes through L)
+    with np.errstate(invalid="ignore"):
+        flat_enough = 2.0 * dist * le.spread <= fr.free
+    merged = near & (inside | flat_enough)
+    kept_near_hr = near & ~merged
+    drop = ~used | merged
+    in_zone_a = np.zeros(m, bool)
+    for pin in fr.p_ins:
+        in_zone_a |= shapely.dwithin(lr_pts, pin, tol.on_segment)  # inside or a hair from the border
+    drop |= in_zone_a & ~merged
+    keep = ~drop
+    pidx = np.full(m, -1, np.int64)
+    pidx[merged] = nn[merged]
+    pidx[keep] = n + np.arange(int(keep.sum()))
+    on_ring, seg, s = _lr_vertices_on_outer_border(fr, np.flatnonzero(keep), lr_pts, tol)
+    return _LrVertices(merged, keep, used & ~merged & ~keep, kept_near_hr & keep, merged & ~inside, pidx, on_ring, seg, s)
+
+
+def _near_hr(inp: CollarInput, fr: _Frame, tol: Tolerance, use_tree: bool):
+    """Nearest HR point within tol.merge: (distance, index; n where none) for query points.
+
+    Border vertices are always searched (small tree): an LR point on top of one would carry
+    constraint segments through it, which Triangle does not survive. Other HR points only with
+    ``use_tree`` (see :func:`triangulate_transition`)."""
+    n = fr.n
     if use_tree:
         tree_idx = None
-        hr_tree = cKDTree(hxy, leafsize=64, balanced_tree=False, compact_nodes=False)
+        hr_tree = cKDTree(fr.hxy, leafsize=64, balanced_tree=False, compact_nodes=False)
     else:
-        tree_idx = np.unique(np.concatenate([outer, *inp.inner_loops]))
-        hr_tree = cKDTree(hxy[tree_idx])
+        tree_idx = np.unique(np.concatenate([fr.outer, *inp.inner_loops]))
+        hr_tree = cKDTree(fr.hxy[tree_idx])
 
     def near_hr(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         d, i = hr_tree.query(q, distance_upper_bound=tol.merge)
@@ -293,137 +493,148 @@ def _triangulate(inp: CollarInput, tol: Tolerance, use_tree: bool) -> Transition
             i = np.where(i < len(tree_idx), tree_idx[np.minimum(i, len(tree_idx) - 1)], n)
         return d, i
 
-    # ---- boundary of R: the seam with zone B, never merged, split or moved ---------------------
-    m = len(lxy)
-    he = np.sort(np.stack([inp.lr_faces, np.roll(inp.lr_faces, -1, axis=1)], axis=2).reshape(-1, 2), axis=1)
-    edges, counts = np.unique(he, axis=0, return_counts=True)
-    on_rb_edge = counts == 1
-    rb_vertex = np.zeros(m, bool)
-    rb_vertex[edges[on_rb_edge].ravel()] = True
-    rb_lines = shapely.linestrings(np.stack([lxy[edges[on_rb_edge, 0]], lxy[edges[on_rb_edge, 1]]], axis=1))
-    gap = tol.merge + tol.on_segment
-    ri, _rj = shapely.STRtree(rb_lines).query(ring_lines, predicate="dwithin", distance=gap)
-    if len(ri):
-        p0 = ring_a[ri[0]] + centre
-        raise CoverageError(
-            f"the outer border comes within {gap:g} of the boundary of the imported LR faces "
-            f"(near {p0[0]:.3f}, {p0[1]:.3f}): the LR faces beyond it are missing",
-            hint=f"import the LR faces that intersect zone C buffered by {gap:g} (tol.merge + tol.on_segment)",
-        )
+    return near_hr
 
-    # ---- LR vertices: merge / drop / on outer border -------------------------------------
-    used = np.zeros(m, bool)
-    used[inp.lr_faces.ravel()] = True
-    dist, nn = near_hr(lxy)
-    merged = used & (dist <= tol.merge) & ~rb_vertex
-    lr_pts = shapely.points(lxy)
-    drop = ~used | merged
-    for pin in p_ins:
-        near = shapely.dwithin(lr_pts, pin, tol.on_segment)  # inside or a hair from the border
-        drop |= near & ~merged
-    keep = ~drop
-    n_keep = int(keep.sum())
-    pidx_lr = np.full(m, -1, np.int64)  # LR vertex -> point index (-1 dropped)
-    pidx_lr[merged] = nn[merged]
-    pidx_lr[keep] = n + np.arange(n_keep)
 
-    # LR vertices on the outer border (kept ones only); nearest ring segment wins.
-    on_ring_lr = np.zeros(m, bool)
-    ring_zh_lr = np.empty(0)
-    recs_seg: list[np.ndarray] = [np.arange(len(outer))]
-    recs_s: list[np.ndarray] = [np.zeros(len(outer))]
-    recs_p: list[np.ndarray] = [outer.copy()]
-    kidx = np.flatnonzero(keep)
-    if len(kidx):
-        pi, sj = ring_tree.query(lr_pts[kidx], predicate="dwithin", distance=tol.on_segment)
-        if len(pi):
-            d, s = _seg_point_dist(lxy[kidx[pi]], ring_a[sj], ring_b[sj])
-            order = np.lexsort((d, pi))
-            pi, sj, s = pi[order], sj[order], s[order]
-            first = np.r_[True, pi[1:] != pi[:-1]]
-            pi, sj, s = pi[first], sj[first], s[first]
-            on_ring_lr[kidx[pi]] = True
-            ha, hb = inp.hr_xyz[outer[sj], 2], inp.hr_xyz[outer[(sj + 1) % len(outer)], 2]
-            ring_zh_lr = ha + s * (hb - ha)
-            recs_seg.append(sj)
-            recs_s.append(s)
-            recs_p.append(pidx_lr[kidx[pi]])
+def _lr_vertices_on_outer_border(fr: _Frame, kidx: np.ndarray, lr_pts: np.ndarray,
+                                 tol: Tolerance) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Kept LR vertices within tol.on_segment of the outer ring (nearest ring segment wins): they
+    become outer-border vertices. Returns (mask (m,), ring segment, parameter) per such vertex."""
+    m = len(fr.lxy)
+    on_ring = np.zeros(m, bool)
+    outer = fr.outer
+    ring_a, ring_b = fr.hxy[outer], fr.hxy[np.roll(outer, -1)]
+    tree = shapely.STRtree(shapely.linestrings(np.stack([ring_a, ring_b], axis=1)))
+    empty = (on_ring, np.zeros(0, np.int64), np.zeros(0))
+    if len(kidx) == 0:
+        return empty
+    pi, sj = tree.query(lr_pts[kidx], predicate="dwithin", distance=tol.on_segment)
+    if len(pi) == 0:
+        return empty
+    d, s = _seg_point_dist(fr.lxy[kidx[pi]], ring_a[sj], ring_b[sj])
+    order = np.lexsort((d, pi))
+    pi, sj, s = pi[order], sj[order], s[order]
+    first = np.r_[True, pi[1:] != pi[:-1]]
+    pi, sj, s = pi[first], sj[first], s[first]
+    inner = (s > 0) & (s < 1)  # nearest to a ring vertex: beside the border, not on it
+    pi, sj, s = pi[inner], sj[inner], s[inner]
+    on_ring[kidx[pi]] = True
+    order = np.argsort(kidx[pi])  # records in LR index order, like the mask
+    return on_ring, sj[order], s[order]
 
-    # ---- LR edges -------------------------------------------------------------------------
+
+def _split_lr_edges_at_outer_border(inp: CollarInput, fr: _Frame, le: _LrEdges, lv: _LrVertices,
+                                    tol: Tolerance) -> _Splits:
+    """Where every LR edge, at its original position, meets the outer border.
+
+    The border here is the ring of HR border vertices with the LR vertices on it inserted (the
+    final chain minus crossings). A chain vertex within ``tol.on_segment`` of an LR edge splits it
+    (no crossing is made) and a crossing within ``tol.merge`` of a chain vertex is that vertex —
+    both only where the LR surface bends across the edge by so little that routing the edge
+    through the vertex changes no height by more than ``fr.free``. Otherwise the crossing is
+    made, exactly on the LR edge, however close to a border vertex: the LR surface outside the
+    border keeps every edge's trace (the cost is a short border edge, see the module docstring).
+    """
+    n, n_keep = fr.n, lv.n_keep
+    outer = fr.outer
+    L = len(outer)
+    # the ring with the LR vertices on it, as (segment, parameter, point) records
+    r_seg = [np.arange(L), lv.ring_seg]
+    r_s = [np.zeros(L), lv.ring_s]
+    r_p = [outer.copy(), lv.pidx[np.flatnonzero(lv.on_ring)]]
+    order = np.lexsort((np.concatenate(r_s), np.concatenate(r_seg)))
+    pre = np.concatenate(r_p)[order]
+    pre_xy = np.vstack([fr.hxy, fr.lxy[lv.keep]])[pre]
+    pre_seg = np.concatenate(r_seg)[order]
+    pre_s = np.concatenate(r_s)[order]
+    ca, cb = pre_xy, np.roll(pre_xy, -1, axis=0)  # chain segment k: pre[k] -> pre[k+1]
+    edges = le.edges
+    # edges at their original position, but those of a vertex merged outside (where the LR is flat)
+    # move with it: the constraint pieces are drawn from there
+    lxy = np.where(lv.moved[:, None], fr.hxy[np.clip(lv.pidx, 0, n - 1)], fr.lxy)
     ea, eb = lxy[edges[:, 0]], lxy[edges[:, 1]]
-    epa, epb = pidx_lr[edges[:, 0]], pidx_lr[edges[:, 1]]
-    # merged endpoints move onto their HR vertex (<= tol.merge)
-    ea = np.where((epa >= 0)[:, None] & (epa < n)[:, None], hxy[np.clip(epa, 0, n - 1)], ea)
-    eb = np.where((epb >= 0)[:, None] & (epb < n)[:, None], hxy[np.clip(epb, 0, n - 1)], eb)
-    edge_lines = shapely.linestrings(np.stack([ea, eb], axis=1))
-    ei, sj = ring_tree.query(edge_lines, predicate="dwithin", distance=tol.on_segment)
+    # a chain vertex may stand in for a crossing only this close to the edge: the height that
+    # counts as none (as a length, ~1e-9 of the site) — a larger move could cross a neighbouring
+    # edge of the same LR vertex, and on bent LR it changes heights (fr.free / bend)
+    with np.errstate(divide="ignore"):
+        reach = np.minimum(fr.free / le.bend, fr.free)
     e_seg = [np.arange(len(edges)), np.arange(len(edges))]
     e_t = [np.zeros(len(edges)), np.ones(len(edges))]
-    e_p = [epa, epb]
-    cross_xy = np.empty((0, 2))
-    cross_z = np.empty(0)
-    cross_zh = np.empty(0)
-    if len(ei):
-        a, b, p, q = ea[ei], eb[ei], ring_a[sj], ring_b[sj]
-        da, _ = _seg_point_dist(a, p, q)
-        db, _ = _seg_point_dist(b, p, q)
-        dp, tp = _seg_point_dist(p, a, b)
-        dq, tq = _seg_point_dist(q, a, b)
-        ends_on = (da <= tol.on_segment) | (db <= tol.on_segment)
-        # ring vertex on the LR edge interior: split the edge there
-        for dv, tv, idx in [(dp, tp, outer[sj]), (dq, tq, outer[(sj + 1) % len(outer)])]:
-            hit = (dv <= tol.on_segment) & (tv > 0) & (tv < 1) & ~ends_on
-            e_seg.append(ei[hit]); e_t.append(tv[hit]); e_p.append(idx[hit])
-        # proper crossings
-        c1, c2 = _cross(a, b, p), _cross(a, b, q)
-        c3, c4 = _cross(p, q, a), _cross(p, q, b)
-        proper = (np.sign(c1) * np.sign(c2) < 0) & (np.sign(c3) * np.sign(c4) < 0)
-        proper &= ~ends_on & (dp > tol.on_segment) & (dq > tol.on_segment)
-        if proper.any():
-            ci, cj = ei[proper], sj[proper]
-            t = c3[proper] / (c3[proper] - c4[proper])  # divide only where the lines do cross
-            s = c1[proper] / (c1[proper] - c2[proper])
-            la, lb = edges[ci, 0], edges[ci, 1]
-            # original coordinates interpolated directly (no centre round trip needed)
-            oa, ob = inp.lr_xyz[la], inp.lr_xyz[lb]
-            cxyz = oa + t[:, None] * (ob - oa)
-            cross_xy = cxyz[:, :2] - centre
-            cross_z = cxyz[:, 2]
-            ha, hb = inp.hr_xyz[outer[cj], 2], inp.hr_xyz[outer[(cj + 1) % len(outer)], 2]
-            cross_zh = ha + s * (hb - ha)
-            nc = len(ci)
-            cid = n + n_keep + np.arange(nc)
-            # a crossing a hair from an HR vertex is that HR vertex (HR wins)
-            dd, hn = near_hr(cross_xy)
-            near = dd <= tol.merge
-            cid = np.where(near, hn, cid)
-            e_seg.append(ci); e_t.append(t); e_p.append(cid)
-            recs_seg.append(cj); recs_s.append(s); recs_p.append(cid)
-            # renumber surviving crossings compactly
-            keep_c = ~near
-            cross_xy, cross_z, cross_zh = cross_xy[keep_c], cross_z[keep_c], cross_zh[keep_c]
-            cross_src = np.flatnonzero(keep_c)
-            remap = np.full(nc, -1, np.int64)
-            remap[cross_src] = n + n_keep + np.arange(len(cross_src))
-            for lst in (e_p, recs_p):
-                arr = lst[-1]
-                isc = arr >= n + n_keep
-                arr[isc] = remap[arr[isc] - (n + n_keep)]
-    nc = len(cross_xy)
-    N = n + n_keep + nc
-    pts = np.vstack([hxy, lxy[keep], cross_xy])
+    e_p = [lv.pidx[edges[:, 0]], lv.pidx[edges[:, 1]]]
+    out = _Splits(e_seg, e_t, e_p, r_seg, r_s, r_p, np.zeros((0, 3)), np.zeros(0))
+    tree = shapely.STRtree(shapely.linestrings(np.stack([ca, cb], axis=1)))
+    ei, kj = tree.query(shapely.linestrings(np.stack([ea, eb], axis=1)), predicate="dwithin", distance=tol.on_segment)
+    if len(ei) == 0:
+        return out
+    a, b, p, q = ea[ei], eb[ei], ca[kj], cb[kj]
+    rch = reach[ei]
+    # chain vertices lying on the edge's interior, where routing the edge through them is free
+    dp, tp = _seg_point_dist(p, a, b)
+    dq, tq = _seg_point_dist(q, a, b)
+    on_p = (dp <= rch) & (tp > 0) & (tp < 1)
+    on_q = (dq <= rch) & (tq > 0) & (tq < 1)
+    kn = (kj + 1) % len(pre)
+    for hit, tv, vid in [(on_p, tp, pre[kj]), (on_q, tq, pre[kn])]:
+        e_seg.append(ei[hit]); e_t.append(tv[hit]); e_p.append(vid[hit])
+    # proper crossings (strict signs: an edge ending on the chain or through a vertex has none)
+    c1, c2 = _cross(a, b, p), _cross(a, b, q)
+    c3, c4 = _cross(p, q, a), _cross(p, q, b)
+    proper = (np.sign(c1) * np.sign(c2) < 0) & (np.sign(c3) * np.sign(c4) < 0)
+    proper &= ~(on_p | on_q)
+    if not proper.any():
+        return out
+    ci, ck = ei[proper], kj[proper]
+    t = c3[proper] / (c3[proper] - c4[proper])
+    s = c1[proper] / (c1[proper] - c2[proper])
+    # a crossing a hair from a chain vertex is that vertex, where the LR surface allows it
+    xy = a[proper] + t[:, None] * (b[proper] - a[proper])
+    dp_, dq_ = dp[proper], dq[proper]
+    near_p = (np.hypot(*(xy - p[proper]).T) <= tol.merge) & (dp_ <= rch[proper])
+    near_q = (np.hypot(*(xy - q[proper]).T) <= tol.merge) & (dq_ <= rch[proper]) & ~near_p
+    # an edge already routed through a chain vertex crosses nowhere else within tol.merge of it
+    touched = {(int(e), int(v)) for e, v in zip(np.concatenate(e_seg[2:]), np.concatenate(e_p[2:]))}
+    vp, vq = pre[ck], pre[(ck + 1) % len(pre)]
+    dup = np.array([((int(e), int(u)) in touched and dpp <= tol.merge) or ((int(e), int(w)) in touched and dqq <= tol.merge)
+                    for e, u, w, dpp, dqq in zip(ci, vp, vq, np.hypot(*(xy - p[proper]).T), np.hypot(*(xy - q[proper]).T))],
+                   dtype=bool) if touched else np.zeros(len(ci), bool)
+    snap = near_p | near_q
+    e_seg.append(ci[snap & ~dup]); e_t.append(t[snap & ~dup]); e_p.append(np.where(near_p, vp, vq)[snap & ~dup])
+    new = ~snap & ~dup
+    ci, ck, t, s = ci[new], ck[new], t[new], s[new]
+    la, lb = edges[ci, 0], edges[ci, 1]
+    oa, ob = inp.lr_xyz[la].copy(), inp.lr_xyz[lb].copy()
+    for o, li in ((oa, la), (ob, lb)):  # a moved end: at its HR vertex, with the LR height there
+        mv = lv.moved[li]
+        o[mv, :2] = inp.hr_xyz[lv.pidx[li[mv]], :2]
+        o[mv, 2] = inp.hr_z_low[lv.pidx[li[mv]]]
+    cxyz = oa + t[:, None] * (ob - oa)  # original coordinates, on the LR edge
+    cid = n + n_keep + np.arange(len(ci))
+    # the ring parameter of a crossing: on ring segment pre_seg[k], between pre_s[k] and the next
+    s0 = pre_s[ck]
+    s1 = np.where(pre_seg[(ck + 1) % len(pre)] == pre_seg[ck], pre_s[(ck + 1) % len(pre)], 1.0)
+    rs = s0 + s * (s1 - s0)
+    seg = pre_seg[ck]
+    ha, hb = inp.hr_xyz[outer[seg], 2], inp.hr_xyz[outer[(seg + 1) % L], 2]
+    e_seg.append(ci); e_t.append(t); e_p.append(cid)
+    r_seg.append(seg); r_s.append(rs); r_p.append(cid)
+    out.cross_xyz, out.cross_zh = cxyz, ha + rs * (hb - ha)
+    return out
 
-    # ---- outer chain ----------------------------------------------------------------------
-    _, _, rp = _chain(np.concatenate(recs_seg), np.concatenate(recs_s), np.concatenate(recs_p))
+
+def _outer_chain(sp: _Splits) -> NDArray[np.int64]:
+    """The outer border in point indices: ring vertices, LR vertices on it and crossings in ring order."""
+    _, _, rp = _chain(np.concatenate(sp.r_seg), np.concatenate(sp.r_s), np.concatenate(sp.r_p))
     chain = rp[np.r_[True, rp[1:] != rp[:-1]]]
     if len(chain) > 1 and chain[0] == chain[-1]:
         chain = chain[:-1]
-    segs = [np.stack([chain, np.roll(chain, -1)], axis=1)]
-    for lp in inp.inner_loops:
-        segs.append(np.stack([lp, np.roll(lp, -1)], axis=1))
+    return chain
 
-    # ---- LR edge pieces outside the outer polygon ------------------------------------------
-    es, et, ep = _chain(np.concatenate(e_seg), np.concatenate(e_t), np.concatenate(e_p))
+
+def _lr_pieces_outside(fr: _Frame, le: _LrEdges, lv: _LrVertices, sp: _Splits, chain: np.ndarray,
+                       pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pieces of LR edges between consecutive split points that lie outside the outer chain:
+    constraint segments. Returns (pieces (k, 2), sorted edge ids, sorted point ids)."""
+    es, et, ep = _chain(np.concatenate(sp.e_seg), np.concatenate(sp.e_t), np.concatenate(sp.e_p))
     same = es[1:] == es[:-1]
     pa, pb = ep[:-1][same], ep[1:][same]
     pe, tm = es[:-1][same], 0.5 * (et[:-1] + et[1:])[same]
@@ -431,27 +642,33 @@ def _triangulate(inp: CollarInput, tol: Tolerance, use_tree: bool) -> Transition
     pa, pb, pe, tm = pa[ok], pb[ok], pe[ok], tm[ok]
     valid = (pa >= 0) & (pb >= 0)
     # inside/outside by the piece's midpoint on its LR edge (also defined for dropped ends)
-    mid = ea[pe] + tm[:, None] * (eb[pe] - ea[pe])
-    outside = ~shapely.contains_xy(p_out, mid[:, 0], mid[:, 1])
+    lxy = np.where(lv.moved[:, None], fr.hxy[np.clip(lv.pidx, 0, fr.n - 1)], fr.lxy)
+    ea, eb = lxy[le.edges[pe, 0]], lxy[le.edges[pe, 1]]
+    mid = ea + tm[:, None] * (eb - ea)
+    chain_poly = shapely.Polygon(pts[chain])
+    outside = ~shapely.contains_xy(chain_poly, mid[:, 0], mid[:, 1])
     if (outside & ~valid).any():
         raise TriangulationError(
             "an LR edge outside the outer border ends in a dropped LR vertex",
             hint="an inner border touches the outer border or the LR faces are inconsistent",
         )
-    pieces = np.stack([pa, pb], axis=1)[outside & valid]
-    segs.append(pieces)
-    seg_all = np.unique(np.sort(np.concatenate(segs), axis=1), axis=0)
-    seg_all = seg_all[seg_all[:, 0] != seg_all[:, 1]]
+    return np.stack([pa, pb], axis=1)[outside & valid], es, ep
 
-    # ---- holes (inner polygons, holes of R) and Triangle --------------------------------
-    holes = [np.asarray(pin.representative_point().coords[0]) for pin in p_ins]
-    region_r = _region_r(lxy, inp.lr_faces)
+
+def _hole_points(inp: CollarInput, fr: _Frame) -> list[np.ndarray]:
+    """A point inside each inner polygon and each hole of R (Triangle eats the faces there)."""
+    holes = [np.asarray(pin.representative_point().coords[0]) for pin in fr.p_ins]
+    region_r = _region_r(fr.lxy, inp.lr_faces)
     for hole in getattr(region_r, "interiors", []):
-        hp = shapely.Polygon(hole)
-        rp_ = hp.representative_point()
-        if not any(pin.contains(rp_) for pin in p_ins):
+        rp_ = shapely.Polygon(hole).representative_point()
+        if not any(pin.contains(rp_) for pin in fr.p_ins):
             holes.append(np.asarray(rp_.coords[0]))
-    tri_in: dict = {"vertices": pts, "segments": seg_all}
+    return holes
+
+
+def _run_triangle(pts: np.ndarray, segments: np.ndarray, holes: list[np.ndarray], centre: np.ndarray) -> NDArray[np.int64]:
+    """Triangle's CDT (switch ``p`` only: no Steiner points, checked)."""
+    tri_in: dict = {"vertices": pts, "segments": segments}
     if holes:
         tri_in["holes"] = np.asarray(holes)
     try:
@@ -459,6 +676,7 @@ def _triangulate(inp: CollarInput, tol: Tolerance, use_tree: bool) -> Transition
     except Exception as exc:  # Triangle reports failures as RuntimeError / ValueError
         raise TriangulationError(f"Triangle failed: {exc}") from exc
     ov = out["vertices"]
+    N = len(pts)
     if len(ov) != N:
         extra = ov[N] + centre if len(ov) > N else None
         raise TriangulationError(
@@ -466,24 +684,32 @@ def _triangulate(inp: CollarInput, tol: Tolerance, use_tree: bool) -> Transition
             "segments cross or a vertex lies on a segment",
             hint="check the borders for self-touching or a vertex a hair off a border edge",
         )
-    faces = np.asarray(out.get("triangles", np.empty((0, 3))), dtype=np.int64)
+    return np.asarray(out.get("triangles", np.empty((0, 3))), dtype=np.int64)
 
-    # ---- per-point attributes ----------------------------------------------------------
-    xyz = np.vstack([inp.hr_xyz, inp.lr_xyz[keep], np.column_stack([cross_xy + centre, cross_z])])
-    origin = np.concatenate([np.zeros(n, np.uint8), np.ones(n_keep, np.uint8), np.full(nc, 2, np.uint8)])
+
+def _point_attributes(inp: CollarInput, fr: _Frame, lv: _LrVertices, sp: _Splits, chain: np.ndarray,
+                      faces: np.ndarray, pts: np.ndarray) -> TransitionMesh:
+    """Heights, origins and zone flags per point, zone C per face."""
+    n, keep, nc = fr.n, lv.keep, len(sp.cross_xyz)
+    N = n + lv.n_keep + nc
+    xyz = np.vstack([inp.hr_xyz, inp.lr_xyz[keep], sp.cross_xyz])
+    origin = np.concatenate([np.full(n, ORIGIN_HR, np.uint8), np.full(lv.n_keep, ORIGIN_LR, np.uint8),
+                             np.full(nc, ORIGIN_CROSSING, np.uint8)])
     source_id = np.concatenate([inp.hr_id, inp.lr_id[keep], np.full(nc, -1, np.int64)])
-    z_low = np.concatenate([inp.hr_z_low, inp.lr_xyz[keep, 2], cross_z])
-    lzh = inp.lr_z_high[keep].copy()
+    z_low = np.concatenate([inp.hr_z_low, inp.lr_xyz[keep, 2], sp.cross_xyz[:, 2]])
     on_outer = np.zeros(N, bool)
     on_outer[chain] = True
     on_inner = np.zeros(N, bool)
     for lp in inp.inner_loops:
         on_inner[lp] = True
-    kl = lxy[keep]
-    lr_in_c = shapely.intersects_xy(zone_c, kl[:, 0], kl[:, 1]) | on_ring_lr[keep]
+    kl = fr.lxy[keep]
+    lr_in_c = shapely.intersects_xy(fr.zone_c, kl[:, 0], kl[:, 1]) | lv.on_ring[keep]
     # LR vertex on the outer border without z_high from the DB: take the HR border edge
-    lr_ring_zh = np.full(m, np.nan)
-    lr_ring_zh[on_ring_lr] = ring_zh_lr
+    outer, L = fr.outer, len(fr.outer)
+    ha, hb = inp.hr_xyz[outer[lv.ring_seg], 2], inp.hr_xyz[outer[(lv.ring_seg + 1) % L], 2]
+    lr_ring_zh = np.full(len(fr.lxy), np.nan)
+    lr_ring_zh[lv.on_ring] = ha + lv.ring_s * (hb - ha)
+    lzh = inp.lr_z_high[keep].copy()
     lzh = np.where(np.isnan(lzh), lr_ring_zh[keep], lzh)
     miss = lr_in_c & ~np.isfinite(lzh)
     if miss.any():
@@ -494,12 +720,25 @@ def _triangulate(inp: CollarInput, tol: Tolerance, use_tree: bool) -> Transition
             hint="the HR collar has a hole there; fill it or move the borders",
         )
     lzh[~lr_in_c] = np.nan
-    z_high = np.concatenate([inp.hr_xyz[:, 2], lzh, cross_zh])
+    z_high = np.concatenate([inp.hr_xyz[:, 2], lzh, sp.cross_zh])
     in_zone_c = np.concatenate([np.ones(n, bool), lr_in_c, np.ones(nc, bool)])
-    # zone-C faces: the outer border is a constraint, so a face is on one side of it. A face
-    # with a vertex outside zone C is outside; one with a vertex strictly inside zone C (in
-    # zone C, not on the outer border) is inside; only faces with all three vertices on the
-    # outer border need a geometric test (few).
+    face_zc = _faces_in_zone_c(fr, faces, pts, in_zone_c, chain, on_outer)
+    return TransitionMesh(
+        xyz=xyz, faces=faces, origin=origin, source_id=source_id, z_low=z_low, z_high=z_high,
+        on_inner_border=on_inner, on_outer_border=on_outer, on_r_boundary=np.zeros(N, bool), in_zone_c=in_zone_c,
+        face_in_zone_c=face_zc, outer_chain=chain, inner_loops=[lp.copy() for lp in inp.inner_loops],
+        centre=fr.centre, kept_near_hr=np.concatenate([np.zeros(n, bool), lv.kept_near_hr[keep], np.zeros(nc, bool)]),
+    )
+
+
+def _faces_in_zone_c(fr: _Frame, faces: np.ndarray, pts: np.ndarray, in_zone_c: np.ndarray, chain: np.ndarray,
+                     on_outer: np.ndarray) -> NDArray[np.bool_]:
+    """The outer border is a constraint, so a face is on one side of it. A face with a vertex
+    outside zone C is outside; one with a vertex strictly inside zone C (in zone C, not on the
+    outer border) is inside. A face with all three vertices on the outer border is inside when it
+    holds a chain edge in the chain's (counter-clockwise) direction, outside when it holds one
+    reversed — topology, not a point-in-polygon test, because such a face can be a sliver under
+    a crossing rounded 1e-10 off the border line; only the rest (few) are tested by centroid."""
     strict_in = in_zone_c & ~on_outer
     f0, f1, f2 = faces[:, 0], faces[:, 1], faces[:, 2]
     face_zc = strict_in[f0] | strict_in[f1] | strict_in[f2]
@@ -507,51 +746,50 @@ def _triangulate(inp: CollarInput, tol: Tolerance, use_tree: bool) -> Transition
     face_out = out_c[f0] | out_c[f1] | out_c[f2]
     undecided = np.flatnonzero(~face_zc & ~face_out)
     if len(undecided):
-        cen = pts[faces[undecided]].mean(axis=1)
-        face_zc[undecided] = shapely.contains_xy(zone_c, cen[:, 0], cen[:, 1])
+        n = len(pts)
+        fwd = np.sort(chain * n + np.roll(chain, -1))
+        rev = np.sort(np.roll(chain, -1) * n + chain)
+        if not shapely.is_ccw(shapely.linearrings(pts[chain])):
+            fwd, rev = rev, fwd
+        fu = faces[undecided]
+        keys = np.stack([fu[:, 0] * n + fu[:, 1], fu[:, 1] * n + fu[:, 2], fu[:, 2] * n + fu[:, 0]], axis=1)
+        has_fwd = np.isin(keys, fwd).any(axis=1)
+        has_rev = np.isin(keys, rev).any(axis=1)
+        chain_poly = shapely.Polygon(pts[chain])
+        cen = pts[fu].mean(axis=1)
+        by_centroid = shapely.contains_xy(chain_poly, cen[:, 0], cen[:, 1])
+        face_zc[undecided] = np.where(has_fwd, True, np.where(has_rev, False, by_centroid))
     if (face_zc & face_out).any():
         raise TriangulationError("a triangle straddles the outer border (internal error)")
-    on_rb = np.zeros(N, bool)
-    rb_recs = on_rb_edge[es] & (ep >= 0)
-    on_rb[ep[rb_recs]] = True
-    on_rb &= ~on_inner
+    return face_zc
 
-    # ---- points Triangle did not use (exact duplicates) -------------------------------------
-    cnt = np.bincount(faces.ravel(), minlength=N)
+
+def _leave_out_duplicates(mesh: TransitionMesh, tol: Tolerance, use_tree: bool) -> TransitionMesh | None:
+    """Points Triangle did not use (exact duplicates): None without the tree (redo), else removed."""
+    N = mesh.n_vertices
+    cnt = np.bincount(mesh.faces.ravel(), minlength=N)
     unused = cnt == 0
-    if not use_tree and unused.any():
+    mesh.stats["duplicates_left_out"] = int(unused.sum())
+    if not unused.any():
+        return mesh
+    if not use_tree:
         return None
-    if unused.any():
-        if (unused & (on_inner | on_outer)).any():
-            raise TriangulationError(
-                f"{int((unused & (on_inner | on_outer)).sum())} border vertices are not in the triangulation "
-                "(duplicate points on a border?)"
-            )
-        _warn_or_raise(tol, f"{int(unused.sum())} duplicate points were left out of the triangulation")
-        new = np.cumsum(~unused) - 1
-        faces = new[faces]
-        sel = ~unused
-        chain, inner_out = new[chain], [new[lp] for lp in inp.inner_loops]
-        xyz, origin, source_id, z_low, z_high = xyz[sel], origin[sel], source_id[sel], z_low[sel], z_high[sel]
-        on_inner, on_outer, on_rb, in_zone_c = on_inner[sel], on_outer[sel], on_rb[sel], in_zone_c[sel]
-    else:
-        inner_out = [lp.copy() for lp in inp.inner_loops]
-
-    stats = {
-        "hr_points": n,
-        "lr_points": n_keep,
-        "crossings": nc,
-        "lr_merged": int(merged.sum()),
-        "lr_dropped": int((used & ~merged & ~keep).sum()),
-        "lr_on_outer_border": int(on_ring_lr.sum()),
-        "segments": int(len(seg_all)),
-        "duplicates_left_out": int(unused.sum()),
-    }
-    return TransitionMesh(
-        xyz=xyz, faces=faces, origin=origin, source_id=source_id, z_low=z_low, z_high=z_high,
-        on_inner_border=on_inner, on_outer_border=on_outer, on_r_boundary=on_rb, in_zone_c=in_zone_c,
-        face_in_zone_c=face_zc, outer_chain=chain, inner_loops=inner_out, centre=centre, stats=stats,
-    )
+    on_border = mesh.on_inner_border | mesh.on_outer_border
+    if (unused & on_border).any():
+        raise TriangulationError(
+            f"{int((unused & on_border).sum())} border vertices are not in the triangulation "
+            "(duplicate points on a border?)"
+        )
+    _warn_or_raise(tol, f"{int(unused.sum())} duplicate points were left out of the triangulation")
+    new = np.cumsum(~unused) - 1
+    sel = ~unused
+    for name in ("xyz", "origin", "source_id", "z_low", "z_high", "on_inner_border", "on_outer_border",
+                 "on_r_boundary", "in_zone_c", "kept_near_hr"):
+        setattr(mesh, name, getattr(mesh, name)[sel])
+    mesh.faces = new[mesh.faces]
+    mesh.outer_chain = new[mesh.outer_chain]
+    mesh.inner_loops = [new[lp] for lp in mesh.inner_loops]
+    return mesh
 
 
 def _region_r(lxy: np.ndarray, lr_faces: np.ndarray) -> shapely.Geometry:

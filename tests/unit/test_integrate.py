@@ -21,7 +21,8 @@ import triangle  # noqa: E402
 from collar.errors import MeshError  # noqa: E402
 from collar.integrate import PART_COLOURS, integrate  # noqa: E402
 from collar.mesh import TriMesh, boundary_edges, edges_of  # noqa: E402
-from collar.quality import PlanLocator, run_checks  # noqa: E402
+from collar.locate import PlanLocator  # noqa: E402
+from collar.quality import run_checks  # noqa: E402
 from collar.samples import _grid_faces, loops_from_edges  # noqa: E402
 
 X0, Y0 = 500000.0, 5000000.0  # georeferenced, to exercise the local-origin handling

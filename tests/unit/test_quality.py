@@ -12,6 +12,7 @@ import pytest
 from test_integrate import Toy, build_toy, do_integrate, spline  # noqa: E402
 
 from collar import quality as q  # noqa: E402
+from collar.locate import PlanLocator  # noqa: E402
 from collar.mesh import TriMesh  # noqa: E402
 
 
@@ -201,11 +202,11 @@ def test_euler_characteristic(toy: Toy) -> None:
 
 
 def _z_low(toy: Toy) -> np.ndarray:
-    return q.PlanLocator(toy.lr.vertices, toy.lr.faces).z(toy.xyz[:, :2])
+    return PlanLocator(toy.lr.vertices, toy.lr.faces).z(toy.xyz[:, :2])
 
 
 def _z_high(toy: Toy) -> np.ndarray:
-    return q.PlanLocator(toy.hr.vertices, toy.hr.faces[~toy.hr_object_face]).z(toy.xyz[:, :2])
+    return PlanLocator(toy.hr.vertices, toy.hr.faces[~toy.hr_object_face]).z(toy.xyz[:, :2])
 
 
 def test_follows_hr_fails_when_lr_is_kept(toy: Toy) -> None:
@@ -303,7 +304,7 @@ def test_plan_locator_is_exact_on_a_plane() -> None:
 
     t = triangle.triangulate({"vertices": xy - xy.mean(0)}, "Q")
     z = 3.0 + 0.1 * (xy[:, 0] - 700000.0) - 0.2 * (xy[:, 1] - 5800000.0)
-    loc = q.PlanLocator(np.c_[xy, z], t["triangles"])
+    loc = PlanLocator(np.c_[xy, z], t["triangles"])
     p = xy[:50] * 0.5 + xy[50:100] * 0.5
     want = 3.0 + 0.1 * (p[:, 0] - 700000.0) - 0.2 * (p[:, 1] - 5800000.0)
     assert np.allclose(loc.z(p), want, atol=1e-8)
@@ -415,7 +416,7 @@ def test_plan_locator_agrees_with_matplotlib(toy: Toy) -> None:
 
     hr, obj = toy.hr, toy.hr_object_face
     f = hr.faces[~obj]
-    loc = q.PlanLocator(hr.vertices, f)
+    loc = PlanLocator(hr.vertices, f)
     rng = np.random.default_rng(3)
     v = loc.v[:, :2]
     edge_mid = 0.5 * (v[loc.f[:, 0]] + v[loc.f[:, 1]])
@@ -429,7 +430,7 @@ def test_plan_locator_agrees_with_matplotlib(toy: Toy) -> None:
     assert np.allclose(loc.z(pts), zi.filled(np.nan), atol=1e-9, equal_nan=True)
     # restricted to the points it will be asked for: the same answers there
     near = pts[::7]
-    sub = q.PlanLocator(hr.vertices, f, near=near)
+    sub = PlanLocator(hr.vertices, f, near=near)
     assert np.array_equal(sub.find(near) >= 0, got[::7] >= 0)
     assert np.allclose(sub.z(near), loc.z(near), equal_nan=True, atol=0)
 

@@ -14,7 +14,7 @@ from conftest_data import require_shared  # noqa: E402
 
 from collar.errors import BorderError, InputError  # noqa: E402
 from collar.mesh import boundary_edges, signed_area_2d  # noqa: E402
-from collar.quality import PlanLocator  # noqa: E402
+from collar.locate import PlanLocator  # noqa: E402
 from collar import samples  # noqa: E402
 
 MINNESOTA = "dem_minnesota_1m.npz"

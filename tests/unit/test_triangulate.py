@@ -9,7 +9,8 @@ import pytest
 import shapely
 
 from collar.errors import CoverageError, InputError
-from collar.mesh import signed_area_2d
+from collar.mesh import TriMesh, signed_area_2d
+from collar.quality import transition_outside_deviation
 from collar.tolerance import STRICT
 from collar.triangulate import CollarInput, triangulate_transition
 
@@ -67,9 +68,12 @@ def test_area_equals_region_r(case_mesh):
     assert area == pytest.approx(r.area, rel=1e-9)
     union = shapely.coverage_union_all(shapely.polygons(xy[m.faces]))
     assert union.symmetric_difference(r).area < 1e-6 * r.area
-    # zone C faces cover exactly zone C
+    # zone C faces cover exactly zone C as realised: the outer chain (the border with the LR
+    # vertices kept on it, at most tol.on_segment off it) minus the inner polygons
     zc = signed_area_2d(np.c_[xy, np.zeros(len(xy))], m.faces[m.face_in_zone_c]).sum()
-    assert zc == pytest.approx(case.zone_c.area, rel=1e-9)
+    chain = shapely.Polygon(xy[m.outer_chain], [xy[lp] for lp in m.inner_loops])
+    assert zc == pytest.approx(chain.area, rel=1e-9)
+    assert chain.symmetric_difference(case.zone_c).area <= 1e-3 * shapely.Polygon(xy[m.outer_chain]).length
 
 
 def test_border_edges_kept(case_mesh):
@@ -108,9 +112,21 @@ def test_outside_outer_border_inside_one_lr_face(case_mesh):
     lr_like = v[m.origin[v] != 0]
     np.testing.assert_allclose(m.xyz[lr_like, 2], m.z_low[lr_like], atol=0)
     # no vertex outside the outer polygon is in zone C
+    # (an LR vertex kept on the border is in zone C, at most tol.on_segment off the polygon)
     p = case.outer_polygon
     outside = ~shapely.covers(p.buffer(1e-6), shapely.points(xy))
-    assert not (m.in_zone_c & outside).any()
+    assert not (m.in_zone_c & outside & ~m.on_outer_border).any()
+    assert not (m.in_zone_c & ~shapely.covers(p.buffer(1e-3 + 1e-9), shapely.points(xy))).any()
+
+
+def test_outside_outer_border_exactly_on_lr(case_mesh):
+    """Issue 8: at every point of every face outside the outer border, the unblended surface
+    is the LR surface to 1e-9 x (plan extent + height range), whatever was merged."""
+    case, m = case_mesh
+    lr = TriMesh(case.lr_xyz, case.lr_faces)
+    r = transition_outside_deviation(np.c_[m.xyz[:, :2], m.z_low], m.faces, lr, m.xyz[m.outer_chain, :2])
+    assert r["faces"] > 0 and r["uncovered"] == 0
+    assert r["value"] <= r["limit"], r
 
 
 def _rb_ids(case):

@@ -1,20 +1,31 @@
 """The correctness checks of DESIGN §5, each a small JSON-ready dict for the run report.
 
-Every check returns ``{"name", "passed", "value", "limit", ...}`` with plain Python numbers
-(``passed`` is ``None`` for a check that could not run, with the reason in ``"note"``).
+Every check returns ``{"name", "kind", "status", "passed", "value", "limit", ...}`` with plain
+Python numbers. ``kind`` is ``"invariant"`` or ``"indicator"``; ``status`` is ``"passed"``,
+``"failed"`` or ``"not applicable"`` (``passed`` is then ``None`` and ``"note"`` says why).
 :func:`run_checks` runs them all and returns the list that ``report.json`` stores.
 
-Checks
-------
+Invariants (:data:`INVARIANTS`) are correctness: a failed one fails the run (the worker writes
+the rows for inspection, publishes no integrated view and names the check, its value and its
+location, ``at``, in ``model.runs.error``):
+
 - ``edges_manifold``: every edge of the integrated model is shared by at most two faces.
 - ``orientation_consistent``: each interior edge is used once in each direction.
 - ``seams_watertight``: the only boundary edges are LR's own outer boundary and the HR object's own
   open edges; any other boundary edge is a crack (``value`` = number of cracks).
 - ``zone_b_unchanged`` / ``zone_a_unchanged``: the LR / HR parts equal the input faces bit for bit.
-- ``transition_on_lr``: outside the outer border the (unsimplified) transition lies on the LR surface.
-- ``height_field_ccw``, ``height_field_no_overlap``, ``no_slivers``, ``euler_characteristic``.
-- ``follows_hr_near_inner``, ``slope_follows_hr_near_inner``, ``follows_lr_near_outer``.
-- ``density_grows_outward``: mean triangle area in ten d_n bins grows from inner to outer.
+- ``transition_on_lr``: outside the outer border the (unsimplified) transition is the LR surface,
+  to 1e-9 × (plan extent + height range), at every point (exact overlay).
+- ``height_field_ccw``, ``height_field_no_overlap``, ``euler_characteristic``.
+- ``eps_bound``: the simplified surface departs from the unsimplified one by at most ε (the
+  simplifier's exact overlay measure); not applicable without simplification.
+
+Indicators (:data:`INDICATORS`) measure quality; a failed one is a warning in the report
+(``report.warnings``, ``model.runs.warnings``), not a failure:
+
+- ``no_slivers`` (with the smallest angle and its cause), ``follows_hr_near_inner``,
+  ``slope_follows_hr_near_inner``, ``follows_lr_near_outer``, ``density_grows_outward``
+  (not applicable without simplification: an unsimplified surface has HR-sized triangles).
 """
 
 from __future__ import annotations
@@ -30,7 +41,21 @@ from collar.locate import PlanLocator, face_gradient
 from collar.mesh import TriMesh, edges_of, signed_area_2d
 from collar.tolerance import DEFAULT, Tolerance
 
+INVARIANTS: tuple[str, ...] = (
+    "edges_manifold", "orientation_consistent", "seams_watertight", "zone_a_unchanged", "zone_b_unchanged",
+    "transition_on_lr", "height_field_ccw", "height_field_no_overlap", "euler_characteristic", "eps_bound",
+)
+INDICATORS: tuple[str, ...] = (
+    "no_slivers", "follows_hr_near_inner", "slope_follows_hr_near_inner", "follows_lr_near_outer",
+    "density_grows_outward",
+)
+
 __all__ = [
+    "INVARIANTS",
+    "INDICATORS",
+    "failed_invariants",
+    "warnings_of",
+    "check_eps_bound",
     "check_edges_manifold",
     "check_orientation",
     "check_seams",
@@ -65,10 +90,38 @@ def _num(x: Any) -> Any:
 
 
 def _result(name: str, passed: bool | None, value: Any, limit: Any, **extra: Any) -> dict[str, Any]:
-    out = {"name": name, "passed": None if passed is None else bool(passed), "value": _num(value), "limit": _num(limit)}
+    status = "not applicable" if passed is None else ("passed" if passed else "failed")
+    out = {"name": name, "kind": "invariant" if name in INVARIANTS else "indicator", "status": status,
+           "passed": None if passed is None else bool(passed), "value": _num(value), "limit": _num(limit)}
     for k, v in extra.items():
         out[k] = v if isinstance(v, str) else _num(v)
     return out
+
+
+def failed_invariants(checks: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The invariants among ``checks`` that failed (any fails the run)."""
+    return [c for c in checks if c["name"] in INVARIANTS and c.get("passed") is False]
+
+
+def warnings_of(checks: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The failed indicators, as report warnings: name, value, limit and what it means."""
+    return [{"check": c["name"], "value": c.get("value"), "limit": c.get("limit"),
+             "explanation": c.get("explanation") or _EXPLAIN.get(c["name"], "")}
+            for c in checks if c["name"] in INDICATORS and c.get("passed") is False]
+
+
+_EXPLAIN = {
+    "no_slivers": "a transition triangle is thinner than tol.sliver_angle_deg; see 'cause'",
+    "follows_hr_near_inner": "near the inner border the surface departs from the HR collar by more than the share allowed",
+    "slope_follows_hr_near_inner": "near the inner border the surface's slope departs from the HR collar's",
+    "follows_lr_near_outer": "near the outer border the surface departs from the LR by more than the share allowed",
+    "density_grows_outward": "triangle size does not grow clearly from the object outward",
+}
+
+
+def _face_at(vertices: np.ndarray, faces: np.ndarray, i: int) -> list[float]:
+    """Plan centroid of face i (a location for an error message)."""
+    return np.asarray(vertices, dtype=np.float64)[np.asarray(faces)[i], :2].mean(axis=0).tolist()
 
 
 # --------------------------------------------------------------------------------------------
@@ -153,9 +206,11 @@ def check_edges_manifold(mesh: TriMesh, *, edges: _EdgeTable | None = None) -> d
 
     ``edges``: the mesh's :class:`_EdgeTable`, if already built (``run_checks`` shares one).
     """
-    counts = (edges or _EdgeTable(mesh.faces)).counts
+    t = edges or _EdgeTable(mesh.faces)
+    counts = t.counts
     bad = int((counts > 2).sum())
-    return _result("edges_manifold", bad == 0, bad, 0, edges=len(counts), max_faces_per_edge=int(counts.max(initial=0)))
+    return _result("edges_manifold", bad == 0, bad, 0, edges=len(counts), max_faces_per_edge=int(counts.max(initial=0)),
+                   at=_edge_at(mesh, t, counts > 2))
 
 
 def check_orientation(mesh: TriMesh, *, edges: _EdgeTable | None = None) -> dict[str, Any]:
@@ -167,8 +222,18 @@ def check_orientation(mesh: TriMesh, *, edges: _EdgeTable | None = None) -> dict
     directed pairs, without a second sort).
     """
     t = edges or _EdgeTable(mesh.faces)
+    twice = (t.forward > 1) | ((t.counts - t.forward) > 1)
     bad = int((t.forward > 1).sum() + ((t.counts - t.forward) > 1).sum())
-    return _result("orientation_consistent", bad == 0, bad, 0)
+    return _result("orientation_consistent", bad == 0, bad, 0, at=_edge_at(mesh, t, twice))
+
+
+def _edge_at(mesh: TriMesh, t: _EdgeTable, bad_edge: np.ndarray) -> list[float] | None:
+    """Plan midpoint of the first flagged undirected edge, or None."""
+    if len(t.inv) == 0 or not bad_edge.any():
+        return None
+    h = int(np.flatnonzero(bad_edge[t.inv])[0])
+    a, b = t.he[h]
+    return ((mesh.vertices[a, :2] + mesh.vertices[b, :2]) / 2).tolist()
 
 
 def _on_segments(p: np.ndarray, a: np.ndarray, b: np.ndarray, tol: float) -> NDArray[np.bool_]:
@@ -249,7 +314,8 @@ def _zone_unchanged(name: str, integrated: TriMesh, part_code: int, mesh: TriMes
         return _result(name, False, abs(len(got) - len(want)), 0, note=f"{len(got)} faces, expected {len(want)}")
     # bit for bit: compare the float64 bit patterns (so -0.0 vs 0.0 and NaN are caught too)
     diff = (got.view(np.int64) != want.view(np.int64)).any(axis=(1, 2))
-    return _result(name, not diff.any(), int(diff.sum()), 0, faces=len(got))
+    at = want[int(np.flatnonzero(diff)[0]), :, :2].mean(axis=0).tolist() if diff.any() else None
+    return _result(name, not diff.any(), int(diff.sum()), 0, faces=len(got), at=at)
 
 
 def check_zone_b_unchanged(integrated: TriMesh, lr: TriMesh, lr_keep_face: np.ndarray) -> dict[str, Any]:
@@ -387,7 +453,8 @@ def check_ccw(transition_xyz: np.ndarray, transition_faces: np.ndarray, tol: Tol
     """All transition faces counter-clockwise in plan (``value`` = faces with area ≤ 0: fold-overs)."""
     area = signed_area_2d(np.asarray(transition_xyz), np.asarray(transition_faces, dtype=np.int64))
     bad = int((area <= 0).sum())
-    return _result("height_field_ccw", bad == 0, bad, 0, min_signed_area=area.min(initial=np.inf))
+    at = _face_at(transition_xyz, transition_faces, int(np.argmin(area))) if bad else None
+    return _result("height_field_ccw", bad == 0, bad, 0, min_signed_area=area.min(initial=np.inf), at=at)
 
 
 def _boundary_chain(faces: np.ndarray, edges: _EdgeTable | None = None) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -480,20 +547,23 @@ def check_no_overlap(
                    chain_edges=len(segs))
 
 
-def check_slivers(transition_xyz: np.ndarray, transition_faces: np.ndarray, tol: Tolerance = DEFAULT) -> dict[str, Any]:
+def check_slivers(transition_xyz: np.ndarray, transition_faces: np.ndarray, tol: Tolerance = DEFAULT, *,
+                  origin: np.ndarray | None = None, on_border: np.ndarray | None = None) -> dict[str, Any]:
     """Smallest interior plan angle of the transition faces ≥ ``tol.sliver_angle_deg``.
 
     ``value`` = the smallest angle in degrees; ``below`` = number of faces under the limit;
-    ``min_angle_3d_deg`` is given for information.
+    ``min_angle_3d_deg`` is given for information; ``at`` and ``cause`` describe the worst face
+    (:func:`sliver_cause`; ``origin`` (N,) 0 HR / 1 LR / 2 crossing and ``on_border`` (N,) bool
+    name the points).
     """
     v = np.asarray(transition_xyz, dtype=np.float64)
     f = np.asarray(transition_faces, dtype=np.int64)
     if len(f) == 0:
         return _result("no_slivers", True, 180.0, tol.sliver_angle_deg)
 
-    def min_angles(p: np.ndarray) -> np.ndarray:
+    def angles(p: np.ndarray) -> np.ndarray:
         corners = [p[f[:, i]] for i in range(3)]  # gathered once
-        out = np.full(len(f), np.inf)
+        out = np.empty((len(f), 3))
         for i in range(3):
             a, b, c = corners[i], corners[(i + 1) % 3], corners[(i + 2) % 3]
             u, w = b - a, c - a
@@ -506,14 +576,70 @@ def check_slivers(transition_xyz: np.ndarray, transition_faces: np.ndarray, tol:
                 cz = u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]
                 cr = np.sqrt(cx * cx + cy * cy + cz * cz)
                 dot = u[:, 0] * w[:, 0] + u[:, 1] * w[:, 1] + u[:, 2] * w[:, 2]
-            out = np.minimum(out, np.degrees(np.arctan2(cr, dot)))
+            out[:, i] = np.degrees(np.arctan2(cr, dot))
         return out
 
-    origin = v[f[0, 0]]
-    ang2 = min_angles(v[:, :2] - origin[:2])
-    ang3 = min_angles(v - origin)
+    o = v[f[0, 0]]
+    ang = angles(v[:, :2] - o[:2])
+    ang2 = ang.min(axis=1)
+    ang3 = angles(v - o).min(axis=1)
     below = int((ang2 < tol.sliver_angle_deg).sum())
-    return _result("no_slivers", below == 0, ang2.min(), tol.sliver_angle_deg, below=below, min_angle_3d_deg=ang3.min())
+    worst = int(np.argmin(ang2))
+    cause = sliver_cause(v[:, :2] - o[:2], f[worst], ang[worst], origin, on_border, tol)
+    return _result("no_slivers", below == 0, ang2.min(), tol.sliver_angle_deg, below=below, min_angle_3d_deg=ang3.min(),
+                   at=(v[f[worst], :2].mean(axis=0)).tolist(), cause=cause)
+
+
+_KIND = {0: "HR point", 1: "LR vertex", 2: "crossing"}
+
+
+def sliver_cause(xy: np.ndarray, face: np.ndarray, angles: np.ndarray, origin: np.ndarray | None,
+                 on_border: np.ndarray | None, tol: Tolerance = DEFAULT) -> str:
+    """Why one face is thin, from its points' kinds and the distances that make it so.
+
+    A needle (one short edge) is two points close together; a cap (one angle near 180°) is a point
+    close to the opposite edge. Step 2 adds no Steiner points, so such a pair of input points
+    forces a thin face; the text says which pair and how close (see the rule in
+    :mod:`collar.triangulate`).
+    """
+    def name(i: int) -> str:
+        k = _KIND.get(int(origin[i]), "point") if origin is not None else "point"
+        return k + (" on a border" if on_border is not None and on_border[i] else "")
+
+    k_max = int(np.argmax(angles))
+    if angles[k_max] > 150.0:  # a cap: the point at the obtuse corner lies near the opposite edge
+        a, b, c = face[k_max], face[(k_max + 1) % 3], face[(k_max + 2) % 3]
+        ab = xy[c] - xy[b]
+        h = abs(float(np.cross(ab, xy[a] - xy[b]))) / max(float(np.hypot(*ab)), 1e-300)
+        return f"cap: {name(a)} {h:.3g} from the edge between a {name(b)} and a {name(c)}"
+    k_min = int(np.argmin(angles))
+    u, w = face[(k_min + 1) % 3], face[(k_min + 2) % 3]
+    d = float(np.hypot(*(xy[u] - xy[w])))
+    why = ""
+    if origin is not None:
+        kinds = {int(origin[u]), int(origin[w])}
+        if 2 in kinds:
+            why = ": an LR edge crosses the outer border that close to a border point; made exactly on the LR edge"
+        elif kinds == {0, 1} and d <= tol.merge:
+            why = ": kept apart, merging would bend the LR surface outside the outer border"
+        elif kinds == {0}:
+            why = ": the HR collar's own spacing"
+        elif kinds == {1}:
+            why = ": the LR TIN's own spacing"
+    return f"needle: a {name(u)} and a {name(w)} {d:.3g} apart{why}"
+
+
+def check_eps_bound(simplify_stats: dict[str, Any] | None, eps_max: float | None) -> dict[str, Any]:
+    """The simplified transition departs from the unsimplified one by at most the tolerance field
+    ε(d_n) everywhere (eq. 5), as the simplifier measured it exactly on the overlay of the two
+    surfaces for every removal it accepted: ``value`` = max(|dz| − ε) over them, ``limit`` = the
+    simplifier's float slack. Not applicable without simplification."""
+    st = simplify_stats or {}
+    if not st or "max_excess" not in st:
+        return _result("eps_bound", None, None, None, note="no simplification")
+    excess = float(st["max_excess"]) if st.get("max_excess") is not None else -math.inf
+    slack = float(st.get("slack") or 0.0)
+    return _result("eps_bound", excess <= slack, excess, slack, max_abs_dz=st.get("max_abs_dz"), eps_max=eps_max)
 
 
 def check_euler(transition_faces: np.ndarray, n_inner_borders: int, *, edges: _EdgeTable | None = None) -> dict[str, Any]:
@@ -688,8 +814,10 @@ def check_density(
     bins: int = 10,
     min_tau: float = 0.6,
     include_outside: bool = False,
+    simplified: bool = True,
 ) -> dict[str, Any]:
-    """Triangle size grows with distance from the object (after simplification).
+    """Triangle size grows with distance from the object (after simplification; not applicable
+    to an unsimplified surface, ``simplified=False``, whose triangles are the HR collar's).
 
     Mean plan area of the transition faces in ``bins`` bins of their mean d_n (bin 0: d_n in
     [0, 0.1), ..., bin 9: [0.9, 1]). Passes if, over the non-empty bins read from the inner
@@ -702,6 +830,8 @@ def check_density(
     the border, fixed by constraints rather than by the simplification; they are left out unless
     ``include_outside``.
     """
+    if not simplified:
+        return _result("density_grows_outward", None, None, min_tau, note="no simplification")
     v = np.asarray(transition_xyz, dtype=np.float64)
     f = np.asarray(transition_faces, dtype=np.int64)
     dv = np.asarray(d_n, dtype=np.float64)[f]
@@ -741,6 +871,10 @@ def run_checks(
     outer_border_xy: np.ndarray | None = None,
     d_n: np.ndarray | None = None,
     unsimplified: tuple[np.ndarray, np.ndarray] | None = None,
+    simplify_stats: dict[str, Any] | None = None,
+    eps_max: float | None = None,
+    origin: np.ndarray | None = None,
+    on_border: np.ndarray | None = None,
     tol: Tolerance = DEFAULT,
     band: float = 0.1,
     rel_limit: float = 0.25,
@@ -767,6 +901,12 @@ def run_checks(
         reported as not run.
     unsimplified : ((N0, 3), (F0, 3)), optional
         The transition before simplification, for ``transition_on_lr`` (default: the given one).
+    simplify_stats, eps_max
+        The simplifier's measure (:attr:`collar.simplify.SimplifyResult.stats`) for ``eps_bound``
+        and ``density_grows_outward``; None: not simplified, both not applicable.
+    origin, on_border : (N,), optional
+        Kind (0 HR, 1 LR, 2 crossing) and border flag of each transition vertex, to name the
+        cause of the smallest angle.
     tol : Tolerance
     band, rel_limit, slope_limit_deg
         Parameters of the near-border checks.
@@ -799,7 +939,8 @@ def run_checks(
     t_edges = _EdgeTable(tf)
     if overlap:
         out.append(check_no_overlap(txyz, tf, edges=t_edges))
-    out += [check_slivers(txyz, tf, tol), check_euler(tf, n_inner_borders, edges=t_edges)]
+    out += [check_euler(tf, n_inner_borders, edges=t_edges), check_eps_bound(simplify_stats, eps_max),
+            check_slivers(txyz, tf, tol, origin=origin, on_border=on_border)]
     del t_edges
     if d_n is not None:
         d = np.asarray(d_n, dtype=np.float64)
@@ -811,7 +952,7 @@ def run_checks(
             check_follows_hr(txyz, d_n, hr, hr_object_face, lr, **kw),
             check_slope_follows_hr(txyz, tf, d_n, hr, hr_object_face, band=band, limit_deg=slope_limit_deg, hr_locator=hr_loc),
             check_follows_lr(txyz, d_n, hr, hr_object_face, lr, **kw),
-            check_density(txyz, tf, d_n),
+            check_density(txyz, tf, d_n, simplified=bool(simplify_stats)),
         ]
     else:
         for name in ("follows_hr_near_inner", "slope_follows_hr_near_inner", "follows_lr_near_outer", "density_grows_outward"):

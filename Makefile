@@ -9,10 +9,10 @@ STAMP  := $(VENV)/.installed
 deps:
 	@bash .ci/install-postgis.sh
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml testing/pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[dev]'
+	$(PY) -m pip install -q -e '.[dev]' -e testing
 	touch $(STAMP)
 
 venv: $(STAMP)
@@ -22,6 +22,11 @@ test: deps venv
 
 demo: deps venv
 	$(VENV)/bin/collar demo --out out/demo
+
+# ruff (pyflakes, pycodestyle errors, isort, pyupgrade, bugbear) and mypy, as configured in pyproject.toml
+lint: venv
+	$(VENV)/bin/ruff check src testing tests bench
+	$(VENV)/bin/mypy
 
 bench: deps venv
 	$(PY) -m pip install -q -e '.[dev,bench]'

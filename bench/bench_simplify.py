@@ -7,7 +7,7 @@ absent) with a round object cut out in the middle, frozen along both borders, ep
 0 at the object to eps_max at the outer border (eq. 5).
 
 The quadric comparison (``pymeshlab``, benchmark only) collapses a patch to a target triangle
-count, measures the result's exact max vertical error with ``tests/checker.py``, then runs
+count, measures the result's exact max vertical error with ``collar_testing.checker``, then runs
 ``collar.simplify`` with that error as a constant eps and reports both triangle counts.
 """
 
@@ -22,12 +22,9 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "src"))
-sys.path.insert(0, str(ROOT / "tests"))
 
-from checker import check_simplification, ensure_blend_weight, measure_error  # noqa: E402
-
-from collar.simplify import HAVE_NUMBA, simplify, tolerance_field  # noqa: E402
+from collar.simplify import HAVE_NUMBA, simplify, tolerance_field
+from collar_testing.checker import check_simplification, ensure_blend_weight, measure_error
 
 DEM = ROOT.parent / "shared" / "data" / "dem_minnesota_1m.npz"
 

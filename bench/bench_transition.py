@@ -1,6 +1,6 @@
 """Benchmark of steps 1–3 through the real database (issue 3), each stage beside a baseline.
 
-``run(dsn, sizes)`` builds real-data cases with :func:`collar.samples.make_case` on
+``run(dsn, sizes)`` builds real-data cases with :func:`collar_testing.cases.make_case` on
 ``shared/data/dem_minnesota_1m.npz`` (HR collars of ~10k / 100k / 1M vertices), loads them,
 runs ``model.build_transition`` (step 1 in SQL) and one worker pass (fetch, step 2 triangulate,
 step 3 blend, checks, write) exactly as ``collar worker`` does, with ``eps_strategy='none'``.
@@ -174,7 +174,7 @@ def bench_case(conn, dsn: str, n_target: int, *, repeat: int,
     from collar.db.borders import load_borders_file
     from collar.db.meshes import load_mesh
     from collar.db.results import run_row
-    from collar.samples import make_case, write_case
+    from collar_testing.cases import make_case, write_case
     from collar.triangulate import triangulate_transition, CollarInput
     from collar.worker import process_run
 

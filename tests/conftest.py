@@ -21,9 +21,6 @@ from pytest_postgresql import factories
 from collar.db.cluster import Cluster
 
 REPO = Path(__file__).resolve().parents[1]
-# synthetic case builders (tests/unit/synthetic.py) are shared by unit, db and case tests
-sys.path.insert(0, str(REPO / "tests" / "unit"))
-sys.path.insert(0, str(REPO / "tests"))  # conftest_data
 
 _CLUSTER_DIR = Path(tempfile.gettempdir()) / f"collar-test-{os.getpid()}"
 _PORT = 5440
@@ -84,6 +81,6 @@ def maintenance_dsn() -> str:
 @pytest.fixture
 def shared_data() -> Path:
     """../shared/data (or $COLLAR_SHARED_DATA), or a skip with the reason where it is absent."""
-    from conftest_data import require_shared
+    from collar_testing.shared import require_shared
 
     return require_shared()

@@ -14,6 +14,8 @@ import plyfile
 import pytest
 
 from collar import samples
+from collar_testing.cases import make_case, write_case
+from collar_testing.scan import make_scan_case
 from collar.oneshot import one_shot
 
 STRATEGIES = [
@@ -65,17 +67,17 @@ def test_bundled_sample_without_simplification(dsn: str, tmp_path: Path) -> None
 
 def test_st_helens_dem_with_nodata(shared_data: Path, dsn: str, tmp_path: Path) -> None:
     """30 m USGS DEM with NaN cells: LR skips them, the collar sits on valid ground."""
-    case = samples.make_case(shared_data / "dem_sthelens_30m.npz", hr_vertices_target=15000, object_kind="block")
+    case = make_case(shared_data / "dem_sthelens_30m.npz", hr_vertices_target=15000, object_kind="block")
     folder = tmp_path / "case"
-    samples.write_case(case, folder)
+    write_case(case, folder)
     report = _run(folder, tmp_path / "out", dsn, 26710, eps_strategy="curve")
     _assert_good(report)
 
 
 def test_real_range_scan_on_a_dem(shared_data: Path, dsn: str, tmp_path: Path) -> None:
     """The MeshLab range scan (irregular, with holes) as the object, set onto the Minnesota DEM."""
-    case = samples.make_scan_case(shared_data / "scan_face000.ply", shared_data / "dem_minnesota_1m.npz")
+    case = make_scan_case(shared_data / "scan_face000.ply", shared_data / "dem_minnesota_1m.npz")
     folder = tmp_path / "case"
-    samples.write_case(case, folder)
+    write_case(case, folder)
     report = _run(folder, tmp_path / "out", dsn, 26915, eps_strategy="sigma-h", sigma_h=0.1)
     _assert_good(report)

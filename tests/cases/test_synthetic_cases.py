@@ -7,9 +7,9 @@ import psycopg
 import pytest
 import shapely
 
-import synthetic
+from collar_testing import synthetic
 from collar.mesh import TriMesh
-from support import failed_checks, load_case, rings_geojson, run_case
+from collar_testing.pipeline import failed_checks, load_case, rings_geojson, run_case
 
 # no simplification here: triangle size does not grow yet, the density check cannot pass
 NO_SIMPLIFY = ("density_grows_outward",)

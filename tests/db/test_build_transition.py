@@ -14,13 +14,12 @@ import numpy as np
 import psycopg
 import pytest
 
-import synthetic
+from collar_testing import synthetic
 from collar.db import runs
 from collar.errors import CollarError, InputError, ModelNotFoundError
 from collar.mesh import TriMesh
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "cases"))
-from support import load_case, rings_geojson  # noqa: E402
+from collar_testing.pipeline import load_case, rings_geojson  # noqa: E402
 
 STEP_ONE_TABLES = ("model.runs", "model.run_hr_faces", "model.run_hr_points", "model.run_lr_faces", "model.run_lr_points")
 

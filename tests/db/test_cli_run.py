@@ -13,12 +13,11 @@ import psycopg
 import pytest
 from plyfile import PlyData
 
-import synthetic
+from collar_testing import synthetic
 from collar.mesh import TriMesh
 from collar.samples import bundled_sample_dir
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "cases"))
-from support import load_case, rings_geojson  # noqa: E402
+from collar_testing.pipeline import load_case, rings_geojson  # noqa: E402
 
 SAMPLE = bundled_sample_dir()
 SAMPLE_SRID = 26915

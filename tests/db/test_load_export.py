@@ -148,7 +148,7 @@ def test_cli_errors_are_one_line_and_non_zero(dsn: str, tmp_path: Path) -> None:
 
 def test_borders_drawn_in_a_postgis_table(db: psycopg.Connection) -> None:
     """QGIS users draw borders into a table (role, geom); collar snaps them like GeoJSON ones."""
-    import synthetic
+    from collar_testing import synthetic
     from collar.db.borders import drawn_layer_geojson, load_borders_file
 
     case = synthetic.annulus_case()

@@ -12,15 +12,14 @@ import numpy as np
 import psycopg
 import pytest
 
-import synthetic
+from collar_testing import synthetic
 from collar import worker
 from collar.db import runs
 from collar.db.results import fetch_transition, run_row
 from collar.mesh import TriMesh
 from collar.worker import process_run, run_worker
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "cases"))
-from support import load_case, rings_geojson  # noqa: E402
+from collar_testing.pipeline import load_case, rings_geojson  # noqa: E402
 
 SRID = 25832
 

@@ -10,8 +10,7 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from checker import annulus, check_simplification, ensure_blend_weight, jittered_grid  # noqa: E402
+from collar_testing.checker import annulus, check_simplification, ensure_blend_weight, jittered_grid  # noqa: E402
 
 from collar.simplify import simplify, tolerance_field  # noqa: E402
 

@@ -18,7 +18,7 @@ from collar.borders import (
 )
 from collar.errors import BorderError
 
-from synthetic import annulus_case, two_inner_case, u_case
+from collar_testing.synthetic import annulus_case, two_inner_case, u_case
 
 
 def _fc(*features, **top):

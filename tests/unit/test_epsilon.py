@@ -9,8 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from checker import annulus, ensure_blend_weight, jittered_grid  # noqa: E402
+from collar_testing.checker import annulus, ensure_blend_weight, jittered_grid  # noqa: E402
 
 from collar.epsilon import (  # noqa: E402
     Curve,

@@ -16,13 +16,14 @@ import numpy as np
 import pytest
 
 
-import triangle  # noqa: E402
+import triangle
+from collar_testing.cases import loops_from_edges
+from collar_testing.dem import grid_faces
 
 from collar.errors import MeshError  # noqa: E402
 from collar.integrate import PART_COLOURS, integrate  # noqa: E402
 from collar.mesh import TriMesh, boundary_edges, edges_of  # noqa: E402
 from collar.quality import PlanLocator, run_checks  # noqa: E402
-from collar.samples import _grid_faces, loops_from_edges  # noqa: E402
 
 X0, Y0 = 500000.0, 5000000.0  # georeferenced, to exercise the local-origin handling
 LR_H, HR_H, HR_HALF, LR_HALF = 10.0, 0.75, 15.0, 60.0
@@ -46,7 +47,7 @@ def grid_mesh(half: float, h: float, fz) -> TriMesh:
     i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1))
     x = X0 - half + i.ravel() * h
     y = Y0 - half + j.ravel() * h
-    return TriMesh(np.c_[x, y, fz(x, y)], _grid_faces(n, n))
+    return TriMesh(np.c_[x, y, fz(x, y)], grid_faces(n, n))
 
 
 @dataclass

@@ -4,18 +4,21 @@ from __future__ import annotations
 
 import hashlib
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from conftest_data import require_shared  # noqa: E402
+from collar_testing.shared import require_shared
 
-from collar.errors import BorderError, InputError  # noqa: E402
-from collar.mesh import boundary_edges, signed_area_2d  # noqa: E402
-from collar.quality import PlanLocator  # noqa: E402
-from collar import samples  # noqa: E402
+from collar.errors import BorderError, InputError
+from collar.mesh import boundary_edges, signed_area_2d
+from collar.quality import PlanLocator
+from collar import samples
+from collar_testing.bundled import build_bundled_sample
+from collar_testing.cases import loops_from_edges, make_case, write_case
+from collar_testing.dem import load_dem
+from collar_testing.scan import make_scan_case
 
 MINNESOTA = "dem_minnesota_1m.npz"
 STHELENS = "dem_sthelens_30m.npz"
@@ -48,7 +51,7 @@ def assert_borders_follow_hr(case: samples.Case) -> None:
     if case.meta["outer"] == "hr_boundary":
         loop = np.array(outer["properties"]["hr_vertex_index"])
         assert all(tuple(sorted(e)) in und for e in zip(loop.tolist(), np.roll(loop, -1).tolist()))
-        hr_outer = [lp for lp in samples.loops_from_edges(boundary_edges(hr.faces)) if loop[0] in lp][0]
+        hr_outer = [lp for lp in loops_from_edges(boundary_edges(hr.faces)) if loop[0] in lp][0]
         assert len(loop) == len(hr_outer) and set(loop.tolist()) == set(hr_outer.tolist())
 
 
@@ -107,7 +110,7 @@ def test_bundled_sample_loads_georeferenced() -> None:
 
 def test_bundled_sample_rebuilds_bit_for_bit(tmp_path: Path) -> None:
     dem = require_shared(MINNESOTA)
-    out = samples.build_bundled_sample(tmp_path / "m", dem_path=dem)
+    out = build_bundled_sample(tmp_path / "m", dem_path=dem)
     assert digest(out) == digest(samples.bundled_sample_dir()), (
         "the committed fixture differs from build_bundled_sample(); rebuild it and commit"
     )
@@ -118,18 +121,18 @@ def test_bundled_sample_rebuilds_bit_for_bit(tmp_path: Path) -> None:
 
 def test_case_builds_reproducibly(tmp_path: Path) -> None:
     dem = require_shared(MINNESOTA)
-    a = samples.write_case(samples.make_case(dem, hr_vertices_target=5000, object_shape="disc"), tmp_path / "a")
-    b = samples.write_case(samples.make_case(dem, hr_vertices_target=5000, object_shape="disc"), tmp_path / "b")
+    a = write_case(make_case(dem, hr_vertices_target=5000, object_shape="disc"), tmp_path / "a")
+    b = write_case(make_case(dem, hr_vertices_target=5000, object_shape="disc"), tmp_path / "b")
     assert digest(a["hr"].parent) == digest(b["hr"].parent)
-    c = samples.write_case(samples.make_case(dem, hr_vertices_target=5000, object_shape="disc", seed=1), tmp_path / "c")
+    c = write_case(make_case(dem, hr_vertices_target=5000, object_shape="disc", seed=1), tmp_path / "c")
     assert c["hr"].read_bytes() != a["hr"].read_bytes()  # the seed matters
     assert c["lr"].read_bytes() == a["lr"].read_bytes()  # LR is the DEM's own values
 
 
 def test_write_and_load_case_round_trip(tmp_path: Path) -> None:
     dem = require_shared(MINNESOTA)
-    case = samples.make_case(dem, hr_vertices_target=3000, object_kind="block", object_shape="L", outer="inset")
-    samples.write_case(case, tmp_path)
+    case = make_case(dem, hr_vertices_target=3000, object_kind="block", object_shape="L", outer="inset")
+    write_case(case, tmp_path)
     back = samples.load_case(tmp_path)
     assert (back.hr.vertices == case.hr.vertices).all() and (back.hr.faces == case.hr.faces).all()
     assert (back.lr.vertices == case.lr.vertices).all() and (back.lr.faces == case.lr.faces).all()
@@ -141,7 +144,7 @@ def test_write_and_load_case_round_trip(tmp_path: Path) -> None:
 @pytest.mark.parametrize("target", [10_000, 100_000])
 def test_case_sizes_for_benchmarks(target: int) -> None:
     dem = require_shared(MINNESOTA)
-    case = samples.make_case(dem, hr_vertices_target=target)
+    case = make_case(dem, hr_vertices_target=target)
     assert abs(case.hr.n_vertices - target) / target < 0.02
     assert case.hr.n_faces == 2 * case.meta["hr"]["nx"] * case.meta["hr"]["ny"]
     assert_borders_follow_hr(case)
@@ -151,7 +154,7 @@ def test_case_sizes_for_benchmarks(target: int) -> None:
 @pytest.mark.parametrize("kind,shape", [("pit", "rect"), ("block", "L"), ("pit", "disc"), ("none", "rect")])
 def test_object_kinds(kind: str, shape: str) -> None:
     dem = require_shared(MINNESOTA)
-    case = samples.make_case(dem, hr_vertices_target=4000, object_kind=kind, object_shape=shape)
+    case = make_case(dem, hr_vertices_target=4000, object_kind=kind, object_shape=shape)
     assert_borders_follow_hr(case)
     if kind == "none":
         assert not case.hr_object_face.any() and case.inner_loops == []
@@ -176,10 +179,10 @@ def test_object_kinds(kind: str, shape: str) -> None:
 
 def test_outer_modes() -> None:
     dem = require_shared(MINNESOTA)
-    auto = samples.make_case(dem, hr_vertices_target=2000, outer="auto")
+    auto = make_case(dem, hr_vertices_target=2000, outer="auto")
     outer = [f for f in auto.borders["features"] if f["properties"]["role"] == "outer"][0]
     assert outer["geometry"] is None and outer["properties"]["auto"] is True
-    inset = samples.make_case(dem, hr_vertices_target=2000, outer="inset")
+    inset = make_case(dem, hr_vertices_target=2000, outer="inset")
     loop = inset.outer_loop
     hr_edges = {tuple(sorted(e)) for e in np.concatenate([inset.hr.faces[:, [0, 1]], inset.hr.faces[:, [1, 2]], inset.hr.faces[:, [2, 0]]]).tolist()}
     assert all(tuple(sorted(e)) in hr_edges for e in zip(loop.tolist(), np.roll(loop, -1).tolist()))
@@ -191,15 +194,15 @@ def test_small_coordinates_get_a_false_origin(tmp_path: Path) -> None:
     z = np.add.outer(np.linspace(0, 5, 80), np.linspace(0, 3, 90)) + 100.0
     path = tmp_path / "local.npz"
     np.savez(path, z=z, x0=0.5, y0=79.5, dx=1.0, dy=-1.0, crs="LOCAL", note="synthetic")
-    case = samples.make_case(path, hr_vertices_target=2000, collar_width=8.0, object_size=(6.0, 5.0), lr_spacing=3.0)
+    case = make_case(path, hr_vertices_target=2000, collar_width=8.0, object_size=(6.0, 5.0), lr_spacing=3.0)
     assert case.meta["false_origin"] == [500000.0, 5000000.0]
     assert (case.hr.vertices[:, 0] > 5e5).all() and (case.lr.vertices[:, 1] > 5e6).all()
 
 
 def test_sthelens_lr_skips_nan_cells() -> None:
     path = require_shared(STHELENS)
-    dem = samples.load_dem(path)
-    case = samples.make_case(path, hr_vertices_target=8000, object_kind="block", lr_spacing=60.0)
+    dem = load_dem(path)
+    case = make_case(path, hr_vertices_target=8000, object_kind="block", lr_spacing=60.0)
     lr = case.lr
     assert np.isfinite(lr.vertices).all()
     assert case.meta["lr"]["faces_dropped_nodata"] > 0
@@ -216,11 +219,11 @@ def test_sthelens_lr_skips_nan_cells() -> None:
 
 def test_centre_on_nodata_is_refused() -> None:
     path = require_shared(STHELENS)
-    dem = samples.load_dem(path)
+    dem = load_dem(path)
     r, c = np.argwhere(np.isnan(dem.z))[len(np.argwhere(np.isnan(dem.z))) // 2]
     x, y = dem.cell_xy(r, c)
     with pytest.raises(InputError, match="no data"):
-        samples.make_case(path, hr_vertices_target=2000, centre=(float(x), float(y)), collar_width=200.0,
+        make_case(path, hr_vertices_target=2000, centre=(float(x), float(y)), collar_width=200.0,
                           object_size=(100.0, 100.0))
 
 
@@ -228,7 +231,7 @@ def test_loops_from_edges_refuses_pinched_boundary() -> None:
     # two triangles touching at one vertex
     edges = np.array([[0, 1], [1, 2], [2, 0], [2, 3], [3, 4], [4, 2]])
     with pytest.raises(BorderError):
-        samples.loops_from_edges(edges)
+        loops_from_edges(edges)
 
 
 def test_faces_inside_loops_refuses_non_edges() -> None:
@@ -240,13 +243,13 @@ def test_faces_inside_loops_refuses_non_edges() -> None:
 def test_scan_case_puts_a_real_object_on_the_dem() -> None:
     scan = require_shared("scan_face000.ply")
     dem = require_shared(MINNESOTA)
-    case = samples.make_scan_case(scan, dem, hr_cell=0.3)
+    case = make_scan_case(scan, dem, hr_cell=0.3)
     assert case.meta["do_not_commit"] and "GPL-3" in case.meta["licence"]
     assert_borders_follow_hr(case)
     assert_overlap(case)
     assert (signed_area_2d(case.hr.vertices, case.hr.faces) > 0).all()  # 2.5D in plan
     # the scan's own holes are open edges of zone A, not of the collar
-    loops = samples.loops_from_edges(boundary_edges(case.hr.faces))
+    loops = loops_from_edges(boundary_edges(case.hr.faces))
     assert len(loops) == 1 + case.meta["hr"]["scan_holes"] and case.meta["hr"]["scan_holes"] > 0
     obj_v = np.unique(case.hr.faces[case.hr_object_face])
     holes = [lp for lp in loops if not np.isin(lp, case.outer_loop).all()]

@@ -8,8 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from checker import annulus, check_simplification, ensure_blend_weight, jittered_grid, measure_error  # noqa: E402
+from collar_testing.checker import annulus, check_simplification, ensure_blend_weight, jittered_grid, measure_error  # noqa: E402
 
 from collar.errors import InputError, MeshError  # noqa: E402
 from collar.simplify import density_floor_field, simplify, tolerance_field  # noqa: E402

@@ -13,7 +13,7 @@ from collar.mesh import signed_area_2d
 from collar.tolerance import STRICT
 from collar.triangulate import CollarInput, triangulate_transition
 
-from synthetic import annulus_case, georef_annulus_case, two_inner_case, u_case
+from collar_testing.synthetic import annulus_case, georef_annulus_case, two_inner_case, u_case
 
 CASES = {
     "annulus": annulus_case,

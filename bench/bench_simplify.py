@@ -21,10 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-
 from collar.simplify import HAVE_NUMBA, simplify, tolerance_field
 from collar_testing.checker import check_simplification, ensure_blend_weight, measure_error
+
+ROOT = Path(__file__).resolve().parents[1]
 
 DEM = ROOT.parent / "shared" / "data" / "dem_minnesota_1m.npz"
 
@@ -53,18 +53,23 @@ def transition_surface(n_vertices: int, seed: int = 0, hole: bool = True):
     side = float(min(src.shape) - 1)  # metres (1 m cells)
     g = np.linspace(0.0, side, N)
     x, y = np.meshgrid(g, g)
-    x = x.ravel(); y = y.ravel()
+    x = x.ravel()
+    y = y.ravel()
     rng = np.random.default_rng(seed)
     z = map_coordinates(src, [y, x], order=1) + 0.02 * rng.normal(size=x.size)
     idx = np.arange(N * N).reshape(N, N)
-    a = idx[:-1, :-1].ravel(); b = idx[:-1, 1:].ravel(); c = idx[1:, 1:].ravel(); d = idx[1:, :-1].ravel()
+    a = idx[:-1, :-1].ravel()
+    b = idx[:-1, 1:].ravel()
+    c = idx[1:, 1:].ravel()
+    d = idx[1:, :-1].ravel()
     f = np.concatenate([np.c_[a, b, c], np.c_[a, c, d]]).astype(np.int64)
     cx = cy = side / 2
     r = np.hypot(x - cx, y - cy)
     r_in, r_out = 0.15 * side, 0.5 * side
     if hole:
         f = f[~(r[f] < r_in).any(axis=1)]
-    used = np.zeros(len(x), bool); used[f.ravel()] = True
+    used = np.zeros(len(x), bool)
+    used[f.ravel()] = True
     d_n = np.clip((r_out - r) / (r_out - r_in), 0.0, 1.0)
     # frozen: the object's border ring (the hole boundary) and the outer boundary
     he = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])

@@ -28,10 +28,9 @@ import gc
 import json
 import statistics
 import sys
-import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -174,9 +173,9 @@ def bench_case(conn, dsn: str, n_target: int, *, repeat: int,
     from collar.db.borders import load_borders_file
     from collar.db.meshes import load_mesh
     from collar.db.results import run_row
-    from collar_testing.cases import make_case, write_case
-    from collar.triangulate import triangulate_transition, CollarInput
+    from collar.triangulate import CollarInput, triangulate_transition
     from collar.worker import process_run
+    from collar_testing.cases import make_case, write_case
 
     name = f"bench{n_target}"
     t = time.perf_counter()
@@ -312,7 +311,7 @@ def bench_case(conn, dsn: str, n_target: int, *, repeat: int,
     fetch_base_s = time.perf_counter() - t
 
     # write baseline: the same transition rows, binary COPY into bare tables
-    wargs, wkw = write_calls[-1][0], write_calls[-1][1]
+    wkw = write_calls[-1][1]
     from collar.db.geometry import pointz_ewkb, trianglez_ewkb
 
     def write_base() -> float:

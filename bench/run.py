@@ -17,14 +17,14 @@ import statistics
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from collar.mesh import TriMesh  # noqa: E402
+from collar.mesh import TriMesh
 
 
 def timed(fn: Callable[[], object], repeat: int = 3) -> float:
@@ -86,12 +86,11 @@ def bench_io(quick: bool) -> dict:
 
 
 def bench_db(quick: bool, dsn: str) -> dict:
-    import psycopg
     from psycopg import sql
 
+    from collar.db.bulk import copy_in as _copy_in
     from collar.db.connect import connect
     from collar.db.geometry import pointz_ewkb, trianglez_ewkb
-    from collar.db.bulk import copy_in as _copy_in
     from collar.db.meshes import export_mesh, load_mesh
 
     mesh = grid_mesh(300 if quick else 1000)
@@ -174,15 +173,14 @@ def bench_dsn(dsn: str | None) -> tuple[str, bool]:
     cluster is started and a fresh database ``collar_bench`` is made in it, so the figures do not
     depend on what is loaded in (or which migrations were applied to) the user's ``collar`` database.
     """
-    import os
 
     import psycopg
 
     from collar.db.cluster import Cluster, default_data_dir
-    from collar.db.connect import _PG_ENV, resolve_dsn
+    from collar.db.connect import resolve_dsn, user_database_given
 
     url = resolve_dsn(dsn)
-    if dsn or os.environ.get("COLLAR_DSN") or any(os.environ.get(k) for k in _PG_ENV):
+    if user_database_given(dsn):
         return url, False
     cluster = Cluster(default_data_dir())
     with psycopg.connect(cluster.url("postgres"), autocommit=True) as conn:
@@ -216,7 +214,7 @@ def main() -> None:
 
     results: dict[str, object] = {"quick": args.quick, "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
                                   "cpu_count": os.cpu_count(), "loadavg_at_start": os.getloadavg()}
-    want = lambda name: not only or name in only  # noqa: E731
+    want = lambda name: not only or name in only
     if want("io"):
         results["io"] = bench_io(args.quick)
         print("io", json.dumps(results["io"]))

@@ -120,7 +120,7 @@ class _Corners:
     _FIELDS = ("c", "a", "b", "la", "lb", "u", "v", "w")
 
     @classmethod
-    def from_faces(cls, xy: np.ndarray, faces: np.ndarray) -> "_Corners":
+    def from_faces(cls, xy: np.ndarray, faces: np.ndarray) -> _Corners:
         r = object.__new__(cls)
         p = [xy[faces[:, k]] for k in range(3)]  # (F, 2) each
         e = [p[(k + 1) % 3] - p[k] for k in range(3)]  # e[k]: from vertex k to k+1
@@ -140,7 +140,7 @@ class _Corners:
         r.u, r.v, r.w = bb * inv, aa * inv, ab * inv
         return r
 
-    def take(self, order: np.ndarray) -> "_Corners":
+    def take(self, order: np.ndarray) -> _Corners:
         r = object.__new__(_Corners)
         for k in self._FIELDS:
             setattr(r, k, getattr(self, k)[order])

@@ -13,12 +13,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from collar.errors import MeshError
-from collar.mesh import TriMesh
+from collar.mesh import ORIGIN_CROSSING, ORIGIN_HR, ORIGIN_LR, TriMesh
 
-__all__ = ["integrate", "PART_LR", "PART_TRANSITION", "PART_HR", "PART_COLOURS", "ORIGIN_HR", "ORIGIN_LR", "ORIGIN_CROSSING"]
+__all__ = ["PART_COLOURS", "PART_HR", "PART_LR", "PART_TRANSITION", "integrate"]
 
 PART_LR, PART_TRANSITION, PART_HR = 0, 1, 2
-ORIGIN_HR, ORIGIN_LR, ORIGIN_CROSSING = 0, 1, 2
 
 #: RGB uint8 per part, the paper's colour code (§4): LR green, transition blue, HR yellow.
 PART_COLOURS: NDArray[np.uint8] = np.array([[60, 170, 60], [40, 90, 220], [240, 200, 30]], dtype=np.uint8)
@@ -97,7 +96,7 @@ def integrate(
     if tf.size and (tf.ndim != 2 or tf.shape[1] != 3 or tf.min() < 0 or tf.max() >= n_t):
         raise MeshError("transition_faces must be (F, 3) with indices into transition_xyz")
     if not np.isin(origin, (ORIGIN_HR, ORIGIN_LR, ORIGIN_CROSSING)).all():
-        raise MeshError("transition_origin must hold 0 (HR), 1 (LR) or 2 (crossing)")
+        raise MeshError(f"transition_origin must hold {ORIGIN_HR} (HR), {ORIGIN_LR} (LR) or {ORIGIN_CROSSING} (crossing)")
     for code, mesh, label in ((ORIGIN_HR, hr, "HR"), (ORIGIN_LR, lr, "LR")):
         s = src[origin == code]
         if s.size and (s.min() < 0 or s.max() >= mesh.n_vertices):

@@ -18,6 +18,13 @@ from numpy.typing import NDArray
 
 from collar.errors import MeshError
 
+# Where a transition-surface vertex comes from (the ``origin`` column of model.transition_points;
+# its CHECK constraint and comment in migrations/0003 list the same codes, tests/db/test_schema.py
+# holds the two together).
+ORIGIN_HR: int = 0  #: an HR collar vertex (``source_vertex_id`` is its HR vertex id)
+ORIGIN_LR: int = 1  #: an LR vertex of zone C (``source_vertex_id`` is its LR vertex id)
+ORIGIN_CROSSING: int = 2  #: a crossing of an LR edge with the outer border (no source vertex)
+
 
 @dataclass
 class TriMesh:
@@ -38,7 +45,7 @@ class TriMesh:
     def n_faces(self) -> int:
         return int(self.faces.shape[0])
 
-    def validate(self) -> "TriMesh":
+    def validate(self) -> TriMesh:
         """Check shapes, finiteness and index range; raise :class:`MeshError` otherwise."""
         validate_arrays(self.vertices, self.faces)
         for name, arr in self.vertex_data.items():

@@ -7,8 +7,8 @@ import json
 import logging
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 from collar.db import runs as q
 from collar.db.borders import load_borders_file

@@ -25,7 +25,6 @@ True
 from __future__ import annotations
 
 import logging
-import sys
 from pathlib import Path
 
 import numpy as np

@@ -759,7 +759,7 @@ def check_follows_lr(
                    band=band, vertices=int(sel.sum()))
 
 
-def _kendall_tau_b_vs_rank(seq: np.ndarray) -> float:
+def kendall_tau_b_vs_rank(seq: np.ndarray) -> float:
     """Kendall's τ-b between positions 0..n−1 and ``seq`` (n small), as ``scipy.stats.kendalltau``.
 
     The same expression scipy evaluates, ``(P − Q) / sqrt(n0 − x_ties) / sqrt(n0 − y_ties)``, with
@@ -814,7 +814,7 @@ def check_density(
     seq = np.array([m for m in means[::-1] if np.isfinite(m)])  # inner -> outer
     if len(seq) < 3:
         return _result("density_grows_outward", None, means, min_tau, counts=cnt, note="fewer than 3 non-empty d_n bins")
-    tau = _kendall_tau_b_vs_rank(seq)
+    tau = kendall_tau_b_vs_rank(seq)
     tau = tau if math.isfinite(tau) else 0.0
     ok = tau >= min_tau and seq[-1] > seq[0]
     return _result("density_grows_outward", ok, means, min_tau, tau=tau, counts=cnt)

@@ -9,16 +9,17 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 from numpy.typing import NDArray
 
 from collar.blend import BlendResult, blend
-from collar.triangulate import CollarInput, TransitionMesh, triangulate_transition
+from collar.mesh import ORIGIN_CROSSING
 from collar.tolerance import DEFAULT, Tolerance
+from collar.triangulate import CollarInput, TransitionMesh, triangulate_transition
 
 Progress = Callable[[str, float], None]
 
@@ -34,7 +35,7 @@ class TransitionParams:
     density_floor: bool = False
 
     @classmethod
-    def from_dict(cls, d: dict) -> "TransitionParams":
+    def from_dict(cls, d: dict) -> TransitionParams:
         return cls(**{k: d[k] for k in cls.__dataclass_fields__ if k in d and d[k] is not None})
 
 
@@ -129,7 +130,7 @@ def build_transition_surface(
         "transition_faces_unsimplified": int(len(mesh.faces)),
         "transition_vertices": int(keep.sum()),
         "transition_faces": int(len(out_faces)),
-        "outer_border_crossings": int((mesh.origin == 2).sum()),
+        "outer_border_crossings": int((mesh.origin == ORIGIN_CROSSING).sum()),
         **{f"triangulate_{k}": v for k, v in mesh.stats.items() if isinstance(v, (int, float))},
     }
     return TransitionResult(cols, out_faces, mesh, bl, (xyz, mesh.faces), counts, timings, epsilon, stats)

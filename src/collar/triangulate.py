@@ -49,11 +49,8 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from collar.errors import CoverageError, InputError, TriangulationError
+from collar.mesh import ORIGIN_CROSSING, ORIGIN_HR, ORIGIN_LR
 from collar.tolerance import DEFAULT, Tolerance
-
-ORIGIN_HR: int = 0
-ORIGIN_LR: int = 1
-ORIGIN_CROSSING: int = 2
 
 
 @dataclass
@@ -470,7 +467,8 @@ def _triangulate(inp: CollarInput, tol: Tolerance, use_tree: bool) -> Transition
 
     # ---- per-point attributes ----------------------------------------------------------
     xyz = np.vstack([inp.hr_xyz, inp.lr_xyz[keep], np.column_stack([cross_xy + centre, cross_z])])
-    origin = np.concatenate([np.zeros(n, np.uint8), np.ones(n_keep, np.uint8), np.full(nc, 2, np.uint8)])
+    origin = np.concatenate([np.full(n, ORIGIN_HR, np.uint8), np.full(n_keep, ORIGIN_LR, np.uint8),
+                             np.full(nc, ORIGIN_CROSSING, np.uint8)])
     source_id = np.concatenate([inp.hr_id, inp.lr_id[keep], np.full(nc, -1, np.int64)])
     z_low = np.concatenate([inp.hr_z_low, inp.lr_xyz[keep, 2], cross_z])
     lzh = inp.lr_z_high[keep].copy()

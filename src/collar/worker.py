@@ -13,20 +13,19 @@ import os
 import socket
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import psycopg
 
 from collar.db import runs as q
-from collar.db.bulk import copy_out
 from collar.db.connect import connect
-from collar.db.meshes import export_mesh
+from collar.db.meshes import export_mesh_by_id
 from collar.errors import CollarError, TriangulationError
 from collar.integrate import integrate
-from collar.mesh import TriMesh
+from collar.mesh import ORIGIN_LR, TriMesh
 from collar.quality import run_checks
 from collar.transition import TransitionParams, TransitionResult, build_transition_surface
 from collar.triangulate import CollarInput
@@ -68,15 +67,14 @@ def _heartbeat(dsn: str, run_id: int, worker: str, beat: _Beat) -> None:
         try:
             if conn is None or conn.closed:
                 conn = psycopg.connect(dsn, autocommit=True)
-            row = conn.execute(q.HEARTBEAT, {"progress": beat.progress, "step": beat.step,
-                                             "run_id": run_id, "worker": worker}).fetchone()
+            still_ours = q.heartbeat(conn, run_id, worker, progress=beat.progress, step=beat.step)
         except psycopg.Error as exc:  # a lost connection must not end the heartbeats
             log.warning("heartbeat for run %s failed (%s); retrying", run_id, str(exc).strip())
             if conn is not None:
                 conn.close()
             conn = None
             continue
-        if row is None:
+        if not still_ours:
             beat.cancelled.set()  # cancelled, requeued to another worker, or deleted
             break
     if conn is not None:
@@ -109,7 +107,7 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
                           lr_faces=data.lr_faces, inner_loops=data.inner_loops, outer_loop=data.outer_loop)
         fetch_s = time.perf_counter() - t0
         params = TransitionParams.from_dict(run.params)
-        result = _isolated(build_transition_surface, inp, params, progress=report, curve_png=curve_png)
+        result = run_isolated(build_transition_surface, inp, params, progress=report, curve_png=curve_png)
         report("check", 0.0)
         t = time.perf_counter()
         checks = check_result(conn, run, result, data)
@@ -136,14 +134,14 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
             log.error("run %s failed: %s", run.run_id, message)
         else:  # a bug, not bad input: keep the traceback in the log
             log.exception("run %s failed: %s", run.run_id, message)
-        conn.execute(q.FAIL, {"error": message, "run_id": run.run_id, "worker": worker, "step": f"failed in {beat.step}"})
+        q.fail(conn, run.run_id, worker, error=message, step=f"failed in {beat.step}")
         return False
     finally:
         beat.stop.set()
         conn.close()
 
 
-def _isolated(fn: Callable, *args: object, progress: Progress, **kwargs: object):
+def run_isolated(fn: Callable, *args: object, progress: Progress, **kwargs: object):
     """Run steps 2–4 in a forked child so a crash inside Triangle (it can segfault on degenerate
     input instead of raising) fails the run instead of killing the worker. Progress comes back
     through a pipe."""
@@ -156,7 +154,7 @@ def _isolated(fn: Callable, *args: object, progress: Progress, **kwargs: object)
         try:
             res = fn(*args, progress=lambda step, frac: send.send(("progress", step, frac)), **kwargs)
             send.send(("result", res))
-        except BaseException as exc:  # noqa: BLE001 - everything goes back to the parent
+        except BaseException as exc:
             send.send(("error", exc))
         finally:
             send.close()
@@ -214,55 +212,23 @@ def assemble_integrated(conn: psycopg.Connection, run: q.Run, vertices: dict[str
     ``lr_scope='local'`` reads only the LR faces near the collar (enough to check the seam);
     ``'all'`` reads the whole LR model (for the integrated PLY).
     """
-    full_hr = _model_by_id(conn, "hr", run.hr_model_id)
+    full_hr = export_mesh_by_id(conn, "hr", run.hr_model_id)
     # HR faces in neither zone (outside a user-given outer border, or not connected to the
     # object or the collar) are not part of the result
     object_ids = q.fetch_face_ids(conn, run.run_id, "run_hr_faces", "A")
     used = np.union1d(object_ids, q.fetch_face_ids(conn, run.run_id, "run_hr_faces", "C"))
     hr = TriMesh(full_hr.vertices, full_hr.faces[used])
     hr_object = np.isin(used, object_ids)
-    lr, lr_vertex_ids, lr_face_ids = _lr_faces(conn, run, local=lr_scope == "local")
+    lr, lr_vertex_ids, lr_face_ids = q.fetch_lr_mesh(conn, run, local=lr_scope == "local")
     imported = q.fetch_face_ids(conn, run.run_id, "run_lr_faces")
     lr_keep = ~np.isin(lr_face_ids, imported)
     origin = np.asarray(vertices["origin"], dtype=np.uint8)
     source = np.asarray(vertices["source_vertex_id"], dtype=np.int64).copy()
-    is_lr = origin == 1
+    is_lr = origin == ORIGIN_LR
     source[is_lr] = np.searchsorted(lr_vertex_ids, source[is_lr])
     xyz = np.column_stack([vertices["x"], vertices["y"], vertices["z"]])
     integrated = integrate(lr, lr_keep, hr, hr_object, xyz, faces, origin, source)
     return integrated, lr, lr_keep, hr, hr_object
-
-
-def _model_by_id(conn: psycopg.Connection, kind: str, model_id: int) -> TriMesh:
-    name = conn.execute(f"SELECT name FROM {kind}_model.models WHERE model_id = %s", (model_id,)).fetchone()[0]
-    return export_mesh(conn, kind, name)
-
-
-def _lr_faces(conn: psycopg.Connection, run: q.Run, *, local: bool) -> tuple[TriMesh, np.ndarray, np.ndarray]:
-    """LR faces (all, or those within one imported-face size of the imported ones), compacted."""
-    where = ""
-    if local:
-        where = """AND f.geom && (SELECT ST_Expand(ST_Extent(g.geom)::geometry,
-                                   greatest(max(ST_XMax(g.geom) - ST_XMin(g.geom)), max(ST_YMax(g.geom) - ST_YMin(g.geom))))
-                                   FROM model.run_lr_faces s JOIN lr_model.faces g ON g.model_id = %(lr)s AND g.face_id = s.face_id
-                                  WHERE s.run_id = %(run)s)"""
-    fc = copy_out(conn, f"SELECT f.face_id::int8, f.v1::int8, f.v2::int8, f.v3::int8 FROM lr_model.faces f "
-                        f"WHERE f.model_id = %(lr)s {where} ORDER BY f.face_id",
-                  [("id", "int8"), ("v1", "int8"), ("v2", "int8"), ("v3", "int8")],
-                  {"lr": run.lr_model_id, "run": run.run_id})
-    face_vids = np.column_stack([fc["v1"], fc["v2"], fc["v3"]]).astype(np.int64)
-    cols = [("id", "int8"), ("x", "float8"), ("y", "float8"), ("z", "float8")]
-    if local:
-        vids = np.unique(face_vids)
-        pts = copy_out(conn, "SELECT vertex_id::int8, x, y, z FROM lr_model.points WHERE model_id = %(lr)s "
-                             "AND vertex_id = ANY(%(ids)s) ORDER BY vertex_id", cols,
-                       {"lr": run.lr_model_id, "ids": vids.astype(np.int32).tolist()})
-    else:
-        pts = copy_out(conn, "SELECT vertex_id::int8, x, y, z FROM lr_model.points WHERE model_id = %(lr)s "
-                             "ORDER BY vertex_id", cols, {"lr": run.lr_model_id})
-        vids = pts["id"].astype(np.int64)
-    mesh = TriMesh(np.column_stack([pts["x"], pts["y"], pts["z"]]), np.searchsorted(vids, face_vids))
-    return mesh, vids, fc["id"].astype(np.int64)
 
 
 def make_report(run: q.Run, result: TransitionResult, checks: list[dict]) -> dict:
@@ -307,7 +273,7 @@ def run_worker(dsn: str, *, once: bool = False, poll_s: float = 30.0, run_id: in
     """Work runs until stopped (or, with ``once``, until the queue is empty). Returns runs worked."""
     name = worker_name()
     listener = psycopg.connect(dsn, autocommit=True)
-    listener.execute(f"LISTEN {q.CHANNEL}")
+    q.listen(listener)
     worked = 0
     try:
         while True:

@@ -13,7 +13,6 @@ from typing import Any
 
 from collar.errors import InputError
 from collar.samples import bundled_sample_dir, shared_data_dir
-
 from collar_testing.cases import make_case, write_case
 
 __all__ = ["BUNDLED_SAMPLE_PARAMS", "build_bundled_sample"]

@@ -33,8 +33,17 @@ from collar.errors import BorderError, InputError
 from collar.mesh import TriMesh, boundary_edges
 from collar.ply import write_ply
 from collar.samples import Case
-
-from collar_testing.dem import SOURCES, Dem, choose_centre, grid_faces, hash_unit, load_dem, lr_grid, sample_dem, window_valid
+from collar_testing.dem import (
+    SOURCES,
+    Dem,
+    choose_centre,
+    grid_faces,
+    hash_unit,
+    load_dem,
+    lr_grid,
+    sample_dem,
+    window_valid,
+)
 
 __all__ = [
     "ObjectKind",

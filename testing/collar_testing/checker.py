@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from matplotlib.tri import Triangulation, TrapezoidMapTriFinder
+from matplotlib.tri import TrapezoidMapTriFinder, Triangulation
 from shapely import STRtree, linestrings
 
 
@@ -122,15 +122,19 @@ def measure_error(orig_v, orig_f, simp_v, simp_f, eps=None) -> ErrorReport:
         for chunk in range(0, len(ls), 200_000):
             qi, oi = tree.query(ls[chunk : chunk + 200_000], predicate="intersects")
             qi = qi + chunk
-            a = ov[eo_[oi, 0]]; b = ov[eo_[oi, 1]]
-            p = sv[es_[qi, 0]]; q = sv[es_[qi, 1]]
+            a = ov[eo_[oi, 0]]
+            b = ov[eo_[oi, 1]]
+            p = sv[es_[qi, 0]]
+            q = sv[es_[qi, 1]]
             # proper crossings only, from orientations (well conditioned): a and b strictly on
             # opposite sides of line pq, p and q strictly on opposite sides of line ab. Touching
             # and collinear pairs meet at vertices, which steps 1-2 evaluated already.
             def orient(o, d, x):
                 return (d[:, 0] - o[:, 0]) * (x[:, 1] - o[:, 1]) - (d[:, 1] - o[:, 1]) * (x[:, 0] - o[:, 0])
-            oa = orient(p, q, a); ob = orient(p, q, b)
-            op = orient(a, b, p); oq = orient(a, b, q)
+            oa = orient(p, q, a)
+            ob = orient(p, q, b)
+            op = orient(a, b, p)
+            oq = orient(a, b, q)
             lr = np.hypot(*(b[:, :2] - a[:, :2]).T)
             lq = np.hypot(*(q[:, :2] - p[:, :2]).T)
             noise = 1e-13 * scale
@@ -138,7 +142,8 @@ def measure_error(orig_v, orig_f, simp_v, simp_f, eps=None) -> ErrorReport:
                   & (np.abs(op) > noise * lr) & (np.abs(oq) > noise * lr) & (np.sign(op) != np.sign(oq)))
             t = np.clip(oa[ok] / (oa[ok] - ob[ok]), 0, 1)
             u = np.clip(op[ok] / (op[ok] - oq[ok]), 0, 1)
-            ea = eps[eo_[oi[ok], 0]]; eb = eps[eo_[oi[ok], 1]]
+            ea = eps[eo_[oi[ok], 0]]
+            eb = eps[eo_[oi[ok], 1]]
             z_o = a[ok, 2] + t * (b[ok, 2] - a[ok, 2])
             z_s = p[ok, 2] + u * (q[ok, 2] - p[ok, 2])
             d = np.abs(z_s - z_o)
@@ -198,7 +203,8 @@ def check_simplification(vertices, faces, eps, keep, out_faces, *, rtol=1e-9, fr
     area2 = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
     assert (area2 > 0).all(), f"{int((area2 <= 0).sum())} faces clockwise or degenerate"
     if min_angle_deg > 0:
-        la = np.linalg.norm(b - c, axis=1); lb = np.linalg.norm(c - a, axis=1)
+        la = np.linalg.norm(b - c, axis=1)
+        lb = np.linalg.norm(c - a, axis=1)
         lc = np.linalg.norm(a - b, axis=1)
         sides = np.sort(np.stack([la, lb, lc], 1), axis=1)
         sinmin = area2 / (sides[:, 1] * sides[:, 2])
@@ -231,7 +237,8 @@ def jittered_grid(nx: int, ny: int, rng, jitter: float = 0.3):
     from scipy.spatial import Delaunay
 
     x, y = np.meshgrid(np.arange(nx, dtype=float), np.arange(ny, dtype=float))
-    x = x.ravel(); y = y.ravel()
+    x = x.ravel()
+    y = y.ravel()
     inner = (x > 0) & (x < nx - 1) & (y > 0) & (y < ny - 1)
     x[inner] += rng.uniform(-jitter, jitter, inner.sum())
     y[inner] += rng.uniform(-jitter, jitter, inner.sum())
@@ -252,7 +259,8 @@ def annulus(r_in: float, r_out: float, n_rings: int, rng, n_holes: int = 1, jitt
         base = len(pts)
         a = np.linspace(0, 2 * np.pi, n, endpoint=False)
         for t in a:
-            pts.append((cx + r * np.cos(t), cy + r * np.sin(t))); role.append(tag)
+            pts.append((cx + r * np.cos(t), cy + r * np.sin(t)))
+            role.append(tag)
         for i in range(n):
             segs.append((base + i, base + (i + 1) % n))
     h = 2 * np.pi * r_out / (8 * n_rings)
@@ -279,7 +287,8 @@ def annulus(r_in: float, r_out: float, n_rings: int, rng, n_holes: int = 1, jitt
     xy, f = _ccw(xy, f)
     d_out = r_out - np.hypot(xy[:, 0], xy[:, 1])
     d_in = np.min([np.hypot(xy[:, 0] - c[0], xy[:, 1] - c[1]) - rh for c in centres], axis=0)
-    d_out = np.maximum(d_out, 0); d_in = np.maximum(d_in, 0)
+    d_out = np.maximum(d_out, 0)
+    d_in = np.maximum(d_in, 0)
     d_n = d_out / (d_out + d_in)
     d_n[role == 1] = 1.0
     d_n[role == 0] = 0.0
@@ -299,7 +308,7 @@ def ensure_blend_weight():
     import types
 
     try:
-        from collar.blend import weight  # noqa: F401
+        from collar.blend import weight
         return False
     except ImportError:
         mod = types.ModuleType("collar.blend")

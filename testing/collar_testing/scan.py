@@ -16,7 +16,6 @@ from scipy import sparse
 from collar.errors import BorderError, InputError
 from collar.mesh import TriMesh, boundary_edges, edges_of
 from collar.samples import Case
-
 from collar_testing.cases import borders_geojson, loops_from_edges
 from collar_testing.dem import SOURCES, choose_centre, hash_unit, load_dem, lr_grid, sample_dem
 
@@ -135,14 +134,14 @@ def make_scan_case(
     gx = cx - nx * h / 2 + np.arange(nx + 1) * h
     gy = cy - ny * h / 2 + np.arange(ny + 1) * h
     GX, GY = np.meshgrid(gx, gy)
-    I, J = np.meshgrid(np.arange(nx + 1), np.arange(ny + 1))
-    GX, GY, I, J = GX.ravel(), GY.ravel(), I.ravel(), J.ravel()
+    ii, jj = np.meshgrid(np.arange(nx + 1), np.arange(ny + 1))
+    GX, GY, ii, jj = GX.ravel(), GY.ravel(), ii.ravel(), jj.ravel()
     outline = shapely.Polygon(np.c_[X[outer_scan], Y[outer_scan]])
     far = shapely.distance(outline, shapely.points(GX, GY)) > 0.5 * h
-    on_sq = (I == 0) | (J == 0) | (I == nx) | (J == ny)
+    on_sq = (ii == 0) | (jj == 0) | (ii == nx) | (jj == ny)
     keep = far | on_sq
-    GX, GY, I, J, on_sq = GX[keep], GY[keep], I[keep], J[keep], on_sq[keep]
-    gz = sample_dem(dem, GX, GY, 3) + roughness * hash_unit(I, J, seed)
+    GX, GY, ii, jj, on_sq = GX[keep], GY[keep], ii[keep], jj[keep], on_sq[keep]
+    gz = sample_dem(dem, GX, GY, 3) + roughness * hash_unit(ii, jj, seed)
     # triangulate the collar in a local origin
     n_loop = len(outer_scan)
     pts = np.concatenate([np.c_[X[outer_scan], Y[outer_scan]], np.c_[GX, GY]]) - [cx, cy]

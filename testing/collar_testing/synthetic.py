@@ -10,8 +10,8 @@ georeferenced variant has coordinates like 5 000 012.345.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 import shapely
@@ -197,8 +197,8 @@ def build_case(
     lxy = np.column_stack([lx.ravel(), ly.ravel()])
     if off.any():
         lxy = np.round(lxy + off, 3) - off
-    I, J = np.meshgrid(np.arange(nx - 1), np.arange(ny - 1))
-    a = (J * nx + I).ravel()
+    ci, cj = np.meshgrid(np.arange(nx - 1), np.arange(ny - 1))
+    a = (cj * nx + ci).ravel()
     lf = np.vstack([np.stack([a, a + 1, a + nx + 1], 1), np.stack([a, a + nx + 1, a + nx], 1)]).astype(np.int64)
     lzv = lr_z(lxy[:, 0], lxy[:, 1])
     # step 1: LR faces meeting zone C, buffered by tol.merge + tol.on_segment (2 mm) so the

@@ -14,9 +14,9 @@ import plyfile
 import pytest
 
 from collar import samples
+from collar.oneshot import one_shot
 from collar_testing.cases import make_case, write_case
 from collar_testing.scan import make_scan_case
-from collar.oneshot import one_shot
 
 STRATEGIES = [
     pytest.param(dict(eps_strategy="sigma-h", sigma_h=0.15), id="sigma-h"),

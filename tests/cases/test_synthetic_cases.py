@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import psycopg
-import pytest
 import shapely
 
+from collar.mesh import ORIGIN_HR, TriMesh
 from collar_testing import synthetic
-from collar.mesh import TriMesh
 from collar_testing.pipeline import failed_checks, load_case, rings_geojson, run_case
 
 # no simplification here: triangle size does not grow yet, the density check cannot pass
@@ -78,7 +77,7 @@ def test_georeferenced_coordinates_keep_their_millimetres(db: psycopg.Connection
     case = synthetic.georef_annulus_case()
     load_case(db, *_case_meshes(case), srid=25832)
     _, row, v, _ = run_case(db, dsn)
-    hr = v["origin"] == 0
+    hr = v["origin"] == ORIGIN_HR
     src = case.hr_xyz[v["source_vertex_id"][hr]]
     assert (v["x"][hr] == src[:, 0]).all() and (v["y"][hr] == src[:, 1]).all()
     srid = db.execute("SELECT DISTINCT ST_SRID(geom) FROM model.transition_faces").fetchall()
@@ -91,7 +90,7 @@ def _overhang_case() -> tuple[TriMesh, TriMesh, dict, np.ndarray]:
     overhang the collar by 0.5 m in plan (a manifold 3D object). Returns the eave face ids."""
     n, h = 41, 0.5
     xs, ys = np.meshgrid(np.arange(n) * h, np.arange(n) * h)
-    ground = lambda x: 100 + 0.02 * x  # noqa: E731
+    ground = lambda x: 100 + 0.02 * x
     idx = np.arange(n * n).reshape(n, n)
     v = np.column_stack([xs.ravel(), ys.ravel(), ground(xs.ravel())])
     a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()

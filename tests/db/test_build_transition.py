@@ -7,19 +7,15 @@ left nothing behind (no model.runs row, no step-1 rows), and the Python wrapper
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import psycopg
 import pytest
 
-from collar_testing import synthetic
 from collar.db import runs
 from collar.errors import CollarError, InputError, ModelNotFoundError
 from collar.mesh import TriMesh
-
-from collar_testing.pipeline import load_case, rings_geojson  # noqa: E402
+from collar_testing import synthetic
+from collar_testing.pipeline import load_case, rings_geojson
 
 STEP_ONE_TABLES = ("model.runs", "model.run_hr_faces", "model.run_hr_points", "model.run_lr_faces", "model.run_lr_points")
 
@@ -112,7 +108,7 @@ def test_build_transition_queues_a_run_with_step_one_done(db: psycopg.Connection
               "lr_vertices_in_zone_c"):
         assert counts[k] > 0, k
     # the counts say what the step-1 tables hold
-    n = lambda q: db.execute(q, (run_id,)).fetchone()[0]  # noqa: E731
+    n = lambda q: db.execute(q, (run_id,)).fetchone()[0]
     assert counts["hr_collar_faces"] == n("SELECT count(*) FROM model.run_hr_faces WHERE run_id = %s AND zone = 'C'")
     assert counts["hr_object_faces"] == n("SELECT count(*) FROM model.run_hr_faces WHERE run_id = %s AND zone = 'A'")
     # every collar vertex got z_low, every LR vertex in zone C got z_high

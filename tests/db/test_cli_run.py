@@ -13,11 +13,10 @@ import psycopg
 import pytest
 from plyfile import PlyData
 
-from collar_testing import synthetic
-from collar.mesh import TriMesh
+from collar.mesh import ORIGIN_CROSSING, ORIGIN_HR, ORIGIN_LR, TriMesh
 from collar.samples import bundled_sample_dir
-
-from collar_testing.pipeline import load_case, rings_geojson  # noqa: E402
+from collar_testing import synthetic
+from collar_testing.pipeline import load_case, rings_geojson
 
 SAMPLE = bundled_sample_dir()
 SAMPLE_SRID = 26915
@@ -79,7 +78,7 @@ def test_run_on_the_bundled_sample_writes_ply_and_report(tmp_path: Path, dsn: st
     x = np.asarray(tr["vertex"]["x"])
     assert x.min() > 429000 and x.max() < 430000  # georeferenced coordinates kept
     origin = np.asarray(tr["vertex"]["origin"])
-    assert set(np.unique(origin)) <= {0, 1, 2} and (origin == 0).any() and (origin == 1).any()
+    assert set(np.unique(origin)) <= {ORIGIN_HR, ORIGIN_LR, ORIGIN_CROSSING} and (origin == ORIGIN_HR).any() and (origin == ORIGIN_LR).any()
     d_n = np.asarray(tr["vertex"]["d_n"])
     assert d_n.min() >= 0 and d_n.max() <= 1
     # integrated.ply: per-face part and the paper's colours

@@ -148,8 +148,8 @@ def test_cli_errors_are_one_line_and_non_zero(dsn: str, tmp_path: Path) -> None:
 
 def test_borders_drawn_in_a_postgis_table(db: psycopg.Connection) -> None:
     """QGIS users draw borders into a table (role, geom); collar snaps them like GeoJSON ones."""
-    from collar_testing import synthetic
     from collar.db.borders import drawn_layer_geojson, load_borders_file
+    from collar_testing import synthetic
 
     case = synthetic.annulus_case()
     load_mesh(db, "hr", TriMesh(case.hr_xyz, case.hr_faces), "drawn", srid=0)

@@ -3,23 +3,20 @@ LISTEN/NOTIFY, and results + ``done`` landing in one transaction."""
 
 from __future__ import annotations
 
-import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import psycopg
 import pytest
 
-from collar_testing import synthetic
 from collar import worker
 from collar.db import runs
 from collar.db.results import fetch_transition, run_row
 from collar.mesh import TriMesh
 from collar.worker import process_run, run_worker
-
-from collar_testing.pipeline import load_case, rings_geojson  # noqa: E402
+from collar_testing import synthetic
+from collar_testing.pipeline import load_case, rings_geojson
 
 SRID = 25832
 

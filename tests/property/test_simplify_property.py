@@ -3,16 +3,13 @@
 from __future__ import annotations
 
 import os
-import sys
-from pathlib import Path
 
 import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from collar_testing.checker import annulus, check_simplification, ensure_blend_weight, jittered_grid  # noqa: E402
-
-from collar.simplify import simplify, tolerance_field  # noqa: E402
+from collar.simplify import simplify, tolerance_field
+from collar_testing.checker import annulus, check_simplification, ensure_blend_weight, jittered_grid
 
 ensure_blend_weight()
 

@@ -11,7 +11,6 @@ import shapely
 from collar.blend import blend, geodesic_distances, normalised_distance, weight
 from collar.errors import InputError
 from collar.triangulate import triangulate_transition
-
 from collar_testing.synthetic import U_INNER, U_OUTER, annulus_case, two_inner_case, u_case
 
 # The stated accuracy of collar.blend.geodesic_distances: |d - d_true| <= REL * d_true + ABS_H * h

@@ -17,7 +17,6 @@ from collar.borders import (
     zone_c_polygon,
 )
 from collar.errors import BorderError
-
 from collar_testing.synthetic import annulus_case, two_inner_case, u_case
 
 

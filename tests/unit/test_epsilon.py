@@ -3,15 +3,11 @@
 from __future__ import annotations
 
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from collar_testing.checker import annulus, ensure_blend_weight, jittered_grid  # noqa: E402
-
-from collar.epsilon import (  # noqa: E402
+from collar.epsilon import (
     Curve,
     EpsChoice,
     choose_eps_max,
@@ -21,8 +17,9 @@ from collar.epsilon import (  # noqa: E402
     sigma_h,
     simplification_curve,
 )
-from collar.errors import InputError  # noqa: E402
-from collar.simplify import simplify  # noqa: E402
+from collar.errors import InputError
+from collar.simplify import simplify
+from collar_testing.checker import annulus, ensure_blend_weight, jittered_grid
 
 ensure_blend_weight()
 

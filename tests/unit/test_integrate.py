@@ -8,22 +8,18 @@ blended with straight-line d_n (exact for these concentric squares) and the spli
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import pytest
-
-
 import triangle
+
+from collar.errors import MeshError
+from collar.integrate import PART_COLOURS, integrate
+from collar.mesh import ORIGIN_CROSSING, ORIGIN_HR, ORIGIN_LR, TriMesh, boundary_edges, edges_of
+from collar.quality import PlanLocator, run_checks
 from collar_testing.cases import loops_from_edges
 from collar_testing.dem import grid_faces
-
-from collar.errors import MeshError  # noqa: E402
-from collar.integrate import PART_COLOURS, integrate  # noqa: E402
-from collar.mesh import TriMesh, boundary_edges, edges_of  # noqa: E402
-from collar.quality import PlanLocator, run_checks  # noqa: E402
 
 X0, Y0 = 500000.0, 5000000.0  # georeferenced, to exercise the local-origin handling
 LR_H, HR_H, HR_HALF, LR_HALF = 10.0, 0.75, 15.0, 60.0
@@ -115,13 +111,14 @@ def build_toy(pit_half: float = 5.0) -> Toy:
     cross = cross[np.unique(np.round(cross[:, :2], 6), axis=0, return_index=True)[1]]
 
     xyz = np.concatenate([hr.vertices[hr_idx], lr.vertices[lr_idx], cross])
-    origin = np.concatenate([np.zeros(len(hr_idx)), np.ones(len(lr_idx)), np.full(len(cross), 2)]).astype(np.uint8)
+    origin = np.concatenate([np.full(len(hr_idx), ORIGIN_HR), np.full(len(lr_idx), ORIGIN_LR),
+                             np.full(len(cross), ORIGIN_CROSSING)]).astype(np.uint8)
     source = np.concatenate([hr_idx, lr_idx, np.full(len(cross), -1)]).astype(np.int64)
     local = xyz[:, :2] - [X0, Y0]
     # segments: inner loop, outer square (split at crossings), R boundary, LR pieces outside
     pos = {int(v): k for k, v in enumerate(hr_idx)}
     segs = [(pos[a], pos[b]) for a, b in zip(inner, np.roll(inner, -1))]
-    on_outer = np.flatnonzero(np.isclose(np.abs(local).max(1), HR_HALF) & (origin != 1))
+    on_outer = np.flatnonzero(np.isclose(np.abs(local).max(1), HR_HALF) & (origin != ORIGIN_LR))
     ang = np.arctan2(local[on_outer, 1], local[on_outer, 0])
     ring = on_outer[np.argsort(ang)]
     segs += list(zip(ring, np.roll(ring, -1)))
@@ -152,12 +149,12 @@ def build_toy(pit_half: float = 5.0) -> Toy:
     cheb = np.abs(local).max(1)
     d_in = np.linalg.norm(np.maximum(np.abs(local) - ih, 0), axis=1)
     d_out = np.maximum(HR_HALF - cheb, 0)
-    d_n = np.where(origin == 0, d_out / np.maximum(d_out + d_in, 1e-300), 0.0)
-    d_n[np.isin(source, inner) & (origin == 0)] = 1.0
+    d_n = np.where(origin == ORIGIN_HR, d_out / np.maximum(d_out + d_in, 1e-300), 0.0)
+    d_n[np.isin(source, inner) & (origin == ORIGIN_HR)] = 1.0
     z = z_low + spline(d_n) * (xyz[:, 2] - z_low)
     z = np.where(d_n >= 1.0, xyz[:, 2], z)  # HR z kept exactly on the inner border
     z = np.where(d_n <= 0.0, z_low, z)
-    z[origin == 1] = lr.vertices[lr_idx, 2]  # LR vertices keep LR z exactly
+    z[origin == ORIGIN_LR] = lr.vertices[lr_idx, 2]  # LR vertices keep LR z exactly
     xyz = np.c_[xyz[:, :2], z]
     outer_xy = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * HR_HALF + [X0, Y0]
     return Toy(lr, hr, keep, obj, xyz, faces, origin, source, d_n, inner, outer_xy)
@@ -225,7 +222,7 @@ def test_integrated_toy_passes_all_checks(toy: Toy) -> None:
 
 def test_integrate_raises_on_a_moved_inner_seam_vertex(toy: Toy) -> None:
     xyz = toy.xyz.copy()
-    k = int(np.flatnonzero(np.isin(toy.source, toy.inner_loop) & (toy.origin == 0))[0])
+    k = int(np.flatnonzero(np.isin(toy.source, toy.inner_loop) & (toy.origin == ORIGIN_HR))[0])
     xyz[k, 2] += 1e-6
     with pytest.raises(MeshError, match="crack"):
         do_integrate(toy, xyz=xyz)
@@ -233,7 +230,7 @@ def test_integrate_raises_on_a_moved_inner_seam_vertex(toy: Toy) -> None:
 
 def test_integrate_raises_on_a_moved_lr_seam_vertex(toy: Toy) -> None:
     xyz = toy.xyz.copy()
-    k = int(np.flatnonzero(toy.origin == 1)[0])
+    k = int(np.flatnonzero(toy.origin == ORIGIN_LR)[0])
     xyz[k, 0] += 1e-7
     with pytest.raises(MeshError, match="zone B"):
         do_integrate(toy, xyz=xyz)

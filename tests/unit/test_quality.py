@@ -2,17 +2,17 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
+from test_integrate import Toy, build_toy, do_integrate, spline
 
-
-from test_integrate import Toy, build_toy, do_integrate, spline  # noqa: E402
-
-from collar import quality as q  # noqa: E402
-from collar.mesh import TriMesh  # noqa: E402
+from collar import quality as q
+from collar.mesh import (
+    ORIGIN_CROSSING,
+    ORIGIN_HR,
+    ORIGIN_LR,
+    TriMesh,
+)
 
 
 @pytest.fixture(scope="module")
@@ -61,7 +61,7 @@ def test_crack_from_a_missing_face(toy: Toy, model: TriMesh) -> None:
 def test_crack_from_an_unshared_seam(toy: Toy) -> None:
     # declare the inner-border vertices crossings: coincident copies instead of shared vertices
     origin = toy.origin.copy()
-    origin[np.isin(toy.source, toy.inner_loop) & (toy.origin == 0)] = 2
+    origin[np.isin(toy.source, toy.inner_loop) & (toy.origin == ORIGIN_HR)] = ORIGIN_CROSSING
     m = do_integrate(toy, origin=origin)
     r = q.check_seams(m, toy.lr, toy.lr_keep_face, toy.hr, toy.hr_object_face)
     assert not r["passed"] and r["value"] == len(toy.inner_loop)
@@ -146,7 +146,7 @@ def test_transition_off_lr_outside_outer_border(toy: Toy) -> None:
     ok = q.check_transition_on_lr(toy.xyz, toy.faces, toy.lr, toy.outer_xy)
     assert ok["passed"] and ok["value"] < 1e-9
     xyz = toy.xyz.copy()
-    k = int(np.flatnonzero(toy.origin == 2)[0])  # a crossing on the outer border
+    k = int(np.flatnonzero(toy.origin == ORIGIN_CROSSING)[0])  # a crossing on the outer border
     xyz[k, 2] += 0.01
     r = q.check_transition_on_lr(xyz, toy.faces, toy.lr, toy.outer_xy)
     assert not r["passed"] and r["value"] == pytest.approx(0.01, rel=1e-6)
@@ -154,7 +154,7 @@ def test_transition_off_lr_outside_outer_border(toy: Toy) -> None:
 
 def test_transition_outside_lr_coverage_fails(toy: Toy) -> None:
     xyz = toy.xyz.copy()
-    k = int(np.flatnonzero(toy.origin == 1)[0])
+    k = int(np.flatnonzero(toy.origin == ORIGIN_LR)[0])
     xyz[k, 0] += 1e4  # far outside the LR model
     r = q.check_transition_on_lr(xyz, toy.faces, toy.lr, toy.outer_xy)
     assert not r["passed"] and r["uncovered"] >= 1
@@ -442,5 +442,5 @@ def test_kendall_tau_matches_scipy() -> None:
         for _ in range(20):
             y = rng.integers(0, 4, n).astype(float) if rng.random() < 0.5 else rng.normal(size=n)
             want = kendalltau(np.arange(n), y).statistic
-            got = q._kendall_tau_b_vs_rank(y)
+            got = q.kendall_tau_b_vs_rank(y)
             assert (np.isnan(want) and np.isnan(got)) or got == want

@@ -9,16 +9,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from collar_testing.shared import require_shared
-
+from collar import samples
 from collar.errors import BorderError, InputError
 from collar.mesh import boundary_edges, signed_area_2d
 from collar.quality import PlanLocator
-from collar import samples
 from collar_testing.bundled import build_bundled_sample
 from collar_testing.cases import loops_from_edges, make_case, write_case
 from collar_testing.dem import load_dem
 from collar_testing.scan import make_scan_case
+from collar_testing.shared import require_shared
 
 MINNESOTA = "dem_minnesota_1m.npz"
 STHELENS = "dem_sthelens_30m.npz"

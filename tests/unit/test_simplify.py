@@ -2,16 +2,12 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-from collar_testing.checker import annulus, check_simplification, ensure_blend_weight, jittered_grid, measure_error  # noqa: E402
-
-from collar.errors import InputError, MeshError  # noqa: E402
-from collar.simplify import density_floor_field, simplify, tolerance_field  # noqa: E402
+from collar.errors import InputError, MeshError
+from collar.simplify import density_floor_field, simplify, tolerance_field
+from collar_testing.checker import annulus, check_simplification, ensure_blend_weight, jittered_grid, measure_error
 
 ensure_blend_weight()
 

@@ -9,10 +9,9 @@ import pytest
 import shapely
 
 from collar.errors import CoverageError, InputError
-from collar.mesh import signed_area_2d
+from collar.mesh import ORIGIN_CROSSING, ORIGIN_HR, ORIGIN_LR, signed_area_2d
 from collar.tolerance import STRICT
 from collar.triangulate import CollarInput, triangulate_transition
-
 from collar_testing.synthetic import annulus_case, georef_annulus_case, two_inner_case, u_case
 
 CASES = {
@@ -45,12 +44,12 @@ def _local(case, mesh):
 def test_no_steiner_points(case_mesh):
     case, m = case_mesh
     inp = case.inp
-    n_lr_kept = int((m.origin == 1).sum())
-    assert (m.origin == 0).sum() == len(inp.hr_xyz)
+    n_lr_kept = int((m.origin == ORIGIN_LR).sum())
+    assert (m.origin == ORIGIN_HR).sum() == len(inp.hr_xyz)
     assert m.n_vertices == len(inp.hr_xyz) + n_lr_kept + m.stats["crossings"]
     # every vertex is used, crossings lie on the outer border
     assert (np.bincount(m.faces.ravel(), minlength=m.n_vertices) > 0).all()
-    assert m.on_outer_border[m.origin == 2].all()
+    assert m.on_outer_border[m.origin == ORIGIN_CROSSING].all()
 
 
 def test_faces_ccw_nondegenerate(case_mesh):
@@ -81,7 +80,7 @@ def test_border_edges_kept(case_mesh):
     ch = m.outer_chain  # outer border: HR edges, split only at crossings / LR vertices on it
     for a, b in zip(ch, np.roll(ch, -1)):
         assert (min(a, b), max(a, b)) in E
-    hr_on = ch[m.origin[ch] == 0]
+    hr_on = ch[m.origin[ch] == ORIGIN_HR]
     assert len(hr_on) == len(case.inp.outer_loop)
     np.testing.assert_array_equal(np.sort(hr_on), np.sort(case.inp.outer_loop))
 
@@ -105,7 +104,7 @@ def test_outside_outer_border_inside_one_lr_face(case_mesh):
     v = np.unique(out_f.ravel())
     zlr = case.lr_z(m.xyz[v, :2])
     np.testing.assert_allclose(m.z_low[v], zlr, atol=1e-9)
-    lr_like = v[m.origin[v] != 0]
+    lr_like = v[m.origin[v] != ORIGIN_HR]
     np.testing.assert_allclose(m.xyz[lr_like, 2], m.z_low[lr_like], atol=0)
     # no vertex outside the outer polygon is in zone C
     p = case.outer_polygon
@@ -134,7 +133,7 @@ def test_euler_characteristic(case_mesh):
 
 def test_flags_and_heights(case_mesh):
     case, m = case_mesh
-    hr = m.origin == 0
+    hr = m.origin == ORIGIN_HR
     np.testing.assert_array_equal(m.z_high[hr], m.xyz[hr, 2])
     assert m.in_zone_c[hr].all()
     assert np.isnan(m.z_high[~m.in_zone_c]).all()
@@ -142,8 +141,8 @@ def test_flags_and_heights(case_mesh):
     assert m.on_inner_border.sum() == sum(len(lp) for lp in case.inp.inner_loops)
     assert not (m.on_inner_border & m.on_outer_border).any()
     assert m.on_r_boundary.any() and not m.on_r_boundary[hr].any()  # the seam is LR-only
-    assert m.on_r_boundary[m.origin == 1].sum() == int(np.isin(m.source_id[m.origin == 1], _rb_ids(case)).sum())
-    assert (m.source_id[m.origin == 2] == -1).all()
+    assert m.on_r_boundary[m.origin == ORIGIN_LR].sum() == int(np.isin(m.source_id[m.origin == ORIGIN_LR], _rb_ids(case)).sum())
+    assert (m.source_id[m.origin == ORIGIN_CROSSING] == -1).all()
 
 
 def test_georef_bit_exact():
@@ -152,7 +151,7 @@ def test_georef_bit_exact():
     assert case.inp.hr_xyz[:, 0].min() > 4_999_000
     n = len(case.inp.hr_xyz)
     assert np.array_equal(m.xyz[:n], case.inp.hr_xyz)  # bit for bit
-    lr = m.origin == 1
+    lr = m.origin == ORIGIN_LR
     rows = np.searchsorted(case.inp.lr_id, m.source_id[lr])
     assert np.array_equal(m.xyz[lr], case.inp.lr_xyz[rows])
     # the same topology as the un-shifted case (the local frame removes the offset)
@@ -175,7 +174,7 @@ def test_lr_vertex_near_hr_vertex_is_merged():
                        inp.lr_faces, inp.inner_loops, inp.outer_loop)
     m = triangulate_transition(inp2)
     assert m.stats["lr_merged"] == 1
-    assert inp.lr_id[j] not in m.source_id[m.origin == 1]
+    assert inp.lr_id[j] not in m.source_id[m.origin == ORIGIN_LR]
 
 
 def test_lr_vertex_on_outer_border_splits_it():
@@ -196,7 +195,7 @@ def test_lr_vertex_on_outer_border_splits_it():
                        inp.lr_faces, inp.inner_loops, inp.outer_loop)
     m = triangulate_transition(inp2)
     assert m.stats["lr_on_outer_border"] == 1
-    v = np.flatnonzero((m.origin == 1) & (m.source_id == inp.lr_id[j]))
+    v = np.flatnonzero((m.origin == ORIGIN_LR) & (m.source_id == inp.lr_id[j]))
     assert len(v) == 1 and m.on_outer_border[v[0]] and m.in_zone_c[v[0]]
     assert np.isfinite(m.z_high[v[0]])
 

@@ -8,7 +8,7 @@ import signal
 import pytest
 
 from collar.errors import InputError, TriangulationError
-from collar.worker import _isolated
+from collar.worker import run_isolated
 
 
 def _crash(*, progress) -> None:
@@ -31,13 +31,13 @@ def _fine(x: int, *, progress) -> int:
 def test_a_segfault_in_the_child_becomes_a_triangulation_error() -> None:
     seen: list[tuple[str, float]] = []
     with pytest.raises(TriangulationError, match="-11"):
-        _isolated(_crash, progress=lambda s, f: seen.append((s, f)))
+        run_isolated(_crash, progress=lambda s, f: seen.append((s, f)))
     assert seen == [("triangulate", 0.5)]
 
 
 def test_errors_and_results_come_back_unchanged() -> None:
     with pytest.raises(InputError, match="bad collar"):
-        _isolated(_bad_input, progress=lambda s, f: None)
+        run_isolated(_bad_input, progress=lambda s, f: None)
     seen: list[tuple[str, float]] = []
-    assert _isolated(_fine, 21, progress=lambda s, f: seen.append((s, f))) == 42
+    assert run_isolated(_fine, 21, progress=lambda s, f: seen.append((s, f))) == 42
     assert seen == [("blend", 1.0)]

@@ -11,9 +11,16 @@ from pathlib import Path
 
 import psycopg
 
-from collar.errors import CollarError, DatabaseError, ModelExistsError, ModelNotFoundError, InputError
+from collar.errors import CollarError, DatabaseError, InputError, ModelExistsError, ModelNotFoundError
 
-_PG_ENV = ("PGHOST", "PGDATABASE", "PGSERVICE", "PGPORT")
+#: libpq variables that name a database: any of them set means "not the embedded cluster".
+PG_ENV = ("PGHOST", "PGDATABASE", "PGSERVICE", "PGPORT")
+
+
+def user_database_given(dsn: str | None = None) -> bool:
+    """True when the user named a database (``dsn``, ``$COLLAR_DSN`` or a libpq ``PG*`` variable),
+    False when :func:`resolve_dsn` falls back to the embedded cluster."""
+    return bool(dsn or os.environ.get("COLLAR_DSN") or any(os.environ.get(k) for k in PG_ENV))
 
 
 def resolve_dsn(dsn: str | None = None, *, data_dir: Path | None = None, start: bool = True) -> str:
@@ -22,7 +29,7 @@ def resolve_dsn(dsn: str | None = None, *, data_dir: Path | None = None, start: 
         return dsn
     if env := os.environ.get("COLLAR_DSN"):
         return env
-    if any(os.environ.get(k) for k in _PG_ENV):
+    if user_database_given():
         return ""  # libpq reads the PG* variables itself
     from collar.db.cluster import Cluster, default_data_dir
 

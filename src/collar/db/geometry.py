@@ -63,7 +63,7 @@ def copy_rows(columns: list[tuple[str, str, np.ndarray]]) -> bytes:
         fields.append((name, np.dtype((np.void, size)) if kind == "bytes" else _PG_DTYPE[kind]))
     rows = np.empty(n, dtype=fields)
     rows["nfields"] = len(columns)
-    for name, kind, values in columns:
+    for name, _kind, values in columns:
         rows[f"{name}__len"] = rows.dtype[name].itemsize
         rows[name] = values
     return COPY_HEADER + rows.tobytes() + COPY_TRAILER

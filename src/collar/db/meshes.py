@@ -12,8 +12,8 @@ import numpy as np
 import psycopg
 from psycopg import sql
 
-from collar.db.connect import translate
 from collar.db.bulk import attach_partition, copy_in, copy_out, new_partition
+from collar.db.connect import translate
 from collar.db.geometry import pointz_ewkb, trianglez_ewkb
 from collar.errors import InputError, ModelExistsError, ModelNotFoundError
 from collar.mesh import TriMesh
@@ -163,3 +163,12 @@ def export_mesh(conn: psycopg.Connection, kind: str, name: str) -> TriMesh:
     vdata = {p: pts[p].astype(VERTEX_EXTRAS[p]) for p in vprops}
     fdata = {p: fcs[p].astype(FACE_EXTRAS[p]) for p in fprops}
     return TriMesh(vertices, faces, vdata, fdata)
+
+
+def export_mesh_by_id(conn: psycopg.Connection, kind: str, model_id: int) -> TriMesh:
+    """:func:`export_mesh` of the model with id ``model_id`` (runs refer to models by id)."""
+    s = sql.Identifier(schema(kind))
+    row = conn.execute(sql.SQL("SELECT name FROM {}.models WHERE model_id = %s").format(s), (model_id,)).fetchone()
+    if row is None:
+        raise ModelNotFoundError(f"{kind.upper()} model id {model_id} not found", hint="was the model dropped during the run?")
+    return export_mesh(conn, kind, row[0])

@@ -16,6 +16,7 @@ from collar.db.borders import fetch_loops
 from collar.db.bulk import attach_partition, copy_in, copy_out, new_partition
 from collar.db.geometry import pointz_ewkb, trianglez_ewkb
 from collar.errors import InputError
+from collar.mesh import TriMesh
 
 CHANNEL = "collar_runs"
 
@@ -62,8 +63,25 @@ class Run:
     timings: dict[str, Any]
 
     @classmethod
-    def from_row(cls, row: dict[str, Any]) -> "Run":
+    def from_row(cls, row: dict[str, Any]) -> Run:
         return cls(**{k: row[k] for k in cls.__dataclass_fields__})
+
+
+def listen(conn: psycopg.Connection) -> None:
+    """Subscribe an autocommit connection to the queue's notifications (sent when a run is queued)."""
+    conn.execute(sql.SQL("LISTEN {}").format(sql.Identifier(CHANNEL)))
+
+
+def heartbeat(conn: psycopg.Connection, run_id: int, worker: str, *, progress: float, step: str) -> bool:
+    """Record that ``worker`` still works ``run_id``; False when the run is no longer its own
+    (cancelled, requeued to another worker, or deleted)."""
+    row = conn.execute(HEARTBEAT, {"progress": progress, "step": step, "run_id": run_id, "worker": worker}).fetchone()
+    return row is not None
+
+
+def fail(conn: psycopg.Connection, run_id: int, worker: str, *, error: str, step: str) -> None:
+    """Mark a running run failed with its one-line reason (no-op if the run is no longer ``worker``'s)."""
+    conn.execute(FAIL, {"error": error, "run_id": run_id, "worker": worker, "step": step})
 
 
 def build_transition(conn: psycopg.Connection, hr_model: str, lr_model: str, *, border_set: str = "default",
@@ -138,7 +156,7 @@ def fetch_step_one(conn: psycopg.Connection, run: Run) -> StepOneData:
     hr_ids = hr["id"].astype(np.int64)
     lr_ids = lr["id"].astype(np.int64)
     loops = fetch_loops(conn, run.hr_model_id, run.border_set)
-    to_hr = lambda ids: np.searchsorted(hr_ids, ids)  # noqa: E731  (ids are sorted, all present)
+    to_hr = lambda ids: np.searchsorted(hr_ids, ids)  # ids are sorted, all present
     faces = np.searchsorted(lr_ids, np.column_stack([lf["v1"], lf["v2"], lf["v3"]]).astype(np.int64))
     return StepOneData(
         hr_vertex_id=hr_ids, hr_xyz=np.column_stack([hr["x"], hr["y"], hr["z"]]), hr_z_low=hr["z_low"].astype(np.float64),
@@ -154,6 +172,37 @@ def fetch_face_ids(conn: psycopg.Connection, run_id: int, table: str, zone: str 
     q = sql.SQL("SELECT face_id::int8 FROM model.{} WHERE run_id = {}{} ORDER BY face_id").format(
         sql.Identifier(table), sql.Literal(run_id), where)
     return copy_out(conn, q, [("id", "int8")])["id"].astype(np.int64)
+
+
+def fetch_lr_mesh(conn: psycopg.Connection, run: Run, *, local: bool) -> tuple[TriMesh, np.ndarray, np.ndarray]:
+    """The run's LR model as a compacted mesh, with its vertex ids and face ids (both sorted).
+
+    ``local``: only the LR faces within one imported-face size of the faces step 1 imported (enough
+    to check the seam); otherwise the whole LR model (for the integrated PLY).
+    """
+    where = ""
+    if local:
+        where = """AND f.geom && (SELECT ST_Expand(ST_Extent(g.geom)::geometry,
+                                   greatest(max(ST_XMax(g.geom) - ST_XMin(g.geom)), max(ST_YMax(g.geom) - ST_YMin(g.geom))))
+                                   FROM model.run_lr_faces s JOIN lr_model.faces g ON g.model_id = %(lr)s AND g.face_id = s.face_id
+                                  WHERE s.run_id = %(run)s)"""
+    fc = copy_out(conn, f"SELECT f.face_id::int8, f.v1::int8, f.v2::int8, f.v3::int8 FROM lr_model.faces f "
+                        f"WHERE f.model_id = %(lr)s {where} ORDER BY f.face_id",
+                  [("id", "int8"), ("v1", "int8"), ("v2", "int8"), ("v3", "int8")],
+                  {"lr": run.lr_model_id, "run": run.run_id})
+    face_vids = np.column_stack([fc["v1"], fc["v2"], fc["v3"]]).astype(np.int64)
+    cols = [("id", "int8"), ("x", "float8"), ("y", "float8"), ("z", "float8")]
+    if local:
+        vids = np.unique(face_vids)
+        pts = copy_out(conn, "SELECT vertex_id::int8, x, y, z FROM lr_model.points WHERE model_id = %(lr)s "
+                             "AND vertex_id = ANY(%(ids)s) ORDER BY vertex_id", cols,
+                       {"lr": run.lr_model_id, "ids": vids.astype(np.int32).tolist()})
+    else:
+        pts = copy_out(conn, "SELECT vertex_id::int8, x, y, z FROM lr_model.points WHERE model_id = %(lr)s "
+                             "ORDER BY vertex_id", cols, {"lr": run.lr_model_id})
+        vids = pts["id"].astype(np.int64)
+    mesh = TriMesh(np.column_stack([pts["x"], pts["y"], pts["z"]]), np.searchsorted(vids, face_vids))
+    return mesh, vids, fc["id"].astype(np.int64)
 
 
 def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: dict[str, np.ndarray],

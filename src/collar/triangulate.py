@@ -50,11 +50,8 @@ from scipy.spatial import cKDTree
 
 from collar.errors import CoverageError, InputError, TriangulationError
 from collar.locate import face_gradient
+from collar.mesh import ORIGIN_CROSSING, ORIGIN_HR, ORIGIN_LR
 from collar.tolerance import DEFAULT, Tolerance
-
-ORIGIN_HR: int = 0
-ORIGIN_LR: int = 1
-ORIGIN_CROSSING: int = 2
 
 
 @dataclass

@@ -3,24 +3,20 @@ LISTEN/NOTIFY, and results + ``done`` landing in one transaction."""
 
 from __future__ import annotations
 
-import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import psycopg
 import pytest
 
-import synthetic
 from collar import worker
 from collar.db import runs
 from collar.db.results import fetch_transition, run_row
 from collar.mesh import TriMesh
 from collar.worker import process_run, run_worker
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "cases"))
-from support import load_case, rings_geojson  # noqa: E402
+from collar_testing import synthetic
+from collar_testing.pipeline import load_case, rings_geojson
 
 SRID = 25832
 

@@ -31,7 +31,8 @@ from scipy.spatial import Delaunay, cKDTree
 from collar.locate import PlanLocator
 from collar.mesh import TriMesh, boundary_edges, edges_of
 from collar.quality import transition_outside_deviation
-from collar.samples import Case, borders_geojson, faces_inside_loops, loops_from_edges
+from collar.samples import Case, faces_inside_loops
+from collar_testing.cases import borders_geojson, loops_from_edges
 from collar.triangulate import CollarInput, TransitionMesh
 
 

@@ -610,7 +610,8 @@ def sliver_cause(xy: np.ndarray, face: np.ndarray, angles: np.ndarray, origin: n
     if angles[k_max] > 150.0:  # a cap: the point at the obtuse corner lies near the opposite edge
         a, b, c = face[k_max], face[(k_max + 1) % 3], face[(k_max + 2) % 3]
         ab = xy[c] - xy[b]
-        h = abs(float(np.cross(ab, xy[a] - xy[b]))) / max(float(np.hypot(*ab)), 1e-300)
+        ap = xy[a] - xy[b]
+        h = abs(float(ab[0] * ap[1] - ab[1] * ap[0])) / max(float(np.hypot(*ab)), 1e-300)
         return f"cap: {name(a)} {h:.3g} from the edge between a {name(b)} and a {name(c)}"
     k_min = int(np.argmin(angles))
     u, w = face[(k_min + 1) % 3], face[(k_min + 2) % 3]

@@ -57,6 +57,7 @@ class TransitionResult:
     timings: dict[str, float] = field(default_factory=dict)
     epsilon: dict[str, object] = field(default_factory=dict)
     simplify_stats: dict[str, object] = field(default_factory=dict)
+    kept: NDArray[np.bool_] | None = None  # (N0,) unsimplified vertices still in ``vertices``
 
 
 def build_transition_surface(
@@ -133,7 +134,7 @@ def build_transition_surface(
         "outer_border_crossings": int((mesh.origin == ORIGIN_CROSSING).sum()),
         **{f"triangulate_{k}": v for k, v in mesh.stats.items() if isinstance(v, (int, float))},
     }
-    return TransitionResult(cols, out_faces, mesh, bl, (xyz, mesh.faces), counts, timings, epsilon, stats)
+    return TransitionResult(cols, out_faces, mesh, bl, (xyz, mesh.faces), counts, timings, epsilon, stats, keep)
 
 
 def _spacings(mesh: TransitionMesh) -> tuple[float, float]:

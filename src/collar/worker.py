@@ -26,7 +26,7 @@ from collar.db.meshes import export_mesh_by_id
 from collar.errors import CollarError, TriangulationError
 from collar.integrate import integrate
 from collar.mesh import ORIGIN_LR, TriMesh
-from collar.quality import run_checks
+from collar.quality import failed_invariants, run_checks, warnings_of
 from collar.transition import TransitionParams, TransitionResult, build_transition_surface
 from collar.triangulate import CollarInput
 
@@ -118,10 +118,15 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
         beat.stop.set()
         thread.join()
         rep = make_report(run, result, checks)
+        invalid = invariant_error(checks)
         written = q.write_results(conn, run, worker, vertices=result.vertices, faces=result.faces,
-                                  counts=result.counts, timings=result.timings, report=rep)
+                                  counts=result.counts, timings=result.timings, report=rep,
+                                  warnings=len(rep["warnings"]), invalid=invalid)
         if not written:
             log.info("run %s was cancelled or taken over; results discarded", run.run_id)
+            return False
+        if invalid is not None:
+            log.error("run %s failed: %s", run.run_id, invalid)
             return False
         log.info("run %s done: %d transition faces", run.run_id, len(result.faces))
         return True
@@ -195,13 +200,32 @@ def run_isolated(fn: Callable, *args: object, progress: Progress, **kwargs: obje
 def check_result(conn: psycopg.Connection, run: q.Run, result: TransitionResult, data: q.StepOneData) -> list[dict]:
     """The checks of DESIGN §5 on the integrated model around the collar."""
     integrated, lr, lr_keep, hr, hr_object = assemble_integrated(conn, run, result.vertices, result.faces, lr_scope="local")
-    outer_xy = data.hr_xyz[data.outer_loop, :2]
+    mesh = result.mesh
+    # the outer border as step 2 realised it: the user's border with the crossings and the LR
+    # vertices on it (a face under a crossing rounded 1e-10 off the border line is on its side)
+    outer_xy = mesh.xyz[mesh.outer_chain, :2]
+    kept = result.kept if result.kept is not None else np.ones(mesh.n_vertices, bool)
+    eps_max = result.epsilon.get("value")
     return run_checks(
         integrated, lr=lr, lr_keep_face=lr_keep, hr=hr, hr_object_face=hr_object,
         transition_xyz=np.column_stack([result.vertices["x"], result.vertices["y"], result.vertices["z"]]),
         transition_faces=result.faces, n_inner_borders=len(data.inner_loops), outer_border_xy=outer_xy,
         d_n=result.vertices["d_n"], unsimplified=result.unsimplified,
+        simplify_stats=dict(result.simplify_stats) or None, eps_max=float(eps_max) if eps_max else None,
+        origin=result.vertices["origin"], on_border=(mesh.on_outer_border | mesh.on_inner_border)[kept],
     )
+
+
+def invariant_error(checks: list[dict]) -> str | None:
+    """``model.runs.error`` for the first failed invariant (check, value, limit, location), or None."""
+    bad = failed_invariants(checks)
+    if not bad:
+        return None
+    c = bad[0]
+    at = c.get("at") or c.get("first_crack_at")
+    where = f" at {at[0]:.6f}, {at[1]:.6f}" if at else ""
+    more = f" (and {', '.join(b['name'] for b in bad[1:])})" if len(bad) > 1 else ""
+    return f"invariant {c['name']} failed: value {c['value']} > limit {c['limit']}{where}{more}"
 
 
 def assemble_integrated(conn: psycopg.Connection, run: q.Run, vertices: dict[str, np.ndarray], faces: np.ndarray, *,
@@ -243,9 +267,18 @@ def make_report(run: q.Run, result: TransitionResult, checks: list[dict]) -> dic
         "epsilon": result.epsilon,
         "simplification": _simplification_summary(result),
         "checks": checks,
+        "invariants_passed": not failed_invariants(checks),
+        "warnings": warnings_of(checks),
+        "min_angle": _min_angle(checks),
         "all_checks_passed": all(c.get("passed") is not False for c in checks),
         "d_n": {"min": float(d_n.min()), "max": float(d_n.max())} if len(d_n) else {},
     }
+
+
+def _min_angle(checks: list[dict]) -> dict:
+    """The smallest transition angle, where and why (from ``no_slivers``)."""
+    c = next((c for c in checks if c["name"] == "no_slivers"), {})
+    return {"degrees": c.get("value"), "at": c.get("at"), "cause": c.get("cause")}
 
 
 def _simplification_summary(result: TransitionResult) -> dict:

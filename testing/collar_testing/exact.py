@@ -122,25 +122,35 @@ def _case(name: str, hr: TriMesh, lr: TriMesh, inner: np.ndarray, outer: np.ndar
 
 
 def make_relief_case(scan_path: Path, *, width: float = 8.0, lr_every: int = 60, border_share: float = 0.35,
-                     seed: int = 8) -> Case:
-    """The range scan as HR with its jagged boundary as outer border (see the module docstring)."""
+                     window: tuple[float, float, float, float] = (0.0, 1.0, 0.0, 1.0), seed: int = 8) -> Case:
+    """The range scan as HR with its jagged boundary as outer border (see the module docstring).
+
+    ``window`` (x0, x1, y0, y1), fractions of the scan's plan bounding box: only the faces
+    whose centroid lies in it are used (a corner of the scan keeps part of its jagged edge and
+    runs 5x faster through the whole pipeline); ``width`` is that of the full scan.
+    """
     ply = plyfile.PlyData.read(str(scan_path), known_list_len={"face": {"vertex_indices": 3}})
     v = np.stack([np.asarray(ply["vertex"].data[k], dtype=np.float64) for k in "xyz"], axis=1)
     f = np.asarray(ply["face"].data["vertex_indices"], dtype=np.int64).reshape(-1, 3)
     f = _ccw(v, f)
-    sel, loops = _simple_patch(f, np.ones(len(f), bool))
+    lo0, hi0 = v[:, :2].min(0), v[:, :2].max(0)
+    s = width / float(hi0[0] - lo0[0])  # the full scan's scale, also for a window of it
+    c = v[f].mean(axis=1)
+    u = (c[:, :2] - lo0) / (hi0 - lo0)
+    in_win = (u[:, 0] >= window[0]) & (u[:, 0] <= window[1]) & (u[:, 1] >= window[2]) & (u[:, 1] <= window[3])
+    sel, loops = _simple_patch(f, in_win)
     v, f, remap = _compact(v, f[sel])
     loops = [remap[lp] for lp in loops]
     outer_scan = _outer_of(v, loops)
     f = _fill_holes(v, f, loops, outer_scan)
     lo, hi = v[:, :2].min(0), v[:, :2].max(0)
-    s = width / float(hi[0] - lo[0])
+    pw = float(min(hi - lo)) * s  # the patch's smaller plan side, scaled
     v = (v - np.r_[(lo + hi) / 2, np.median(v[outer_scan, 2])]) * s + [500_000.0, 5_000_000.0, 200.0]
     # inner border: a loop of HR edges around the middle
     cen = v[f].mean(axis=1)
-    mid = v[outer_scan, :2].mean(axis=0)
+    mid = shapely.Polygon(v[outer_scan, :2]).centroid.coords[0]
     r = np.hypot(*(cen[:, :2] - mid).T)
-    inner_sel, inner_loops = _simple_patch(f, r < 0.3 * width)
+    inner_sel, inner_loops = _simple_patch(f, r < 0.2 * pw)
     inner = _outer_of(v, inner_loops)
     hr = TriMesh(v, f)
     # LR: sparse scan samples, a share of the outer-border vertices, a ring beyond; mm precision
@@ -149,7 +159,7 @@ def make_relief_case(scan_path: Path, *, width: float = 8.0, lr_every: int = 60,
     pick[::lr_every] = True
     pick[outer_scan[rng.random(len(outer_scan)) < border_share]] = True
     outline = shapely.Polygon(v[outer_scan, :2])
-    inside = shapely.contains_xy(outline.buffer(-0.05 * width), v[:, 0], v[:, 1])
+    inside = shapely.contains_xy(outline.buffer(-0.05 * pw), v[:, 0], v[:, 1])
     pick &= inside | np.isin(np.arange(len(v)), outer_scan)
     ring_h = 0.4
     bx0, by0 = v[:, :2].min(0) - 3.0

@@ -33,13 +33,20 @@ def _run(folder: Path, out: Path, dsn: str, srid: int, **params: object) -> dict
 
 
 def _assert_good(report: dict, simplified: bool = True) -> None:
-    failed = [(c["name"], c.get("value")) for c in report["checks"] if c["passed"] is False]
-    if not simplified:
-        failed = [f for f in failed if f[0] != "density_grows_outward"]
-    assert failed == []
+    failed = [(c["name"], c.get("value")) for c in report["checks"] if c["passed"] is False and c["kind"] == "invariant"]
+    assert failed == [] and report["invariants_passed"]
     checks = {c["name"]: c for c in report["checks"]}
+    # indicators may warn, each explained (the smallest angle with its cause)
+    warned = {c["name"] for c in report["checks"] if c["passed"] is False}
+    assert warned == {w["check"] for w in report["warnings"]} and all(w["explanation"] for w in report["warnings"])
     assert checks["seams_watertight"]["value"] == 0
     assert checks["zone_b_unchanged"]["passed"] and checks["zone_a_unchanged"]["passed"]
+    # issue 8: outside the outer border the surface is the LR, to 1e-9 x (extent + height range)
+    on_lr = checks["transition_on_lr"]
+    assert on_lr["passed"] and on_lr["value"] <= on_lr["limit"] and on_lr["faces"] > 0
+    assert checks["density_grows_outward"]["status"] == ("passed" if simplified else "not applicable")
+    assert checks["eps_bound"]["status"] == ("passed" if simplified else "not applicable")
+    assert report["min_angle"]["degrees"] > 0 and report["min_angle"]["cause"]
 
 
 @pytest.mark.parametrize("params", STRATEGIES)
@@ -80,4 +87,30 @@ def test_real_range_scan_on_a_dem(shared_data: Path, dsn: str, tmp_path: Path) -
     folder = tmp_path / "case"
     write_case(case, folder)
     report = _run(folder, tmp_path / "out", dsn, 26915, eps_strategy="sigma-h", sigma_h=0.1)
+    _assert_good(report)
+
+
+def test_relief_scan_with_a_jagged_outer_border(shared_data: Path, dsn: str, tmp_path: Path) -> None:
+    """Issue 8: the range scan's own jagged boundary as the outer border, LR vertices within the
+    merge distance of its vertices (mm-rounded); unsimplified, then with the curve strategy."""
+    from collar_testing.exact import make_relief_case
+
+    folder = tmp_path / "case"
+    write_case(make_relief_case(shared_data / "scan_face000.ply", window=(0.45, 1.0, 0.0, 0.5)), folder)
+    report = _run(folder, tmp_path / "none", dsn, 0, eps_strategy="none")
+    _assert_good(report, simplified=False)
+    assert report["counts"]["triangulate_lr_kept_near_hr"] > 0  # the case does exercise the policy
+    report = _run(folder, tmp_path / "sigma-h", dsn, 0, eps_strategy="sigma-h", sigma_h=0.01)
+    _assert_good(report)
+
+
+def test_autzen_lidar_tin(shared_data: Path, dsn: str, tmp_path: Path) -> None:
+    """Issue 8: the Autzen LiDAR points as HR and (thinned) LR TINs, borders along HR edges."""
+    from collar_testing.exact import make_cone_case
+
+    folder = tmp_path / "case"
+    write_case(make_cone_case(shared_data / "lidar_autzen.npz"), folder)
+    report = _run(folder, tmp_path / "none", dsn, 0, eps_strategy="none")
+    _assert_good(report, simplified=False)
+    report = _run(folder, tmp_path / "sigma-h", dsn, 0, eps_strategy="sigma-h", sigma_h=0.3)
     _assert_good(report)

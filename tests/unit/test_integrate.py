@@ -18,7 +18,7 @@ from collar.errors import MeshError
 from collar.integrate import PART_COLOURS, integrate
 from collar.mesh import ORIGIN_CROSSING, ORIGIN_HR, ORIGIN_LR, TriMesh, boundary_edges, edges_of
 from collar.locate import PlanLocator
-from collar.quality import run_checks
+from collar.quality import INVARIANTS, run_checks
 from collar_testing.cases import loops_from_edges
 from collar_testing.dem import grid_faces
 
@@ -212,10 +212,13 @@ def test_integrated_toy_passes_all_checks(toy: Toy) -> None:
     res = run_checks(m, lr=toy.lr, lr_keep_face=toy.lr_keep_face, hr=toy.hr, hr_object_face=toy.hr_object_face,
                      transition_xyz=toy.xyz, transition_faces=toy.faces, n_inner_borders=1,
                      outer_border_xy=toy.outer_xy, d_n=toy.d_n)
-    failed = [r for r in res if r["passed"] is not True and r["name"] != "density_grows_outward"]
+    failed = [r for r in res if r["passed"] is not True and r["name"] not in ("density_grows_outward", "eps_bound")]
     assert not failed, failed
-    # unsimplified: uniform HR triangles all over the collar, so no growth yet
-    assert [r for r in res if r["name"] == "density_grows_outward"][0]["passed"] is False
+    # unsimplified: density and eps_bound do not apply (uniform HR triangles, nothing removed)
+    by_name = {r["name"]: r for r in res}
+    for name in ("density_grows_outward", "eps_bound"):
+        assert by_name[name]["passed"] is None and by_name[name]["status"] == "not applicable"
+    assert {r["kind"] for r in res if r["name"] in INVARIANTS} == {"invariant"}
     import json
 
     json.dumps(res)  # report-ready

@@ -45,7 +45,16 @@ LOCK_FOR_FINISH = "SELECT status, worker FROM model.runs WHERE run_id = %s FOR U
 
 FINISH = """
 UPDATE model.runs SET status = 'done', progress = 1, step = 'done', finished_at = now(),
-       counts = counts || %(counts)s, timings = timings || %(timings)s, report = %(report)s
+       counts = counts || %(counts)s, timings = timings || %(timings)s, report = %(report)s,
+       warnings = %(warnings)s
+ WHERE run_id = %(run_id)s
+"""
+
+# a broken invariant: the rows stay under the run id for inspection, no view is published
+FINISH_INVALID = """
+UPDATE model.runs SET status = 'failed', progress = 1, step = 'failed in check', finished_at = now(),
+       counts = counts || %(counts)s, timings = timings || %(timings)s, report = %(report)s,
+       warnings = %(warnings)s, error = %(error)s
  WHERE run_id = %(run_id)s
 """
 
@@ -206,11 +215,15 @@ def fetch_lr_mesh(conn: psycopg.Connection, run: Run, *, local: bool) -> tuple[T
 
 
 def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: dict[str, np.ndarray],
-                  faces: np.ndarray, counts: dict, timings: dict, report: dict) -> bool:
+                  faces: np.ndarray, counts: dict, timings: dict, report: dict, warnings: int = 0,
+                  invalid: str | None = None) -> bool:
     """Write the transition surface and set the run done, in one transaction.
 
     Returns False (writing nothing) when the run was cancelled or taken over meanwhile.
     ``vertices`` holds (N,) arrays x, y, z, z_low, z_high, dz, d_n, lambda, eps, origin, source_vertex_id.
+    ``warnings``: failed quality indicators (``model.runs.warnings``). ``invalid``: the message of a
+    broken invariant — the rows are written for inspection, the run ends ``failed`` with it as
+    ``error`` and no integrated view is created.
     """
     m = sql.Identifier("model")
     rid = run.run_id
@@ -242,11 +255,14 @@ def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: 
         conn.execute(sql.SQL("CREATE INDEX ON {} USING gist (geom)").format(fcs))
         attach_partition(conn, m, "transition_points", pts, rid)
         attach_partition(conn, m, "transition_faces", fcs, rid)
-        conn.execute("SELECT model._create_run_views(%s)", (rid,))
+        if invalid is None:
+            conn.execute("SELECT model._create_run_views(%s)", (rid,))
         timings = {**timings, "write_s": time.perf_counter() - t0}
         report = {**report, "timings": {**report.get("timings", {}), "write_s": timings["write_s"]}}
-        conn.execute(FINISH, {"run_id": rid, "counts": json.dumps(counts), "timings": json.dumps(timings),
-                              "report": json.dumps(report, default=_json_default)})
+        conn.execute(FINISH if invalid is None else FINISH_INVALID,
+                     {"run_id": rid, "counts": json.dumps(counts), "timings": json.dumps(timings),
+                      "report": json.dumps(report, default=_json_default), "warnings": int(warnings),
+                      "error": invalid})
     return True
 
 

@@ -46,7 +46,7 @@ class Tolerance:
     exact_rel: float = 1e-9
     strict: bool = False
 
-    def exact_height(self, xyz: "np.ndarray") -> float:
+    def exact_height(self, xyz: np.ndarray) -> float:
         """Height that counts as zero for points (k, 3) spanning a region: the plan extent (the
         larger side of the bounding box) plus the height range, times ``exact_rel``."""
         import numpy as np

@@ -12,24 +12,49 @@ polygon (this includes the boundary of ``R``, the LR edges used by one imported 
 constraints each new triangle outside the outer border lies inside one original LR face, so
 the LR surface there is kept exactly and the seam with zone B reuses zone B's own edges.
 
-Tolerance policy (one :class:`~collar.tolerance.Tolerance`, HR wins):
+Tolerance policy (one :class:`~collar.tolerance.Tolerance`, HR wins, LR exact outside):
 
-* an LR vertex within ``tol.merge`` of an HR vertex is merged into it (dropped, its LR edges
-  are re-attached to the HR vertex);
+Outside the outer border the transition *is* the LR surface cut by the border: at every point
+of every face there, within ``tol.exact_height`` = 1e-9 × (plan extent of R + height range), as
+``quality.check_transition_on_lr`` measures on the exact overlay. That holds only if every LR
+vertex outside the border is a point at its own position and every LR edge keeps its trace,
+from where it meets the border. So merges are allowed only where they cost no height:
+
+* an LR vertex within ``tol.merge`` of an HR vertex is merged into it (its LR edges are
+  re-attached to the HR vertex) when it lies inside the outer border — its LR edges are cut at
+  the border where they really are, so nothing outside moves — and outside (or on) it only
+  where the LR faces around it are so nearly coplanar that moving it by d changes no height by
+  more than a quarter of that limit (2·d·spread of their gradients); otherwise it is kept apart;
 * an LR vertex inside an inner polygon, or within ``tol.on_segment`` of an inner border, is
   dropped (zone A; splitting an inner-border edge would break the seam with the HR object);
-* an LR vertex within ``tol.on_segment`` of the outer border is kept and the outer border
-  segment is split at it (it becomes an outer-border vertex, like a crossing);
-* an outer-border (HR) vertex within ``tol.on_segment`` of an LR edge splits that edge (no new
-  crossing is made there); a crossing within ``tol.merge`` of an HR vertex is replaced by it;
+* an LR vertex within ``tol.on_segment`` of the interior of an outer border segment is kept and
+  the outer border is split at it (it becomes an outer-border vertex, like a crossing);
+* every LR edge, at its original position, is cut where it crosses the outer border (the
+  crossing lies on the LR edge, z from it). A border vertex stands in for the crossing (or splits
+  the edge) only when the edge passes within ``min(limit/bend, limit)`` of it (bend: the gradient
+  jump across the edge; the length cap keeps a rerouted edge from crossing its neighbours);
 * the boundary of R is the seam with zone B and is never merged, split or moved. If the outer
   border comes within ``tol.merge + tol.on_segment`` of it, the import missed LR faces:
   :class:`~collar.errors.CoverageError` (step 1 should select the LR faces meeting zone C
   buffered by that distance).
 
+Small angles (the rule, measured per case in the report's ``min_angle``): step 2 adds no
+Steiner points, so a thin triangle comes from two input points close together (a needle) or a
+point close to a constraint edge (a cap). The policy removes those it can without bending the
+LR outside the border: near-duplicates inside the border are merged, LR vertices a hair off a
+border segment go onto the border, crossings a hair from a border vertex use the vertex where
+the LR is flat there. What is left is forced by the input and reported with its cause: an LR
+edge crossing the border micrometres from an HR border vertex where the LR bends (on the range
+scan: 8e-5°, a crossing 0.18 µm from a border vertex), an LR vertex kept beside an HR vertex,
+or the HR collar's own spacing.
+
+Faces on the border (all three points on it) are assigned to zone C by topology (a chain edge
+in the chain's direction), not by a point-in-polygon test: a crossing rounded 1e-10 off the
+border line makes slivers whose centroid test would be decided by rounding.
+
 Near-duplicates are found without a k-d tree over all HR points in the common case: LR points
-are checked against the border vertices only, and a short HR–LR edge (or a point Triangle drops
-as a duplicate) in the result triggers one redo with a full tree.
+are checked against the border vertices only, and a short HR–LR edge (not one kept apart on
+purpose, or a point Triangle drops as a duplicate) in the result triggers one redo with a full tree.
 
 Triangle (``triangle`` package) is called with ``p`` only: no quality (``q``) or area (``a``)
 switch, so it adds no Steiner points; the output vertex count is checked against the input.
@@ -236,10 +261,11 @@ def triangulate_transition(inp: CollarInput, tol: Tolerance = DEFAULT) -> Transi
     mesh = _triangulate(inp, tol, use_tree=False)
     if mesh is None or _has_near_duplicates(mesh, len(inp.hr_xyz), tol):
         mesh = _triangulate(inp, tol, use_tree=True)
+    assert mesh is not None  # with the tree, duplicates are left out, never a redo
     return mesh
 
 
-def _has_near_duplicates(mesh: "TransitionMesh", n_hr: int, tol: Tolerance) -> bool:
+def _has_near_duplicates(mesh: TransitionMesh, n_hr: int, tol: Tolerance) -> bool:
     """A short HR–LR edge whose LR end could have been merged (not one kept on purpose)."""
     f = mesh.faces
     sel = f[(f[:, 0] >= n_hr) | (f[:, 1] >= n_hr) | (f[:, 2] >= n_hr)]  # faces touching an LR point or crossing (few)
@@ -572,7 +598,9 @@ def _split_lr_edges_at_outer_border(inp: CollarInput, fr: _Frame, le: _LrEdges, 
     on_q = (dq <= rch) & (tq > 0) & (tq < 1)
     kn = (kj + 1) % len(pre)
     for hit, tv, vid in [(on_p, tp, pre[kj]), (on_q, tq, pre[kn])]:
-        e_seg.append(ei[hit]); e_t.append(tv[hit]); e_p.append(vid[hit])
+        e_seg.append(ei[hit])
+        e_t.append(tv[hit])
+        e_p.append(vid[hit])
     # proper crossings (strict signs: an edge ending on the chain or through a vertex has none)
     c1, c2 = _cross(a, b, p), _cross(a, b, q)
     c3, c4 = _cross(p, q, a), _cross(p, q, b)
@@ -595,7 +623,9 @@ def _split_lr_edges_at_outer_border(inp: CollarInput, fr: _Frame, le: _LrEdges, 
                     for e, u, w, dpp, dqq in zip(ci, vp, vq, np.hypot(*(xy - p[proper]).T), np.hypot(*(xy - q[proper]).T))],
                    dtype=bool) if touched else np.zeros(len(ci), bool)
     snap = near_p | near_q
-    e_seg.append(ci[snap & ~dup]); e_t.append(t[snap & ~dup]); e_p.append(np.where(near_p, vp, vq)[snap & ~dup])
+    e_seg.append(ci[snap & ~dup])
+    e_t.append(t[snap & ~dup])
+    e_p.append(np.where(near_p, vp, vq)[snap & ~dup])
     new = ~snap & ~dup
     ci, ck, t, s = ci[new], ck[new], t[new], s[new]
     la, lb = edges[ci, 0], edges[ci, 1]
@@ -612,8 +642,12 @@ def _split_lr_edges_at_outer_border(inp: CollarInput, fr: _Frame, le: _LrEdges, 
     rs = s0 + s * (s1 - s0)
     seg = pre_seg[ck]
     ha, hb = inp.hr_xyz[outer[seg], 2], inp.hr_xyz[outer[(seg + 1) % L], 2]
-    e_seg.append(ci); e_t.append(t); e_p.append(cid)
-    r_seg.append(seg); r_s.append(rs); r_p.append(cid)
+    e_seg.append(ci)
+    e_t.append(t)
+    e_p.append(cid)
+    r_seg.append(seg)
+    r_s.append(rs)
+    r_p.append(cid)
     out.cross_xyz, out.cross_zh = cxyz, ha + rs * (hb - ha)
     return out
 

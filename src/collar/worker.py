@@ -211,7 +211,7 @@ def check_result(conn: psycopg.Connection, run: q.Run, result: TransitionResult,
         transition_xyz=np.column_stack([result.vertices["x"], result.vertices["y"], result.vertices["z"]]),
         transition_faces=result.faces, n_inner_borders=len(data.inner_loops), outer_border_xy=outer_xy,
         d_n=result.vertices["d_n"], unsimplified=result.unsimplified,
-        simplify_stats=dict(result.simplify_stats) or None, eps_max=float(eps_max) if eps_max else None,
+        simplify_stats=dict(result.simplify_stats) or None, eps_max=float(eps_max) if isinstance(eps_max, (int, float)) else None,
         origin=result.vertices["origin"], on_border=(mesh.on_outer_border | mesh.on_inner_border)[kept],
     )
 

@@ -32,8 +32,8 @@ from collar.locate import PlanLocator
 from collar.mesh import TriMesh, boundary_edges, edges_of
 from collar.quality import transition_outside_deviation
 from collar.samples import Case, faces_inside_loops
-from collar_testing.cases import borders_geojson, loops_from_edges
 from collar.triangulate import CollarInput, TransitionMesh
+from collar_testing.cases import borders_geojson, loops_from_edges
 
 
 def _ccw(points: np.ndarray, tri: np.ndarray) -> np.ndarray:
@@ -50,7 +50,7 @@ def _tin(points: np.ndarray) -> TriMesh:
     return TriMesh(points, _ccw(points, Delaunay(local).simplices.astype(np.int64)))
 
 
-def _simple_patch(faces: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _simple_patch(faces: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
     """Largest edge-connected part of ``faces[keep]`` with pinched boundary vertices peeled
     off and holes filled; returns (face mask over ``faces``, its outer boundary loop, CCW)."""
     sel = keep.copy()
@@ -138,9 +138,9 @@ def make_relief_case(scan_path: Path, *, width: float = 8.0, lr_every: int = 60,
     c = v[f].mean(axis=1)
     u = (c[:, :2] - lo0) / (hi0 - lo0)
     in_win = (u[:, 0] >= window[0]) & (u[:, 0] <= window[1]) & (u[:, 1] >= window[2]) & (u[:, 1] <= window[3])
-    sel, loops = _simple_patch(f, in_win)
+    sel, patch_loops = _simple_patch(f, in_win)
     v, f, remap = _compact(v, f[sel])
-    loops = [remap[lp] for lp in loops]
+    loops = [remap[lp] for lp in patch_loops]
     outer_scan = _outer_of(v, loops)
     f = _fill_holes(v, f, loops, outer_scan)
     lo, hi = v[:, :2].min(0), v[:, :2].max(0)
@@ -164,8 +164,8 @@ def make_relief_case(scan_path: Path, *, width: float = 8.0, lr_every: int = 60,
     ring_h = 0.4
     bx0, by0 = v[:, :2].min(0) - 3.0
     bx1, by1 = v[:, :2].max(0) + 3.0
-    gx, gy = np.meshgrid(np.arange(bx0, bx1 + ring_h, ring_h), np.arange(by0, by1 + ring_h, ring_h))
-    gx, gy = gx.ravel(), gy.ravel()
+    mx, my = np.meshgrid(np.arange(bx0, bx1 + ring_h, ring_h), np.arange(by0, by1 + ring_h, ring_h))
+    gx, gy = mx.ravel(), my.ravel()
     far = shapely.distance(outline, shapely.points(gx, gy)) > 0.3
     far &= ~shapely.contains_xy(outline, gx, gy)
     gx, gy = gx[far], gy[far]
@@ -198,9 +198,9 @@ def make_cone_case(npz_path: Path, *, r_inner: float = 35.0, r_outer: float = 80
     hr_all = _tin(np.c_[x[near], y[near], z[near]])
     cen = hr_all.vertices[hr_all.faces].mean(axis=1)
     rc = np.hypot(*(cen[:, :2] - c).T)
-    sel, loops = _simple_patch(hr_all.faces, rc < r_outer)
+    sel, cone_loops = _simple_patch(hr_all.faces, rc < r_outer)
     hv, hf, remap = _compact(hr_all.vertices, hr_all.faces[sel])
-    outer = _outer_of(hv, [remap[lp] for lp in loops])
+    outer = _outer_of(hv, [remap[lp] for lp in cone_loops])
     cen = hv[hf].mean(axis=1)
     _, inner_loops = _simple_patch(hf, np.hypot(*(cen[:, :2] - c).T) < r_inner)
     inner = _outer_of(hv, inner_loops)

@@ -92,8 +92,10 @@ def test_run_on_the_bundled_sample_writes_ply_and_report(tmp_path: Path, dsn: st
     report = json.loads((out / "report.json").read_text())
     checks = check_names(report)
     failed = {k for k, v in checks.items() if v is False}
-    assert failed == {"density_grows_outward"}, failed
-    assert all(v is True for k, v in checks.items() if k != "density_grows_outward"), checks
+    assert failed == set(), failed
+    # no simplification was asked for: density and the eps bound do not apply
+    assert {k for k, v in checks.items() if v is None} == {"density_grows_outward", "eps_bound"}, checks
+    assert report["invariants_passed"] and report["warnings"] == [] and report["all_checks_passed"]
     assert report["counts"]["transition_faces"] == len(faces)
     assert report["inputs"]["srid"] == SAMPLE_SRID
     assert report["epsilon"]["strategy"] == "none"
@@ -219,3 +221,54 @@ def test_snap_tolerance_option_lets_loosely_drawn_borders_load(dsn: str, tmp_pat
     res = subprocess.run(base + ["borders", "load", "snapme", str(tmp_path / "b.geojson"), "--snap", "0.1", "--dsn", dsn],
                          capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
+
+
+# One zone-B face moved by 1 mm in the integrated model the checks see: a broken invariant.
+_INJECT_DEFECT = """
+import sys
+import numpy as np
+import collar.worker as w
+from collar.integrate import PART_LR
+
+real = w.assemble_integrated
+
+def moved_zone_b_face(*args, **kwargs):
+    integrated, *rest = real(*args, **kwargs)
+    lr = integrated.face_data["part"] == PART_LR
+    elsewhere = np.zeros(integrated.n_vertices, bool)
+    elsewhere[integrated.faces[~lr].ravel()] = True
+    v = next(i for i in integrated.faces[lr].ravel() if not elsewhere[i])  # a vertex of zone B only
+    integrated.vertices[v, 2] += 1e-3
+    return (integrated, *rest)
+
+w.assemble_integrated = moved_zone_b_face
+from collar.cli import main
+sys.argv = ["collar", *sys.argv[1:]]
+main()
+"""
+
+
+def test_a_broken_invariant_fails_the_run_with_exit_4_and_no_view(tmp_path: Path, dsn: str, db: psycopg.Connection) -> None:
+    """Issue 8: an injected defect (one zone-B face moved) ends the run failed, names the check,
+    keeps the rows under the run id and publishes no integrated view; `collar run` exits 4."""
+    env = {k: v for k, v in os.environ.items() if k not in ("COLLAR_DSN", "PGHOST", "PGDATABASE", "PGSERVICE", "PGPORT")}
+    p = subprocess.run([sys.executable, "-c", _INJECT_DEFECT, "run", "--hr", str(SAMPLE / "hr.ply"),
+                        "--lr", str(SAMPLE / "lr.ply"), "--borders", str(SAMPLE / "borders.geojson"),
+                        "--out", str(tmp_path / "out"), "--srid", str(SAMPLE_SRID), "--dsn", dsn],
+                       capture_output=True, text=True, timeout=180, env=env)
+    assert p.returncode == 4, p.stderr
+    last = p.stderr.strip().splitlines()[-1]
+    assert last.startswith("collar: error: run ") and "failed: invariant zone_b_unchanged failed" in last, p.stderr
+    run_id, status, error, report, warnings = db.execute(
+        "SELECT run_id, status, error, report, warnings FROM model.runs ORDER BY run_id DESC LIMIT 1").fetchone()
+    assert status == "failed" and error.startswith("invariant zone_b_unchanged failed: value "), error
+    assert " > limit 0 at " in error and "(and" not in error
+    assert warnings == 0 and report["invariants_passed"] is False
+    assert {c["name"] for c in report["checks"] if c["passed"] is False} == {"zone_b_unchanged"}
+    # the rows stay for inspection, no integrated view is published
+    n = db.execute("SELECT count(*) FROM model.transition_faces WHERE run_id = %s", (run_id,)).fetchone()[0]
+    assert n == report["counts"]["transition_faces"] > 0
+    views = db.execute("SELECT count(*) FROM pg_views WHERE schemaname = 'model' AND viewname = %s",
+                       (f"run_{run_id}_integrated",)).fetchone()[0]
+    assert views == 0
+    assert not (tmp_path / "out" / "integrated.ply").exists()

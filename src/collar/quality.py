@@ -388,12 +388,15 @@ def transition_outside_deviation(
 
     txyz = np.asarray(transition_xyz, dtype=np.float64)
     tf = np.asarray(transition_faces, dtype=np.int64)
-    limit = tol.exact_height(txyz[np.unique(tf)] if len(tf) else txyz)
+    used = np.zeros(len(txyz), dtype=bool)
+    used[tf.ravel()] = True  # (np.unique of 5e6 indices takes seconds)
+    limit = tol.exact_height(txyz[used] if len(tf) else txyz)
     ring = np.asarray(outer_border_xy, dtype=np.float64)[:, :2]
     # centroids and polygon in a local origin: a sliver under a crossing rounded 1e-10 off the
     # border line must not change sides by the rounding of world coordinates (1e-9 at 5e6 m)
     origin = np.round(ring.mean(axis=0)) if len(ring) else np.zeros(2)
     poly = shapely.Polygon(ring - origin)
+    shapely.prepare(poly)  # 1.7e6 centroids against a 10^4-vertex ring: ~20x faster prepared
     cen = (txyz[tf, :2] - origin).mean(axis=1) if len(tf) else np.zeros((0, 2))
     out_f = tf[~shapely.contains_xy(poly, cen[:, 0], cen[:, 1])] if len(tf) else tf
     base = {"faces": int(len(out_f)), "uncovered": 0, "at": None}
@@ -561,33 +564,41 @@ def check_slivers(transition_xyz: np.ndarray, transition_faces: np.ndarray, tol:
     if len(f) == 0:
         return _result("no_slivers", True, 180.0, tol.sliver_angle_deg)
 
-    def angles(p: np.ndarray) -> np.ndarray:
-        corners = [p[f[:, i]] for i in range(3)]  # gathered once
-        out = np.empty((len(f), 3))
-        for i in range(3):
-            a, b, c = corners[i], corners[(i + 1) % 3], corners[(i + 2) % 3]
-            u, w = b - a, c - a
-            if p.shape[1] == 2:
-                cr = np.abs(u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0])
-                dot = u[:, 0] * w[:, 0] + u[:, 1] * w[:, 1]
-            else:  # |u × w|, written out (np.cross is several times slower)
-                cx = u[:, 1] * w[:, 2] - u[:, 2] * w[:, 1]
-                cy = u[:, 2] * w[:, 0] - u[:, 0] * w[:, 2]
-                cz = u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]
-                cr = np.sqrt(cx * cx + cy * cy + cz * cz)
-                dot = u[:, 0] * w[:, 0] + u[:, 1] * w[:, 1] + u[:, 2] * w[:, 2]
-            out[:, i] = np.degrees(np.arctan2(cr, dot))
-        return out
+    def smallest(p: np.ndarray) -> np.ndarray:
+        """Smallest angle (degrees) of each face: the one opposite the shortest edge, with
+        sin θ = 2·area·l_min / (l0·l1·l2) (θ ≤ 60°): one arcsin per face, no arctan2 per corner."""
+        a, b, c = (p[f[:, i]] for i in range(3))
+        u, w, x = b - a, c - a, c - b
+        l2 = np.stack([(u * u).sum(axis=1), (w * w).sum(axis=1), (x * x).sum(axis=1)], axis=1)
+        if p.shape[1] == 2:
+            twice_area = np.abs(u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0])
+        else:  # |u × w|, written out (np.cross is several times slower)
+            cx = u[:, 1] * w[:, 2] - u[:, 2] * w[:, 1]
+            cy = u[:, 2] * w[:, 0] - u[:, 0] * w[:, 2]
+            cz = u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]
+            twice_area = np.sqrt(cx * cx + cy * cy + cz * cz)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            sin_t = twice_area * np.sqrt(l2.min(axis=1) / l2.prod(axis=1))
+        return np.degrees(np.arcsin(np.clip(np.nan_to_num(sin_t), 0.0, 1.0)))
 
     o = v[f[0, 0]]
-    ang = angles(v[:, :2] - o[:2])
-    ang2 = ang.min(axis=1)
-    ang3 = angles(v - o).min(axis=1)
+    ang2 = smallest(v[:, :2] - o[:2])
+    ang3 = smallest(v - o)
     below = int((ang2 < tol.sliver_angle_deg).sum())
     worst = int(np.argmin(ang2))
-    cause = sliver_cause(v[:, :2] - o[:2], f[worst], ang[worst], origin, on_border, tol)
+    ang = _corner_angles(v[f[worst], :2] - o[:2])
+    cause = sliver_cause(v[:, :2] - o[:2], f[worst], ang, origin, on_border, tol)
     return _result("no_slivers", below == 0, ang2.min(), tol.sliver_angle_deg, below=below, min_angle_3d_deg=ang3.min(),
                    at=(v[f[worst], :2].mean(axis=0)).tolist(), cause=cause)
+
+
+def _corner_angles(t: np.ndarray) -> np.ndarray:
+    """The three interior angles (degrees) of one triangle t (3, 2)."""
+    out = np.empty(3)
+    for i in range(3):
+        u, w = t[(i + 1) % 3] - t[i], t[(i + 2) % 3] - t[i]
+        out[i] = math.degrees(math.atan2(abs(u[0] * w[1] - u[1] * w[0]), float(u @ w)))
+    return out
 
 
 _KIND = {0: "HR point", 1: "LR vertex", 2: "crossing"}

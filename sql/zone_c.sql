@@ -1,5 +1,5 @@
 -- Step 1a: borders, the zone C polygon, and the faces of each zone.
--- SQLSTATEs: CL020 border missing or invalid, CL021 inner border does not separate object
+-- SQLSTATEs: CL020 border missing or invalid, CL022 border set 'auto' not detected yet, CL021 inner border does not separate object
 -- from collar, CL031 collar is not 2.5D.
 
 -- The plan-view polygon (2D, model SRID) of a closed loop of HR vertex ids.
@@ -20,6 +20,14 @@ DECLARE
   inner_polys geometry;
 BEGIN
   SELECT m.srid INTO srid FROM hr_model.models m WHERE m.model_id = hr_id;
+  -- border_set => 'auto': detection is Python (collar.detect); it must have run ahead
+  IF zone_c.border_set = 'auto' AND NOT EXISTS (SELECT 1 FROM hr_model.borders b
+       WHERE b.model_id = hr_id AND b.border_set = 'auto') THEN
+    RAISE EXCEPTION 'HR model "%" has no detected border set "auto"', hr_model
+      USING ERRCODE = 'CL022',
+            DETAIL = 'border_set => ''auto'' uses the borders detected from the data, and none were detected for this model yet.',
+            HINT = 'Detect them first: collar borders detect ' || hr_model || ' --lr LR_NAME (or collar run --borders auto).';
+  END IF;
   SELECT model._loop_polygon(hr_id, b.vertex_ids, srid) INTO outer_poly
     FROM hr_model.borders b WHERE b.model_id = hr_id AND b.border_set = zone_c.border_set AND b.role = 'outer';
   IF (SELECT count(*) FROM hr_model.borders b

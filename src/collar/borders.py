@@ -107,6 +107,7 @@ def read_geojson(source: str | Path | dict, tol: Tolerance = DEFAULT) -> list[Dr
     label = "GeoJSON"
     if isinstance(source, dict):
         obj = source
+        label = str(source.get("name") or label)
     else:
         text = str(source)
         if isinstance(source, str) and text.lstrip().startswith("{"):
@@ -133,6 +134,8 @@ def read_geojson(source: str | Path | dict, tol: Tolerance = DEFAULT) -> list[Dr
         where = f"{label} feature {i}"
         if not isinstance(feat, dict) or feat.get("type") != "Feature":
             raise BorderError(f"{where} is not a GeoJSON Feature")
+        if feat.get("id") is not None:  # e.g. a layer's primary key (collar.db.borders.read_layer)
+            where = f"{label} feature {feat['id']}"
         props = feat.get("properties") or {}
         role = props.get("role")
         if not isinstance(role, str) or role.strip().lower() not in ("inner", "outer"):
@@ -147,30 +150,8 @@ def read_geojson(source: str | Path | dict, tol: Tolerance = DEFAULT) -> list[Dr
             continue
         if not isinstance(geom, dict):
             raise BorderError(f"{where} ({role}) has no geometry")
-        gtype = geom.get("type")
-        try:
-            if gtype == "LineString":
-                coords = np.asarray(geom["coordinates"], dtype=np.float64)
-            elif gtype == "Polygon":
-                coords = np.asarray(geom["coordinates"][0], dtype=np.float64)
-            else:
-                raise BorderError(
-                    f"{where}: unsupported geometry type {gtype!r}",
-                    hint="borders must be LineString (closed) or Polygon features; split Multi* geometries",
-                )
-        except (KeyError, IndexError, TypeError, ValueError):
-            raise BorderError(f"{where}: malformed {gtype} coordinates") from None
-        if coords.ndim != 2 or coords.shape[1] not in (2, 3) or len(coords) < 3:
-            raise BorderError(f"{where}: a border needs at least 3 vertices with 2 or 3 coordinates")
-        if not np.isfinite(coords).all():
-            raise BorderError(f"{where}: coordinates contain NaN or infinity")
-        gap = float(np.hypot(*(coords[0, :2] - coords[-1, :2])))
-        if gap > tol.snap:
-            raise BorderError(
-                f"{where}: the {role} LineString is not closed (ends {gap:.3f} from its start)",
-                hint="a border must be a closed loop: end the line on its first vertex or use a Polygon",
-            )
-        (inners if role == "inner" else outers).append(DrawnBorder(role, coords, where))
+        for part, coords in _parts(geom, where):
+            (inners if role == "inner" else outers).append(_drawn(role, coords, part, tol))
     if len(outers) > 1:
         raise BorderError(f"{label} has {len(outers)} outer borders; at most one is allowed")
     if not inners:
@@ -180,6 +161,46 @@ def read_geojson(source: str | Path | dict, tol: Tolerance = DEFAULT) -> list[Dr
     elif auto_outer and not outers[0].auto:
         raise BorderError(f"{label} says outer = auto but also has an outer feature")
     return inners + outers
+
+
+def _parts(geom: dict, where: str) -> list[tuple[str, np.ndarray]]:
+    """(label, coordinates) of each part: a LineString, a Polygon's exterior ring, or every part
+    of a MultiLineString / MultiPolygon (GIS layers are often multi-part)."""
+    gtype = geom.get("type")
+    try:
+        if gtype == "LineString":
+            parts = [geom["coordinates"]]
+        elif gtype == "Polygon":
+            parts = [geom["coordinates"][0]]
+        elif gtype == "MultiLineString":
+            parts = list(geom["coordinates"])
+        elif gtype == "MultiPolygon":
+            parts = [p[0] for p in geom["coordinates"]]
+        else:
+            raise BorderError(
+                f"{where}: unsupported geometry type {gtype!r}",
+                hint="borders must be (Multi)LineString (closed) or (Multi)Polygon features",
+            )
+        out = [np.asarray(c, dtype=np.float64) for c in parts]
+    except (KeyError, IndexError, TypeError, ValueError):
+        raise BorderError(f"{where}: malformed {gtype} coordinates") from None
+    if len(out) == 1:
+        return [(where, out[0])]
+    return [(f"{where} part {k + 1}", c) for k, c in enumerate(out)]
+
+
+def _drawn(role: str, coords: np.ndarray, where: str, tol: Tolerance) -> DrawnBorder:
+    if coords.ndim != 2 or coords.shape[1] not in (2, 3) or len(coords) < 3:
+        raise BorderError(f"{where}: a border needs at least 3 vertices with 2 or 3 coordinates")
+    if not np.isfinite(coords).all():
+        raise BorderError(f"{where}: coordinates contain NaN or infinity")
+    gap = float(np.hypot(*(coords[0, :2] - coords[-1, :2])))
+    if gap > tol.snap:
+        raise BorderError(
+            f"{where}: the {role} LineString is not closed (ends {gap:.3f} from its start)",
+            hint="a border must be a closed loop: end the line on its first vertex or use a Polygon",
+        )
+    return DrawnBorder(role, coords, where)
 
 
 # ---------------------------------------------------------------------------------------

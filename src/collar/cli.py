@@ -214,15 +214,79 @@ def _tolerance(snap: float | None):
 def borders_load(hr_name: str, file: Path | None, from_table: str | None, border_set: str, replace: bool,
                  snap: float | None, dsn: str | None, data_dir: Path | None) -> None:
     """Snap borders (GeoJSON FILE or --from-table; role inner/outer, outer may be "auto") to the HR mesh and store them."""
-    from collar.db.borders import drawn_layer_geojson, load_borders_file
+    from collar.db.borders import drawn_layer_geojson, load_borders_file, model_srid
 
     if (file is None) == (from_table is None):
         raise click.UsageError("give either a GeoJSON FILE or --from-table")
     conn = _connect(dsn, data_dir)
-    source = drawn_layer_geojson(conn, from_table) if from_table else file
+    source = drawn_layer_geojson(conn, from_table, model_srid(conn, hr_name)) if from_table else file
     loops = load_borders_file(conn, hr_name, source, border_set=border_set, replace=replace, tol=_tolerance(snap))
     click.echo(f"stored border set {border_set!r} of {hr_name!r}: outer loop of {len(loops.outer)} vertices, "
                f"{len(loops.inner)} inner loop(s) of {', '.join(str(len(lp)) for lp in loops.inner)} vertices")
+
+
+_detect_options = [
+    click.option("--close-gap", type=click.IntRange(min=0), default=2, show_default=True,
+                 help="Close gaps of the object region narrower than about twice this many HR edges."),
+    click.option("--grow", type=click.IntRange(min=0), default=1, show_default=True,
+                 help="Rings of HR faces added around the detected object (its foot is kept, never blended)."),
+    click.option("--min-area", type=float, default=None, help="Drop object pieces smaller than this (default 16 h²)."),
+    click.option("--outer-margin", type=float, default=None,
+                 help="Outer border this far inside the HR boundary (default 2 h; 0 = the HR boundary)."),
+    click.option("--min-ring", type=float, default=None, help="Narrowest collar ring allowed (default 4 h)."),
+    click.option("--inner-from-table", default=None,
+                 help="Inner borders from footprint polygons in this PostGIS table (SCHEMA.TABLE), mapped onto HR edges."),
+    click.option("--id", "ids", multiple=True, help="Primary-key value of a footprint row (repeatable; default all rows)."),
+]
+
+
+def detect_options(fn):
+    for opt in reversed(_detect_options):
+        fn = opt(fn)
+    return fn
+
+
+def _detect_params(det_sigma_h: float | None, close_gap: int, grow: int, min_area: float | None,
+                   outer_margin: float | None, min_ring: float | None):
+    from collar.detect import DetectParams
+
+    for name, v in (("--sigma-h", det_sigma_h), ("--min-area", min_area), ("--min-ring", min_ring)):
+        if v is not None and not v > 0:
+            raise click.BadParameter("must be positive", param_hint=name)
+    if outer_margin is not None and outer_margin < 0:
+        raise click.BadParameter("must be 0 or positive", param_hint="--outer-margin")
+    return DetectParams(sigma_h=det_sigma_h, close_edges=close_gap, grow_edges=grow, min_object_area=min_area,
+                        outer_margin=outer_margin, min_ring=min_ring)
+
+
+@borders.command("detect")
+@click.argument("hr_name")
+@click.option("--lr", "lr_name", required=True, help="LR model (the terrain) to tell the object from.")
+@click.option("--set", "border_set", default="auto", show_default=True, help="Border set to store.")
+@click.option("--replace", is_flag=True, help="Overwrite a border set other than auto (auto is always replaced).")
+@click.option("--sigma-h", "det_sigma_h", type=float, default=None,
+              help="Height accuracy of the terrain: the Δz threshold is 5 σ_H (default: robust spread of Δz).")
+@detect_options
+@dsn_option
+@data_dir_option
+def borders_detect(hr_name: str, lr_name: str, border_set: str, replace: bool, det_sigma_h: float | None,
+                   close_gap: int, grow: int, min_area: float | None, outer_margin: float | None,
+                   min_ring: float | None, inner_from_table: str | None, ids: tuple[str, ...],
+                   dsn: str | None, data_dir: Path | None) -> None:
+    """Find the object(s) of HR_NAME over the terrain --lr (or map --inner-from-table footprints) and store the borders."""
+    from collar.db.borders import detect_and_store
+
+    if ids and not inner_from_table:
+        raise click.UsageError("--id selects rows of --inner-from-table")
+    params = _detect_params(det_sigma_h, close_gap, grow, min_area, outer_margin, min_ring)
+    conn = _connect(dsn, data_dir)
+    det = detect_and_store(conn, hr_name, lr_name, border_set=border_set, params=params,
+                           inner_from_table=inner_from_table, ids=list(ids) or None, replace=replace)
+    t = det.thresholds
+    click.echo(f"stored border set {border_set!r} of {hr_name!r}: {len(det.inner)} inner border(s) "
+               f"({', '.join(format(o['plan_area'], '.2f') for o in det.objects)} in plan), outer loop of {len(det.outer)} "
+               f"vertices; Δz threshold {t['dz_threshold']:.3f} (spread {t['dz_spread']:.3f}), slope threshold "
+               f"{t['slope_threshold_deg']:.1f}°, ring width {t['ring_width']:.3f}")
 
 
 _weight_option = click.option("--weight", default="spline", show_default=True,
@@ -324,7 +388,8 @@ def cancel(run_id: int, dsn: str | None, data_dir: Path | None) -> None:
 @cli.command("run")
 @click.option("--hr", "hr_file", type=click.Path(path_type=Path), required=True, help="HR mesh (PLY).")
 @click.option("--lr", "lr_file", type=click.Path(path_type=Path), required=True, help="LR terrain TIN (PLY).")
-@click.option("--borders", "borders_file", type=click.Path(path_type=Path), required=True, help="Borders (GeoJSON).")
+@click.option("--borders", "borders_file", type=click.Path(path_type=Path), default=None,
+              help="Borders (GeoJSON), or auto: detect them from the data (see collar borders detect).")
 @click.option("--out", "out_dir", type=click.Path(path_type=Path), required=True, help="Output folder.")
 @click.option("--srid", type=int, default=0, show_default=True, help="EPSG code of both meshes.")
 @click.option("--hr-name", default=None, help="HR model name (default: file stem); replaced if it exists.")
@@ -332,16 +397,33 @@ def cancel(run_id: int, dsn: str | None, data_dir: Path | None) -> None:
 @_weight_option
 @eps_options
 @_snap_option
+@detect_options
 @dsn_option
 @data_dir_option
-def run_cmd(hr_file: Path, lr_file: Path, borders_file: Path, out_dir: Path, srid: int, hr_name: str | None,
+def run_cmd(hr_file: Path, lr_file: Path, borders_file: Path | None, out_dir: Path, srid: int, hr_name: str | None,
             lr_name: str | None, weight: str, eps_strategy: str | None, eps_max: float | None, sigma_h: float | None,
-            simplify: str, density_floor: bool, snap: float | None, dsn: str | None, data_dir: Path | None) -> None:
+            simplify: str, density_floor: bool, snap: float | None, close_gap: int,
+            grow: int, min_area: float | None, outer_margin: float | None, min_ring: float | None,
+            inner_from_table: str | None, ids: tuple[str, ...], dsn: str | None, data_dir: Path | None) -> None:
     """One shot: load HR + LR + borders, build the transition, export PLYs and report.json to --out."""
-    from collar.oneshot import one_shot
+    from collar.oneshot import AutoBorders, one_shot
 
+    auto = str(borders_file) == "auto" or inner_from_table is not None
+    if borders_file is None and not auto:
+        raise click.UsageError("give --borders FILE.geojson, --borders auto or --inner-from-table SCHEMA.TABLE")
+    if inner_from_table and borders_file is not None and str(borders_file) != "auto":
+        raise click.UsageError("--inner-from-table replaces --borders FILE; give one of them")
+    if ids and not inner_from_table:
+        raise click.UsageError("--id selects rows of --inner-from-table")
+    if auto:
+        # σ_H, when given, is the LR's height accuracy for the Δz threshold as well as for ε_max
+        borders_file = AutoBorders(_detect_params(sigma_h, close_gap, grow, min_area, outer_margin, min_ring),
+                                   inner_from_table, list(ids) or None)
+    else:
+        assert borders_file is not None
+        borders = borders_file
     strategy = _eps_strategy(eps_strategy, eps_max, sigma_h, simplify)
-    summary = one_shot(hr_file=hr_file, lr_file=lr_file, borders_file=borders_file, out_dir=out_dir, srid=srid,
+    summary = one_shot(hr_file=hr_file, lr_file=lr_file, borders_file=borders, out_dir=out_dir, srid=srid,
                        hr_name=hr_name, lr_name=lr_name, weight=weight, eps_strategy=strategy, eps_max=eps_max,
                        sigma_h=sigma_h, density_floor=density_floor, dsn=dsn, data_dir=data_dir,
                        tol=_tolerance(snap))

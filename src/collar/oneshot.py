@@ -7,14 +7,16 @@ import json
 import logging
 import sys
 import time
+from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
 from collar.db import runs as q
-from collar.db.borders import load_borders_file
+from collar.db.borders import detect_and_store, load_borders_file
 from collar.db.connect import connect, resolve_dsn
 from collar.db.meshes import load_mesh
 from collar.db.results import fetch_transition, run_row, transition_mesh
+from collar.detect import DetectParams
 from collar.errors import RunFailedError
 from collar.ply import read_ply, write_ply
 from collar.tolerance import DEFAULT, Tolerance
@@ -55,7 +57,16 @@ def _progress_display() -> Iterator:
             bar.update(tid, completed=100)
 
 
-def one_shot(*, hr_file: Path, lr_file: Path, borders_file: Path, out_dir: Path, srid: int = 0,
+@dataclass(frozen=True)
+class AutoBorders:
+    """``--borders auto`` / ``--inner-from-table``: borders detected from the data (border set ``auto``)."""
+
+    params: DetectParams
+    inner_from_table: str | None = None
+    ids: list[str] | None = None
+
+
+def one_shot(*, hr_file: Path, lr_file: Path, borders_file: Path | AutoBorders, out_dir: Path, srid: int = 0,
              hr_name: str | None = None, lr_name: str | None = None, weight: str = "spline",
              eps_strategy: str = "none", eps_max: float | None = None, sigma_h: float | None = None,
              density_floor: bool = False, dsn: str | None = None, data_dir: Path | None = None,
@@ -77,11 +88,17 @@ def one_shot(*, hr_file: Path, lr_file: Path, borders_file: Path, out_dir: Path,
     load_mesh(conn, "lr", lr, lr_name, srid=srid, source_file=str(lr_file), replace=True)
     timings["load_s"] = time.perf_counter() - t
     t = time.perf_counter()
-    load_borders_file(conn, hr_name, borders_file, replace=True, tol=tol)
+    border_set = "default"
+    if isinstance(borders_file, AutoBorders):
+        border_set = "auto"
+        detect_and_store(conn, hr_name, lr_name, border_set=border_set, params=borders_file.params,
+                         inner_from_table=borders_file.inner_from_table, ids=borders_file.ids)
+    else:
+        load_borders_file(conn, hr_name, borders_file, replace=True, tol=tol)
     timings["borders_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    run_id = q.build_transition(conn, hr_name, lr_name, weight=weight, eps_strategy=eps_strategy, eps_max=eps_max,
+    run_id = q.build_transition(conn, hr_name, lr_name, border_set=border_set, weight=weight, eps_strategy=eps_strategy, eps_max=eps_max,
                                 sigma_h=sigma_h, density_floor=density_floor)
     timings["step1_sql_s"] = time.perf_counter() - t
     log.info("queued run %s", run_id)
@@ -115,7 +132,9 @@ def one_shot(*, hr_file: Path, lr_file: Path, borders_file: Path, out_dir: Path,
     report = dict(row["report"] or {})
     report["command_timings"] = timings
     report["files"] = {"transition": "transition.ply", "integrated": "integrated.ply", **pictures}
-    report["inputs"] = {"hr": str(hr_file), "lr": str(lr_file), "borders": str(borders_file), "srid": srid}
+    borders_in = (("auto" if borders_file.inner_from_table is None else f"footprints {borders_file.inner_from_table}")
+                  if isinstance(borders_file, AutoBorders) else str(borders_file))
+    report["inputs"] = {"hr": str(hr_file), "lr": str(lr_file), "borders": borders_in, "srid": srid}
     (out_dir / "report.json").write_text(json.dumps(report, indent=2, default=str))
     passed = sum(1 for c in report.get("checks", []) if c.get("passed") is True)
     failed = [c["name"] for c in report.get("checks", []) if c.get("passed") is False]

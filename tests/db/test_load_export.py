@@ -163,5 +163,5 @@ def test_borders_drawn_in_a_postgis_table(db: psycopg.Connection) -> None:
     assert len(loops.inner) == 1 and len(loops.outer) == len(case.outer_xy)
     rows = db.execute("SELECT role, cardinality(vertex_ids) FROM hr_model.borders ORDER BY role").fetchall()
     assert rows == [("inner", len(case.inner_xy[0])), ("outer", len(case.outer_xy))]
-    with pytest.raises(InputError, match="cannot read borders"):
+    with pytest.raises(InputError, match="no_such_table does not exist"):
         drawn_layer_geojson(db, "public.no_such_table")

@@ -85,7 +85,7 @@ def test_read_geojson_auto_outer():
     (_fc(_feat("inner", "Polygon", [SQ]), _feat("outer", "Polygon", [SQ]), _feat("outer", "Polygon", [SQ])), "2 outer"),
     (_fc(_feat("outer", "Polygon", [SQ])), "no inner border"),
     (_fc(_feat("inner", "Point", [0, 0])), "unsupported geometry type 'Point'"),
-    (_fc(_feat("inner", "MultiLineString", [SQ])), "unsupported geometry type"),
+    (_fc(_feat("inner", "GeometryCollection", [SQ])), "unsupported geometry type"),
     (_fc(_feat("inner", "LineString", [[0, 0], [1, 0], [1, 1]])), "not closed"),
 ])
 def test_read_geojson_errors(src, msg):

@@ -415,9 +415,10 @@ def run_cmd(hr_file: Path, lr_file: Path, borders_file: Path | None, out_dir: Pa
         raise click.UsageError("--inner-from-table replaces --borders FILE; give one of them")
     if ids and not inner_from_table:
         raise click.UsageError("--id selects rows of --inner-from-table")
+    borders: Path | AutoBorders
     if auto:
         # σ_H, when given, is the LR's height accuracy for the Δz threshold as well as for ε_max
-        borders_file = AutoBorders(_detect_params(sigma_h, close_gap, grow, min_area, outer_margin, min_ring),
+        borders = AutoBorders(_detect_params(sigma_h, close_gap, grow, min_area, outer_margin, min_ring),
                                    inner_from_table, list(ids) or None)
     else:
         assert borders_file is not None

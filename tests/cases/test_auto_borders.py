@@ -13,12 +13,13 @@ import psycopg
 import pytest
 import shapely
 
-import objects
-from collar import samples
 from collar.detect import DetectParams, detect_borders
 from collar.oneshot import AutoBorders, one_shot
 from collar.ply import write_ply
-from collar.samples import bundled_sample_dir, load_bundled_sample
+from collar.samples import Case, bundled_sample_dir, load_bundled_sample
+from collar_testing import objects
+from collar_testing.cases import make_case
+from collar_testing.scan import make_scan_case
 
 SRID = 25832
 
@@ -79,7 +80,7 @@ def test_run_with_automatic_borders_on_the_bundled_sample(tmp_path: Path, dsn: s
     assert true < float(area) < 1.15 * true  # measured 153.9 m² against 139.2 m²
 
 
-def _detect_share(case: samples.Case, **kw) -> tuple[int, float, float, float]:
+def _detect_share(case: Case, **kw) -> tuple[int, float, float, float]:
     det = detect_borders(case.hr.vertices, case.hr.faces, case.lr.vertices, case.lr.faces, DetectParams(**kw))
     xy = case.hr.vertices[:, :2]
     true = sum(shapely.Polygon(xy[lp]).area for lp in case.inner_loops)
@@ -90,7 +91,7 @@ def _detect_share(case: samples.Case, **kw) -> tuple[int, float, float, float]:
 def test_real_range_scan_detected_on_a_dem(shared_data: Path) -> None:
     """scan_face000.ply (a real range scan, 86 k vertices) set onto the Minnesota DEM: the scan's
     fine faces and holes stay inside the inner border."""
-    case = samples.make_scan_case(shared_data / "scan_face000.ply", shared_data / "dem_minnesota_1m.npz")
+    case = make_scan_case(shared_data / "scan_face000.ply", shared_data / "dem_minnesota_1m.npz")
     blended, share, area, true = _detect_share(case)
     assert blended == 0
     # measured: 3 383 of 41 384 collar faces (8.2 %); 83.5 m² detected against 68.6 m²
@@ -98,7 +99,7 @@ def test_real_range_scan_detected_on_a_dem(shared_data: Path) -> None:
 
 
 def test_real_dem_block_detected(shared_data: Path) -> None:
-    case = samples.make_case(shared_data / "dem_minnesota_1m.npz", object_kind="block", object_shape="L")
+    case = make_case(shared_data / "dem_minnesota_1m.npz", object_kind="block", object_shape="L")
     blended, share, area, true = _detect_share(case)
     assert blended == 0
     # measured: 408 of 35 880 terrain faces (1.1 %); 232.7 m² against 210.0 m²

@@ -2,21 +2,16 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import psycopg
 import pytest
 
-import objects
 from collar.db.borders import detect_and_store, drawn_layer_geojson, load_borders_file, model_srid
 from collar.db.meshes import load_mesh
 from collar.db.runs import build_transition
 from collar.errors import BorderError, InputError
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "cases"))
-from support import run_case  # noqa: E402
+from collar_testing import objects
+from collar_testing.pipeline import run_case
 
 SRID = 25832  # objects.OFFSET is a valid UTM position
 

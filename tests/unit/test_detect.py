@@ -5,7 +5,6 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
-import objects
 import pytest
 import shapely
 
@@ -13,6 +12,7 @@ from collar.borders import BorderLoops, zone_c_polygon
 from collar.detect import DetectParams, detect_borders, footprint_borders
 from collar.errors import BorderError
 from collar.samples import faces_inside_loops
+from collar_testing import objects
 
 
 def _detect(case: objects.ObjectCase, **kw):

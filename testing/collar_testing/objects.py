@@ -96,9 +96,8 @@ def building(*, n: int = 60, h: float = 0.5, foot: tuple[float, float] = (12.0, 
     faces = faces[~inside]
     k0, k1 = round(c0 / h), round(c1 / h)
     idx = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)  # [j, i]
-    ring = ([idx[k0, i] for i in range(k0, k1)] + [idx[j, k1] for j in range(k0, k1)]
-            + [idx[k1, i] for i in range(k1, k0, -1)] + [idx[j, k0] for j in range(k1, k0, -1)])
-    ring = np.asarray(ring, np.int64)
+    ring = np.asarray([idx[k0, i] for i in range(k0, k1)] + [idx[j, k1] for j in range(k0, k1)]
+                      + [idx[k1, i] for i in range(k1, k0, -1)] + [idx[j, k0] for j in range(k1, k0, -1)], np.int64)
     k = len(ring)
     v = np.column_stack([x, y, z])
     roof_z = float(z[ring].max()) + height

@@ -79,8 +79,8 @@ def _layer_columns(conn: psycopg.Connection, table: str) -> tuple[str, str, str,
     """(schema, name, geometry column, layer SRID, primary-key column or None) of a layer."""
     schema_name, _, name = table.rpartition(".")
     schema_name = schema_name or "public"
-    reg = conn.execute("SELECT to_regclass(%s)", (f'"{schema_name}"."{name}"',)).fetchone()[0]
-    if reg is None:
+    found = conn.execute("SELECT to_regclass(%s)", (f'"{schema_name}"."{name}"',)).fetchone()
+    if found is None or found[0] is None:
         raise InputError(f"table {schema_name}.{name} does not exist", hint="give the layer as SCHEMA.TABLE")
     cols = conn.execute("SELECT f_geometry_column, srid FROM geometry_columns WHERE f_table_schema = %s "
                         "AND f_table_name = %s ORDER BY f_geometry_column", (schema_name, name)).fetchall()

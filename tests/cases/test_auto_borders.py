@@ -104,3 +104,17 @@ def test_real_dem_block_detected(shared_data: Path) -> None:
     assert blended == 0
     # measured: 408 of 35 880 terrain faces (1.1 %); 232.7 m² against 210.0 m²
     assert share < 0.02 and true < area < 1.15 * true
+
+
+def test_steep_coarse_dem_needs_sigma_h(shared_data: Path) -> None:
+    """St Helens 30 m: bicubic HR ground departs from the linear LR TIN by metres on the flanks,
+    so the robust spread (0.54 m) is too small there; σ_H = 2 m sets the threshold to 10 m."""
+    from collar.errors import BorderError
+
+    case = make_case(shared_data / "dem_sthelens_30m.npz", object_kind="pit")
+    with pytest.raises(BorderError, match="the object reaches the HR boundary"):
+        _detect_share(case)
+    blended, share, area, true = _detect_share(case, sigma_h=2.0)
+    assert blended == 0
+    # measured: 408 of 34 560 terrain faces (1.2 %); 272 400 m² against 252 000 m²
+    assert share < 0.02 and true < area < 1.15 * true

@@ -546,6 +546,17 @@ def _lr_vertices_on_outer_border(fr: _Frame, kidx: np.ndarray, lr_pts: np.ndarra
     return on_ring, sj[order], s[order]
 
 
+def _ring_with_lr_vertices(fr: _Frame, lv: _LrVertices) -> tuple[list, list, list, np.ndarray, np.ndarray, np.ndarray]:
+    """The outer ring with the LR vertices on it: (segment, parameter, point) record lists, and
+    the points in ring order with their ring segment and parameter."""
+    L = len(fr.outer)
+    r_seg = [np.arange(L), lv.ring_seg]
+    r_s = [np.zeros(L), lv.ring_s]
+    r_p = [fr.outer.copy(), lv.pidx[np.flatnonzero(lv.on_ring)]]
+    order = np.lexsort((np.concatenate(r_s), np.concatenate(r_seg)))
+    return r_seg, r_s, r_p, np.concatenate(r_p)[order], np.concatenate(r_seg)[order], np.concatenate(r_s)[order]
+
+
 def _split_lr_edges_at_outer_border(inp: CollarInput, fr: _Frame, le: _LrEdges, lv: _LrVertices,
                                     tol: Tolerance) -> _Splits:
     """Where every LR edge, at its original position, meets the outer border.
@@ -561,15 +572,8 @@ def _split_lr_edges_at_outer_border(inp: CollarInput, fr: _Frame, le: _LrEdges, 
     n, n_keep = fr.n, lv.n_keep
     outer = fr.outer
     L = len(outer)
-    # the ring with the LR vertices on it, as (segment, parameter, point) records
-    r_seg = [np.arange(L), lv.ring_seg]
-    r_s = [np.zeros(L), lv.ring_s]
-    r_p = [outer.copy(), lv.pidx[np.flatnonzero(lv.on_ring)]]
-    order = np.lexsort((np.concatenate(r_s), np.concatenate(r_seg)))
-    pre = np.concatenate(r_p)[order]
+    r_seg, r_s, r_p, pre, pre_seg, pre_s = _ring_with_lr_vertices(fr, lv)
     pre_xy = np.vstack([fr.hxy, fr.lxy[lv.keep]])[pre]
-    pre_seg = np.concatenate(r_seg)[order]
-    pre_s = np.concatenate(r_s)[order]
     ca, cb = pre_xy, np.roll(pre_xy, -1, axis=0)  # chain segment k: pre[k] -> pre[k+1]
     edges = le.edges
     # edges at their original position, but those of a vertex merged outside (where the LR is flat)

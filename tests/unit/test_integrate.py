@@ -16,8 +16,8 @@ import triangle
 
 from collar.errors import MeshError
 from collar.integrate import PART_COLOURS, integrate
-from collar.mesh import ORIGIN_CROSSING, ORIGIN_HR, ORIGIN_LR, TriMesh, boundary_edges, edges_of
 from collar.locate import PlanLocator
+from collar.mesh import ORIGIN_CROSSING, ORIGIN_HR, ORIGIN_LR, TriMesh, boundary_edges, edges_of
 from collar.quality import INVARIANTS, run_checks
 from collar_testing.cases import loops_from_edges
 from collar_testing.dem import grid_faces

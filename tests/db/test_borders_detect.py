@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import psycopg
 import pytest
@@ -121,3 +126,30 @@ def test_drawn_layer_any_geometry_column_srid_multipart_named_by_key(db: psycopg
     db.commit()
     with pytest.raises(InputError, match=r"public.nosrid is in SRID 0, the HR model in SRID 25832"):
         drawn_layer_geojson(db, "public.nosrid", SRID)
+
+
+def _cli(*args: str, dsn: str) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if k not in ("COLLAR_DSN", "PGHOST", "PGDATABASE", "PGSERVICE", "PGPORT")}
+    return subprocess.run([sys.executable, "-m", "collar.cli", *args, "--dsn", dsn], capture_output=True, text=True,
+                          timeout=120, env=env)
+
+
+def test_cli_borders_detect(db: psycopg.Connection, dsn: str, tmp_path: Path) -> None:
+    from collar.db.connect import connect
+
+    connect(dsn).close()  # sql/ applied before the subprocesses, so their stderr holds only the command's lines
+    _load(db, objects.pits([(10, 12, 22, 20)]))
+    _load(db, objects.no_object(), name="bare")
+    db.commit()
+    ok = _cli("borders", "detect", "case_hr", "--lr", "case_lr", "--grow", "2", dsn=dsn)
+    assert ok.returncode == 0, ok.stderr
+    assert "stored border set 'auto' of 'case_hr': 1 inner border(s)" in ok.stdout and "Δz threshold 0.0" in ok.stdout
+    grow = db.execute("SELECT DISTINCT params->'params'->>'grow_edges' FROM hr_model.borders WHERE border_set = 'auto'").fetchall()
+    assert grow == [("2",)]
+    bare = _cli("borders", "detect", "bare_hr", "--lr", "bare_lr", dsn=dsn)
+    assert bare.returncode == 2 and bare.stderr.startswith("collar: error: no object found")
+    assert "hint:" in bare.stderr and len(bare.stderr.strip().splitlines()) == 1
+    usage = _cli("borders", "detect", "case_hr", "--lr", "case_lr", "--id", "3", dsn=dsn)
+    assert usage.returncode == 2 and "--id selects rows of --inner-from-table" in usage.stderr
+    no_borders = _cli("run", "--hr", "x.ply", "--lr", "y.ply", "--out", str(tmp_path), dsn=dsn)
+    assert no_borders.returncode == 2 and "--borders auto" in no_borders.stderr

@@ -6,7 +6,8 @@ few repeats; the ratios against the baselines are what to compare across machine
     python bench/run.py [--out bench/results.json] [--only io,db,...] [--quick]
 
 Suites: ``io`` (PLY), ``db`` (load/export), ``transition`` (steps 1-3 through the database,
-``bench/bench_transition.py``), ``simplify`` (step 4, ``bench/bench_simplify.py``).
+``bench/bench_transition.py``), ``simplify`` (step 4, ``bench/bench_simplify.py``), ``detect``
+(automatic borders, ``bench/bench_detect.py``).
 """
 
 from __future__ import annotations
@@ -198,13 +199,20 @@ def drop_bench_db() -> None:
         conn.execute(f'DROP DATABASE IF EXISTS "{BENCH_DB}"')
 
 
-SUITES: dict[str, Callable[..., dict]] = {"transition": bench_transition, "simplify": bench_simplify}
+def bench_detect(quick: bool) -> dict:
+    import bench_detect
+
+    return bench_detect.bench(quick)
+
+
+SUITES: dict[str, Callable[..., dict]] = {"transition": bench_transition, "simplify": bench_simplify,
+                                          "detect": bench_detect}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("bench/results.json"))
-    ap.add_argument("--only", default="", help="comma-separated suites: io,db,transition,simplify")
+    ap.add_argument("--only", default="", help="comma-separated suites: io,db,transition,simplify,detect")
     ap.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
     ap.add_argument("--dsn", default=None)
     args = ap.parse_args()

@@ -17,7 +17,7 @@ def bench(quick: bool) -> dict:
         side = n * h
         case = objects.pits([(0.3 * side, 0.3 * side, 0.6 * side, 0.55 * side)], n=n, h=h, name=f"pit{n}")
         t = time.perf_counter()
-        lr_heights(case.hr.vertices, case.lr.vertices, case.lr.faces)
+        lr_heights(case.hr.vertices, case.lr.vertices, case.lr.faces)  # the same call detect_borders makes
         base = time.perf_counter() - t
         t = time.perf_counter()
         det = detect_borders(case.hr.vertices, case.hr.faces, case.lr.vertices, case.lr.faces)

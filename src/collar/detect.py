@@ -222,11 +222,14 @@ def _plane_fit(xy: NDArray[np.float64], d: NDArray[np.float64], spread: float | 
     return np.asarray(c, np.float64)
 
 
-def lr_heights(hr_xyz: NDArray[np.float64], lr_xyz: NDArray[np.float64], lr_faces: NDArray[np.int64]) -> tuple[NDArray[np.float64], PlanLocator]:
-    """z of the LR TIN under every HR vertex; CoverageError where there is none."""
+def lr_heights(hr_xyz: NDArray[np.float64], lr_xyz: NDArray[np.float64],
+               lr_faces: NDArray[np.int64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """z of the LR TIN under every HR vertex and the LR slope |∇z| there (one point location
+    per vertex: it is most of the detection's time, 18 of 53 s at 1 M vertices with two);
+    CoverageError where there is no LR face."""
     loc = PlanLocator(lr_xyz, lr_faces, near=hr_xyz[:, :2])
-    z = loc.z(hr_xyz[:, :2])
-    bad = np.flatnonzero(~np.isfinite(z))
+    fi = loc.find(hr_xyz[:, :2])
+    bad = np.flatnonzero(fi < 0)
     if len(bad):
         v = int(bad[0])
         raise CoverageError(
@@ -234,7 +237,7 @@ def lr_heights(hr_xyz: NDArray[np.float64], lr_xyz: NDArray[np.float64], lr_face
             f"{hr_xyz[v, 0]:.3f}, {hr_xyz[v, 1]:.3f}): the object cannot be told from the terrain there",
             hint="use an LR model that covers the whole HR patch (same SRID)",
         )
-    return z, loc
+    return loc.z(hr_xyz[:, :2], fi), np.hypot(*loc.gradient(fi).T)
 
 
 def object_candidates(hr_xyz: NDArray[np.float64], hr_faces: NDArray[np.int64], lr_xyz: NDArray[np.float64],
@@ -243,7 +246,7 @@ def object_candidates(hr_xyz: NDArray[np.float64], hr_faces: NDArray[np.int64], 
     """HR faces that are not terrain (step 2 of the module docstring) and the thresholds used."""
     origin = hr_xyz[outer_boundary[0], :2]
     xy = hr_xyz[:, :2] - origin
-    z_low, loc = lr_heights(hr_xyz, lr_xyz, lr_faces)
+    z_low, g_v = lr_heights(hr_xyz, lr_xyz, lr_faces)
     dz = hr_xyz[:, 2] - z_low
     c = _plane_fit(xy[outer_boundary], dz[outer_boundary], p.sigma_h)
     r = dz - (c[0] + c[1] * xy[:, 0] + c[2] * xy[:, 1])
@@ -258,9 +261,7 @@ def object_candidates(hr_xyz: NDArray[np.float64], hr_faces: NDArray[np.int64], 
     v0, v1, v2 = hr_xyz[f[:, 0]], hr_xyz[f[:, 1]], hr_xyz[f[:, 2]]
     nrm = np.cross(v1 - v0, v2 - v0)
     grad = np.hypot(nrm[:, 0], nrm[:, 1]) / np.where(flat, nrm[:, 2], 1.0)
-    # the LR slope under a face: the steepest LR face under one of its vertices (one point
-    # location per HR vertex instead of one more per face: 1.8x faster at 200 k vertices)
-    g_v = np.hypot(*loc.gradient(loc.find(hr_xyz[:, :2])).T)
+    # the LR slope under a face: the steepest LR face under one of its vertices
     g_lr = g_v[f].max(axis=1)
     excess = np.where(flat, grad - np.nan_to_num(g_lr), np.inf)
     if p.slope_deg is not None:

@@ -282,10 +282,11 @@ class PlanLocator:
         keep = score == best[q - q0]
         out[q[keep]] = fi[keep]
 
-    def z(self, xy: np.ndarray) -> NDArray[np.float64]:
-        """Height (k,) float64 of the mesh at ``xy`` (k, 2) by barycentric interpolation; NaN outside."""
+    def z(self, xy: np.ndarray, face_index: np.ndarray | None = None) -> NDArray[np.float64]:
+        """Height (k,) float64 of the mesh at ``xy`` (k, 2) by barycentric interpolation; NaN outside.
+        ``face_index``: the result of :meth:`find` for ``xy`` when the caller has it already."""
         xy = np.asarray(xy, dtype=np.float64)
-        fi = self.find(xy)
+        fi = self.find(xy) if face_index is None else np.asarray(face_index, dtype=np.int64)
         out = np.full(len(xy), np.nan)
         ok = fi >= 0
         if ok.any():

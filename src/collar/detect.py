@@ -43,8 +43,8 @@ from scipy import sparse
 
 from collar.borders import auto_outer_loop
 from collar.errors import BorderError, CoverageError
-from collar.mesh import signed_area_2d
 from collar.locate import PlanLocator
+from collar.mesh import signed_area_2d
 
 #: 1.4826 · MAD estimates σ for normally distributed data
 MAD_TO_SIGMA = 1.4826

@@ -34,7 +34,8 @@ from numpy.typing import NDArray
 
 from collar.errors import InputError
 from collar.mesh import signed_area_2d, validate_arrays
-from collar.simplify import _FANMAX, _KMAX, _adjacency, _ear_clip, _fan, _ring, njit, simplify, tolerance_field
+from collar._kernels import FANMAX, KMAX, adjacency, ear_clip, fan, njit, ring, vertex_triangles
+from collar.simplify import simplify, tolerance_field
 from collar.tolerance import DEFAULT
 
 __all__ = [
@@ -187,7 +188,7 @@ def _best_removal_errors(X, Y, Z, F, N, vtri, interior, sin_min, counts):
     """Best single-removal error per interior vertex, over the triangulations simplify tries."""
     n = X.shape[0]
     out = np.full(n, np.inf)
-    kmax = _KMAX
+    kmax = KMAX
     ring_v = np.empty(kmax, dtype=np.int64); ring_t = np.empty(kmax, dtype=np.int64)
     ring_i = np.empty(kmax, dtype=np.int64)
     px = np.empty(kmax); py = np.empty(kmax); pz = np.empty(kmax); fl = np.zeros(kmax)
@@ -196,17 +197,17 @@ def _best_removal_errors(X, Y, Z, F, N, vtri, interior, sin_min, counts):
     for v in range(n):
         if not interior[v]:
             continue
-        k = _ring(v, F, N, vtri, ring_v, ring_t, ring_i, kmax)
+        k = ring(v, F, N, vtri, ring_v, ring_t, ring_i, kmax)
         if k < 3 or k != counts[v]:  # open or pinched star: simplify freezes those
             continue
         for j in range(k):
             px[j] = X[ring_v[j]]; py[j] = Y[ring_v[j]]; pz[j] = Z[ring_v[j]]
         best = np.inf
-        nt = _ear_clip(k, px, py, X[v], Y[v], sin_min, False, fl, tris, diag, prv, nx)
+        nt = ear_clip(k, px, py, X[v], Y[v], sin_min, False, fl, tris, diag, prv, nx)
         if nt == k - 2:
             best = _tri_error(k, px, py, pz, X[v], Y[v], Z[v], tris, nt)
-        for apex in range(k if 3 < k <= _FANMAX else 0):  # every valid fan, as simplify does
-            if not _fan(k, apex, px, py, sin_min, False, fl, tris, diag):
+        for apex in range(k if 3 < k <= FANMAX else 0):  # every valid fan, as simplify does
+            if not fan(k, apex, px, py, sin_min, False, fl, tris, diag):
                 continue
             e = _tri_error(k, px, py, pz, X[v], Y[v], Z[v], tris, k - 2)
             if e < best:
@@ -242,7 +243,7 @@ def lr_irregularity(lr_vertices: NDArray[np.float64], lr_faces: NDArray[np.int64
     f = np.where((area < 0)[:, None], f[:, ::-1], f)  # orientation does not matter here
     f = f[area != 0]
     n = len(v)
-    N, boundary = _adjacency(f, n)
+    N, boundary = adjacency(f, n)
     used = np.zeros(n, bool)
     used[f.ravel()] = True
     interior = used & ~boundary
@@ -252,13 +253,11 @@ def lr_irregularity(lr_vertices: NDArray[np.float64], lr_faces: NDArray[np.int64
             "can be removed",
             hint="import more LR triangles around the collar, or give --eps-max or --sigma-h",
         )
-    flat = f.reshape(-1)
-    vtri = np.full(n, -1, dtype=np.int64)
-    vtri[flat[::-1]] = (np.arange(3 * len(f), dtype=np.int64) // 3)[::-1]
+    vt = vertex_triangles(f, n)
     c = 0.5 * (v.min(axis=0) + v.max(axis=0))
     sin_min = math.sin(math.radians(DEFAULT.sliver_angle_deg))
-    err = _best_removal_errors(v[:, 0] - c[0], v[:, 1] - c[1], v[:, 2] - c[2], f, N, vtri, interior, sin_min,
-                               np.bincount(f.ravel(), minlength=n))
+    err = _best_removal_errors(v[:, 0] - c[0], v[:, 1] - c[1], v[:, 2] - c[2], f, N, vt.first, interior, sin_min,
+                               vt.counts)
     finite = np.isfinite(err)
     if not finite.any():
         raise InputError(

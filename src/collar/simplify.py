@@ -34,7 +34,7 @@ Retriangulation. First choice: ear clipping that takes, among valid ears (convex
 polygon vertex in the closed ear, smallest angle >= ``tol.sliver_angle_deg``, new diagonal
 within the density floor), the one with the smallest power of the removed point with respect
 to its circumcircle (Devillers' rule: Delaunay-like triangles). If that candidate fails the
-error test and the star has at most ``_FANMAX`` vertices, every valid fan is tried and the one
+error test and the star has at most ``FANMAX`` vertices, every valid fan is tried and the one
 with the smallest error ratio is taken: the data-dependent alternative that keeps diagonals
 along ridges and valleys, which roughly halves the triangle count on terrain.
 
@@ -50,6 +50,7 @@ two orders of magnitude faster than the pure-Python fallback, which runs the sam
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -59,18 +60,10 @@ from numpy.typing import NDArray
 from collar.errors import InputError, MeshError
 from collar.mesh import signed_area_2d, validate_arrays
 from collar.tolerance import DEFAULT, Tolerance
-
-try:  # numba is optional: the same code runs as plain Python (slowly) without it
-    from numba import njit
-
-    HAVE_NUMBA = True
-except ImportError:  # pragma: no cover - exercised only where numba is missing
-    HAVE_NUMBA = False
-
-    def njit(*args, **kwargs):  # type: ignore[no-redef]
-        if args and callable(args[0]):
-            return args[0]
-        return lambda f: f
+from collar._kernels import (
+    FANMAX, HAVE_NUMBA, KMAX, adjacency, ear_clip, fan, njit, orient, ring, ring_lengths,
+    OriginalTIN, vertex_triangles, walk,
+)
 
 
 __all__ = [
@@ -80,12 +73,6 @@ __all__ = [
     "density_floor_field",
     "HAVE_NUMBA",
 ]
-
-#: largest star (one-ring) a removal considers; bigger stars are left alone
-_KMAX = 1024
-#: stars up to this size also try every fan when the Delaunay-like choice fails
-_FANMAX = 12
-
 
 @dataclass
 class SimplifyResult:
@@ -175,135 +162,7 @@ def density_floor_field(
 # --------------------------------------------------------------------------------------------
 
 
-@njit(cache=True, inline="always")
-def _orient(ax, ay, bx, by, cx, cy):
-    return (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
 
-
-@njit(cache=True)
-def _ring(v, CF, CN, vtri, ring_v, ring_t, ring_i, kmax):
-    """Ordered CCW one-ring of interior vertex v: polygon vertices, triangles, v's local index.
-
-    Returns k, or -1 if the ring is open (boundary) or too large.
-    """
-    t0 = vtri[v]
-    if t0 < 0:
-        return -1
-    t = t0
-    k = 0
-    while True:
-        if k >= kmax:
-            return -1
-        i = 0
-        if CF[t, 1] == v:
-            i = 1
-        elif CF[t, 2] == v:
-            i = 2
-        ring_v[k] = CF[t, (i + 1) % 3]
-        ring_t[k] = t
-        ring_i[k] = i
-        k += 1
-        t = CN[t, (i + 2) % 3]  # across edge (c, v): next triangle CCW around v
-        if t < 0:
-            return -1
-        if t == t0:
-            return k
-
-
-@njit(cache=True)
-def _ear_clip(k, px, py, vx, vy, sin_min, use_floor, fl, tris, diag, prv, nxt):
-    """Triangulate the CCW star polygon (px, py)[:k] by ear clipping.
-
-    Ear choice: smallest power of the removed point (vx, vy) with respect to the ear's
-    circumcircle (Devillers' Delaunay-removal rule), among ears that are convex, contain no
-    other polygon vertex (closed test), are not slivers (min angle sine >= sin_min) and whose
-    new diagonal respects the density floor. Writes tris (k-2, 3) and diag (k-3, 2) as
-    polygon-local indices; returns k - 2, or -1 if no valid ear exists.
-    """
-    for i in range(k):
-        prv[i] = (i - 1) % k
-        nxt[i] = (i + 1) % k
-    remaining = k
-    nt = 0
-    start = 0
-    while remaining > 3:
-        best = -1
-        bestscore = np.inf
-        i = start
-        for _ in range(remaining):
-            a = prv[i]
-            c = nxt[i]
-            ax = px[a]; ay = py[a]; bx = px[i]; by = py[i]; cx = px[c]; cy = py[c]
-            d2 = _orient(ax, ay, bx, by, cx, cy)
-            if d2 > 0.0:
-                ok = True
-                # sliver guard: sin(min angle) = 2A / (product of the two longer sides)
-                lab = math.sqrt((bx - ax) ** 2 + (by - ay) ** 2)
-                lbc = math.sqrt((cx - bx) ** 2 + (cy - by) ** 2)
-                lca = math.sqrt((ax - cx) ** 2 + (ay - cy) ** 2)
-                smallest = min(lab, min(lbc, lca))
-                prod = lab * lbc * lca / smallest
-                if d2 < sin_min * prod:
-                    ok = False
-                if ok and use_floor:
-                    if lca > max(fl[a], fl[c]):
-                        ok = False
-                if ok:
-                    j = nxt[c]
-                    while j != a:
-                        qx = px[j]; qy = py[j]
-                        if (_orient(ax, ay, bx, by, qx, qy) >= 0.0
-                                and _orient(bx, by, cx, cy, qx, qy) >= 0.0
-                                and _orient(cx, cy, ax, ay, qx, qy) >= 0.0):
-                            ok = False
-                            break
-                        j = nxt[j]
-                if ok:
-                    # power of v wrt circumcircle(a, b, c) = -incircle / orient
-                    adx = ax - vx; ady = ay - vy
-                    bdx = bx - vx; bdy = by - vy
-                    cdx = cx - vx; cdy = cy - vy
-                    inc = ((adx * adx + ady * ady) * (bdx * cdy - cdx * bdy)
-                           - (bdx * bdx + bdy * bdy) * (adx * cdy - cdx * ady)
-                           + (cdx * cdx + cdy * cdy) * (adx * bdy - bdx * ady))
-                    score = -inc / d2
-                    if score < bestscore:
-                        bestscore = score
-                        best = i
-            i = nxt[i]
-        if best < 0:
-            return -1
-        a = prv[best]
-        c = nxt[best]
-        tris[nt, 0] = a
-        tris[nt, 1] = best
-        tris[nt, 2] = c
-        diag[nt, 0] = a
-        diag[nt, 1] = c
-        nt += 1
-        nxt[a] = c
-        prv[c] = a
-        start = c
-        remaining -= 1
-    # the last triangle: only its shape needs checking
-    b = start
-    a = prv[b]
-    c = nxt[b]
-    ax = px[a]; ay = py[a]; bx = px[b]; by = py[b]; cx = px[c]; cy = py[c]
-    d2 = _orient(ax, ay, bx, by, cx, cy)
-    if not d2 > 0.0:
-        return -1
-    lab = math.sqrt((bx - ax) ** 2 + (by - ay) ** 2)
-    lbc = math.sqrt((cx - bx) ** 2 + (cy - by) ** 2)
-    lca = math.sqrt((ax - cx) ** 2 + (ay - cy) ** 2)
-    smallest = min(lab, min(lbc, lca))
-    if d2 < sin_min * (lab * lbc * lca / smallest):
-        return -1
-    tris[nt, 0] = a
-    tris[nt, 1] = b
-    tris[nt, 2] = c
-    nt += 1
-    return nt
 
 
 @njit(cache=True)
@@ -314,9 +173,9 @@ def _locate(x, y, ntri, tris, px, py):
     b0b = 0.0; b1b = 0.0; b2b = 0.0
     for j in range(ntri):
         a = tris[j, 0]; b = tris[j, 1]; c = tris[j, 2]
-        d = _orient(px[a], py[a], px[b], py[b], px[c], py[c])
-        w0 = _orient(x, y, px[b], py[b], px[c], py[c]) / d
-        w1 = _orient(px[a], py[a], x, y, px[c], py[c]) / d
+        d = orient(px[a], py[a], px[b], py[b], px[c], py[c])
+        w0 = orient(x, y, px[b], py[b], px[c], py[c]) / d
+        w1 = orient(px[a], py[a], x, y, px[c], py[c]) / d
         w2 = 1.0 - w0 - w1
         m = min(w0, min(w1, w2))
         if m > bestmin:
@@ -327,155 +186,6 @@ def _locate(x, y, ntri, tris, px, py):
                 break
     return best, b0b, b1b, b2b
 
-
-@njit(cache=True)
-def _walk(p, q, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, slack, maxsteps, out):
-    """Trace the segment p->q (original vertices) through the original triangulation.
-
-    Evaluates ``|dz| - eps`` at every crossing with an original edge and at every original
-    vertex on the segment. out[0] = max excess, out[1] = max ratio, out[2] = max |dz|.
-    Returns False on excess > slack or on any walk failure (conservative).
-    """
-    px = X[p]; py = Y[p]; zp = Z[p]
-    dx = X[q] - px; dy = Y[q] - py; dz = Z[q] - zp
-    L2 = dx * dx + dy * dy
-    if L2 <= 0.0:
-        return False
-    cur = p
-    steps = 0
-    while cur != q:
-        # at an original vertex on the line: find where the segment leaves it
-        found = 0
-        R = -1; Lv = -1; tri = -1; nxtv = -1
-        cx0 = X[cur]; cy0 = Y[cur]
-        for s in range(vt_ptr[cur], vt_ptr[cur + 1]):
-            t = vt_idx[s]
-            i = 0
-            if F0[t, 1] == cur:
-                i = 1
-            elif F0[t, 2] == cur:
-                i = 2
-            x = F0[t, (i + 1) % 3]
-            y = F0[t, (i + 2) % 3]
-            sx = dx * (Y[x] - py) - dy * (X[x] - px)
-            sy = dx * (Y[y] - py) - dy * (X[y] - px)
-            if sx == 0.0 and (X[x] - cx0) * dx + (Y[x] - cy0) * dy > 0.0:
-                found = 2; nxtv = x
-                break
-            if sy == 0.0 and (X[y] - cx0) * dx + (Y[y] - cy0) * dy > 0.0:
-                found = 2; nxtv = y
-                break
-            if sx < 0.0 and sy > 0.0:
-                found = 1; R = x; Lv = y; tri = t
-                break
-        if found == 0:
-            return False
-        if found == 2:
-            w = nxtv
-        else:
-            w = -1
-            # signed distances of the current edge's ends to the line (carried along: each
-            # vertex is classified once, which keeps the walk consistent)
-            sR = dx * (P[R, 1] - py) - dy * (P[R, 0] - px)
-            sL = dx * (P[Lv, 1] - py) - dy * (P[Lv, 0] - px)
-            while True:
-                steps += 1
-                if steps > maxsteps:
-                    return False
-                # crossing of the line with original edge R -> Lv
-                tt = sR / (sR - sL)
-                xR = P[R, 0]; yR = P[R, 1]
-                ix = xR + tt * (P[Lv, 0] - xR)
-                iy = yR + tt * (P[Lv, 1] - yR)
-                ss = ((ix - px) * dx + (iy - py) * dy) / L2
-                if ss < 0.0:
-                    ss = 0.0
-                elif ss > 1.0:
-                    ss = 1.0
-                z0 = P[R, 2] + tt * (P[Lv, 2] - P[R, 2])
-                e0 = P[R, 3] + tt * (P[Lv, 3] - P[R, 3])
-                d = abs(zp + ss * dz - z0)
-                ex = d - e0
-                if ex > slack:
-                    return False
-                if ex > out[0]:
-                    out[0] = ex
-                r = d / (e0 + slack)
-                if r > out[1]:
-                    out[1] = r
-                if d > out[2]:
-                    out[2] = d
-                # step into the triangle across R -> Lv
-                j = 0
-                if F0[tri, 1] == R:
-                    j = 1
-                elif F0[tri, 2] == R:
-                    j = 2
-                nt = N0[tri, j]
-                if nt < 0:
-                    return False
-                o = F0[nt, 0]
-                if o == R or o == Lv:
-                    o = F0[nt, 1]
-                    if o == R or o == Lv:
-                        o = F0[nt, 2]
-                so = dx * (P[o, 1] - py) - dy * (P[o, 0] - px)
-                tri = nt
-                if so == 0.0:
-                    w = o
-                    break
-                elif so > 0.0:
-                    Lv = o
-                    sL = so
-                else:
-                    R = o
-                    sR = so
-        # original vertex w on the segment
-        if w != q:
-            ss = ((X[w] - px) * dx + (Y[w] - py) * dy) / L2
-            if ss <= 0.0 or ss >= 1.0:
-                return False  # not progressing: numerically inconsistent, refuse
-            d = abs(zp + ss * dz - Z[w])
-            ex = d - E[w]
-            if ex > slack:
-                return False
-            if ex > out[0]:
-                out[0] = ex
-            r = d / (E[w] + slack)
-            if r > out[1]:
-                out[1] = r
-            if d > out[2]:
-                out[2] = d
-        steps += 1
-        if steps > maxsteps:
-            return False
-        cur = w
-    return True
-
-
-@njit(cache=True)
-def _fan(k, apex, px, py, sin_min, use_floor, fl, tris, diag):
-    """Fan triangulation of the star polygon from `apex`; False if a triangle is invalid."""
-    for j in range(k - 2):
-        a = apex
-        b = (apex + 1 + j) % k
-        c = (apex + 2 + j) % k
-        ax = px[a]; ay = py[a]; bx = px[b]; by = py[b]; cx = px[c]; cy = py[c]
-        d2 = _orient(ax, ay, bx, by, cx, cy)
-        if not d2 > 0.0:
-            return False
-        lab = math.sqrt((bx - ax) ** 2 + (by - ay) ** 2)
-        lbc = math.sqrt((cx - bx) ** 2 + (cy - by) ** 2)
-        lca = math.sqrt((ax - cx) ** 2 + (ay - cy) ** 2)
-        smallest = min(lab, min(lbc, lca))
-        if d2 < sin_min * (lab * lbc * lca / smallest):
-            return False
-        if use_floor and j < k - 3 and lca > max(fl[a], fl[c]):
-            return False
-        tris[j, 0] = a; tris[j, 1] = b; tris[j, 2] = c
-        if j < k - 3:
-            diag[j, 0] = a; diag[j, 1] = c
-    return True
 
 
 
@@ -547,12 +257,13 @@ def _hole_error(v, k, tris, diag, ring_v, ring_t, px, py, X, Y, Z, E, P, F0, N0,
         if u < 0:
             break
     # (c) crossings of the new diagonals with original edges
+    hit = np.empty(4, dtype=np.int64)
     out[0] = maxex
     out[1] = maxr
     out[2] = maxd
     for dd in range(k - 3):
-        if not _walk(ring_v[diag[dd, 0]], ring_v[diag[dd, 1]], X, Y, Z, E, P, F0, N0, vt_ptr,
-                     vt_idx, slack, maxsteps, out):
+        if not walk(ring_v[diag[dd, 0]], ring_v[diag[dd, 1]], X, Y, Z, E, P, F0, N0, vt_ptr,
+                     vt_idx, slack, maxsteps, out, hit):
             return False
     return True
 
@@ -568,7 +279,7 @@ def _evaluate(v, commit, thr, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, ali
     = 1 then, else 0).
     """
     res[3] = 0.0
-    k = _ring(v, CF, CN, vtri, ring_v, ring_t, ring_i, ring_v.shape[0])
+    k = ring(v, CF, CN, vtri, ring_v, ring_t, ring_i, ring_v.shape[0])
     if k < 3:
         return -1
     for j in range(k):
@@ -579,18 +290,18 @@ def _evaluate(v, commit, thr, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, ali
     out = np.empty(3)
     ntri = k - 2
     # 1st choice: Delaunay-like ear clipping
-    ok = _ear_clip(k, px, py, X[v], Y[v], sin_min, use_floor, fl, tris, diag, prv, nxt) == ntri
+    ok = ear_clip(k, px, py, X[v], Y[v], sin_min, use_floor, fl, tris, diag, prv, nxt) == ntri
     if ok:
         ok = _hole_error(v, k, tris, diag, ring_v, ring_t, px, py, X, Y, Z, E, P, F0, N0, vt_ptr,
                          vt_idx, head, nxt_l, slack, maxsteps, out)
-    if not ok and 3 < k <= _FANMAX:
+    if not ok and 3 < k <= FANMAX:
         # 2nd choice: the best valid fan (data-dependent alternatives: along a ridge or a
         # valley the Delaunay diagonals are often the wrong ones)
         best_apex = -1
         best = np.empty(3)
         best[1] = np.inf
         for apex in range(k):
-            if not _fan(k, apex, px, py, sin_min, use_floor, fl, tris, diag):
+            if not fan(k, apex, px, py, sin_min, use_floor, fl, tris, diag):
                 continue
             if _hole_error(v, k, tris, diag, ring_v, ring_t, px, py, X, Y, Z, E, P, F0, N0,
                            vt_ptr, vt_idx, head, nxt_l, slack, maxsteps, out):
@@ -598,7 +309,7 @@ def _evaluate(v, commit, thr, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, ali
                     best[0] = out[0]; best[1] = out[1]; best[2] = out[2]
                     best_apex = apex
         if best_apex >= 0:
-            _fan(k, best_apex, px, py, sin_min, use_floor, fl, tris, diag)
+            fan(k, best_apex, px, py, sin_min, use_floor, fl, tris, diag)
             out[0] = best[0]; out[1] = best[1]; out[2] = best[2]
             ok = True
     if not ok:
@@ -737,7 +448,7 @@ def _run(phase, budget, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vt
     acc: [removed, evaluations, max_excess, max_abs_dz]. Returns the number of removals done
     (phase 1) and stops after `budget` removals so that the caller can report progress.
     """
-    kmax = _KMAX
+    kmax = KMAX
     ring_v = np.empty(kmax, dtype=np.int64)
     ring_t = np.empty(kmax, dtype=np.int64)
     ring_i = np.empty(kmax, dtype=np.int64)
@@ -818,35 +529,6 @@ def _run(phase, budget, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vt
 # --------------------------------------------------------------------------------------------
 
 
-def _adjacency(faces: NDArray[np.int64], n: int) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
-    """Triangle adjacency (m, 3) across edge j = (f[j], f[j+1]) and a boundary-vertex mask.
-
-    Raises MeshError for an edge used twice in the same direction (inconsistent orientation or
-    a non-manifold edge).
-    """
-    m = len(faces)
-    a = faces.reshape(-1)
-    b = np.roll(faces, -1, axis=1).reshape(-1)
-    key = a * n + b
-    order = np.argsort(key, kind="stable")
-    ks = key[order]
-    if m and np.any(ks[1:] == ks[:-1]):
-        raise MeshError(
-            "an edge is used twice in the same direction: faces are not consistently oriented "
-            "or the surface is not a manifold",
-            hint="the transition surface must be a 2.5D manifold triangulation, CCW in plan",
-        )
-    twin_key = b * n + a
-    pos = np.searchsorted(ks, twin_key)
-    pos = np.minimum(pos, len(ks) - 1)
-    has = ks[pos] == twin_key if m else np.zeros(0, bool)
-    nbr = np.full(3 * m, -1, dtype=np.int64)
-    nbr[has] = order[pos[has]] // 3
-    boundary = np.zeros(n, dtype=bool)
-    boundary[a[~has]] = True
-    boundary[b[~has]] = True
-    return nbr.reshape(m, 3), boundary
-
 
 def simplify(
     vertices: NDArray[np.float64],
@@ -857,8 +539,9 @@ def simplify(
     density_floor: NDArray[np.float64] | None = None,
     progress: Callable[[float], None] | None = None,
     tol: Tolerance = DEFAULT,
+    method: str = "refine",
 ) -> SimplifyResult:
-    """Greedy variable-error vertex-removal simplification of a height-field TIN.
+    """Variable-error simplification of a height-field TIN, exact vertical bound.
 
     Parameters
     ----------
@@ -872,88 +555,97 @@ def simplify(
         Vertices that must stay (inner borders, boundary of R). Vertices on the mesh boundary
         are frozen in any case.
     density_floor : (n,) float64, optional
-        Longest edge allowed at each vertex (see :func:`density_floor_field`): a removal is
-        refused if it creates an edge longer than the larger bound of its two endpoints.
+        Longest edge allowed at each vertex (see :func:`density_floor_field`): a new edge
+        longer than the larger bound of its two endpoints is refused.
     progress : callable(float), optional
-        Called with a fraction in [0, 1] from time to time (removals done over removable
-        vertices, then 1.0 at the end).
+        Called with a fraction in [0, 1] from time to time, then 1.0 at the end.
     tol : Tolerance
         ``sliver_angle_deg`` is the smallest angle a new triangle may have.
+    method : ``"refine"`` (default) or ``"removal"``
+        ``refine`` (:func:`collar.refine.refine`): greedy insertion from the frozen vertices,
+        then removal on the refined surface -- cost follows the output, 8-15x faster at 1 M
+        vertices with fewer or equal faces (bench/results.md). ``removal``: greedy vertex removal
+        from the full surface (this module), kept as the reference the refinement is measured
+        against.
 
     Returns
     -------
     SimplifyResult
     """
-    import time
+    if method == "refine":
+        from collar.refine import refine  # the refinement builds on this module's removal pass
 
+        return refine(vertices, faces, eps, frozen, density_floor=density_floor, progress=progress, tol=tol)
+    if method != "removal":
+        raise InputError(f"unknown simplification method {method!r}", hint="use refine or removal")
     t_start = time.perf_counter()
-    vertices = np.ascontiguousarray(vertices, dtype=np.float64)
-    faces = np.ascontiguousarray(faces, dtype=np.int64)
-    validate_arrays(vertices, faces)
-    n = len(vertices)
-    m = len(faces)
-    eps = np.ascontiguousarray(eps, dtype=np.float64)
-    frozen = np.ascontiguousarray(frozen, dtype=bool)
-    if eps.shape != (n,):
-        raise InputError(f"eps must have shape ({n},), got {eps.shape}")
-    if frozen.shape != (n,):
-        raise InputError(f"frozen must have shape ({n},), got {frozen.shape}")
-    if not np.all(np.isfinite(eps)) or np.any(eps < 0):
-        raise InputError("eps must be finite and >= 0 at every vertex")
-    use_floor = density_floor is not None
-    if use_floor:
-        floor = np.ascontiguousarray(density_floor, dtype=np.float64)
-        if floor.shape != (n,):
-            raise InputError(f"density_floor must have shape ({n},), got {floor.shape}")
-    else:
-        floor = np.zeros(1)
+    tin = OriginalTIN(vertices, faces, eps, frozen, density_floor)
+    n = tin.n
+    if tin.m == 0:
+        return SimplifyResult(np.zeros(n, bool), tin.faces.copy(), 0, {"max_excess": 0.0})
+    state = RemovalState.full(tin)
+    return remove_vertices(tin, state, progress=progress, tol=tol, t_start=t_start)
 
-    if m == 0:
-        return SimplifyResult(np.zeros(n, bool), faces.copy(), 0, {"max_excess": 0.0})
-    area2 = signed_area_2d(vertices, faces)
-    if np.any(~(area2 > 0)):
-        nbad = int(np.count_nonzero(~(area2 > 0)))
-        raise MeshError(
-            f"{nbad} faces are clockwise or degenerate in plan (first: face "
-            f"{int(np.flatnonzero(~(area2 > 0))[0])})",
-            hint="simplification needs a height field: CCW, non-degenerate triangles in plan",
-        )
-    N0, boundary = _adjacency(faces, n)
 
-    # local origin: keep the georeferenced decimals out of the arithmetic
-    lo = vertices.min(axis=0)
-    hi = vertices.max(axis=0)
-    centre = 0.5 * (lo + hi)
-    X = vertices[:, 0] - centre[0]
-    Y = vertices[:, 1] - centre[1]
-    Z = vertices[:, 2] - centre[2]
-    # x, y, z, eps side by side: the hole's points are visited in no spatial order, one
-    # cache line per point instead of four
-    P = np.ascontiguousarray(np.stack([X, Y, Z, eps], axis=1))
-    scale = max(1.0, float(np.max(hi[:2] - lo[:2])), float(hi[2] - lo[2]))
-    slack = 1e-12 * scale
+@dataclass
+class RemovalState:
+    """The current surface a removal pass starts from: triangles (``CF``, indexing the
+    original vertices), their adjacency ``CN``, one incident triangle per kept vertex and, per
+    current triangle, the linked list of the original vertices already gone that lie in it."""
 
-    # vertex -> original triangles (CSR) and one incident triangle per vertex
-    flat = faces.reshape(-1)
-    counts = np.bincount(flat, minlength=n)
-    vt_ptr = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum(counts, out=vt_ptr[1:])
-    vt_idx = (np.argsort(flat, kind="stable") // 3).astype(np.int64)
-    referenced = counts > 0
-    vtri = np.full(n, -1, dtype=np.int64)
-    vtri[flat[::-1]] = (np.arange(3 * m, dtype=np.int64) // 3)[::-1]
+    CF: NDArray[np.int64]
+    CN: NDArray[np.int64]
+    vtri: NDArray[np.int64]
+    keep: NDArray[np.bool_]
+    head: NDArray[np.int64]
+    nxt_l: NDArray[np.int64]
 
-    # interior vertices whose star is not one closed fan ("pinched") are frozen as well
-    ring_len = _ring_lengths(faces, N0, vtri, counts)
-    pinched = referenced & ~boundary & (ring_len != counts)
-    removable = referenced & ~boundary & ~frozen & ~pinched
+    @classmethod
+    def full(cls, tin: OriginalTIN) -> "RemovalState":
+        """The unsimplified surface itself: nothing removed yet."""
+        return cls(tin.faces.copy(), tin.N0.copy(), tin.vt.first.copy(), tin.referenced.copy(),
+                   np.full(tin.m, -1, dtype=np.int64), np.full(tin.n, -1, dtype=np.int64))
 
-    CF = faces.copy()
-    CN = N0.copy()
+    @classmethod
+    def from_surface(cls, tin: OriginalTIN, faces: NDArray[np.int64], keep: NDArray[np.bool_],
+                     point_tri: NDArray[np.int64]) -> "RemovalState":
+        """A coarser surface over the same domain: ``faces`` (current triangles), ``keep``
+        (their vertices) and ``point_tri`` (the current triangle holding each removed vertex)."""
+        faces = np.ascontiguousarray(faces, dtype=np.int64)
+        CN, _ = adjacency(faces, tin.n)
+        vtri = vertex_triangles(faces, tin.n).first
+        head = np.full(len(faces), -1, dtype=np.int64)
+        nxt_l = np.full(tin.n, -1, dtype=np.int64)
+        _link_points(point_tri, head, nxt_l)
+        return cls(faces.copy(), CN, vtri, keep.copy(), head, nxt_l)
+
+
+@njit(cache=True)
+def _link_points(point_tri, head, nxt_l):
+    for u in range(point_tri.shape[0]):
+        t = point_tri[u]
+        if t >= 0:
+            nxt_l[u] = head[t]
+            head[t] = u
+
+
+def remove_vertices(
+    tin: OriginalTIN,
+    state: RemovalState,
+    *,
+    progress: Callable[[float], None] | None = None,
+    tol: Tolerance = DEFAULT,
+    t_start: float | None = None,
+) -> SimplifyResult:
+    """Greedy removal from ``state`` (a surface within eps of ``tin``) until nothing can go.
+
+    Every removal is tested against the ORIGINAL surface, so the result stays within eps.
+    """
+    t_start = time.perf_counter() if t_start is None else t_start
+    n, m = tin.n, len(state.CF)
+    keep = state.keep
+    removable = tin.removable & keep
     alive = np.ones(m, dtype=bool)
-    keep = referenced.copy()
-    head = np.full(m, -1, dtype=np.int64)
-    nxt_l = np.full(n, -1, dtype=np.int64)
     stamp = np.zeros(n, dtype=np.int64)
     dirty = np.zeros(n, dtype=bool)
     lastkey = np.full(n, np.inf)
@@ -964,11 +656,10 @@ def simplify(
     hn = np.zeros(1, dtype=np.int64)
     acc = np.array([0.0, 0.0, -np.inf, 0.0])
     sin_min = math.sin(math.radians(tol.sliver_angle_deg))
-    maxsteps = 4 * m + 16
-
-    args = (X, Y, Z, eps, P, faces, N0, vt_ptr, vt_idx, CF, CN, alive, vtri, keep, removable,
-            head, nxt_l, stamp, dirty, lastkey, hk, hv, hs, hn, sin_min, use_floor, floor, slack,
-            maxsteps, acc)
+    args = (tin.X, tin.Y, tin.Z, tin.eps, tin.P, tin.faces, tin.N0, tin.vt.ptr, tin.vt.idx,
+            state.CF, state.CN, alive, state.vtri, keep, removable, state.head, state.nxt_l, stamp,
+            dirty, lastkey, hk, hv, hs, hn, sin_min, tin.use_floor, tin.floor, tin.slack,
+            tin.maxsteps, acc)
     t_prep = time.perf_counter()
     _run(0, 0, *args)
     t_init = time.perf_counter()
@@ -982,14 +673,15 @@ def simplify(
             break
     if progress is not None:
         progress(1.0)
-    out_faces = CF[alive]
+    out_faces = state.CF[alive]
     stats = {
+        "method": "removal",
         "max_excess": float(acc[2]) if acc[0] > 0 else 0.0,
         "max_abs_dz": float(acc[3]),
-        "slack": slack,
+        "slack": tin.slack,
         "evaluations": int(acc[1]),
-        "frozen": int(np.count_nonzero(referenced & ~removable)),
-        "unreferenced": int(np.count_nonzero(~referenced)),
+        "frozen": int(np.count_nonzero(tin.referenced & ~tin.removable)),
+        "unreferenced": int(np.count_nonzero(~tin.referenced)),
         "removable": n_removable,
         "seconds": time.perf_counter() - t_start,
         "seconds_prepare": t_prep - t_start,
@@ -997,31 +689,3 @@ def simplify(
         "numba": HAVE_NUMBA,
     }
     return SimplifyResult(keep=keep, faces=out_faces, removed=int(acc[0]), stats=stats)
-
-
-@njit(cache=True)
-def _ring_lengths(faces, N0, vtri, counts):
-    """Length of the closed fan found by rotating around each interior vertex (-1 if open)."""
-    n = vtri.shape[0]
-    out = np.full(n, -1, dtype=np.int64)
-    for v in range(n):
-        t0 = vtri[v]
-        if t0 < 0:
-            continue
-        t = t0
-        k = 0
-        while True:
-            i = 0
-            if faces[t, 1] == v:
-                i = 1
-            elif faces[t, 2] == v:
-                i = 2
-            k += 1
-            t = N0[t, (i + 2) % 3]
-            if t < 0:
-                k = -1
-                break
-            if t == t0 or k > counts[v]:
-                break
-        out[v] = k
-    return out

@@ -1,0 +1,70 @@
+"""numba for the step-4 kernels, optional, with its machine code compiled ahead.
+
+Why ahead: compiling the step-4 kernels costs tens of seconds of CPU (DESIGN §7: ~30 s on the
+first demo of a fresh install). ``cache=True`` keeps the machine code on disk (in
+``__pycache__`` next to the sources, or numba's per-user cache directory when that is not
+writable, or ``NUMBA_CACHE_DIR``), so only the very first process pays. ``python -m
+collar.jit`` pays it at install time instead: ``make venv`` and the Docker image run it, so a
+user's first ``collar run`` starts simplifying at once.
+
+Without numba the same kernels run as plain Python (about two orders of magnitude slower).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Callable
+
+try:  # numba is optional: the same code runs as plain Python (slowly) without it
+    from numba import njit as _numba_njit
+
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover - exercised only where numba is missing
+    HAVE_NUMBA = False
+    _numba_njit = None
+
+__all__ = ["HAVE_NUMBA", "njit", "compile_ahead"]
+
+
+def njit(*args: Any, **kwargs: Any) -> Any:
+    """``numba.njit`` when numba is installed, else the identity decorator."""
+    if _numba_njit is not None:
+        return _numba_njit(*args, **kwargs)
+    if args and callable(args[0]):
+        return args[0]
+    return lambda f: f
+
+
+def compile_ahead() -> float:
+    """Compile (or load from the cache) every step-4 kernel on a tiny surface; returns seconds.
+
+    Runs both simplifiers, the exactness walk and the ``lr-irregularity`` kernel with the
+    argument types a real run uses, so the cache holds exactly the signatures a run needs.
+    """
+    import numpy as np
+
+    from collar.epsilon import lr_irregularity
+    from collar.refine import refine
+    from collar.simplify import simplify
+
+    t = time.perf_counter()
+    g = np.linspace(0.0, 4.0, 6)
+    x, y = np.meshgrid(g, g)
+    z = np.sin(x) * np.cos(y)
+    v = np.c_[x.ravel(), y.ravel(), z.ravel()]
+    idx = np.arange(36).reshape(6, 6)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    f = np.concatenate([np.c_[a, b, c], np.c_[a, c, d]]).astype(np.int64)
+    eps = np.full(len(v), 0.05)
+    frozen = np.zeros(len(v), bool)
+    floor = np.full(len(v), 2.0)
+    for fl in (None, floor):
+        simplify(v, f, eps, frozen, density_floor=fl, method="removal")
+        refine(v, f, eps, frozen, density_floor=fl)
+    lr_irregularity(v, f)
+    return time.perf_counter() - t
+
+
+if __name__ == "__main__":  # python -m collar.jit
+    s = compile_ahead()
+    print(f"collar: step-4 kernels compiled/loaded in {s:.1f} s (numba: {HAVE_NUMBA})")

@@ -493,3 +493,14 @@ class OriginalTIN:
         pinched = self.referenced & ~self.boundary & (rl != self.vt.counts)
         self.removable = self.referenced & ~self.boundary & ~frozen & ~pinched
         self.maxsteps = 4 * self.m + 16
+
+    def set_eps(self, eps) -> None:
+        """Another tolerance field on the same surface (the curve's levels reuse the rest)."""
+        eps = np.ascontiguousarray(eps, dtype=np.float64)
+        if eps.shape != (self.n,) or not np.all(np.isfinite(eps)) or np.any(eps < 0):
+            from collar.errors import InputError
+
+            raise InputError(f"eps must be finite, >= 0 and of shape ({self.n},)")
+        self.eps = eps
+        if self.m:
+            self.P[:, 3] = eps

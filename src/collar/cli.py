@@ -14,6 +14,7 @@ from pathlib import Path
 
 import click
 
+from collar.eps_strategies import STRATEGIES
 from collar.errors import CollarError
 
 log = logging.getLogger("collar")
@@ -228,7 +229,7 @@ def borders_load(hr_name: str, file: Path | None, from_table: str | None, border
 _weight_option = click.option("--weight", default="spline", show_default=True,
                               help="Blend weight: spline (eq. 3), linear, or power:A.")
 _eps_options = [
-    click.option("--eps-strategy", type=click.Choice(["none", "sigma-h", "lr-irregularity", "curve", "value"]),
+    click.option("--eps-strategy", type=click.Choice(list(STRATEGIES)),
                  default=None, help="How to choose eps_max for simplification (default: value if --eps-max, "
                                     "sigma-h if --sigma-h, else none)."),
     click.option("--eps-max", type=float, default=None, help="Fixed eps_max in data units."),

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from collar.eps_strategies import STRATEGIES
 from collar.errors import InputError
 from collar.mesh import signed_area_2d, validate_arrays
 from collar._kernels import FANMAX, KMAX, adjacency, ear_clip, fan, njit, ring, vertex_triangles
@@ -50,7 +51,6 @@ __all__ = [
     "STRATEGIES",
 ]
 
-STRATEGIES = ("sigma-h", "lr-irregularity", "curve", "none")
 
 
 @dataclass
@@ -92,7 +92,7 @@ class Curve:
 class EpsChoice:
     """eps_max with how and why it was chosen.
 
-    ``strategy`` is one of :data:`STRATEGIES` or ``"value"``; ``skip`` is True for ``none``.
+    ``strategy`` is one of :data:`collar.eps_strategies.STRATEGIES`; ``skip`` is True for ``none``.
     ``curve`` holds the sweep for the ``curve`` strategy.
     """
 
@@ -307,8 +307,10 @@ def simplification_curve(
     workers: int | None = os.cpu_count(),
     *,
     kind: str = "spline",
+    method: str = "levels",
+    max_fraction: float = 0.5,
 ) -> Curve:
-    """Triangle count after simplification for each eps_max of a sweep (in parallel).
+    """Triangle count after simplification for each eps_max of a sweep.
 
     Parameters
     ----------
@@ -319,7 +321,13 @@ def simplification_curve(
     eps_values : (s,) float64, optional
         The sweep; default 21 values from 0 to 5 % of the height range.
     workers : int
-        Processes (1 runs in this process).
+        Processes for ``method="each"`` (1 runs in this process).
+    method : ``"levels"`` (default) or ``"each"``
+        ``levels``: one refinement from the largest eps_max down
+        (:func:`collar.refine.refine_levels`): the sweep costs about one refinement; it stops
+        after the first eps_max whose output exceeds ``max_fraction`` of the input vertices, and
+        counts the refined surface (an upper bound of the final output). ``each``: a full
+        simplification per eps_max (in parallel), exact counts, the old way.
     """
     vertices = np.ascontiguousarray(vertices, dtype=np.float64)
     if eps_values is None:
@@ -328,6 +336,14 @@ def simplification_curve(
     if len(eps_values) == 0 or np.any(eps_values < 0) or not np.all(np.isfinite(eps_values)):
         raise InputError("eps_values must be a non-empty list of finite numbers >= 0")
     args = (vertices, np.asarray(faces, np.int64), np.asarray(d_n, np.float64), np.asarray(frozen, bool), kind)
+    if method == "levels":
+        from collar.refine import refine_levels
+
+        unit = tolerance_field(args[2], 1.0, kind)
+        e, nf, nv = refine_levels(args[0], args[1], unit, args[3], eps_values, max_fraction=max_fraction)
+        return Curve(e, nf, nv)
+    if method != "each":
+        raise InputError(f"unknown curve method {method!r}", hint="use levels or each")
     workers = max(1, min(int(workers or 1), len(eps_values)))
     if workers == 1:
         _worker_init(*args)
@@ -456,5 +472,5 @@ def choose_eps_max(
         return choice
     raise InputError(
         f"unknown eps_max strategy {strategy!r}",
-        hint="use sigma-h, lr-irregularity, curve, none or a number",
+        hint=f"use {', '.join(x for x in STRATEGIES if x != 'value')} or a number",
     )

@@ -646,28 +646,29 @@ def refine_levels(
     """The simplification curve in one refinement: faces and vertices at each eps level.
 
     ``eps = eps_unit * level``. Levels are taken from the largest down; the refinement of a
-    level goes on from the previous one's vertices (a surface within a larger eps is a valid
-    start for a smaller one), so the whole sweep costs about one refinement at its smallest
-    level. The sweep stops below the level whose output exceeds ``max_fraction`` of the input
-    vertices (the curve's knee lies well above: issue 14 allows raising the smallest eps to
-    where the output is 50 % of the input). Counts are of the refined surface (no removal
-    pass), an upper bound of what :func:`refine` gives at that eps.
+    level goes on from the previous one's vertices and constraints (a surface within a larger
+    eps is a valid start for a smaller one), so the whole sweep costs about one refinement at
+    its smallest level. The sweep stops after the first level whose output exceeds
+    ``max_fraction`` of the input vertices (the knee lies well above; issue 14 allows raising
+    the smallest eps to where the output is 50 % of the input). Counts are those of the refined
+    surface, before the removal pass of :func:`refine`: an upper bound of its output, measured
+    in bench/results.md.
 
     Returns (levels done, increasing; n_faces; n_vertices).
     """
     lv = np.sort(np.asarray(levels, dtype=np.float64))[::-1]
-    tin0 = OriginalTIN(vertices, faces, eps_unit, frozen)
-    r = None
+    unit = np.asarray(eps_unit, dtype=np.float64)
+    tin = OriginalTIN(vertices, faces, unit * (lv[0] if len(lv) else 0.0), frozen)
     done_e: list[float] = []
     nf: list[int] = []
     nv: list[int] = []
-    n_ref = int(tin0.referenced.sum())
+    if tin.m == 0:
+        return np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64)
+    r = _Refiner(tin, tol)
+    n_ref = int(tin.referenced.sum())
     for e in lv.tolist():
-        tin = OriginalTIN(vertices, faces, np.asarray(eps_unit) * e, frozen) if e != 1.0 else tin0
-        if r is None:
-            r = _Refiner(tin, tol)
-        else:
-            r.tin = tin
+        tin.set_eps(unit * e)
+        r.verified = np.zeros(0, dtype=np.int64)  # an edge within a larger eps may not be within this one
         F = r.run()
         done_e.append(e)
         nf.append(len(F))

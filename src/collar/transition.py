@@ -28,7 +28,7 @@ class TransitionParams:
     """What a run asks for (``model.runs.params``)."""
 
     weight: str = "spline"
-    eps_strategy: str = "none"  # none | sigma-h | lr-irregularity | curve | value
+    eps_strategy: str = "none"  # one of collar.eps_strategies.STRATEGIES
     eps_max: float | None = None
     sigma_h: float | None = None
     density_floor: bool = False
@@ -92,7 +92,7 @@ def build_transition_surface(
 
         report("simplify", 0.0)
         t = time.perf_counter()
-        frozen = mesh.on_inner_border | mesh.on_r_boundary
+        frozen = frozen_vertices(mesh)
         strategy: str | float = params.eps_max if params.eps_strategy == "value" else params.eps_strategy
         lr_imported = inp.lr_xyz
         choice = choose_eps_max(
@@ -133,6 +133,18 @@ def build_transition_surface(
         **{f"triangulate_{k}": v for k, v in mesh.stats.items() if isinstance(v, (int, float))},
     }
     return TransitionResult(cols, out_faces, mesh, bl, (xyz, mesh.faces), counts, timings, epsilon, stats)
+
+
+def frozen_vertices(mesh: TransitionMesh) -> NDArray[np.bool_]:
+    """The vertices step 4 keeps whatever eps allows: the inner borders, the outer border with
+    its LR-edge crossings (``on_outer_border`` holds the whole outer chain), the boundary of R and every vertex outside the outer border.
+
+    Why the outside ones: there the transition surface is the LR surface cut by the border
+    (DESIGN §3 step 2); keeping its vertices keeps it so exactly, and the LR edge pieces
+    between the outer border and the boundary of R stay as they are (their ends are all
+    kept, so the simplifier keeps them as constraints).
+    """
+    return mesh.on_inner_border | mesh.on_outer_border | mesh.on_r_boundary | ~mesh.in_zone_c
 
 
 def _spacings(mesh: TransitionMesh) -> tuple[float, float]:

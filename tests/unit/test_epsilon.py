@@ -103,7 +103,7 @@ def _collar(seed=1):
 def test_simplification_curve_and_choice(tmp_path, workers):
     v, f, d_n, border = _collar()
     eps = np.linspace(0, 0.3, 7)
-    curve = simplification_curve(v, f, d_n, border, eps, workers=workers)
+    curve = simplification_curve(v, f, d_n, border, eps, workers=workers, method="each" if workers == 2 else "levels")
     assert np.all(np.diff(curve.n_faces) <= 0) and curve.n_faces[0] <= len(f)
     again = Curve.from_json(curve.to_json())
     assert np.array_equal(again.n_faces, curve.n_faces)

@@ -1,4 +1,5 @@
-"""Benchmark of step 4: removals per second, and quality against MeshLab's quadric collapse.
+"""Benchmark of step 4: refinement vs removal vs pydelatin (issue 14), the curve sweep,
+removals per second, and quality against MeshLab's quadric collapse.
 
 ``run()`` returns a dict of figures; ``python bench/bench_simplify.py [sizes...]`` prints it as
 JSON. Surfaces are transition-like: a square DEM patch (``shared/data/dem_minnesota_1m.npz``
@@ -101,7 +102,8 @@ def _quadric_collapse(v: np.ndarray, f: np.ndarray, target_faces: int, placement
 def _warm_up() -> None:
     """Compile / load the numba kernels once so the first size does not pay for it."""
     v, f, d_n, frozen, _ = transition_surface(400)
-    simplify(v, f, tolerance_field(d_n, 0.25), frozen)
+    for method in ("refine", "removal"):
+        simplify(v, f, tolerance_field(d_n, 0.25), frozen, method=method)
 
 
 def bench_speed(sizes=(10_000, 100_000, 1_000_000), eps_max: float = 0.25) -> list[dict]:
@@ -119,8 +121,11 @@ def bench_speed(sizes=(10_000, 100_000, 1_000_000), eps_max: float = 0.25) -> li
         v, f, d_n, frozen, name = transition_surface(n)
         eps = tolerance_field(d_n, eps_max)
         t = time.perf_counter()
+        rr = simplify(v, f, eps, frozen, method="refine")
+        dt_refine = time.perf_counter() - t
+        t = time.perf_counter()
         c = time.process_time()
-        r = simplify(v, f, eps, frozen)
+        r = simplify(v, f, eps, frozen, method="removal")
         dt = time.perf_counter() - t
         cpu = time.process_time() - c  # the machine is shared: CPU time is the steadier figure
         greedy = dt - r.stats["seconds_prepare"] - r.stats["seconds_initial_queue"]
@@ -134,6 +139,8 @@ def bench_speed(sizes=(10_000, 100_000, 1_000_000), eps_max: float = 0.25) -> li
             "removals_per_cpu_s": round(r.removed / max(cpu, 1e-9)),
             "removals_per_s_greedy_phase": round(r.removed / max(greedy, 1e-9)),
             "evaluations": r.stats["evaluations"], "eps_max": eps_max, "source": name,
+            "refine_seconds": round(dt_refine, 3), "refine_faces_out": int(len(rr.faces)),
+            "removal_over_refine_seconds": round(dt / max(dt_refine, 1e-9), 2),
             "target_removals_per_s": 50_000, "met": r.removed / dt >= 50_000,
         }
         if have_meshlab:
@@ -200,16 +207,133 @@ def bench_quadric(n_vertices: int = 40_000, target_fraction: float = 0.1) -> dic
     return res
 
 
-def run(sizes=(10_000, 100_000, 1_000_000)) -> dict:
-    """All figures: ``speed`` (per size) and ``quadric`` (equal-error comparison)."""
+def dem_grid(side: int):
+    """The Minnesota 1 m DEM as a grid TIN of side x side vertices (mirror-tiled past 400).
+
+    Returns vertices (n, 3) with x = column, y = row, faces (m, 3) CCW, and the height grid.
+    """
+    src, _ = _height_source()
+    big = src
+    while min(big.shape) < side:
+        big = np.block([[big, big[:, ::-1]], [big[::-1], big[::-1, ::-1]]])
+    z = np.ascontiguousarray(big[:side, :side], dtype=np.float64)
+    x, y = np.meshgrid(np.arange(side, dtype=float), np.arange(side, dtype=float))
+    v = np.c_[x.ravel(), y.ravel(), z.ravel()]
+    idx = np.arange(side * side).reshape(side, side)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    f = np.concatenate([np.c_[a, b, c], np.c_[a, c, d]]).astype(np.int64)
+    return v, f, z
+
+
+def _pydelatin(z: np.ndarray, eps: float):
+    """pydelatin (greedy insertion on the grid) at max_error eps; faces in our vertex indexing.
+
+    pydelatin flips the y axis (its y = rows - 1 - row) and returns float32 heights: its
+    vertices are mapped back to our grid indices, whose float64 heights are the true ones.
+    """
+    from pydelatin import Delatin
+
+    t = time.perf_counter()
+    d = Delatin(z, max_error=eps)
+    dt = time.perf_counter() - t
+    H, W = z.shape
+    pv = np.rint(d.vertices[:, :2]).astype(np.int64)
+    ours = (H - 1 - pv[:, 1]) * W + pv[:, 0]
+    pf = ours[np.asarray(d.triangles, np.int64)]
+    return pf, dt
+
+
+def bench_issue14(sides=(316, 1000), eps_values=(0.05, 0.1, 0.2, 0.5), true_error_up_to: int = 316) -> list[dict]:
+    """Issue 14's table, same run: uniform eps on the DEM grid, faces and seconds of the
+    refinement (default), of the removal simplifier, and of pydelatin; pydelatin's true max
+    error (checker: every grid vertex and every edge crossing) where the grid is small enough
+    to check in bench time (``true_error_up_to``)."""
+    rows = []
+    for side in sides:
+        v, f, z = dem_grid(side)
+        frozen = np.zeros(len(v), bool)
+        for e in eps_values:
+            eps = np.full(len(v), e)
+            row: dict = {"vertices": int(len(v)), "faces_in": int(len(f)), "eps": e}
+            for method in ("refine", "removal"):
+                t = time.perf_counter()
+                r = simplify(v, f, eps, frozen, method=method)
+                row[f"{method}_faces"] = int(len(r.faces))
+                row[f"{method}_seconds"] = round(time.perf_counter() - t, 3)
+                row[f"{method}_max_excess"] = r.stats["max_excess"]
+                if method == "refine":
+                    row["refine_passes"] = r.stats["passes"]
+                    row["refine_refined_vertices"] = r.stats["refined_vertices"]
+                    row["refine_seconds_refinement"] = round(r.stats["seconds_refine"], 3)
+                    row["refine_seconds_removal_pass"] = round(r.stats["seconds_removal"], 3)
+            try:
+                pf, pdt = _pydelatin(z, e)
+                row["pydelatin_faces"] = int(len(pf))
+                row["pydelatin_seconds"] = round(pdt, 3)
+                if side <= true_error_up_to:
+                    row["pydelatin_true_max_error"] = measure_error(v, f, v, pf).max_abs_dz
+            except ImportError:
+                row["pydelatin"] = "not installed (pip install -e '.[bench]')"
+            row["refine_over_removal_faces"] = round(row["refine_faces"] / row["removal_faces"], 3)
+            row["removal_over_refine_seconds"] = round(row["removal_seconds"] / max(row["refine_seconds"], 1e-9), 2)
+            rows.append(row)
+            print("issue14", json.dumps(row), flush=True)
+    return rows
+
+
+def bench_curve(side: int = 1000) -> dict:
+    """The curve strategy's sweep (one refinement over decreasing levels) against one
+    simplification at the eps where the output is ~10 % of the input, same surface, same run."""
+    from collar.epsilon import simplification_curve
+
+    v, f, _ = dem_grid(side)
+    frozen = np.zeros(len(v), bool)
+    d_n = np.zeros(len(v))  # eps = eps_max everywhere (d_n = 0: outer border and beyond)
+    ensure_blend_weight()
+    t = time.perf_counter()
+    curve = simplification_curve(v, f, d_n, frozen, np.linspace(0.05, 1.0, 20))
+    sweep = time.perf_counter() - t
+    # eps of the ~10 % output, from the curve itself
+    target = 0.1 * len(f)
+    i = int(np.argmin(np.abs(curve.n_faces - target)))
+    e10 = float(curve.eps[i])
+    t = time.perf_counter()
+    r = simplify(v, f, np.full(len(v), e10), frozen)
+    one = time.perf_counter() - t
     return {
-        "numba": HAVE_NUMBA,
-        "cpu_count": os.cpu_count(),
-        "speed": bench_speed(sizes),
-        "quadric": bench_quadric(),
+        "vertices": int(len(v)), "sweep_seconds": round(sweep, 3), "levels_done": int(len(curve.eps)),
+        "smallest_eps_done": float(curve.eps[0]), "faces_at_smallest": int(curve.n_faces[0]),
+        "eps_10pct": e10, "one_simplification_seconds": round(one, 3), "faces_one": int(len(r.faces)),
+        "sweep_over_one": round(sweep / max(one, 1e-9), 2), "target_sweep_over_one": 4.0,
+        "met": sweep <= 4.0 * one,
     }
+
+
+def run(sizes=(10_000, 100_000, 1_000_000)) -> dict:
+    """All figures: ``issue14`` (refinement / removal / pydelatin on the DEM grid), ``curve``,
+    ``speed`` (transition-like surfaces, both methods) and ``quadric`` (equal-error comparison)."""
+    sides = tuple(int(round(np.sqrt(n))) for n in sizes if n >= 100_000) or (316,)
+    res: dict = {"numba": HAVE_NUMBA, "cpu_count": os.cpu_count()}
+    res["issue14"] = bench_issue14(sides)
+    res["curve"] = bench_curve(max(sides))
+    res["speed"] = bench_speed(sizes)
+    res["quadric"] = bench_quadric()
+    big = [r for r in res["issue14"] if r["vertices"] == max(r2["vertices"] for r2 in res["issue14"])]
+    res["summary"] = {
+        "targets": {
+            f"step 4 at {big[0]['vertices']} vertices <= 3 s (eps 0.05-0.1, output ~10 %)":
+                all(r["refine_seconds"] <= 3.0 for r in big if r["eps"] in (0.05, 0.1)),
+            "faces at equal exact error <= removal simplifier's": all(r["refine_faces"] <= r["removal_faces"]
+                                                                      for r in res["issue14"]),
+            "faces <= pydelatin's at its (grid-only) max_error": all(
+                r["refine_faces"] <= r.get("pydelatin_faces", np.inf) for r in res["issue14"]),
+            "curve sweep <= 4x one simplification": res["curve"]["met"],
+        },
+        "removals_per_s": {str(e["vertices"]): e["removals_per_s"] for e in res["speed"]},
+    }
+    return res
 
 
 if __name__ == "__main__":
     sz = tuple(int(s) for s in sys.argv[1:]) or (10_000, 100_000, 1_000_000)
-    print(json.dumps(run(sz), indent=2))
+    print(json.dumps(run(sz), indent=2, default=str))

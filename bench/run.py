@@ -153,15 +153,7 @@ def bench_transition(quick: bool, dsn: str) -> dict:
 def bench_simplify(quick: bool) -> dict:
     import bench_simplify as bs
 
-    res = bs.run((10_000, 100_000) if quick else (10_000, 100_000, 1_000_000))
-    res["summary"] = {
-        "removals_per_s": {str(e["vertices"]): e["removals_per_s"] for e in res["speed"]},
-        "baseline_quadric_removals_per_s": {str(e["vertices"]): e.get("baseline_quadric_removals_per_s")
-                                            for e in res["speed"]},
-        "target": "removals >= 50k/s at every size",
-        "met": all(e["removals_per_s"] >= 50_000 for e in res["speed"]),
-    }
-    return res
+    return bs.run((10_000, 100_000) if quick else (10_000, 100_000, 1_000_000))
 
 
 BENCH_DB = "collar_bench"

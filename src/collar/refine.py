@@ -667,6 +667,11 @@ def refine_levels(
     r = _Refiner(tin, tol)
     n_ref = int(tin.referenced.sum())
     for e in lv.tolist():
+        if e == 0.0:  # eps 0: the unsimplified surface (exactly coplanar vertices not counted)
+            done_e.append(e)
+            nf.append(tin.m)
+            nv.append(n_ref)
+            break
         tin.set_eps(unit * e)
         r.verified = np.zeros(0, dtype=np.int64)  # an edge within a larger eps may not be within this one
         F = r.run()

@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from collar.blend import BlendResult, blend
+from collar.integrate import ORIGIN_HR
 from collar.triangulate import CollarInput, TransitionMesh, triangulate_transition
 from collar.tolerance import DEFAULT, Tolerance
 
@@ -136,15 +137,20 @@ def build_transition_surface(
 
 
 def frozen_vertices(mesh: TransitionMesh) -> NDArray[np.bool_]:
-    """The vertices step 4 keeps whatever eps allows: the inner borders, the outer border with
-    its LR-edge crossings (``on_outer_border`` holds the whole outer chain), the boundary of R and every vertex outside the outer border.
+    """The vertices step 4 keeps whatever eps allows: the inner borders, the boundary of R,
+    the outer border's LR-edge crossings and LR vertices, and every vertex outside it.
 
-    Why the outside ones: there the transition surface is the LR surface cut by the border
-    (DESIGN §3 step 2); keeping its vertices keeps it so exactly, and the LR edge pieces
-    between the outer border and the boundary of R stay as they are (their ends are all
-    kept, so the simplifier keeps them as constraints).
+    Why these: outside the outer border the transition surface is the LR surface cut by the
+    border (DESIGN §3 step 2); its LR vertices and crossings stay, and so do the LR edge pieces
+    between them (the simplifier keeps every original edge between kept vertices as a
+    constraint). The HR vertices *on* the outer border may go within eps_max like any other:
+    freezing them too (issue 14's first reading) keeps an HR-dense ring at the junction with
+    the LR model -- on the bundled sample +25 % faces (6703 vs 5367 at sigma_H = 0.15) and the
+    density no longer grows outward (Kendall tau 0.42 < 0.6), against paper §2's "triangles
+    near the outer border closer to the LR ones". Frozen as here: 5467 faces, tau 0.69.
     """
-    return mesh.on_inner_border | mesh.on_outer_border | mesh.on_r_boundary | ~mesh.in_zone_c
+    outer_lr = mesh.on_outer_border & (mesh.origin != ORIGIN_HR)
+    return mesh.on_inner_border | mesh.on_r_boundary | ~mesh.in_zone_c | outer_lr
 
 
 def _spacings(mesh: TransitionMesh) -> tuple[float, float]:

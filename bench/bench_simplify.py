@@ -249,6 +249,7 @@ def bench_issue14(sides=(316, 1000), eps_values=(0.05, 0.1, 0.2, 0.5), true_erro
     error (checker: every grid vertex and every edge crossing) where the grid is small enough
     to check in bench time (``true_error_up_to``)."""
     rows = []
+    _warm_up()  # numba's compile (or cache load) is not step 4's time
     for side in sides:
         v, f, z = dem_grid(side)
         frozen = np.zeros(len(v), bool)

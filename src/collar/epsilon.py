@@ -41,6 +41,7 @@ from collar.tolerance import DEFAULT
 
 __all__ = [
     "EpsChoice",
+    "LRPlanarError",
     "Curve",
     "sigma_h",
     "lr_irregularity",
@@ -93,13 +94,16 @@ class EpsChoice:
     """eps_max with how and why it was chosen.
 
     ``strategy`` is one of :data:`collar.eps_strategies.STRATEGIES`; ``skip`` is True for ``none``.
-    ``curve`` holds the sweep for the ``curve`` strategy.
+    ``curve`` holds the sweep for the ``curve`` strategy; ``details`` the figures behind the
+    choice (lr-irregularity: ``eps_dp_r``, ``eps_dp_r_before`` and ``zero_error_vertices_removed``
+    for an oversampled LR, ``widened_to_lr_ring``; a fallback: ``fallback_from``).
     """
 
     value: float
     strategy: str
     reason: str
     curve: Curve | None = field(default=None, repr=False)
+    details: dict = field(default_factory=dict)
 
     @property
     def skip(self) -> bool:
@@ -216,69 +220,127 @@ def _best_removal_errors(X, Y, Z, F, N, vtri, interior, sin_min, counts):
     return out
 
 
-def lr_irregularity(lr_vertices: NDArray[np.float64], lr_faces: NDArray[np.int64]) -> EpsChoice:
-    """Smallest eps at which the LR triangles alone lose a vertex (paper §3.4.1.2).
+class LRPlanarError(InputError):
+    """lr-irregularity has no positive value: the LR triangles around zone C are one plane
+    (every vertex removable at zero error). :func:`choose_eps_max` falls back to the curve."""
+
+
+def _lr_tin(v: NDArray[np.float64], f: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+    """CCW, non-degenerate faces and the interior-vertex mask of an LR TIN."""
+    area = signed_area_2d(v, f)
+    f = np.where((area < 0)[:, None], f[:, ::-1], f)  # orientation does not matter here
+    f = np.ascontiguousarray(f[area != 0])
+    _, boundary = adjacency(f, len(v))
+    used = np.zeros(len(v), bool)
+    used[f.ravel()] = True
+    return f, used & ~boundary
+
+
+def _removal_errors(v: NDArray[np.float64], f: NDArray[np.int64], candidates: NDArray[np.bool_]) -> NDArray[np.float64]:
+    """Best single-removal error of each candidate interior vertex (inf elsewhere)."""
+    N, _ = adjacency(f, len(v))
+    vt = vertex_triangles(f, len(v))
+    c = 0.5 * (v.min(axis=0) + v.max(axis=0))
+    sin_min = math.sin(math.radians(DEFAULT.sliver_angle_deg))
+    return _best_removal_errors(v[:, 0] - c[0], v[:, 1] - c[1], v[:, 2] - c[2], f, N, vt.first, candidates,
+                                sin_min, vt.counts)
+
+
+def lr_irregularity(
+    lr_vertices: NDArray[np.float64],
+    lr_faces: NDArray[np.int64],
+    *,
+    ring_vertices: NDArray[np.float64] | None = None,
+    ring_faces: NDArray[np.int64] | None = None,
+) -> EpsChoice:
+    """Smallest eps at which the LR triangles alone lose a vertex (paper §3.4.1.2), with the
+    paper's two critical cases (§3.4.1.3) solved.
+
+    * **eps_DP^r = 0** (an oversampled LR: grids with flat patches, integer or quantised
+      heights): vertices removable at zero error are redundant samples, not information about
+      the LR's accuracy. They are taken out first (removal at eps = 0, exact), then eps_DP^r is
+      the smallest single-removal error left, which is positive. Both numbers and how many
+      vertices went are in ``details``. If nothing positive is left (one plane),
+      :class:`LRPlanarError` says so (the dispatcher then falls back to the curve).
+    * **zone C inside one LR triangle** (no interior LR vertex among the imported triangles):
+      with ``ring_vertices`` / ``ring_faces`` -- the LR triangles around the imported ones --
+      the measure widens to that ring, as the paper suggests, and ``details`` says so.
 
     Parameters
     ----------
-    lr_vertices : (m, 3) float64
-    lr_faces : (k, 3) int64, CCW in plan
-
-    Returns
-    -------
-    EpsChoice
-        value = min over interior LR vertices of their best single-removal error.
+    lr_vertices : (m, 3) float64, lr_faces : (k, 3) int64
+        The imported LR triangles (any orientation; degenerate ones are ignored).
+    ring_vertices, ring_faces : optional
+        A wider LR neighbourhood (containing the imported triangles), used only when the
+        imported triangles have no interior vertex.
 
     Raises
     ------
     InputError
-        No interior LR vertex, or the minimum is 0 (LR is oversampled).
+        No interior LR vertex (and no wider ring that has one), or no valid retriangulation.
+    LRPlanarError
+        Every interior LR vertex goes at zero error.
     """
     v = np.ascontiguousarray(lr_vertices, dtype=np.float64)
     f = np.ascontiguousarray(lr_faces, dtype=np.int64)
     validate_arrays(v, f)
     if len(f) == 0:
         raise InputError("lr-irregularity: no LR triangles given")
-    area = signed_area_2d(v, f)
-    f = np.where((area < 0)[:, None], f[:, ::-1], f)  # orientation does not matter here
-    f = f[area != 0]
-    n = len(v)
-    N, boundary = adjacency(f, n)
-    used = np.zeros(n, bool)
-    used[f.ravel()] = True
-    interior = used & ~boundary
+    details: dict[str, object] = {}
+    f, interior = _lr_tin(v, f)
+    where = "imported LR triangles"
+    if not interior.any() and ring_vertices is not None and ring_faces is not None:
+        rv = np.ascontiguousarray(ring_vertices, dtype=np.float64)
+        rf = np.ascontiguousarray(ring_faces, dtype=np.int64)
+        validate_arrays(rv, rf)
+        rf, rint = _lr_tin(rv, rf)
+        if rint.any():
+            details.update(widened_to_lr_ring=True, imported_faces=int(len(f)), ring_faces=int(len(rf)),
+                           ring_interior_vertices=int(rint.sum()))
+            v, f, interior = rv, rf, rint
+            where = f"LR ring of {len(rf)} triangles around zone C (it lies inside {details['imported_faces']} LR triangle(s))"
     if not interior.any():
         raise InputError(
             "lr-irregularity: the imported LR triangles have no interior vertex, so no LR vertex "
-            "can be removed",
-            hint="import more LR triangles around the collar, or give --eps-max or --sigma-h",
+            "can be removed (zone C lies inside very few LR triangles)",
+            hint="give --eps-max or --sigma-h, or --eps-strategy curve",
         )
-    vt = vertex_triangles(f, n)
-    c = 0.5 * (v.min(axis=0) + v.max(axis=0))
-    sin_min = math.sin(math.radians(DEFAULT.sliver_angle_deg))
-    err = _best_removal_errors(v[:, 0] - c[0], v[:, 1] - c[1], v[:, 2] - c[2], f, N, vt.first, interior, sin_min,
-                               vt.counts)
+    scale = max(1.0, float(np.ptp(v[:, 2])), float(np.ptp(v[:, 0])), float(np.ptp(v[:, 1])))
+    zero = 1e-12 * scale
+    err = _removal_errors(v, f, interior)
     finite = np.isfinite(err)
     if not finite.any():
         raise InputError(
             "lr-irregularity: no interior LR vertex has a valid retriangulation",
             hint="give --eps-max or --sigma-h",
         )
+    n_int = int(interior.sum())
+    if float(err[finite].min()) <= zero:
+        # redundant samples first: exact (eps = 0) removal, then the first positive error
+        details["eps_dp_r_before"] = float(err[finite].min())
+        r = simplify(v, f, np.zeros(len(v)), ~interior, method="removal")
+        details["zero_error_vertices_removed"] = int(r.removed)
+        f = np.ascontiguousarray(r.faces)
+        _, interior2 = _lr_tin(v, f)
+        interior = interior2 & interior
+        err = _removal_errors(v, f, interior) if interior.any() else np.full(len(v), np.inf)
+        err = np.where(err > zero, err, np.inf)
+        finite = np.isfinite(err)
+        if not finite.any():
+            raise LRPlanarError(
+                f"lr-irregularity: the {where} are one plane: all {details['zero_error_vertices_removed']} "
+                f"interior vertices that can go, go at zero error, so no positive eps_max follows from them",
+                hint="use --eps-strategy curve, --sigma-h or --eps-max",
+            )
     i = int(np.argmin(np.where(finite, err, np.inf)))
     val = float(err[i])
-    scale = max(1.0, float(np.ptp(v[:, 2])), float(np.ptp(v[:, 0])), float(np.ptp(v[:, 1])))
-    if val <= 1e-12 * scale:
-        raise InputError(
-            f"lr-irregularity gives eps_max = 0: LR is oversampled: some vertex lies exactly on the "
-            f"plane of its neighbours (LR vertex {i} at x={v[i, 0]:.3f}, y={v[i, 1]:.3f})",
-            hint="give --eps-max or --sigma-h",
-        )
-    return EpsChoice(
-        val,
-        "lr-irregularity",
-        f"smallest single-vertex removal error over {int(interior.sum())} interior LR vertices: "
-        f"{val:g} at LR vertex {i} (x={v[i, 0]:.3f}, y={v[i, 1]:.3f})",
-    )
+    details["eps_dp_r"] = val
+    reason = (f"smallest single-vertex removal error over {n_int} interior vertices of the {where}: "
+              f"{val:g} at LR vertex {i} (x={v[i, 0]:.3f}, y={v[i, 1]:.3f})")
+    if "zero_error_vertices_removed" in details:
+        reason = (f"LR oversampled (eps_DP^r = 0): {details['zero_error_vertices_removed']} redundant vertices "
+                  f"removable at zero error taken out first; then {reason}")
+    return EpsChoice(val, "lr-irregularity", reason, details=details)
 
 
 # --------------------------------------------------------------------------------------------
@@ -420,6 +482,8 @@ def choose_eps_max(
     sigma_h_value: float | None = None,
     lr_vertices: NDArray[np.float64] | None = None,
     lr_faces: NDArray[np.int64] | None = None,
+    lr_ring_vertices: NDArray[np.float64] | None = None,
+    lr_ring_faces: NDArray[np.int64] | None = None,
     vertices: NDArray[np.float64] | None = None,
     faces: NDArray[np.int64] | None = None,
     d_n: NDArray[np.float64] | None = None,
@@ -431,7 +495,9 @@ def choose_eps_max(
 ) -> EpsChoice:
     """Pick eps_max by strategy name (``sigma-h``, ``lr-irregularity``, ``curve``, ``none``) or number.
 
-    ``sigma-h`` needs ``sigma_h_value``; ``lr-irregularity`` needs ``lr_vertices``/``lr_faces``;
+    ``sigma-h`` needs ``sigma_h_value``; ``lr-irregularity`` needs ``lr_vertices``/``lr_faces``
+    (optionally the wider ``lr_ring_*``; with the surface arguments it falls back to the curve
+    on a planar LR);
     ``curve`` needs ``vertices``, ``faces``, ``d_n``, ``frozen`` (and optionally ``eps_values``,
     ``plot_path``).
     """
@@ -455,7 +521,17 @@ def choose_eps_max(
     if s == "lr-irregularity":
         if lr_vertices is None or lr_faces is None:
             raise InputError("strategy lr-irregularity needs the imported LR triangles")
-        return lr_irregularity(lr_vertices, lr_faces)
+        try:
+            return lr_irregularity(lr_vertices, lr_faces, ring_vertices=lr_ring_vertices, ring_faces=lr_ring_faces)
+        except LRPlanarError as exc:
+            if vertices is None or faces is None or d_n is None or frozen is None:
+                raise
+            planar = str(exc)
+        c = choose_eps_max("curve", vertices=vertices, faces=faces, d_n=d_n, frozen=frozen, eps_values=eps_values,
+                           workers=workers, kind=kind, plot_path=plot_path)
+        c.reason = f"{planar}; fell back to the curve: {c.reason}"
+        c.details["fallback_from"] = "lr-irregularity"
+        return c
     if s == "curve":
         if vertices is None or faces is None or d_n is None or frozen is None:
             raise InputError("strategy curve needs the transition surface, d_n and the frozen mask")

@@ -66,8 +66,13 @@ def build_transition_surface(
     tol: Tolerance = DEFAULT,
     progress: Progress | None = None,
     curve_png: Path | None = None,
+    lr_ring: tuple[NDArray[np.float64], NDArray[np.int64]] | None = None,
 ) -> TransitionResult:
-    """Run steps 2–4 on the output of step 1."""
+    """Run steps 2–4 on the output of step 1.
+
+    ``lr_ring`` (vertices, faces): the LR triangles around the imported ones, for
+    ``lr-irregularity`` when zone C lies inside one LR triangle (paper §3.4.1.3).
+    """
     report = progress or (lambda step, frac: None)
     timings: dict[str, float] = {}
 
@@ -98,9 +103,11 @@ def build_transition_surface(
         lr_imported = inp.lr_xyz
         choice = choose_eps_max(
             strategy, sigma_h_value=params.sigma_h, lr_vertices=lr_imported, lr_faces=inp.lr_faces,
+            lr_ring_vertices=None if lr_ring is None else lr_ring[0],
+            lr_ring_faces=None if lr_ring is None else lr_ring[1],
             vertices=xyz, faces=faces, d_n=bl.d_n, frozen=frozen, kind=params.weight, plot_path=curve_png,
         )
-        epsilon = {"strategy": choice.strategy, "value": choice.value, "reason": choice.reason}
+        epsilon = {"strategy": choice.strategy, "value": choice.value, "reason": choice.reason, **choice.details}
         if choice.value is not None and choice.value > 0:
             eps = tolerance_field(bl.d_n, choice.value, params.weight)
             floor = None

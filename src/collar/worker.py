@@ -109,7 +109,12 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
                           lr_faces=data.lr_faces, inner_loops=data.inner_loops, outer_loop=data.outer_loop)
         fetch_s = time.perf_counter() - t0
         params = TransitionParams.from_dict(run.params)
-        result = _isolated(build_transition_surface, inp, params, progress=report, curve_png=curve_png)
+        ring = None
+        if params.eps_strategy == "lr-irregularity":  # zone C inside one LR triangle: its LR ring
+            local, _, _ = _lr_faces(conn, run, local=True)
+            ring = (local.vertices, local.faces)
+        result = _isolated(build_transition_surface, inp, params, progress=report, curve_png=curve_png,
+                           lr_ring=ring)
         report("check", 0.0)
         t = time.perf_counter()
         checks = check_result(conn, run, result, data)

@@ -76,8 +76,8 @@ def test_lr_irregularity_errors():
     v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], float)
     with pytest.raises(InputError, match="no interior vertex"):
         lr_irregularity(v, np.array([[0, 1, 2]]))
-    v, f = _square_with_centre(0.0)  # centre on the plane of its neighbours
-    with pytest.raises(InputError, match="oversampled"):
+    v, f = _square_with_centre(0.0)  # centre on the plane of its neighbours: one plane
+    with pytest.raises(InputError, match="one plane"):
         lr_irregularity(v, f)
 
 
@@ -132,3 +132,99 @@ def test_choose_eps_max_dispatch():
         choose_eps_max("-1")
     assert isinstance(choose_eps_max("1e-3"), EpsChoice)
     json.loads(Curve(np.array([0.0]), np.array([1]), np.array([3])).to_json())
+
+
+# --- the paper's two critical cases (§3.4.1.3) ------------------------------------------------
+
+
+def _grid_tin(z: np.ndarray, spacing: float = 1.0):
+    """A regular-grid LR TIN (two triangles per cell, CCW) over the height grid z."""
+    ny, nx = z.shape
+    x, y = np.meshgrid(np.arange(nx) * spacing, np.arange(ny) * spacing)
+    v = np.c_[x.ravel(), y.ravel(), np.asarray(z, float).ravel()]
+    idx = np.arange(nx * ny).reshape(ny, nx)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    return v, np.concatenate([np.c_[a, b, c], np.c_[a, c, d]]).astype(np.int64)
+
+
+def _check_first_positive(v, f, c):
+    """eps_DP^r is the first positive single-removal error once the zero-error vertices are out:
+    below it nothing more goes, at it something does (the removal simplifier, exact test)."""
+    n = len(v)
+    zero = simplify(v, f, np.zeros(n), np.zeros(n, bool), method="removal")
+    assert zero.removed == c.details["zero_error_vertices_removed"] > 0
+    below = simplify(v, f, np.full(n, c.value * (1 - 1e-6)), np.zeros(n, bool), method="removal")
+    above = simplify(v, f, np.full(n, c.value * (1 + 1e-9)), np.zeros(n, bool), method="removal")
+    assert below.removed == zero.removed
+    assert above.removed > zero.removed
+
+
+def test_lr_irregularity_on_an_integer_height_grid_with_flat_patches():
+    rng = np.random.default_rng(7)
+    z = np.round(rng.normal(size=(14, 14)).cumsum(axis=1) * 0.6)  # integer heights, many flat runs
+    z[3:8, 4:10] = 5.0  # a flat patch
+    v, f = _grid_tin(z, 10.0)
+    c = lr_irregularity(v, f)
+    assert c.details["eps_dp_r_before"] == 0.0
+    assert c.value > 0 and c.details["eps_dp_r"] == c.value
+    assert "oversampled" in c.reason and "redundant" in c.reason
+    _check_first_positive(v, f, c)
+
+
+def test_lr_irregularity_on_the_st_helens_dem_quantisation():
+    from collar.samples import shared_data_dir
+
+    folder = shared_data_dir()
+    if folder is None or not (folder / "dem_sthelens_30m.npz").exists():
+        pytest.skip("../shared/data/dem_sthelens_30m.npz is absent")
+    d = np.load(folder / "dem_sthelens_30m.npz")
+    z = d["z"][100:130, 100:130]  # a nodata-free patch; heights are whole metres
+    assert np.isfinite(z).all() and np.all(z == np.round(z))
+    v, f = _grid_tin(z, 30.0)
+    c = lr_irregularity(v, f)
+    assert c.value > 0
+    _check_first_positive(v, f, c)
+
+
+def test_lr_irregularity_planar_lr_says_so_and_the_dispatcher_falls_back_to_the_curve():
+    from collar.epsilon import LRPlanarError
+
+    x, y = np.meshgrid(np.arange(6.0), np.arange(6.0))
+    v, f = _grid_tin(0.3 * x - 0.2 * y + 4.0)
+    with pytest.raises(LRPlanarError, match="one plane"):
+        lr_irregularity(v, f)
+    sv, sf, d_n, border = _collar()
+    c = choose_eps_max("lr-irregularity", lr_vertices=v, lr_faces=f, vertices=sv, faces=sf, d_n=d_n,
+                       frozen=border, eps_values=np.linspace(0, 0.3, 7))
+    assert c.strategy == "curve" and c.details["fallback_from"] == "lr-irregularity"
+    assert "one plane" in c.reason and "fell back to the curve" in c.reason and c.curve is not None
+
+
+def test_lr_irregularity_zone_c_inside_one_lr_triangle_widens_to_the_ring():
+    rng = np.random.default_rng(3)
+    xy, ring_f = jittered_grid(6, 6, rng)
+    ring_v = np.c_[xy, rng.normal(size=len(xy))]
+    one = ring_f[len(ring_f) // 2 : len(ring_f) // 2 + 1]  # the one LR triangle zone C lies in
+    with pytest.raises(InputError, match="no interior vertex"):
+        lr_irregularity(ring_v, one)
+    c = lr_irregularity(ring_v, one, ring_vertices=ring_v, ring_faces=ring_f)
+    assert c.details["widened_to_lr_ring"] is True and c.details["imported_faces"] == 1
+    assert c.details["ring_faces"] == len(ring_f)
+    assert c.value == pytest.approx(lr_irregularity(ring_v, ring_f).value)
+    assert "ring" in c.reason
+
+
+def test_strategies_have_one_definition():
+    """CLI choices and the SQL validation are the list of collar.eps_strategies."""
+    import re
+
+    from collar.cli import cli
+    from collar.eps_strategies import STRATEGIES
+
+    opt = next(p for p in cli.commands["run"].params if p.name == "eps_strategy")
+    assert tuple(opt.type.choices) == STRATEGIES
+    root = Path(__file__).resolve().parents[2]
+    sql = "\n".join(p.read_text() for p in root.rglob("build_transition.sql") if ".venv" not in p.parts)
+    m = re.search(r"eps_strategy NOT IN \(([^)]*)\)", sql)
+    assert m, "build_transition.sql no longer validates eps_strategy with NOT IN (...)"
+    assert tuple(x.strip().strip("'") for x in m.group(1).split(",")) == STRATEGIES

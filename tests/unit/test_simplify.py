@@ -249,3 +249,89 @@ def test_regular_grid_degenerate_collinear_configurations(eps):
     assert rep.max_abs_dz <= eps + 1e-9
     if eps > 0:
         assert r.removed > 0
+
+
+# --- the refinement (default) beside the removal simplifier ----------------------------------
+
+
+@pytest.mark.parametrize("method", ["refine", "removal"])
+@pytest.mark.parametrize("eps", [0.0, 0.02, 0.2])
+def test_both_methods_exact_on_a_variable_eps_collar(method, eps):
+    rng = np.random.default_rng(21)
+    v, f, d_n, border = _collar(rng, 2, n_rings=7)
+    e = tolerance_field(d_n, eps)
+    r, rep = _run(v, f, e, border, method=method)
+    assert r.stats["method"] == method
+    assert r.keep[border].all()
+
+
+def test_refine_keeps_every_original_edge_between_kept_vertices():
+    """A frozen chain across the surface (like the outer border or an LR edge piece outside
+    it): its original edges are constraints, so they are edges of the result."""
+    rng = np.random.default_rng(22)
+    xy, f = jittered_grid(18, 18, rng)
+    v = np.c_[xy, np.sin(xy[:, 0] / 3) + 0.01 * rng.normal(size=len(xy))]
+    he = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    # a zig-zag path of original edges from one side to the other
+    path = [int(np.argmin(np.hypot(xy[:, 0], xy[:, 1] - 8.5)))]
+    while xy[path[-1], 0] < 16.5:
+        nb = np.unique(he[he[:, 0] == path[-1], 1])
+        path.append(int(nb[np.argmax(xy[nb, 0] - 0.3 * np.abs(xy[nb, 1] - 8.5))]))
+    frozen = np.zeros(len(v), bool)
+    frozen[path] = True
+    r, _ = _run(v, f, np.full(len(v), 0.5), frozen)
+    out = {tuple(sorted(e)) for e in np.concatenate([r.faces[:, [0, 1]], r.faces[:, [1, 2]], r.faces[:, [2, 0]]]).tolist()}
+    chain = {tuple(sorted(e)) for e in zip(path, path[1:])}
+    assert chain <= out
+
+
+def test_refine_no_worse_than_removal_at_equal_error():
+    """Faces at the same exact bound: the refinement (with its removal pass) needs no more
+    than removal from the full surface (bench/results.md: 0.95-0.97x on the Minnesota DEM)."""
+    from collar.samples import shared_data_dir
+
+    folder = shared_data_dir()
+    if folder is not None and (folder / "dem_minnesota_1m.npz").exists():
+        z = np.load(folder / "dem_minnesota_1m.npz")["z"][:60, :60]
+    else:  # the same test on a synthetic relief
+        g = np.arange(60.0)
+        z = 3 * np.sin(g[:, None] / 7) * np.cos(g[None, :] / 5) + 0.1 * np.random.default_rng(0).normal(size=(60, 60))
+    x, y = np.meshgrid(np.arange(60.0), np.arange(60.0))
+    v = np.c_[x.ravel(), y.ravel(), z.ravel()]
+    idx = np.arange(3600).reshape(60, 60)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    f = np.concatenate([np.c_[a, b, c], np.c_[a, c, d]]).astype(np.int64)
+    for eps in (0.05, 0.2):
+        e = np.full(len(v), eps)
+        ref, _ = _run(v, f, e, method="refine")
+        rem, _ = _run(v, f, e, method="removal")
+        assert len(ref.faces) <= 1.02 * len(rem.faces)
+
+
+def test_refine_levels_is_an_upper_bound_of_each_refinement():
+    from collar.refine import refine, refine_levels
+
+    rng = np.random.default_rng(23)
+    v, f, d_n, border = _collar(rng, 1, n_rings=6)
+    unit = tolerance_field(d_n, 1.0)
+    levels = np.array([0.0, 0.02, 0.05, 0.1, 0.3])
+    e, nf, nv = refine_levels(v, f, unit, border, levels, max_fraction=1.0)
+    assert np.array_equal(e, levels)
+    assert np.all(np.diff(nf) <= 0) and np.all(np.diff(nv) <= 0)
+    assert nf[0] == len(f)  # eps 0: the unsimplified surface
+    for lv, count in zip(e[1:], nf[1:]):
+        eps = unit * lv
+        alone = refine(v, f, eps, border, removal_pass=False)
+        check_simplification(v, f, eps, alone.keep, alone.faces, frozen=border, min_angle_deg=0.01)
+        assert len(refine(v, f, eps, border).faces) <= count
+    # the sweep stops after the first level past max_fraction of the input
+    e2, _, nv2 = refine_levels(v, f, unit, border, levels, max_fraction=0.5)
+    assert e2[0] > 0.0 and nv2[0] > 0.5 * len(np.unique(f)) and (nv2[1:] <= 0.5 * len(np.unique(f))).all()
+
+
+def test_unknown_method_is_refused():
+    rng = np.random.default_rng(24)
+    xy, f = jittered_grid(5, 5, rng)
+    v = np.c_[xy, np.zeros(len(xy))]
+    with pytest.raises(InputError, match="method"):
+        simplify(v, f, np.zeros(len(v)), np.zeros(len(v), bool), method="quadric")

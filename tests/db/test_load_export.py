@@ -148,8 +148,8 @@ def test_cli_errors_are_one_line_and_non_zero(dsn: str, tmp_path: Path) -> None:
 
 def test_borders_drawn_in_a_postgis_table(db: psycopg.Connection) -> None:
     """QGIS users draw borders into a table (role, geom); collar snaps them like GeoJSON ones."""
-    import synthetic
     from collar.db.borders import drawn_layer_geojson, load_borders_file
+    from collar_testing import synthetic
 
     case = synthetic.annulus_case()
     load_mesh(db, "hr", TriMesh(case.hr_xyz, case.hr_faces), "drawn", srid=0)
@@ -163,5 +163,5 @@ def test_borders_drawn_in_a_postgis_table(db: psycopg.Connection) -> None:
     assert len(loops.inner) == 1 and len(loops.outer) == len(case.outer_xy)
     rows = db.execute("SELECT role, cardinality(vertex_ids) FROM hr_model.borders ORDER BY role").fetchall()
     assert rows == [("inner", len(case.inner_xy[0])), ("outer", len(case.outer_xy))]
-    with pytest.raises(InputError, match="cannot read borders"):
+    with pytest.raises(InputError, match="no_such_table does not exist"):
         drawn_layer_geojson(db, "public.no_such_table")

@@ -5,7 +5,8 @@ walks through a triangulation, adjacency and the vertex-to-triangle index.
 A private module: the names are public here so that the three users import them without
 reaching into each other's internals. Kernels are compiled with numba when it is installed
 (``cache=True``: the machine code is kept under ``NUMBA_CACHE_DIR`` or next to this file, see
-:mod:`collar.jit`); without numba the same code runs as plain Python.
+:mod:`collar.jit`)
+without numba the same code runs as plain Python.
 """
 
 from __future__ import annotations
@@ -72,7 +73,8 @@ def ear_clip(k, px, py, vx, vy, sin_min, use_floor, fl, tris, diag, prv, nxt):
     circumcircle (Devillers' Delaunay-removal rule), among ears that are convex, contain no
     other polygon vertex (closed test), are not slivers (min angle sine >= sin_min) and whose
     new diagonal respects the density floor. Writes tris (k-2, 3) and diag (k-3, 2) as
-    polygon-local indices; returns k - 2, or -1 if no valid ear exists.
+    polygon-local indices
+    returns k - 2, or -1 if no valid ear exists.
     """
     for i in range(k):
         prv[i] = (i - 1) % k
@@ -87,7 +89,12 @@ def ear_clip(k, px, py, vx, vy, sin_min, use_floor, fl, tris, diag, prv, nxt):
         for _ in range(remaining):
             a = prv[i]
             c = nxt[i]
-            ax = px[a]; ay = py[a]; bx = px[i]; by = py[i]; cx = px[c]; cy = py[c]
+            ax = px[a]
+            ay = py[a]
+            bx = px[i]
+            by = py[i]
+            cx = px[c]
+            cy = py[c]
             d2 = orient(ax, ay, bx, by, cx, cy)
             if d2 > 0.0:
                 ok = True
@@ -105,7 +112,8 @@ def ear_clip(k, px, py, vx, vy, sin_min, use_floor, fl, tris, diag, prv, nxt):
                 if ok:
                     j = nxt[c]
                     while j != a:
-                        qx = px[j]; qy = py[j]
+                        qx = px[j]
+                        qy = py[j]
                         if (orient(ax, ay, bx, by, qx, qy) >= 0.0
                                 and orient(bx, by, cx, cy, qx, qy) >= 0.0
                                 and orient(cx, cy, ax, ay, qx, qy) >= 0.0):
@@ -114,9 +122,12 @@ def ear_clip(k, px, py, vx, vy, sin_min, use_floor, fl, tris, diag, prv, nxt):
                         j = nxt[j]
                 if ok:
                     # power of v wrt circumcircle(a, b, c) = -incircle / orient
-                    adx = ax - vx; ady = ay - vy
-                    bdx = bx - vx; bdy = by - vy
-                    cdx = cx - vx; cdy = cy - vy
+                    adx = ax - vx
+                    ady = ay - vy
+                    bdx = bx - vx
+                    bdy = by - vy
+                    cdx = cx - vx
+                    cdy = cy - vy
                     inc = ((adx * adx + ady * ady) * (bdx * cdy - cdx * bdy)
                            - (bdx * bdx + bdy * bdy) * (adx * cdy - cdx * ady)
                            + (cdx * cdx + cdy * cdy) * (adx * bdy - bdx * ady))
@@ -143,7 +154,12 @@ def ear_clip(k, px, py, vx, vy, sin_min, use_floor, fl, tris, diag, prv, nxt):
     b = start
     a = prv[b]
     c = nxt[b]
-    ax = px[a]; ay = py[a]; bx = px[b]; by = py[b]; cx = px[c]; cy = py[c]
+    ax = px[a]
+    ay = py[a]
+    bx = px[b]
+    by = py[b]
+    cx = px[c]
+    cy = py[c]
     d2 = orient(ax, ay, bx, by, cx, cy)
     if not d2 > 0.0:
         return -1
@@ -171,10 +187,17 @@ def walk(p, q, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, slack, maxsteps, out, hit)
     for an original vertex w on the segment, (-1, -1) for a walk failure; hit[2:4] = the
     crossed original edge nearest the segment's midpoint (-1 if none was crossed).
     """
-    hit[0] = -1; hit[1] = -1; hit[2] = -1; hit[3] = -1
+    hit[0] = -1
+    hit[1] = -1
+    hit[2] = -1
+    hit[3] = -1
     best_mid = np.inf
-    px = X[p]; py = Y[p]; zp = Z[p]
-    dx = X[q] - px; dy = Y[q] - py; dz = Z[q] - zp
+    px = X[p]
+    py = Y[p]
+    zp = Z[p]
+    dx = X[q] - px
+    dy = Y[q] - py
+    dz = Z[q] - zp
     L2 = dx * dx + dy * dy
     if L2 <= 0.0:
         return False
@@ -183,8 +206,12 @@ def walk(p, q, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, slack, maxsteps, out, hit)
     while cur != q:
         # at an original vertex on the line: find where the segment leaves it
         found = 0
-        R = -1; Lv = -1; tri = -1; nxtv = -1
-        cx0 = X[cur]; cy0 = Y[cur]
+        R = -1
+        Lv = -1
+        tri = -1
+        nxtv = -1
+        cx0 = X[cur]
+        cy0 = Y[cur]
         for s in range(vt_ptr[cur], vt_ptr[cur + 1]):
             t = vt_idx[s]
             i = 0
@@ -197,13 +224,18 @@ def walk(p, q, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, slack, maxsteps, out, hit)
             sx = dx * (Y[x] - py) - dy * (X[x] - px)
             sy = dx * (Y[y] - py) - dy * (X[y] - px)
             if sx == 0.0 and (X[x] - cx0) * dx + (Y[x] - cy0) * dy > 0.0:
-                found = 2; nxtv = x
+                found = 2
+                nxtv = x
                 break
             if sy == 0.0 and (X[y] - cx0) * dx + (Y[y] - cy0) * dy > 0.0:
-                found = 2; nxtv = y
+                found = 2
+                nxtv = y
                 break
             if sx < 0.0 and sy > 0.0:
-                found = 1; R = x; Lv = y; tri = t
+                found = 1
+                R = x
+                Lv = y
+                tri = t
                 break
         if found == 0:
             return False
@@ -221,7 +253,8 @@ def walk(p, q, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, slack, maxsteps, out, hit)
                     return False
                 # crossing of the line with original edge R -> Lv
                 tt = sR / (sR - sL)
-                xR = P[R, 0]; yR = P[R, 1]
+                xR = P[R, 0]
+                yR = P[R, 1]
                 ix = xR + tt * (P[Lv, 0] - xR)
                 iy = yR + tt * (P[Lv, 1] - yR)
                 ss = ((ix - px) * dx + (iy - py) * dy) / L2
@@ -235,9 +268,11 @@ def walk(p, q, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, slack, maxsteps, out, hit)
                 ex = d - e0
                 if abs(ss - 0.5) < best_mid:
                     best_mid = abs(ss - 0.5)
-                    hit[2] = R; hit[3] = Lv
+                    hit[2] = R
+                    hit[3] = Lv
                 if ex > slack:
-                    hit[0] = R; hit[1] = Lv
+                    hit[0] = R
+                    hit[1] = Lv
                     return False
                 if ex > out[0]:
                     out[0] = ex
@@ -302,7 +337,12 @@ def fan(k, apex, px, py, sin_min, use_floor, fl, tris, diag):
         a = apex
         b = (apex + 1 + j) % k
         c = (apex + 2 + j) % k
-        ax = px[a]; ay = py[a]; bx = px[b]; by = py[b]; cx = px[c]; cy = py[c]
+        ax = px[a]
+        ay = py[a]
+        bx = px[b]
+        by = py[b]
+        cx = px[c]
+        cy = py[c]
         d2 = orient(ax, ay, bx, by, cx, cy)
         if not d2 > 0.0:
             return False
@@ -314,9 +354,12 @@ def fan(k, apex, px, py, sin_min, use_floor, fl, tris, diag):
             return False
         if use_floor and j < k - 3 and lca > max(fl[a], fl[c]):
             return False
-        tris[j, 0] = a; tris[j, 1] = b; tris[j, 2] = c
+        tris[j, 0] = a
+        tris[j, 1] = b
+        tris[j, 2] = c
         if j < k - 3:
-            diag[j, 0] = a; diag[j, 1] = c
+            diag[j, 0] = a
+            diag[j, 1] = c
     return True
 
 

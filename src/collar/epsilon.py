@@ -32,10 +32,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from collar._kernels import FANMAX, KMAX, adjacency, ear_clip, fan, njit, ring, vertex_triangles
 from collar.eps_strategies import STRATEGIES
 from collar.errors import InputError
 from collar.mesh import signed_area_2d, validate_arrays
-from collar._kernels import FANMAX, KMAX, adjacency, ear_clip, fan, njit, ring, vertex_triangles
 from collar.simplify import simplify, tolerance_field
 from collar.tolerance import DEFAULT
 
@@ -76,7 +76,7 @@ class Curve:
         )
 
     @classmethod
-    def from_json(cls, text: str) -> "Curve":
+    def from_json(cls, text: str) -> Curve:
         d = json.loads(text)
         return cls(np.asarray(d["eps"], float), np.asarray(d["n_faces"], np.int64), np.asarray(d["n_vertices"], np.int64))
 
@@ -93,8 +93,10 @@ class Curve:
 class EpsChoice:
     """eps_max with how and why it was chosen.
 
-    ``strategy`` is one of :data:`collar.eps_strategies.STRATEGIES`; ``skip`` is True for ``none``.
-    ``curve`` holds the sweep for the ``curve`` strategy; ``details`` the figures behind the
+    ``strategy`` is one of :data:`collar.eps_strategies.STRATEGIES`
+    ``skip`` is True for ``none``.
+    ``curve`` holds the sweep for the ``curve`` strategy
+    ``details`` the figures behind the
     choice (lr-irregularity: ``eps_dp_r``, ``eps_dp_r_before`` and ``zero_error_vertices_removed``
     for an oversampled LR, ``widened_to_lr_ring``; a fallback: ``fallback_from``).
     """
@@ -140,7 +142,8 @@ def _positive(value, what: str) -> float:
 def _tri_error(k, px, py, pz, vx, vy, vz, tris, ntri):
     """Max |dz| of retriangulation `tris` of the star polygon against the star itself.
 
-    On the star, the original surface is the fan around v; the maximum of |dz| sits at v or at
+    On the star, the original surface is the fan around v
+    the maximum of |dz| sits at v or at
     a crossing of a new diagonal with a spoke v -> p_l (both surfaces linear in each overlay
     cell). Returns inf if the triangulation is not CCW / non-degenerate.
     """
@@ -148,7 +151,9 @@ def _tri_error(k, px, py, pz, vx, vy, vz, tris, ntri):
     # v in the new triangulation
     found = False
     for j in range(ntri):
-        a = tris[j, 0]; b = tris[j, 1]; c = tris[j, 2]
+        a = tris[j, 0]
+        b = tris[j, 1]
+        c = tris[j, 2]
         d = (px[b] - px[a]) * (py[c] - py[a]) - (py[b] - py[a]) * (px[c] - px[a])
         if not d > 0.0:
             return np.inf
@@ -163,24 +168,28 @@ def _tri_error(k, px, py, pz, vx, vy, vz, tris, ntri):
     # diagonals x spokes
     for j in range(ntri):
         for e in range(3):
-            a = tris[j, e]; b = tris[j, (e + 1) % 3]
+            a = tris[j, e]
+            b = tris[j, (e + 1) % 3]
             if b == (a + 1) % k or a == (b + 1) % k or a > b:
                 continue  # polygon edge, or diagonal seen from its other triangle
-            rx = px[b] - px[a]; ry = py[b] - py[a]
-            for l in range(k):
-                if l == a or l == b:
+            rx = px[b] - px[a]
+            ry = py[b] - py[a]
+            for sp in range(k):
+                if sp == a or sp == b:
                     continue
-                sx = px[l] - vx; sy = py[l] - vy
+                sx = px[sp] - vx
+                sy = py[sp] - vy
                 den = rx * sy - ry * sx
                 if den == 0.0:
                     continue
-                apx = vx - px[a]; apy = vy - py[a]
+                apx = vx - px[a]
+                apy = vy - py[a]
                 t = (apx * sy - apy * sx) / den  # along the diagonal
                 u = (apx * ry - apy * rx) / den  # along the spoke v -> p_l
                 if t < 0.0 or t > 1.0 or u < 0.0 or u > 1.0:
                     continue
                 zd = pz[a] + t * (pz[b] - pz[a])
-                zs = vz + u * (pz[l] - vz)
+                zs = vz + u * (pz[sp] - vz)
                 d = abs(zd - zs)
                 if d > err:
                     err = d
@@ -193,11 +202,17 @@ def _best_removal_errors(X, Y, Z, F, N, vtri, interior, sin_min, counts):
     n = X.shape[0]
     out = np.full(n, np.inf)
     kmax = KMAX
-    ring_v = np.empty(kmax, dtype=np.int64); ring_t = np.empty(kmax, dtype=np.int64)
+    ring_v = np.empty(kmax, dtype=np.int64)
+    ring_t = np.empty(kmax, dtype=np.int64)
     ring_i = np.empty(kmax, dtype=np.int64)
-    px = np.empty(kmax); py = np.empty(kmax); pz = np.empty(kmax); fl = np.zeros(kmax)
-    tris = np.empty((kmax, 3), dtype=np.int64); diag = np.empty((kmax, 2), dtype=np.int64)
-    prv = np.empty(kmax, dtype=np.int64); nx = np.empty(kmax, dtype=np.int64)
+    px = np.empty(kmax)
+    py = np.empty(kmax)
+    pz = np.empty(kmax)
+    fl = np.zeros(kmax)
+    tris = np.empty((kmax, 3), dtype=np.int64)
+    diag = np.empty((kmax, 2), dtype=np.int64)
+    prv = np.empty(kmax, dtype=np.int64)
+    nx = np.empty(kmax, dtype=np.int64)
     for v in range(n):
         if not interior[v]:
             continue
@@ -205,7 +220,9 @@ def _best_removal_errors(X, Y, Z, F, N, vtri, interior, sin_min, counts):
         if k < 3 or k != counts[v]:  # open or pinched star: simplify freezes those
             continue
         for j in range(k):
-            px[j] = X[ring_v[j]]; py[j] = Y[ring_v[j]]; pz[j] = Z[ring_v[j]]
+            px[j] = X[ring_v[j]]
+            py[j] = Y[ring_v[j]]
+            pz[j] = Z[ring_v[j]]
         best = np.inf
         nt = ear_clip(k, px, py, X[v], Y[v], sin_min, False, fl, tris, diag, prv, nx)
         if nt == k - 2:
@@ -269,7 +286,8 @@ def lr_irregularity(
     Parameters
     ----------
     lr_vertices : (m, 3) float64, lr_faces : (k, 3) int64
-        The imported LR triangles (any orientation; degenerate ones are ignored).
+        The imported LR triangles (any orientation
+        degenerate ones are ignored).
     ring_vertices, ring_faces : optional
         A wider LR neighbourhood (containing the imported triangles), used only when the
         imported triangles have no interior vertex.
@@ -381,12 +399,14 @@ def simplification_curve(
     d_n : (n,) float64, frozen : (n,) bool
         As for :func:`collar.simplify.simplify` (eps = f(1 - d_n) * eps_max).
     eps_values : (s,) float64, optional
-        The sweep; default 21 values from 0 to 5 % of the height range.
+        The sweep
+        default 21 values from 0 to 5 % of the height range.
     workers : int
         Processes for ``method="each"`` (1 runs in this process).
     method : ``"levels"`` (default) or ``"each"``
         ``levels``: one refinement from the largest eps_max down
-        (:func:`collar.refine.refine_levels`): the sweep costs about one refinement; it stops
+        (:func:`collar.refine.refine_levels`): the sweep costs about one refinement
+        it stops
         after the first eps_max whose output exceeds ``max_fraction`` of the input vertices, and
         counts the refined surface (an upper bound of the final output). ``each``: a full
         simplification per eps_max (in parallel), exact counts, the old way.
@@ -425,7 +445,8 @@ def find_knee(eps: NDArray[np.float64], counts: NDArray[np.int64]) -> tuple[floa
     """Where the simplification curve turns linear: max distance below the chord.
 
     Both axes are normalised to [0, 1] (Kneedle, Satopää et al. 2011, for a decreasing convex
-    curve); the knee is the sample farthest below the straight line from the first to the last
+    curve)
+    the knee is the sample farthest below the straight line from the first to the last
     sample. Returns (eps at the knee, its index). A curve without a knee (fewer than 3 samples,
     flat, or nowhere more than 2 % of the normalised range below the chord) gives its first
     sample: the safe, least simplified choice.
@@ -495,9 +516,11 @@ def choose_eps_max(
 ) -> EpsChoice:
     """Pick eps_max by strategy name (``sigma-h``, ``lr-irregularity``, ``curve``, ``none``) or number.
 
-    ``sigma-h`` needs ``sigma_h_value``; ``lr-irregularity`` needs ``lr_vertices``/``lr_faces``
-    (optionally the wider ``lr_ring_*``; with the surface arguments it falls back to the curve
-    on a planar LR);
+    ``sigma-h`` needs ``sigma_h_value``
+    ``lr-irregularity`` needs ``lr_vertices``/``lr_faces``
+    (optionally the wider ``lr_ring_*``
+    with the surface arguments it falls back to the curve
+    on a planar LR)
     ``curve`` needs ``vertices``, ``faces``, ``d_n``, ``frozen`` (and optionally ``eps_values``,
     ``plot_path``).
     """

@@ -13,7 +13,7 @@ Without numba the same kernels run as plain Python (about two orders of magnitud
 from __future__ import annotations
 
 import time
-from typing import Any, Callable
+from typing import Any
 
 try:  # numba is optional: the same code runs as plain Python (slowly) without it
     from numba import njit as _numba_njit
@@ -21,7 +21,7 @@ try:  # numba is optional: the same code runs as plain Python (slowly) without i
     HAVE_NUMBA = True
 except ImportError:  # pragma: no cover - exercised only where numba is missing
     HAVE_NUMBA = False
-    _numba_njit = None
+    _numba_njit = None  # type: ignore[assignment]
 
 __all__ = ["HAVE_NUMBA", "njit", "compile_ahead"]
 

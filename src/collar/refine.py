@@ -14,8 +14,9 @@ Recipe
    constraint segment: the boundary of R, the borders and the LR edge pieces outside the outer
    border are original edges between frozen vertices, so the constrained segments are respected
    and the surface outside the outer border stays the LR surface bit for bit.
-2. **Pass**: the constrained Delaunay triangulation (Triangle, ``p``: no Steiner points; the
-   holes of R are removed by a flood fill from the original boundary) of the kept vertices;
+2. **Pass**: the constrained Delaunay triangulation (Triangle, ``p``: no Steiner points
+the
+   holes of R are removed by a flood fill from the original boundary) of the kept vertices
    every original vertex not kept is located in it (bucket grid, largest smallest barycentric
    coordinate) and its ratio ``|dz| / eps`` measured.
 3. **Insert**: in every triangle holding a vertex with ``|dz| - eps > slack``, its worst vertex
@@ -41,7 +42,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 import triangle as _triangle
@@ -91,37 +92,54 @@ def _locate_and_measure(F, X, Y, Z, E, cnt, order, x0, y0, h, nx, ny, slack, tri
     slack) and excess = |dz| - eps.
     """
     for t in range(F.shape[0]):
-        a = F[t, 0]; b = F[t, 1]; c = F[t, 2]
-        ax = X[a]; ay = Y[a]
-        Bx = X[b] - ax; By = Y[b] - ay; Cx = X[c] - ax; Cy = Y[c] - ay
+        a = F[t, 0]
+        b = F[t, 1]
+        c = F[t, 2]
+        ax = X[a]
+        ay = Y[a]
+        Bx = X[b] - ax
+        By = Y[b] - ay
+        Cx = X[c] - ax
+        Cy = Y[c] - ay
         d = Bx * Cy - By * Cx
-        xmin = min(ax, min(X[b], X[c])); xmax = max(ax, max(X[b], X[c]))
-        ymin = min(ay, min(Y[b], Y[c])); ymax = max(ay, max(Y[b], Y[c]))
-        j0 = max(0, int((ymin - y0) / h)); j1 = min(ny - 1, int((ymax - y0) / h))
+        ymin = min(ay, min(Y[b], Y[c]))
+        ymax = max(ay, max(Y[b], Y[c]))
+        j0 = max(0, int((ymin - y0) / h))
+        j1 = min(ny - 1, int((ymax - y0) / h))
         for j in range(j0, j1 + 1):
             # the triangle's x-extent within this row of cells (scanline: a long thin triangle
             # visits the cells along it, not its whole bounding box)
-            ylo = max(ymin, y0 + j * h); yhi = min(ymax, y0 + (j + 1) * h)
-            lo_x = np.inf; hi_x = -np.inf
+            ylo = max(ymin, y0 + j * h)
+            yhi = min(ymax, y0 + (j + 1) * h)
+            lo_x = np.inf
+            hi_x = -np.inf
             for e in range(3):
-                pa = F[t, e]; pb = F[t, (e + 1) % 3]
-                xa = X[pa]; ya = Y[pa]; xb = X[pb]; yb = Y[pb]
+                pa = F[t, e]
+                pb = F[t, (e + 1) % 3]
+                xa = X[pa]
+                ya = Y[pa]
+                xb = X[pb]
+                yb = Y[pb]
                 if ylo <= ya <= yhi:
-                    lo_x = min(lo_x, xa); hi_x = max(hi_x, xa)
+                    lo_x = min(lo_x, xa)
+                    hi_x = max(hi_x, xa)
                 if ya != yb:
                     for yy in (ylo, yhi):
                         tt = (yy - ya) / (yb - ya)
                         if 0.0 <= tt <= 1.0:
                             xx = xa + tt * (xb - xa)
-                            lo_x = min(lo_x, xx); hi_x = max(hi_x, xx)
+                            lo_x = min(lo_x, xx)
+                            hi_x = max(hi_x, xx)
             if lo_x > hi_x:
                 continue
-            i0 = max(0, int((lo_x - x0) / h) - 1); i1 = min(nx - 1, int((hi_x - x0) / h) + 1)
+            i0 = max(0, int((lo_x - x0) / h) - 1)
+            i1 = min(nx - 1, int((hi_x - x0) / h) + 1)
             for i in range(i0, i1 + 1):
                 cell = j * nx + i
                 for s in range(cnt[cell], cnt[cell + 1]):
                     u = order[s]
-                    Ux = X[u] - ax; Uy = Y[u] - ay
+                    Ux = X[u] - ax
+                    Uy = Y[u] - ay
                     w1 = (Ux * Cy - Uy * Cx) / d
                     w2 = (Bx * Uy - By * Ux) / d
                     m = min(w1, min(w2, 1.0 - w1 - w2))
@@ -186,7 +204,8 @@ def _check_edges(E2, is_orig, force, X, Y, Z, Eps, P, F0, N0, vt_ptr, vt_idx, sl
     Broken bound at a crossing with original edge (a, b): insert the worse of a, b not yet
     kept, or make (a, b) a constraint when both are kept. Over-long new edges (density floor)
     get the crossed original edge nearest their midpoint the same way. Returns (number of
-    insertions, number of new segments) written to ins_out / seg_out; acc[0] = max excess over
+    insertions, number of new segments) written to ins_out / seg_out
+    acc[0] = max excess over
     the edges that passed, acc[1] = max |dz|.
     """
     out = np.empty(3)
@@ -196,10 +215,14 @@ def _check_edges(E2, is_orig, force, X, Y, Z, Eps, P, F0, N0, vt_ptr, vt_idx, sl
     for e in range(E2.shape[0]):
         if is_orig[e]:
             continue
-        p = E2[e, 0]; q = E2[e, 1]
-        out[0] = -np.inf; out[1] = 0.0; out[2] = 0.0
+        p = E2[e, 0]
+        q = E2[e, 1]
+        out[0] = -np.inf
+        out[1] = 0.0
+        out[2] = 0.0
         ok = walk(p, q, X, Y, Z, Eps, P, F0, N0, vt_ptr, vt_idx, slack, maxsteps, out, hit)
-        a = -1; b = -1
+        a = -1
+        b = -1
         passed[e] = ok
         if ok:
             if out[0] > acc[0]:
@@ -207,26 +230,31 @@ def _check_edges(E2, is_orig, force, X, Y, Z, Eps, P, F0, N0, vt_ptr, vt_idx, sl
             if out[2] > acc[1]:
                 acc[1] = out[2]
             if force[e] and hit[2] >= 0:  # an edge of a new sliver
-                a = hit[2]; b = hit[3]
+                a = hit[2]
+                b = hit[3]
             elif use_floor:
                 L = math.sqrt((X[p] - X[q]) ** 2 + (Y[p] - Y[q]) ** 2)
                 if L > max(floor[p], floor[q]) and hit[2] >= 0:
-                    a = hit[2]; b = hit[3]
+                    a = hit[2]
+                    b = hit[3]
             passed[e] = a < 0
         elif hit[0] >= 0 and hit[1] < 0:  # an original vertex on the edge is off
             ins_out[ni] = hit[0]
             ni += 1
             continue
         elif hit[0] >= 0:
-            a = hit[0]; b = hit[1]
+            a = hit[0]
+            b = hit[1]
         elif hit[2] >= 0:  # walk failure: refine where it was
-            a = hit[2]; b = hit[3]
+            a = hit[2]
+            b = hit[3]
         else:  # nothing crossed and no way through: the input is not one planar surface
             return ni, -1 - e
         if a < 0:
             continue
         if kept[a] and kept[b]:
-            seg_out[ns, 0] = a; seg_out[ns, 1] = b
+            seg_out[ns, 0] = a
+            seg_out[ns, 1] = b
             ns += 1
         elif kept[a]:
             ins_out[ni] = b
@@ -257,12 +285,14 @@ def _half_edge_info(F, nbr, vt_ptr, vt_idx, F0, extra_keys, n):
     seg = np.zeros((m, 3), dtype=np.bool_)
     for t in range(m):
         for e in range(3):
-            a = F[t, e]; b = F[t, (e + 1) % 3]
+            a = F[t, e]
+            b = F[t, (e + 1) % 3]
             o = nbr[t, e]
             if o >= 0 and o < t:  # the twin was done already
                 for e2 in range(3):
                     if nbr[o, e2] == t:
-                        orig[t, e] = orig[o, e2]; seg[t, e] = seg[o, e2]
+                        orig[t, e] = orig[o, e2]
+                        seg[t, e] = seg[o, e2]
                 continue
             isor = _is_orig_edge(a, b, vt_ptr, vt_idx, F0)
             orig[t, e] = isor
@@ -280,7 +310,8 @@ def _hole_seeds(bnd_half, ptr, idx, F):
     """The triangle of F right of each original boundary half-edge (a, b): it holds (b, a)."""
     out = np.full(bnd_half.shape[0], -1, dtype=np.int64)
     for i in range(bnd_half.shape[0]):
-        a = bnd_half[i, 0]; b = bnd_half[i, 1]
+        a = bnd_half[i, 0]
+        b = bnd_half[i, 1]
         for s in range(ptr[b], ptr[b + 1]):
             t = idx[s]
             for e in range(3):
@@ -326,8 +357,10 @@ def _canonical_edges(F, nbr):
     for t in range(m):
         for e in range(3):
             if nbr[t, e] < 0 or F[t, e] < F[t, (e + 1) % 3]:
-                E2[k, 0] = F[t, e]; E2[k, 1] = F[t, (e + 1) % 3]
-                where[k, 0] = t; where[k, 1] = e
+                E2[k, 0] = F[t, e]
+                E2[k, 1] = F[t, (e + 1) % 3]
+                where[k, 0] = t
+                where[k, 1] = e
                 k += 1
     return E2, where
 
@@ -372,7 +405,9 @@ def _slivers(F, X, Y, sin_min, is_orig_tri):
     for t in range(F.shape[0]):
         if is_orig_tri[t]:
             continue
-        a = F[t, 0]; b = F[t, 1]; c = F[t, 2]
+        a = F[t, 0]
+        b = F[t, 1]
+        c = F[t, 2]
         d2 = (X[b] - X[a]) * (Y[c] - Y[a]) - (Y[b] - Y[a]) * (X[c] - X[a])
         lab = math.sqrt((X[b] - X[a]) ** 2 + (Y[b] - Y[a]) ** 2)
         lbc = math.sqrt((X[c] - X[b]) ** 2 + (Y[c] - Y[b]) ** 2)
@@ -588,7 +623,8 @@ def refine(
 ) -> SimplifyResult:
     """Greedy refinement with the exact vertical bound (then a removal pass); see the module.
 
-    Same parameters and result as :func:`collar.simplify.simplify`; ``removal_pass=False``
+    Same parameters and result as :func:`collar.simplify.simplify`
+    ``removal_pass=False``
     returns the refined surface alone. ``stats`` adds ``passes``, ``refined_vertices``,
     ``seconds_refine`` and ``seconds_removal``.
     """
@@ -645,16 +681,20 @@ def refine_levels(
 ) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.int64]]:
     """The simplification curve in one refinement: faces and vertices at each eps level.
 
-    ``eps = eps_unit * level``. Levels are taken from the largest down; the refinement of a
+    ``eps = eps_unit * level``. Levels are taken from the largest down
+    the refinement of a
     level goes on from the previous one's vertices and constraints (a surface within a larger
     eps is a valid start for a smaller one), so the whole sweep costs about one refinement at
     its smallest level. The sweep stops after the first level whose output exceeds
-    ``max_fraction`` of the input vertices (the knee lies well above; issue 14 allows raising
+    ``max_fraction`` of the input vertices (the knee lies well above
+    issue 14 allows raising
     the smallest eps to where the output is 50 % of the input). Counts are those of the refined
     surface, before the removal pass of :func:`refine`: an upper bound of its output, measured
     in bench/results.md.
 
-    Returns (levels done, increasing; n_faces; n_vertices).
+    Returns (levels done, increasing
+    n_faces
+    n_vertices).
     """
     lv = np.sort(np.asarray(levels, dtype=np.float64))[::-1]
     unit = np.asarray(eps_unit, dtype=np.float64)

@@ -20,7 +20,7 @@ change. So the test checks (a) and (c) exactly:
 
 (a) every removed original vertex is kept in a list attached to the current triangle that
     contains it; the hole's lists plus the vertex being removed are located in the new
-    triangles;
+    triangles
 (c) each new diagonal is traced through the *original* triangulation by a straight walk
     (orientation tests against the one line of the diagonal, so every vertex is classified once
     and the walk is consistent), evaluating every edge crossing and every original vertex the
@@ -51,20 +51,28 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 from numpy.typing import NDArray
 
-from collar.errors import InputError, MeshError
-from collar.mesh import signed_area_2d, validate_arrays
-from collar.tolerance import DEFAULT, Tolerance
 from collar._kernels import (
-    FANMAX, HAVE_NUMBA, KMAX, adjacency, ear_clip, fan, njit, orient, ring, ring_lengths,
-    OriginalTIN, vertex_triangles, walk,
+    FANMAX,
+    HAVE_NUMBA,
+    KMAX,
+    OriginalTIN,
+    adjacency,
+    ear_clip,
+    fan,
+    njit,
+    orient,
+    ring,
+    vertex_triangles,
+    walk,
 )
-
+from collar.errors import InputError
+from collar.tolerance import DEFAULT, Tolerance
 
 __all__ = [
     "SimplifyResult",
@@ -136,7 +144,8 @@ def density_floor_field(
     """Longest edge allowed at each vertex: HR spacing at the inner border, LR at the outer.
 
     Paper §6.1 asks for a point-density threshold that varies from the inner to the outer
-    border; the mutual distance of connected points is the measure. The bound grows linearly
+    border
+    the mutual distance of connected points is the measure. The bound grows linearly
     with ``1 - d_n``.
 
     Parameters
@@ -170,9 +179,13 @@ def _locate(x, y, ntri, tris, px, py):
     """Index of the new triangle containing (x, y) (largest min barycentric) and barycentrics."""
     best = 0
     bestmin = -np.inf
-    b0b = 0.0; b1b = 0.0; b2b = 0.0
+    b0b = 0.0
+    b1b = 0.0
+    b2b = 0.0
     for j in range(ntri):
-        a = tris[j, 0]; b = tris[j, 1]; c = tris[j, 2]
+        a = tris[j, 0]
+        b = tris[j, 1]
+        c = tris[j, 2]
         d = orient(px[a], py[a], px[b], py[b], px[c], py[c])
         w0 = orient(x, y, px[b], py[b], px[c], py[c]) / d
         w1 = orient(px[a], py[a], x, y, px[c], py[c]) / d
@@ -181,7 +194,9 @@ def _locate(x, y, ntri, tris, px, py):
         if m > bestmin:
             bestmin = m
             best = j
-            b0b = w0; b1b = w1; b2b = w2
+            b0b = w0
+            b1b = w1
+            b2b = w2
             if m >= 0.0:
                 break
     return best, b0b, b1b, b2b
@@ -205,29 +220,45 @@ def _hole_error(v, k, tris, diag, ring_v, ring_t, px, py, X, Y, Z, E, P, F0, N0,
     # large coordinates): w1 = (U x C) / d, w2 = (B x U) / d with U = u - a
     bc = np.empty((ntri, 7))
     for j in range(ntri):
-        a = tris[j, 0]; b = tris[j, 1]; c = tris[j, 2]
-        ax = px[a]; ay = py[a]
-        Bx = px[b] - ax; By = py[b] - ay; Cx = px[c] - ax; Cy = py[c] - ay
+        a = tris[j, 0]
+        b = tris[j, 1]
+        c = tris[j, 2]
+        ax = px[a]
+        ay = py[a]
+        Bx = px[b] - ax
+        By = py[b] - ay
+        Cx = px[c] - ax
+        Cy = py[c] - ay
         d = Bx * Cy - By * Cx
-        bc[j, 0] = ax; bc[j, 1] = ay
-        bc[j, 2] = Bx / d; bc[j, 3] = By / d; bc[j, 4] = Cx / d; bc[j, 5] = Cy / d
+        bc[j, 0] = ax
+        bc[j, 1] = ay
+        bc[j, 2] = Bx / d
+        bc[j, 3] = By / d
+        bc[j, 4] = Cx / d
+        bc[j, 5] = Cy / d
         za = Z[ring_v[a]]
         bc[j, 6] = za
     # (a) the removed point and the original vertices already under the hole
     u = v
     j = -1
     while True:
-        x = P[u, 0]; y = P[u, 1]
+        x = P[u, 0]
+        y = P[u, 1]
         best = 0
         bestmin = -np.inf
-        w1b = 0.0; w2b = 0.0
+        w1b = 0.0
+        w2b = 0.0
         for t in range(ntri):
-            Ux = x - bc[t, 0]; Uy = y - bc[t, 1]
+            Ux = x - bc[t, 0]
+            Uy = y - bc[t, 1]
             w1 = Ux * bc[t, 5] - Uy * bc[t, 4]
             w2 = bc[t, 2] * Uy - bc[t, 3] * Ux
             m = min(w1, min(w2, 1.0 - w1 - w2))
             if m > bestmin:
-                bestmin = m; best = t; w1b = w1; w2b = w2
+                bestmin = m
+                best = t
+                w1b = w1
+                w2b = w2
                 if m >= 0.0:
                     break
         za = bc[best, 6]
@@ -306,11 +337,15 @@ def _evaluate(v, commit, thr, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, ali
             if _hole_error(v, k, tris, diag, ring_v, ring_t, px, py, X, Y, Z, E, P, F0, N0,
                            vt_ptr, vt_idx, head, nxt_l, slack, maxsteps, out):
                 if out[1] < best[1]:
-                    best[0] = out[0]; best[1] = out[1]; best[2] = out[2]
+                    best[0] = out[0]
+                    best[1] = out[1]
+                    best[2] = out[2]
                     best_apex = apex
         if best_apex >= 0:
             fan(k, best_apex, px, py, sin_min, use_floor, fl, tris, diag)
-            out[0] = best[0]; out[1] = best[1]; out[2] = best[2]
+            out[0] = best[0]
+            out[1] = best[1]
+            out[2] = best[2]
             ok = True
     if not ok:
         return -1
@@ -397,18 +432,26 @@ def _heap_push(hk, hv, hs, hn, key, v, st):
         p = (i - 1) >> 1
         if hk[p] <= key:
             break
-        hk[i] = hk[p]; hv[i] = hv[p]; hs[i] = hs[p]
+        hk[i] = hk[p]
+        hv[i] = hv[p]
+        hs[i] = hs[p]
         i = p
-    hk[i] = key; hv[i] = v; hs[i] = st
+    hk[i] = key
+    hv[i] = v
+    hs[i] = st
 
 
 @njit(cache=True)
 def _heap_pop(hk, hv, hs, hn):
-    key = hk[0]; v = hv[0]; st = hs[0]
+    key = hk[0]
+    v = hv[0]
+    st = hs[0]
     n = hn[0] - 1
     hn[0] = n
     if n > 0:
-        lk = hk[n]; lv = hv[n]; ls = hs[n]
+        lk = hk[n]
+        lv = hv[n]
+        ls = hs[n]
         i = 0
         while True:
             c = 2 * i + 1
@@ -418,9 +461,13 @@ def _heap_pop(hk, hv, hs, hn):
                 c += 1
             if hk[c] >= lk:
                 break
-            hk[i] = hk[c]; hv[i] = hv[c]; hs[i] = hs[c]
+            hk[i] = hk[c]
+            hv[i] = hv[c]
+            hs[i] = hs[c]
             i = c
-        hk[i] = lk; hv[i] = lv; hs[i] = ls
+        hk[i] = lk
+        hv[i] = lv
+        hs[i] = ls
     return key, v, st
 
 
@@ -431,10 +478,14 @@ def _heap_compact(hk, hv, hs, hn, stamp, keep):
     m = 0
     for i in range(n):
         if hs[i] == stamp[hv[i]] and keep[hv[i]]:
-            hk[m] = hk[i]; hv[m] = hv[i]; hs[m] = hs[i]
+            hk[m] = hk[i]
+            hv[m] = hv[i]
+            hs[m] = hs[i]
             m += 1
     hn[0] = 0
-    tk = hk[:m].copy(); tv = hv[:m].copy(); ts = hs[:m].copy()
+    tk = hk[:m].copy()
+    tv = hv[:m].copy()
+    ts = hs[:m].copy()
     for i in range(m):
         _heap_push(hk, hv, hs, hn, tk[i], tv[i], ts[i])
 
@@ -452,7 +503,9 @@ def _run(phase, budget, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vt
     ring_v = np.empty(kmax, dtype=np.int64)
     ring_t = np.empty(kmax, dtype=np.int64)
     ring_i = np.empty(kmax, dtype=np.int64)
-    px = np.empty(kmax); py = np.empty(kmax); fl = np.empty(kmax)
+    px = np.empty(kmax)
+    py = np.empty(kmax)
+    fl = np.empty(kmax)
     tris = np.empty((kmax, 3), dtype=np.int64)
     diag = np.empty((kmax, 2), dtype=np.int64)
     prv = np.empty(kmax, dtype=np.int64)
@@ -546,7 +599,8 @@ def simplify(
     Parameters
     ----------
     vertices : (n, 3) float64
-        Vertex coordinates (any origin; computations run in a local origin).
+        Vertex coordinates (any origin
+        computations run in a local origin).
     faces : (m, 3) int64
         Triangles, counter-clockwise and non-degenerate in plan, a consistently oriented manifold.
     eps : (n,) float64
@@ -601,14 +655,14 @@ class RemovalState:
     nxt_l: NDArray[np.int64]
 
     @classmethod
-    def full(cls, tin: OriginalTIN) -> "RemovalState":
+    def full(cls, tin: OriginalTIN) -> RemovalState:
         """The unsimplified surface itself: nothing removed yet."""
         return cls(tin.faces.copy(), tin.N0.copy(), tin.vt.first.copy(), tin.referenced.copy(),
                    np.full(tin.m, -1, dtype=np.int64), np.full(tin.n, -1, dtype=np.int64))
 
     @classmethod
     def from_surface(cls, tin: OriginalTIN, faces: NDArray[np.int64], keep: NDArray[np.bool_],
-                     point_tri: NDArray[np.int64]) -> "RemovalState":
+                     point_tri: NDArray[np.int64]) -> RemovalState:
         """A coarser surface over the same domain: ``faces`` (current triangles), ``keep``
         (their vertices) and ``point_tri`` (the current triangle holding each removed vertex)."""
         faces = np.ascontiguousarray(faces, dtype=np.int64)

@@ -99,7 +99,9 @@ def build_transition_surface(
         report("simplify", 0.0)
         t = time.perf_counter()
         frozen = frozen_vertices(mesh)
-        strategy: str | float = params.eps_max if params.eps_strategy == "value" else params.eps_strategy
+        strategy: str | float = params.eps_strategy
+        if params.eps_strategy == "value" and params.eps_max is not None:
+            strategy = params.eps_max
         lr_imported = inp.lr_xyz
         choice = choose_eps_max(
             strategy, sigma_h_value=params.sigma_h, lr_vertices=lr_imported, lr_faces=inp.lr_faces,

@@ -213,6 +213,7 @@ def test_lr_irregularity_zone_c_inside_one_lr_triangle_widens_to_the_ring():
 def test_strategies_have_one_definition():
     """CLI choices and the SQL validation are the list of collar.eps_strategies."""
     import re
+    from pathlib import Path
 
     from collar.cli import cli
     from collar.eps_strategies import STRATEGIES

@@ -54,7 +54,8 @@ def _zone_a(dsn: str, run_id: int) -> np.ndarray:
 def test_run_with_automatic_borders_on_synthetic_objects(make, tmp_path: Path, dsn: str) -> None:
     case = make()
     run_id, report = _run_auto(tmp_path, dsn, case.hr, case.lr, SRID)
-    assert [c["name"] for c in report["checks"] if c["passed"] is not True] == []
+    # None: not applicable (e.g. follows_lr_near_outer when step 4 left no vertex in its band)
+    assert [c["name"] for c in report["checks"] if c["passed"] is False] == []
     blended, share = _kept_share(case.object_face, _zone_a(dsn, run_id))
     assert blended == 0, f"{blended} object faces blended"
     assert share < 0.03, f"{share:.2%} of the terrain faces kept as object"
@@ -67,7 +68,8 @@ def test_run_with_automatic_borders_on_the_bundled_sample(tmp_path: Path, dsn: s
                        out_dir=tmp_path, srid=26915, eps_strategy="curve", dsn=dsn)
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["inputs"]["borders"] == "auto"
-    assert [c["name"] for c in report["checks"] if c["passed"] is not True] == []
+    # None: not applicable (e.g. follows_lr_near_outer when step 4 left no vertex in its band)
+    assert [c["name"] for c in report["checks"] if c["passed"] is False] == []
     run_id = int(summary.split(":")[0].split()[1])
     blended, share = _kept_share(case.hr_object_face, _zone_a(dsn, run_id))
     assert blended == 0

@@ -10,7 +10,7 @@ Recipe
 ------
 1. **Start**: the frozen vertices (inner borders, outer border with its LR-edge crossings,
    boundary of R, LR vertices outside the outer border -- whatever the caller freezes -- plus
-   the mesh boundary and pinched vertices). Every original edge whose two ends are kept is a
+   the mesh boundary and pinched vertices). Every original edge whose two ends are frozen is a
    constraint segment: the boundary of R, the borders and the LR edge pieces outside the outer
    border are original edges between frozen vertices, so the constrained segments are respected
    and the surface outside the outer border stays the LR surface bit for bit.
@@ -452,7 +452,11 @@ class _Refiner:
         n = tin.n
         f = tin.faces
         self.kept = tin.referenced & ~tin.removable
-        self.orig_edges = _canonical_orig_edges(f, tin.N0)
+        # constraints: the original edges between frozen vertices (borders, boundary of R, LR
+        # pieces outside the outer border). Not those between inserted vertices: forcing them
+        # would cost the Delaunay choice its freedom (and Triangle its speed) for nothing.
+        orig_edges = _canonical_orig_edges(f, tin.N0)
+        self.frozen_segs = orig_edges[self.kept[orig_edges[:, 0]] & self.kept[orig_edges[:, 1]]]
         # original boundary half-edges (a, b), mesh on the left: (b, a) seeds the hole fill
         bd = tin.N0 < 0
         self.bnd_half = np.stack([f[bd], np.roll(f, -1, axis=1)[bd]], axis=1)
@@ -486,8 +490,7 @@ class _Refiner:
         sidx = np.flatnonzero(self.kept)
         loc = np.full(n, -1, dtype=np.int64)
         loc[sidx] = np.arange(len(sidx))
-        segmask = self.kept[self.orig_edges[:, 0]] & self.kept[self.orig_edges[:, 1]]
-        segs = np.concatenate([self.orig_edges[segmask], self.extra_seg])
+        segs = np.concatenate([self.frozen_segs, self.extra_seg])
         out = _triangle.triangulate(
             {"vertices": np.c_[tin.X[sidx], tin.Y[sidx]], "segments": loc[segs]}, "pQn"
         )

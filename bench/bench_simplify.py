@@ -340,3 +340,32 @@ def run(sizes=(10_000, 100_000, 1_000_000)) -> dict:
 if __name__ == "__main__":
     sz = tuple(int(s) for s in sys.argv[1:]) or (10_000, 100_000, 1_000_000)
     print(json.dumps(run(sz), indent=2, default=str))
+
+
+def issue14_table(rows: list[dict], curve: dict | None = None) -> str:
+    """Issue 14's table as markdown, from :func:`bench_issue14` rows (and :func:`bench_curve`)."""
+    out = []
+    for n in sorted({r["vertices"] for r in rows}):
+        rs = sorted((r for r in rows if r["vertices"] == n), key=lambda r: r["eps"])
+        out += [f"### {n:,} vertices (Minnesota 1 m DEM grid{', mirror-tiled' if n > 160_000 else ''}), uniform eps",
+                "", "| eps (m) | " + " | ".join(f"{r['eps']:g}" for r in rs) + " |",
+                "|---|" + "---|" * len(rs)]
+
+        def line(label, fn, rs=rs, out=out):
+            out.append(f"| {label} | " + " | ".join(fn(r) for r in rs) + " |")
+
+        line("collar refine (default): faces / s", lambda r: f"{r['refine_faces']:,} / {r['refine_seconds']:.2f}")
+        line("  of which refinement / removal pass (s)",
+             lambda r: f"{r['refine_seconds_refinement']:.2f} / {r['refine_seconds_removal_pass']:.2f}")
+        line("collar removal (before): faces / s", lambda r: f"{r['removal_faces']:,} / {r['removal_seconds']:.2f}")
+        line("pydelatin: faces / s", lambda r: f"{r.get('pydelatin_faces', '-'):,} / {r.get('pydelatin_seconds', 0):.2f}"
+             if "pydelatin_faces" in r else "-")
+        line("pydelatin true max error", lambda r: f"{r['pydelatin_true_max_error']:.3f}" if "pydelatin_true_max_error" in r else "-")
+        line("refine / removal faces", lambda r: f"{r['refine_over_removal_faces']:.3f}")
+        line("removal / refine seconds", lambda r: f"{r['removal_over_refine_seconds']:.2f}")
+        line("refine max(|dz| - eps)", lambda r: f"{r['refine_max_excess']:.1e}")
+        out.append("")
+    if curve:
+        out += ["### curve strategy sweep", "", "| figure | value |", "|---|---|"]
+        out += [f"| {k} | {v} |" for k, v in curve.items()]
+    return "\n".join(out) + "\n"

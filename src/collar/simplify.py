@@ -1,4 +1,11 @@
-"""Step 4: variable-error simplification of the transition surface by vertex removal.
+"""Step 4: variable-error simplification of the transition surface; the vertex-removal pass.
+
+:func:`simplify` is step 4's entry point. Its default, ``method="refine"``
+(:mod:`collar.refine`), builds a coarse surface by greedy insertion and then runs the removal
+pass of this module on it; ``method="removal"`` runs the removal pass on the full surface (the
+simplifier before issue 14, kept as the reference: at 1 M vertices on the Minnesota DEM it gives
+1.04x the refinement's faces in 3-21x its time, bench/results_simplify.md; it does not win
+anywhere measured). The removal pass:
 
 The surface is a height field over its plan domain: a triangle mesh with counter-clockwise
 faces in plan. A vertex is removed by deleting its star (the triangles around it) and

@@ -1,4 +1,6 @@
--- The public entry point: validate, run step 1, queue the run for a worker, return its id.
+-- The public entry point: validate, queue the run for a worker, return its id. Step 1 runs in
+-- the database under the worker's claim (model.run_step_one), so queueing takes milliseconds and
+-- workers select in parallel (issue 12 item 7: 20 calls took 85.7 s while step 1 ran here).
 
 CREATE OR REPLACE FUNCTION model.build_transition(
     hr_model      text,
@@ -8,18 +10,26 @@ CREATE OR REPLACE FUNCTION model.build_transition(
     eps_strategy  text    DEFAULT 'none',
     eps_max       float8  DEFAULT NULL,
     sigma_h       float8  DEFAULT NULL,
-    density_floor boolean DEFAULT false
+    density_floor boolean DEFAULT false,
+    apply         boolean DEFAULT false
 ) RETURNS bigint
 LANGUAGE plpgsql AS $$
 DECLARE
   hr_id bigint := model._model_id('hr', hr_model);
   lr_id bigint := model._model_id('lr', lr_model);
+  lr_name text := (model._split_version(lr_model)).name;
+  lr_ver integer := (model._split_version(lr_model)).version;
   hr_srid integer;
   lr_srid integer;
   new_run bigint;
   t0 timestamptz := clock_timestamp();
-  t1 timestamptz;
 BEGIN
+  IF apply IS NULL OR density_floor IS NULL OR weight IS NULL OR eps_strategy IS NULL OR border_set IS NULL THEN
+    RAISE EXCEPTION 'build_transition parameters must not be NULL'
+      USING ERRCODE = '22023',
+            DETAIL = 'border_set, weight, eps_strategy, density_floor and apply have defaults; NULL is not one of them.',
+            HINT = 'Leave a parameter out to get its default.';
+  END IF;
   SELECT srid INTO hr_srid FROM hr_model.models WHERE model_id = hr_id;
   SELECT srid INTO lr_srid FROM lr_model.models WHERE model_id = lr_id;
   IF hr_srid <> lr_srid THEN
@@ -52,45 +62,105 @@ BEGIN
             HINT = 'Pass sigma_h => 0.15 (metres) or eps_max => 0.1.';
   END IF;
 
-  -- borders first (CL020): without them the face classification below reports a misleading CL021
+  -- borders first (CL020): cheap, and the commonest mistake; the rest of the input checks need
+  -- step 1 and run under the worker's claim (model.run_step_one)
   PERFORM model.zone_c(hr_model, border_set);
+  IF apply AND lr_ver IS NOT NULL THEN
+    RAISE EXCEPTION 'cannot apply a run to version % of LR model "%": versions are added to the newest one', lr_ver, lr_name
+      USING ERRCODE = 'CL050',
+            DETAIL = 'An apply publishes the next version on top of the newest; an older version is read-only.',
+            HINT = format('Name the terrain without @N (lr_model => %L), or first make version %s the newest: SELECT model.revert_model(%L, version => %s);',
+                          lr_name, lr_ver, lr_name, lr_ver);
+  END IF;
 
-  INSERT INTO model.runs (hr_model_id, lr_model_id, border_set, srid, params, step)
+  INSERT INTO model.runs (hr_model_id, lr_model_id, border_set, srid, params, step, apply, lr_version)
   VALUES (hr_id, lr_id, border_set, hr_srid,
           jsonb_build_object('weight', weight, 'eps_strategy', eps_strategy, 'eps_max', eps_max,
                              'sigma_h', sigma_h, 'density_floor', density_floor),
-          'select')
+          'queued', apply, lr_ver)
   RETURNING run_id INTO new_run;
-
-  PERFORM model._classify_hr_faces(new_run);
-  t1 := clock_timestamp();
-  PERFORM model._project_heights(new_run);
-
-  UPDATE model.runs SET
-    step = 'queued for triangulation',
-    progress = 0.1,
-    timings = jsonb_build_object('classify_s', extract(epoch FROM t1 - t0),
-                                 'project_s', extract(epoch FROM clock_timestamp() - t1)),
-    counts = jsonb_build_object(
-      'hr_collar_faces', (SELECT count(*) FROM model.run_hr_faces WHERE run_id = new_run AND zone = 'C'),
-      'hr_object_faces', (SELECT count(*) FROM model.run_hr_faces WHERE run_id = new_run AND zone = 'A'),
-      'hr_collar_vertices', (SELECT count(*) FROM model.run_hr_points WHERE run_id = new_run),
-      'lr_imported_faces', (SELECT count(*) FROM model.run_lr_faces WHERE run_id = new_run AND zone = 'C'),
-      'lr_faces_under_object', (SELECT count(*) FROM model.run_lr_faces WHERE run_id = new_run AND zone = 'A'),
-      'lr_imported_vertices', (SELECT count(*) FROM model.run_lr_points WHERE run_id = new_run),
-      'lr_vertices_in_zone_c', (SELECT count(*) FROM model.run_lr_points WHERE run_id = new_run AND in_zone_c))
-  WHERE run_id = new_run;
+  UPDATE model.runs SET timings = jsonb_build_object('queue_s', extract(epoch FROM clock_timestamp() - t0))
+   WHERE run_id = new_run;
   PERFORM pg_notify('collar_runs', new_run::text);
   RETURN new_run;
 END $$;
 
-COMMENT ON FUNCTION model.build_transition(text, text, text, text, text, float8, float8, boolean) IS
+DROP FUNCTION IF EXISTS model.build_transition(text, text, text, text, text, float8, float8, boolean);
+COMMENT ON FUNCTION model.build_transition(text, text, text, text, text, float8, float8, boolean, boolean) IS
 $$Build the transition surface between an HR model and an LR model (Agugiaro & Kolbe 2012).
-Validates the inputs, runs step 1 (zone C, collar faces, LR faces, vertical projections) in this
-transaction, queues the run for a collar worker and returns its run_id. Follow progress in
-model.runs; results land in model.transition_points / model.transition_faces.
+Validates the parameters and borders, queues the run for a collar worker and returns its run_id;
+the worker runs step 1 (zone C, collar faces, LR faces, vertical projections) in the database
+under its claim, then steps 2-4. Follow progress in model.runs; results land in
+model.transition_points / model.transition_faces. With apply => true a successful run publishes
+the next version of the LR model (model.versions('dtm')); lr_model => 'dtm@N' reads version N.
 Parameters: hr_model, lr_model (names); border_set (hr_model.borders set, default 'default');
 weight ('spline' eq. 3, 'linear', 'power:A'); eps_strategy ('none', 'sigma-h', 'lr-irregularity',
 'curve', 'value'), eps_max, sigma_h (metres), density_floor (keep edge lengths below a bound
-growing from HR to LR spacing).
-Example: SELECT model.build_transition(hr_model => 'portal', lr_model => 'dtm');$$;
+growing from HR to LR spacing), apply.
+Example: SELECT model.build_transition(hr_model => 'portal', lr_model => 'dtm', apply => true);$$;
+
+-- Step 1 of a run, under the worker's claim: zone C, the faces of each zone, the LR faces to
+-- import and the vertical projections, with their counts on the run row. Idempotent: a run
+-- requeued after its worker died starts from a clean selection. A run against the newest
+-- version fixes that version here, so what it reads and what an apply replaces are the same.
+-- Its ANALYZEs skip tables another step 1 is analysing (ANALYZE holds its lock until commit:
+-- waiting would make parallel workers select one at a time).
+CREATE OR REPLACE FUNCTION model.run_step_one(run_id bigint) RETURNS jsonb
+LANGUAGE plpgsql AS $$
+DECLARE
+  r model.runs;
+  t0 timestamptz := clock_timestamp();
+  t1 timestamptz;
+  c jsonb;
+BEGIN
+  SELECT * INTO r FROM model.runs x WHERE x.run_id = run_step_one.run_id FOR KEY SHARE;
+  IF r.run_id IS NULL THEN
+    RAISE EXCEPTION 'run % does not exist', run_id
+      USING ERRCODE = 'CL040', DETAIL = 'No row in model.runs has this run_id.',
+            HINT = 'List runs with: SELECT run_id, status FROM model.runs ORDER BY run_id DESC;';
+  END IF;
+  IF r.status NOT IN ('queued', 'running') THEN
+    RAISE EXCEPTION 'run % is %: step 1 runs only for queued or running runs', run_id, r.status
+      USING ERRCODE = 'CL040', DETAIL = 'A finished run keeps the selection it was computed from.',
+            HINT = 'Queue a new run with model.build_transition(...).';
+  END IF;
+  -- the borders may have been edited since the run was queued: the clear CL020 first
+  PERFORM model.zone_c((SELECT m.name FROM hr_model.models m WHERE m.model_id = r.hr_model_id), r.border_set);
+  DELETE FROM model.run_hr_faces s WHERE s.run_id = r.run_id;
+  DELETE FROM model.run_hr_points s WHERE s.run_id = r.run_id;
+  DELETE FROM model.run_lr_faces s WHERE s.run_id = r.run_id;
+  DELETE FROM model.run_lr_points s WHERE s.run_id = r.run_id;
+
+  -- an apply run always reads the newest version (a requeued one too: the terrain may have moved
+  -- on). The run row is written once, at the end: an UPDATE here would hold its lock through
+  -- step 1 and stall the worker's heartbeats and any cancel.
+  IF r.lr_version IS NULL OR r.apply THEN
+    r.lr_version := model._newest_version(r.lr_model_id);
+  END IF;
+
+  PERFORM model._classify_hr_faces(r.run_id);
+  t1 := clock_timestamp();
+  PERFORM model._project_heights(r.run_id, r.lr_version);
+  PERFORM model._check_object_overlap(r.run_id);
+
+  c := jsonb_build_object(
+      'hr_collar_faces', (SELECT count(*) FROM model.run_hr_faces s WHERE s.run_id = r.run_id AND zone = 'C'),
+      'hr_object_faces', (SELECT count(*) FROM model.run_hr_faces s WHERE s.run_id = r.run_id AND zone = 'A'),
+      'hr_collar_vertices', (SELECT count(*) FROM model.run_hr_points s WHERE s.run_id = r.run_id),
+      'lr_imported_faces', (SELECT count(*) FROM model.run_lr_faces s WHERE s.run_id = r.run_id AND zone = 'C'),
+      'lr_faces_under_object', (SELECT count(*) FROM model.run_lr_faces s WHERE s.run_id = r.run_id AND zone = 'A'),
+      'lr_imported_vertices', (SELECT count(*) FROM model.run_lr_points s WHERE s.run_id = r.run_id),
+      'lr_vertices_in_zone_c', (SELECT count(*) FROM model.run_lr_points s WHERE s.run_id = r.run_id AND in_zone_c));
+  UPDATE model.runs x SET
+    lr_version = r.lr_version, step = 'selected', progress = greatest(x.progress, 0.1),
+    timings = x.timings || jsonb_build_object('classify_s', extract(epoch FROM t1 - t0),
+                                              'project_s', extract(epoch FROM clock_timestamp() - t1)),
+    counts = x.counts || c
+  WHERE x.run_id = r.run_id;
+  RETURN c;
+END $$;
+COMMENT ON FUNCTION model.run_step_one(bigint) IS
+$$Step 1 of a queued or running transition run (the worker calls it right after its claim):
+zone C, collar and object faces, the LR faces to import and the vertical projections both ways.
+Raises the input errors CL021, CL030, CL031 and CL052 (collar on an earlier object). Call it by
+hand inside a transaction you roll back to see those errors before a worker takes the run.$$;

@@ -33,6 +33,9 @@ BEGIN
     RAISE EXCEPTION 'model kind must be hr or lr, got %', kind USING ERRCODE = '22023';
   END IF;
   EXECUTE format('SELECT model_id FROM %I.models WHERE name = $1', kind || '_model') INTO id USING model_name;
+  IF id IS NULL AND kind = 'lr' AND model_name ~ '@[0-9]+$' THEN
+    RETURN model._lr_version_model_id(model_name);  -- dtm@N: version N of dtm (sql/versions.sql)
+  END IF;
   IF id IS NULL THEN
     RAISE EXCEPTION '% model "%" not found', upper(kind), model_name
       USING ERRCODE = 'CL010',

@@ -26,7 +26,9 @@ RETURNS float8 LANGUAGE sql IMMUTABLE PARALLEL SAFE AS $$
 $$;
 
 -- bitmap scans cost 2x per probe here (one heap page per candidate): plain index scans instead
-CREATE OR REPLACE FUNCTION model._project_heights(p_run_id bigint) RETURNS void
+-- p_lr_version: the terrain version to read (model.run_step_one passes the one it fixed)
+DROP FUNCTION IF EXISTS model._project_heights(bigint);
+CREATE OR REPLACE FUNCTION model._project_heights(p_run_id bigint, p_lr_version integer DEFAULT NULL) RETURNS void
 LANGUAGE plpgsql SET jit = off SET enable_bitmapscan = off AS $$
 DECLARE
   r model.runs;
@@ -47,6 +49,7 @@ BEGIN
   SELECT p_run_id, f.face_id, CASE WHEN ST_DWithin(f.geom, zc, 0.002) THEN 'C' ELSE 'A' END
     FROM lr_model.faces f
    WHERE f.model_id = r.lr_model_id AND f.geom && ST_Expand(outer_box, 0.002)
+     AND model._alive(f.born, f.died, coalesce(p_lr_version, r.lr_version, model._newest_version(r.lr_model_id)))
      AND ST_DWithin(f.geom, ST_MakePolygon(ST_ExteriorRing(zc)), 0.002);
 
   INSERT INTO model.run_lr_points (run_id, vertex_id, in_zone_c)
@@ -56,8 +59,10 @@ BEGIN
            WHERE s.run_id = p_run_id AND s.zone = 'C') v
     JOIN lr_model.points p ON p.model_id = r.lr_model_id AND p.vertex_id = v.vertex_id;
 
-  ANALYZE model.run_lr_faces;
-  ANALYZE model.run_lr_points;
+  -- SKIP_LOCKED: another worker's step 1 holding the ANALYZE lock until it commits must not
+  -- make this one wait (parallel step 1); the planner then reads the PK index's actual range
+  ANALYZE (SKIP_LOCKED) model.run_lr_faces;
+  ANALYZE (SKIP_LOCKED) model.run_lr_points;
   -- the imported LR faces with their own small box index: probing it is 1.7x faster than the
   -- model's index (measured at 873k HR points), and independent of the size of a national TIN
   DROP TABLE IF EXISTS _lr_imported;

@@ -68,7 +68,7 @@ BEGIN
     CREATE OR REPLACE VIEW model.%1$I AS
       SELECT (f.face_id::bigint * 4 + 0) AS fid, 'lr'::text AS part, f.face_id, f.geom::geometry(PolygonZ, %3$s) AS geom
         FROM lr_model.faces f
-       WHERE f.model_id = %4$s
+       WHERE f.model_id = %4$s AND model._alive(f.born, f.died, %6$s)
          AND NOT EXISTS (SELECT 1 FROM model.run_lr_faces s WHERE s.run_id = %2$s AND s.face_id = f.face_id)
       UNION ALL
       SELECT (t.face_id::bigint * 4 + 1), 'transition', t.face_id, t.geom::geometry(PolygonZ, %3$s)
@@ -77,7 +77,8 @@ BEGIN
       SELECT (f.face_id::bigint * 4 + 2), 'hr', f.face_id, f.geom::geometry(PolygonZ, %3$s)
         FROM hr_model.faces f JOIN model.run_hr_faces s ON s.run_id = %2$s AND s.face_id = f.face_id AND s.zone = 'A'
        WHERE f.model_id = %5$s
-    $v$, 'run_' || p_run_id || '_integrated', p_run_id, r.srid, r.lr_model_id, r.hr_model_id);
+    $v$, 'run_' || p_run_id || '_integrated', p_run_id, r.srid, r.lr_model_id, r.hr_model_id,
+       coalesce(r.lr_version, model._newest_version(r.lr_model_id)));
   EXECUTE format('COMMENT ON VIEW model.%I IS %L', 'run_' || p_run_id || '_integrated',
     format('collar run %s: integrated model (LR zone B, transition, HR object); fid is unique', p_run_id));
 END $$;

@@ -139,7 +139,8 @@ BEGIN
             DETAIL = format('%s HR faces are reachable both from the outer border and from inside an inner border.', n_both),
             HINT = 'Each inner border must be a closed loop of HR mesh edges around the whole object; check for gaps.';
   END;
-  ANALYZE model.run_hr_faces;  -- fresh rows: the lookups below plan well only with statistics
+  -- fresh rows: the lookups below plan well only with statistics (SKIP_LOCKED: see delta_z.sql)
+  ANALYZE (SKIP_LOCKED) model.run_hr_faces;
   SELECT count(*) INTO n_collar FROM _fill WHERE zone = 'C';
   IF n_collar = 0 THEN
     RAISE EXCEPTION 'no HR collar faces between the borders'

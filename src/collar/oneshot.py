@@ -15,7 +15,7 @@ from collar.db.borders import load_borders_file
 from collar.db.connect import connect, resolve_dsn
 from collar.db.meshes import load_mesh
 from collar.db.results import fetch_transition, run_row, transition_mesh
-from collar.errors import RunFailedError
+from collar.errors import CollarError, InputError, RunFailedError
 from collar.ply import read_ply, write_ply
 from collar.tolerance import DEFAULT, Tolerance
 from collar.worker import assemble_integrated, process_run, worker_name
@@ -98,7 +98,7 @@ def one_shot(*, hr_file: Path, lr_file: Path, borders_file: Path, out_dir: Path,
     timings["worker_s"] = time.perf_counter() - t
     row = run_row(conn, run_id)
     if row["status"] != "done":
-        raise RunFailedError(f"run {run_id} {row['status']}: {row['error'] or row['step']}")
+        raise run_error(row)
 
     t = time.perf_counter()
     vertices, faces = fetch_transition(conn, run_id)
@@ -122,6 +122,18 @@ def one_shot(*, hr_file: Path, lr_file: Path, borders_file: Path, out_dir: Path,
     return (f"run {run_id}: {len(faces)} transition faces, {len(vertices['x'])} vertices; "
             f"integrated model {integrated.n_faces} faces; checks passed {passed}"
             + (f", FAILED: {', '.join(failed)}" if failed else "") + f"; wrote {out_dir}/")
+
+
+def run_error(row: dict) -> CollarError:
+    """The error a failed or cancelled run stands for: bad input found by step 1 at claim keeps its
+    input-error class (exit 2, as when build_transition itself refused); anything else is a failed run."""
+    text = f"run {row['run_id']} {row['status']}: {row['error'] or row['step']}"
+    code = row.get("error_code") or ""
+    if row["status"] == "failed" and code.startswith(("CL", "22")):
+        err: CollarError = InputError(text)
+        err.sqlstate = code  # type: ignore[attr-defined]
+        return err
+    return RunFailedError(text)
 
 
 def _pictures(out_dir: Path, integrated, vertices: dict, faces) -> dict[str, str]:

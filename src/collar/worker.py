@@ -58,7 +58,7 @@ class _Beat:
 
 
 # overall progress: each step owns a slice of 0..1
-_SLICES = {"fetch": (0.10, 0.15), "triangulate": (0.15, 0.35), "blend": (0.35, 0.50),
+_SLICES = {"select": (0.0, 0.10), "fetch": (0.10, 0.15), "triangulate": (0.15, 0.35), "blend": (0.35, 0.50),
            "simplify": (0.50, 0.80), "check": (0.80, 0.90), "write": (0.90, 1.0)}
 
 
@@ -101,6 +101,8 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
     # autocommit: each `with conn.transaction()` below is then a real transaction, not a savepoint
     conn = connect(dsn, migrate=False, autocommit=True)
     try:
+        report("select", 0.0)
+        run = q.step_one(conn, run)  # step 1 in the database, under this worker's claim
         t0 = time.perf_counter()
         report("fetch", 0.0)
         data = q.fetch_step_one(conn, run)
@@ -136,7 +138,8 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
             log.error("run %s failed: %s", run.run_id, message)
         else:  # a bug, not bad input: keep the traceback in the log
             log.exception("run %s failed: %s", run.run_id, message)
-        conn.execute(q.FAIL, {"error": message, "run_id": run.run_id, "worker": worker, "step": f"failed in {beat.step}"})
+        conn.execute(q.FAIL, {"error": message, "code": getattr(exc, "sqlstate", None), "run_id": run.run_id,
+                              "worker": worker, "step": f"failed in {beat.step}"})
         return False
     finally:
         beat.stop.set()
@@ -247,9 +250,10 @@ def _lr_faces(conn: psycopg.Connection, run: q.Run, *, local: bool) -> tuple[Tri
                                    FROM model.run_lr_faces s JOIN lr_model.faces g ON g.model_id = %(lr)s AND g.face_id = s.face_id
                                   WHERE s.run_id = %(run)s)"""
     fc = copy_out(conn, f"SELECT f.face_id::int8, f.v1::int8, f.v2::int8, f.v3::int8 FROM lr_model.faces f "
-                        f"WHERE f.model_id = %(lr)s {where} ORDER BY f.face_id",
+                        f"WHERE f.model_id = %(lr)s {where} "
+                        f"AND model._alive(f.born, f.died, coalesce(%(v)s, model._newest_version(%(lr)s))) ORDER BY f.face_id",
                   [("id", "int8"), ("v1", "int8"), ("v2", "int8"), ("v3", "int8")],
-                  {"lr": run.lr_model_id, "run": run.run_id})
+                  {"lr": run.lr_model_id, "run": run.run_id, "v": run.lr_version})
     face_vids = np.column_stack([fc["v1"], fc["v2"], fc["v3"]]).astype(np.int64)
     cols = [("id", "int8"), ("x", "float8"), ("y", "float8"), ("z", "float8")]
     if local:
@@ -257,9 +261,10 @@ def _lr_faces(conn: psycopg.Connection, run: q.Run, *, local: bool) -> tuple[Tri
         pts = copy_out(conn, "SELECT vertex_id::int8, x, y, z FROM lr_model.points WHERE model_id = %(lr)s "
                              "AND vertex_id = ANY(%(ids)s) ORDER BY vertex_id", cols,
                        {"lr": run.lr_model_id, "ids": vids.astype(np.int32).tolist()})
-    else:
+    else:  # vertices of the run's terrain version only (later versions add points)
         pts = copy_out(conn, "SELECT vertex_id::int8, x, y, z FROM lr_model.points WHERE model_id = %(lr)s "
-                             "ORDER BY vertex_id", cols, {"lr": run.lr_model_id})
+                             "AND born <= coalesce(%(v)s, model._newest_version(%(lr)s)) ORDER BY vertex_id", cols,
+                       {"lr": run.lr_model_id, "v": run.lr_version})
         vids = pts["id"].astype(np.int64)
     mesh = TriMesh(np.column_stack([pts["x"], pts["y"], pts["z"]]), np.searchsorted(vids, face_vids))
     return mesh, vids, fc["id"].astype(np.int64)

@@ -1,8 +1,11 @@
-"""model.build_transition on real PostGIS: the happy path, and every input error it raises.
+"""model.build_transition and step 1 (model.run_step_one) on real PostGIS: the happy path, and
+every input error they raise.
 
-Each error test checks the SQLSTATE, that DETAIL and HINT are there, and that the failed call
-left nothing behind (no model.runs row, no step-1 rows), and the Python wrapper
-(:func:`collar.db.runs.build_transition`) maps the error onto the CollarError hierarchy.
+build_transition validates and queues; step 1 runs under the worker's claim. Each error test
+runs both in one transaction (as a user checking a run by hand would), checks the SQLSTATE, that
+DETAIL and HINT are there, and that the failed call left nothing behind (no model.runs row, no
+step-1 rows), and the Python wrappers (:func:`collar.db.runs.build_transition`,
+:func:`collar.db.runs.step_one`) map the error onto the CollarError hierarchy.
 """
 
 from __future__ import annotations
@@ -53,7 +56,10 @@ def assert_nothing_left(db: psycopg.Connection) -> None:
 
 def call_build(db: psycopg.Connection, sql_args: str = "hr_model => 'case_hr', lr_model => 'case_lr'",
                params: tuple = ()) -> int:
-    return db.execute(f"SELECT model.build_transition({sql_args})", params).fetchone()[0]
+    """Queue a run and do its step 1, in the caller's transaction."""
+    run_id = db.execute(f"SELECT model.build_transition({sql_args})", params).fetchone()[0]
+    db.execute("SELECT model.run_step_one(%s)", (run_id,))
+    return run_id
 
 
 def expect_sql_error(db: psycopg.Connection, sqlstate: str, sql_args: str = "hr_model => 'case_hr', lr_model => 'case_lr'",
@@ -100,15 +106,27 @@ def replace_border(db: psycopg.Connection, role: str, vertex_ids: list[int]) -> 
 
 
 # -- the happy path ----------------------------------------------------------------------
-def test_build_transition_queues_a_run_with_step_one_done(db: psycopg.Connection) -> None:
+def test_build_transition_queues_and_step_one_selects(db: psycopg.Connection) -> None:
     load_small(db, srid=25832)
     run_id = runs.build_transition(db, "case_hr", "case_lr", weight="linear", eps_strategy="value", eps_max=0.05)
+    # queueing does no step 1: nothing selected yet
+    queued = db.execute("SELECT status, step, counts, progress FROM model.runs WHERE run_id = %s", (run_id,)).fetchone()
+    assert queued == ("queued", "queued", {}, 0.0)
+    assert leftovers(db)["model.run_hr_faces"] == 0
+    claimed = runs.claim(db, "w", run_id)
+    assert claimed is not None
+    assert runs.step_one(db, claimed).lr_version == 1
+    db.commit()
     row = db.execute("SELECT status, step, progress, srid, params, counts, worker, attempts FROM model.runs WHERE run_id = %s",
                      (run_id,)).fetchone()
     status, step, progress, srid, params, counts, worker, attempts = row
-    assert (status, step, worker, attempts, srid) == ("queued", "queued for triangulation", None, 0, 25832)
+    assert (status, step, worker, attempts, srid) == ("running", "selected", "w", 1, 25832)
     assert progress == pytest.approx(0.1)
     assert params == {"weight": "linear", "eps_strategy": "value", "eps_max": 0.05, "sigma_h": None, "density_floor": False}
+    # a second step 1 (a requeued run) starts from a clean selection
+    again = db.execute("SELECT model.run_step_one(%s)", (run_id,)).fetchone()[0]
+    db.commit()
+    assert again == {k: counts[k] for k in again}
     for k in ("hr_collar_faces", "hr_object_faces", "hr_collar_vertices", "lr_imported_faces", "lr_imported_vertices",
               "lr_vertices_in_zone_c"):
         assert counts[k] > 0, k
@@ -138,6 +156,8 @@ def test_each_call_is_a_separate_run(db: psycopg.Connection) -> None:
     a = runs.build_transition(db, "case_hr", "case_lr")
     b = runs.build_transition(db, "case_hr", "case_lr")
     assert b > a
+    for r in (a, b):
+        db.execute("SELECT model.run_step_one(%s)", (r,))
     counts = db.execute("SELECT run_id, count(*) FROM model.run_hr_faces GROUP BY run_id ORDER BY run_id").fetchall()
     assert [r for r, _ in counts] == [a, b] and counts[0][1] == counts[1][1]
 
@@ -355,7 +375,14 @@ def test_python_wrapper_raises_input_errors_with_hint(db: psycopg.Connection, pr
         ids = border_ids(db, "inner")
         replace_border(db, "inner", ids[: len(ids) // 2])
     with pytest.raises(CollarError) as info:
-        runs.build_transition(db, "case_hr", "case_lr", **kwargs)
+        run_id = runs.build_transition(db, "case_hr", "case_lr", **kwargs)
+        # step-1 errors come from the claim (the run then fails with this error and its SQLSTATE)
+        run = runs.claim(db, "w", run_id)
+        assert run is not None
+        runs.step_one(db, run)
+    db.rollback()
+    db.execute("DELETE FROM model.runs")
+    db.commit()
     err = info.value
     assert isinstance(err, InputError), type(err)
     assert err.exit_code == 2

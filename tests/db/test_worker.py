@@ -229,7 +229,7 @@ def test_cancel_while_running_stops_at_the_next_heartbeat(case_db: psycopg.Conne
 
     def progress(step: str, frac: float) -> None:
         steps.append(step)
-        if step == "triangulate" and len(steps) == 2:
+        if step == "triangulate" and steps.count("triangulate") == 1:
             with psycopg.connect(dsn, autocommit=True) as other:
                 other.execute("SELECT model.cancel_run(%s)", (r,))
             time.sleep(0.5)  # several heartbeats: the worker notices
@@ -267,19 +267,23 @@ def test_heartbeat_reports_progress_on_the_run_row(case_db: psycopg.Connection, 
 
 
 # -- failure -----------------------------------------------------------------------------
-@pytest.mark.parametrize("corrupt, message", [
-    ("DELETE FROM hr_model.borders", "needs one outer and at least one inner border"),
-    ("DELETE FROM model.run_lr_faces WHERE run_id = %(r)s", ""),
-    ("DELETE FROM model.run_hr_points WHERE run_id = %(r)s", ""),
+# step 1 runs under the claim: input that turned bad after queueing fails the run with the
+# step-1 error and its SQLSTATE (the CLI maps it onto docs/errors.md)
+@pytest.mark.parametrize("corrupt, message, code", [
+    ("DELETE FROM hr_model.borders", "has no outer border", "CL020"),
+    ("DELETE FROM hr_model.borders WHERE role = 'inner'", "has no inner border", "CL020"),
+    ("DELETE FROM lr_model.faces", "HR collar vertices have no LR face below them", "CL030"),
 ])
-def test_a_failing_run_ends_failed_with_the_reason(case_db: psycopg.Connection, dsn: str, corrupt: str, message: str) -> None:
+def test_a_failing_run_ends_failed_with_the_reason(case_db: psycopg.Connection, dsn: str, corrupt: str, message: str,
+                                                   code: str) -> None:
     (r,) = queue(case_db)
     case_db.execute(corrupt, {"r": r})
     case_db.commit()
     assert run_worker(dsn, once=True) == 1
     row = status(case_db, r)
     assert row["status"] == "failed"
-    assert row["error"] and message in row["error"]
+    assert row["error"] and message in row["error"], row["error"]
+    assert row["error_code"] == code
     assert "\n" not in row["error"]
     assert row["step"].startswith("failed in ")
     assert row["finished_at"] is not None and row["report"] is None

@@ -130,7 +130,10 @@ def _copy_faces(conn: psycopg.Connection, table: sql.Composable, model_id: int, 
 
 
 def model_info(conn: psycopg.Connection, kind: str, name: str) -> ModelInfo:
+    """The registry row of ``name``; for LR, ``dtm@N`` is the row of ``dtm`` (see :func:`lr_version`)."""
     s = sql.Identifier(schema(kind))
+    if kind == "lr":
+        name = _base_name(conn, name)
     row = conn.execute(
         sql.SQL("SELECT model_id, name, srid, n_points, n_faces, source_file FROM {}.models WHERE name = %s").format(s), (name,)
     ).fetchone()
@@ -145,8 +148,30 @@ def list_models(conn: psycopg.Connection, kind: str) -> list[ModelInfo]:
     return [ModelInfo(*r) for r in rows]
 
 
+def _base_name(conn: psycopg.Connection, name: str) -> str:
+    """``dtm@3`` -> ``dtm`` (a model literally named ``x@3`` keeps its name)."""
+    return conn.execute("SELECT name FROM model._split_version(%s)", (name,)).fetchone()[0]
+
+
+def lr_version(conn: psycopg.Connection, name: str) -> tuple[int, int]:
+    """(model id, version) of an LR model name: ``dtm`` is the newest version, ``dtm@N`` version N."""
+    try:
+        row = conn.execute("SELECT model_id, version FROM model.lr_version(%s)", (name,)).fetchone()
+    except psycopg.Error as exc:
+        conn.rollback()
+        raise translate(exc) from exc
+    return int(row[0]), int(row[1])
+
+
 def export_mesh(conn: psycopg.Connection, kind: str, name: str) -> TriMesh:
-    """Read model ``name`` back as a TriMesh (vertices in vertex_id order, faces in face_id order)."""
+    """Read model ``name`` back as a TriMesh (vertices in vertex_id order, faces in face_id order).
+
+    An LR name means a terrain version (``dtm`` the newest, ``dtm@N``): its faces, and only the
+    vertices they use, renumbered in vertex_id order, plus a face ``part`` (0 LR, 1 transition,
+    2 HR object) once a run was applied to it.
+    """
+    if kind == "lr":
+        return _export_lr_version(conn, name)
     info = model_info(conn, kind, name)
     s = sql.Identifier(schema(kind))
     props = conn.execute(sql.SQL("SELECT properties FROM {}.models WHERE model_id = %s").format(s), (info.model_id,)).fetchone()[0]
@@ -162,4 +187,38 @@ def export_mesh(conn: psycopg.Connection, kind: str, name: str) -> TriMesh:
     faces = np.column_stack([fcs["v1"], fcs["v2"], fcs["v3"]]).astype(np.int64) if len(fcs) else np.empty((0, 3), np.int64)
     vdata = {p: pts[p].astype(VERTEX_EXTRAS[p]) for p in vprops}
     fdata = {p: fcs[p].astype(FACE_EXTRAS[p]) for p in fprops}
+    return TriMesh(vertices, faces, vdata, fdata)
+
+
+def _zero_null(column: str, pg_type: str) -> sql.Composed:
+    return sql.SQL("coalesce({}, 0)::{}").format(sql.Identifier(column), sql.SQL(pg_type))
+
+
+def _export_lr_version(conn: psycopg.Connection, name: str) -> TriMesh:
+    model_id, version = lr_version(conn, name)
+    info = model_info(conn, "lr", name)
+    props = conn.execute("SELECT properties FROM lr_model.models WHERE model_id = %s", (model_id,)).fetchone()[0]
+    vprops = [p for p in _VERTEX_EXTRA_KIND if p in props]
+    fprops = [p for p in _FACE_EXTRA_KIND if f"face_{p}" in props]
+    fcols = [("v1", "int4"), ("v2", "int4"), ("v3", "int4"), ("part", "int2")] + [(p, _FACE_EXTRA_KIND[p]) for p in fprops]
+    # NULL extras (faces an apply added) come back as 0: the COPY parser reads fixed-width columns
+    fsel = [sql.Identifier(c) for c, _ in fcols[:4]] + [_zero_null(c, t) for c, t in fcols[4:]]
+    fcs = copy_out(conn, sql.SQL("SELECT {} FROM lr_model.faces WHERE model_id = {} AND model._alive(born, died, {}) "
+                                 "ORDER BY face_id").format(sql.SQL(", ").join(fsel), sql.Literal(model_id),
+                                                            sql.Literal(version)), fcols)
+    face_vids = np.column_stack([fcs["v1"], fcs["v2"], fcs["v3"]]).astype(np.int64) if len(fcs) else np.empty((0, 3), np.int64)
+    vcols = [("id", "int8"), ("x", "float8"), ("y", "float8"), ("z", "float8")] + [(p, _VERTEX_EXTRA_KIND[p]) for p in vprops]
+    vsel = [sql.SQL("vertex_id::int8")] + [sql.Identifier(c) for c, _ in vcols[1:4]] + [_zero_null(c, t) for c, t in vcols[4:]]
+    pts = copy_out(conn, sql.SQL("SELECT {} FROM lr_model.points WHERE model_id = {} AND born <= {} ORDER BY vertex_id").format(
+        sql.SQL(", ").join(vsel), sql.Literal(model_id), sql.Literal(version)), vcols)
+    ids = pts["id"].astype(np.int64)
+    used = np.unique(face_vids) if version > 1 else ids  # a version drops the vertices only replaced faces used
+    keep = np.isin(ids, used, assume_unique=True)
+    vertices = np.column_stack([pts["x"], pts["y"], pts["z"]])[keep].astype(np.float64)
+    faces = np.searchsorted(ids[keep], face_vids)
+    vdata = {p: pts[p][keep].astype(VERTEX_EXTRAS[p]) for p in vprops}
+    fdata = {p: fcs[p].astype(FACE_EXTRAS[p]) for p in fprops}
+    if (fcs["part"] != 0).any():
+        fdata["part"] = fcs["part"].astype(np.uint8)
+    log.debug("exported %s version %s: %d faces", info.name, version, len(faces))
     return TriMesh(vertices, faces, vdata, fdata)

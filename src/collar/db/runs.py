@@ -19,15 +19,11 @@ from collar.errors import InputError
 
 CHANNEL = "collar_runs"
 
-CLAIM = """
-UPDATE model.runs r
-   SET status = 'running', worker = %(worker)s, started_at = now(), heartbeat_at = now(),
-       attempts = attempts + 1, step = 'claimed'
- WHERE r.run_id = (SELECT run_id FROM model.runs
-                    WHERE status = 'queued' AND (%(run_id)s::bigint IS NULL OR run_id = %(run_id)s)
-                    ORDER BY run_id FOR UPDATE SKIP LOCKED LIMIT 1)
-RETURNING r.*
-"""
+#: the oldest claimable queued run, or the given one (sql/queue.sql: apply runs one per terrain)
+CLAIM = "SELECT * FROM model.claim_run(%(worker)s, %(run_id)s)"
+
+#: step 1 under the claim (sql/build_transition.sql); its counts land on the run row
+STEP_ONE = "SELECT model.run_step_one(%s)"
 
 HEARTBEAT = """
 UPDATE model.runs SET heartbeat_at = now(), progress = %(progress)s, step = %(step)s
@@ -36,11 +32,11 @@ RETURNING status
 """
 
 FAIL = """
-UPDATE model.runs SET status = 'failed', error = %(error)s, finished_at = now(), step = %(step)s
+UPDATE model.runs SET status = 'failed', error = %(error)s, error_code = %(code)s, finished_at = now(), step = %(step)s
  WHERE run_id = %(run_id)s AND status = 'running' AND worker = %(worker)s
 """
 
-LOCK_FOR_FINISH = "SELECT status, worker FROM model.runs WHERE run_id = %s FOR UPDATE"
+LOCK_FOR_FINISH = "SELECT status, worker, apply FROM model.runs WHERE run_id = %s FOR UPDATE"
 
 FINISH = """
 UPDATE model.runs SET status = 'done', progress = 1, step = 'done', finished_at = now(),
@@ -60,23 +56,25 @@ class Run:
     status: str
     counts: dict[str, Any]
     timings: dict[str, Any]
+    apply: bool = False
+    lr_version: int | None = None
 
     @classmethod
     def from_row(cls, row: dict[str, Any]) -> "Run":
-        return cls(**{k: row[k] for k in cls.__dataclass_fields__})
+        return cls(**{k: row[k] for k in cls.__dataclass_fields__ if k in row})
 
 
 def build_transition(conn: psycopg.Connection, hr_model: str, lr_model: str, *, border_set: str = "default",
                      weight: str = "spline", eps_strategy: str = "none", eps_max: float | None = None,
-                     sigma_h: float | None = None, density_floor: bool = False) -> int:
-    """Call ``model.build_transition`` (validation + step 1 + queue) and commit; returns the run id."""
+                     sigma_h: float | None = None, density_floor: bool = False, apply: bool = False) -> int:
+    """Call ``model.build_transition`` (validation + queue; step 1 runs at claim) and commit; returns the run id."""
     from collar.db.connect import translate
 
     try:
         run_id = conn.execute(
             "SELECT model.build_transition(hr_model => %s, lr_model => %s, border_set => %s, weight => %s, "
-            "eps_strategy => %s, eps_max => %s, sigma_h => %s, density_floor => %s)",
-            (hr_model, lr_model, border_set, weight, eps_strategy, eps_max, sigma_h, density_floor)).fetchone()[0]
+            "eps_strategy => %s, eps_max => %s, sigma_h => %s, density_floor => %s, apply => %s)",
+            (hr_model, lr_model, border_set, weight, eps_strategy, eps_max, sigma_h, density_floor, apply)).fetchone()[0]
         conn.commit()
     except psycopg.Error as exc:
         conn.rollback()
@@ -90,6 +88,24 @@ def claim(conn: psycopg.Connection, worker: str, run_id: int | None = None) -> R
     with conn.transaction():
         row = conn.cursor(row_factory=dict_row).execute(CLAIM, {"worker": worker, "run_id": run_id}).fetchone()
     return Run.from_row(row) if row else None
+
+
+def step_one(conn: psycopg.Connection, run: Run) -> Run:
+    """Step 1 of a claimed run in the database, in its own transaction; returns the updated run.
+
+    Raises the translated :class:`CollarError` (with ``sqlstate``) on bad input; nothing of the
+    selection is left then.
+    """
+    from collar.db.connect import translate
+
+    try:
+        with conn.transaction():
+            conn.execute(STEP_ONE, (run.run_id,))
+            row = conn.cursor(row_factory=dict_row).execute("SELECT * FROM model.runs WHERE run_id = %s",
+                                                           (run.run_id,)).fetchone()
+    except psycopg.Error as exc:
+        raise translate(exc) from exc
+    return Run.from_row(row)
 
 
 def requeue_stale(conn: psycopg.Connection, stale_after_s: float) -> int:
@@ -194,6 +210,16 @@ def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: 
         attach_partition(conn, m, "transition_points", pts, rid)
         attach_partition(conn, m, "transition_faces", fcs, rid)
         conn.execute("SELECT model._create_run_views(%s)", (rid,))
+        # apply, read from the row (collar apply may set it while the run computes): the next
+        # terrain version, in the transaction that says done, so a failed run publishes nothing
+        if row[2]:
+            from collar.db.connect import translate
+
+            try:
+                with conn.transaction():
+                    counts = {**counts, "applied_version": conn.execute("SELECT model._apply_run(%s)", (rid,)).fetchone()[0]}
+            except psycopg.Error as exc:
+                raise translate(exc) from exc
         timings = {**timings, "write_s": time.perf_counter() - t0}
         report = {**report, "timings": {**report.get("timings", {}), "write_s": timings["write_s"]}}
         conn.execute(FINISH, {"run_id": rid, "counts": json.dumps(counts), "timings": json.dumps(timings),

@@ -1,0 +1,261 @@
+"""Terrain versions on real PostGIS: apply runs one after another, export each version, revert,
+refuse a collar on an earlier object, and serialise two workers on one terrain.
+
+Two annulus objects 10 m apart on one LR grid: each collar (r 3..6) covers part of the other's
+transition surface (which is terrain once applied) but neither touches the other's object.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import psycopg
+import pytest
+
+import synthetic
+from collar.db import runs
+from collar.db.borders import load_borders_file
+from collar.db.meshes import export_mesh, load_mesh
+from collar.db.results import run_row
+from collar.mesh import TriMesh
+from collar.worker import process_run, run_worker
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "cases"))
+from support import rings_geojson  # noqa: E402
+
+SRID = 25832
+CENTRES = {"a": (0.0, 0.0), "b": (10.0, 0.0), "c": (3.5, 0.5)}
+
+
+def terrain() -> TriMesh:
+    """A 2 m LR grid TIN over [-14, 24] x [-12, 12] (the synthetic cases' undulating surface)."""
+    spacing, x0, y0, nx, ny = 2.0, -14.137, -12.291, 21, 13
+    lx, ly = np.meshgrid(x0 + spacing * np.arange(nx), y0 + spacing * np.arange(ny))
+    xy = np.column_stack([lx.ravel(), ly.ravel()])
+    i, j = np.meshgrid(np.arange(nx - 1), np.arange(ny - 1))
+    a = (j * nx + i).ravel()
+    faces = np.vstack([np.stack([a, a + 1, a + nx + 1], 1), np.stack([a, a + nx + 1, a + nx], 1)]).astype(np.int64)
+    return TriMesh(np.column_stack([xy, synthetic.lr_z_default(xy[:, 0], xy[:, 1])]), faces)
+
+
+def hr_object(centre: tuple[float, float]) -> synthetic.SyntheticCase:
+    return synthetic.build_case(synthetic.circle(6.0, 0.5, centre), [synthetic.circle(3.0, 0.5, centre)], 0.5, 2.0,
+                                hr_z=synthetic.hr_z_default(0.5), densify=False)
+
+
+def load_object(db: psycopg.Connection, name: str) -> synthetic.SyntheticCase:
+    case = hr_object(CENTRES[name])
+    load_mesh(db, "hr", TriMesh(case.hr_xyz, case.hr_faces), name, srid=SRID, replace=True)
+    load_borders_file(db, name, rings_geojson(case.outer_xy, case.inner_xy), replace=True)
+    return case
+
+
+@pytest.fixture
+def town(db: psycopg.Connection) -> psycopg.Connection:
+    """Terrain ``dtm`` (version 1) and HR objects ``a`` and ``b`` with their borders."""
+    load_mesh(db, "lr", terrain(), "dtm", srid=SRID)
+    for name in ("a", "b"):
+        load_object(db, name)
+    return db
+
+
+def apply(db: psycopg.Connection, dsn: str, hr: str) -> int:
+    run_id = runs.build_transition(db, hr, "dtm", apply=True)
+    run = runs.claim(db, "test-worker", run_id)
+    assert run is not None
+    process_run(dsn, run, "test-worker")
+    db.commit()
+    return run_id
+
+
+def tri_set(mesh: TriMesh) -> set[bytes]:
+    """Triangles as coordinate triples, rotation-normalised (order of faces and vertex ids aside)."""
+    out = set()
+    for f in mesh.faces:
+        corners = mesh.vertices[f]
+        k = min(range(3), key=lambda i: tuple(corners[i]))
+        out.add(np.roll(corners, -k, axis=0).tobytes())
+    return out
+
+
+def assert_valid_tin(mesh: TriMesh, n_boundary: int) -> None:
+    """Watertight: each directed edge once, each undirected edge in at most two faces, and the
+    only boundary edges are the terrain's own outer ones; every vertex referenced."""
+    f = mesh.faces
+    directed = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    assert len(np.unique(directed, axis=0)) == len(directed), "a directed edge twice: inconsistent orientation or overlap"
+    und = np.sort(directed, axis=1)
+    _, counts = np.unique(und, axis=0, return_counts=True)
+    assert counts.max() <= 2
+    assert int((counts == 1).sum()) == n_boundary, "open edges other than the terrain's outer boundary"
+    assert len(np.unique(f)) == mesh.n_vertices
+    assert np.isfinite(mesh.vertices).all()
+
+
+def boundary_edges(mesh: TriMesh) -> int:
+    und = np.sort(np.concatenate([mesh.faces[:, [0, 1]], mesh.faces[:, [1, 2]], mesh.faces[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(und, axis=0, return_counts=True)
+    return int((counts == 1).sum())
+
+
+def versions(db: psycopg.Connection) -> list[tuple]:
+    db.commit()
+    return db.execute("SELECT version, kind, run_id, hr_model, faces_added, faces_removed, n_faces, newest "
+                      "FROM model.versions('dtm')").fetchall()
+
+
+@pytest.mark.parametrize("order", [("a", "b"), ("b", "a")])
+def test_two_objects_applied_in_either_order(town: psycopg.Connection, dsn: str, order: tuple[str, str]) -> None:
+    db = town
+    lr0 = terrain()
+    v1 = export_mesh(db, "lr", "dtm")
+    assert np.array_equal(v1.vertices, lr0.vertices) and np.array_equal(v1.faces, lr0.faces)
+    cases = {n: hr_object(CENTRES[n]) for n in order}
+    exports = {1: v1}
+    run_ids = []
+    for k, name in enumerate(order, start=2):
+        r = apply(db, dsn, name)
+        row = run_row(db, r)
+        assert row["status"] == "done", row["error"]
+        assert row["lr_version"] == k - 1 and row["counts"]["applied_version"] == k
+        run_ids.append(r)
+        exports[k] = export_mesh(db, "lr", "dtm")
+        assert_valid_tin(exports[k], boundary_edges(lr0))
+        assert set(np.unique(exports[k].face_data["part"])) == {0, 1, 2}
+    # the second collar lies partly on the first one's transition surface (terrain by then)
+    second = run_row(db, run_ids[1])
+    reused = db.execute("SELECT count(*) FROM model.run_lr_faces s JOIN lr_model.faces f ON f.face_id = s.face_id "
+                        "AND f.model_id = (SELECT model_id FROM lr_model.models WHERE name = 'dtm') "
+                        "WHERE s.run_id = %s AND f.part = 1", (second["run_id"],)).fetchone()[0]
+    assert reused > 0
+    newest = exports[3]
+    tris = tri_set(newest)
+    # both objects bit for bit
+    for name, case in cases.items():
+        obj = TriMesh(case.hr_xyz, case.hr_faces[~np.isin(np.arange(len(case.hr_faces)), _collar_face_index(case))])
+        assert tri_set(obj) <= tris, f"object {name} changed"
+    # far terrain untouched: LR faces more than 9 m from both centres
+    cen = lr0.vertices[lr0.faces].mean(axis=1)
+    far = np.ones(len(lr0.faces), bool)
+    for c in (CENTRES["a"], CENTRES["b"]):
+        far &= np.hypot(cen[:, 0] - c[0], cen[:, 1] - c[1]) > 9.0
+    assert far.sum() > 100
+    assert tri_set(TriMesh(lr0.vertices, lr0.faces[far])) <= tris
+    # each version reproducible by export, by number
+    for k, mesh in exports.items():
+        again = export_mesh(db, "lr", f"dtm@{k}")
+        assert np.array_equal(again.vertices, mesh.vertices) and np.array_equal(again.faces, mesh.faces)
+    # a version costs what it changed: the faces table holds the load plus the added faces only
+    vs = versions(db)
+    assert [v[:4] for v in vs] == [(1, "load", None, None), (2, "apply", run_ids[0], order[0]),
+                                   (3, "apply", run_ids[1], order[1])]
+    stored = db.execute("SELECT count(*) FROM lr_model.faces f JOIN lr_model.models m USING (model_id) "
+                        "WHERE m.name = 'dtm'").fetchone()[0]
+    assert stored == lr0.n_faces + sum(v[4] for v in vs[1:])
+    # and replaced only faces near its own collar (centroids within r_out + one LR cell diagonal)
+    for v, name in zip(vs[1:], order):
+        cx, cy = CENTRES[name]
+        far_killed = db.execute(
+            "SELECT count(*) FROM lr_model.faces f JOIN lr_model.models m USING (model_id) WHERE m.name = 'dtm' "
+            "AND f.died = %s AND ST_Distance(ST_Centroid(f.geom), ST_SetSRID(ST_MakePoint(%s, %s), %s)) > 6 + 2.9",
+            (v[0], cx, cy, SRID)).fetchone()[0]
+        assert v[5] > 0 and far_killed == 0
+    assert [v[6] for v in vs] == [exports[k].n_faces for k in (1, 2, 3)]
+    assert [v[7] for v in vs] == [False, False, True]
+
+
+def _collar_face_index(case: synthetic.SyntheticCase) -> np.ndarray:
+    """Indices into case.hr_faces of the collar faces (the rest is the object)."""
+    collar = case.hr_collar[case.hr_collar_faces]
+    key = {tuple(sorted(f)) for f in collar.tolist()}
+    return np.array([i for i, f in enumerate(case.hr_faces.tolist()) if tuple(sorted(f)) in key], dtype=np.int64)
+
+
+def test_revert_makes_an_old_version_the_newest(town: psycopg.Connection, dsn: str) -> None:
+    db = town
+    apply(db, dsn, "a")
+    v2 = export_mesh(db, "lr", "dtm")
+    apply(db, dsn, "b")
+    assert db.execute("SELECT model.revert_model('dtm', version => 2)").fetchone()[0] == 4
+    db.commit()
+    v4 = export_mesh(db, "lr", "dtm")
+    assert tri_set(v4) == tri_set(v2) and v4.n_faces == v2.n_faces
+    assert_valid_tin(v4, boundary_edges(terrain()))
+    kinds = [(v[0], v[1]) for v in versions(db)]
+    assert kinds == [(1, "load"), (2, "apply"), (3, "apply"), (4, "revert")]
+    # back to the load; b applies again on top of it
+    db.execute("SELECT model.revert_model('dtm', version => 1)")
+    db.commit()
+    assert tri_set(export_mesh(db, "lr", "dtm")) == tri_set(terrain())
+    r = apply(db, dsn, "b")
+    assert run_row(db, r)["status"] == "done"
+    # reverting to the newest or a missing version is refused
+    for bad in (6, 0, 99):
+        with pytest.raises(psycopg.Error) as info:
+            db.execute("SELECT model.revert_model('dtm', version => %s)", (bad,))
+        db.rollback()
+        assert info.value.diag.sqlstate == "CL051" and info.value.diag.message_hint
+
+
+def test_collar_on_an_earlier_object_is_refused_naming_it(town: psycopg.Connection, dsn: str) -> None:
+    db = town
+    ra = apply(db, dsn, "a")
+    load_object(db, "c")  # centred 3.5 m from a: its collar lies on a's object
+    rc = apply(db, dsn, "c")
+    row = run_row(db, rc)
+    assert row["status"] == "failed" and row["error_code"] == "CL052"
+    assert f'overlaps object "a" applied by run {ra} (terrain version 2)' in row["error"], row["error"]
+    assert "around POINT(" in row["error"] and "hint:" in row["error"]
+    # nothing was published
+    assert [v[0] for v in versions(db)] == [1, 2]
+
+
+def test_apply_to_an_old_version_and_unknown_versions_are_refused(town: psycopg.Connection, dsn: str) -> None:
+    db = town
+    apply(db, dsn, "a")
+    with pytest.raises(psycopg.Error) as info:
+        db.execute("SELECT model.build_transition('b', 'dtm@1', apply => true)")
+    db.rollback()
+    assert info.value.diag.sqlstate == "CL050"
+    with pytest.raises(psycopg.Error) as info:
+        db.execute("SELECT model.build_transition('b', 'dtm@7')")
+    db.rollback()
+    assert info.value.diag.sqlstate == "CL051" and "versions are 1 to 2" in info.value.diag.message_detail
+    # a plain run may read an old version: its result is built on the load, not on a's result
+    r = runs.build_transition(db, "b", "dtm@1")
+    run = runs.claim(db, "w", r)
+    assert run is not None
+    process_run(dsn, run, "w")
+    db.commit()
+    row = run_row(db, r)
+    assert row["status"] == "done" and row["lr_version"] == 1
+    assert [v[0] for v in versions(db)] == [1, 2]  # not an apply: no version
+
+
+def test_two_workers_apply_runs_on_one_terrain_one_at_a_time(town: psycopg.Connection, dsn: str) -> None:
+    db = town
+    ra = runs.build_transition(db, "a", "dtm", apply=True)
+    rb = runs.build_transition(db, "b", "dtm", apply=True)
+    worked: list[int] = []
+    threads = [threading.Thread(target=lambda: worked.append(run_worker(dsn, once=True))) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=300)
+    db.commit()
+    a, b = run_row(db, ra), run_row(db, rb)
+    assert (a["status"], b["status"]) == ("done", "done"), (a["error"], b["error"])
+    # the second started from the first one's result
+    assert (a["lr_version"], b["lr_version"]) == (1, 2)
+    assert b["started_at"] >= a["finished_at"]
+    assert [(v[0], v[2]) for v in versions(db)] == [(1, None), (2, ra), (3, rb)]
+    assert_valid_tin(export_mesh(db, "lr", "dtm"), boundary_edges(terrain()))
+
+
+def test_load_replace_never_creates_a_version(town: psycopg.Connection, dsn: str) -> None:
+    db = town
+    load_mesh(db, "lr", terrain(), "dtm", srid=SRID, replace=True)
+    assert [v[:2] for v in versions(db)] == [(1, "load")]

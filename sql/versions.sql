@@ -293,3 +293,37 @@ BEGIN
 END $$;
 COMMENT ON FUNCTION model.revert_model(text, integer) IS
   'Make version N of an LR terrain the newest again, as a new version; writes only the faces that differ.';
+
+-- collar apply RUN: publish a finished run as the next version, or mark a queued or running one
+-- so that it publishes when it succeeds. Returns the new version, or NULL for a marked run.
+CREATE OR REPLACE FUNCTION model.apply_run(run_id bigint) RETURNS integer
+LANGUAGE plpgsql AS $$
+DECLARE
+  r model.runs;
+  done_as integer;
+BEGIN
+  SELECT * INTO r FROM model.runs x WHERE x.run_id = apply_run.run_id FOR UPDATE;
+  IF r.run_id IS NULL THEN
+    RAISE EXCEPTION 'run % does not exist', run_id
+      USING ERRCODE = 'CL040', DETAIL = 'No row in model.runs has this run_id.',
+            HINT = 'List runs with: SELECT run_id, status FROM model.runs ORDER BY run_id DESC;';
+  END IF;
+  SELECT v.version INTO done_as FROM lr_model.versions v WHERE v.run_id = r.run_id AND v.kind = 'apply';
+  IF done_as IS NOT NULL THEN
+    RAISE EXCEPTION 'run % is already applied as version %', run_id, done_as
+      USING ERRCODE = 'CL050', DETAIL = 'A run publishes one version.',
+            HINT = 'Revert to an earlier version with model.revert_model(NAME, version => N) to take it out.';
+  END IF;
+  IF r.status IN ('failed', 'cancelled') THEN
+    RAISE EXCEPTION 'run % is %: only a successful run can be applied', run_id, r.status
+      USING ERRCODE = 'CL040', DETAIL = 'A failed or cancelled run publishes nothing.',
+            HINT = 'Fix its input and queue it again with model.build_transition(..., apply => true).';
+  END IF;
+  IF r.status = 'done' THEN
+    RETURN model._apply_run(r.run_id);
+  END IF;
+  UPDATE model.runs x SET apply = true WHERE x.run_id = r.run_id;
+  RETURN NULL;
+END $$;
+COMMENT ON FUNCTION model.apply_run(bigint) IS
+  'Apply a finished run to its LR terrain as the next version (or mark a queued/running run to apply when it succeeds).';

@@ -253,23 +253,70 @@ def _eps_strategy(eps_strategy: str | None, eps_max: float | None, sigma_h: floa
     return "value" if eps_max is not None else ("sigma-h" if sigma_h is not None else "none")
 
 
+_apply_option = click.option("--apply", is_flag=True,
+                             help="When the run succeeds, publish its result as the next version of the LR terrain.")
+
+
 @cli.command("build")
 @click.option("--hr", "hr_name", required=True, help="HR model name.")
 @click.option("--lr", "lr_name", required=True, help="LR model name.")
 @click.option("--set", "border_set", default="default", show_default=True, help="Border set.")
 @_weight_option
 @eps_options
+@_apply_option
 @dsn_option
 @data_dir_option
 def build(hr_name: str, lr_name: str, border_set: str, weight: str, eps_strategy: str | None, eps_max: float | None,
-          sigma_h: float | None, simplify: str, density_floor: bool, dsn: str | None, data_dir: Path | None) -> None:
+          sigma_h: float | None, simplify: str, density_floor: bool, apply: bool, dsn: str | None,
+          data_dir: Path | None) -> None:
     """Queue a transition run (SQL model.build_transition) and print its id; a worker does the rest."""
     conn = _connect(dsn, data_dir)
     strategy = _eps_strategy(eps_strategy, eps_max, sigma_h, simplify)
     from collar.db.runs import build_transition
 
     click.echo(build_transition(conn, hr_name, lr_name, border_set=border_set, weight=weight, eps_strategy=strategy,
-                                eps_max=eps_max, sigma_h=sigma_h, density_floor=density_floor))
+                                eps_max=eps_max, sigma_h=sigma_h, density_floor=density_floor, apply=apply))
+
+
+@cli.command("apply")
+@click.argument("run_id", type=int)
+@dsn_option
+@data_dir_option
+def apply_cmd(run_id: int, dsn: str | None, data_dir: Path | None) -> None:
+    """Publish a finished run as the next version of its LR terrain (a queued or running run: when it succeeds)."""
+    from collar import api
+
+    version = api.apply_run(_connect(dsn, data_dir), run_id)
+    click.echo(f"run {run_id} applied as version {version}" if version is not None
+               else f"run {run_id} will be applied when it succeeds")
+
+
+@cli.command("versions")
+@click.argument("lr_name")
+@dsn_option
+@data_dir_option
+def versions_cmd(lr_name: str, dsn: str | None, data_dir: Path | None) -> None:
+    """List the versions of an LR terrain (1 is the load; each apply or revert adds one)."""
+    from collar import api
+
+    click.echo(f"{'version':>7}  {'kind':<6}  {'run':>5}  {'hr model':<16}  {'faces':>10}  {'added':>8}  {'removed':>8}  created")
+    for v in api.versions(_connect(dsn, data_dir), lr_name):
+        what = v["hr_model"] or (f"-> {v['reverted_to']}" if v["reverted_to"] else "")
+        click.echo(f"{v['version']:>6}{'*' if v['newest'] else ' '}  {v['kind']:<6}  {v['run_id'] or '':>5}  {what:<16}  "
+                   f"{v['n_faces']:>10}  {v['faces_added']:>8}  {v['faces_removed']:>8}  {v['created_at']:%Y-%m-%d %H:%M:%S}")
+
+
+@cli.command("revert")
+@click.argument("lr_name")
+@click.option("--to", "version", type=int, required=True, help="Version whose content becomes the newest again.")
+@dsn_option
+@data_dir_option
+def revert_cmd(lr_name: str, version: int, dsn: str | None, data_dir: Path | None) -> None:
+    """Make an earlier version of an LR terrain the newest again (as a new version; history is kept)."""
+    from collar import api
+
+    new = api.revert(_connect(dsn, data_dir), lr_name, version)
+    click.echo(f"{lr_name}: version {new} has the content of version {version}")
 
 
 @cli.command("worker")
@@ -323,7 +370,8 @@ def cancel(run_id: int, dsn: str | None, data_dir: Path | None) -> None:
 
 @cli.command("run")
 @click.option("--hr", "hr_file", type=click.Path(path_type=Path), required=True, help="HR mesh (PLY).")
-@click.option("--lr", "lr_file", type=click.Path(path_type=Path), required=True, help="LR terrain TIN (PLY).")
+@click.option("--lr", "lr_file", type=click.Path(path_type=Path), default=None, help="LR terrain TIN (PLY).")
+@click.option("--lr-model", "lr_model", default=None, help="A loaded LR terrain instead of --lr (dtm, or dtm@N).")
 @click.option("--borders", "borders_file", type=click.Path(path_type=Path), required=True, help="Borders (GeoJSON).")
 @click.option("--out", "out_dir", type=click.Path(path_type=Path), required=True, help="Output folder.")
 @click.option("--srid", type=int, default=0, show_default=True, help="EPSG code of both meshes.")
@@ -332,11 +380,13 @@ def cancel(run_id: int, dsn: str | None, data_dir: Path | None) -> None:
 @_weight_option
 @eps_options
 @_snap_option
+@_apply_option
 @dsn_option
 @data_dir_option
-def run_cmd(hr_file: Path, lr_file: Path, borders_file: Path, out_dir: Path, srid: int, hr_name: str | None,
-            lr_name: str | None, weight: str, eps_strategy: str | None, eps_max: float | None, sigma_h: float | None,
-            simplify: str, density_floor: bool, snap: float | None, dsn: str | None, data_dir: Path | None) -> None:
+def run_cmd(hr_file: Path, lr_file: Path | None, lr_model: str | None, borders_file: Path, out_dir: Path, srid: int,
+            hr_name: str | None, lr_name: str | None, weight: str, eps_strategy: str | None, eps_max: float | None,
+            sigma_h: float | None, simplify: str, density_floor: bool, snap: float | None, apply: bool,
+            dsn: str | None, data_dir: Path | None) -> None:
     """One shot: load HR + LR + borders, build the transition, export PLYs and report.json to --out."""
     from collar.oneshot import one_shot
 
@@ -344,7 +394,7 @@ def run_cmd(hr_file: Path, lr_file: Path, borders_file: Path, out_dir: Path, sri
     summary = one_shot(hr_file=hr_file, lr_file=lr_file, borders_file=borders_file, out_dir=out_dir, srid=srid,
                        hr_name=hr_name, lr_name=lr_name, weight=weight, eps_strategy=strategy, eps_max=eps_max,
                        sigma_h=sigma_h, density_floor=density_floor, dsn=dsn, data_dir=data_dir,
-                       tol=_tolerance(snap))
+                       tol=_tolerance(snap), lr_model=lr_model, apply=apply)
     click.echo(summary)
 
 

@@ -13,9 +13,10 @@ from typing import Iterator
 from collar.db import runs as q
 from collar.db.borders import load_borders_file
 from collar.db.connect import connect, resolve_dsn
-from collar.db.meshes import load_mesh
+from collar.db.meshes import load_mesh, model_info
 from collar.db.results import fetch_transition, run_row, transition_mesh
-from collar.errors import CollarError, InputError, RunFailedError
+from collar.api import run_error, wait
+from collar.errors import InputError, RunFailedError
 from collar.ply import read_ply, write_ply
 from collar.tolerance import DEFAULT, Tolerance
 from collar.worker import assemble_integrated, process_run, worker_name
@@ -55,26 +56,36 @@ def _progress_display() -> Iterator:
             bar.update(tid, completed=100)
 
 
-def one_shot(*, hr_file: Path, lr_file: Path, borders_file: Path, out_dir: Path, srid: int = 0,
+def one_shot(*, hr_file: Path, lr_file: Path | None, borders_file: Path, out_dir: Path, srid: int = 0,
              hr_name: str | None = None, lr_name: str | None = None, weight: str = "spline",
              eps_strategy: str = "none", eps_max: float | None = None, sigma_h: float | None = None,
              density_floor: bool = False, dsn: str | None = None, data_dir: Path | None = None,
-             tol: Tolerance = DEFAULT) -> str:
-    """Run the whole job; returns a one-paragraph summary. Writes transition.ply, integrated.ply, report.json."""
+             tol: Tolerance = DEFAULT, lr_model: str | None = None, apply: bool = False) -> str:
+    """Run the whole job; returns a one-paragraph summary. Writes transition.ply, integrated.ply, report.json.
+
+    ``lr_model`` names a terrain already in the database instead of ``lr_file`` (it is not
+    replaced); with ``apply`` the result becomes that terrain's next version.
+    """
+    if (lr_file is None) == (lr_model is None):
+        raise InputError("give either an LR file or the name of a loaded LR model",
+                         hint="collar run --lr TERRAIN.ply ... or --lr-model dtm (a terrain loaded with collar load lr)")
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
     url = resolve_dsn(dsn, data_dir=data_dir)
     conn = connect(url)
     hr_name = hr_name or Path(hr_file).stem
-    lr_name = lr_name or Path(lr_file).stem
+    lr_name = lr_model or lr_name or Path(str(lr_file)).stem
 
     t = time.perf_counter()
     hr = read_ply(hr_file)
-    lr = read_ply(lr_file)
+    lr = read_ply(lr_file) if lr_file is not None else None
     timings["read_ply_s"] = time.perf_counter() - t
     t = time.perf_counter()
+    if lr is None and not srid:  # the HR scan is in the terrain's coordinate system
+        srid = model_info(conn, "lr", lr_name).srid
     load_mesh(conn, "hr", hr, hr_name, srid=srid, source_file=str(hr_file), replace=True)
-    load_mesh(conn, "lr", lr, lr_name, srid=srid, source_file=str(lr_file), replace=True)
+    if lr is not None:
+        load_mesh(conn, "lr", lr, lr_name, srid=srid, source_file=str(lr_file), replace=True)
     timings["load_s"] = time.perf_counter() - t
     t = time.perf_counter()
     load_borders_file(conn, hr_name, borders_file, replace=True, tol=tol)
@@ -82,8 +93,8 @@ def one_shot(*, hr_file: Path, lr_file: Path, borders_file: Path, out_dir: Path,
 
     t = time.perf_counter()
     run_id = q.build_transition(conn, hr_name, lr_name, weight=weight, eps_strategy=eps_strategy, eps_max=eps_max,
-                                sigma_h=sigma_h, density_floor=density_floor)
-    timings["step1_sql_s"] = time.perf_counter() - t
+                                sigma_h=sigma_h, density_floor=density_floor, apply=apply)
+    timings["queue_s"] = time.perf_counter() - t
     log.info("queued run %s", run_id)
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -115,25 +126,16 @@ def one_shot(*, hr_file: Path, lr_file: Path, borders_file: Path, out_dir: Path,
     report = dict(row["report"] or {})
     report["command_timings"] = timings
     report["files"] = {"transition": "transition.ply", "integrated": "integrated.ply", **pictures}
-    report["inputs"] = {"hr": str(hr_file), "lr": str(lr_file), "borders": str(borders_file), "srid": srid}
+    report["inputs"] = {"hr": str(hr_file), "lr": str(lr_file) if lr_file else f"model {lr_model}",
+                        "borders": str(borders_file), "srid": srid}
     (out_dir / "report.json").write_text(json.dumps(report, indent=2, default=str))
     passed = sum(1 for c in report.get("checks", []) if c.get("passed") is True)
     failed = [c["name"] for c in report.get("checks", []) if c.get("passed") is False]
     return (f"run {run_id}: {len(faces)} transition faces, {len(vertices['x'])} vertices; "
             f"integrated model {integrated.n_faces} faces; checks passed {passed}"
-            + (f", FAILED: {', '.join(failed)}" if failed else "") + f"; wrote {out_dir}/")
-
-
-def run_error(row: dict) -> CollarError:
-    """The error a failed or cancelled run stands for: bad input found by step 1 at claim keeps its
-    input-error class (exit 2, as when build_transition itself refused); anything else is a failed run."""
-    text = f"run {row['run_id']} {row['status']}: {row['error'] or row['step']}"
-    code = row.get("error_code") or ""
-    if row["status"] == "failed" and code.startswith(("CL", "22")):
-        err: CollarError = InputError(text)
-        err.sqlstate = code  # type: ignore[attr-defined]
-        return err
-    return RunFailedError(text)
+            + (f", FAILED: {', '.join(failed)}" if failed else "")
+            + (f"; applied to {lr_name} as version {row['counts']['applied_version']}" if apply else "")
+            + f"; wrote {out_dir}/")
 
 
 def _pictures(out_dir: Path, integrated, vertices: dict, faces) -> dict[str, str]:
@@ -153,17 +155,8 @@ def _pictures(out_dir: Path, integrated, vertices: dict, faces) -> dict[str, str
 
 
 def _wait(conn, run_id: int, timeout_s: float = 3600.0) -> None:
-    """Another worker claimed the run: wait for it to finish."""
-    conn.autocommit = True
-    conn.execute(f"LISTEN {q.CHANNEL}")
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        status = conn.execute("SELECT status FROM model.runs WHERE run_id = %s", (run_id,)).fetchone()[0]
-        if status in ("done", "failed", "cancelled"):
-            return
-        for _ in conn.notifies(timeout=2.0, stop_after=1):
-            pass
-    raise RunFailedError(f"run {run_id} did not finish within {timeout_s:.0f} s")
+    """Another worker claimed the run: wait for it (raises as the run failed, see collar.api.wait)."""
+    wait(conn, run_id, timeout=timeout_s)
 
 
 def demo(out_dir: Path, *, dsn: str | None = None, data_dir: Path | None = None) -> str:

@@ -7,7 +7,7 @@ absent) with a round object cut out in the middle, frozen along both borders, ep
 0 at the object to eps_max at the outer border (eq. 5).
 
 The quadric comparison (``pymeshlab``, benchmark only) collapses a patch to a target triangle
-count, measures the result's exact max vertical error with ``tests/checker.py``, then runs
+count, measures the result's exact max vertical error with ``collar_testing.checker``, then runs
 ``collar.simplify`` with that error as a constant eps and reports both triangle counts.
 """
 
@@ -21,13 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
+from collar.simplify import HAVE_NUMBA, simplify, tolerance_field
+from collar_testing.checker import check_simplification, ensure_blend_weight, measure_error
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "src"))
-sys.path.insert(0, str(ROOT / "tests"))
-
-from checker import check_simplification, ensure_blend_weight, measure_error  # noqa: E402
-
-from collar.simplify import HAVE_NUMBA, simplify, tolerance_field  # noqa: E402
 
 DEM = ROOT.parent / "shared" / "data" / "dem_minnesota_1m.npz"
 
@@ -56,18 +53,23 @@ def transition_surface(n_vertices: int, seed: int = 0, hole: bool = True):
     side = float(min(src.shape) - 1)  # metres (1 m cells)
     g = np.linspace(0.0, side, N)
     x, y = np.meshgrid(g, g)
-    x = x.ravel(); y = y.ravel()
+    x = x.ravel()
+    y = y.ravel()
     rng = np.random.default_rng(seed)
     z = map_coordinates(src, [y, x], order=1) + 0.02 * rng.normal(size=x.size)
     idx = np.arange(N * N).reshape(N, N)
-    a = idx[:-1, :-1].ravel(); b = idx[:-1, 1:].ravel(); c = idx[1:, 1:].ravel(); d = idx[1:, :-1].ravel()
+    a = idx[:-1, :-1].ravel()
+    b = idx[:-1, 1:].ravel()
+    c = idx[1:, 1:].ravel()
+    d = idx[1:, :-1].ravel()
     f = np.concatenate([np.c_[a, b, c], np.c_[a, c, d]]).astype(np.int64)
     cx = cy = side / 2
     r = np.hypot(x - cx, y - cy)
     r_in, r_out = 0.15 * side, 0.5 * side
     if hole:
         f = f[~(r[f] < r_in).any(axis=1)]
-    used = np.zeros(len(x), bool); used[f.ravel()] = True
+    used = np.zeros(len(x), bool)
+    used[f.ravel()] = True
     d_n = np.clip((r_out - r) / (r_out - r_in), 0.0, 1.0)
     # frozen: the object's border ring (the hole boundary) and the outer boundary
     he = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])

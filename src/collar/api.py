@@ -14,7 +14,7 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Union
+from typing import Any
 
 import psycopg
 import sqlalchemy as sa
@@ -24,7 +24,7 @@ from collar.db import runs as q
 from collar.db.connect import translate
 from collar.errors import CollarError, InputError, RunFailedError
 
-Bind = Union[sa.Engine, sa.Connection, psycopg.Connection]
+Bind = sa.Engine | sa.Connection | psycopg.Connection
 
 __all__ = ["Bind", "metadata", "runs", "transition_points", "transition_faces", "lr_faces", "lr_versions",
            "load_model", "load_borders", "build", "wait", "run_error", "apply_run", "versions", "revert", "integrated_view"]

@@ -7,16 +7,16 @@ import json
 import logging
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
+from collar.api import run_error, wait
 from collar.db import runs as q
 from collar.db.borders import load_borders_file
 from collar.db.connect import connect, resolve_dsn
 from collar.db.meshes import load_mesh, model_info
 from collar.db.results import fetch_transition, run_row, transition_mesh
-from collar.api import run_error, wait
-from collar.errors import InputError, RunFailedError
+from collar.errors import InputError
 from collar.ply import read_ply, write_ply
 from collar.tolerance import DEFAULT, Tolerance
 from collar.worker import assemble_integrated, process_run, worker_name

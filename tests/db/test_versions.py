@@ -7,24 +7,20 @@ transition surface (which is terrain once applied) but neither touches the other
 
 from __future__ import annotations
 
-import sys
 import threading
-from pathlib import Path
 
 import numpy as np
 import psycopg
 import pytest
 
-import synthetic
 from collar.db import runs
 from collar.db.borders import load_borders_file
 from collar.db.meshes import export_mesh, load_mesh
 from collar.db.results import run_row
 from collar.mesh import TriMesh
 from collar.worker import process_run, run_worker
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "cases"))
-from support import rings_geojson  # noqa: E402
+from collar_testing import synthetic
+from collar_testing.pipeline import rings_geojson
 
 SRID = 25832
 CENTRES = {"a": (0.0, 0.0), "b": (10.0, 0.0), "c": (3.5, 0.5)}

@@ -20,12 +20,11 @@ from collar.errors import InputError
 from collar.mesh import TriMesh
 from collar.ply import read_ply, write_ply
 from collar.worker import run_worker
+from collar_testing.pipeline import rings_geojson
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "cases"))
-from support import rings_geojson  # noqa: E402
-from test_cli_run import collar  # noqa: E402
-from test_versions import CENTRES, SRID, assert_valid_tin, boundary_edges, hr_object, terrain, tri_set  # noqa: E402
+from test_cli_run import collar
+from test_versions import CENTRES, SRID, assert_valid_tin, boundary_edges, hr_object, terrain, tri_set
 
 
 def write_scan(tmp: Path, name: str, centre: tuple[float, float]) -> tuple[Path, Path]:

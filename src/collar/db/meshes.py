@@ -12,8 +12,8 @@ import numpy as np
 import psycopg
 from psycopg import sql
 
-from collar.db.connect import translate
 from collar.db.bulk import attach_partition, copy_in, copy_out, new_partition
+from collar.db.connect import translate
 from collar.db.geometry import pointz_ewkb, trianglez_ewkb
 from collar.errors import InputError, ModelExistsError, ModelNotFoundError
 from collar.mesh import TriMesh
@@ -222,3 +222,12 @@ def _export_lr_version(conn: psycopg.Connection, name: str) -> TriMesh:
         fdata["part"] = fcs["part"].astype(np.uint8)
     log.debug("exported %s version %s: %d faces", info.name, version, len(faces))
     return TriMesh(vertices, faces, vdata, fdata)
+
+
+def export_mesh_by_id(conn: psycopg.Connection, kind: str, model_id: int) -> TriMesh:
+    """:func:`export_mesh` of the model with id ``model_id`` (runs refer to models by id)."""
+    s = sql.Identifier(schema(kind))
+    row = conn.execute(sql.SQL("SELECT name FROM {}.models WHERE model_id = %s").format(s), (model_id,)).fetchone()
+    if row is None:
+        raise ModelNotFoundError(f"{kind.upper()} model id {model_id} not found", hint="was the model dropped during the run?")
+    return export_mesh(conn, kind, row[0])

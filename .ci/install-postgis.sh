@@ -12,7 +12,12 @@ has_postgis() {
   return 1
 }
 
-if has_postgis; then
+# pg_cron (scheduled ETL, model.queue_pending): the embedded and test clusters preload it
+has_cron() {
+  ls /usr/share/postgresql/*/extension/pg_cron.control >/dev/null 2>&1
+}
+
+if has_postgis && has_cron; then
   exit 0
 fi
 if [ "$(id -u)" -ne 0 ]; then
@@ -25,7 +30,7 @@ if ! ls /usr/lib/postgresql/*/bin/pg_ctl >/dev/null 2>&1; then
   apt-get install -y -qq postgresql postgresql-contrib >/dev/null
 fi
 major=$(ls /usr/lib/postgresql | sort -n | tail -1)
-echo "installing PostGIS for PostgreSQL $major"
-apt-get install -y -qq "postgresql-$major-postgis-3" "postgresql-$major-postgis-3-scripts" >/dev/null
+echo "installing PostGIS and pg_cron for PostgreSQL $major"
+apt-get install -y -qq "postgresql-$major-postgis-3" "postgresql-$major-postgis-3-scripts" "postgresql-$major-cron" >/dev/null
 # Debian's package starts a default cluster on port 5432; collar runs its own clusters instead
-has_postgis
+has_postgis && has_cron

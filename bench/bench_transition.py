@@ -209,18 +209,12 @@ def bench_case(conn, dsn: str, n_target: int, *, repeat: int,
                    "vertices_per_s": (hr.n_vertices + lr.n_vertices) / load_s,
                    "baseline_bare_copy_s": base_load, "ratio": load_s / base_load}
 
-    # ---- step 1 (SQL) as shipped: build_transition records classify_s / project_s ----------------
+    # ---- queue; step 1 (SQL) runs under the worker's claim and records classify_s / project_s --
     t = time.perf_counter()
     run_id = q.build_transition(conn, f"{name}_hr", f"{name}_lr", eps_strategy="none")
-    step1_wall = time.perf_counter() - t
-    row = run_row(conn, run_id)
-    tim, counts = row["timings"], row["counts"]
-    n_proj = int(counts["hr_collar_vertices"]) + int(counts["lr_vertices_in_zone_c"])
-    step1_rec = {"run_id": run_id, "wall_s": step1_wall, "classify_s": float(tim["classify_s"]),
-                 "project_s": float(tim["project_s"]), "projected_points": n_proj,
-                 "project_points_per_s": n_proj / float(tim["project_s"])}
+    queue_wall = time.perf_counter() - t
 
-    # ---- worker pass: fetch, triangulate, blend, checks, write (observed, not changed) --------
+    # ---- worker pass: step 1, fetch, triangulate, blend, checks, write (observed, not changed) --
     run = q.claim(conn, "bench-worker", run_id)
     assert run is not None
     write_calls: list = []
@@ -252,6 +246,11 @@ def bench_case(conn, dsn: str, n_target: int, *, repeat: int,
     if not ok or row["status"] != "done":
         raise RuntimeError(f"run {run_id} did not finish: {row['status']} {row.get('error')}")
     wt = row["timings"]
+    counts = row["counts"]
+    n_proj = int(counts["hr_collar_vertices"]) + int(counts["lr_vertices_in_zone_c"])
+    step1_rec = {"run_id": run_id, "queue_s": queue_wall, "wall_s": float(wt["classify_s"]) + float(wt["project_s"]),
+                 "classify_s": float(wt["classify_s"]), "project_s": float(wt["project_s"]),
+                 "projected_points": n_proj, "project_points_per_s": n_proj / float(wt["project_s"])}
     write_s = write_calls[-1][2]
     checks = row["report"]["checks"]
     failed = [c["name"] for c in checks if c.get("passed") is False]
@@ -334,7 +333,7 @@ def bench_case(conn, dsn: str, n_target: int, *, repeat: int,
     _drop(conn, "bench_hp", "bench_hf", "bench_lp", "bench_lf", "bench_fh", "bench_tp", "bench_tf")
 
     fetch_s, tri_s, blend_s = float(wt["fetch_s"]), float(wt["triangulate_s"]), float(wt["blend_s"])
-    steps13 = step1_wall + fetch_s + tri_s + blend_s
+    steps13 = step1_rec["wall_s"] + fetch_s + tri_s + blend_s
     out.update({
         "counts": {k: int(counts[k]) for k in ("hr_collar_vertices", "hr_collar_faces", "lr_imported_faces",
                                           "lr_imported_vertices", "lr_vertices_in_zone_c")},

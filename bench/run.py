@@ -6,7 +6,9 @@ few repeats; the ratios against the baselines are what to compare across machine
     python bench/run.py [--out bench/results.json] [--only io,db,...] [--quick]
 
 Suites: ``io`` (PLY), ``db`` (load/export), ``transition`` (steps 1-3 through the database,
-``bench/bench_transition.py``), ``simplify`` (step 4, ``bench/bench_simplify.py``).
+``bench/bench_transition.py``), ``simplify`` (step 4, ``bench/bench_simplify.py``), ``queue``
+(100 queued runs drained by 2 workers) and ``versions`` (apply on a 10 M-face terrain), both in
+``bench/bench_versions.py``.
 """
 
 from __future__ import annotations
@@ -198,13 +200,27 @@ def drop_bench_db() -> None:
         conn.execute(f'DROP DATABASE IF EXISTS "{BENCH_DB}"')
 
 
-SUITES: dict[str, Callable[..., dict]] = {"transition": bench_transition, "simplify": bench_simplify}
+def bench_queue(quick: bool, dsn: str) -> dict:
+    from bench_versions import bench_queue as run
+
+    return run(quick, dsn)
+
+
+def bench_versions(quick: bool, dsn: str) -> dict:
+    from bench_versions import bench_versions as run
+
+    return run(quick, dsn)
+
+
+SUITES: dict[str, Callable[..., dict]] = {"transition": bench_transition, "simplify": bench_simplify,
+                                          "queue": bench_queue, "versions": bench_versions}
+DB_SUITES = ("transition", "queue", "versions")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("bench/results.json"))
-    ap.add_argument("--only", default="", help="comma-separated suites: io,db,transition,simplify")
+    ap.add_argument("--only", default="", help="comma-separated suites: io,db,transition,simplify,queue,versions")
     ap.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
     ap.add_argument("--dsn", default=None)
     args = ap.parse_args()
@@ -219,7 +235,7 @@ def main() -> None:
         results["io"] = bench_io(args.quick)
         print("io", json.dumps(results["io"]))
     dsn, own_db = None, False
-    if want("db") or want("transition"):
+    if want("db") or any(want(s) for s in DB_SUITES):
         dsn, own_db = bench_dsn(args.dsn)
         results["database"] = "embedded cluster, fresh database " + BENCH_DB if own_db else "given by --dsn / environment"
     if want("db"):
@@ -229,7 +245,7 @@ def main() -> None:
         if want(name):
             t = time.perf_counter()
             try:
-                results[name] = fn(args.quick, dsn) if name == "transition" else fn(args.quick)
+                results[name] = fn(args.quick, dsn) if name in DB_SUITES else fn(args.quick)
             except Exception as exc:  # keep the other suites' figures; say what broke
                 import traceback
 

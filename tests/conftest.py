@@ -23,7 +23,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 _CLUSTER_DIR = Path(tempfile.gettempdir()) / f"collar-test-{os.getpid()}"
 _PORT = 5440
-CLUSTER = Cluster(_CLUSTER_DIR, port=_PORT)
+# pg_cron keeps its jobs in the maintenance database; tests schedule them into their own one
+CLUSTER = Cluster(_CLUSTER_DIR, port=_PORT, cron_database="postgres")
 
 
 def pytest_configure(config: pytest.Config) -> None:

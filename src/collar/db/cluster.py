@@ -72,6 +72,9 @@ class Cluster:
     data_dir: Path
     port: int = DEFAULT_PORT
     listen: str = ""  # TCP addresses to listen on; '' = unix socket only
+    #: the database pg_cron keeps its jobs in (preloaded when the system has it: scheduled ETL,
+    #: model.queue_pending); jobs run in any database through cron.schedule_in_database
+    cron_database: str = DATABASE
 
     def __post_init__(self) -> None:
         self.data_dir = Path(self.data_dir).absolute()
@@ -150,7 +153,7 @@ class Cluster:
             )
 
     def _start(self) -> None:
-        opts = f"-p {self.port} -c listen_addresses='{self.listen}'"
+        opts = f"-p {self.port} -c listen_addresses='{self.listen}'" + self._cron_options()
         res = self._run(
             ["pg_ctl", "start", "-D", str(self.pgdata), "-w", "-t", "60", "-l", str(self.log_file), "-o", opts],
             check=False,
@@ -158,6 +161,14 @@ class Cluster:
         if res.returncode != 0:
             tail = self.log_file.read_text(errors="replace")[-800:] if self.log_file.exists() else res.stderr
             raise ClusterError(f"the embedded PostgreSQL did not start: {tail.strip().splitlines()[-1] if tail.strip() else res.stderr}")
+
+    def _cron_options(self) -> str:
+        """Preload pg_cron when installed (Debian postgresql-NN-cron). Jobs run in background
+        workers, so they need neither TCP nor a password (the cluster listens on a socket only)."""
+        if not (find_bindir().parent / "lib" / "pg_cron.so").exists():
+            return ""
+        return (" -c shared_preload_libraries=pg_cron"
+                f" -c cron.database_name={self.cron_database} -c cron.use_background_workers=on")
 
     def _ensure_database(self) -> None:
         import psycopg

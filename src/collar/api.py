@@ -96,8 +96,8 @@ def _psycopg(bind: Bind) -> Iterator[psycopg.Connection]:
             bind.commit()
         return
     if isinstance(bind, sa.Engine):
-        with bind.connect() as conn, _psycopg(conn) as raw:
-            yield raw
+        with bind.connect() as conn, _psycopg(conn) as pg:
+            yield pg
         return
     raw = bind.connection.driver_connection
     if not isinstance(raw, psycopg.Connection):

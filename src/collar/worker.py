@@ -1,9 +1,13 @@
-"""The worker: claims queued runs, runs steps 2–4, checks the result, writes it back.
+"""The worker: claims queued runs, runs step 1 (in the database) and steps 2–4, checks the
+result, writes it back.
 
-Claims use ``FOR UPDATE SKIP LOCKED`` so many workers on many machines share one database; a
-worker sleeps on ``LISTEN collar_runs`` between runs, sends a heartbeat from a side thread (which
-also notices cancellation), and puts runs of workers that stopped heartbeating back in the queue.
-Results and the ``done`` status are written in one transaction.
+Claims use ``FOR UPDATE SKIP LOCKED`` so many workers on many machines share one database; apply
+runs on one terrain are claimed one at a time (``model.claim_run``). Step 1 runs as SQL under the
+claim, so queueing takes ~12 ms and workers select in parallel (100 runs queued in 1.3 s against
+0.53 s per call with step 1 in the caller; bench ``queue``). A worker sleeps on
+``LISTEN collar_runs`` between runs, sends a heartbeat from a side thread (which also notices
+cancellation), and puts runs of workers that stopped heartbeating back in the queue. Results, the
+``done`` status and, for an apply run, the next terrain version are written in one transaction.
 """
 
 from __future__ import annotations

@@ -195,27 +195,36 @@ def _zero_null(column: str, pg_type: str) -> sql.Composed:
 
 
 def _export_lr_version(conn: psycopg.Connection, name: str) -> TriMesh:
+    """One version of an LR terrain. Rows come unordered (a sequential scan; PostgreSQL sorting 10 M
+    rows itself cost minutes on a loaded machine) and are put in id order here in O(n)."""
     model_id, version = lr_version(conn, name)
     info = model_info(conn, "lr", name)
     props = conn.execute("SELECT properties FROM lr_model.models WHERE model_id = %s", (model_id,)).fetchone()[0]
     vprops = [p for p in _VERTEX_EXTRA_KIND if p in props]
     fprops = [p for p in _FACE_EXTRA_KIND if f"face_{p}" in props]
-    fcols = [("v1", "int4"), ("v2", "int4"), ("v3", "int4"), ("part", "int2")] + [(p, _FACE_EXTRA_KIND[p]) for p in fprops]
+    fcols = [("id", "int4"), ("v1", "int4"), ("v2", "int4"), ("v3", "int4"), ("part", "int2")]
+    fcols += [(p, _FACE_EXTRA_KIND[p]) for p in fprops]
     # NULL extras (faces an apply added) come back as 0: the COPY parser reads fixed-width columns
-    fsel = [sql.Identifier(c) for c, _ in fcols[:4]] + [_zero_null(c, t) for c, t in fcols[4:]]
-    fcs = copy_out(conn, sql.SQL("SELECT {} FROM lr_model.faces WHERE model_id = {} AND model._alive(born, died, {}) "
-                                 "ORDER BY face_id").format(sql.SQL(", ").join(fsel), sql.Literal(model_id),
-                                                            sql.Literal(version)), fcols)
+    fsel = [sql.Identifier("face_id")] + [sql.Identifier(c) for c, _ in fcols[1:5]] + [_zero_null(c, t) for c, t in fcols[5:]]
+    fcs = copy_out(conn, sql.SQL("SELECT {} FROM lr_model.faces WHERE model_id = {} AND model._alive(born, died, {})").format(
+        sql.SQL(", ").join(fsel), sql.Literal(model_id), sql.Literal(version)), fcols)
+    fcs = fcs[np.argsort(fcs["id"], kind="stable")]
     face_vids = np.column_stack([fcs["v1"], fcs["v2"], fcs["v3"]]).astype(np.int64) if len(fcs) else np.empty((0, 3), np.int64)
     vcols = [("id", "int8"), ("x", "float8"), ("y", "float8"), ("z", "float8")] + [(p, _VERTEX_EXTRA_KIND[p]) for p in vprops]
     vsel = [sql.SQL("vertex_id::int8")] + [sql.Identifier(c) for c, _ in vcols[1:4]] + [_zero_null(c, t) for c, t in vcols[4:]]
-    pts = copy_out(conn, sql.SQL("SELECT {} FROM lr_model.points WHERE model_id = {} AND born <= {} ORDER BY vertex_id").format(
+    pts = copy_out(conn, sql.SQL("SELECT {} FROM lr_model.points WHERE model_id = {} AND born <= {}").format(
         sql.SQL(", ").join(vsel), sql.Literal(model_id), sql.Literal(version)), vcols)
+    pts = pts[np.argsort(pts["id"], kind="stable")]
     ids = pts["id"].astype(np.int64)
-    used = np.unique(face_vids) if version > 1 else ids  # a version drops the vertices only replaced faces used
-    keep = np.isin(ids, used, assume_unique=True)
+    keep = np.ones(len(ids), dtype=bool)
+    if version > 1:  # a version drops the vertices only its replaced faces used
+        used = np.zeros(int(ids.max()) + 1 if len(ids) else 0, dtype=bool)
+        used[face_vids.ravel()] = True
+        keep = used[ids]
+    index_of = np.full(int(ids.max()) + 1 if len(ids) else 0, -1, dtype=np.int64)
+    index_of[ids[keep]] = np.arange(int(keep.sum()))
     vertices = np.column_stack([pts["x"], pts["y"], pts["z"]])[keep].astype(np.float64)
-    faces = np.searchsorted(ids[keep], face_vids)
+    faces = index_of[face_vids]
     vdata = {p: pts[p][keep].astype(VERTEX_EXTRAS[p]) for p in vprops}
     fdata = {p: fcs[p].astype(FACE_EXTRAS[p]) for p in fprops}
     if (fcs["part"] != 0).any():

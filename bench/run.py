@@ -6,9 +6,9 @@ few repeats; the ratios against the baselines are what to compare across machine
     python bench/run.py [--out bench/results.json] [--only io,db,...] [--quick]
 
 Suites: ``io`` (PLY), ``db`` (load/export), ``transition`` (steps 1-3 through the database,
-``bench/bench_transition.py``), ``simplify`` (step 4, ``bench/bench_simplify.py``), ``queue``
-(100 queued runs drained by 2 workers) and ``versions`` (apply on a 10 M-face terrain), both in
-``bench/bench_versions.py``.
+``bench/bench_transition.py``), ``simplify`` (step 4, ``bench/bench_simplify.py``), ``detect``
+(automatic borders, ``bench/bench_detect.py``), ``queue`` (100 queued runs drained by 2 workers)
+and ``versions`` (apply on a 10 M-face terrain), both in ``bench/bench_versions.py``.
 """
 
 from __future__ import annotations
@@ -200,6 +200,12 @@ def drop_bench_db() -> None:
         conn.execute(f'DROP DATABASE IF EXISTS "{BENCH_DB}"')
 
 
+def bench_detect(quick: bool) -> dict:
+    import bench_detect
+
+    return bench_detect.bench(quick)
+
+
 def bench_queue(quick: bool, dsn: str) -> dict:
     from bench_versions import bench_queue as run
 
@@ -213,14 +219,14 @@ def bench_versions(quick: bool, dsn: str) -> dict:
 
 
 SUITES: dict[str, Callable[..., dict]] = {"transition": bench_transition, "simplify": bench_simplify,
-                                          "queue": bench_queue, "versions": bench_versions}
+                                          "detect": bench_detect, "queue": bench_queue, "versions": bench_versions}
 DB_SUITES = ("transition", "queue", "versions")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("bench/results.json"))
-    ap.add_argument("--only", default="", help="comma-separated suites: io,db,transition,simplify,queue,versions")
+    ap.add_argument("--only", default="", help="comma-separated suites: io,db,transition,simplify,detect,queue,versions")
     ap.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
     ap.add_argument("--dsn", default=None)
     args = ap.parse_args()

@@ -20,15 +20,11 @@ from collar.mesh import TriMesh
 
 CHANNEL = "collar_runs"
 
-CLAIM = """
-UPDATE model.runs r
-   SET status = 'running', worker = %(worker)s, started_at = now(), heartbeat_at = now(),
-       attempts = attempts + 1, step = 'claimed'
- WHERE r.run_id = (SELECT run_id FROM model.runs
-                    WHERE status = 'queued' AND (%(run_id)s::bigint IS NULL OR run_id = %(run_id)s)
-                    ORDER BY run_id FOR UPDATE SKIP LOCKED LIMIT 1)
-RETURNING r.*
-"""
+#: the oldest claimable queued run, or the given one (sql/queue.sql: apply runs one per terrain)
+CLAIM = "SELECT * FROM model.claim_run(%(worker)s, %(run_id)s)"
+
+#: step 1 under the claim (sql/build_transition.sql); its counts land on the run row
+STEP_ONE = "SELECT model.run_step_one(%s)"
 
 HEARTBEAT = """
 UPDATE model.runs SET heartbeat_at = now(), progress = %(progress)s, step = %(step)s
@@ -37,11 +33,11 @@ RETURNING status
 """
 
 FAIL = """
-UPDATE model.runs SET status = 'failed', error = %(error)s, finished_at = now(), step = %(step)s
+UPDATE model.runs SET status = 'failed', error = %(error)s, error_code = %(code)s, finished_at = now(), step = %(step)s
  WHERE run_id = %(run_id)s AND status = 'running' AND worker = %(worker)s
 """
 
-LOCK_FOR_FINISH = "SELECT status, worker FROM model.runs WHERE run_id = %s FOR UPDATE"
+LOCK_FOR_FINISH = "SELECT status, worker, apply FROM model.runs WHERE run_id = %s FOR UPDATE"
 
 FINISH = """
 UPDATE model.runs SET status = 'done', progress = 1, step = 'done', finished_at = now(),
@@ -70,10 +66,12 @@ class Run:
     status: str
     counts: dict[str, Any]
     timings: dict[str, Any]
+    apply: bool = False
+    lr_version: int | None = None
 
     @classmethod
     def from_row(cls, row: dict[str, Any]) -> Run:
-        return cls(**{k: row[k] for k in cls.__dataclass_fields__})
+        return cls(**{k: row[k] for k in cls.__dataclass_fields__ if k in row})
 
 
 def listen(conn: psycopg.Connection) -> None:
@@ -88,22 +86,23 @@ def heartbeat(conn: psycopg.Connection, run_id: int, worker: str, *, progress: f
     return row is not None
 
 
-def fail(conn: psycopg.Connection, run_id: int, worker: str, *, error: str, step: str) -> None:
-    """Mark a running run failed with its one-line reason (no-op if the run is no longer ``worker``'s)."""
-    conn.execute(FAIL, {"error": error, "run_id": run_id, "worker": worker, "step": step})
+def fail(conn: psycopg.Connection, run_id: int, worker: str, *, error: str, step: str, code: str | None = None) -> None:
+    """Mark a running run failed with its one-line reason and, for bad input, its SQLSTATE
+    (no-op if the run is no longer ``worker``'s)."""
+    conn.execute(FAIL, {"error": error, "code": code, "run_id": run_id, "worker": worker, "step": step})
 
 
 def build_transition(conn: psycopg.Connection, hr_model: str, lr_model: str, *, border_set: str = "default",
                      weight: str = "spline", eps_strategy: str = "none", eps_max: float | None = None,
-                     sigma_h: float | None = None, density_floor: bool = False) -> int:
-    """Call ``model.build_transition`` (validation + step 1 + queue) and commit; returns the run id."""
+                     sigma_h: float | None = None, density_floor: bool = False, apply: bool = False) -> int:
+    """Call ``model.build_transition`` (validation + queue; step 1 runs at claim) and commit; returns the run id."""
     from collar.db.connect import translate
 
     try:
         run_id = conn.execute(
             "SELECT model.build_transition(hr_model => %s, lr_model => %s, border_set => %s, weight => %s, "
-            "eps_strategy => %s, eps_max => %s, sigma_h => %s, density_floor => %s)",
-            (hr_model, lr_model, border_set, weight, eps_strategy, eps_max, sigma_h, density_floor)).fetchone()[0]
+            "eps_strategy => %s, eps_max => %s, sigma_h => %s, density_floor => %s, apply => %s)",
+            (hr_model, lr_model, border_set, weight, eps_strategy, eps_max, sigma_h, density_floor, apply)).fetchone()[0]
         conn.commit()
     except psycopg.Error as exc:
         conn.rollback()
@@ -117,6 +116,24 @@ def claim(conn: psycopg.Connection, worker: str, run_id: int | None = None) -> R
     with conn.transaction():
         row = conn.cursor(row_factory=dict_row).execute(CLAIM, {"worker": worker, "run_id": run_id}).fetchone()
     return Run.from_row(row) if row else None
+
+
+def step_one(conn: psycopg.Connection, run: Run) -> Run:
+    """Step 1 of a claimed run in the database, in its own transaction; returns the updated run.
+
+    Raises the translated :class:`CollarError` (with ``sqlstate``) on bad input; nothing of the
+    selection is left then.
+    """
+    from collar.db.connect import translate
+
+    try:
+        with conn.transaction():
+            conn.execute(STEP_ONE, (run.run_id,))
+            row = conn.cursor(row_factory=dict_row).execute("SELECT * FROM model.runs WHERE run_id = %s",
+                                                           (run.run_id,)).fetchone()
+    except psycopg.Error as exc:
+        raise translate(exc) from exc
+    return Run.from_row(row)
 
 
 def requeue_stale(conn: psycopg.Connection, stale_after_s: float) -> int:
@@ -196,9 +213,10 @@ def fetch_lr_mesh(conn: psycopg.Connection, run: Run, *, local: bool) -> tuple[T
                                    FROM model.run_lr_faces s JOIN lr_model.faces g ON g.model_id = %(lr)s AND g.face_id = s.face_id
                                   WHERE s.run_id = %(run)s)"""
     fc = copy_out(conn, f"SELECT f.face_id::int8, f.v1::int8, f.v2::int8, f.v3::int8 FROM lr_model.faces f "
-                        f"WHERE f.model_id = %(lr)s {where} ORDER BY f.face_id",
+                        f"WHERE f.model_id = %(lr)s {where} "
+                        f"AND model._alive(f.born, f.died, coalesce(%(v)s, model._newest_version(%(lr)s))) ORDER BY f.face_id",
                   [("id", "int8"), ("v1", "int8"), ("v2", "int8"), ("v3", "int8")],
-                  {"lr": run.lr_model_id, "run": run.run_id})
+                  {"lr": run.lr_model_id, "run": run.run_id, "v": run.lr_version})
     face_vids = np.column_stack([fc["v1"], fc["v2"], fc["v3"]]).astype(np.int64)
     cols = [("id", "int8"), ("x", "float8"), ("y", "float8"), ("z", "float8")]
     if local:
@@ -206,9 +224,10 @@ def fetch_lr_mesh(conn: psycopg.Connection, run: Run, *, local: bool) -> tuple[T
         pts = copy_out(conn, "SELECT vertex_id::int8, x, y, z FROM lr_model.points WHERE model_id = %(lr)s "
                              "AND vertex_id = ANY(%(ids)s) ORDER BY vertex_id", cols,
                        {"lr": run.lr_model_id, "ids": vids.astype(np.int32).tolist()})
-    else:
+    else:  # the vertices of the run's terrain version only (later versions add points)
         pts = copy_out(conn, "SELECT vertex_id::int8, x, y, z FROM lr_model.points WHERE model_id = %(lr)s "
-                             "ORDER BY vertex_id", cols, {"lr": run.lr_model_id})
+                             "AND born <= coalesce(%(v)s, model._newest_version(%(lr)s)) ORDER BY vertex_id", cols,
+                       {"lr": run.lr_model_id, "v": run.lr_version})
         vids = pts["id"].astype(np.int64)
     mesh = TriMesh(np.column_stack([pts["x"], pts["y"], pts["z"]]), np.searchsorted(vids, face_vids))
     return mesh, vids, fc["id"].astype(np.int64)
@@ -255,8 +274,18 @@ def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: 
         conn.execute(sql.SQL("CREATE INDEX ON {} USING gist (geom)").format(fcs))
         attach_partition(conn, m, "transition_points", pts, rid)
         attach_partition(conn, m, "transition_faces", fcs, rid)
-        if invalid is None:
+        if invalid is None:  # a broken invariant: the rows stay for inspection, nothing is published
             conn.execute("SELECT model._create_run_views(%s)", (rid,))
+        # apply, read from the row (collar apply may set it while the run computes): the next
+        # terrain version, in the transaction that says done, so a failed run publishes nothing
+        if row[2] and invalid is None:
+            from collar.db.connect import translate
+
+            try:
+                with conn.transaction():
+                    counts = {**counts, "applied_version": conn.execute("SELECT model._apply_run(%s)", (rid,)).fetchone()[0]}
+            except psycopg.Error as exc:
+                raise translate(exc) from exc
         timings = {**timings, "write_s": time.perf_counter() - t0}
         report = {**report, "timings": {**report.get("timings", {}), "write_s": timings["write_s"]}}
         conn.execute(FINISH if invalid is None else FINISH_INVALID,

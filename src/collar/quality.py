@@ -406,8 +406,11 @@ def transition_outside_deviation(
     tv = txyz[:, :2] - origin
     ltri = lv[lr.faces]
     tree = shapely.STRtree(shapely.polygons(ltri))
+    la, lb_, lc = ltri[:, 0], ltri[:, 1], ltri[:, 2]
+    lr_ccw = (lb_[:, 0] - la[:, 0]) * (lc[:, 1] - la[:, 1]) - (lb_[:, 1] - la[:, 1]) * (lc[:, 0] - la[:, 0]) > 0
     lo, hi = tv[out_f].min(axis=1), tv[out_f].max(axis=1)
     ti, li = tree.query(shapely.box(lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1]))
+    ti, li = ti[lr_ccw[li]], li[lr_ccw[li]]  # the LR surface seen from above (no walls, no undersides)
     # every face corner must be over an LR face
     corner_cov = np.zeros((len(out_f), 3), dtype=bool)
     worst, at = 0.0, None

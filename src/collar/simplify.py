@@ -3,8 +3,8 @@
 :func:`simplify` is step 4's entry point. Its default, ``method="refine"``
 (:mod:`collar.refine`), builds a coarse surface by greedy insertion and then runs the removal
 pass of this module on it; ``method="removal"`` runs the removal pass on the full surface (the
-simplifier before issue 14, kept as the reference: at 1 M vertices on the Minnesota DEM it gives
-1.04x the refinement's faces in 3-21x its time, bench/results_simplify.md; it does not win
+simplifier before issue 14, kept as the reference: on the Minnesota DEM (100 k and 1 M) it gives
+1.03-1.06x the refinement's faces in 1.3-21x its time, bench/results_simplify.md; it does not win
 anywhere measured). The removal pass:
 
 The surface is a height field over its plan domain: a triangle mesh with counter-clockwise
@@ -624,8 +624,8 @@ def simplify(
         ``sliver_angle_deg`` is the smallest angle a new triangle may have.
     method : ``"refine"`` (default) or ``"removal"``
         ``refine`` (:func:`collar.refine.refine`): greedy insertion from the frozen vertices,
-        then removal on the refined surface -- cost follows the output, 8-15x faster at 1 M
-        vertices with fewer or equal faces (bench/results.md). ``removal``: greedy vertex removal
+        then removal on the refined surface -- cost follows the output: 3-21x faster at 1 M
+        vertices with 0.96x the faces (bench/results_simplify.md). ``removal``: greedy vertex removal
         from the full surface (this module), kept as the reference the refinement is measured
         against.
 

@@ -3,9 +3,11 @@
 :func:`simplify` is step 4's entry point. Its default, ``method="refine"``
 (:mod:`collar.refine`), builds a coarse surface by greedy insertion and then runs the removal
 pass of this module on it; ``method="removal"`` runs the removal pass on the full surface (the
-simplifier before issue 14, kept as the reference: on the Minnesota DEM (100 k and 1 M) it gives
-1.03-1.06x the refinement's faces in 1.3-21x its time, bench/results_simplify.md; it does not win
-anywhere measured). The removal pass:
+simplifier before issue 14, kept as the reference and for large outputs: on the Minnesota DEM
+(100 k and 1 M vertices, bench/results_simplify.md) it gives 1.03-1.06x the refinement's faces;
+it takes 1.3-21x the refinement's time where the output is <= 10 % of the input, but at 1 M and
+eps 0.05 m (output 14 %, 21 refinement passes) it is the faster one: 242 s vs 335 s, same run).
+The removal pass:
 
 The surface is a height field over its plan domain: a triangle mesh with counter-clockwise
 faces in plan. A vertex is removed by deleting its star (the triangles around it) and
@@ -624,8 +626,9 @@ def simplify(
         ``sliver_angle_deg`` is the smallest angle a new triangle may have.
     method : ``"refine"`` (default) or ``"removal"``
         ``refine`` (:func:`collar.refine.refine`): greedy insertion from the frozen vertices,
-        then removal on the refined surface -- cost follows the output: 3-21x faster at 1 M
-        vertices with 0.96x the faces (bench/results_simplify.md). ``removal``: greedy vertex removal
+        then removal on the refined surface -- cost follows the output: at 1 M vertices 3-21x
+        faster where the output is <= 10 % of the input, 0.72x at 14 %, always 0.96-0.97x the
+        faces (bench/results_simplify.md). ``removal``: greedy vertex removal
         from the full surface (this module), kept as the reference the refinement is measured
         against.
 

@@ -179,13 +179,33 @@ BEGIN
       JOIN hr_model.points p ON p.model_id = r.hr_model_id AND p.vertex_id = o.vid;
   CREATE UNIQUE INDEX ON _hmap (vid);
   SELECT count(*) INTO n_h FROM _hmap;
-  -- transition vertices: LR ones are the terrain's own, HR ones on the object are the object's,
-  -- the rest (blended collar vertices, border crossings) are new
+  -- the seam with zone B: LR vertices that a face of the newest version outside the run's
+  -- selection still uses. Such a face touches a selected face, so it lies in their extent.
+  DROP TABLE IF EXISTS _seam;
+  CREATE TEMP TABLE _seam (vid integer PRIMARY KEY) ON COMMIT DROP;
+  EXECUTE format($q$
+    INSERT INTO _seam
+    SELECT DISTINCT unnest(ARRAY[f.v1, f.v2, f.v3])
+      FROM lr_model.faces f
+     WHERE f.model_id = %1$s AND model._alive(f.born, f.died, %3$s)
+       AND f.geom && (SELECT ST_Extent(g.geom)::geometry
+                        FROM model.run_lr_faces s JOIN lr_model.faces g ON g.model_id = %1$s AND g.face_id = s.face_id
+                       WHERE s.run_id = %2$s)
+       AND NOT EXISTS (SELECT 1 FROM model.run_lr_faces s WHERE s.run_id = %2$s AND s.face_id = f.face_id)
+  $q$, r.lr_model_id, p_run_id, newest);
+  -- transition vertices: HR ones on the object are the object's, LR ones on the seam the
+  -- terrain's own (bit for bit: the transition keeps LR z there). Every other LR vertex of the
+  -- transition carries a blended height (zone C, measured up to 0.51 m off its LR z in
+  -- tests/db/test_versions.py) and is a new point, like the blended collar vertices and the border
+  -- crossings: reusing its LR id would leave the version's faces (v1..v3 -> points) at the old
+  -- LR heights while their corner columns and geom say the transition's.
   DROP TABLE IF EXISTS _tmap;
   CREATE TEMP TABLE _tmap ON COMMIT DROP AS
     SELECT t.vertex_id AS tvid, t.x, t.y, t.z,
-           CASE WHEN t.origin = 1 THEN t.source_vertex_id WHEN t.origin = 0 THEN h.new_vid END AS new_vid
-      FROM model.transition_points t LEFT JOIN _hmap h ON t.origin = 0 AND h.vid = t.source_vertex_id
+           CASE WHEN t.origin = 1 THEN e.vid WHEN t.origin = 0 THEN h.new_vid END AS new_vid
+      FROM model.transition_points t
+      LEFT JOIN _hmap h ON t.origin = 0 AND h.vid = t.source_vertex_id
+      LEFT JOIN _seam e ON t.origin = 1 AND e.vid = t.source_vertex_id
      WHERE t.run_id = p_run_id;
   UPDATE _tmap u SET new_vid = base_vid + n_h + k.i - 1
     FROM (SELECT tvid, row_number() OVER (ORDER BY tvid) AS i FROM _tmap WHERE new_vid IS NULL) k

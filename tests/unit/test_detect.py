@@ -139,3 +139,23 @@ def test_footprints_are_mapped_onto_hr_edges():
     overlap = [fps[0], ("gid=7", np.asarray(shapely.Polygon(case.footprints[0]).buffer(1).exterior.coords))]
     with pytest.raises(BorderError, match="footprints gid=0 and gid=7 touch or overlap"):
         footprint_borders(case.hr.vertices, case.hr.faces, case.lr.vertices, case.lr.faces, overlap)
+
+
+def test_outer_margin_zero_is_the_hr_boundary():
+    from collar.borders import auto_outer_loop
+
+    case = objects.pits([(10, 12, 22, 20)])
+    det = _detect(case, outer_margin=0.0)
+    boundary = auto_outer_loop(case.hr.faces, case.hr.vertices)
+    assert sorted(det.outer.tolist()) == sorted(boundary.tolist())
+    assert det.thresholds["ring_width"] == pytest.approx(10.0 - 0.5)  # pit wall at 10 m, one safety ring
+
+
+def test_georeferenced_loops_are_hr_vertex_ids():
+    """Loops are indices into the HR vertices, so the stored border geometry is the HR coordinates
+    bit for bit (x ~ 500 000, y ~ 5 000 000)."""
+    case = objects.pits([(10, 12, 22, 20)])
+    det = _detect(case)
+    for lp in det.inner + [det.outer]:
+        assert lp.dtype == np.int64 and len(np.unique(lp)) == len(lp)
+        assert shapely.LinearRing(case.hr.vertices[lp, :2]).is_simple

@@ -64,7 +64,11 @@ BEGIN
 
   -- borders first (CL020): cheap, and the commonest mistake; the rest of the input checks need
   -- step 1 and run under the worker's claim (model.run_step_one)
-  PERFORM model.zone_c(hr_model, border_set);
+  -- border_set 'auto' not detected yet: the worker detects it at claim (collar.detect), then checks
+  IF border_set <> 'auto' OR EXISTS (SELECT 1 FROM hr_model.borders b
+                                      WHERE b.model_id = hr_id AND b.border_set = 'auto') THEN
+    PERFORM model.zone_c(hr_model, border_set);
+  END IF;
   IF apply AND lr_ver IS NOT NULL THEN
     RAISE EXCEPTION 'cannot apply a run to version % of LR model "%": versions are added to the newest one', lr_ver, lr_name
       USING ERRCODE = 'CL050',

@@ -20,13 +20,13 @@ DECLARE
   inner_polys geometry;
 BEGIN
   SELECT m.srid INTO srid FROM hr_model.models m WHERE m.model_id = hr_id;
-  -- border_set => 'auto': detection is Python (collar.detect); it must have run ahead
+  -- border_set => 'auto': detection is Python (collar.detect), run ahead or by the worker at claim
   IF zone_c.border_set = 'auto' AND NOT EXISTS (SELECT 1 FROM hr_model.borders b
        WHERE b.model_id = hr_id AND b.border_set = 'auto') THEN
     RAISE EXCEPTION 'HR model "%" has no detected border set "auto"', hr_model
       USING ERRCODE = 'CL022',
             DETAIL = 'border_set => ''auto'' uses the borders detected from the data, and none were detected for this model yet.',
-            HINT = 'Detect them first: collar borders detect ' || hr_model || ' --lr LR_NAME (or collar run --borders auto).';
+            HINT = 'Queue the run with model.build_transition (a worker detects them at claim), or detect them first: collar borders detect ' || hr_model || ' --lr LR_NAME.';
   END IF;
   SELECT model._loop_polygon(hr_id, b.vertex_ids, srid) INTO outer_poly
     FROM hr_model.borders b WHERE b.model_id = hr_id AND b.border_set = zone_c.border_set AND b.role = 'outer';

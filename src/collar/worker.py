@@ -25,6 +25,7 @@ import numpy as np
 import psycopg
 
 from collar.db import runs as q
+from collar.db.borders import AUTO_SET, ensure_auto_borders
 from collar.db.connect import connect
 from collar.db.meshes import export_mesh_by_id
 from collar.errors import CollarError, TriangulationError
@@ -104,6 +105,9 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
     conn = connect(dsn, migrate=False, autocommit=True)
     try:
         report("select", 0.0)
+        if run.border_set == AUTO_SET:  # border_set => 'auto': detected here unless done ahead
+            ensure_auto_borders(conn, run.hr_model_id, run.lr_model_id, sigma_h=run.params.get("sigma_h"),
+                                lr_version=run.lr_version)
         run = q.step_one(conn, run)  # step 1 in the database, under this worker's claim
         t0 = time.perf_counter()
         report("fetch", 0.0)

@@ -58,19 +58,46 @@ def objects_params(**kw):
     return DetectParams(**kw)
 
 
-def test_sql_border_set_auto(db: psycopg.Connection, dsn: str) -> None:
+def test_sql_border_set_auto_is_detected_by_the_worker_at_claim(db: psycopg.Connection, dsn: str) -> None:
     case = objects.building()
     _load(db, case)
-    with pytest.raises(InputError, match=r'no detected border set "auto"') as err:
-        build_transition(db, "case_hr", "case_lr", border_set="auto")
-    assert "collar borders detect case_hr --lr LR_NAME" in err.value.one_line()
-    db.rollback()
-    detect_and_store(db, "case_hr", "case_lr")
+    db.commit()
     run_id, row, _, _ = run_case(db, dsn, border_set="auto", eps_strategy="curve")
     assert row["border_set"] == "auto"
     assert [c["name"] for c in row["report"]["checks"] if c["passed"] is False] == []
     zone_a = _zone_a(db, run_id)
     assert np.isin(np.flatnonzero(case.object_face), zone_a).all(), "an object face was blended"
+    src = db.execute("SELECT DISTINCT source, params->>'lr_model' FROM hr_model.borders WHERE border_set = 'auto'").fetchall()
+    assert src == [("auto", "case_lr")]
+
+
+def test_sql_border_set_auto_uses_a_set_detected_ahead(db: psycopg.Connection, dsn: str) -> None:
+    case = objects.pits([(10, 12, 22, 20)])
+    _load(db, case)
+    detect_and_store(db, "case_hr", "case_lr", params=objects_params(grow_edges=2))
+    created = db.execute("SELECT max(created_at) FROM hr_model.borders WHERE border_set = 'auto'").fetchone()[0]
+    db.commit()
+    _, row, _, _ = run_case(db, dsn, border_set="auto")
+    after = db.execute("SELECT max(created_at), max((params->'params'->>'grow_edges')::int) FROM hr_model.borders "
+                       "WHERE border_set = 'auto'").fetchone()
+    assert after == (created, 2), "the set detected (and perhaps edited) ahead is used as it is"
+
+
+def test_sql_border_set_auto_with_no_object_fails_the_run_with_the_reason(db: psycopg.Connection, dsn: str) -> None:
+    from collar.db.results import run_row
+    from collar.db.runs import claim
+    from collar.worker import process_run
+
+    _load(db, objects.no_object())
+    db.commit()
+    run_id = build_transition(db, "case_hr", "case_lr", border_set="auto")
+    run = claim(db, "test-worker", run_id)
+    assert run is not None
+    assert process_run(dsn, run, "test-worker") is False
+    db.commit()
+    row = run_row(db, run_id)
+    assert row["status"] == "failed" and row["error"].startswith("no object found: no HR face differs from the terrain")
+    assert db.execute("SELECT count(*) FROM hr_model.borders").fetchone()[0] == 0
 
 
 def _footprint_table(db: psycopg.Connection, case: objects.ObjectCase, srid: int = 4326) -> None:

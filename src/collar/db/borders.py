@@ -18,6 +18,9 @@ from collar.errors import InputError
 from collar.mesh import TriMesh
 from collar.tolerance import DEFAULT, Tolerance
 
+#: the border set of automatic borders (collar borders detect, --borders auto, border_set => 'auto')
+AUTO_SET = "auto"
+
 
 def store_borders(conn: psycopg.Connection, hr_name: str, loops: BorderLoops, hr_vertices: np.ndarray, *,
                   border_set: str = "default", source: str | None = None, replace: bool = False,
@@ -156,16 +159,18 @@ def model_srid(conn: psycopg.Connection, hr_name: str) -> int:
     return model_info(conn, "hr", hr_name).srid
 
 
-def _lr_near(conn: psycopg.Connection, lr_name: str, hr: TriMesh, srid: int) -> TriMesh:
-    """LR faces whose box meets the HR patch's box (a national TIN is not read whole)."""
+def _lr_near(conn: psycopg.Connection, lr_name: str, hr: TriMesh, srid: int, version: int | None = None) -> TriMesh:
+    """LR faces of terrain ``version`` (default the newest) whose box meets the HR patch's box
+    (a national TIN is not read whole)."""
     info = model_info(conn, "lr", lr_name)
     if info.srid != srid:
         raise InputError(f"the LR model {lr_name!r} is in SRID {info.srid}, the HR model in SRID {srid}",
                          hint="load both models with the same --srid")
     lo, hi = hr.vertices[:, :2].min(axis=0), hr.vertices[:, :2].max(axis=0)
     f = conn.execute("SELECT v1, v2, v3 FROM lr_model.faces WHERE model_id = %s AND geom && "
-                     "ST_MakeEnvelope(%s, %s, %s, %s, %s)",
-                     (info.model_id, float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]), srid)).fetchall()
+                     "ST_MakeEnvelope(%s, %s, %s, %s, %s) "
+                     "AND model._alive(born, died, coalesce(%s, model._newest_version(model_id)))",
+                     (info.model_id, float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]), srid, version)).fetchall()
     faces = np.asarray(f, np.int64).reshape(-1, 3)
     ids = np.unique(faces)
     pts = conn.execute("SELECT vertex_id, x, y, z FROM lr_model.points WHERE model_id = %s AND vertex_id = ANY(%s) "
@@ -174,16 +179,31 @@ def _lr_near(conn: psycopg.Connection, lr_name: str, hr: TriMesh, srid: int) -> 
     return TriMesh(xyz, np.searchsorted(ids, faces))
 
 
-def detect_and_store(conn: psycopg.Connection, hr_name: str, lr_name: str, *, border_set: str = "auto",
+def ensure_auto_borders(conn: psycopg.Connection, hr_model_id: int, lr_model_id: int, *,
+                        sigma_h: float | None = None, lr_version: int | None = None) -> bool:
+    """For a run queued with ``border_set => 'auto'``, at claim: detect the set ``auto`` unless it
+    exists (detected ahead, perhaps edited in QGIS since: it is used as it is). True if detected."""
+    exists = conn.execute("SELECT EXISTS (SELECT 1 FROM hr_model.borders WHERE model_id = %s AND border_set = %s)",
+                          (hr_model_id, AUTO_SET)).fetchone()
+    if exists and exists[0]:
+        return False
+    names = conn.execute("SELECT (SELECT name FROM hr_model.models WHERE model_id = %s), "
+                         "(SELECT name FROM lr_model.models WHERE model_id = %s)", (hr_model_id, lr_model_id)).fetchone()
+    assert names is not None
+    detect_and_store(conn, names[0], names[1], params=DetectParams(sigma_h=sigma_h), lr_version=lr_version)
+    return True
+
+
+def detect_and_store(conn: psycopg.Connection, hr_name: str, lr_name: str, *, border_set: str = AUTO_SET,
                      params: DetectParams | None = None, inner_from_table: str | None = None,
-                     ids: list[str] | None = None, replace: bool = False) -> Detection:
+                     ids: list[str] | None = None, replace: bool = False, lr_version: int | None = None) -> Detection:
     """Detect the borders of an HR model over an LR model (or map footprints from a table onto
     it) and store them as ``border_set`` with ``source = 'auto'`` and the thresholds used. The
     set ``auto`` is always replaced (it is derived data); another set only with ``replace``."""
     p = params or DetectParams()
     info = model_info(conn, "hr", hr_name)
     hr = export_mesh(conn, "hr", hr_name)
-    lr = _lr_near(conn, lr_name, hr, info.srid)
+    lr = _lr_near(conn, lr_name, hr, info.srid, lr_version)
     if inner_from_table:
         parts = read_layer(conn, inner_from_table, info.srid, ids=ids, with_role=False)
         rings = []
@@ -201,7 +221,7 @@ def detect_and_store(conn: psycopg.Connection, hr_name: str, lr_name: str, *, bo
     det.thresholds["lr_model"] = lr_name
     det.thresholds["detected_objects"] = det.objects
     store_borders(conn, hr_name, BorderLoops(inner=det.inner, outer=det.outer), hr.vertices, border_set=border_set,
-                  source="auto", replace=replace or border_set == "auto", params=det.thresholds)
+                  source="auto", replace=replace or border_set == AUTO_SET, params=det.thresholds)
     return det
 
 

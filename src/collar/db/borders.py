@@ -20,6 +20,7 @@ from collar.tolerance import DEFAULT, Tolerance
 
 #: the border set of automatic borders (collar borders detect, --borders auto, border_set => 'auto')
 AUTO_SET = "auto"
+_AUTO_LOCK = 0x6175746F  # advisory-lock class of claim-time detection ("auto")
 
 
 def store_borders(conn: psycopg.Connection, hr_name: str, loops: BorderLoops, hr_vertices: np.ndarray, *,
@@ -183,14 +184,18 @@ def ensure_auto_borders(conn: psycopg.Connection, hr_model_id: int, lr_model_id:
                         sigma_h: float | None = None, lr_version: int | None = None) -> bool:
     """For a run queued with ``border_set => 'auto'``, at claim: detect the set ``auto`` unless it
     exists (detected ahead, perhaps edited in QGIS since: it is used as it is). True if detected."""
-    exists = conn.execute("SELECT EXISTS (SELECT 1 FROM hr_model.borders WHERE model_id = %s AND border_set = %s)",
-                          (hr_model_id, AUTO_SET)).fetchone()
-    if exists and exists[0]:
-        return False
-    names = conn.execute("SELECT (SELECT name FROM hr_model.models WHERE model_id = %s), "
-                         "(SELECT name FROM lr_model.models WHERE model_id = %s)", (hr_model_id, lr_model_id)).fetchone()
-    assert names is not None
-    detect_and_store(conn, names[0], names[1], params=DetectParams(sigma_h=sigma_h), lr_version=lr_version)
+    with conn.transaction():
+        # two workers claiming two 'auto' runs of one HR model: the second waits, then finds the set
+        conn.execute("SELECT pg_advisory_xact_lock(%s, %s)", (_AUTO_LOCK, hr_model_id))
+        exists = conn.execute("SELECT EXISTS (SELECT 1 FROM hr_model.borders WHERE model_id = %s AND border_set = %s)",
+                              (hr_model_id, AUTO_SET)).fetchone()
+        if exists and exists[0]:
+            return False
+        names = conn.execute("SELECT (SELECT name FROM hr_model.models WHERE model_id = %s), "
+                             "(SELECT name FROM lr_model.models WHERE model_id = %s)",
+                             (hr_model_id, lr_model_id)).fetchone()
+        assert names is not None
+        detect_and_store(conn, names[0], names[1], params=DetectParams(sigma_h=sigma_h), lr_version=lr_version)
     return True
 
 

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from collar.blend import BlendResult, blend
-from collar.mesh import ORIGIN_CROSSING
+from collar.mesh import ORIGIN_CROSSING, ORIGIN_HR
 from collar.tolerance import DEFAULT, Tolerance
 from collar.triangulate import CollarInput, TransitionMesh, triangulate_transition
 
@@ -29,7 +29,7 @@ class TransitionParams:
     """What a run asks for (``model.runs.params``)."""
 
     weight: str = "spline"
-    eps_strategy: str = "none"  # none | sigma-h | lr-irregularity | curve | value
+    eps_strategy: str = "none"  # one of collar.eps_strategies.STRATEGIES
     eps_max: float | None = None
     sigma_h: float | None = None
     density_floor: bool = False
@@ -66,8 +66,13 @@ def build_transition_surface(
     tol: Tolerance = DEFAULT,
     progress: Progress | None = None,
     curve_png: Path | None = None,
+    lr_ring: tuple[NDArray[np.float64], NDArray[np.int64]] | None = None,
 ) -> TransitionResult:
-    """Run steps 2–4 on the output of step 1."""
+    """Run steps 2–4 on the output of step 1.
+
+    ``lr_ring`` (vertices, faces): the LR triangles around the imported ones, for
+    ``lr-irregularity`` when zone C lies inside one LR triangle (paper §3.4.1.3).
+    """
     report = progress or (lambda step, frac: None)
     timings: dict[str, float] = {}
 
@@ -93,14 +98,18 @@ def build_transition_surface(
 
         report("simplify", 0.0)
         t = time.perf_counter()
-        frozen = mesh.on_inner_border | mesh.on_r_boundary
-        strategy: str | float = params.eps_max if params.eps_strategy == "value" else params.eps_strategy
+        frozen = frozen_vertices(mesh)
+        strategy: str | float = params.eps_strategy
+        if params.eps_strategy == "value" and params.eps_max is not None:
+            strategy = params.eps_max
         lr_imported = inp.lr_xyz
         choice = choose_eps_max(
             strategy, sigma_h_value=params.sigma_h, lr_vertices=lr_imported, lr_faces=inp.lr_faces,
+            lr_ring_vertices=None if lr_ring is None else lr_ring[0],
+            lr_ring_faces=None if lr_ring is None else lr_ring[1],
             vertices=xyz, faces=faces, d_n=bl.d_n, frozen=frozen, kind=params.weight, plot_path=curve_png,
         )
-        epsilon = {"strategy": choice.strategy, "value": choice.value, "reason": choice.reason}
+        epsilon = {"strategy": choice.strategy, "value": choice.value, "reason": choice.reason, **choice.details}
         if choice.value is not None and choice.value > 0:
             eps = tolerance_field(bl.d_n, choice.value, params.weight)
             floor = None
@@ -134,6 +143,23 @@ def build_transition_surface(
         **{f"triangulate_{k}": v for k, v in mesh.stats.items() if isinstance(v, (int, float))},
     }
     return TransitionResult(cols, out_faces, mesh, bl, (xyz, mesh.faces), counts, timings, epsilon, stats)
+
+
+def frozen_vertices(mesh: TransitionMesh) -> NDArray[np.bool_]:
+    """The vertices step 4 keeps whatever eps allows: the inner borders, the boundary of R,
+    the outer border's LR-edge crossings and LR vertices, and every vertex outside it.
+
+    Why these: outside the outer border the transition surface is the LR surface cut by the
+    border (DESIGN §3 step 2); its LR vertices and crossings stay, and so do the LR edge pieces
+    between them (the simplifier keeps every original edge between kept vertices as a
+    constraint). The HR vertices *on* the outer border may go within eps_max like any other:
+    freezing them too (issue 14's first reading) keeps an HR-dense ring at the junction with
+    the LR model -- on the bundled sample +25 % faces (6703 vs 5367 at sigma_H = 0.15) and the
+    density no longer grows outward (Kendall tau 0.42 < 0.6), against paper §2's "triangles
+    near the outer border closer to the LR ones". Frozen as here: 5467 faces, tau 0.69.
+    """
+    outer_lr = mesh.on_outer_border & (mesh.origin != ORIGIN_HR)
+    return mesh.on_inner_border | mesh.on_r_boundary | ~mesh.in_zone_c | outer_lr
 
 
 def _spacings(mesh: TransitionMesh) -> tuple[float, float]:

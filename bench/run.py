@@ -214,7 +214,8 @@ def main() -> None:
 
     results: dict[str, object] = {"quick": args.quick, "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
                                   "cpu_count": os.cpu_count(), "loadavg_at_start": os.getloadavg()}
-    want = lambda name: not only or name in only
+    def want(name: str) -> bool:
+        return not only or name in only
     if want("io"):
         results["io"] = bench_io(args.quick)
         print("io", json.dumps(results["io"]))

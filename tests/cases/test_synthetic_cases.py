@@ -90,7 +90,8 @@ def _overhang_case() -> tuple[TriMesh, TriMesh, dict, np.ndarray]:
     overhang the collar by 0.5 m in plan (a manifold 3D object). Returns the eave face ids."""
     n, h = 41, 0.5
     xs, ys = np.meshgrid(np.arange(n) * h, np.arange(n) * h)
-    ground = lambda x: 100 + 0.02 * x
+    def ground(x):
+        return 100 + 0.02 * x
     idx = np.arange(n * n).reshape(n, n)
     v = np.column_stack([xs.ravel(), ys.ravel(), ground(xs.ravel())])
     a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()

@@ -108,7 +108,8 @@ def test_build_transition_queues_a_run_with_step_one_done(db: psycopg.Connection
               "lr_vertices_in_zone_c"):
         assert counts[k] > 0, k
     # the counts say what the step-1 tables hold
-    n = lambda q: db.execute(q, (run_id,)).fetchone()[0]
+    def n(q):
+        return db.execute(q, (run_id,)).fetchone()[0]
     assert counts["hr_collar_faces"] == n("SELECT count(*) FROM model.run_hr_faces WHERE run_id = %s AND zone = 'C'")
     assert counts["hr_object_faces"] == n("SELECT count(*) FROM model.run_hr_faces WHERE run_id = %s AND zone = 'A'")
     # every collar vertex got z_low, every LR vertex in zone C got z_high

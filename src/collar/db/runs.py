@@ -156,7 +156,8 @@ def fetch_step_one(conn: psycopg.Connection, run: Run) -> StepOneData:
     hr_ids = hr["id"].astype(np.int64)
     lr_ids = lr["id"].astype(np.int64)
     loops = fetch_loops(conn, run.hr_model_id, run.border_set)
-    to_hr = lambda ids: np.searchsorted(hr_ids, ids)  # ids are sorted, all present
+    def to_hr(ids: np.ndarray) -> np.ndarray:
+        return np.searchsorted(hr_ids, ids)  # ids are sorted, all present
     faces = np.searchsorted(lr_ids, np.column_stack([lf["v1"], lf["v2"], lf["v3"]]).astype(np.int64))
     return StepOneData(
         hr_vertex_id=hr_ids, hr_xyz=np.column_stack([hr["x"], hr["y"], hr["z"]]), hr_z_low=hr["z_low"].astype(np.float64),

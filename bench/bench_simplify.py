@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from collar.simplify import HAVE_NUMBA, simplify, tolerance_field
-from collar_testing.checker import check_simplification, ensure_blend_weight, measure_error
+from collar_testing.checker import check_simplification, measure_error
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -109,7 +109,6 @@ def _warm_up() -> None:
 def bench_speed(sizes=(10_000, 100_000, 1_000_000), eps_max: float = 0.25) -> list[dict]:
     """Removals per second of ``collar.simplify``; baseline: MeshLab's quadric collapse on the
     same surface down to the same face count, timed in the same run (no error bound there)."""
-    ensure_blend_weight()
     try:
         import pymeshlab  # noqa: F401
         have_meshlab = True

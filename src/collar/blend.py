@@ -118,6 +118,14 @@ class _Corners:
 
     __slots__ = ("c", "a", "b", "la", "lb", "u", "v", "w")
     _FIELDS = ("c", "a", "b", "la", "lb", "u", "v", "w")
+    c: NDArray[np.int32]  # (3F,) the corner's vertex
+    a: NDArray[np.int32]  # (3F,) the next vertex of its face
+    b: NDArray[np.int32]  # (3F,) the one after
+    la: NDArray[np.float64]  # (3F,) |a|
+    lb: NDArray[np.float64]  # (3F,) |b|
+    u: NDArray[np.float64]  # (3F,) |b|²/det
+    v: NDArray[np.float64]  # (3F,) |a|²/det
+    w: NDArray[np.float64]  # (3F,) a·b/det
 
     @classmethod
     def from_faces(cls, xy: np.ndarray, faces: np.ndarray) -> _Corners:

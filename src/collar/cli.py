@@ -222,6 +222,7 @@ def borders_load(hr_name: str, file: Path | None, from_table: str | None, border
         raise click.UsageError("give either a GeoJSON FILE or --from-table")
     conn = _connect(dsn, data_dir)
     source = drawn_layer_geojson(conn, from_table) if from_table else file
+    assert source is not None  # one of the two is given (checked above)
     loops = load_borders_file(conn, hr_name, source, border_set=border_set, replace=replace, tol=_tolerance(snap))
     click.echo(f"stored border set {border_set!r} of {hr_name!r}: outer loop of {len(loops.outer)} vertices, "
                f"{len(loops.inner)} inner loop(s) of {', '.join(str(len(lp)) for lp in loops.inner)} vertices")

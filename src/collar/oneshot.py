@@ -36,11 +36,11 @@ def _progress_display() -> Iterator:
 
         yield plain
         return
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 
     with Progress(TextColumn("{task.description:>12}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
                   TimeElapsedColumn(), transient=False) as bar:
-        tasks: dict[str, int] = {}
+        tasks: dict[str, TaskID] = {}
 
         def show(step: str, frac: float) -> None:
             for name, tid in tasks.items():
@@ -97,6 +97,8 @@ def one_shot(*, hr_file: Path, lr_file: Path, borders_file: Path, out_dir: Path,
         _wait(conn, run_id)
     timings["worker_s"] = time.perf_counter() - t
     row = run_row(conn, run_id)
+    if row is None:
+        raise RunFailedError(f"run {run_id} was deleted while it ran")
     if row["status"] != "done":
         raise RunFailedError(f"run {run_id} {row['status']}: {row['error'] or row['step']}")
 
@@ -143,10 +145,10 @@ def _pictures(out_dir: Path, integrated, vertices: dict, faces) -> dict[str, str
 def _wait(conn, run_id: int, timeout_s: float = 3600.0) -> None:
     """Another worker claimed the run: wait for it to finish."""
     conn.autocommit = True
-    conn.execute(f"LISTEN {q.CHANNEL}")
+    q.listen(conn)
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        status = conn.execute("SELECT status FROM model.runs WHERE run_id = %s", (run_id,)).fetchone()[0]
+        status = q.run_status(conn, run_id)
         if status in ("done", "failed", "cancelled"):
             return
         for _ in conn.notifies(timeout=2.0, stop_after=1):

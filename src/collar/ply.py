@@ -128,9 +128,8 @@ def write_ply(path: str | Path, mesh: TriMesh, *, comments: list[str] | None = N
     vbuf["x"], vbuf["y"], vbuf["z"] = mesh.vertices.T
     for k, v in mesh.vertex_data.items():
         vbuf[k] = v
-    ffields = [("count", "u1"), ("vertex_indices", "<i4", (3,))]
-    ffields += [(k, "<" + np.asarray(v).dtype.str[1:]) for k, v in mesh.face_data.items()]
-    fbuf = np.empty(m, dtype=ffields)
+    face_extras = [(k, "<" + np.asarray(v).dtype.str[1:]) for k, v in mesh.face_data.items()]
+    fbuf = np.empty(m, dtype=[("count", "u1"), ("vertex_indices", "<i4", (3,)), *face_extras])
     fbuf["count"] = 3
     fbuf["vertex_indices"] = mesh.faces
     for k, v in mesh.face_data.items():
@@ -142,7 +141,7 @@ def write_ply(path: str | Path, mesh: TriMesh, *, comments: list[str] | None = N
     lines += [f"property {_ply_type(t)} {name}" for name, t in vfields]
     lines.append(f"element face {m}")
     lines.append("property list uchar int vertex_indices")
-    lines += [f"property {_ply_type(t)} {name}" for name, t, *_ in ffields[2:]]
+    lines += [f"property {_ply_type(t)} {name}" for name, t in face_extras]
     lines.append("end_header")
     header = ("\n".join(lines) + "\n").encode("ascii")
     with open(path, "wb") as fh:

@@ -12,6 +12,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -55,8 +56,8 @@ class TransitionResult:
     unsimplified: tuple[NDArray[np.float64], NDArray[np.int64]]
     counts: dict[str, int | float] = field(default_factory=dict)
     timings: dict[str, float] = field(default_factory=dict)
-    epsilon: dict[str, object] = field(default_factory=dict)
-    simplify_stats: dict[str, object] = field(default_factory=dict)
+    epsilon: dict[str, Any] = field(default_factory=dict)
+    simplify_stats: dict[str, Any] = field(default_factory=dict)
 
 
 def build_transition_surface(

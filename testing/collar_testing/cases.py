@@ -218,10 +218,10 @@ def hr_spacing(width: float, height: float, target: int | None, cell: float | No
 
 def hr_ground_grid(plan: PatchPlan, interp_order: int) -> HrGrid:
     """The HR node grid over the patch, heights upsampled from the DEM."""
-    i, j = np.meshgrid(np.arange(plan.nx + 1, dtype=np.int64), np.arange(plan.ny + 1, dtype=np.int64))
-    i, j = i.ravel(), j.ravel()
-    x = plan.xmin + i * plan.h
-    y = plan.ymin + j * plan.h
+    i2, j2 = np.meshgrid(np.arange(plan.nx + 1, dtype=np.int64), np.arange(plan.ny + 1, dtype=np.int64))
+    i, j = i2.ravel(), j2.ravel()
+    x = np.asarray(plan.xmin + i * plan.h, dtype=np.float64)
+    y = np.asarray(plan.ymin + j * plan.h, dtype=np.float64)
     ground = sample_dem(plan.dem, x, y, interp_order)
     return HrGrid(i, j, x, y, ground, grid_faces(plan.nx, plan.ny))
 

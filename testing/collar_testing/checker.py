@@ -254,13 +254,17 @@ def annulus(r_in: float, r_out: float, n_rings: int, rng, n_holes: int = 1, jitt
     """
     import triangle as tr
 
-    pts, segs, holes, role = [], [], [], []
+    pts: list[tuple[float, float]] = []
+    segs: list[tuple[int, int]] = []
+    holes: list[tuple[float, float]] = []
+    roles: list[int] = []
+
     def loop(cx, cy, r, n, tag):
         base = len(pts)
         a = np.linspace(0, 2 * np.pi, n, endpoint=False)
         for t in a:
             pts.append((cx + r * np.cos(t), cy + r * np.sin(t)))
-            role.append(tag)
+            roles.append(tag)
         for i in range(n):
             segs.append((base + i, base + (i + 1) % n))
     h = 2 * np.pi * r_out / (8 * n_rings)
@@ -279,7 +283,7 @@ def annulus(r_in: float, r_out: float, n_rings: int, rng, n_holes: int = 1, jitt
     for c in centres:
         keep &= np.hypot(gx - c[0], gy - c[1]) > rh + 0.5 * h
     P = np.concatenate([np.array(pts), np.c_[gx[keep], gy[keep]]])
-    role = np.concatenate([np.array(role), np.full(int(keep.sum()), 2)])
+    role = np.concatenate([np.array(roles, dtype=np.int64), np.full(int(keep.sum()), 2)])
     t = tr.triangulate({"vertices": P, "segments": np.array(segs), "holes": np.array(holes)}, "pQ")
     xy = t["vertices"]
     assert len(xy) == len(P), "triangle added points"
@@ -300,29 +304,3 @@ def _ccw(xy, f):
     s = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
     f = np.where((s < 0)[:, None], f[:, ::-1], f)
     return xy, np.ascontiguousarray(f[s != 0])
-
-
-def ensure_blend_weight():
-    """Make `collar.blend.weight` importable for tests even before step 3 lands (eq. 3 formula)."""
-    import sys
-    import types
-
-    try:
-        from collar.blend import weight
-        return False
-    except ImportError:
-        mod = types.ModuleType("collar.blend")
-
-        def weight(d, kind="spline"):
-            d = np.asarray(d, float)
-            if kind == "spline":
-                return np.where(d <= 0.5, 2 * d * d, -2 * d * d + 4 * d - 1)
-            if kind == "linear":
-                return d.copy()
-            if kind.startswith("power:"):
-                return d ** float(kind.split(":", 1)[1])
-            raise ValueError(kind)
-
-        mod.weight = weight
-        sys.modules["collar.blend"] = mod
-        return True

@@ -171,10 +171,11 @@ def choose_centre(dem: Dem, half_w: float, half_h: float) -> tuple[float, float]
 
 
 def window_valid(dem: Dem, xmin: float, xmax: float, ymin: float, ymax: float) -> bool:
-    r0, c0 = dem.rowcol(np.array([xmin]), np.array([ymax]))
-    r1, c1 = dem.rowcol(np.array([xmax]), np.array([ymin]))
-    r0, c0 = int(np.floor(r0[0])) - 1, int(np.floor(c0[0])) - 1
-    r1, c1 = int(np.ceil(r1[0])) + 1, int(np.ceil(c1[0])) + 1
+    """True when every DEM cell under the window (plus one cell around it) has data."""
+    rn, cw = dem.rowcol(np.array([xmin]), np.array([ymax]))
+    rs, ce = dem.rowcol(np.array([xmax]), np.array([ymin]))
+    r0, c0 = int(np.floor(rn[0])) - 1, int(np.floor(cw[0])) - 1
+    r1, c1 = int(np.ceil(rs[0])) + 1, int(np.ceil(ce[0])) + 1
     rows, cols = dem.shape
     if r0 < 0 or c0 < 0 or r1 >= rows or c1 >= cols:
         return False

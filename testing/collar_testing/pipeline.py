@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import psycopg
@@ -15,13 +16,13 @@ from collar.mesh import TriMesh
 from collar.worker import process_run
 
 
-def rings_geojson(outer_xy: np.ndarray | None, inner_xy: list[np.ndarray]) -> dict:
+def rings_geojson(outer_xy: np.ndarray | None, inner_xy: list[np.ndarray]) -> dict[str, Any]:
     """GeoJSON borders from plan rings (outer None = auto)."""
-    def line(r: np.ndarray) -> dict:
+    def line(r: np.ndarray) -> dict[str, Any]:
         pts = [[float(x), float(y)] for x, y in np.asarray(r)[:, :2]]
         return {"type": "LineString", "coordinates": pts + [pts[0]]}
 
-    feats = [{"type": "Feature", "properties": {"role": "inner"}, "geometry": line(r)} for r in inner_xy]
+    feats: list[dict[str, Any]] = [{"type": "Feature", "properties": {"role": "inner"}, "geometry": line(r)} for r in inner_xy]
     if outer_xy is None:
         feats.append({"type": "Feature", "properties": {"role": "outer", "outer": "auto"}, "geometry": None})
     else:
@@ -36,15 +37,15 @@ def load_case(conn: psycopg.Connection, hr: TriMesh, lr: TriMesh, borders: dict 
     load_borders_file(conn, f"{name}_hr", borders, replace=True)
 
 
-def run_case(conn: psycopg.Connection, dsn: str, *, name: str = "case", **params: object) -> tuple[int, dict, dict, np.ndarray]:
+def run_case(conn: psycopg.Connection, dsn: str, *, name: str = "case", **params: Any) -> tuple[int, dict[str, Any], dict[str, np.ndarray], np.ndarray]:
     """build_transition + one worker pass; returns (run_id, run row, vertices, faces)."""
-    run_id = build_transition(conn, f"{name}_hr", f"{name}_lr", **params)  # type: ignore[arg-type]
+    run_id = build_transition(conn, f"{name}_hr", f"{name}_lr", **params)
     run = claim(conn, "test-worker", run_id)
     assert run is not None
     process_run(dsn, run, "test-worker")
     conn.commit()
     row = run_row(conn, run_id)
-    assert row["status"] == "done", row["error"]
+    assert row is not None and row["status"] == "done", row
     vertices, faces = fetch_transition(conn, run_id)
     return run_id, row, vertices, faces
 

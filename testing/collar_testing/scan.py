@@ -133,9 +133,9 @@ def make_scan_case(
     nx, ny = int(np.ceil(2 * half[0] / h)), int(np.ceil(2 * half[1] / h))
     gx = cx - nx * h / 2 + np.arange(nx + 1) * h
     gy = cy - ny * h / 2 + np.arange(ny + 1) * h
-    GX, GY = np.meshgrid(gx, gy)
-    ii, jj = np.meshgrid(np.arange(nx + 1), np.arange(ny + 1))
-    GX, GY, ii, jj = GX.ravel(), GY.ravel(), ii.ravel(), jj.ravel()
+    gx2, gy2 = np.meshgrid(gx, gy)
+    ii2, jj2 = np.meshgrid(np.arange(nx + 1), np.arange(ny + 1))
+    GX, GY, ii, jj = gx2.ravel(), gy2.ravel(), ii2.ravel(), jj2.ravel()
     outline = shapely.Polygon(np.c_[X[outer_scan], Y[outer_scan]])
     far = shapely.distance(outline, shapely.points(GX, GY)) > 0.5 * h
     on_sq = (ii == 0) | (jj == 0) | (ii == nx) | (jj == ny)

@@ -9,9 +9,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from collar.simplify import simplify, tolerance_field
-from collar_testing.checker import annulus, check_simplification, ensure_blend_weight, jittered_grid
-
-ensure_blend_weight()
+from collar_testing.checker import annulus, check_simplification, jittered_grid
 
 # HYPOTHESIS_MAX_EXAMPLES=500 for a longer hunt
 SETTINGS = dict(max_examples=int(os.environ.get("HYPOTHESIS_MAX_EXAMPLES", "30")), deadline=None, suppress_health_check=[HealthCheck.too_slow])

@@ -19,9 +19,7 @@ from collar.epsilon import (
 )
 from collar.errors import InputError
 from collar.simplify import simplify
-from collar_testing.checker import annulus, ensure_blend_weight, jittered_grid
-
-ensure_blend_weight()
+from collar_testing.checker import annulus, jittered_grid
 
 
 def test_sigma_h():

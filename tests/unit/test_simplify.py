@@ -7,9 +7,7 @@ import pytest
 
 from collar.errors import InputError, MeshError
 from collar.simplify import density_floor_field, simplify, tolerance_field
-from collar_testing.checker import annulus, check_simplification, ensure_blend_weight, jittered_grid, measure_error
-
-ensure_blend_weight()
+from collar_testing.checker import annulus, check_simplification, jittered_grid, measure_error
 
 
 def _run(v, f, eps, frozen=None, **kw):

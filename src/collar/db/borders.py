@@ -9,7 +9,7 @@ import psycopg
 from psycopg import sql
 
 from collar.borders import BorderLoops, read_geojson, snap_borders
-from collar.db.connect import translate
+from collar.db.connect import scalar, translate
 from collar.db.meshes import export_mesh, model_info
 from collar.errors import InputError
 from collar.tolerance import DEFAULT, Tolerance
@@ -21,8 +21,8 @@ def store_borders(conn: psycopg.Connection, hr_name: str, loops: BorderLoops, hr
     info = model_info(conn, "hr", hr_name)
     try:
         with conn.transaction():
-            exists = conn.execute("SELECT count(*) FROM hr_model.borders WHERE model_id = %s AND border_set = %s",
-                                  (info.model_id, border_set)).fetchone()[0]
+            exists = scalar(conn, "SELECT count(*) FROM hr_model.borders WHERE model_id = %s AND border_set = %s",
+                            (info.model_id, border_set))
             if exists and not replace:
                 raise InputError(f"HR model {hr_name!r} already has a border set {border_set!r}",
                                  hint="pass --replace to overwrite it, or --set to name another set")

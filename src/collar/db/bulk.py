@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import psycopg
 from psycopg import sql
@@ -39,7 +41,7 @@ def copy_in(conn: psycopg.Connection, table: sql.Composable, cols: list[tuple[st
 
 
 def copy_out(conn: psycopg.Connection, query: sql.Composable | str, cols: list[tuple[str, str]],
-             params: tuple | None = None) -> np.ndarray:
+             params: tuple | dict[str, Any] | None = None) -> np.ndarray:
     """Run ``query`` through binary COPY TO and parse its fixed-width, NULL-free columns."""
     q = sql.SQL(query) if isinstance(query, str) else query
     buf = bytearray()

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
 import psycopg
 
@@ -64,6 +65,15 @@ def connect(dsn: str, *, migrate: bool = True, autocommit: bool = False) -> psyc
     return conn
 
 
+def scalar(conn: psycopg.Connection, query: Any, params: Any = None) -> Any:
+    """The first column of the first row of a query that always returns a row (an aggregate, a
+    function call, ``INSERT … RETURNING``); a :class:`DatabaseError` if it returned none."""
+    row = conn.execute(query, params).fetchone()
+    if row is None:
+        raise DatabaseError(f"query returned no row: {query!r:.120}")
+    return row[0]
+
+
 #: SQLSTATEs raised by sql/*.sql, mapped onto the Python hierarchy
 _SQLSTATE_CLASS: dict[str, type[CollarError]] = {
     "CL001": InputError,
@@ -84,9 +94,8 @@ def translate(exc: psycopg.Error) -> CollarError:
         cls, msg = _CONSTRAINT_CLASS[diag.constraint_name]
         return cls(msg, hint="pass --replace to overwrite it, or choose another --name")
     sqlstate = diag.sqlstate or ""
-    cls = _SQLSTATE_CLASS.get(sqlstate)
-    if cls is None:
-        cls = InputError if sqlstate.startswith(("CL", "22")) else DatabaseError
+    found = _SQLSTATE_CLASS.get(sqlstate)
+    cls = found if found is not None else InputError if sqlstate.startswith(("CL", "22")) else DatabaseError
     message = diag.message_primary or str(exc).strip()
     if diag.message_detail:
         message += f" ({diag.message_detail})"

@@ -13,7 +13,7 @@ import psycopg
 from psycopg import sql
 
 from collar.db.bulk import attach_partition, copy_in, copy_out, new_partition
-from collar.db.connect import translate
+from collar.db.connect import scalar, translate
 from collar.db.geometry import pointz_ewkb, trianglez_ewkb
 from collar.errors import InputError, ModelExistsError, ModelNotFoundError
 from collar.mesh import TriMesh
@@ -69,10 +69,11 @@ def load_mesh(
                 )
             if old:
                 conn.execute("SELECT model.drop_model(%s, %s)", (kind, name))
-            model_id = conn.execute(
+            model_id = scalar(
+                conn,
                 sql.SQL("INSERT INTO {}.models (name, srid, source_file, properties) VALUES (%s, %s, %s, %s) RETURNING model_id").format(s),
                 (name, srid, source_file, vprops + [f"face_{p}" for p in fprops]),
-            ).fetchone()[0]
+            )
             points = new_partition(conn, s, "points", f"m{model_id}", "model_id", model_id)
             _copy_points(conn, points, model_id, mesh, srid, vprops)
             faces = new_partition(conn, s, "faces", f"m{model_id}", "model_id", model_id)
@@ -149,7 +150,7 @@ def export_mesh(conn: psycopg.Connection, kind: str, name: str) -> TriMesh:
     """Read model ``name`` back as a TriMesh (vertices in vertex_id order, faces in face_id order)."""
     info = model_info(conn, kind, name)
     s = sql.Identifier(schema(kind))
-    props = conn.execute(sql.SQL("SELECT properties FROM {}.models WHERE model_id = %s").format(s), (info.model_id,)).fetchone()[0]
+    props = scalar(conn, sql.SQL("SELECT properties FROM {}.models WHERE model_id = %s").format(s), (info.model_id,))
     vprops = [p for p in _VERTEX_EXTRA_KIND if p in props]
     fprops = [p for p in _FACE_EXTRA_KIND if f"face_{p}" in props]
     vcols = [("x", "float8"), ("y", "float8"), ("z", "float8")] + [(p, _VERTEX_EXTRA_KIND[p]) for p in vprops]

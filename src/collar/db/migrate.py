@@ -23,6 +23,7 @@ from pathlib import Path
 
 import psycopg
 
+from collar.db.connect import scalar
 from collar.errors import DatabaseError
 
 log = logging.getLogger(__name__)
@@ -137,7 +138,7 @@ def _apply_sql_functions(conn: psycopg.Connection, root: Path | None, *, force: 
 
 
 def pending(conn: psycopg.Connection, root: Path | None = None) -> list[Migration]:
-    exists = conn.execute("SELECT to_regclass('model.schema_migrations') IS NOT NULL").fetchone()[0]
+    exists = scalar(conn, "SELECT to_regclass('model.schema_migrations') IS NOT NULL")
     done = set()
     if exists:
         done = {v for (v,) in conn.execute("SELECT version FROM model.schema_migrations")}

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import psycopg
 from psycopg.rows import dict_row
@@ -12,7 +14,8 @@ from collar.mesh import TriMesh
 _FLOAT_COLUMNS = ("x", "y", "z", "z_low", "z_high", "dz", "d_n", "lambda", "eps")
 
 
-def run_row(conn: psycopg.Connection, run_id: int) -> dict:
+def run_row(conn: psycopg.Connection, run_id: int) -> dict[str, Any] | None:
+    """The run's row of ``model.runs`` (None when there is no such run)."""
     return conn.cursor(row_factory=dict_row).execute("SELECT * FROM model.runs WHERE run_id = %s", (run_id,)).fetchone()
 
 

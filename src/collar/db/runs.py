@@ -14,6 +14,7 @@ from psycopg.rows import dict_row
 
 from collar.db.borders import fetch_loops
 from collar.db.bulk import attach_partition, copy_in, copy_out, new_partition
+from collar.db.connect import scalar
 from collar.db.geometry import pointz_ewkb, trianglez_ewkb
 from collar.errors import InputError
 from collar.mesh import TriMesh
@@ -79,6 +80,11 @@ def heartbeat(conn: psycopg.Connection, run_id: int, worker: str, *, progress: f
     return row is not None
 
 
+def run_status(conn: psycopg.Connection, run_id: int) -> str:
+    """The run's status (queued, running, done, failed, cancelled)."""
+    return str(scalar(conn, "SELECT status FROM model.runs WHERE run_id = %s", (run_id,)))
+
+
 def fail(conn: psycopg.Connection, run_id: int, worker: str, *, error: str, step: str) -> None:
     """Mark a running run failed with its one-line reason (no-op if the run is no longer ``worker``'s)."""
     conn.execute(FAIL, {"error": error, "run_id": run_id, "worker": worker, "step": step})
@@ -91,10 +97,11 @@ def build_transition(conn: psycopg.Connection, hr_model: str, lr_model: str, *, 
     from collar.db.connect import translate
 
     try:
-        run_id = conn.execute(
+        run_id = scalar(
+            conn,
             "SELECT model.build_transition(hr_model => %s, lr_model => %s, border_set => %s, weight => %s, "
             "eps_strategy => %s, eps_max => %s, sigma_h => %s, density_floor => %s)",
-            (hr_model, lr_model, border_set, weight, eps_strategy, eps_max, sigma_h, density_floor)).fetchone()[0]
+            (hr_model, lr_model, border_set, weight, eps_strategy, eps_max, sigma_h, density_floor))
         conn.commit()
     except psycopg.Error as exc:
         conn.rollback()
@@ -111,7 +118,8 @@ def claim(conn: psycopg.Connection, worker: str, run_id: int | None = None) -> R
 
 
 def requeue_stale(conn: psycopg.Connection, stale_after_s: float) -> int:
-    return conn.execute("SELECT model.requeue_stale_runs(make_interval(secs => %s))", (stale_after_s,)).fetchone()[0]
+    """Put runs of workers that stopped heartbeating back in the queue; returns how many."""
+    return int(scalar(conn, "SELECT model.requeue_stale_runs(make_interval(secs => %s))", (stale_after_s,)))
 
 
 @dataclass

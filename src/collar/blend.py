@@ -1,4 +1,4 @@
-"""Step 3: blend heights over zone C (DESIGN §3 step 3, paper eqs. 1, 3, 4).
+"""Step 3: blend heights over zone C (docs/design.md §3.3, paper eqs. 1, 3, 4).
 
 ``d_n = d_out / (d_out + d_in)`` with **geodesic** distances inside zone C, ``λ = f(d_n)``,
 ``z = z_low + λ·(z_high − z_low)`` inside zone C and ``z = z_low`` (the LR surface) outside.

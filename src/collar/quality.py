@@ -1,4 +1,4 @@
-"""The correctness checks of DESIGN §5, each a small JSON-ready dict for the run report.
+"""The correctness checks of docs/design.md §5, each a small JSON-ready dict for the run report.
 
 Every check returns ``{"name", "passed", "value", "limit", ...}`` with plain Python numbers
 (``passed`` is ``None`` for a check that could not run, with the reason in ``"note"``).
@@ -844,7 +844,7 @@ def run_checks(
     slope_limit_deg: float = 5.0,
     overlap: bool = True,
 ) -> list[dict[str, Any]]:
-    """Run every check of DESIGN §5 and return the list of result dicts (for ``report.json``).
+    """Run every check of docs/design.md §5 and return the list of result dicts (for ``report.json``).
 
     Parameters
     ----------

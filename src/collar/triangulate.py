@@ -1,4 +1,4 @@
-"""Step 2: the constrained Delaunay triangulation of the collar (DESIGN §3 step 2).
+"""Step 2: the constrained Delaunay triangulation of the collar (docs/design.md §3.2).
 
 Region ``R`` = union of the imported LR faces minus the inner-border polygons. Its points are
 

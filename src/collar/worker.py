@@ -193,7 +193,7 @@ def run_isolated(fn: Callable, *args: object, progress: Progress, **kwargs: obje
 
 
 def check_result(conn: psycopg.Connection, run: q.Run, result: TransitionResult, data: q.StepOneData) -> list[dict]:
-    """The checks of DESIGN §5 on the integrated model around the collar."""
+    """The checks of docs/design.md §5 on the integrated model around the collar."""
     integrated, lr, lr_keep, hr, hr_object = assemble_integrated(conn, run, result.vertices, result.faces, lr_scope="local")
     outer_xy = data.hr_xyz[data.outer_loop, :2]
     return run_checks(

@@ -153,73 +153,45 @@ def build_case(
     """
     rng = np.random.default_rng(seed)
     hr_z = hr_z or hr_z_default(0.5)
+    off = np.asarray(offset, float)
     outer = _ccw(np.asarray(outer, float))
     inners = [_ccw(np.asarray(r, float)) for r in inners]
     rings = [_densify(outer, h) if densify else outer] + [_densify(r, h) if densify else r for r in inners]
-    p_out = shapely.Polygon(rings[0])
-    p_ins = [shapely.Polygon(r) for r in rings[1:]]
     zone = shapely.Polygon(rings[0], rings[1:])
-    # interior points: jittered grid, away from the borders
-    x0, y0, x1, y1 = p_out.bounds
-    gx, gy = np.meshgrid(np.arange(x0 + h / 2, x1, h), np.arange(y0 + h / 2, y1, h))
-    g = np.column_stack([gx.ravel(), gy.ravel()]) + rng.uniform(-jitter, jitter, (gx.size, 2)) * h
-    gp = shapely.points(g)
-    inside = shapely.contains(p_out, gp)
-    bdist = shapely.distance(gp, shapely.boundary(zone))
-    g = g[inside & (bdist > 0.4 * h)]
-    ring_pts = np.vstack(rings)
-    starts = np.cumsum([0] + [len(r) for r in rings])
-    pts = np.vstack([ring_pts, g])
-    off = np.asarray(offset, float)
-    if off.any():  # georeferenced: coordinates are mm-rounded values; build on exactly those
-        pts = np.round(pts + off, 3) - off
-    segs = np.vstack([np.stack([np.arange(s, e), np.r_[np.arange(s + 1, e), s]], 1) for s, e in zip(starts[:-1], starts[1:])])
-    tr = triangle.triangulate({"vertices": pts, "segments": segs}, "pQ")
-    assert len(tr["vertices"]) == len(pts), "synthetic HR mesh got Steiner points"
-    hf = np.asarray(tr["triangles"], np.int64)
-    cen = pts[hf].mean(axis=1)
+    pts, hf, starts = _hr_mesh(rings, zone, h, jitter, rng, off)
     in_obj = np.zeros(len(hf), bool)
-    for p in p_ins:
-        in_obj |= shapely.contains_xy(p, cen[:, 0], cen[:, 1])
-    pts_obj = np.zeros(len(pts), bool)
-    pts_obj[hf[in_obj].ravel()] = True
-    hz = hr_z(pts[:, 0], pts[:, 1])
-    interior_obj = pts_obj.copy()
+    cen = pts[hf].mean(axis=1)
+    for r in rings[1:]:
+        in_obj |= shapely.contains_xy(shapely.Polygon(r), cen[:, 0], cen[:, 1])
+    interior_obj = np.zeros(len(pts), bool)
+    interior_obj[hf[in_obj].ravel()] = True
     interior_obj[: starts[-1]] = False  # border vertices keep the collar height
+    hz = hr_z(pts[:, 0], pts[:, 1])
     hz = np.where(interior_obj, hz + object_z, hz)
 
-    # LR grid TIN
+    x0, y0, x1, y1 = shapely.Polygon(rings[0]).bounds
     if lr_origin is None:
         lr_origin = (x0 - lr_margin * lr_spacing - 0.137 * lr_spacing, y0 - lr_margin * lr_spacing - 0.291 * lr_spacing)
-    nx = int(np.ceil((x1 - lr_origin[0]) / lr_spacing + lr_margin)) + 1
-    ny = int(np.ceil((y1 - lr_origin[1]) / lr_spacing + lr_margin)) + 1
-    lx, ly = np.meshgrid(lr_origin[0] + lr_spacing * np.arange(nx), lr_origin[1] + lr_spacing * np.arange(ny))
-    lxy = np.column_stack([lx.ravel(), ly.ravel()])
-    if off.any():
-        lxy = np.round(lxy + off, 3) - off
-    ci, cj = np.meshgrid(np.arange(nx - 1), np.arange(ny - 1))
-    a = (cj * nx + ci).ravel()
-    lf = np.vstack([np.stack([a, a + 1, a + nx + 1], 1), np.stack([a, a + nx + 1, a + nx], 1)]).astype(np.int64)
+    lxy, lf = _lr_grid_tin(lr_origin, (x1, y1), lr_spacing, lr_margin, off)
     lzv = lr_z(lxy[:, 0], lxy[:, 1])
     # step 1: LR faces meeting zone C, buffered by tol.merge + tol.on_segment (2 mm) so the
     # boundary of R keeps clear of the outer border
     imported = shapely.intersects(shapely.polygons(lxy[lf]), zone.buffer(import_buffer))
 
     # vertical projections (local frame: no precision games)
-    ltri = Triangulation(lxy[:, 0], lxy[:, 1], lf)
     collar_f = hf[~in_obj]
     cv = np.unique(collar_f.ravel())
     remap = np.full(len(pts), -1, np.int64)
     remap[cv] = np.arange(len(cv))
-    z_low = np.asarray(LinearTriInterpolator(ltri, lzv)(pts[cv, 0], pts[cv, 1]).filled(np.nan))
+    z_low = np.asarray(LinearTriInterpolator(Triangulation(lxy[:, 0], lxy[:, 1], lf), lzv)(
+        pts[cv, 0], pts[cv, 1]).filled(np.nan))
     used_lr = np.unique(lf[imported].ravel())
     lremap = np.full(len(lxy), -1, np.int64)
     lremap[used_lr] = np.arange(len(used_lr))
-    htri = Triangulation(pts[:, 0], pts[:, 1], collar_f)
     ul = lxy[used_lr]
-    z_high = np.asarray(LinearTriInterpolator(htri, hz)(ul[:, 0], ul[:, 1]).filled(np.nan))
-    in_c = shapely.covers(zone, shapely.points(ul))
-    z_high = np.where(in_c, z_high, np.nan)
+    z_high = np.asarray(LinearTriInterpolator(Triangulation(pts[:, 0], pts[:, 1], collar_f), hz)(
+        ul[:, 0], ul[:, 1]).filled(np.nan))
+    z_high = np.where(shapely.covers(zone, shapely.points(ul)), z_high, np.nan)
 
     def place(xy: np.ndarray) -> np.ndarray:
         return np.round(xy + off, 3) if off.any() else xy.copy()
@@ -238,6 +210,43 @@ def build_case(
         outer_xy=hr_xyz[cv[loops[0]], :2], inner_xy=[hr_xyz[cv[lp], :2] for lp in loops[1:]],
         offset=off, h=h,
     )
+
+
+def _hr_mesh(rings: list[np.ndarray], zone: shapely.Polygon, h: float, jitter: float,
+             rng: np.random.Generator, off: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """HR points (border rings first, then a jittered grid kept 0.4 h off the borders), their CDT
+    with the rings as segments, and where each ring starts among the points."""
+    x0, y0, x1, y1 = shapely.Polygon(rings[0]).bounds
+    gx, gy = np.meshgrid(np.arange(x0 + h / 2, x1, h), np.arange(y0 + h / 2, y1, h))
+    g = np.column_stack([gx.ravel(), gy.ravel()]) + rng.uniform(-jitter, jitter, (gx.size, 2)) * h
+    gp = shapely.points(g)
+    inside = shapely.contains(shapely.Polygon(rings[0]), gp)
+    bdist = shapely.distance(gp, shapely.boundary(zone))
+    g = g[inside & (bdist > 0.4 * h)]
+    starts = np.cumsum([0] + [len(r) for r in rings])
+    pts = np.vstack([np.vstack(rings), g])
+    if off.any():  # georeferenced: coordinates are mm-rounded values; build on exactly those
+        pts = np.round(pts + off, 3) - off
+    segs = np.vstack([np.stack([np.arange(s, e), np.r_[np.arange(s + 1, e), s]], 1) for s, e in zip(starts[:-1], starts[1:])])
+    tr = triangle.triangulate({"vertices": pts, "segments": segs}, "pQ")
+    assert len(tr["vertices"]) == len(pts), "synthetic HR mesh got Steiner points"
+    return pts, np.asarray(tr["triangles"], np.int64), starts
+
+
+def _lr_grid_tin(lr_origin: tuple[float, float], top_right: tuple[float, float], lr_spacing: float,
+                 lr_margin: float, off: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """LR grid points (mm-rounded when georeferenced) and CCW faces covering up to ``top_right``
+    plus ``lr_margin`` cells."""
+    nx = int(np.ceil((top_right[0] - lr_origin[0]) / lr_spacing + lr_margin)) + 1
+    ny = int(np.ceil((top_right[1] - lr_origin[1]) / lr_spacing + lr_margin)) + 1
+    lx, ly = np.meshgrid(lr_origin[0] + lr_spacing * np.arange(nx), lr_origin[1] + lr_spacing * np.arange(ny))
+    lxy = np.column_stack([lx.ravel(), ly.ravel()])
+    if off.any():
+        lxy = np.round(lxy + off, 3) - off
+    ci, cj = np.meshgrid(np.arange(nx - 1), np.arange(ny - 1))
+    a = (cj * nx + ci).ravel()
+    lf = np.vstack([np.stack([a, a + 1, a + nx + 1], 1), np.stack([a, a + nx + 1, a + nx], 1)]).astype(np.int64)
+    return lxy, lf
 
 
 def circle(r: float, h: float, centre: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:

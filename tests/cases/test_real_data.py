@@ -1,6 +1,6 @@
 """Real data end to end: `collar run` on cases built from ../shared/data and on the bundled sample.
 
-Every check of DESIGN §5 must pass, with every ε_max strategy: zero cracks, zones A and B
+Every check of docs/design.md §5 must pass, with every ε_max strategy: zero cracks, zones A and B
 unchanged, a height field, and triangles that grow from the object outward.
 """
 

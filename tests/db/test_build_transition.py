@@ -188,7 +188,7 @@ def test_unknown_border_set_is_cl020(db: psycopg.Connection) -> None:
 
 def test_two_outer_borders_are_cl020(db: psycopg.Connection) -> None:
     """hr_model.borders allows a second outer row (ordinal 1); a border set has one outer border
-    (DESIGN §2) and the worker refuses two, so build_transition must refuse them up front."""
+    (docs/design.md §2) and the worker refuses two, so build_transition must refuse them up front."""
     load_small(db)
     ids = border_ids(db, "outer")
     insert_border(db, "outer", ids[::2], ordinal=1)

@@ -65,7 +65,7 @@ def check_names(report: dict) -> dict[str, bool | None]:
 def test_run_on_the_bundled_sample_writes_ply_and_report(tmp_path: Path, dsn: str, db: psycopg.Connection) -> None:
     p, out = sample_run(tmp_path, dsn)
     assert "transition faces" in p.stdout
-    # transition.ply: the vertex attributes of DESIGN §4, doubles, origin as uchar
+    # transition.ply: the vertex attributes of docs/design.md §4, doubles, origin as uchar
     tr = PlyData.read(str(out / "transition.ply"))
     vprops = props(tr, "vertex")
     for name in ("x", "y", "z", "z_low", "z_high", "dz", "d_n", "lambda"):

@@ -12,6 +12,8 @@ class CollarError(Exception):
 
     #: process exit code used by the CLI
     exit_code: int = 1
+    #: the SQLSTATE of the database error this was translated from (``collar.db.connect.translate``)
+    sqlstate: str | None = None
 
     def __init__(self, message: str | None = None, *, hint: str | None = None) -> None:
         self.message = message or (self.__doc__ or "").strip()

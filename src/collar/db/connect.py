@@ -100,5 +100,5 @@ def translate(exc: psycopg.Error) -> CollarError:
     if diag.message_detail:
         message += f" ({diag.message_detail})"
     err = cls(message, hint=diag.message_hint)
-    err.sqlstate = sqlstate  # type: ignore[attr-defined]
+    err.sqlstate = sqlstate
     return err

@@ -1,9 +1,13 @@
-"""The worker: claims queued runs, runs steps 2–4, checks the result, writes it back.
+"""The worker: claims queued runs, runs step 1 (in the database) and steps 2–4, checks the
+result, writes it back.
 
-Claims use ``FOR UPDATE SKIP LOCKED`` so many workers on many machines share one database; a
-worker sleeps on ``LISTEN collar_runs`` between runs, sends a heartbeat from a side thread (which
-also notices cancellation), and puts runs of workers that stopped heartbeating back in the queue.
-Results and the ``done`` status are written in one transaction.
+Claims use ``FOR UPDATE SKIP LOCKED`` so many workers on many machines share one database; apply
+runs on one terrain are claimed one at a time (``model.claim_run``). Step 1 runs as SQL under the
+claim, so queueing takes ~12 ms and workers select in parallel (100 runs queued in 1.3 s against
+0.53 s per call with step 1 in the caller; bench ``queue``). A worker sleeps on
+``LISTEN collar_runs`` between runs, sends a heartbeat from a side thread (which also notices
+cancellation), and puts runs of workers that stopped heartbeating back in the queue. Results, the
+``done`` status and, for an apply run, the next terrain version are written in one transaction.
 """
 
 from __future__ import annotations
@@ -57,7 +61,7 @@ class _Beat:
 
 
 # overall progress: each step owns a slice of 0..1
-_SLICES = {"fetch": (0.10, 0.15), "triangulate": (0.15, 0.35), "blend": (0.35, 0.50),
+_SLICES = {"select": (0.0, 0.10), "fetch": (0.10, 0.15), "triangulate": (0.15, 0.35), "blend": (0.35, 0.50),
            "simplify": (0.50, 0.80), "check": (0.80, 0.90), "write": (0.90, 1.0)}
 
 
@@ -99,6 +103,8 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
     # autocommit: each `with conn.transaction()` below is then a real transaction, not a savepoint
     conn = connect(dsn, migrate=False, autocommit=True)
     try:
+        report("select", 0.0)
+        run = q.step_one(conn, run)  # step 1 in the database, under this worker's claim
         t0 = time.perf_counter()
         report("fetch", 0.0)
         data = q.fetch_step_one(conn, run)
@@ -134,7 +140,8 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
             log.error("run %s failed: %s", run.run_id, message)
         else:  # a bug, not bad input: keep the traceback in the log
             log.exception("run %s failed: %s", run.run_id, message)
-        q.fail(conn, run.run_id, worker, error=message, step=f"failed in {beat.step}")
+        q.fail(conn, run.run_id, worker, error=message, step=f"failed in {beat.step}",
+               code=getattr(exc, "sqlstate", None))
         return False
     finally:
         beat.stop.set()

@@ -183,7 +183,7 @@ def run_error(row: dict) -> CollarError:
     code = row.get("error_code") or ""
     if row["status"] == "failed" and code.startswith(("CL", "22")):
         err: CollarError = InputError(text)
-        err.sqlstate = code  # type: ignore[attr-defined]
+        err.sqlstate = code
         return err
     return RunFailedError(text)
 

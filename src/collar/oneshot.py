@@ -18,7 +18,7 @@ from collar.db.connect import connect, resolve_dsn
 from collar.db.meshes import load_mesh, model_info
 from collar.db.results import fetch_transition, run_row, transition_mesh
 from collar.detect import DetectParams
-from collar.errors import InputError
+from collar.errors import InputError, RunFailedError
 from collar.ply import read_ply, write_ply
 from collar.tolerance import DEFAULT, Tolerance
 from collar.worker import assemble_integrated, process_run, worker_name

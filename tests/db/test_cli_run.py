@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -16,6 +15,7 @@ from plyfile import PlyData
 from collar.mesh import ORIGIN_CROSSING, ORIGIN_HR, ORIGIN_LR, TriMesh
 from collar.samples import bundled_sample_dir
 from collar_testing import synthetic
+from collar_testing.cli import collar
 from collar_testing.pipeline import load_case, rings_geojson
 
 SAMPLE = bundled_sample_dir()
@@ -29,12 +29,6 @@ def _schema_up_to_date(dsn: str) -> None:
     from collar.db.connect import connect
 
     connect(dsn).close()
-
-
-def collar(*args: str | Path, dsn: str, timeout: float = 120) -> subprocess.CompletedProcess:
-    env = {k: v for k, v in os.environ.items() if k not in ("COLLAR_DSN", "PGHOST", "PGDATABASE", "PGSERVICE", "PGPORT")}
-    return subprocess.run([sys.executable, "-m", "collar.cli", *map(str, args), "--dsn", dsn],
-                          capture_output=True, text=True, timeout=timeout, env=env)
 
 
 def sample_run(tmp: Path, dsn: str, *extra: str) -> tuple[subprocess.CompletedProcess, Path]:

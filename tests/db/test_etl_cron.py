@@ -3,10 +3,8 @@ calls it every minute while a worker applies the runs (the test cluster preloads
 
 from __future__ import annotations
 
-import sys
 import threading
 import time
-from pathlib import Path
 
 import psycopg
 import pytest
@@ -15,9 +13,7 @@ from collar.db.borders import load_borders_file
 from collar.db.meshes import export_mesh
 from collar.worker import run_worker
 from collar_testing.pipeline import rings_geojson
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from test_versions import assert_valid_tin, boundary_edges, hr_object, terrain, town  # noqa: F401
+from collar_testing.town import assert_valid_tin, boundary_edges, hr_object, terrain
 
 QUEUE = "SELECT run_id, hr_model FROM model.queue_pending(lr_model => 'dtm')"
 

@@ -4,7 +4,6 @@ versions, export dtm@N, revert) and with the Python API on an SQLAlchemy engine.
 from __future__ import annotations
 
 import json
-import sys
 import threading
 from pathlib import Path
 
@@ -20,11 +19,9 @@ from collar.errors import InputError
 from collar.mesh import TriMesh
 from collar.ply import read_ply, write_ply
 from collar.worker import run_worker
+from collar_testing.cli import collar
 from collar_testing.pipeline import rings_geojson
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from test_cli_run import collar
-from test_versions import CENTRES, SRID, assert_valid_tin, boundary_edges, hr_object, terrain, tri_set
+from collar_testing.town import CENTRES, SRID, assert_valid_tin, boundary_edges, hr_object, terrain, tri_set
 
 
 def write_scan(tmp: Path, name: str, centre: tuple[float, float]) -> tuple[Path, Path]:

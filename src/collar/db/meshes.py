@@ -151,7 +151,7 @@ def list_models(conn: psycopg.Connection, kind: str) -> list[ModelInfo]:
 
 def _base_name(conn: psycopg.Connection, name: str) -> str:
     """``dtm@3`` -> ``dtm`` (a model literally named ``x@3`` keeps its name)."""
-    return conn.execute("SELECT name FROM model._split_version(%s)", (name,)).fetchone()[0]
+    return str(scalar(conn, "SELECT name FROM model._split_version(%s)", (name,)))
 
 
 def lr_version(conn: psycopg.Connection, name: str) -> tuple[int, int]:
@@ -161,6 +161,8 @@ def lr_version(conn: psycopg.Connection, name: str) -> tuple[int, int]:
     except psycopg.Error as exc:
         conn.rollback()
         raise translate(exc) from exc
+    if row is None:
+        raise ModelNotFoundError(f"LR model {name!r} not found", hint=f"load it first: collar load lr FILE.ply --name {name}")
     return int(row[0]), int(row[1])
 
 
@@ -200,7 +202,7 @@ def _export_lr_version(conn: psycopg.Connection, name: str) -> TriMesh:
     rows itself cost minutes on a loaded machine) and are put in id order here in O(n)."""
     model_id, version = lr_version(conn, name)
     info = model_info(conn, "lr", name)
-    props = conn.execute("SELECT properties FROM lr_model.models WHERE model_id = %s", (model_id,)).fetchone()[0]
+    props = scalar(conn, "SELECT properties FROM lr_model.models WHERE model_id = %s", (model_id,))
     vprops = [p for p in _VERTEX_EXTRA_KIND if p in props]
     fprops = [p for p in _FACE_EXTRA_KIND if f"face_{p}" in props]
     fcols = [("id", "int4"), ("v1", "int4"), ("v2", "int4"), ("v3", "int4"), ("part", "int2")]

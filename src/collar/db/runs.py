@@ -138,6 +138,8 @@ def step_one(conn: psycopg.Connection, run: Run) -> Run:
                                                            (run.run_id,)).fetchone()
     except psycopg.Error as exc:
         raise translate(exc) from exc
+    if row is None:
+        raise InputError(f"run {run.run_id} was deleted during step 1")
     return Run.from_row(row)
 
 
@@ -285,7 +287,7 @@ def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: 
 
             try:
                 with conn.transaction():
-                    counts = {**counts, "applied_version": conn.execute("SELECT model._apply_run(%s)", (rid,)).fetchone()[0]}
+                    counts = {**counts, "applied_version": scalar(conn, "SELECT model._apply_run(%s)", (rid,))}
             except psycopg.Error as exc:
                 raise translate(exc) from exc
         timings = {**timings, "write_s": time.perf_counter() - t0}

@@ -18,7 +18,7 @@ from collar.db.connect import connect, resolve_dsn
 from collar.db.meshes import load_mesh, model_info
 from collar.db.results import fetch_transition, run_row, transition_mesh
 from collar.detect import DetectParams
-from collar.errors import InputError
+from collar.errors import InputError, RunFailedError
 from collar.ply import read_ply, write_ply
 from collar.tolerance import DEFAULT, Tolerance
 from collar.worker import assemble_integrated, process_run, worker_name
@@ -39,11 +39,11 @@ def _progress_display() -> Iterator:
 
         yield plain
         return
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 
     with Progress(TextColumn("{task.description:>12}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
                   TimeElapsedColumn(), transient=False) as bar:
-        tasks: dict[str, int] = {}
+        tasks: dict[str, TaskID] = {}
 
         def show(step: str, frac: float) -> None:
             for name, tid in tasks.items():
@@ -125,6 +125,8 @@ def one_shot(*, hr_file: Path, lr_file: Path | None, borders_file: Path | AutoBo
         _wait(conn, run_id)
     timings["worker_s"] = time.perf_counter() - t
     row = run_row(conn, run_id)
+    if row is None:
+        raise RunFailedError(f"run {run_id} was deleted while it ran")
     if row["status"] != "done":
         raise run_error(row)
 

@@ -126,7 +126,8 @@ def test_build_transition_queues_and_step_one_selects(db: psycopg.Connection) ->
               "lr_vertices_in_zone_c"):
         assert counts[k] > 0, k
     # the counts say what the step-1 tables hold
-    n = lambda q: db.execute(q, (run_id,)).fetchone()[0]
+    def n(q):
+        return db.execute(q, (run_id,)).fetchone()[0]
     assert counts["hr_collar_faces"] == n("SELECT count(*) FROM model.run_hr_faces WHERE run_id = %s AND zone = 'C'")
     assert counts["hr_object_faces"] == n("SELECT count(*) FROM model.run_hr_faces WHERE run_id = %s AND zone = 'A'")
     # every collar vertex got z_low, every LR vertex in zone C got z_high
@@ -207,7 +208,7 @@ def test_unknown_border_set_is_cl020(db: psycopg.Connection) -> None:
 
 def test_two_outer_borders_are_cl020(db: psycopg.Connection) -> None:
     """hr_model.borders allows a second outer row (ordinal 1); a border set has one outer border
-    (DESIGN §2) and the worker refuses two, so build_transition must refuse them up front."""
+    (docs/design.md §2) and the worker refuses two, so build_transition must refuse them up front."""
     load_small(db)
     ids = border_ids(db, "outer")
     insert_border(db, "outer", ids[::2], ordinal=1)

@@ -13,7 +13,7 @@ import psycopg
 from psycopg import sql
 
 from collar.db.bulk import attach_partition, copy_in, copy_out, new_partition
-from collar.db.connect import translate
+from collar.db.connect import scalar, translate
 from collar.db.geometry import pointz_ewkb, trianglez_ewkb
 from collar.errors import InputError, ModelExistsError, ModelNotFoundError
 from collar.mesh import TriMesh
@@ -69,10 +69,11 @@ def load_mesh(
                 )
             if old:
                 conn.execute("SELECT model.drop_model(%s, %s)", (kind, name))
-            model_id = conn.execute(
+            model_id = scalar(
+                conn,
                 sql.SQL("INSERT INTO {}.models (name, srid, source_file, properties) VALUES (%s, %s, %s, %s) RETURNING model_id").format(s),
                 (name, srid, source_file, vprops + [f"face_{p}" for p in fprops]),
-            ).fetchone()[0]
+            )
             points = new_partition(conn, s, "points", f"m{model_id}", "model_id", model_id)
             _copy_points(conn, points, model_id, mesh, srid, vprops)
             faces = new_partition(conn, s, "faces", f"m{model_id}", "model_id", model_id)
@@ -150,7 +151,7 @@ def list_models(conn: psycopg.Connection, kind: str) -> list[ModelInfo]:
 
 def _base_name(conn: psycopg.Connection, name: str) -> str:
     """``dtm@3`` -> ``dtm`` (a model literally named ``x@3`` keeps its name)."""
-    return conn.execute("SELECT name FROM model._split_version(%s)", (name,)).fetchone()[0]
+    return str(scalar(conn, "SELECT name FROM model._split_version(%s)", (name,)))
 
 
 def lr_version(conn: psycopg.Connection, name: str) -> tuple[int, int]:
@@ -160,6 +161,8 @@ def lr_version(conn: psycopg.Connection, name: str) -> tuple[int, int]:
     except psycopg.Error as exc:
         conn.rollback()
         raise translate(exc) from exc
+    if row is None:
+        raise ModelNotFoundError(f"LR model {name!r} not found", hint=f"load it first: collar load lr FILE.ply --name {name}")
     return int(row[0]), int(row[1])
 
 
@@ -174,7 +177,7 @@ def export_mesh(conn: psycopg.Connection, kind: str, name: str) -> TriMesh:
         return _export_lr_version(conn, name)
     info = model_info(conn, kind, name)
     s = sql.Identifier(schema(kind))
-    props = conn.execute(sql.SQL("SELECT properties FROM {}.models WHERE model_id = %s").format(s), (info.model_id,)).fetchone()[0]
+    props = scalar(conn, sql.SQL("SELECT properties FROM {}.models WHERE model_id = %s").format(s), (info.model_id,))
     vprops = [p for p in _VERTEX_EXTRA_KIND if p in props]
     fprops = [p for p in _FACE_EXTRA_KIND if f"face_{p}" in props]
     vcols = [("x", "float8"), ("y", "float8"), ("z", "float8")] + [(p, _VERTEX_EXTRA_KIND[p]) for p in vprops]
@@ -199,7 +202,7 @@ def _export_lr_version(conn: psycopg.Connection, name: str) -> TriMesh:
     rows itself cost minutes on a loaded machine) and are put in id order here in O(n)."""
     model_id, version = lr_version(conn, name)
     info = model_info(conn, "lr", name)
-    props = conn.execute("SELECT properties FROM lr_model.models WHERE model_id = %s", (model_id,)).fetchone()[0]
+    props = scalar(conn, "SELECT properties FROM lr_model.models WHERE model_id = %s", (model_id,))
     vprops = [p for p in _VERTEX_EXTRA_KIND if p in props]
     fprops = [p for p in _FACE_EXTRA_KIND if f"face_{p}" in props]
     fcols = [("id", "int4"), ("v1", "int4"), ("v2", "int4"), ("v3", "int4"), ("part", "int2")]

@@ -1,4 +1,4 @@
-"""The correctness checks of DESIGN §5, each a small JSON-ready dict for the run report.
+"""The correctness checks of docs/design.md §5, each a small JSON-ready dict for the run report.
 
 Every check returns ``{"name", "kind", "status", "passed", "value", "limit", ...}`` with plain
 Python numbers. ``kind`` is ``"invariant"`` or ``"indicator"``; ``status`` is ``"passed"``,
@@ -896,7 +896,7 @@ def run_checks(
     slope_limit_deg: float = 5.0,
     overlap: bool = True,
 ) -> list[dict[str, Any]]:
-    """Run every check of DESIGN §5 and return the list of result dicts (for ``report.json``).
+    """Run every check of docs/design.md §5 and return the list of result dicts (for ``report.json``).
 
     Parameters
     ----------

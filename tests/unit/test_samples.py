@@ -11,8 +11,8 @@ import pytest
 
 from collar import samples
 from collar.errors import BorderError, InputError
-from collar.mesh import boundary_edges, signed_area_2d
 from collar.locate import PlanLocator
+from collar.mesh import boundary_edges, signed_area_2d
 from collar_testing.bundled import build_bundled_sample
 from collar_testing.cases import loops_from_edges, make_case, write_case
 from collar_testing.dem import load_dem

@@ -198,3 +198,30 @@ def test_load_replace_never_creates_a_version(town: psycopg.Connection, dsn: str
     db = town
     load_mesh(db, "lr", terrain(), "dtm", srid=SRID, replace=True)
     assert [v[:2] for v in versions(db)] == [(1, "load")]
+
+
+def test_an_applied_version_is_its_transition_surface(town: psycopg.Connection, dsn: str) -> None:
+    """The faces of a version point at points with the heights their corner columns hold: the
+    zone C LR vertices of the transition (blended heights) are new points, only the seam with
+    zone B reuses LR vertices. Reusing every LR vertex id once left version 2's faces at the old LR
+    heights by the points and at the transition's by the columns (0.51 m apart), and the next
+    run's collar on it failed transition_on_lr by 0.225 m."""
+    db = town
+    r = apply(db, dsn, "a")
+    assert run_row(db, r)["status"] == "done"
+    lr_id = db.execute("SELECT model_id FROM lr_model.models WHERE name = 'dtm'").fetchone()[0]
+    n, worst = db.execute(
+        "SELECT count(*), max(greatest(abs(f.ax - a.x), abs(f.ay - a.y), abs(f.az - a.z), abs(f.bx - b.x), "
+        "abs(f.by - b.y), abs(f.bz - b.z), abs(f.cx - c.x), abs(f.cy - c.y), abs(f.cz - c.z))) "
+        "FROM lr_model.faces f "
+        "JOIN lr_model.points a ON a.model_id = f.model_id AND a.vertex_id = f.v1 "
+        "JOIN lr_model.points b ON b.model_id = f.model_id AND b.vertex_id = f.v2 "
+        "JOIN lr_model.points c ON c.model_id = f.model_id AND c.vertex_id = f.v3 "
+        "WHERE f.model_id = %s AND model._alive(f.born, f.died, 2)", (lr_id,)).fetchone()
+    assert n == db.execute("SELECT n_faces FROM model.versions('dtm') WHERE version = 2").fetchone()[0]
+    assert worst == 0.0
+    # the exported version holds the run's transition surface, triangle for triangle
+    trans = db.execute("SELECT t.x, t.y, t.z FROM model.transition_points t WHERE t.run_id = %s ORDER BY t.vertex_id",
+                       (r,)).fetchall()
+    tf = np.array(db.execute("SELECT v1, v2, v3 FROM model.transition_faces WHERE run_id = %s", (r,)).fetchall())
+    assert tri_set(TriMesh(np.array(trans, dtype=np.float64), tf)) <= tri_set(export_mesh(db, "lr", "dtm"))

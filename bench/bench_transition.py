@@ -402,7 +402,7 @@ def run(dsn: str, sizes=(10_000, 100_000, 1_000_000)) -> dict:
 
 
 if __name__ == "__main__":
-    from run import bench_dsn, drop_bench_db
+    from benchdb import bench_dsn, drop_bench_db
 
     sz = tuple(int(s) for s in sys.argv[1:]) or (10_000, 100_000, 1_000_000)
     url, own = bench_dsn(None)

@@ -24,6 +24,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from benchdb import BENCH_DB, bench_dsn, drop_bench_db  # noqa: E402
 from collar.mesh import TriMesh  # noqa: E402
 
 
@@ -162,42 +163,6 @@ def bench_simplify(quick: bool) -> dict:
         "met": all(e["removals_per_s"] >= 50_000 for e in res["speed"]),
     }
     return res
-
-
-BENCH_DB = "collar_bench"
-
-
-def bench_dsn(dsn: str | None) -> tuple[str, bool]:
-    """The database to measure in, and whether it is the bench's own (created fresh, dropped after).
-
-    With ``--dsn`` / ``$COLLAR_DSN`` / ``PG*`` that database is used as is. Otherwise the embedded
-    cluster is started and a fresh database ``collar_bench`` is made in it, so the figures do not
-    depend on what is loaded in (or which migrations were applied to) the user's ``collar`` database.
-    """
-    import os
-
-    import psycopg
-
-    from collar.db.cluster import Cluster, default_data_dir
-    from collar.db.connect import _PG_ENV, resolve_dsn
-
-    url = resolve_dsn(dsn)
-    if dsn or os.environ.get("COLLAR_DSN") or any(os.environ.get(k) for k in _PG_ENV):
-        return url, False
-    cluster = Cluster(default_data_dir())
-    with psycopg.connect(cluster.url("postgres"), autocommit=True) as conn:
-        conn.execute(f'DROP DATABASE IF EXISTS "{BENCH_DB}"')
-        conn.execute(f'CREATE DATABASE "{BENCH_DB}"')
-    return cluster.url(BENCH_DB), True
-
-
-def drop_bench_db() -> None:
-    import psycopg
-
-    from collar.db.cluster import Cluster, default_data_dir
-
-    with psycopg.connect(Cluster(default_data_dir()).url("postgres"), autocommit=True) as conn:
-        conn.execute(f'DROP DATABASE IF EXISTS "{BENCH_DB}"')
 
 
 SUITES: dict[str, Callable[..., dict]] = {"transition": bench_transition, "simplify": bench_simplify}

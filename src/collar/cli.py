@@ -323,10 +323,13 @@ def cancel(run_id: int, dsn: str | None, data_dir: Path | None) -> None:
 
 @cli.command("run")
 @click.option("--hr", "hr_file", type=click.Path(path_type=Path), required=True, help="HR mesh (PLY).")
-@click.option("--lr", "lr_file", type=click.Path(path_type=Path), required=True, help="LR terrain TIN (PLY).")
+@click.option("--lr", "lr_file", type=click.Path(path_type=Path), default=None,
+              help="LR terrain TIN (PLY), loaded for this run; or use --lr-model.")
+@click.option("--lr-model", "lr_model", default=None,
+              help="Name of an LR model already loaded (collar load lr): no LR read or load per object.")
 @click.option("--borders", "borders_file", type=click.Path(path_type=Path), required=True, help="Borders (GeoJSON).")
 @click.option("--out", "out_dir", type=click.Path(path_type=Path), required=True, help="Output folder.")
-@click.option("--srid", type=int, default=0, show_default=True, help="EPSG code of both meshes.")
+@click.option("--srid", type=int, default=None, help="EPSG code of both meshes (default: the --lr-model's, else 0).")
 @click.option("--hr-name", default=None, help="HR model name (default: file stem); replaced if it exists.")
 @click.option("--lr-name", default=None, help="LR model name (default: file stem); replaced if it exists.")
 @_weight_option
@@ -334,15 +337,23 @@ def cancel(run_id: int, dsn: str | None, data_dir: Path | None) -> None:
 @_snap_option
 @dsn_option
 @data_dir_option
-def run_cmd(hr_file: Path, lr_file: Path, borders_file: Path, out_dir: Path, srid: int, hr_name: str | None,
-            lr_name: str | None, weight: str, eps_strategy: str | None, eps_max: float | None, sigma_h: float | None,
-            simplify: str, density_floor: bool, snap: float | None, dsn: str | None, data_dir: Path | None) -> None:
-    """One shot: load HR + LR + borders, build the transition, export PLYs and report.json to --out."""
+def run_cmd(hr_file: Path, lr_file: Path | None, lr_model: str | None, borders_file: Path, out_dir: Path, srid: int | None,
+            hr_name: str | None, lr_name: str | None, weight: str, eps_strategy: str | None, eps_max: float | None,
+            sigma_h: float | None, simplify: str, density_floor: bool, snap: float | None, dsn: str | None,
+            data_dir: Path | None) -> None:
+    """One shot: load HR (+ LR) + borders, build the transition, export PLYs and report.json to --out.
+
+    With --lr-model the terrain loaded once (collar load lr) serves every object: the run reads
+    and loads only the HR mesh."""
     from collar.oneshot import one_shot
 
+    if (lr_file is None) == (lr_model is None):
+        raise click.UsageError("give either --lr FILE (load the terrain for this run) or --lr-model NAME (already loaded)")
+    if lr_model is not None and lr_name is not None:
+        raise click.UsageError("--lr-name names the model loaded from --lr; with --lr-model there is none to name")
     strategy = _eps_strategy(eps_strategy, eps_max, sigma_h, simplify)
-    summary = one_shot(hr_file=hr_file, lr_file=lr_file, borders_file=borders_file, out_dir=out_dir, srid=srid,
-                       hr_name=hr_name, lr_name=lr_name, weight=weight, eps_strategy=strategy, eps_max=eps_max,
+    summary = one_shot(hr_file=hr_file, lr_file=lr_file, lr_model=lr_model, borders_file=borders_file, out_dir=out_dir,
+                       srid=srid, hr_name=hr_name, lr_name=lr_name, weight=weight, eps_strategy=strategy, eps_max=eps_max,
                        sigma_h=sigma_h, density_floor=density_floor, dsn=dsn, data_dir=data_dir,
                        tol=_tolerance(snap))
     click.echo(summary)

@@ -13,9 +13,9 @@ from typing import Iterator
 from collar.db import runs as q
 from collar.db.borders import load_borders_file
 from collar.db.connect import connect, resolve_dsn
-from collar.db.meshes import load_mesh
+from collar.db.meshes import load_mesh, model_info
 from collar.db.results import fetch_transition, run_row, transition_mesh
-from collar.errors import RunFailedError
+from collar.errors import InputError, RunFailedError
 from collar.ply import read_ply, write_ply
 from collar.tolerance import DEFAULT, Tolerance
 from collar.worker import assemble_integrated, process_run, worker_name
@@ -55,26 +55,43 @@ def _progress_display() -> Iterator:
             bar.update(tid, completed=100)
 
 
-def one_shot(*, hr_file: Path, lr_file: Path, borders_file: Path, out_dir: Path, srid: int = 0,
-             hr_name: str | None = None, lr_name: str | None = None, weight: str = "spline",
-             eps_strategy: str = "none", eps_max: float | None = None, sigma_h: float | None = None,
-             density_floor: bool = False, dsn: str | None = None, data_dir: Path | None = None,
-             tol: Tolerance = DEFAULT) -> str:
-    """Run the whole job; returns a one-paragraph summary. Writes transition.ply, integrated.ply, report.json."""
+def one_shot(*, hr_file: Path, borders_file: Path, out_dir: Path, lr_file: Path | None = None,
+             lr_model: str | None = None, srid: int | None = None, hr_name: str | None = None,
+             lr_name: str | None = None, weight: str = "spline", eps_strategy: str = "none",
+             eps_max: float | None = None, sigma_h: float | None = None, density_floor: bool = False,
+             dsn: str | None = None, data_dir: Path | None = None, tol: Tolerance = DEFAULT) -> str:
+    """Run the whole job; returns a one-paragraph summary. Writes transition.ply, integrated.ply, report.json.
+
+    The LR terrain is either read from ``lr_file`` and loaded for this run, or ``lr_model``, a
+    model loaded once before (a national TIN serves many objects: its load is then no part of
+    the per-object cost). ``srid`` defaults to the LR model's, else 0.
+    """
+    if (lr_file is None) == (lr_model is None):
+        raise InputError("give either an LR file or the name of a loaded LR model",
+                         hint="collar run --lr terrain.ply ... or collar run --lr-model NAME ...")
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
     url = resolve_dsn(dsn, data_dir=data_dir)
     conn = connect(url)
     hr_name = hr_name or Path(hr_file).stem
-    lr_name = lr_name or Path(lr_file).stem
+    lr_info = model_info(conn, "lr", lr_model) if lr_model is not None else None
+    if srid is None:
+        srid = lr_info.srid if lr_info is not None else 0
 
     t = time.perf_counter()
     hr = read_ply(hr_file)
-    lr = read_ply(lr_file)
+    lr = read_ply(lr_file) if lr_file is not None else None
     timings["read_ply_s"] = time.perf_counter() - t
     t = time.perf_counter()
-    load_mesh(conn, "hr", hr, hr_name, srid=srid, source_file=str(hr_file), replace=True)
-    load_mesh(conn, "lr", lr, lr_name, srid=srid, source_file=str(lr_file), replace=True)
+    with _progress_display() as show:
+        load_mesh(conn, "hr", hr, hr_name, srid=srid, source_file=str(hr_file), replace=True,
+                  progress=lambda f: show("load HR", f))
+        if lr is not None:
+            lr_name = lr_name or Path(str(lr_file)).stem
+            load_mesh(conn, "lr", lr, lr_name, srid=srid, source_file=str(lr_file), replace=True,
+                      progress=lambda f: show("load LR", f))
+        else:
+            lr_name = lr_model
     timings["load_s"] = time.perf_counter() - t
     t = time.perf_counter()
     load_borders_file(conn, hr_name, borders_file, replace=True, tol=tol)
@@ -103,7 +120,10 @@ def one_shot(*, hr_file: Path, lr_file: Path, borders_file: Path, out_dir: Path,
     t = time.perf_counter()
     vertices, faces = fetch_transition(conn, run_id)
     write_ply(out_dir / "transition.ply", transition_mesh(vertices, faces), comments=[f"collar run {run_id}"])
-    integrated, *_ = assemble_integrated(conn, q.Run.from_row(row), vertices, faces, lr_scope="all")
+    # the meshes this process already holds are not read back from the database
+    integrated, *_ = assemble_integrated(conn, q.Run.from_row(row), vertices, faces, lr_scope="all",
+                                         hr_mesh=hr, lr_mesh=lr)
+    del hr, lr
     integrated.vertex_data.clear()
     write_ply(out_dir / "integrated.ply", integrated, comments=[f"collar run {run_id}", "part: 0 LR, 1 transition, 2 HR"])
     timings["export_s"] = time.perf_counter() - t
@@ -115,7 +135,8 @@ def one_shot(*, hr_file: Path, lr_file: Path, borders_file: Path, out_dir: Path,
     report = dict(row["report"] or {})
     report["command_timings"] = timings
     report["files"] = {"transition": "transition.ply", "integrated": "integrated.ply", **pictures}
-    report["inputs"] = {"hr": str(hr_file), "lr": str(lr_file), "borders": str(borders_file), "srid": srid}
+    report["inputs"] = {"hr": str(hr_file), "lr": str(lr_file) if lr_file is not None else None,
+                        "lr_model": lr_name, "borders": str(borders_file), "srid": srid}
     (out_dir / "report.json").write_text(json.dumps(report, indent=2, default=str))
     passed = sum(1 for c in report.get("checks", []) if c.get("passed") is True)
     failed = [c["name"] for c in report.get("checks", []) if c.get("passed") is False]

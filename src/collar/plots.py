@@ -24,26 +24,83 @@ def _figure(title: str):
     return plt, fig, ax
 
 
+#: above this many faces in view a picture is rasterised instead of drawn polygon by polygon:
+#: matplotlib takes ~40 s per million polygons, the binned raster ~0.1 s (and a 770-pixel-wide
+#: PNG cannot show more triangles than it has pixels anyway)
+MAX_DRAWN_FACES = 40_000
+_PIXELS = (640, 560)  # raster size of the plot area, about that of the 7 x 6 inch figure at 110 dpi
+
+
+def _raster(xy: np.ndarray, values: np.ndarray, lo: np.ndarray, hi: np.ndarray, *,
+            fill_px: int = 2) -> np.ndarray:
+    """Bin points into a (rows, cols, k) image of the mean of ``values`` (k columns) per pixel;
+    empty pixels within ``fill_px`` of a filled one take its value, the rest are NaN."""
+    from scipy import ndimage
+
+    w, h = _PIXELS
+    span = np.maximum(hi - lo, 1e-12)
+    col = np.clip(((xy[:, 0] - lo[0]) / span[0] * w).astype(np.int64), 0, w - 1)
+    row = np.clip(((xy[:, 1] - lo[1]) / span[1] * h).astype(np.int64), 0, h - 1)
+    inside = (xy[:, 0] >= lo[0]) & (xy[:, 0] <= hi[0]) & (xy[:, 1] >= lo[1]) & (xy[:, 1] <= hi[1])
+    cell = row[inside] * w + col[inside]
+    count = np.bincount(cell, minlength=w * h).astype(np.float64)
+    vals = values.reshape(len(values), -1)[inside]
+    image = np.stack([np.bincount(cell, weights=vals[:, k], minlength=w * h) for k in range(vals.shape[1])], axis=1)
+    empty = count == 0
+    image[~empty] /= count[~empty, None]
+    image = image.reshape(h, w, -1)
+    empty = empty.reshape(h, w)
+    dist, (ri, ci) = ndimage.distance_transform_edt(empty, return_indices=True)
+    image = image[ri, ci]
+    image[dist > fill_px] = np.nan
+    return image
+
+
+def _window(xy: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The plan box of ``faces`` plus a quarter of its size on each side."""
+    pts = xy[np.unique(faces)]
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    pad = 0.25 * (hi - lo).max()
+    return lo - pad, hi + pad
+
+
 def plot_plan(integrated: TriMesh, path: str | Path, *, window: tuple[float, float, float, float] | None = None) -> None:
     """Plan view of the integrated model, faces in the paper's colours (LR green, transition blue, HR yellow).
 
     ``window`` (xmin, ymin, xmax, ymax) crops to a region (default: the transition and HR parts plus a margin).
+    Faces smaller than about two pixels are rasterised (mean colour of the face centroids per
+    pixel) once more than :data:`MAX_DRAWN_FACES` are in view; larger ones are drawn with edges.
     """
     from matplotlib.collections import PolyCollection
 
     plt, fig, ax = _figure("integrated model (plan view)")
     part = integrated.face_data["part"]
-    rgb = np.column_stack([integrated.face_data[c] for c in ("red", "green", "blue")]) / 255.0
+    rgb = np.column_stack([integrated.face_data[c] for c in ("red", "green", "blue")]).astype(np.float32) / 255
     centre = integrated.vertices[:, :2].mean(axis=0)
-    tris = integrated.vertices[integrated.faces][:, :, :2] - centre
+    xy = integrated.vertices[:, :2] - centre
+    faces = integrated.faces
     if window is None:
-        near = tris[part != 0].reshape(-1, 2)
-        lo, hi = near.min(axis=0), near.max(axis=0)
-        pad = 0.25 * (hi - lo).max()
-        lo, hi = lo - pad, hi + pad
+        lo, hi = _window(xy, faces[part != 0])
     else:
         lo, hi = np.array(window[:2]) - centre, np.array(window[2:]) - centre
-    ax.add_collection(PolyCollection(tris, facecolors=rgb, edgecolors="k", linewidths=0.1))
+    # per-face plan extents, one coordinate at a time (a (m, 3, 2) gather of a 12M-face model
+    # is 580 MB); faces out of view are dropped before anything else is computed for them
+    fx, fy = xy[:, 0][faces], xy[:, 1][faces]
+    fxmin, fxmax, fymin, fymax = fx.min(axis=1), fx.max(axis=1), fy.min(axis=1), fy.max(axis=1)
+    visible = np.flatnonzero((fxmax >= lo[0]) & (fxmin <= hi[0]) & (fymax >= lo[1]) & (fymin <= hi[1]))
+    del fx, fy
+    drawn = visible
+    if len(visible) > MAX_DRAWN_FACES:
+        pixel = float(((hi - lo) / np.array(_PIXELS)).max())
+        small = np.maximum(fxmax[visible] - fxmin[visible], fymax[visible] - fymin[visible]) < 2 * pixel
+        drawn = visible[~small]
+        binned = visible[small]
+    if len(drawn) < len(visible):
+        image = _raster(xy[faces[binned]].mean(axis=1), rgb[binned], lo, hi, fill_px=1)
+        alpha = np.isfinite(image[..., :1]).astype(float)
+        ax.imshow(np.nan_to_num(np.concatenate([image, alpha], axis=2)), origin="lower",
+                  extent=(lo[0], hi[0], lo[1], hi[1]), interpolation="nearest", zorder=2)
+    ax.add_collection(PolyCollection(xy[faces[drawn]], facecolors=rgb[drawn], edgecolors="k", linewidths=0.1, zorder=1))
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
     ax.set_aspect("equal")
@@ -55,12 +112,19 @@ def plot_plan(integrated: TriMesh, path: str | Path, *, window: tuple[float, flo
 
 
 def plot_d_n(xyz: np.ndarray, faces: np.ndarray, d_n: np.ndarray, path: str | Path) -> None:
-    """The normalised distance d_n (eq. 4) on the transition surface."""
+    """The normalised distance d_n (eq. 4) on the transition surface (rasterised from the vertices
+    beyond :data:`MAX_DRAWN_FACES` faces: gouraud shading of 2M faces took ~60 s)."""
     plt, fig, ax = _figure("normalised distance d_n (1 inner border, 0 outer)")
     centre = xyz[:, :2].mean(axis=0)
     loc = xyz[:, :2] - centre
-    m = ax.tripcolor(loc[:, 0], loc[:, 1], faces, d_n, shading="gouraud", cmap="viridis", vmin=0, vmax=1)
-    ax.triplot(loc[:, 0], loc[:, 1], faces, color="w", linewidth=0.1, alpha=0.5)
+    if len(faces) <= MAX_DRAWN_FACES:
+        m = ax.tripcolor(loc[:, 0], loc[:, 1], faces, d_n, shading="gouraud", cmap="viridis", vmin=0, vmax=1)
+        ax.triplot(loc[:, 0], loc[:, 1], faces, color="w", linewidth=0.1, alpha=0.5)
+    else:
+        lo, hi = loc.min(axis=0), loc.max(axis=0)
+        image = _raster(loc, d_n, lo, hi)[..., 0]
+        m = ax.imshow(np.ma.masked_invalid(image), origin="lower", extent=(lo[0], hi[0], lo[1], hi[1]),
+                      cmap="viridis", vmin=0, vmax=1, interpolation="nearest")
     fig.colorbar(m, ax=ax, label="d_n")
     ax.set_aspect("equal")
     fig.tight_layout()

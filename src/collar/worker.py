@@ -207,21 +207,27 @@ def check_result(conn: psycopg.Connection, run: q.Run, result: TransitionResult,
 
 
 def assemble_integrated(conn: psycopg.Connection, run: q.Run, vertices: dict[str, np.ndarray], faces: np.ndarray, *,
-                        lr_scope: str = "local") -> tuple[TriMesh, TriMesh, np.ndarray, TriMesh, np.ndarray]:
+                        lr_scope: str = "local", hr_mesh: TriMesh | None = None,
+                        lr_mesh: TriMesh | None = None) -> tuple[TriMesh, TriMesh, np.ndarray, TriMesh, np.ndarray]:
     """Integrated model + the inputs it was made of: (integrated, lr, lr_keep_face, hr, hr_object_face).
 
     ``vertices`` needs x, y, z, origin, source_vertex_id (N,) arrays; ``faces`` (F, 3) indexes them.
     ``lr_scope='local'`` reads only the LR faces near the collar (enough to check the seam);
-    ``'all'`` reads the whole LR model (for the integrated PLY).
+    ``'all'`` reads the whole LR model (for the integrated PLY). ``hr_mesh`` / ``lr_mesh``: the
+    models as loaded, when the caller still holds them (vertex and face ids are their indices), so
+    they are not read back (a 10M-face LR costs seconds and a second copy in memory).
     """
-    full_hr = _model_by_id(conn, "hr", run.hr_model_id)
+    full_hr = hr_mesh if hr_mesh is not None else _model_by_id(conn, "hr", run.hr_model_id)
     # HR faces in neither zone (outside a user-given outer border, or not connected to the
     # object or the collar) are not part of the result
     object_ids = q.fetch_face_ids(conn, run.run_id, "run_hr_faces", "A")
     used = np.union1d(object_ids, q.fetch_face_ids(conn, run.run_id, "run_hr_faces", "C"))
     hr = TriMesh(full_hr.vertices, full_hr.faces[used])
     hr_object = np.isin(used, object_ids)
-    lr, lr_vertex_ids, lr_face_ids = _lr_faces(conn, run, local=lr_scope == "local")
+    if lr_mesh is not None and lr_scope == "all":
+        lr, lr_vertex_ids, lr_face_ids = lr_mesh, np.arange(lr_mesh.n_vertices), np.arange(lr_mesh.n_faces)
+    else:
+        lr, lr_vertex_ids, lr_face_ids = _lr_faces(conn, run, local=lr_scope == "local")
     imported = q.fetch_face_ids(conn, run.run_id, "run_lr_faces")
     lr_keep = ~np.isin(lr_face_ids, imported)
     origin = np.asarray(vertices["origin"], dtype=np.uint8)

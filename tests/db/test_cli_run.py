@@ -123,6 +123,43 @@ def test_run_with_sigma_h_simplifies(tmp_path: Path, dsn: str) -> None:
     assert report["epsilon"]["strategy"] == "sigma-h" and report["epsilon"]["value"] == pytest.approx(0.15)
 
 
+def test_run_against_a_loaded_lr_model(tmp_path: Path, dsn: str, db: psycopg.Connection) -> None:
+    """--lr-model: the terrain is loaded once; the run reads and loads only the HR mesh, takes the
+    model's SRID, and writes the same integrated model as a run given the LR file."""
+    load = collar("load", "lr", SAMPLE / "lr.ply", "--name", "terrain_once", "--srid", str(SAMPLE_SRID), "--replace", dsn=dsn)
+    assert load.returncode == 0, load.stderr
+    (n_lr_before,) = db.execute("SELECT count(*) FROM lr_model.models").fetchone()
+    out = tmp_path / "out"
+    p = collar("run", "--hr", SAMPLE / "hr.ply", "--lr-model", "terrain_once", "--borders", SAMPLE / "borders.geojson",
+               "--out", out, dsn=dsn)
+    assert p.returncode == 0, p.stderr
+    (n_lr_after,) = db.execute("SELECT count(*) FROM lr_model.models").fetchone()
+    assert n_lr_after == n_lr_before  # no LR loaded by the run
+    report = json.loads((out / "report.json").read_text())
+    assert report["inputs"]["lr_model"] == "terrain_once" and report["inputs"]["lr"] is None
+    assert report["inputs"]["srid"] == SAMPLE_SRID  # taken from the loaded model
+    assert "read_ply_s" in report["command_timings"]
+    # the same integrated model as from the LR file (read from the database instead of the file's arrays)
+    _, by_file = sample_run(tmp_path / "file", dsn)
+    a, b = PlyData.read(str(out / "integrated.ply")), PlyData.read(str(by_file / "integrated.ply"))
+    assert a["face"].count == b["face"].count and a["vertex"].count == b["vertex"].count
+    for axis in ("x", "y", "z"):
+        assert np.array_equal(np.asarray(a["vertex"][axis]), np.asarray(b["vertex"][axis]))
+    assert np.array_equal(np.vstack(a["face"]["vertex_indices"]), np.vstack(b["face"]["vertex_indices"]))
+
+
+def test_run_needs_exactly_one_lr_source(tmp_path: Path, dsn: str) -> None:
+    base = ("run", "--hr", SAMPLE / "hr.ply", "--borders", SAMPLE / "borders.geojson", "--out", tmp_path / "out")
+    neither = collar(*base, dsn=dsn)
+    both = collar(*base, "--lr", SAMPLE / "lr.ply", "--lr-model", "x", dsn=dsn)
+    for p in (neither, both):
+        assert p.returncode == 2 and "--lr-model" in p.stderr, p.stderr
+    missing = collar(*base, "--lr-model", "no_such_terrain", dsn=dsn)
+    line = _one_error_line(missing)
+    assert "no_such_terrain" in line and "collar load lr" in line
+    assert not (tmp_path / "out" / "report.json").exists()
+
+
 def _one_error_line(p: subprocess.CompletedProcess) -> str:
     assert p.returncode != 0
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any, Callable
+
 import numpy as np
 import psycopg
 from psycopg import sql
@@ -23,19 +25,29 @@ def attach_partition(conn: psycopg.Connection, s: sql.Identifier, parent: str, t
         s, sql.Identifier(parent), table, sql.Literal(value)))
 
 
-def copy_in(conn: psycopg.Connection, table: sql.Composable, cols: list[tuple[str, str, np.ndarray]], chunk: int = 500_000) -> None:
-    """Binary COPY of column arrays (see :func:`collar.db.geometry.copy_rows`) into ``table``."""
+def copy_in(conn: psycopg.Connection, table: sql.Composable, cols: list[tuple[str, str, Any]], chunk: int = 500_000,
+            progress: Callable[[float], None] | None = None) -> None:
+    """Binary COPY of column arrays (see :func:`collar.db.geometry.copy_rows`) into ``table``.
+
+    ``progress`` gets the fraction of rows sent after each chunk. A column may be given as a
+    function of (start, stop) returning that slice, so derived columns (EWKB geometries, triangle
+    corners) exist one chunk at a time: a 10M-face LR would otherwise hold ~2 GB of them at once.
+    """
     names = sql.SQL(", ").join(sql.Identifier(c[0]) for c in cols)
-    n = len(cols[0][2])
+    n = next(len(v) for _, _, v in cols if not callable(v))
     with conn.cursor().copy(sql.SQL("COPY {} ({}) FROM STDIN (FORMAT binary)").format(table, names)) as cp:
         # one COPY, fed in chunks so peak memory stays bounded for national-scale meshes
         for start in range(0, max(n, 1), chunk):
-            body = copy_rows([(c, k, v[start:start + chunk]) for c, k, v in cols])
+            stop = min(start + chunk, n)
+            body = copy_rows([(c, k, v(start, stop) if callable(v) else v[start:stop]) for c, k, v in cols])
             if start:
                 body = body[len(COPY_HEADER):]  # header only once
-            if start + chunk < n:
+            if stop < n:
                 body = body[:-2]  # trailer only once
             cp.write(body)
+            del body
+            if progress:
+                progress(stop / n if n else 1.0)
 
 
 def copy_out(conn: psycopg.Connection, query: sql.Composable | str, cols: list[tuple[str, str]],

@@ -13,7 +13,7 @@ import psycopg
 
 from collar.errors import CollarError, DatabaseError, ModelExistsError, ModelNotFoundError, InputError
 
-_PG_ENV = ("PGHOST", "PGDATABASE", "PGSERVICE", "PGPORT")
+PG_ENV = ("PGHOST", "PGDATABASE", "PGSERVICE", "PGPORT")
 
 
 def resolve_dsn(dsn: str | None = None, *, data_dir: Path | None = None, start: bool = True) -> str:
@@ -22,7 +22,7 @@ def resolve_dsn(dsn: str | None = None, *, data_dir: Path | None = None, start: 
         return dsn
     if env := os.environ.get("COLLAR_DSN"):
         return env
-    if any(os.environ.get(k) for k in _PG_ENV):
+    if any(os.environ.get(k) for k in PG_ENV):
         return ""  # libpq reads the PG* variables itself
     from collar.db.cluster import Cluster, default_data_dir
 

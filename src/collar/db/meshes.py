@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from typing import Callable, Union
 
 import numpy as np
 import psycopg
@@ -20,6 +21,8 @@ from collar.mesh import TriMesh
 from collar.ply import FACE_EXTRAS, VERTEX_EXTRAS
 
 log = logging.getLogger(__name__)
+
+Column = Union[np.ndarray, Callable[[int, int], np.ndarray]]
 
 KINDS = ("hr", "lr")
 # the extra properties are the PLY reader's; this only says which column type holds each
@@ -44,6 +47,20 @@ def schema(kind: str) -> str:
     return f"{kind}_model"
 
 
+#: session settings of a load (SET LOCAL: they end with its transaction). The sorted GiST build
+#: of gist_geometry_ops_2d and the primary keys sort in maintenance_work_mem: at the 64 MB
+#: default a 10M-face LR spills its sorts to disk. Fresh partitions filled in the same
+#: transaction are not WAL-logged row by row only with wal_level=minimal, a cluster-wide
+#: choice (db/cluster.py); synchronous_commit=off spares the one fsync wait at commit.
+LOAD_SETTINGS = {"maintenance_work_mem": "512MB", "synchronous_commit": "off"}
+
+# shares of a load's time, for the progress callback (measured at 10M LR faces: the faces'
+# COPY ~55 %, their indexes ~25 %)
+_LOAD_SHARES = {"points": 0.15, "faces": 0.55, "indexes": 0.25, "analyze": 0.05}
+
+Fraction = Callable[[float], None]
+
+
 def load_mesh(
     conn: psycopg.Connection,
     kind: str,
@@ -53,14 +70,20 @@ def load_mesh(
     srid: int = 0,
     source_file: str | None = None,
     replace: bool = False,
+    progress: Fraction | None = None,
 ) -> ModelInfo:
-    """Store ``mesh`` as model ``name`` in one transaction and return its registry row."""
+    """Store ``mesh`` as model ``name`` in one transaction and return its registry row.
+
+    ``progress`` gets the fraction of the load done (rows copied, indexes built)."""
     mesh.validate()
     s = sql.Identifier(schema(kind))
     vprops = [k for k in _VERTEX_EXTRA_KIND if k in mesh.vertex_data]
     fprops = [k for k in _FACE_EXTRA_KIND if k in mesh.face_data]
+    report = _phases(progress)
     try:
         with conn.transaction():
+            for key, value in LOAD_SETTINGS.items():
+                conn.execute("SELECT set_config(%s, %s, true)", (key, value))
             old = conn.execute(sql.SQL("SELECT model_id FROM {}.models WHERE name = %s FOR UPDATE").format(s), (name,)).fetchone()
             if old and not replace:
                 raise ModelExistsError(
@@ -74,13 +97,10 @@ def load_mesh(
                 (name, srid, source_file, vprops + [f"face_{p}" for p in fprops]),
             ).fetchone()[0]
             points = new_partition(conn, s, "points", f"m{model_id}", "model_id", model_id)
-            _copy_points(conn, points, model_id, mesh, srid, vprops)
+            _copy_points(conn, points, model_id, mesh, srid, vprops, report("points"))
             faces = new_partition(conn, s, "faces", f"m{model_id}", "model_id", model_id)
-            _copy_faces(conn, faces, model_id, mesh, srid, fprops)
-            for table, key in ((points, "vertex_id"), (faces, "face_id")):
-                conn.execute(sql.SQL("ALTER TABLE {} ADD PRIMARY KEY (model_id, {})").format(table, sql.Identifier(key)))
-                conn.execute(sql.SQL("ALTER TABLE {} ADD CHECK (ST_SRID(geom) = {})").format(table, sql.Literal(srid)))
-            conn.execute(sql.SQL("CREATE INDEX ON {} USING gist (geom)").format(faces))
+            _copy_faces(conn, faces, model_id, mesh, srid, fprops, report("faces"))
+            _build_indexes(conn, points, faces, srid, report("indexes"))
             attach_partition(conn, s, "points", points, model_id)
             attach_partition(conn, s, "faces", faces, model_id)
             conn.execute(
@@ -89,33 +109,69 @@ def load_mesh(
             )
     except psycopg.Error as exc:
         raise translate(exc) from exc
-    for table in (points, faces):
+    for i, table in enumerate((points, faces)):
         conn.execute(sql.SQL("ANALYZE {}").format(table))
+        report("analyze")((i + 1) / 2)
     if not conn.autocommit:
         conn.commit()
     return ModelInfo(model_id, name, srid, mesh.n_vertices, mesh.n_faces, source_file)
 
 
-def _copy_points(conn: psycopg.Connection, table: sql.Composable, model_id: int, mesh: TriMesh, srid: int, props: list[str]) -> None:
+def _phases(progress: Fraction | None) -> Callable[[str], Fraction]:
+    """Per phase of a load, a callback mapping the phase's own fraction onto the whole load's."""
+    starts, acc = {}, 0.0
+    for phase, share in _LOAD_SHARES.items():
+        starts[phase], acc = acc, acc + share
+
+    def phase(name: str) -> Fraction:
+        lo, share = starts[name], _LOAD_SHARES[name]
+        return (lambda f: progress(min(1.0, lo + share * f))) if progress else (lambda f: None)
+    return phase
+
+
+def _build_indexes(conn: psycopg.Connection, points: sql.Composable, faces: sql.Composable, srid: int,
+                   progress: Fraction) -> None:
+    """Keys, SRID checks and the faces' GiST index, each built once over the filled table.
+
+    The GiST index uses gist_geometry_ops_2d, whose sortsupport gives a sorted bottom-up build
+    (the box opclass, without one, took 5x as long per face)."""
+    steps = [sql.SQL("ALTER TABLE {} ADD PRIMARY KEY (model_id, vertex_id)").format(points),
+             sql.SQL("ALTER TABLE {} ADD CHECK (ST_SRID(geom) = {})").format(points, sql.Literal(srid)),
+             sql.SQL("ALTER TABLE {} ADD PRIMARY KEY (model_id, face_id)").format(faces),
+             sql.SQL("ALTER TABLE {} ADD CHECK (ST_SRID(geom) = {})").format(faces, sql.Literal(srid)),
+             sql.SQL("CREATE INDEX ON {} USING gist (geom)").format(faces)]
+    weights = [0.1, 0.05, 0.2, 0.1, 0.55]  # measured shares at 10M faces
+    done = 0.0
+    for step, w in zip(steps, weights):
+        conn.execute(step)
+        done += w
+        progress(done)
+
+
+def _copy_points(conn: psycopg.Connection, table: sql.Composable, model_id: int, mesh: TriMesh, srid: int,
+                 props: list[str], progress: Fraction) -> None:
     n = mesh.n_vertices
-    cols: list[tuple[str, str, np.ndarray]] = [
+    v = mesh.vertices
+    cols: list[tuple[str, str, Column]] = [
         ("model_id", "int8", np.full(n, model_id)),
         ("vertex_id", "int4", np.arange(n)),
-        ("x", "float8", mesh.vertices[:, 0]),
-        ("y", "float8", mesh.vertices[:, 1]),
-        ("z", "float8", mesh.vertices[:, 2]),
+        ("x", "float8", v[:, 0]),
+        ("y", "float8", v[:, 1]),
+        ("z", "float8", v[:, 2]),
     ]
     cols += [(p, _VERTEX_EXTRA_KIND[p], mesh.vertex_data[p]) for p in props]
-    cols.append(("geom", "bytes", pointz_ewkb(mesh.vertices, srid)))
-    copy_in(conn, table, cols)
+    cols.append(("geom", "bytes", lambda a, b: pointz_ewkb(v[a:b], srid)))
+    copy_in(conn, table, cols, progress=progress)
 
 
-def _copy_faces(conn: psycopg.Connection, table: sql.Composable, model_id: int, mesh: TriMesh, srid: int, props: list[str]) -> None:
+def _copy_faces(conn: psycopg.Connection, table: sql.Composable, model_id: int, mesh: TriMesh, srid: int,
+                props: list[str], progress: Fraction) -> None:
     m = mesh.n_faces
     if not m:
+        progress(1.0)
         return
-    f = mesh.faces
-    cols: list[tuple[str, str, np.ndarray]] = [
+    f, v = mesh.faces, mesh.vertices
+    cols: list[tuple[str, str, Column]] = [
         ("model_id", "int8", np.full(m, model_id)),
         ("face_id", "int4", np.arange(m)),
         ("v1", "int4", f[:, 0]),
@@ -123,10 +179,19 @@ def _copy_faces(conn: psycopg.Connection, table: sql.Composable, model_id: int, 
         ("v3", "int4", f[:, 2]),
     ]
     cols += [(p, _FACE_EXTRA_KIND[p], mesh.face_data[p]) for p in props]
-    corners = mesh.vertices.take(f, axis=0)  # (m, 3, 3)
-    cols += [(f"{c}{axis}", "float8", corners[:, i, j]) for i, c in enumerate("abc") for j, axis in enumerate("xyz")]
-    cols.append(("geom", "bytes", trianglez_ewkb(corners, srid)))
-    copy_in(conn, table, cols)
+    # corners and EWKB one chunk at a time (9 float8 + ~100 B of EWKB per face: 1.7 GB at 10M)
+    cache: dict[tuple[int, int], np.ndarray] = {}
+
+    def corners(a: int, b: int) -> np.ndarray:
+        if (a, b) not in cache:
+            cache.clear()
+            cache[(a, b)] = v.take(f[a:b], axis=0)  # (k, 3, 3)
+        return cache[(a, b)]
+
+    cols += [(f"{c}{axis}", "float8", (lambda a, b, i=i, j=j: corners(a, b)[:, i, j]))
+             for i, c in enumerate("abc") for j, axis in enumerate("xyz")]
+    cols.append(("geom", "bytes", lambda a, b: trianglez_ewkb(corners(a, b), srid)))
+    copy_in(conn, table, cols, progress=progress)
 
 
 def model_info(conn: psycopg.Connection, kind: str, name: str) -> ModelInfo:

@@ -57,7 +57,7 @@ def _median_time(fn: Callable[[], object], repeat: int) -> tuple[float, list[flo
 
 
 @contextlib.contextmanager
-def _observe(module, attr: str, sink: list):
+def observe(module, attr: str, sink: list):
     """Wrap ``module.attr`` so each call's (args, kwargs, seconds) lands in ``sink``; unchanged result."""
     orig = getattr(module, attr)
 
@@ -76,7 +76,7 @@ def _observe(module, attr: str, sink: list):
 
 
 # -- baselines ----------------------------------------------------------------------------------
-def _triangle_alone(tri_in: dict, repeat: int) -> tuple[float, int]:
+def triangle_alone(tri_in: dict, repeat: int) -> tuple[float, int]:
     import triangle
 
     inp = {k: np.array(v, copy=True) for k, v in tri_in.items()}
@@ -89,7 +89,7 @@ def _triangle_alone(tri_in: dict, repeat: int) -> tuple[float, int]:
     return t, int(len(out["r"]["triangles"]))
 
 
-def _z_lookup_numpy(pts_xy: np.ndarray, tri_xyz: np.ndarray) -> np.ndarray:
+def z_lookup_numpy(pts_xy: np.ndarray, tri_xyz: np.ndarray) -> np.ndarray:
     """Height of the first triangle containing each point (NaN if none): STRtree + barycentric."""
     import shapely
 
@@ -124,7 +124,7 @@ def _dijkstra_baseline(mesh) -> float:
     return time.perf_counter() - t
 
 
-def _bare_copy_in(conn, tables: dict[str, list[tuple[str, str, np.ndarray]]]) -> float:
+def bare_copy_in(conn, tables: dict[str, list[tuple[str, str, np.ndarray]]]) -> float:
     """Binary COPY of the same column arrays into bare temp tables; returns seconds."""
     from psycopg import sql
 
@@ -141,7 +141,7 @@ def _bare_copy_in(conn, tables: dict[str, list[tuple[str, str, np.ndarray]]]) ->
     return time.perf_counter() - t
 
 
-def _drop(conn, *names: str) -> None:
+def drop_tables(conn, *names: str) -> None:
     from psycopg import sql
 
     with conn.transaction():
@@ -149,7 +149,7 @@ def _drop(conn, *names: str) -> None:
             conn.execute(sql.SQL("DROP TABLE IF EXISTS {}").format(sql.Identifier(name)))
 
 
-def _mesh_cols(mesh, srid: int) -> tuple[list, list]:
+def mesh_cols(mesh, srid: int) -> tuple[list, list]:
     from collar.db.geometry import pointz_ewkb, trianglez_ewkb
 
     v, f = mesh.vertices, mesh.faces
@@ -201,9 +201,9 @@ def bench_case(conn, dsn: str, n_target: int, *, repeat: int,
     load_borders_file(conn, f"{name}_hr", case.borders, replace=True)
     conn.commit()
     load_borders_s = time.perf_counter() - t
-    hp, hf = _mesh_cols(hr, SRID)
-    lp, lf = _mesh_cols(lr, SRID)
-    base_load = _bare_copy_in(conn, {"bench_hp": hp, "bench_hf": hf, "bench_lp": lp, "bench_lf": lf})
+    hp, hf = mesh_cols(hr, SRID)
+    lp, lf = mesh_cols(lr, SRID)
+    base_load = bare_copy_in(conn, {"bench_hp": hp, "bench_hf": hf, "bench_lp": lp, "bench_lf": lf})
     del hp, hf, lp, lf
     load_s = load_hr_s + load_lr_s + load_borders_s
     out["load"] = {"s": load_s, "hr_s": load_hr_s, "lr_s": load_lr_s, "borders_s": load_borders_s,
@@ -232,7 +232,7 @@ def bench_case(conn, dsn: str, n_target: int, *, repeat: int,
 
     heartbeat_s, worker_mod.HEARTBEAT_S = worker_mod.HEARTBEAT_S, 3600.0
     t = time.perf_counter()
-    with _observe(q, "write_results", write_calls):
+    with observe(q, "write_results", write_calls):
         # keep the fetched step-1 data for the baselines (same arrays the worker used)
         orig_fetch = q.fetch_step_one
         box: dict = {}
@@ -271,7 +271,7 @@ def bench_case(conn, dsn: str, n_target: int, *, repeat: int,
     for _ in range(extra):
         calls: list = []
         gc.collect()
-        with _observe(triangle, "triangulate", calls):
+        with observe(triangle, "triangulate", calls):
             t = time.perf_counter()
             mesh = triangulate_transition(inp)
             cdt_samples.append(time.perf_counter() - t)
@@ -279,7 +279,7 @@ def bench_case(conn, dsn: str, n_target: int, *, repeat: int,
         tri_in = calls[-1][0][0]
         n_calls = len(calls)
     cdt_s = statistics.median(cdt_samples)
-    tri_alone_s, n_tri = _triangle_alone(tri_in, repeat)
+    tri_alone_s, n_tri = triangle_alone(tri_in, repeat)
     if n_tri != len(mesh.faces):
         raise RuntimeError(f"Triangle alone gave {n_tri} triangles, the CDT stage {len(mesh.faces)}")
 
@@ -291,18 +291,18 @@ def bench_case(conn, dsn: str, n_target: int, *, repeat: int,
     hr_tri = hr.vertices[hr.faces[c_faces]]
 
     def proj() -> None:
-        _z_lookup_numpy(hr.vertices[hr_ids, :2], lr_tri)
-        _z_lookup_numpy(data.lr_xyz[zc_lr, :2], hr_tri)
+        z_lookup_numpy(hr.vertices[hr_ids, :2], lr_tri)
+        z_lookup_numpy(data.lr_xyz[zc_lr, :2], hr_tri)
 
     proj_base_s, _ = _median_time(proj, 1 if hr.n_vertices > 300_000 else repeat)
-    zl = _z_lookup_numpy(hr.vertices[hr_ids, :2], lr_tri)
+    zl = z_lookup_numpy(hr.vertices[hr_ids, :2], lr_tri)
     proj_max_dev = float(np.nanmax(np.abs(zl - data.hr_z_low)))
 
     dij_s = _dijkstra_baseline(mesh)
 
     # fetch baseline: COPY out of the same rows and columns from bare tables
     from collar.db.bulk import copy_out
-    base_fetch = _bare_copy_in(conn, {
+    base_fetch = bare_copy_in(conn, {
         "bench_fh": [("vertex_id", "int8", hr_ids), ("x", "float8", data.hr_xyz[:, 0]), ("y", "float8", data.hr_xyz[:, 1]),
                      ("z", "float8", data.hr_xyz[:, 2]), ("z_low", "float8", data.hr_z_low)]})
     del base_fetch
@@ -327,12 +327,12 @@ def bench_case(conn, dsn: str, n_target: int, *, repeat: int,
                  ("v1", "int4", fc[:, 0]), ("v2", "int4", fc[:, 1]), ("v3", "int4", fc[:, 2]),
                  ("geom", "bytes", trianglez_ewkb(xyz.take(fc, axis=0), SRID))]
         t0 = time.perf_counter()
-        _bare_copy_in(conn, {"bench_tp": [(("lambda_" if c == "lambda" else c), k, a) for c, k, a in cols],
+        bare_copy_in(conn, {"bench_tp": [(("lambda_" if c == "lambda" else c), k, a) for c, k, a in cols],
                              "bench_tf": fcols})
         return time.perf_counter() - t0
 
     write_base_s = write_base()
-    _drop(conn, "bench_hp", "bench_hf", "bench_lp", "bench_lf", "bench_fh", "bench_tp", "bench_tf")
+    drop_tables(conn, "bench_hp", "bench_hf", "bench_lp", "bench_lf", "bench_fh", "bench_tp", "bench_tf")
 
     fetch_s, tri_s, blend_s = float(wt["fetch_s"]), float(wt["triangulate_s"]), float(wt["blend_s"])
     steps13 = step1_wall + fetch_s + tri_s + blend_s

@@ -150,6 +150,13 @@ def bench_transition(quick: bool, dsn: str) -> dict:
     return bench_transition.run(dsn, (10_000, 100_000) if quick else (10_000, 100_000, 1_000_000))
 
 
+# -- issue 7: per object against a terrain loaded once ------------------------------------------
+def bench_perobject(quick: bool, dsn: str) -> dict:
+    import bench_perobject as bp
+
+    return bp.run(dsn, bp.selected_sizes(quick))
+
+
 # -- issue 4: step 4, simplification --------------------------------------------------------------
 def bench_simplify(quick: bool) -> dict:
     import bench_simplify as bs
@@ -165,13 +172,16 @@ def bench_simplify(quick: bool) -> dict:
     return res
 
 
-SUITES: dict[str, Callable[..., dict]] = {"transition": bench_transition, "simplify": bench_simplify}
+SUITES: dict[str, Callable[..., dict]] = {"transition": bench_transition, "perobject": bench_perobject,
+                                          "simplify": bench_simplify}
+DB_SUITES = ("transition", "perobject")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("bench/results.json"))
-    ap.add_argument("--only", default="", help="comma-separated suites: io,db,transition,simplify")
+    ap.add_argument("--only", default="", help="comma-separated suites: io,db,transition,perobject,simplify "
+                                               "(perobject sizes: BENCH_SIZES=10k,100k,1M; 10M opt-in)")
     ap.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
     ap.add_argument("--dsn", default=None)
     args = ap.parse_args()
@@ -186,7 +196,7 @@ def main() -> None:
         results["io"] = bench_io(args.quick)
         print("io", json.dumps(results["io"]))
     dsn, own_db = None, False
-    if want("db") or want("transition"):
+    if want("db") or any(want(s) for s in DB_SUITES):
         dsn, own_db = bench_dsn(args.dsn)
         results["database"] = "embedded cluster, fresh database " + BENCH_DB if own_db else "given by --dsn / environment"
     if want("db"):
@@ -196,7 +206,7 @@ def main() -> None:
         if want(name):
             t = time.perf_counter()
             try:
-                results[name] = fn(args.quick, dsn) if name == "transition" else fn(args.quick)
+                results[name] = fn(args.quick, dsn) if name in DB_SUITES else fn(args.quick)
             except Exception as exc:  # keep the other suites' figures; say what broke
                 import traceback
 
@@ -234,14 +244,26 @@ def to_markdown(results: dict) -> str:
         if "target" in figures.get("summary", {}):
             lines.append(f"| {suite} | {figures['summary']['target']} | {figures['summary'].get('met')} |")
     lines.append("")
+    lines += NOTES
     for suite, figures in results.items():
         if not isinstance(figures, dict):
             continue
-        lines += [f"## {suite}", "", "| figure | value |", "|---|---|"]
-        for k, v in _flatten(figures):
+        lines += [f"## {suite}", ""]
+        if figures.get("table"):
+            lines += ["per stage, seconds (same-run baseline seconds, ratio):", "", *figures["table"], ""]
+        lines += ["| figure | value |", "|---|---|"]
+        for k, v in _flatten({k: v for k, v in figures.items() if k != "table"}):
             lines.append(f"| {k} | {v:.4g} |" if isinstance(v, float) else f"| {k} | {v} |")
         lines.append("")
     return "\n".join(lines)
+
+
+NOTES = [
+    "The machine is shared (2 cores, 8 engineers working at once): absolute seconds are noisy, so every",
+    "figure stands beside a baseline measured in the same run on the same rows; compare the ratios.",
+    "`loadavg_at_start` / `loadavg_after` / per-case `loadavg` say how loaded it was.",
+    "",
+]
 
 
 def _flatten(d: dict, prefix: str = ""):

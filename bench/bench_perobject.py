@@ -1,0 +1,353 @@
+"""Per-object benchmark (issue 7): a terrain loaded once, then ``collar run --lr-model`` per object.
+
+Shape of a case of size N (HR collar vertices): the HR patch of :func:`collar.samples.make_case`
+on the Minnesota DEM, and an LR TIN of 10·N faces (capped at 10.04 M, the national-terrain shape
+of the issue: 1 M collar vertices against 10 M LR faces) on the case's 5 m LR lattice, extended
+far beyond the DEM (heights clamped at its edge). Every stage is measured beside a baseline taken
+in the same run on the same rows, because the machine is shared:
+
+* ``collar load lr`` (CLI, wall) vs a bare binary COPY of the same arrays into unindexed tables;
+* ``collar run`` (CLI under ``/usr/bin/time -v``: wall and peak RSS of the largest process of its
+  tree, the forked child included) and its own stage timings from report.json:
+  classify vs scipy connected components over the same HR faces, z projection in points/s,
+  fetch vs a bare COPY out of the same HR rows, CDT vs Triangle alone on the very input the stage
+  passes to it, write vs a bare COPY in of the same transition rows, export vs writing the same
+  bytes with numpy, pictures (target 3 s absolute).
+
+Sizes: ``BENCH_SIZES=10k,100k,1M`` (default), ``10M`` is opt-in. Results per size are kept in
+``$BENCH_WORK`` (default /tmp/collar-bench-perobject) and reused by a later run unless
+``BENCH_FRESH=1`` (a 1M case takes minutes on a loaded machine), as are the generated PLYs.
+
+    python bench/bench_perobject.py [sizes...]       # prints JSON; embedded cluster
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_transition import DEM, SRID, bare_copy_in, drop_tables, mesh_cols, observe, triangle_alone  # noqa: E402
+
+SIZES = {"10k": 10_000, "100k": 100_000, "1M": 1_000_000, "10M": 10_000_000}
+DEFAULT_SIZES = ("10k", "100k", "1M")
+LR_FACES_PER_HR_VERTEX = 10
+LR_FACES_CAP = 10_040_000
+
+TARGET_RUN_S = 45.0
+TARGET_RUN_OVER_TRIANGLE = 50.0
+TARGET_CLASSIFY_S = 3.0
+TARGET_PROJECT_PTS_PER_S = 300_000
+TARGET_COPY_RATIO = 2.0  # fetch, write, load vs bare binary COPY
+TARGET_CHECKS_S = 3.0
+TARGET_PICTURES_S = 3.0
+TARGET_RSS_KB_PER_VERTEX = 1.5
+TARGET_GROWTH = 1.2  # cost(1M)/cost(100k) <= 1.2 x the baseline's ratio
+
+
+def selected_sizes(quick: bool = False) -> list[str]:
+    env = os.environ.get("BENCH_SIZES", "")
+    labels = [s.strip() for s in env.split(",") if s.strip()] or (["10k", "100k"] if quick else list(DEFAULT_SIZES))
+    unknown = [s for s in labels if s not in SIZES]
+    if unknown:
+        raise SystemExit(f"BENCH_SIZES: unknown size(s) {unknown}; choose from {list(SIZES)}")
+    return labels
+
+
+def work_dir() -> Path:
+    return Path(os.environ.get("BENCH_WORK", "/tmp/collar-bench-perobject"))
+
+
+# -- inputs ---------------------------------------------------------------------------------------
+def terrain(case, n_faces: int):
+    """An LR grid of about ``n_faces`` faces on the case's LR lattice, centred on its HR patch."""
+    from scipy import ndimage
+
+    from collar.mesh import TriMesh
+    from collar.samples import load_dem
+
+    dem = load_dem(DEM)
+    spacing = float(case.meta["lr"]["spacing"])
+    x0, y0 = case.lr.vertices[:, 0].min(), case.lr.vertices[:, 1].min()
+    cx, cy = case.hr.vertices[:, :2].mean(axis=0)
+    side = int(np.sqrt(n_faces / 2)) + 1
+    i0 = int(np.round((cx - x0) / spacing)) - side // 2
+    j0 = int(np.round((cy - y0) / spacing)) - side // 2
+    xs = x0 + (i0 + np.arange(side)) * spacing
+    ys = y0 + (j0 + np.arange(side)) * spacing
+    gx, gy = np.meshgrid(xs, ys)
+    r, c = dem.rowcol(gx.ravel(), gy.ravel())
+    z = ndimage.map_coordinates(np.nan_to_num(dem.z, nan=float(np.nanmean(dem.z))), [r, c], order=1, mode="nearest")
+    v = np.column_stack([gx.ravel(), gy.ravel(), z])
+    idx = np.arange(side * side).reshape(side, side)
+    a, b, cc, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    return TriMesh(v, np.concatenate([np.column_stack([a, b, cc]), np.column_stack([a, cc, d])]))
+
+
+def make_inputs(label: str, n: int) -> dict:
+    """hr.ply, lr.ply, borders.geojson of a case (cached in the work folder)."""
+    from collar.ply import write_ply
+    from collar.samples import make_case
+
+    folder = work_dir() / label
+    meta_path = folder / "meta.json"
+    if meta_path.exists():
+        return json.loads(meta_path.read_text())
+    folder.mkdir(parents=True, exist_ok=True)
+    t = time.perf_counter()
+    case = make_case(DEM, hr_vertices_target=n, name=f"po{label}")
+    lr = terrain(case, min(LR_FACES_PER_HR_VERTEX * n, LR_FACES_CAP))
+    write_ply(folder / "hr.ply", case.hr)
+    write_ply(folder / "lr.ply", lr)
+    (folder / "borders.geojson").write_text(json.dumps(case.borders))
+    meta = {"folder": str(folder), "hr_vertices": case.hr.n_vertices, "hr_faces": case.hr.n_faces,
+            "lr_vertices": lr.n_vertices, "lr_faces": lr.n_faces, "lr_spacing_m": float(case.meta["lr"]["spacing"]),
+            "make_s": time.perf_counter() - t}
+    meta_path.write_text(json.dumps(meta))
+    return meta
+
+
+# -- measuring a command ----------------------------------------------------------------------------
+def timed_cli(args: list[str], dsn: str) -> dict:
+    """Run ``collar ARGS --dsn DSN`` under ``/usr/bin/time -v``: wall seconds and peak RSS (kB)."""
+    env = {k: v for k, v in os.environ.items() if k not in ("COLLAR_DSN", "PGHOST", "PGDATABASE", "PGSERVICE", "PGPORT")}
+    cmd = ["/usr/bin/time", "-v", sys.executable, "-m", "collar.cli", *args, "--dsn", dsn]
+    t = time.perf_counter()
+    p = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    wall = time.perf_counter() - t
+    if p.returncode != 0:
+        raise RuntimeError(f"collar {' '.join(args[:2])} failed ({p.returncode}): {p.stderr[-2000:]}")
+    rss = re.search(r"Maximum resident set size \(kbytes\): (\d+)", p.stderr)
+    return {"wall_s": wall, "max_rss_kb": int(rss.group(1)) if rss else None, "stdout": p.stdout.strip()[-400:]}
+
+
+# -- baselines ------------------------------------------------------------------------------------
+def classify_baseline(hr, border_loops: list[np.ndarray]) -> float:
+    """scipy connected components over the HR face adjacency, border edges cut: the in-memory
+    form of step 1's classification."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    t = time.perf_counter()
+    f = hr.faces
+    n = hr.n_vertices
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    key = np.minimum(e[:, 0], e[:, 1]) * n + np.maximum(e[:, 0], e[:, 1])
+    face = np.tile(np.arange(len(f)), 3)
+    bkeys = np.concatenate([np.minimum(lp, np.roll(lp, -1)) * n + np.maximum(lp, np.roll(lp, -1)) for lp in border_loops])
+    keep = ~np.isin(key, bkeys)
+    order = np.argsort(key[keep], kind="stable")
+    k, fc = key[keep][order], face[keep][order]
+    same = k[1:] == k[:-1]
+    g = coo_matrix((np.ones(int(same.sum())), (fc[:-1][same], fc[1:][same])), shape=(len(f), len(f)))
+    connected_components(g, directed=False)
+    return time.perf_counter() - t
+
+
+def export_baseline(out: Path) -> float:
+    """Writing the bytes of the run's PLYs with numpy (no formatting): what export cannot beat."""
+    t = 0.0
+    for name in ("transition.ply", "integrated.ply"):
+        data = np.fromfile(out / name, dtype=np.uint8)
+        t0 = time.perf_counter()
+        data.tofile(out / f"{name}.raw")
+        t += time.perf_counter() - t0
+        (out / f"{name}.raw").unlink()
+    return t
+
+
+def run_baselines(conn, run_id: int, hr) -> dict:
+    """Triangle alone, bare COPY out (fetch) / in (write) of the same rows, classification in scipy."""
+    import triangle
+
+    import collar.db.runs as q
+    from collar.db.bulk import copy_out
+    from collar.db.geometry import pointz_ewkb, trianglez_ewkb
+    from collar.db.results import fetch_transition, run_row
+    from collar.triangulate import CollarInput, triangulate_transition
+
+    run = q.Run.from_row(run_row(conn, run_id))
+    data = q.fetch_step_one(conn, run)
+    inp = CollarInput(hr_xyz=data.hr_xyz, hr_id=data.hr_vertex_id, hr_z_low=data.hr_z_low,
+                      lr_xyz=data.lr_xyz, lr_id=data.lr_vertex_id, lr_z_high=data.lr_z_high,
+                      lr_faces=data.lr_faces, inner_loops=data.inner_loops, outer_loop=data.outer_loop)
+    calls: list = []
+    with observe(triangle, "triangulate", calls):
+        triangulate_transition(inp)
+    tri_s, n_tri = triangle_alone(calls[-1][0][0], 3)
+    ids = data.hr_vertex_id
+    bare_copy_in(conn, {"bench_po_fh": [("vertex_id", "int8", ids), ("x", "float8", data.hr_xyz[:, 0]),
+                                        ("y", "float8", data.hr_xyz[:, 1]), ("z", "float8", data.hr_xyz[:, 2]),
+                                        ("z_low", "float8", data.hr_z_low)]})
+    t = time.perf_counter()
+    copy_out(conn, "SELECT vertex_id, x, y, z, z_low FROM bench_po_fh",
+             [("id", "int8"), ("x", "float8"), ("y", "float8"), ("z", "float8"), ("z_low", "float8")])
+    fetch_base = time.perf_counter() - t
+    v, fc = fetch_transition(conn, run_id)
+    nv, nf = len(v["x"]), len(fc)
+    xyz = np.column_stack([v["x"], v["y"], v["z"]])
+    cols = [("run_id", "int8", np.zeros(nv, np.int64)), ("vertex_id", "int4", np.arange(nv))]
+    cols += [(("lambda_" if k == "lambda" else k), "float8", v[k])
+             for k in ("x", "y", "z", "z_low", "z_high", "dz", "d_n", "lambda", "eps")]
+    cols += [("origin", "int2", v["origin"].astype(np.int16)), ("source_vertex_id", "int4", v["source_vertex_id"]),
+             ("geom", "bytes", pointz_ewkb(xyz, SRID))]
+    fcols = [("run_id", "int8", np.zeros(nf, np.int64)), ("face_id", "int4", np.arange(nf)),
+             ("v1", "int4", fc[:, 0]), ("v2", "int4", fc[:, 1]), ("v3", "int4", fc[:, 2]),
+             ("geom", "bytes", trianglez_ewkb(xyz.take(fc, axis=0), SRID))]
+    write_base = bare_copy_in(conn, {"bench_po_tp": cols, "bench_po_tf": fcols})
+    drop_tables(conn, "bench_po_fh", "bench_po_tp", "bench_po_tf")
+    # the loops index the fetched collar vertices; the baseline works on HR vertex ids
+    loops = [data.hr_vertex_id[np.asarray(lp, dtype=np.int64)] for lp in [*data.inner_loops, data.outer_loop]]
+    return {"triangle_alone_s": tri_s, "triangles": n_tri, "fetch_bare_copy_out_s": fetch_base,
+            "write_bare_copy_in_s": write_base, "classify_scipy_s": classify_baseline(hr, loops)}
+
+
+# -- one case ---------------------------------------------------------------------------------------
+def bench_size(conn, dsn: str, label: str) -> dict:
+    from collar.ply import read_ply
+
+    n = SIZES[label]
+    meta = make_inputs(label, n)
+    folder = Path(meta["folder"])
+    name = f"terrain_{label}"
+    startup = timed_cli(["models", "lr"], dsn)["wall_s"]  # interpreter, imports, connection
+    t = time.perf_counter()
+    lr = read_ply(folder / "lr.ply")
+    read_lr_s = time.perf_counter() - t
+    load = timed_cli(["load", "lr", str(folder / "lr.ply"), "--name", name, "--srid", str(SRID), "--replace"], dsn)
+    lp, lf = mesh_cols(lr, SRID)
+    base_load = bare_copy_in(conn, {"bench_po_lp": lp, "bench_po_lf": lf})
+    drop_tables(conn, "bench_po_lp", "bench_po_lf")
+    del lp, lf, lr
+    load_db_s = load["wall_s"] - startup - read_lr_s
+    out_dir = folder / "out"
+    run = timed_cli(["run", "--hr", str(folder / "hr.ply"), "--lr-model", name, "--borders", str(folder / "borders.geojson"),
+                     "--out", str(out_dir), "--eps-strategy", "none", "--hr-name", f"object_{label}"], dsn)
+    report = json.loads((out_dir / "report.json").read_text())
+    hr = read_ply(folder / "hr.ply")
+    base = run_baselines(conn, int(report["run_id"]), hr)
+    base["export_numpy_write_s"] = export_baseline(out_dir)
+    ct, tm, counts = report["command_timings"], report["timings"], report["counts"]
+    n_collar = int(counts["hr_collar_vertices"])
+    n_proj = n_collar + int(counts["lr_vertices_in_zone_c"])
+    stages = {  # seconds, each beside its same-run baseline
+        "load_lr_db": (load_db_s, base_load),
+        "classify": (float(tm["classify_s"]), base["classify_scipy_s"]),
+        "project": (float(tm["project_s"]), None),
+        "fetch": (float(tm["fetch_s"]), base["fetch_bare_copy_out_s"]),
+        "triangulate": (float(tm["triangulate_s"]), base["triangle_alone_s"]),
+        "blend": (float(tm["blend_s"]), None),
+        "checks": (float(tm["check_s"]), None),
+        "write": (float(tm.get("write_s", float("nan"))), base["write_bare_copy_in_s"]),
+        "export": (float(ct["export_s"]), base["export_numpy_write_s"]),
+        "pictures": (float(ct["pictures_s"]), None),
+        "run_total": (run["wall_s"], base["triangle_alone_s"]),
+    }
+    result = {
+        "case": {**meta, "hr_collar_vertices": n_collar, "lr_imported_faces": int(counts["lr_imported_faces"]),
+                 "transition_faces": int(counts["transition_faces"])},
+        "cli_startup_s": startup,
+        "load_lr": {"cli_wall_s": load["wall_s"], "read_ply_s": read_lr_s, "db_s": load_db_s,
+                    "baseline_bare_copy_s": base_load, "ratio": load_db_s / base_load,
+                    "cli_ratio": load["wall_s"] / base_load},
+        "run": {"wall_s": run["wall_s"], "max_rss_kb": run["max_rss_kb"],
+                "rss_kb_per_collar_vertex": run["max_rss_kb"] / n_collar if run["max_rss_kb"] else None,
+                "over_triangle_alone": run["wall_s"] / base["triangle_alone_s"],
+                "command_timings": ct, "timings": {k: v for k, v in tm.items() if isinstance(v, (int, float))}},
+        "project_points_per_s": n_proj / float(tm["project_s"]),
+        "baselines": base,
+        "stages": {k: {"s": s, "baseline_s": b, "ratio": (s / b) if b else None} for k, (s, b) in stages.items()},
+    }
+    conn.execute("SELECT model.drop_model('hr', %s)", (f"object_{label}",))
+    conn.execute("SELECT model.drop_model('lr', %s)", (name,))
+    conn.commit()
+    return result
+
+
+def summarise(cases: dict[str, dict]) -> dict:
+    big = cases[max(cases, key=lambda k: SIZES[k])]
+    r, st = big["run"], big["stages"]
+    targets = {
+        f"run <= {TARGET_RUN_S:.0f} s": r["wall_s"] <= TARGET_RUN_S,
+        f"run <= {TARGET_RUN_OVER_TRIANGLE:.0f}x Triangle alone": r["over_triangle_alone"] <= TARGET_RUN_OVER_TRIANGLE,
+        f"classify <= {TARGET_CLASSIFY_S:.0f} s": st["classify"]["s"] <= TARGET_CLASSIFY_S,
+        "z projection >= 300k points/s": big["project_points_per_s"] >= TARGET_PROJECT_PTS_PER_S,
+        "fetch <= 2x bare COPY": st["fetch"]["ratio"] <= TARGET_COPY_RATIO,
+        "write <= 2x bare COPY": st["write"]["ratio"] <= TARGET_COPY_RATIO,
+        "checks <= 3 s (owned by branch exact)": st["checks"]["s"] <= TARGET_CHECKS_S,
+        "pictures <= 3 s": st["pictures"]["s"] <= TARGET_PICTURES_S,
+        "LR load <= 2x bare COPY": big["load_lr"]["ratio"] <= TARGET_COPY_RATIO,
+        "peak RSS <= 1.5 kB per collar vertex": (r["rss_kb_per_collar_vertex"] or 1e9) <= TARGET_RSS_KB_PER_VERTEX,
+    }
+    out: dict = {"largest": max(cases, key=lambda k: SIZES[k]), "targets": {f"{k} (at {max(cases, key=lambda k: SIZES[k])})": v
+                                                                            for k, v in targets.items()}}
+    if "1M" in cases and "100k" in cases:
+        growth = {}
+        for stage in cases["1M"]["stages"]:
+            a, b = cases["1M"]["stages"][stage], cases["100k"]["stages"][stage]
+            g = a["s"] / b["s"]
+            gb = (a["baseline_s"] / b["baseline_s"]) if a["baseline_s"] and b["baseline_s"] else None
+            growth[stage] = {"growth": g, "baseline_growth": gb, "ok": (g <= TARGET_GROWTH * gb) if gb else None}
+        out["growth_1M_over_100k"] = growth
+    return out
+
+
+def table(cases: dict[str, dict]) -> list[str]:
+    """The per-stage table of the issue: seconds beside the baseline, per size."""
+    labels = sorted(cases, key=lambda k: SIZES[k])
+    lines = ["| stage | " + " | ".join(f"{k} s (baseline s, ratio)" for k in labels) + " |",
+             "|---|" + "---|" * len(labels)]
+    for stage in cases[labels[0]]["stages"]:
+        cells = []
+        for k in labels:
+            e = cases[k]["stages"][stage]
+            cells.append(f"{e['s']:.3g}" + (f" ({e['baseline_s']:.3g}, {e['ratio']:.2f}x)" if e["baseline_s"] else ""))
+        lines.append(f"| {stage} | " + " | ".join(cells) + " |")
+    lines.append("| z projection points/s | " + " | ".join(f"{cases[k]['project_points_per_s']:.3g}" for k in labels) + " |")
+    lines.append("| peak RSS kB / collar vertex | " + " | ".join(
+        f"{cases[k]['run']['rss_kb_per_collar_vertex']:.3g} ({cases[k]['run']['max_rss_kb'] / 1e6:.2f} GB)" for k in labels) + " |")
+    return lines
+
+
+def run(dsn: str, labels: list[str]) -> dict:
+    from collar.db.connect import connect
+
+    conn = connect(dsn)
+    cases: dict[str, dict] = {}
+    fresh = os.environ.get("BENCH_FRESH") == "1"
+    try:
+        for label in labels:
+            saved = work_dir() / label / "result.json"
+            if saved.exists() and not fresh:
+                cases[label] = json.loads(saved.read_text())
+                cases[label]["reused_from"] = str(saved)
+            else:
+                cases[label] = bench_size(conn, dsn, label)
+                cases[label]["measured_at"] = time.strftime("%Y-%m-%dT%H:%M:%S")
+                cases[label]["loadavg"] = list(os.getloadavg())
+                saved.write_text(json.dumps(cases[label], default=str))
+            print(f"  perobject {label}: {json.dumps(cases[label]['stages'], default=str)}", file=sys.stderr)
+    finally:
+        conn.close()
+    return {"cases": cases, "summary": summarise(cases), "table": table(cases)}
+
+
+if __name__ == "__main__":
+    from benchdb import bench_dsn, drop_bench_db
+
+    labels = sys.argv[1:] or selected_sizes()
+    url, own = bench_dsn(None)
+    try:
+        res = run(url, labels)
+        print(json.dumps(res, indent=2, default=str))
+    finally:
+        if own:
+            drop_bench_db()

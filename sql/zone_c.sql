@@ -48,99 +48,176 @@ END $$;
 COMMENT ON FUNCTION model.zone_c(text, text) IS
   'Zone C (the collar) in plan view: the outer border polygon minus the inner border polygons of an HR model''s border set.';
 
--- Classify the HR faces of a run: zone C (collar) and zone A (object), found topologically:
--- flood fills over shared edges that never cross a border edge. Seeds are the faces on the
--- inner side of each directed border edge (loops are counter-clockwise, so "inner side" = left).
+-- Classify the HR faces of a run: zone A (object) topologically, zone C (collar) set-based.
+--
+-- The object is flood-filled from the inner side of its borders over shared non-border edges
+-- (faces inside an inner border, and any overhang joined to them). Only the faces near the
+-- object take part: a window around the inner borders, doubled while the fill touches its
+-- rim, so the cost follows the object (thousands of faces), not the scan (millions). Zone C
+-- is then every other face, in one pass that also counts the faces' turns for the 2.5D check;
+-- with a drawn outer border that is not the HR boundary, faces whose centroid is outside it
+-- in plan are left out. Faces inside an inner border that the fill did not reach (loose
+-- fragments under the object) belong to neither zone.
+-- A leak (the inner borders do not close the object off) shows as the fill reaching a face on
+-- the collar side of a border edge. Measured at 1M HR vertices (2M faces): 35 s for the former
+-- fill over all faces, see bench/results.md for this one.
 CREATE OR REPLACE FUNCTION model._classify_hr_faces(p_run_id bigint) RETURNS void
-LANGUAGE plpgsql SET jit = off AS $$
+LANGUAGE plpgsql SET jit = off SET client_min_messages = warning AS $$
 DECLARE
   r model.runs;
+  hr_srid integer;
   n_both bigint;
   n_collar bigint;
+  n_rim bigint;
+  has_outside boolean;
+  win record;
+  margin float8;
+  attempt integer := 0;
+  inner_polys geometry;
+  outer_poly geometry;
   flipped record;
   turns record;
 BEGIN
   SELECT * INTO r FROM model.runs WHERE run_id = p_run_id;
+  SELECT m.srid INTO hr_srid FROM hr_model.models m WHERE m.model_id = r.hr_model_id;
 
   DROP TABLE IF EXISTS _border_edge;
   CREATE TEMP TABLE _border_edge ON COMMIT DROP AS
-    SELECT b.role, e.u, e.v, least(e.u, e.v) AS a, greatest(e.u, e.v) AS b
+    SELECT b.role, e.u, e.v, least(e.u, e.v)::int8 * 2654435761 + greatest(e.u, e.v) AS key
       FROM hr_model.borders b,
            LATERAL (SELECT b.vertex_ids[i] AS u, b.vertex_ids[i % cardinality(b.vertex_ids) + 1] AS v
                       FROM generate_series(1, cardinality(b.vertex_ids)) i) e
      WHERE b.model_id = r.hr_model_id AND b.border_set = r.border_set;
-  CREATE INDEX ON _border_edge (a, b);
-
-  -- undirected edges of the HR faces, each with its face and opposite corner
-  DROP TABLE IF EXISTS _hr_edge;
-  CREATE TEMP TABLE _hr_edge ON COMMIT DROP AS
-    SELECT least(e.u, e.v) AS a, greatest(e.u, e.v) AS b, e.u, e.v, e.w, f.face_id, false AS border
-      FROM hr_model.faces f,
-           LATERAL (VALUES (f.v1, f.v2, f.v3), (f.v2, f.v3, f.v1), (f.v3, f.v1, f.v2)) AS e(u, v, w)
-     WHERE f.model_id = r.hr_model_id;
-  CREATE INDEX ON _hr_edge (a, b);
-  -- the flood fill must not cross border edges: flag them once instead of probing per step
-  UPDATE _hr_edge e SET border = true FROM _border_edge be WHERE be.a = e.a AND be.b = e.b;
-  ANALYZE _hr_edge;
+  CREATE INDEX ON _border_edge (key);
   ANALYZE _border_edge;
 
-  -- seeds: for each directed border edge u->v, the face u,v,w with w to the left of u->v; on an
-  -- inner border also a face with w straight above the edge in plan (the foot of a vertical wall)
+  -- seeds, found through the faces' geometry index (one probe per border edge): for each
+  -- directed border edge u->v the face u,v,w with w to its left is on the loop's inside
+  -- (loops run counter-clockwise); on an inner border a face with w straight above the edge
+  -- (the foot of a vertical wall) is the object's too. A: inside an inner border; C: outside
+  -- an inner border or inside the outer one; O: outside the outer border.
   DROP TABLE IF EXISTS _seed;
+  EXECUTE format($q$
   CREATE TEMP TABLE _seed ON COMMIT DROP AS
-    SELECT DISTINCT CASE WHEN be.role = 'outer' THEN 'C' ELSE 'A' END AS zone, e.face_id
+    SELECT DISTINCT CASE WHEN be.role = 'inner' AND t.turn >= 0 THEN 'A'
+                         WHEN be.role = 'outer' AND t.turn < 0 THEN 'O' ELSE 'C' END AS zone, t.face_id
       FROM _border_edge be
-      JOIN _hr_edge e ON e.a = be.a AND e.b = be.b
-      JOIN hr_model.points pu ON pu.model_id = r.hr_model_id AND pu.vertex_id = be.u
-      JOIN hr_model.points pv ON pv.model_id = r.hr_model_id AND pv.vertex_id = be.v
-      JOIN hr_model.points pw ON pw.model_id = r.hr_model_id AND pw.vertex_id = e.w
-     WHERE (pv.x - pu.x) * (pw.y - pu.y) - (pv.y - pu.y) * (pw.x - pu.x) > 0
-        OR (be.role = 'inner' AND (pv.x - pu.x) * (pw.y - pu.y) - (pv.y - pu.y) * (pw.x - pu.x) = 0);
-  -- the collar also lies to the right of each inner edge
-  INSERT INTO _seed
-    SELECT DISTINCT 'C', e.face_id
-      FROM _border_edge be
-      JOIN _hr_edge e ON e.a = be.a AND e.b = be.b
-      JOIN hr_model.points pu ON pu.model_id = r.hr_model_id AND pu.vertex_id = be.u
-      JOIN hr_model.points pv ON pv.model_id = r.hr_model_id AND pv.vertex_id = be.v
-      JOIN hr_model.points pw ON pw.model_id = r.hr_model_id AND pw.vertex_id = e.w
-     WHERE be.role = 'inner' AND (pv.x - pu.x) * (pw.y - pu.y) - (pv.y - pu.y) * (pw.x - pu.x) < 0;
+      JOIN hr_model.points pu ON pu.model_id = %1$s AND pu.vertex_id = be.u
+      JOIN hr_model.points pv ON pv.model_id = %1$s AND pv.vertex_id = be.v
+      CROSS JOIN LATERAL (
+        SELECT f.face_id, (pv.x - pu.x) * (w.y - pu.y) - (pv.y - pu.y) * (w.x - pu.x) AS turn
+          FROM hr_model.faces f
+          CROSS JOIN LATERAL (SELECT CASE WHEN f.v1 NOT IN (be.u, be.v) THEN f.ax
+                                          WHEN f.v2 NOT IN (be.u, be.v) THEN f.bx ELSE f.cx END AS x,
+                                     CASE WHEN f.v1 NOT IN (be.u, be.v) THEN f.ay
+                                          WHEN f.v2 NOT IN (be.u, be.v) THEN f.by ELSE f.cy END AS y) w
+         WHERE f.model_id = %1$s AND f.geom && ST_MakeLine(pu.geom, pv.geom)
+           AND be.u IN (f.v1, f.v2, f.v3) AND be.v IN (f.v1, f.v2, f.v3)) t
+     WHERE t.turn <> 0 OR be.role = 'inner'
+  $q$, r.hr_model_id);
+  has_outside := EXISTS (SELECT 1 FROM _seed WHERE zone = 'O');
 
-  -- face adjacency across non-border edges, built once set-based: the fill then costs one
-  -- index probe per face instead of six
-  DROP TABLE IF EXISTS _adj;
-  CREATE TEMP TABLE _adj ON COMMIT DROP AS
-    SELECT e.face_id, array_agg(n.face_id) AS nbrs
-      FROM _hr_edge e JOIN _hr_edge n ON n.a = e.a AND n.b = e.b AND n.face_id <> e.face_id
-     WHERE NOT e.border
-     GROUP BY e.face_id;
-  CREATE INDEX ON _adj (face_id) INCLUDE (nbrs);
-  ANALYZE _adj;
+  -- the window: the inner borders' plan box plus a margin
+  EXECUTE format($q$
+  SELECT min(p.x) AS x0, min(p.y) AS y0, max(p.x) AS x1, max(p.y) AS y1
+    FROM (SELECT DISTINCT u FROM _border_edge WHERE role = 'inner') be
+    JOIN hr_model.points p ON p.model_id = %1$s AND p.vertex_id = be.u
+  $q$, r.hr_model_id) INTO win;
+  margin := 0.1 * greatest(win.x1 - win.x0, win.y1 - win.y0) + 1e-6;
+  LOOP
+    attempt := attempt + 1;
+    DROP TABLE IF EXISTS _k;
+    DROP TABLE IF EXISTS _kedge;
+    DROP TABLE IF EXISTS _adj;
+    DROP TABLE IF EXISTS _fill;
+    -- after four doublings the window is the whole model (no rim)
+    EXECUTE format($q$
+    CREATE TEMP TABLE _k ON COMMIT DROP AS
+      SELECT f.face_id, f.v1, f.v2, f.v3,
+             %6$s AND NOT (least(f.ax, f.bx, f.cx) > %2$s AND greatest(f.ax, f.bx, f.cx) < %4$s
+                           AND least(f.ay, f.by, f.cy) > %3$s AND greatest(f.ay, f.by, f.cy) < %5$s) AS rim
+        FROM hr_model.faces f
+       WHERE f.model_id = %1$s AND (NOT %6$s OR f.geom && ST_MakeEnvelope(%2$s, %3$s, %4$s, %5$s, %7$s))
+    $q$, r.hr_model_id, win.x0 - margin, win.y0 - margin, win.x1 + margin, win.y1 + margin, (attempt <= 4)::text, hr_srid);
+    -- face adjacency across non-border edges inside the window, built once set-based (one
+    -- index probe per face in the fill instead of six); an edge is one int8 key, a Knuth
+    -- multiplier keeping it unique and its hash spread (int8 hashing folds the two 32-bit
+    -- halves together: a key a << 32 | b collided for neighbouring ids, 11 s for 130k edges)
+    CREATE TEMP TABLE _kedge ON COMMIT DROP AS
+      SELECT least(e.u, e.v)::int8 * 2654435761 + greatest(e.u, e.v) AS key, k.face_id
+        FROM _k k, LATERAL (VALUES (k.v1, k.v2), (k.v2, k.v3), (k.v3, k.v1)) AS e(u, v);
+    ANALYZE _kedge;
+    CREATE TEMP TABLE _adj ON COMMIT DROP AS
+      WITH pair AS (
+        SELECT min(e.face_id) AS f1, max(e.face_id) AS f2
+          FROM _kedge e
+         WHERE NOT EXISTS (SELECT 1 FROM _border_edge be WHERE be.key = e.key)
+         GROUP BY e.key HAVING count(*) = 2)
+      SELECT f1 AS face_id, f2 AS nbr FROM pair UNION ALL SELECT f2, f1 FROM pair;
+    CREATE INDEX ON _adj (face_id) INCLUDE (nbr);
+    ANALYZE _adj;
+    CREATE TEMP TABLE _fill ON COMMIT DROP AS
+    WITH RECURSIVE fill(face_id) AS (
+        SELECT face_id FROM _seed WHERE zone = 'A'
+      UNION
+        SELECT a.nbr FROM fill JOIN _adj a ON a.face_id = fill.face_id
+    )
+    SELECT face_id FROM fill;
+    CREATE INDEX ON _fill (face_id);
+    ANALYZE _fill;
 
-  DROP TABLE IF EXISTS _fill;
-  CREATE TEMP TABLE _fill ON COMMIT DROP AS
-  WITH RECURSIVE fill(zone, face_id) AS (
-      SELECT DISTINCT zone, face_id FROM _seed
-    UNION
-      SELECT fill.zone, unnest(a.nbrs)
-        FROM fill JOIN _adj a ON a.face_id = fill.face_id
+    -- reaching the collar side of a border edge means the borders leak (fail at once: a leaking
+    -- fill would otherwise grow the window over the whole scan)
+    SELECT count(*) INTO n_both FROM _fill f WHERE EXISTS (SELECT 1 FROM _seed s WHERE s.zone IN ('C', 'O') AND s.face_id = f.face_id);
+    IF n_both > 0 THEN
+      RAISE EXCEPTION 'the inner borders do not separate the object from the collar'
+        USING ERRCODE = 'CL021',
+              DETAIL = format('%s HR faces are reachable both from inside an inner border and from the collar side of a border.', n_both),
+              HINT = 'Each inner border must be a closed counter-clockwise loop of HR mesh edges around the whole object; check for gaps.';
+    END IF;
+    SELECT count(*) INTO n_rim FROM _fill f JOIN _k k ON k.face_id = f.face_id WHERE k.rim;
+    EXIT WHEN n_rim = 0;
+    margin := 2 * margin + greatest(win.x1 - win.x0, win.y1 - win.y0);
+  END LOOP;
+
+  -- faces not reached by the fill but lying inside an inner border: loose fragments under the
+  -- object, in neither zone
+  SELECT ST_Union(model._loop_polygon(r.hr_model_id, b.vertex_ids, hr_srid)) INTO inner_polys
+    FROM hr_model.borders b WHERE b.model_id = r.hr_model_id AND b.border_set = r.border_set AND b.role = 'inner';
+  IF has_outside THEN
+    SELECT model._loop_polygon(r.hr_model_id, b.vertex_ids, hr_srid) INTO outer_poly
+      FROM hr_model.borders b WHERE b.model_id = r.hr_model_id AND b.border_set = r.border_set AND b.role = 'outer';
+  END IF;
+  DROP TABLE IF EXISTS _not_c;
+  EXECUTE format($q$
+  CREATE TEMP TABLE _not_c ON COMMIT DROP AS
+    SELECT face_id FROM _fill
+    UNION ALL
+    SELECT f.face_id FROM hr_model.faces f
+     WHERE f.model_id = %1$s AND f.geom && $1
+       AND NOT EXISTS (SELECT 1 FROM _fill x WHERE x.face_id = f.face_id)
+       AND ST_Intersects($1, ST_SetSRID(ST_Point((f.ax + f.bx + f.cx) / 3, (f.ay + f.by + f.cy) / 3), %2$s))
+  $q$, r.hr_model_id, hr_srid) USING inner_polys;
+  CREATE INDEX ON _not_c (face_id);
+  ANALYZE _not_c;
+
+  INSERT INTO model.run_hr_faces (run_id, face_id, zone) SELECT p_run_id, face_id, 'A' FROM _fill;
+  -- zone C in one pass over the faces, which also counts their turns in plan: a 2.5D collar
+  -- has every face turning the same way; a flipped or vertical face is a fold
+  EXECUTE format($q$
+  WITH c AS MATERIALIZED (
+    SELECT f.face_id, (f.bx - f.ax) * (f.cy - f.ay) - (f.by - f.ay) * (f.cx - f.ax) AS t
+      FROM hr_model.faces f
+     WHERE f.model_id = %1$s AND NOT EXISTS (SELECT 1 FROM _not_c n WHERE n.face_id = f.face_id)
+       AND (NOT %3$s OR ST_Intersects($1, ST_SetSRID(ST_Point((f.ax + f.bx + f.cx) / 3, (f.ay + f.by + f.cy) / 3), %2$s)))
+  ), ins AS (
+    INSERT INTO model.run_hr_faces (run_id, face_id, zone) SELECT %4$s, face_id, 'C' FROM c
   )
-  SELECT zone, face_id FROM fill;
-  ANALYZE _fill;
-
-  -- a face reached from both sides means the borders leak; the primary key of run_hr_faces
-  -- detects it during the insert, saving a separate pass over the fill
-  BEGIN
-    INSERT INTO model.run_hr_faces (run_id, face_id, zone) SELECT p_run_id, face_id, zone FROM _fill;
-  EXCEPTION WHEN unique_violation THEN
-    SELECT count(*) INTO n_both FROM (SELECT face_id FROM _fill GROUP BY face_id HAVING count(*) > 1) s;
-    RAISE EXCEPTION 'the inner borders do not separate the object from the collar'
-      USING ERRCODE = 'CL021',
-            DETAIL = format('%s HR faces are reachable both from the outer border and from inside an inner border.', n_both),
-            HINT = 'Each inner border must be a closed loop of HR mesh edges around the whole object; check for gaps.';
-  END;
+  SELECT count(*) FILTER (WHERE t > 0) AS ccw, count(*) FILTER (WHERE t < 0) AS cw,
+         count(*) FILTER (WHERE t = 0) AS flat, count(*) AS n FROM c
+  $q$, r.hr_model_id, hr_srid, has_outside::text, p_run_id) INTO turns USING outer_poly;
   ANALYZE model.run_hr_faces;  -- fresh rows: the lookups below plan well only with statistics
-  SELECT count(*) INTO n_collar FROM _fill WHERE zone = 'C';
+  n_collar := turns.n;
   IF n_collar = 0 THEN
     RAISE EXCEPTION 'no HR collar faces between the borders'
       USING ERRCODE = 'CL021',
@@ -148,21 +225,13 @@ BEGIN
             HINT = 'Check that the inner borders lie inside the outer border and that the loops run counter-clockwise.';
   END IF;
 
-  -- a 2.5D collar has every face turning the same way in plan; a flipped or vertical face is a
-  -- fold. One pass counts both turns; the location is looked up only when there is a fold.
-  SELECT count(*) FILTER (WHERE t > 0) AS ccw, count(*) FILTER (WHERE t < 0) AS cw,
-         count(*) FILTER (WHERE t = 0) AS flat INTO turns
-    FROM (SELECT (f.bx - f.ax) * (f.cy - f.ay) - (f.by - f.ay) * (f.cx - f.ax) AS t
-            FROM _fill z JOIN hr_model.faces f ON f.model_id = r.hr_model_id AND f.face_id = z.face_id
-           WHERE z.zone = 'C') a;
   SELECT least(turns.ccw, turns.cw) + turns.flat AS n, NULL::text AS at INTO flipped;
   IF flipped.n > 0 THEN
     SELECT min(ST_AsText(ST_Centroid(f.geom))) INTO flipped.at
-      FROM _fill z JOIN hr_model.faces f ON f.model_id = r.hr_model_id AND f.face_id = z.face_id
-     WHERE z.zone = 'C' AND sign((f.bx - f.ax) * (f.cy - f.ay) - (f.by - f.ay) * (f.cx - f.ax))
-                            <> CASE WHEN turns.ccw >= turns.cw THEN 1 ELSE -1 END;
-  END IF;
-  IF flipped.n > 0 THEN
+      FROM model.run_hr_faces z JOIN hr_model.faces f ON f.model_id = r.hr_model_id AND f.face_id = z.face_id
+     WHERE z.run_id = p_run_id AND z.zone = 'C'
+       AND sign((f.bx - f.ax) * (f.cy - f.ay) - (f.by - f.ay) * (f.cx - f.ax))
+           <> CASE WHEN turns.ccw >= turns.cw THEN 1 ELSE -1 END;
     RAISE EXCEPTION 'the HR collar is not 2.5D: % collar faces are folded over or vertical in plan', flipped.n
       USING ERRCODE = 'CL031',
             DETAIL = format('First near %s. The collar must be a height field; only the object inside the inner borders may be 3D.', flipped.at),

@@ -45,6 +45,7 @@ with h.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -53,6 +54,8 @@ from scipy.sparse.csgraph import dijkstra
 
 from collar.errors import InputError, TriangulationError
 from collar.triangulate import TransitionMesh
+
+Fraction = Callable[[float], None]
 
 #: the paper's default weight function
 DEFAULT_WEIGHT = "spline"
@@ -169,8 +172,10 @@ def _band_update(r: _Corners, s: int, e: int, d: np.ndarray) -> None:
 
 
 def _sweep(corners: _Corners, key: np.ndarray, delta: float, src: np.ndarray,
-           n: int, inner_passes: int = 2) -> np.ndarray:
-    """One banded Gauss–Seidel sweep: corners ordered by key[c] in bands of width delta."""
+           n: int, inner_passes: int = 2, progress: Fraction | None = None) -> np.ndarray:
+    """One banded Gauss–Seidel sweep: corners ordered by key[c] in bands of width delta.
+
+    ``progress`` gets the fraction of corners swept, every 5 % (the bands are the unit of work)."""
     band = np.minimum(np.floor(key[corners.c] / delta), 32000).astype(np.int16)
     order = np.argsort(band, kind="stable")  # int16 + stable: radix sort, O(n)
     r = corners.take(order)
@@ -178,9 +183,13 @@ def _sweep(corners: _Corners, key: np.ndarray, delta: float, src: np.ndarray,
     cuts = np.flatnonzero(band[1:] != band[:-1]) + 1
     d = np.full(n, np.inf)
     d[src] = 0.0
+    total, next_report = max(len(band), 1), 0.05
     for s, e in zip(np.r_[0, cuts].tolist(), np.r_[cuts, len(band)].tolist()):
         for _ in range(inner_passes):
             _band_update(r, s, e, d)
+        if progress is not None and (e / total >= next_report or e == total):
+            progress(e / total)
+            next_report = e / total + 0.05
     return d
 
 
@@ -188,19 +197,25 @@ def _sweep(corners: _Corners, key: np.ndarray, delta: float, src: np.ndarray,
 MAX_BANDS = 2000
 
 
-def _eikonal(corners: _Corners, g, h: float, src: np.ndarray, n: int, sweeps: int = 1) -> np.ndarray:
-    """Distance (n,) from the vertices ``src`` through ``faces`` (inf if unreachable)."""
+def _eikonal(corners: _Corners, g, h: float, src: np.ndarray, n: int, sweeps: int = 1,
+             progress: Fraction | None = None) -> np.ndarray:
+    """Distance (n,) from the vertices ``src`` through ``faces`` (inf if unreachable).
+
+    ``progress``: the Dijkstra start counts as the first 20 % (measured share at 1M vertices)."""
+    report = progress or (lambda f: None)
     dg = dijkstra(g, directed=False, indices=src, min_only=True)
+    report(0.2)
     dmax = float(np.max(np.where(np.isfinite(dg), dg, 0.0)))
     delta = max(0.5 * h, dmax / MAX_BANDS, 1e-12)
     best = dg
-    for _ in range(sweeps):
+    for i in range(sweeps):
         key = np.where(np.isfinite(best), best, dmax + 2 * delta)  # unreachable: last band
-        best = np.minimum(best, _sweep(corners, key, delta, src, n))
+        best = np.minimum(best, _sweep(corners, key, delta, src, n,
+                                       progress=lambda f, i=i: report(0.2 + 0.8 * (i + f) / sweeps)))
     return best
 
 
-def geodesic_distances(mesh: TransitionMesh) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def geodesic_distances(mesh: TransitionMesh, progress: Fraction | None = None) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Geodesic distances inside zone C to the inner borders and to the outer border.
 
     Parameters
@@ -230,11 +245,12 @@ def geodesic_distances(mesh: TransitionMesh) -> tuple[NDArray[np.float64], NDArr
     g = corners.graph(n)
     h = float(np.median(g.data)) if g.nnz else 1.0
     res = []
-    for src_mask in (mesh.on_inner_border, mesh.on_outer_border):
+    report = progress or (lambda f: None)
+    for k, src_mask in enumerate((mesh.on_inner_border, mesh.on_outer_border)):
         src = np.flatnonzero(src_mask & zc)
         if len(src) == 0:
             raise TriangulationError("a border has no vertex on the zone-C triangles")
-        d = _eikonal(corners, g, h, src, n)
+        d = _eikonal(corners, g, h, src, n, progress=lambda f, k=k: report((k + f) / 2))
         d[src] = 0.0
         res.append(d)
     d_in, d_out = res
@@ -281,7 +297,7 @@ class BlendResult:
     weight_kind: str = DEFAULT_WEIGHT
 
 
-def blend(mesh: TransitionMesh, weight_kind: str = DEFAULT_WEIGHT) -> BlendResult:
+def blend(mesh: TransitionMesh, weight_kind: str = DEFAULT_WEIGHT, progress: Fraction | None = None) -> BlendResult:
     """Blend the heights of the transition mesh (step 3).
 
     Parameters
@@ -290,6 +306,8 @@ def blend(mesh: TransitionMesh, weight_kind: str = DEFAULT_WEIGHT) -> BlendResul
         Step-2 output (``z_low``, ``z_high``, border flags, zone-C faces).
     weight_kind : str
         See :func:`weight`.
+    progress : callable, optional
+        Gets the fraction of the geodesic distance work done (two sweeps, one per border).
 
     Returns
     -------
@@ -301,7 +319,7 @@ def blend(mesh: TransitionMesh, weight_kind: str = DEFAULT_WEIGHT) -> BlendResul
     """
     lam_check = weight(np.array([0.0, 1.0]), weight_kind)  # validate kind before the heavy part
     del lam_check
-    d_in, d_out = geodesic_distances(mesh)
+    d_in, d_out = geodesic_distances(mesh, progress)
     dn = normalised_distance(d_in, d_out, mesh.in_zone_c)
     lam = weight(dn, weight_kind)
     zc = mesh.in_zone_c & ~mesh.on_outer_border

@@ -25,14 +25,19 @@ log = logging.getLogger(__name__)
 
 @contextlib.contextmanager
 def _progress_display() -> Iterator:
-    """A rich progress bar per step on a terminal; plain log lines otherwise."""
+    """A rich progress bar per step on a terminal; plain log lines otherwise.
+
+    The plain lines say the fraction of the step done, once per step start, per 10 % more and
+    at its end; a fraction reported again (the worker repeats the last one every second while
+    a step computes) prints nothing."""
     if not sys.stderr.isatty():
         last: dict[str, float] = {}
 
         def plain(step: str, frac: float) -> None:
-            if frac == 0.0 or frac >= 1.0 or frac - last.get(step, 0.0) >= 0.25:
+            seen = last.get(step)
+            if seen is None or frac - seen >= 0.1 or (frac >= 1.0 > seen):
                 last[step] = frac
-                log.info("step %s %.0f%%", step, 100 * frac)
+                log.info("%s %.0f%%", step, 100 * min(frac, 1.0))
 
         yield plain
         return

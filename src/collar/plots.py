@@ -58,7 +58,9 @@ def _raster(xy: np.ndarray, values: np.ndarray, lo: np.ndarray, hi: np.ndarray, 
 
 def _window(xy: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The plan box of ``faces`` plus a quarter of its size on each side."""
-    pts = xy[np.unique(faces)]
+    used = np.zeros(len(xy), dtype=bool)
+    used[faces.ravel()] = True
+    pts = xy[used]
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     pad = 0.25 * (hi - lo).max()
     return lo - pad, hi + pad
@@ -75,7 +77,10 @@ def plot_plan(integrated: TriMesh, path: str | Path, *, window: tuple[float, flo
 
     plt, fig, ax = _figure("integrated model (plan view)")
     part = integrated.face_data["part"]
-    rgb = np.column_stack([integrated.face_data[c] for c in ("red", "green", "blue")]).astype(np.float32) / 255
+
+    def rgb(idx: np.ndarray) -> np.ndarray:
+        return np.column_stack([integrated.face_data[c][idx] for c in ("red", "green", "blue")]).astype(np.float32) / 255
+
     centre = integrated.vertices[:, :2].mean(axis=0)
     xy = integrated.vertices[:, :2] - centre
     faces = integrated.faces
@@ -83,24 +88,34 @@ def plot_plan(integrated: TriMesh, path: str | Path, *, window: tuple[float, flo
         lo, hi = _window(xy, faces[part != 0])
     else:
         lo, hi = np.array(window[:2]) - centre, np.array(window[2:]) - centre
-    # per-face plan extents, one coordinate at a time (a (m, 3, 2) gather of a 12M-face model
-    # is 580 MB); faces out of view are dropped before anything else is computed for them
-    fx, fy = xy[:, 0][faces], xy[:, 1][faces]
+    # faces out of view go first, by the vertices' outcodes (Cohen-Sutherland: a face whose
+    # three corners share an "outside" bit is out of view): one byte per corner instead of the
+    # float gathers of a 10M-face terrain
+    code = ((xy[:, 0] < lo[0]) | (xy[:, 0] > hi[0]) << 1 | (xy[:, 1] < lo[1]) << 2 | (xy[:, 1] > hi[1]) << 3).astype(np.uint8)
+    fc = code[faces]
+    visible = np.flatnonzero((fc[:, 0] & fc[:, 1] & fc[:, 2]) == 0)
+    del fc
+    fx, fy = xy[:, 0][faces[visible]], xy[:, 1][faces[visible]]
     fxmin, fxmax, fymin, fymax = fx.min(axis=1), fx.max(axis=1), fy.min(axis=1), fy.max(axis=1)
-    visible = np.flatnonzero((fxmax >= lo[0]) & (fxmin <= hi[0]) & (fymax >= lo[1]) & (fymin <= hi[1]))
-    del fx, fy
     drawn = visible
     if len(visible) > MAX_DRAWN_FACES:
+        # the largest MAX_DRAWN_FACES faces (and any over 2 pixels) stay polygons; the rest are
+        # binned by four samples each (centroid and three points towards the corners)
         pixel = float(((hi - lo) / np.array(_PIXELS)).max())
-        small = np.maximum(fxmax[visible] - fxmin[visible], fymax[visible] - fymin[visible]) < 2 * pixel
+        extent = np.maximum(fxmax - fxmin, fymax - fymin)
+        cut = max(2 * pixel, float(np.partition(extent, len(extent) - MAX_DRAWN_FACES)[len(extent) - MAX_DRAWN_FACES]))
+        small = extent < cut
         drawn = visible[~small]
         binned = visible[small]
     if len(drawn) < len(visible):
-        image = _raster(xy[faces[binned]].mean(axis=1), rgb[binned], lo, hi, fill_px=1)
+        corner = xy[faces[binned]]  # (k, 3, 2)
+        centroid = corner.mean(axis=1)
+        samples = np.concatenate([centroid, *((2 * centroid + corner[:, i]) / 3 for i in range(3))])
+        image = _raster(samples, np.tile(rgb(binned), (4, 1)), lo, hi, fill_px=int(np.ceil(cut / pixel / 2)))
         alpha = np.isfinite(image[..., :1]).astype(float)
         ax.imshow(np.nan_to_num(np.concatenate([image, alpha], axis=2)), origin="lower",
                   extent=(lo[0], hi[0], lo[1], hi[1]), interpolation="nearest", zorder=2)
-    ax.add_collection(PolyCollection(xy[faces[drawn]], facecolors=rgb[drawn], edgecolors="k", linewidths=0.1, zorder=1))
+    ax.add_collection(PolyCollection(xy[faces[drawn]], facecolors=rgb(drawn), edgecolors="k", linewidths=0.1, zorder=1))
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
     ax.set_aspect("equal")

@@ -74,11 +74,13 @@ def build_transition_surface(
     t = time.perf_counter()
     mesh = triangulate_transition(inp, tol)
     timings["triangulate_s"] = time.perf_counter() - t
+    report("triangulate", 1.0)  # one Triangle call: no finer fraction to give
 
     report("blend", 0.0)
     t = time.perf_counter()
-    bl = blend(mesh, params.weight)
+    bl = blend(mesh, params.weight, progress=lambda f: report("blend", f))
     timings["blend_s"] = time.perf_counter() - t
+    report("blend", 1.0)
 
     xyz = np.column_stack([mesh.xyz[:, 0], mesh.xyz[:, 1], bl.z])
     faces = mesh.faces

@@ -204,3 +204,16 @@ def test_blend_unknown_weight(annulus):
     _, m, _ = annulus
     with pytest.raises(InputError, match="unknown weight"):
         blend(m, "cosine")
+
+
+def test_blend_reports_progress_within_the_step(annulus):
+    """The fraction moves inside step 3 (two geodesic sweeps), never backwards, and ends at 1,
+    and the result is the same with or without a progress callback."""
+    _, m, _ = annulus
+    seen: list[float] = []
+    res = blend(m, "spline", progress=seen.append)
+    assert len(seen) >= 10
+    assert all(b >= a for a, b in zip(seen, seen[1:])), seen
+    assert 0.0 < seen[0] <= 0.2 and seen[-1] == pytest.approx(1.0)
+    assert any(0.3 < f < 0.7 for f in seen)  # between the two sweeps, not only at the ends
+    np.testing.assert_array_equal(res.z, blend(m, "spline").z)

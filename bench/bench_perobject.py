@@ -169,7 +169,7 @@ def run_baselines(conn, run_id: int, hr) -> dict:
     import triangle
 
     import collar.db.runs as q
-    from collar.db.bulk import copy_out
+    from collar.db.bulk import copy_out_stream as copy_out  # the baseline: a plain binary COPY TO
     from collar.db.geometry import pointz_ewkb, trianglez_ewkb
     from collar.db.results import fetch_transition, run_row
     from collar.triangulate import CollarInput, triangulate_transition

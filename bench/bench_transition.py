@@ -301,7 +301,7 @@ def bench_case(conn, dsn: str, n_target: int, *, repeat: int,
     dij_s = _dijkstra_baseline(mesh)
 
     # fetch baseline: COPY out of the same rows and columns from bare tables
-    from collar.db.bulk import copy_out
+    from collar.db.bulk import copy_out_stream as copy_out  # the baseline: a plain binary COPY TO
     base_fetch = bare_copy_in(conn, {
         "bench_fh": [("vertex_id", "int8", hr_ids), ("x", "float8", data.hr_xyz[:, 0]), ("y", "float8", data.hr_xyz[:, 1]),
                      ("z", "float8", data.hr_xyz[:, 2]), ("z_low", "float8", data.hr_z_low)]})

@@ -50,9 +50,49 @@ def copy_in(conn: psycopg.Connection, table: sql.Composable, cols: list[tuple[st
                 progress(stop / n if n else 1.0)
 
 
+#: rows per fetched blob: bounds each aggregate (PostgreSQL values are capped at 1 GB) and the
+#: server's memory for it
+FETCH_CHUNK_ROWS = 4_000_000
+_SEND = {"int2": "int2send", "int4": "int4send", "int8": "int8send", "float4": "float4send", "float8": "float8send"}
+_BIG_ENDIAN = {"int2": ">i2", "int4": ">i4", "int8": ">i8", "float4": ">f4", "float8": ">f8"}
+_NATIVE = {"int2": "i2", "int4": "i4", "int8": "i8", "float4": "f4", "float8": "f8"}
+
+
 def copy_out(conn: psycopg.Connection, query: sql.Composable | str, cols: list[tuple[str, str]],
-             params: tuple | None = None) -> np.ndarray:
-    """Run ``query`` through binary COPY TO and parse its fixed-width, NULL-free columns."""
+             params: tuple | dict | None = None) -> np.ndarray:
+    """Rows of ``query`` (fixed-width, NULL-free numeric columns, in its order) as a structured array.
+
+    The server packs each column into one bytea per chunk of rows (``string_agg`` of the
+    binary send form), parsed here with ``np.frombuffer``. A binary COPY TO cannot do this: it
+    arrives as one protocol message per row, and psycopg's per-row read cost ~8 µs of Python
+    each, 150 s for a 10M-face terrain, where this takes seconds. A row ordinal travels along,
+    so the order survives whatever plan the aggregate gets.
+    """
+    q = sql.SQL(query) if isinstance(query, str) else query
+    names = [f"c{i}" for i in range(len(cols))]
+    aggs = [sql.SQL("string_agg({}(q.{}), ''::bytea)").format(sql.SQL(_SEND[kind]), sql.Identifier(n))
+            for n, (_, kind) in zip(names, cols)]
+    wrapped = sql.SQL(
+        "SELECT (q.__ord - 1) / {chunk} AS part, string_agg(int8send(q.__ord), ''::bytea), {aggs} "
+        "FROM (SELECT s.*, row_number() OVER () AS __ord FROM ({query}) AS s({names})) q "
+        "GROUP BY 1 ORDER BY 1").format(chunk=sql.Literal(FETCH_CHUNK_ROWS), aggs=sql.SQL(", ").join(aggs),
+                                        query=q, names=sql.SQL(", ").join(map(sql.Identifier, names)))
+    parts = conn.cursor(binary=True).execute(wrapped, params).fetchall()
+    ords = np.concatenate([np.frombuffer(r[1], ">i8") for r in parts]) if parts else np.empty(0, ">i8")
+    out = np.empty(len(ords), dtype=[(name, _NATIVE[kind]) for name, kind in cols])
+    for i, (name, kind) in enumerate(cols):
+        col = np.concatenate([np.frombuffer(r[2 + i], _BIG_ENDIAN[kind]) for r in parts]) if parts else []
+        if len(col) != len(ords):
+            raise ValueError(f"column {name} has NULLs: fetch needs NULL-free columns (coalesce them)")
+        out[name] = col
+    if len(ords) and not (np.diff(ords) > 0).all():
+        out = out[np.argsort(ords, kind="stable")]
+    return out
+
+
+def copy_out_stream(conn: psycopg.Connection, query: sql.Composable | str, cols: list[tuple[str, str]],
+                    params: tuple | None = None) -> np.ndarray:
+    """The same rows through a plain binary COPY TO (the bench's baseline: what COPY alone costs)."""
     q = sql.SQL(query) if isinstance(query, str) else query
     buf = bytearray()
     with conn.cursor().copy(sql.SQL("COPY ({}) TO STDOUT (FORMAT binary)").format(q), params) as cp:

@@ -22,21 +22,29 @@ from collar.worker import assemble_integrated, process_run, worker_name
 
 log = logging.getLogger(__name__)
 
+#: seconds between two plain progress lines of one step (logs in a non-terminal)
+PLAIN_EVERY_S = 2.0
+
 
 @contextlib.contextmanager
 def _progress_display() -> Iterator:
     """A rich progress bar per step on a terminal; plain log lines otherwise.
 
-    The plain lines say the fraction of the step done, once per step start, per 10 % more and
-    at its end; a fraction reported again (the worker repeats the last one every second while
-    a step computes) prints nothing."""
+    The plain lines say the fraction of the step done: at most one per ``PLAIN_EVERY_S`` per
+    step and only when it advanced, plus the end of a step that printed any; a step quicker
+    than that prints nothing (a failing command then still says its error in one line), and a
+    fraction reported again (the worker repeats the last one every second) prints nothing."""
     if not sys.stderr.isatty():
-        last: dict[str, float] = {}
+        started: dict[str, float] = {}
+        last: dict[str, tuple[float, float]] = {}  # step -> (time, fraction) of its last line
 
         def plain(step: str, frac: float) -> None:
-            seen = last.get(step)
-            if seen is None or frac - seen >= 0.1 or (frac >= 1.0 > seen):
-                last[step] = frac
+            now = time.monotonic()
+            t0 = started.setdefault(step, now)
+            t_last, f_last = last.get(step, (t0, -1.0))
+            done_after_lines = frac >= 1.0 and step in last and f_last < 1.0
+            if done_after_lines or (now - t_last >= PLAIN_EVERY_S and frac > f_last):
+                last[step] = (now, frac)
                 log.info("%s %.0f%%", step, 100 * min(frac, 1.0))
 
         yield plain

@@ -72,7 +72,7 @@ def terrain(case, n_faces: int):
     from scipy import ndimage
 
     from collar.mesh import TriMesh
-    from collar.samples import load_dem
+    from collar_testing.dem import load_dem
 
     dem = load_dem(DEM)
     spacing = float(case.meta["lr"]["spacing"])
@@ -95,7 +95,7 @@ def terrain(case, n_faces: int):
 def make_inputs(label: str, n: int) -> dict:
     """hr.ply, lr.ply, borders.geojson of a case (cached in the work folder)."""
     from collar.ply import write_ply
-    from collar.samples import make_case
+    from collar_testing.cases import make_case
 
     folder = work_dir() / label
     meta_path = folder / "meta.json"

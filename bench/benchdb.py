@@ -16,15 +16,13 @@ def bench_dsn(dsn: str | None) -> tuple[str, bool]:
     cluster is started and a fresh database ``collar_bench`` is made in it, so the figures do not
     depend on what is loaded in (or which migrations were applied to) the user's ``collar`` database.
     """
-    import os
-
     import psycopg
 
     from collar.db.cluster import Cluster, default_data_dir
-    from collar.db.connect import PG_ENV, resolve_dsn
+    from collar.db.connect import resolve_dsn, user_database_given
 
     url = resolve_dsn(dsn)
-    if dsn or os.environ.get("COLLAR_DSN") or any(os.environ.get(k) for k in PG_ENV):
+    if user_database_given(dsn):
         return url, False
     cluster = Cluster(default_data_dir())
     with psycopg.connect(cluster.url("postgres"), autocommit=True) as conn:

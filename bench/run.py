@@ -17,8 +17,8 @@ import statistics
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -87,12 +87,11 @@ def bench_io(quick: bool) -> dict:
 
 
 def bench_db(quick: bool, dsn: str) -> dict:
-    import psycopg
     from psycopg import sql
 
+    from collar.db.bulk import copy_in as _copy_in
     from collar.db.connect import connect
     from collar.db.geometry import pointz_ewkb, trianglez_ewkb
-    from collar.db.bulk import copy_in as _copy_in
     from collar.db.meshes import export_mesh, load_mesh
 
     mesh = grid_mesh(300 if quick else 1000)
@@ -191,7 +190,7 @@ def main() -> None:
 
     results: dict[str, object] = {"quick": args.quick, "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
                                   "cpu_count": os.cpu_count(), "loadavg_at_start": os.getloadavg()}
-    want = lambda name: not only or name in only  # noqa: E731
+    want = lambda name: not only or name in only
     if want("io"):
         results["io"] = bench_io(args.quick)
         print("io", json.dumps(results["io"]))

@@ -35,7 +35,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_transition import DEM, SRID, bare_copy_in, drop_tables, mesh_cols, observe, triangle_alone  # noqa: E402
+from bench_transition import DEM, SRID, bare_copy_in, drop_tables, mesh_cols, observe, triangle_alone
 
 SIZES = {"10k": 10_000, "100k": 100_000, "1M": 1_000_000, "10M": 10_000_000}
 DEFAULT_SIZES = ("10k", "100k", "1M")

@@ -24,8 +24,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from benchdb import BENCH_DB, bench_dsn, drop_bench_db  # noqa: E402
-from collar.mesh import TriMesh  # noqa: E402
+from benchdb import BENCH_DB, bench_dsn, drop_bench_db
+from collar.mesh import TriMesh
 
 
 def timed(fn: Callable[[], object], repeat: int = 3) -> float:
@@ -190,7 +190,9 @@ def main() -> None:
 
     results: dict[str, object] = {"quick": args.quick, "started": time.strftime("%Y-%m-%dT%H:%M:%S"),
                                   "cpu_count": os.cpu_count(), "loadavg_at_start": os.getloadavg()}
-    want = lambda name: not only or name in only
+    def want(name: str) -> bool:
+        return not only or name in only
+
     if want("io"):
         results["io"] = bench_io(args.quick)
         print("io", json.dumps(results["io"]))

@@ -118,13 +118,15 @@ def db_url(data_dir: Path | None, port: int) -> None:
 @db.command("migrate")
 @dsn_option
 @data_dir_option
-def db_migrate(dsn: str | None, data_dir: Path | None) -> None:
+@click.option("--reapply-sql", is_flag=True,
+              help="Apply the SQL functions of sql/ even when unchanged (idempotent; restores dropped triggers).")
+def db_migrate(dsn: str | None, data_dir: Path | None, reapply_sql: bool) -> None:
     """Apply pending migrations and SQL functions (a no-op when up to date)."""
     from collar.db.connect import connect, resolve_dsn
     from collar.db.migrate import migrate
 
     conn = connect(resolve_dsn(dsn, data_dir=data_dir), migrate=False)
-    applied = migrate(conn)
+    applied = migrate(conn, reapply_sql=reapply_sql)
     conn.commit()
     click.echo(f"applied {len(applied)} migration(s)" + (f": {', '.join(map(str, applied))}" if applied else ""))
 

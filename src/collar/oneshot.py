@@ -116,6 +116,7 @@ def one_shot(*, hr_file: Path, borders_file: Path | AutoBorders, out_dir: Path, 
                       progress=lambda f: show("load LR", f))
         else:
             lr_name = lr_model
+    assert lr_name is not None  # one of lr_file and lr_model was given (checked above)
     timings["load_s"] = time.perf_counter() - t
     t = time.perf_counter()
     border_set = "default"

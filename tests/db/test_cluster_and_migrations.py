@@ -2,12 +2,9 @@
 
 from __future__ import annotations
 
-import subprocess
-
 import psycopg
 import pytest
 
-from collar.db.cluster import find_bindir
 from collar.db.migrate import migrate, migrations, pending
 
 
@@ -23,39 +20,6 @@ def test_migrate_twice_is_a_noop(db: psycopg.Connection) -> None:
     assert migrate(db) == []
     db.commit()
     assert migrate(db) == []
-
-
-def _schema_dump(dsn: str) -> str:
-    out = subprocess.run(
-        [str(find_bindir() / "pg_dump"), "--schema-only", "--no-owner", "--exclude-schema=public", dsn],
-        capture_output=True, text=True, check=True,
-    ).stdout
-    return "\n".join(line for line in out.splitlines() if not line.startswith(("--", "\\restrict", "\\unrestrict")))
-
-
-def test_fresh_and_incremental_migration_end_identical(maintenance_dsn: str) -> None:
-    """One database migrated in one go, one step by step: their schemas must not differ."""
-    all_versions = [m.version for m in migrations()]
-    assert len(all_versions) >= 2, "the test needs at least two migrations to mean something"
-    dsns = {}
-    with psycopg.connect(maintenance_dsn, autocommit=True) as admin:
-        for name in ("mig_fresh", "mig_steps"):
-            admin.execute(f"DROP DATABASE IF EXISTS {name}")
-            admin.execute(f"CREATE DATABASE {name}")
-            dsns[name] = maintenance_dsn.replace("/postgres?", f"/{name}?")
-    try:
-        with psycopg.connect(dsns["mig_fresh"]) as conn:
-            migrate(conn)
-        with psycopg.connect(dsns["mig_steps"]) as conn:
-            for v in all_versions:
-                assert migrate(conn, upto=v) == [v]
-                conn.commit()
-            migrate(conn)
-        assert _schema_dump(dsns["mig_fresh"]) == _schema_dump(dsns["mig_steps"])
-    finally:
-        with psycopg.connect(maintenance_dsn, autocommit=True) as admin:
-            for name in dsns:
-                admin.execute(f"DROP DATABASE IF EXISTS {name}")
 
 
 def test_edited_migration_is_refused(db: psycopg.Connection) -> None:

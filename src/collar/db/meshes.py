@@ -6,8 +6,8 @@ A load is one transaction: a failure leaves no half-loaded model behind.
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, Union
 
 import numpy as np
 import psycopg
@@ -22,7 +22,7 @@ from collar.ply import FACE_EXTRAS, VERTEX_EXTRAS
 
 log = logging.getLogger(__name__)
 
-Column = Union[np.ndarray, Callable[[int, int], np.ndarray]]
+Column = np.ndarray | Callable[[int, int], np.ndarray]
 
 KINDS = ("hr", "lr")
 # the extra properties are the PLY reader's; this only says which column type holds each

@@ -2,8 +2,14 @@
 
 ``migrations/NNNN_what.sql`` are versioned, ordered and immutable: each is applied once, in one
 transaction with its record in ``model.schema_migrations``. Then every ``sql/*.sql`` file
-(``CREATE OR REPLACE``, one concern per file) is applied, but only when their combined checksum
-changed, so routine commands never take locks on busy tables.
+(``CREATE OR REPLACE``, one concern per file: functions, and the triggers they put on tables) is
+applied when a migration was applied just now, or when their combined checksum changed, or when
+asked (``reapply_sql``). After a migration they must run again even with an unchanged checksum: a
+migration that recreates a table drops the triggers ``sql/`` put on it. Otherwise they are skipped,
+so routine commands never take locks on busy tables.
+
+Applying ``sql/`` is idempotent: over a live schema it changes nothing
+(``tests/db/test_schema.py`` checks both properties with ``pg_dump --schema-only``).
 """
 
 from __future__ import annotations
@@ -70,10 +76,13 @@ def sql_files(root: Path | None = None) -> list[Path]:
     return sorted(((root or resource_root()) / "sql").glob("*.sql"))
 
 
-def migrate(conn: psycopg.Connection, *, upto: int | None = None, root: Path | None = None) -> list[int]:
-    """Apply pending migrations (up to ``upto``) and, if changed, the SQL functions.
+def migrate(conn: psycopg.Connection, *, upto: int | None = None, root: Path | None = None,
+            reapply_sql: bool = False) -> list[int]:
+    """Apply pending migrations (up to ``upto``), then ``sql/`` when needed (see the module docstring).
 
-    Runs in its own transaction on ``conn``; returns the versions applied now.
+    With ``upto`` the SQL functions are not applied: they are written for the newest schema.
+    ``reapply_sql`` applies them even when nothing changed. Runs in its own transaction on
+    ``conn``; returns the versions applied now.
     """
     applied_now: list[int] = []
     with conn.transaction():
@@ -105,16 +114,17 @@ def migrate(conn: psycopg.Connection, *, upto: int | None = None, root: Path | N
             )
             applied_now.append(mig.version)
         if upto is None:
-            _apply_sql_functions(conn, root)
+            _apply_sql_functions(conn, root, force=reapply_sql or bool(applied_now))
     return applied_now
 
 
-def _apply_sql_functions(conn: psycopg.Connection, root: Path | None) -> None:
+def _apply_sql_functions(conn: psycopg.Connection, root: Path | None, *, force: bool) -> None:
+    """Apply every ``sql/*.sql`` file when ``force`` or when their combined checksum changed."""
     files = sql_files(root)
     digest = hashlib.sha256(b"".join(p.name.encode() + p.read_bytes() for p in files)).hexdigest()
     conn.execute("CREATE TABLE IF NOT EXISTS model.sql_functions_state (checksum text NOT NULL)")
     row = conn.execute("SELECT checksum FROM model.sql_functions_state").fetchone()
-    if row and row[0] == digest:
+    if row and row[0] == digest and not force:
         return
     for path in files:
         log.info("applying %s", path.name)

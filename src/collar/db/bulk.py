@@ -82,7 +82,8 @@ def copy_out(conn: psycopg.Connection, query: sql.Composable | str, cols: list[t
     ords = np.concatenate([np.frombuffer(r[1], ">i8") for r in parts]) if parts else np.empty(0, ">i8")
     out = np.empty(len(ords), dtype=[(name, _NATIVE[kind]) for name, kind in cols])
     for i, (name, kind) in enumerate(cols):
-        col = np.concatenate([np.frombuffer(r[2 + i], _BIG_ENDIAN[kind]) for r in parts]) if parts else []
+        col: np.ndarray = (np.concatenate([np.frombuffer(r[2 + i], _BIG_ENDIAN[kind]) for r in parts]) if parts
+                           else np.empty(0, _BIG_ENDIAN[kind]))
         if len(col) != len(ords):
             raise ValueError(f"column {name} has NULLs: fetch needs NULL-free columns (coalesce them)")
         out[name] = col

@@ -119,13 +119,17 @@ def load_mesh(
 
 def _phases(progress: Fraction | None) -> Callable[[str], Fraction]:
     """Per phase of a load, a callback mapping the phase's own fraction onto the whole load's."""
-    starts, acc = {}, 0.0
-    for phase, share in _LOAD_SHARES.items():
-        starts[phase], acc = acc, acc + share
+    starts: dict[str, float] = {}
+    acc = 0.0
+    for name, share in _LOAD_SHARES.items():
+        starts[name], acc = acc, acc + share
 
     def phase(name: str) -> Fraction:
         lo, share = starts[name], _LOAD_SHARES[name]
-        return (lambda f: progress(min(1.0, lo + share * f))) if progress else (lambda f: None)
+        if progress is None:
+            return lambda f: None
+        report = progress
+        return lambda f: report(min(1.0, lo + share * f))
     return phase
 
 
@@ -188,8 +192,10 @@ def _copy_faces(conn: psycopg.Connection, table: sql.Composable, model_id: int, 
             cache[(a, b)] = v.take(f[a:b], axis=0)  # (k, 3, 3)
         return cache[(a, b)]
 
-    cols += [(f"{c}{axis}", "float8", (lambda a, b, i=i, j=j: corners(a, b)[:, i, j]))
-             for i, c in enumerate("abc") for j, axis in enumerate("xyz")]
+    def corner_column(i: int, j: int) -> Callable[[int, int], np.ndarray]:
+        return lambda a, b: corners(a, b)[:, i, j]
+
+    cols += [(f"{c}{axis}", "float8", corner_column(i, j)) for i, c in enumerate("abc") for j, axis in enumerate("xyz")]
     cols.append(("geom", "bytes", lambda a, b: trianglez_ewkb(corners(a, b), srid)))
     copy_in(conn, table, cols, progress=progress)
 

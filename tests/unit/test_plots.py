@@ -1,0 +1,56 @@
+"""Report pictures at scale: beyond MAX_DRAWN_FACES the plan view and the d_n map are rasterised."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import collar.plots as plots
+from collar.integrate import PART_COLOURS
+from collar.mesh import TriMesh
+
+
+def _disc_model(n_side: int = 120) -> TriMesh:
+    """A georeferenced grid whose faces are LR / transition / HR by distance from the centre."""
+    xs, ys = np.meshgrid(np.arange(n_side) * 0.5, np.arange(n_side) * 0.5)
+    v = np.column_stack([500000.0 + xs.ravel(), 5820000.0 + ys.ravel(), np.full(n_side * n_side, 100.0)])
+    idx = np.arange(n_side * n_side).reshape(n_side, n_side)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    mesh = TriMesh(v, np.concatenate([np.column_stack([a, b, c]), np.column_stack([a, c, d])]))
+    r = np.hypot(*(v[mesh.faces].mean(axis=1)[:, :2] - v[:, :2].mean(axis=0)).T)
+    part = np.where(r < 8, 2, np.where(r < 16, 1, 0)).astype(np.uint8)
+    rgb = PART_COLOURS[part]
+    mesh.face_data.update(part=part, red=rgb[:, 0], green=rgb[:, 1], blue=rgb[:, 2])
+    return mesh
+
+
+def _has_colour(png: Path, rgb: np.ndarray, tol: float = 0.03) -> bool:
+    import matplotlib.image
+
+    img = matplotlib.image.imread(str(png))[..., :3]
+    return bool((np.abs(img - rgb / 255.0).max(axis=2) < tol).any())
+
+
+@pytest.mark.parametrize("limit", [10**9, 500])  # drawn as polygons / rasterised
+def test_plan_view_shows_every_part(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, limit: int) -> None:
+    monkeypatch.setattr(plots, "MAX_DRAWN_FACES", limit)
+    mesh = _disc_model()
+    out = tmp_path / "view.png"
+    plots.plot_plan(mesh, out)
+    for colour in PART_COLOURS:
+        assert _has_colour(out, colour), colour
+
+
+def test_d_n_map_rasterised_spans_the_colour_scale(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import matplotlib
+
+    monkeypatch.setattr(plots, "MAX_DRAWN_FACES", 500)
+    mesh = _disc_model()
+    d_n = np.clip(1 - np.hypot(*(mesh.vertices[:, :2] - mesh.vertices[:, :2].mean(axis=0)).T) / 30, 0, 1)
+    out = tmp_path / "d_n.png"
+    plots.plot_d_n(mesh.vertices, mesh.faces, d_n, out)
+    cmap = matplotlib.colormaps["viridis"]
+    for value in (0.0, 1.0):
+        assert _has_colour(out, np.array(cmap(value)[:3]) * 255, tol=0.05), value

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -158,9 +159,14 @@ def test_run_needs_exactly_one_lr_source(tmp_path: Path, dsn: str) -> None:
     assert not (tmp_path / "out" / "report.json").exists()
 
 
+_PROGRESS_LINE = re.compile(r"^\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d+ INFO collar\.oneshot: .* \d+%$")
+
+
 def _one_error_line(p: subprocess.CompletedProcess) -> str:
+    """The error is one line; progress lines logged before it (a slow load on a busy machine
+    prints its fractions) are no part of it, anything else is."""
     assert p.returncode != 0
-    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip() and not _PROGRESS_LINE.match(ln)]
     assert len(lines) == 1, p.stderr
     assert "Traceback" not in p.stderr
     return lines[0]

@@ -26,15 +26,16 @@ RETURNS float8 LANGUAGE sql IMMUTABLE PARALLEL SAFE AS $$
 $$;
 
 -- bitmap scans cost 2x per probe here (one heap page per candidate): plain index scans instead
-CREATE OR REPLACE FUNCTION model._project_heights(p_run_id bigint) RETURNS void
-LANGUAGE plpgsql SET jit = off SET enable_bitmapscan = off SET work_mem = '256MB' SET client_min_messages = warning AS $$
+-- p_lr_version: the terrain version to read (model.run_step_one passes the one it fixed)
+DROP FUNCTION IF EXISTS model._project_heights(bigint);
+CREATE OR REPLACE FUNCTION model._project_heights(p_run_id bigint, p_lr_version integer DEFAULT NULL) RETURNS void
+LANGUAGE plpgsql SET jit = off SET enable_bitmapscan = off AS $$
 DECLARE
   r model.runs;
   zc geometry := model.zone_c((SELECT name FROM hr_model.models m JOIN model.runs x ON x.hr_model_id = m.model_id WHERE x.run_id = p_run_id),
                               (SELECT border_set FROM model.runs WHERE run_id = p_run_id));
   outer_box geometry;
   missing record;
-  grid record;
 BEGIN
   SELECT * INTO r FROM model.runs WHERE run_id = p_run_id;
   outer_box := ST_Envelope(zc);
@@ -48,6 +49,7 @@ BEGIN
   SELECT p_run_id, f.face_id, CASE WHEN ST_DWithin(f.geom, zc, 0.002) THEN 'C' ELSE 'A' END
     FROM lr_model.faces f
    WHERE f.model_id = r.lr_model_id AND f.geom && ST_Expand(outer_box, 0.002)
+     AND model._alive(f.born, f.died, coalesce(p_lr_version, r.lr_version, model._newest_version(r.lr_model_id)))
      AND ST_DWithin(f.geom, ST_MakePolygon(ST_ExteriorRing(zc)), 0.002);
 
   INSERT INTO model.run_lr_points (run_id, vertex_id, in_zone_c)
@@ -57,44 +59,35 @@ BEGIN
            WHERE s.run_id = p_run_id AND s.zone = 'C') v
     JOIN lr_model.points p ON p.model_id = r.lr_model_id AND p.vertex_id = v.vertex_id;
 
-  ANALYZE model.run_lr_faces;
-  ANALYZE model.run_lr_points;
-  -- the imported LR faces (hundreds, for a collar of a million points) in a bucket grid of a
-  -- quarter face size (about two candidate faces per point; a whole face size gave seven): each HR collar vertex then meets its few candidate faces in one
-  -- hash join instead of an index probe per vertex (43 s -> see bench/results.md at 873k
-  -- HR collar vertices against a 10M-face terrain)
+  -- SKIP_LOCKED: another worker's step 1 holding the ANALYZE lock until it commits must not
+  -- make this one wait (parallel step 1); the planner then reads the PK index's actual range
+  ANALYZE (SKIP_LOCKED) model.run_lr_faces;
+  ANALYZE (SKIP_LOCKED) model.run_lr_points;
+  -- the imported LR faces with their own small box index: probing it is 1.7x faster than the
+  -- model's index (measured at 873k HR points), and independent of the size of a national TIN
   DROP TABLE IF EXISTS _lr_imported;
   CREATE TEMP TABLE _lr_imported ON COMMIT DROP AS
-    SELECT f.face_id, f.ax, f.ay, f.az, f.bx, f.by, f.bz, f.cx, f.cy, f.cz
+    SELECT f.face_id, f.ax, f.ay, f.az, f.bx, f.by, f.bz, f.cx, f.cy, f.cz, box(f.geom) AS bbox
       FROM model.run_lr_faces s JOIN lr_model.faces f ON f.model_id = r.lr_model_id AND f.face_id = s.face_id
      WHERE s.run_id = p_run_id AND s.zone = 'C';
-  SELECT min(least(ax, bx, cx)) AS x0, min(least(ay, by, cy)) AS y0,
-         greatest(0.25 * percentile_cont(0.5) WITHIN GROUP (ORDER BY greatest(greatest(ax, bx, cx) - least(ax, bx, cx),
-                                                                              greatest(ay, by, cy) - least(ay, by, cy))), 1e-9) AS size
-    INTO grid FROM _lr_imported;
-  DROP TABLE IF EXISTS _lr_cell;
-  CREATE TEMP TABLE _lr_cell ON COMMIT DROP AS
-    SELECT i, j, f.*
-      FROM _lr_imported f,
-           generate_series(floor((least(f.ax, f.bx, f.cx) - grid.x0) / grid.size)::int,
-                           floor((greatest(f.ax, f.bx, f.cx) - grid.x0) / grid.size)::int) i,
-           generate_series(floor((least(f.ay, f.by, f.cy) - grid.y0) / grid.size)::int,
-                           floor((greatest(f.ay, f.by, f.cy) - grid.y0) / grid.size)::int) j;
-  ANALYZE _lr_cell;
-  -- HR collar vertices get z_low from the LR surface below them (any face containing the point
-  -- will do: on a shared edge they agree). Dynamic SQL with literal ids gives a custom plan
-  -- with partition pruning (a generic plan probed every partition).
+  CREATE INDEX ON _lr_imported USING gist (bbox);
+  ANALYZE _lr_imported;
+  -- HR collar vertices get z_low from the LR surface below them. Dynamic SQL with literal ids
+  -- gives a custom plan with partition pruning (a generic plan probed every partition).
   EXECUTE format($q$
   INSERT INTO model.run_hr_points (run_id, vertex_id, z_low)
-  SELECT %1$s, p.vertex_id,
-         min(model._tri_z(p.x, p.y, c.ax, c.ay, c.az, c.bx, c.by, c.bz, c.cx, c.cy, c.cz))
+  SELECT %1$s, p.vertex_id, lr.z
     FROM (SELECT DISTINCT unnest(ARRAY[f.v1, f.v2, f.v3]) AS vertex_id
             FROM model.run_hr_faces s JOIN hr_model.faces f ON f.model_id = %2$s AND f.face_id = s.face_id
            WHERE s.run_id = %1$s AND s.zone = 'C') v
     JOIN hr_model.points p ON p.model_id = %2$s AND p.vertex_id = v.vertex_id
-    LEFT JOIN _lr_cell c ON c.i = floor((p.x - %3$s) / %5$s)::int AND c.j = floor((p.y - %4$s) / %5$s)::int
-   GROUP BY p.vertex_id
-  $q$, p_run_id, r.hr_model_id, grid.x0, grid.y0, grid.size);
+    LEFT JOIN LATERAL (
+      SELECT z FROM (
+        SELECT model._tri_z(p.x, p.y, f.ax, f.ay, f.az, f.bx, f.by, f.bz, f.cx, f.cy, f.cz) AS z
+          FROM _lr_imported f
+         WHERE f.bbox @> box(point(p.x, p.y))) c
+       WHERE z IS NOT NULL LIMIT 1) lr ON true
+  $q$, p_run_id, r.hr_model_id, r.lr_model_id);
 
   SELECT count(*) AS n, min(format('(%s, %s)', p.x, p.y)) AS at INTO missing
     FROM model.run_hr_points h JOIN hr_model.points p ON p.model_id = r.hr_model_id AND p.vertex_id = h.vertex_id

@@ -6,7 +6,9 @@ few repeats; the ratios against the baselines are what to compare across machine
     python bench/run.py [--out bench/results.json] [--only io,db,...] [--quick]
 
 Suites: ``io`` (PLY), ``db`` (load/export), ``transition`` (steps 1-3 through the database,
-``bench/bench_transition.py``), ``simplify`` (step 4, ``bench/bench_simplify.py``).
+``bench/bench_transition.py``), ``simplify`` (step 4, ``bench/bench_simplify.py``), ``detect``
+(automatic borders, ``bench/bench_detect.py``), ``queue`` (100 queued runs drained by 2 workers)
+and ``versions`` (apply on a 10 M-face terrain), both in ``bench/bench_versions.py``.
 """
 
 from __future__ import annotations
@@ -171,16 +173,35 @@ def bench_simplify(quick: bool) -> dict:
     return res
 
 
+def bench_detect(quick: bool) -> dict:
+    import bench_detect
+
+    return bench_detect.bench(quick)
+
+
+def bench_queue(quick: bool, dsn: str) -> dict:
+    from bench_versions import bench_queue as run
+
+    return run(quick, dsn)
+
+
+def bench_versions(quick: bool, dsn: str) -> dict:
+    from bench_versions import bench_versions as run
+
+    return run(quick, dsn)
+
+
 SUITES: dict[str, Callable[..., dict]] = {"transition": bench_transition, "perobject": bench_perobject,
-                                          "simplify": bench_simplify}
-DB_SUITES = ("transition", "perobject")
+                                          "simplify": bench_simplify, "detect": bench_detect, "queue": bench_queue,
+                                          "versions": bench_versions}
+DB_SUITES = ("transition", "perobject", "queue", "versions")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("bench/results.json"))
-    ap.add_argument("--only", default="", help="comma-separated suites: io,db,transition,perobject,simplify "
-                                               "(perobject sizes: BENCH_SIZES=10k,100k,1M; 10M opt-in)")
+    ap.add_argument("--only", default="", help="comma-separated suites: io,db,transition,perobject,simplify,detect,"
+                                               "queue,versions (perobject sizes: BENCH_SIZES=10k,100k,1M; 10M opt-in)")
     ap.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
     ap.add_argument("--dsn", default=None)
     args = ap.parse_args()

@@ -224,7 +224,8 @@ BEGIN
   SELECT count(*) FILTER (WHERE t > 0) AS ccw, count(*) FILTER (WHERE t < 0) AS cw,
          count(*) FILTER (WHERE t = 0) AS flat, count(*) AS n FROM c
   $q$, r.hr_model_id, hr_srid, has_outside::text, p_run_id) INTO turns USING outer_poly;
-  ANALYZE model.run_hr_faces;  -- fresh rows: the lookups below plan well only with statistics
+  -- fresh rows: the lookups below plan well only with statistics (SKIP_LOCKED: see delta_z.sql)
+  ANALYZE (SKIP_LOCKED) model.run_hr_faces;
   n_collar := turns.n;
   IF n_collar = 0 THEN
     RAISE EXCEPTION 'no HR collar faces between the borders'

@@ -135,7 +135,7 @@ def test_run_against_a_loaded_lr_model(tmp_path: Path, dsn: str, db: psycopg.Con
     (n_lr_after,) = db.execute("SELECT count(*) FROM lr_model.models").fetchone()
     assert n_lr_after == n_lr_before  # no LR loaded by the run
     report = json.loads((out / "report.json").read_text())
-    assert report["inputs"]["lr_model"] == "terrain_once" and report["inputs"]["lr"] is None
+    assert report["inputs"]["lr"] == "model terrain_once"
     assert report["inputs"]["srid"] == SAMPLE_SRID  # taken from the loaded model
     assert "read_ply_s" in report["command_timings"]
     # the same integrated model as from the LR file (read from the database instead of the file's arrays)

@@ -223,6 +223,7 @@ def borders_load(hr_name: str, file: Path | None, from_table: str | None, border
         raise click.UsageError("give either a GeoJSON FILE or --from-table")
     conn = _connect(dsn, data_dir)
     source = drawn_layer_geojson(conn, from_table, model_srid(conn, hr_name)) if from_table else file
+    assert source is not None  # one of the two is given (checked above)
     loops = load_borders_file(conn, hr_name, source, border_set=border_set, replace=replace, tol=_tolerance(snap))
     click.echo(f"stored border set {border_set!r} of {hr_name!r}: outer loop of {len(loops.outer)} vertices, "
                f"{len(loops.inner)} inner loop(s) of {', '.join(str(len(lp)) for lp in loops.inner)} vertices")
@@ -422,16 +423,9 @@ def status(run_id: int, dsn: str | None, data_dir: Path | None) -> None:
 @data_dir_option
 def cancel(run_id: int, dsn: str | None, data_dir: Path | None) -> None:
     """Cancel a queued or running run."""
-    import psycopg
+    from collar.db.runs import cancel_run
 
-    from collar.db.connect import translate
-
-    conn = _connect(dsn, data_dir)
-    try:
-        conn.execute("SELECT model.cancel_run(%s)", (run_id,))
-        conn.commit()
-    except psycopg.Error as exc:
-        raise translate(exc) from exc
+    cancel_run(_connect(dsn, data_dir), run_id)
     click.echo(f"run {run_id} cancelled")
 
 

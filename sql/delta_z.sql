@@ -27,7 +27,7 @@ $$;
 
 -- bitmap scans cost 2x per probe here (one heap page per candidate): plain index scans instead
 CREATE OR REPLACE FUNCTION model._project_heights(p_run_id bigint) RETURNS void
-LANGUAGE plpgsql SET jit = off SET enable_bitmapscan = off AS $$
+LANGUAGE plpgsql SET jit = off SET enable_bitmapscan = off SET client_min_messages = warning AS $$
 DECLARE
   r model.runs;
   zc geometry := model.zone_c((SELECT name FROM hr_model.models m JOIN model.runs x ON x.hr_model_id = m.model_id WHERE x.run_id = p_run_id),

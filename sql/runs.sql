@@ -26,9 +26,15 @@ COMMENT ON FUNCTION model.cancel_run(bigint) IS
 
 CREATE OR REPLACE FUNCTION model.run_status(run_id bigint)
 RETURNS TABLE (status text, progress real, step text, error text, worker text, heartbeat_at timestamptz)
-LANGUAGE sql STABLE AS $$
-  SELECT r.status, r.progress, r.step, r.error, r.worker, r.heartbeat_at FROM model.runs r WHERE r.run_id = run_status.run_id
-$$;
+LANGUAGE plpgsql STABLE AS $$
+BEGIN
+  RETURN QUERY SELECT r.status, r.progress, r.step, r.error, r.worker, r.heartbeat_at FROM model.runs r WHERE r.run_id = run_status.run_id;
+  IF NOT FOUND THEN  -- the same error as cancel_run and delete_run, not an empty answer
+    RAISE EXCEPTION 'run % does not exist', run_id
+      USING ERRCODE = 'CL040', DETAIL = 'No row in model.runs has this run_id.',
+            HINT = 'List runs with: SELECT run_id, status FROM model.runs ORDER BY run_id DESC;';
+  END IF;
+END $$;
 COMMENT ON FUNCTION model.run_status(bigint) IS 'Status, progress (0-1), current step, error text and worker of a transition run.';
 
 -- Runs whose worker stopped heartbeating go back to the queue (called by every worker); a run
@@ -57,30 +63,8 @@ $$;
 COMMENT ON FUNCTION model.requeue_stale_runs(interval, integer) IS
   'Put running runs whose worker has not sent a heartbeat for stale_after back in the queue (or fail them after max_attempts); returns how many.';
 
--- One view per finished run: the integrated model (zone B + transition + HR object) as
--- POLYGON Z rows with a part column, ready as a QGIS layer.
-CREATE OR REPLACE FUNCTION model._create_run_views(p_run_id bigint) RETURNS void
-LANGUAGE plpgsql AS $$
-DECLARE r model.runs;
-BEGIN
-  SELECT * INTO r FROM model.runs WHERE run_id = p_run_id;
-  EXECUTE format($v$
-    CREATE OR REPLACE VIEW model.%1$I AS
-      SELECT (f.face_id::bigint * 4 + 0) AS fid, 'lr'::text AS part, f.face_id, f.geom::geometry(PolygonZ, %3$s) AS geom
-        FROM lr_model.faces f
-       WHERE f.model_id = %4$s
-         AND NOT EXISTS (SELECT 1 FROM model.run_lr_faces s WHERE s.run_id = %2$s AND s.face_id = f.face_id)
-      UNION ALL
-      SELECT (t.face_id::bigint * 4 + 1), 'transition', t.face_id, t.geom::geometry(PolygonZ, %3$s)
-        FROM model.transition_faces t WHERE t.run_id = %2$s
-      UNION ALL
-      SELECT (f.face_id::bigint * 4 + 2), 'hr', f.face_id, f.geom::geometry(PolygonZ, %3$s)
-        FROM hr_model.faces f JOIN model.run_hr_faces s ON s.run_id = %2$s AND s.face_id = f.face_id AND s.zone = 'A'
-       WHERE f.model_id = %5$s
-    $v$, 'run_' || p_run_id || '_integrated', p_run_id, r.srid, r.lr_model_id, r.hr_model_id);
-  EXECUTE format('COMMENT ON VIEW model.%I IS %L', 'run_' || p_run_id || '_integrated',
-    format('collar run %s: integrated model (LR zone B, transition, HR object); fid is unique', p_run_id));
-END $$;
+-- The per-run layer views (model.run_<id>_integrated & co.) are made by sql/layers.sql.
+DROP FUNCTION IF EXISTS model._create_run_views(bigint);  -- replaced by model.create_run_layers
 
 CREATE OR REPLACE FUNCTION model.delete_run(run_id bigint) RETURNS void
 LANGUAGE plpgsql AS $$
@@ -97,11 +81,10 @@ COMMENT ON FUNCTION model.delete_run(bigint) IS 'Delete a run with its step-1 se
 -- The step-1 selections and the result partitions have no foreign key (speed, and no lock on
 -- model.runs while results are attached); they go with their run, however it is deleted.
 CREATE OR REPLACE FUNCTION model._delete_run_selections() RETURNS trigger
-LANGUAGE plpgsql AS $$
+LANGUAGE plpgsql SET client_min_messages = warning AS $$
 DECLARE id bigint;
 BEGIN
   FOR id IN SELECT run_id FROM old_runs LOOP
-    EXECUTE format('DROP VIEW IF EXISTS model.%I', 'run_' || id || '_integrated');
     EXECUTE format('DROP TABLE IF EXISTS model.%I, model.%I', 'transition_points_r' || id, 'transition_faces_r' || id);
   END LOOP;
   DELETE FROM model.run_hr_faces WHERE run_id IN (SELECT run_id FROM old_runs);

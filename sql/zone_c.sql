@@ -52,7 +52,7 @@ COMMENT ON FUNCTION model.zone_c(text, text) IS
 -- flood fills over shared edges that never cross a border edge. Seeds are the faces on the
 -- inner side of each directed border edge (loops are counter-clockwise, so "inner side" = left).
 CREATE OR REPLACE FUNCTION model._classify_hr_faces(p_run_id bigint) RETURNS void
-LANGUAGE plpgsql SET jit = off AS $$
+LANGUAGE plpgsql SET jit = off SET client_min_messages = warning AS $$
 DECLARE
   r model.runs;
   n_both bigint;

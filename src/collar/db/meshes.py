@@ -15,6 +15,7 @@ from psycopg import sql
 from collar.db.connect import translate
 from collar.db.bulk import attach_partition, copy_in, copy_out, new_partition
 from collar.db.geometry import pointz_ewkb, trianglez_ewkb
+from collar.db.layers import create_model_layers
 from collar.errors import InputError, ModelExistsError, ModelNotFoundError
 from collar.mesh import TriMesh
 from collar.ply import FACE_EXTRAS, VERTEX_EXTRAS
@@ -87,6 +88,7 @@ def load_mesh(
                 sql.SQL("UPDATE {}.models SET n_points = %s, n_faces = %s WHERE model_id = %s").format(s),
                 (mesh.n_vertices, mesh.n_faces, model_id),
             )
+            create_model_layers(conn, kind, model_id, mesh.n_faces, mesh.n_vertices, mesh.vertices[:, :2])
     except psycopg.Error as exc:
         raise translate(exc) from exc
     for table in (points, faces):

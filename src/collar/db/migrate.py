@@ -9,6 +9,7 @@ changed, so routine commands never take locks on busy tables.
 from __future__ import annotations
 
 import hashlib
+import importlib.resources
 import logging
 import os
 import re
@@ -27,14 +28,23 @@ _LOCK_KEY = 0x636F6C6C6172
 
 
 def resource_root() -> Path:
-    """The folder holding ``migrations/`` and ``sql/`` (the repository root when installed editable)."""
+    """The folder holding ``migrations/`` and ``sql/``.
+
+    An installed wheel carries them inside the package (``collar/sql``, ``collar/migrations``,
+    put there by setup.py), found through importlib.resources; an editable install reads the
+    top-level folders of the checkout, their source of truth. ``COLLAR_SQL_ROOT`` overrides both
+    (to try SQL from another tree).
+    """
     if env := os.environ.get("COLLAR_SQL_ROOT"):
         return Path(env)
-    here = Path(__file__).resolve()
-    for parent in here.parents:
-        if (parent / "migrations").is_dir() and (parent / "sql").is_dir():
+    installed = importlib.resources.files("collar")
+    if isinstance(installed, Path) and (installed / "migrations").is_dir() and (installed / "sql").is_dir():
+        return installed
+    for parent in Path(__file__).resolve().parents:
+        if (parent / "migrations").is_dir() and (parent / "sql").is_dir() and (parent / "pyproject.toml").is_file():
             return parent
-    raise DatabaseError("cannot find the migrations/ and sql/ folders", hint="set COLLAR_SQL_ROOT to the collar source tree")
+    raise DatabaseError("cannot find collar's migrations/ and sql/ folders",
+                        hint="reinstall collar (pip install collar), or set COLLAR_SQL_ROOT to a collar source tree")
 
 
 @dataclass(frozen=True)

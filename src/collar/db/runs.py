@@ -14,6 +14,7 @@ from psycopg.rows import dict_row
 
 from collar.db.borders import fetch_loops
 from collar.db.bulk import attach_partition, copy_in, copy_out, new_partition
+from collar.db.layers import create_run_layers
 from collar.db.geometry import pointz_ewkb, trianglez_ewkb
 from collar.errors import InputError
 
@@ -193,7 +194,7 @@ def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: 
         conn.execute(sql.SQL("CREATE INDEX ON {} USING gist (geom)").format(fcs))
         attach_partition(conn, m, "transition_points", pts, rid)
         attach_partition(conn, m, "transition_faces", fcs, rid)
-        conn.execute("SELECT model._create_run_views(%s)", (rid,))
+        create_run_layers(conn, rid, eps_max=(report.get("epsilon") or {}).get("value"))
         timings = {**timings, "write_s": time.perf_counter() - t0}
         report = {**report, "timings": {**report.get("timings", {}), "write_s": timings["write_s"]}}
         conn.execute(FINISH, {"run_id": rid, "counts": json.dumps(counts), "timings": json.dumps(timings),

@@ -1,0 +1,155 @@
+"""The layers GIS clients open: the per-model and per-run views of sql/layers.sql, their default
+QGIS styles in ``public.layer_styles``, and what a QGIS project needs to know about them."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import psycopg
+from psycopg.rows import dict_row
+
+from collar.errors import InputError
+from collar.gis.styles import GEOM_LINE, GEOM_POINT, GEOM_POLYGON, GEOMETRY_NAME, LayerFacts, Style, styles_for
+
+#: (what, wkb type, geometry type, style kind) of each per-run layer, drawing order top to bottom
+RUN_LAYERS = (
+    ("borders", "LineStringZ", GEOM_LINE, "borders"),
+    ("transition_points", "PointZ", GEOM_POINT, "transition_points"),
+    ("transition_faces", "PolygonZ", GEOM_POLYGON, "transition_faces"),
+    ("integrated", "PolygonZ", GEOM_POLYGON, "integrated"),
+)
+
+
+@dataclass(frozen=True)
+class Layer:
+    """One layer view as a client sees it."""
+
+    schema: str
+    name: str
+    wkb_type: str
+    srid: int
+    n_features: int  # -1: not counted
+    extent: tuple[float, float, float, float] | None
+    styles: tuple[Style, ...]
+    title: str
+
+
+def _plan_area(extent: tuple[float, float, float, float] | None) -> float:
+    return 0.0 if extent is None else max(extent[2] - extent[0], 0.0) * max(extent[3] - extent[1], 0.0)
+
+
+def write_styles(conn: psycopg.Connection, schema: str, table: str, styles: list[Style] | tuple[Style, ...]) -> None:
+    """Replace the styles of one layer in QGIS's layer_styles (QGIS opens the default one with the layer)."""
+    conn.execute("DELETE FROM public.layer_styles WHERE f_table_catalog = current_database() AND f_table_schema = %s "
+                 "AND f_table_name = %s AND f_geometry_column = 'geom'", (schema, table))
+    for st in styles:
+        conn.execute(
+            "INSERT INTO public.layer_styles (f_table_catalog, f_table_schema, f_table_name, f_geometry_column, stylename, "
+            "styleqml, useasdefault, description, type) "
+            "VALUES (current_database(), %s, %s, 'geom', %s, XMLPARSE(DOCUMENT %s), %s, %s, %s)",
+            (schema, table, st.name, st.qml, st.default, st.description, GEOMETRY_NAME[st.geometry]))
+
+
+def create_model_layers(conn: psycopg.Connection, kind: str, model_id: int, n_faces: int, n_points: int,
+                        xy: np.ndarray) -> list[str]:
+    """The views of a freshly loaded model (sql/layers.sql) and their default styles; ``xy`` its plan coordinates."""
+    names = conn.execute("SELECT model.create_model_layers(%s, %s)", (kind, model_id)).fetchone()[0]
+    extent = (float(xy[:, 0].min()), float(xy[:, 1].min()), float(xy[:, 0].max()), float(xy[:, 1].max())) if len(xy) else None
+    area = _plan_area(extent)
+    for qualified in names:
+        schema, table = qualified.split(".", 1)
+        what = table.rsplit("_", 1)[1]
+        if what == "faces":
+            facts = LayerFacts(f"{kind}_faces", n_faces, area)
+        elif what == "points":
+            facts = LayerFacts("points", n_points, area)
+        else:
+            facts = LayerFacts("borders", 0, area)
+        write_styles(conn, schema, table, styles_for(facts))
+    return names
+
+
+def create_run_layers(conn: psycopg.Connection, run_id: int, *, eps_max: float | None = None) -> list[str]:
+    """The views of a run whose results were just written, and their default styles (same transaction)."""
+    names = conn.execute("SELECT model.create_run_layers(%s)", (run_id,)).fetchone()[0]
+    write_run_styles(conn, run_id, eps_max=eps_max)
+    return names
+
+
+def write_run_styles(conn: psycopg.Connection, run_id: int, *, eps_max: float | None = None) -> None:
+    """Default styles of a run's layers, from what the run's results hold (Δz range; ε_max, else the report's)."""
+    n_pts, n_faces, xmin, ymin, xmax, ymax, dz_absmax, has_eps, reported_eps, lr_faces, lr_area = conn.execute(
+        """SELECT (SELECT count(*) FROM model.transition_points WHERE run_id = r.run_id),
+                  (SELECT count(*) FROM model.transition_faces WHERE run_id = r.run_id),
+                  min(p.x), min(p.y), max(p.x), max(p.y), max(abs(p.dz)), bool_or(p.eps IS NOT NULL),
+                  (r.report -> 'epsilon' ->> 'value')::float8, m.n_faces,
+                  ST_Area(ST_EstimatedExtent('lr_model', 'faces_m' || m.model_id, 'geom')::geometry)
+             FROM model.runs r JOIN lr_model.models m ON m.model_id = r.lr_model_id
+             LEFT JOIN model.transition_points p ON p.run_id = r.run_id
+            WHERE r.run_id = %s GROUP BY r.run_id, m.model_id""", (run_id,)).fetchone()
+    area = _plan_area(None if xmin is None else (xmin, ymin, xmax, ymax))
+    eps_max = eps_max or reported_eps
+    facts = {
+        "integrated": LayerFacts("integrated", int(lr_faces) + int(n_faces), float(lr_area or 0.0)),
+        "borders": LayerFacts("borders", 0, area),
+        "transition_faces": LayerFacts("transition_faces", int(n_faces), area, eps_max if has_eps else None, dz_absmax),
+        "transition_points": LayerFacts("transition_points", int(n_pts), area, eps_max if has_eps else None, dz_absmax),
+    }
+    for what, _, _, kind in RUN_LAYERS:
+        write_styles(conn, "model", f"run_{run_id}_{what}", styles_for(facts[kind]))
+
+
+def run_layers(conn: psycopg.Connection, run_id: int) -> tuple[dict, list[Layer]]:
+    """The run row (with model names) and its layers with counts, extents and stored styles, for a project."""
+    cur = conn.cursor(row_factory=dict_row)
+    run = cur.execute(
+        "SELECT r.run_id, r.status, r.srid, r.border_set, r.hr_model_id, r.lr_model_id, h.name AS hr_name, l.name AS lr_name "
+        "FROM model.runs r JOIN hr_model.models h ON h.model_id = r.hr_model_id "
+        "JOIN lr_model.models l ON l.model_id = r.lr_model_id WHERE r.run_id = %s", (run_id,)).fetchone()
+    if run is None:
+        err = InputError(f"run {run_id} does not exist", hint="list runs with: SELECT run_id, status FROM model.runs")
+        err.sqlstate = "CL040"  # type: ignore[attr-defined]
+        raise err
+    if conn.execute("SELECT to_regclass(%s)", (f"model.run_{run_id}_integrated",)).fetchone()[0] is None:
+        err = InputError(f"run {run_id} has no results yet (status {run['status']})",
+                         hint=f"wait for it: collar status {run_id}")
+        err.sqlstate = "CL041"  # type: ignore[attr-defined]
+        raise err
+    # counts and extents of the run's own layers only: the integrated and model layers span the
+    # whole terrain, whose full scan a project does not need
+    layers = [_layer(conn, "model", f"run_{run_id}_{what}", wkb, run["srid"], _run_title(what, run),
+                     measure=what != "integrated") for what, wkb, _, _ in RUN_LAYERS]
+    for kind, name_col, model_col in (("hr", "hr_name", "hr_model_id"), ("lr", "lr_name", "lr_model_id")):
+        table = conn.execute("SELECT model.layer_name(%s, 'faces', %s)", (run[name_col], run[model_col])).fetchone()[0]
+        layers.append(_layer(conn, f"{kind}_model", table, "PolygonZ", run["srid"],
+                             f"{kind.upper()} model {run[name_col]} (all faces)", measure=False))
+    return run, layers
+
+
+def _run_title(what: str, run: dict) -> str:
+    return {
+        "integrated": f"run {run['run_id']}: integrated model (LR, transition, HR)",
+        "transition_faces": f"run {run['run_id']}: transition faces",
+        "transition_points": f"run {run['run_id']}: transition vertices",
+        "borders": f"run {run['run_id']}: borders ({run['border_set']})",
+    }[what]
+
+
+def _layer(conn: psycopg.Connection, schema: str, table: str, wkb: str, srid: int, title: str, *,
+           measure: bool) -> Layer:
+    from psycopg import sql
+
+    n, xmin, ymin, xmax, ymax = -1, None, None, None, None
+    if measure:
+        n, xmin, ymin, xmax, ymax = conn.execute(
+            sql.SQL("SELECT n, ST_XMin(e), ST_YMin(e), ST_XMax(e), ST_YMax(e) "
+                    "FROM (SELECT count(*) AS n, ST_Extent(geom) AS e FROM {}) s").format(sql.Identifier(schema, table))).fetchone()
+    rows = conn.execute(
+        "SELECT stylename, styleqml::text, useasdefault, description, type FROM public.layer_styles "
+        "WHERE f_table_catalog = current_database() AND f_table_schema = %s AND f_table_name = %s "
+        "ORDER BY useasdefault DESC, id", (schema, table)).fetchall()
+    geometry = {v: k for k, v in GEOMETRY_NAME.items()}
+    styles = tuple(Style(r[0], r[1], bool(r[2]), r[3] or "", geometry.get(r[4], GEOM_POLYGON)) for r in rows)
+    extent = None if xmin is None else (float(xmin), float(ymin), float(xmax), float(ymax))
+    return Layer(schema, table, wkb, srid, int(n), extent, styles, title)

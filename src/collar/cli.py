@@ -321,6 +321,28 @@ def cancel(run_id: int, dsn: str | None, data_dir: Path | None) -> None:
     click.echo(f"run {run_id} cancelled")
 
 
+@cli.command("qgis")
+@click.argument("run_id", type=int)
+@click.option("-o", "--output", type=click.Path(path_type=Path), required=True, help="Project file to write (.qgz or .qgs).")
+@dsn_option
+@data_dir_option
+def qgis(run_id: int, output: Path, dsn: str | None, data_dir: Path | None) -> None:
+    """Write a QGIS project of a finished run: its layers with their styles, the model's CRS, no prompts."""
+    from collar.db.connect import translate
+    from collar.db.layers import run_project
+    from collar.gis.project import write_qgz
+
+    import psycopg
+
+    conn = _connect(dsn, data_dir)
+    try:
+        xml, layers = run_project(conn, run_id)
+    except psycopg.Error as exc:
+        raise translate(exc) from exc
+    write_qgz(output, xml)
+    click.echo(f"wrote {output}: {len(layers)} layers ({', '.join(f'{lyr.schema}.{lyr.name}' for lyr in layers)})")
+
+
 @cli.command("run")
 @click.option("--hr", "hr_file", type=click.Path(path_type=Path), required=True, help="HR mesh (PLY).")
 @click.option("--lr", "lr_file", type=click.Path(path_type=Path), required=True, help="LR terrain TIN (PLY).")

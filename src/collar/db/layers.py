@@ -3,6 +3,7 @@ QGIS styles in ``public.layer_styles``, and what a QGIS project needs to know ab
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -153,3 +154,64 @@ def _layer(conn: psycopg.Connection, schema: str, table: str, wkb: str, srid: in
     styles = tuple(Style(r[0], r[1], bool(r[2]), r[3] or "", geometry.get(r[4], GEOM_POLYGON)) for r in rows)
     extent = None if xmin is None else (float(xmin), float(ymin), float(xmax), float(ymax))
     return Layer(schema, table, wkb, srid, int(n), extent, styles, title)
+
+
+def write_model_styles(conn: psycopg.Connection, kind: str, model_id: int) -> None:
+    """Default styles of a model's layers from its registry row (for models loaded before styles existed)."""
+    s = f"{kind}_model"
+    name, n_faces, n_points, area = conn.execute(
+        f"SELECT name, n_faces, n_points, ST_Area(ST_EstimatedExtent('{s}', 'faces_m' || model_id, 'geom')::geometry) "
+        f"FROM {s}.models WHERE model_id = %s", (model_id,)).fetchone()
+    whats = [("faces", LayerFacts(f"{kind}_faces", n_faces, float(area or 0.0))),
+             ("points", LayerFacts("points", n_points, float(area or 0.0)))]
+    if kind == "hr":
+        whats.append(("borders", LayerFacts("borders", 0, 0.0)))
+    for what, facts in whats:
+        table = conn.execute("SELECT model.layer_name(%s, %s, %s)", (name, what, model_id)).fetchone()[0]
+        write_styles(conn, s, table, styles_for(facts))
+
+
+def run_project(conn: psycopg.Connection, run_id: int) -> tuple[str, list[Layer]]:
+    """The QGIS project XML of a finished run (styles written first where a layer has none)."""
+    from collar.gis.project import Crs, ProjectLayer, layer_id, postgres_uri, project_xml
+
+    run, layers = run_layers(conn, run_id)
+    if any(not lyr.styles for lyr in layers):
+        with conn.transaction():
+            write_run_styles(conn, run_id)
+            write_model_styles(conn, "hr", run["hr_model_id"])
+            write_model_styles(conn, "lr", run["lr_model_id"])
+        run, layers = run_layers(conn, run_id)
+    params = conn.info.get_parameters()
+    visible = {f"run_{run_id}_integrated", f"run_{run_id}_borders"}
+    project_layers = [
+        ProjectLayer(layer_id(lyr.name), lyr.title,
+                     postgres_uri(params, lyr.schema, lyr.name, srid=lyr.srid, wkb_type=lyr.wkb_type),
+                     lyr.wkb_type, lyr.name in visible, lyr.extent,
+                     tuple((st.name, st.qml) for st in lyr.styles))
+        for lyr in layers]
+    faces = next(lyr for lyr in layers if lyr.name == f"run_{run_id}_transition_faces")
+    view = None
+    if faces.extent:
+        x0, y0, x1, y1 = faces.extent
+        pad = 0.25 * max(x1 - x0, y1 - y0)
+        view = (x0 - pad, y0 - pad, x1 + pad, y1 + pad)
+    title = f"collar run {run_id}: HR {run['hr_name']} in LR {run['lr_name']}"
+    crs = _crs(conn, run["srid"])
+    return project_xml(title, crs, project_layers, view), layers
+
+
+def _crs(conn: psycopg.Connection, srid: int) -> "Crs":
+    """The CRS from spatial_ref_sys for a project. PostGIS keeps WKT1 with a TOWGS84 clause, from
+    which QGIS 3.22 builds an unnamed bound CRS (authid ''; layers in EPSG:N would then ask for a
+    datum transformation); without the clause it identifies the EPSG code itself."""
+    from collar.gis.project import Crs
+
+    row = conn.execute("SELECT auth_name, srtext, proj4text, split_part(srtext, '\"', 2) FROM spatial_ref_sys "
+                       "WHERE srid = %s", (srid,)).fetchone()
+    if row is None:
+        return Crs(srid)
+    auth, wkt, proj4, name = row
+    if auth == "EPSG":
+        wkt = re.sub(r",TOWGS84\[[^\]]*\]", "", wkt)
+    return Crs(srid, wkt, proj4, name)

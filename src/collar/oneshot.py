@@ -13,10 +13,12 @@ from typing import Iterator
 from collar.db import runs as q
 from collar.db.borders import load_borders_file
 from collar.db.connect import connect, resolve_dsn
+from collar.db.layers import run_layer_names
 from collar.db.meshes import load_mesh
 from collar.db.results import fetch_transition, run_row, transition_mesh
 from collar.errors import RunFailedError
 from collar.ply import read_ply, write_ply
+from collar.report_html import write_report_html
 from collar.tolerance import DEFAULT, Tolerance
 from collar.worker import assemble_integrated, process_run, worker_name
 
@@ -113,10 +115,13 @@ def one_shot(*, hr_file: Path, lr_file: Path, borders_file: Path, out_dir: Path,
     timings["total_s"] = time.perf_counter() - t_start
 
     report = dict(row["report"] or {})
+    report["integrated"] = _part_counts(integrated)
+    report["layers"] = run_layer_names(conn, run_id)
     report["command_timings"] = timings
     report["files"] = {"transition": "transition.ply", "integrated": "integrated.ply", **pictures}
     report["inputs"] = {"hr": str(hr_file), "lr": str(lr_file), "borders": str(borders_file), "srid": srid}
     (out_dir / "report.json").write_text(json.dumps(report, indent=2, default=str))
+    write_report_html(out_dir, report)
     passed = sum(1 for c in report.get("checks", []) if c.get("passed") is True)
     failed = [c["name"] for c in report.get("checks", []) if c.get("passed") is False]
     return (f"run {run_id}: {len(faces)} transition faces, {len(vertices['x'])} vertices; "
@@ -128,16 +133,27 @@ def _pictures(out_dir: Path, integrated, vertices: dict, faces) -> dict[str, str
     """Plan view, d_n map and density plot next to the PLYs (names relative to out_dir)."""
     import numpy as np
 
-    from collar.plots import plot_d_n, plot_density, plot_plan
+    from collar.plots import plot_d_n, plot_density, plot_plan, plot_relief
 
     xyz = np.column_stack([vertices["x"], vertices["y"], vertices["z"]])
     plot_plan(integrated, out_dir / "view.png")
     plot_d_n(xyz, faces, vertices["d_n"], out_dir / "d_n.png")
     plot_density(xyz, faces, vertices["d_n"], out_dir / "density.png")
-    files = {"view": "view.png", "d_n_map": "d_n.png", "density": "density.png"}
+    plot_relief(integrated, out_dir / "relief.png")
+    files = {"relief": "relief.png", "view": "view.png", "d_n_map": "d_n.png", "density": "density.png"}
     if (out_dir / "simplification_curve.png").exists():
         files["simplification_curve"] = "simplification_curve.png"
     return files
+
+
+def _part_counts(integrated) -> dict[str, int]:
+    """Faces of the integrated model per part, as assembled here (the layers must show as many)."""
+    import numpy as np
+
+    from collar.gis.styles import PART_NAMES
+
+    part = np.asarray(integrated.face_data["part"])
+    return {"faces": int(len(part)), **{f"{name}_faces": int((part == code).sum()) for code, name in PART_NAMES.items()}}
 
 
 def _wait(conn, run_id: int, timeout_s: float = 3600.0) -> None:

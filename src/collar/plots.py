@@ -84,3 +84,73 @@ def plot_density(xyz: np.ndarray, faces: np.ndarray, d_n: np.ndarray, path: str 
     fig.savefig(path)
     plt.close(fig)
     return means
+
+
+#: where nothing is drawn in the relief view: a crack or a height step shows in this colour
+RELIEF_GAP_RGB = (255, 0, 255)
+
+
+def relief_image(integrated: TriMesh, *, width: int = 900, elevation_deg: float = 45.0, exaggeration: float = 1.5,
+                 window: tuple[float, float, float, float] | None = None) -> np.ndarray:
+    """Shaded-relief oblique view of the integrated model in the paper's colours, (H, W, 3) uint8.
+
+    Seen from the south at ``elevation_deg`` with heights exaggerated: a gap in plan (a crack)
+    and a height step between neighbouring faces both leave a line of background, magenta
+    (:data:`RELIEF_GAP_RGB`), where a seamless model shows none. Faces are shaded by a light from
+    the north-west (hillshade), drawn far to near without antialiasing, so shared edges leave no
+    seam of their own. ``window`` (plan xmin, ymin, xmax, ymax) defaults to the transition and HR
+    parts plus a quarter margin.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import PolyCollection
+
+    part = np.asarray(integrated.face_data["part"])
+    rgb = np.column_stack([integrated.face_data[c] for c in ("red", "green", "blue")]).astype(np.float64) / 255.0
+    v = integrated.vertices - integrated.vertices.mean(axis=0)
+    tri = v[integrated.faces]  # (F, 3, 3)
+    if window is None:
+        near = tri[part != 0][:, :, :2].reshape(-1, 2)
+        lo, hi = near.min(axis=0), near.max(axis=0)
+        pad = 0.25 * (hi - lo).max()
+        lo, hi = lo - pad, hi + pad
+    else:
+        centre = integrated.vertices[:, :2].mean(axis=0)
+        lo, hi = np.array(window[:2]) - centre, np.array(window[2:]) - centre
+    centroid = tri[:, :, :2].mean(axis=1)
+    keep = np.all((centroid >= lo) & (centroid <= hi), axis=1)
+    tri, rgb = tri[keep], rgb[keep]
+    tri = tri * np.array([1.0, 1.0, exaggeration])
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True) + 1e-300
+    az, alt = np.radians(315.0), np.radians(45.0)
+    light = np.array([np.sin(az) * np.cos(alt), np.cos(az) * np.cos(alt), np.sin(alt)])
+    shade = np.clip(np.abs(normal @ light), 0.0, 1.0)
+    colour = rgb * (0.3 + 0.7 * shade)[:, None]
+    e = np.radians(elevation_deg)
+    screen = np.stack([tri[:, :, 0], tri[:, :, 1] * np.sin(e) + tri[:, :, 2] * np.cos(e)], axis=2)
+    order = np.argsort(-centroid[keep][:, 1], kind="stable")  # far (north) first
+    span = screen.reshape(-1, 2)
+    (u0, w0), (u1, w1) = span.min(axis=0), span.max(axis=0)
+    height = max(int(width * (w1 - w0) / max(u1 - u0, 1e-12)), 1)
+    fig = plt.figure(figsize=(width / 100, height / 100), dpi=100)
+    ax = fig.add_axes((0, 0, 1, 1))
+    ax.set_facecolor(np.array(RELIEF_GAP_RGB) / 255.0)
+    fig.patch.set_facecolor(np.array(RELIEF_GAP_RGB) / 255.0)
+    ax.add_collection(PolyCollection(screen[order], facecolors=colour[order], edgecolors="none", antialiased=False))
+    ax.set_xlim(u0, u1)
+    ax.set_ylim(w0, w1)
+    ax.axis("off")
+    fig.canvas.draw()
+    img = np.asarray(fig.canvas.buffer_rgba())[:, :, :3].copy()
+    plt.close(fig)
+    return img
+
+
+def plot_relief(integrated: TriMesh, path: str | Path, **kw: object) -> None:
+    """:func:`relief_image` saved as PNG."""
+    import matplotlib.image
+
+    matplotlib.image.imsave(path, relief_image(integrated, **kw))  # type: ignore[arg-type]

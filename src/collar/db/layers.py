@@ -215,3 +215,15 @@ def _crs(conn: psycopg.Connection, srid: int) -> "Crs":
     if auth == "EPSG":
         wkt = re.sub(r",TOWGS84\[[^\]]*\]", "", wkt)
     return Crs(srid, wkt, proj4, name)
+
+
+def run_layer_names(conn: psycopg.Connection, run_id: int) -> list[str]:
+    """Qualified names of a finished run's layers and of its models' layers."""
+    rows = conn.execute(
+        "SELECT 'model.run_' || r.run_id || '_' || w FROM model.runs r, unnest(%s::text[]) w WHERE r.run_id = %s "
+        "UNION ALL SELECT 'hr_model.' || model.layer_name(h.name, w, h.model_id) FROM model.runs r "
+        "JOIN hr_model.models h ON h.model_id = r.hr_model_id, unnest(ARRAY['faces', 'points', 'borders']) w WHERE r.run_id = %s "
+        "UNION ALL SELECT 'lr_model.' || model.layer_name(l.name, w, l.model_id) FROM model.runs r "
+        "JOIN lr_model.models l ON l.model_id = r.lr_model_id, unnest(ARRAY['faces', 'points']) w WHERE r.run_id = %s",
+        ([what for what, *_ in RUN_LAYERS], run_id, run_id, run_id)).fetchall()
+    return [r[0] for r in rows]

@@ -4,7 +4,8 @@
 -- geometry (models differ in SRID), so QGIS and GDAL see SRID 0 there, and GDAL lists only the
 -- partitions. Each view casts geom to geometry(<type>Z, <srid>) (geometry_columns then reports
 -- the SRID), starts with an integer column ogc_fid (the column GDAL takes as FID on a view, and
--- the first integer column QGIS's browser and DB Manager offer as key) and has a readable name:
+-- the first integer column QGIS's browser and DB Manager offer as key; 1-based, since GDAL's
+-- GeoPackage writer does not keep a FID 0) and has a readable name:
 --   hr_model.<model>_faces / _points / _borders, lr_model.<model>_faces / _points,
 --   model.run_<id>_integrated / _transition_faces / _transition_points / _borders.
 -- The cast hides the plain geom index from the planner, so each layer's partition gets a GiST
@@ -21,7 +22,7 @@
 CREATE OR REPLACE FUNCTION model._doc(p_kind text, p_col text) RETURNS text
 LANGUAGE sql IMMUTABLE AS $$
   SELECT d.doc FROM (VALUES
-    ('*', 'ogc_fid', 'feature id, unique in this layer: the key QGIS and GDAL use'),
+    ('*', 'ogc_fid', 'feature id, unique in this layer and >= 1 (GeoPackage keeps it): the key QGIS and GDAL use'),
     ('*', 'model_id', 'model of this row (models.model_id of the same schema)'),
     ('*', 'run_id', 'transition run (model.runs.run_id)'),
     ('*', 'vertex_id', 'vertex number, the 0-based PLY vertex index of its mesh'),
@@ -224,7 +225,7 @@ BEGIN
 
   v := model.layer_name(m.name, 'faces', model_id);
   PERFORM model._layer_view(s, v, 'faces', format(
-    'SELECT f.face_id AS ogc_fid, f.face_id, f.v1, f.v2, f.v3, f.red, f.green, f.blue,
+    'SELECT f.face_id + 1 AS ogc_fid, f.face_id, f.v1, f.v2, f.v3, f.red, f.green, f.blue,
             f.geom::geometry(PolygonZ, %s) AS geom
        FROM %I.faces f WHERE f.model_id = %s', m.srid, s, model_id),
     format('collar: triangles of %s model %L (%s faces, SRID %s) as a QGIS/GDAL layer', upper(kind), m.name, m.n_faces, m.srid));
@@ -232,7 +233,7 @@ BEGIN
 
   v := model.layer_name(m.name, 'points', model_id);
   PERFORM model._layer_view(s, v, 'points', format(
-    'SELECT p.vertex_id AS ogc_fid, p.vertex_id, p.x, p.y, p.z, p.geom::geometry(PointZ, %s) AS geom
+    'SELECT p.vertex_id + 1 AS ogc_fid, p.vertex_id, p.x, p.y, p.z, p.geom::geometry(PointZ, %s) AS geom
        FROM %I.points p WHERE p.model_id = %s', m.srid, s, model_id),
     format('collar: vertices of %s model %L (%s vertices, SRID %s) as a QGIS/GDAL layer', upper(kind), m.name, m.n_points, m.srid));
   made := made || format('%s.%s', s, v);
@@ -281,23 +282,23 @@ BEGIN
 
   -- zone B (LR faces the run did not import) + transition + HR object (zone A)
   PERFORM model._layer_view('model', p || '_integrated', 'integrated', format($v$
-      SELECT f.face_id::bigint * 4 + 0 AS ogc_fid, 'lr'::text AS part, 0::smallint AS part_code, f.face_id,
+      SELECT f.face_id::bigint * 4 + 1 AS ogc_fid, 'lr'::text AS part, 0::smallint AS part_code, f.face_id,
              f.geom::geometry(PolygonZ, %1$s) AS geom
         FROM lr_model.faces f
        WHERE f.model_id = %3$s
          AND NOT EXISTS (SELECT 1 FROM model.run_lr_faces s WHERE s.run_id = %2$s AND s.face_id = f.face_id)
       UNION ALL
-      SELECT t.face_id::bigint * 4 + 1, 'transition', 1::smallint, t.face_id, t.geom::geometry(PolygonZ, %1$s)
+      SELECT t.face_id::bigint * 4 + 2, 'transition', 1::smallint, t.face_id, t.geom::geometry(PolygonZ, %1$s)
         FROM model.transition_faces t WHERE t.run_id = %2$s
       UNION ALL
-      SELECT f.face_id::bigint * 4 + 2, 'hr', 2::smallint, f.face_id, f.geom::geometry(PolygonZ, %1$s)
+      SELECT f.face_id::bigint * 4 + 3, 'hr', 2::smallint, f.face_id, f.geom::geometry(PolygonZ, %1$s)
         FROM hr_model.faces f JOIN model.run_hr_faces s ON s.run_id = %2$s AND s.face_id = f.face_id AND s.zone = 'A'
        WHERE f.model_id = %4$s$v$, r.srid, run_id, r.lr_model_id, r.hr_model_id),
     format('collar run %s: integrated model of LR %L and HR %L (SRID %s): LR terrain (zone B), transition surface, HR object (zone A); style by part',
            run_id, r.lr_name, r.hr_name, r.srid));
 
   PERFORM model._layer_view('model', p || '_transition_faces', 'transition_faces', format($v$
-      SELECT t.face_id AS ogc_fid, t.face_id, t.v1, t.v2, t.v3,
+      SELECT t.face_id + 1 AS ogc_fid, t.face_id, t.v1, t.v2, t.v3,
              (a.d_n + b.d_n + c.d_n) / 3 AS d_n, (a.lambda + b.lambda + c.lambda) / 3 AS lambda,
              (a.eps + b.eps + c.eps) / 3 AS eps, (a.dz + b.dz + c.dz) / 3 AS dz,
              ST_Area(t.geom) AS area, t.geom::geometry(PolygonZ, %1$s) AS geom
@@ -310,7 +311,7 @@ BEGIN
            run_id, r.lr_name, r.hr_name));
 
   PERFORM model._layer_view('model', p || '_transition_points', 'transition_points', format($v$
-      SELECT v.vertex_id AS ogc_fid, v.vertex_id, v.x, v.y, v.z, v.z_low, v.z_high, v.dz, v.d_n, v.lambda, v.eps,
+      SELECT v.vertex_id + 1 AS ogc_fid, v.vertex_id, v.x, v.y, v.z, v.z_low, v.z_high, v.dz, v.d_n, v.lambda, v.eps,
              v.origin, (ARRAY['hr', 'lr', 'crossing'])[v.origin + 1] AS origin_name, v.source_vertex_id,
              v.geom::geometry(PointZ, %1$s) AS geom
         FROM model.transition_points v WHERE v.run_id = %2$s$v$, r.srid, run_id),

@@ -87,3 +87,9 @@ def shared_data() -> Path:
     from conftest_data import require_shared
 
     return require_shared()
+
+
+@pytest.fixture(scope="session")
+def cluster() -> Cluster:
+    """The session's test cluster (for fixtures that need a database of their own for a whole session)."""
+    return CLUSTER

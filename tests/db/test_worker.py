@@ -456,7 +456,7 @@ def test_done_run_has_results_report_and_integrated_view(case_db: psycopg.Connec
     # status via the SQL API
     st = case_db.execute("SELECT status, progress, step, error, worker FROM model.run_status(%s)", (r,)).fetchone()
     assert st == ("done", 1.0, "done", None, worker.worker_name())
-    # the per-run view: zone B + transition + HR object, one SRID, unique fid
+    # the per-run view: zone B + transition + HR object, one SRID, unique ogc_fid
     view = f"model.run_{r}_integrated"
     parts = dict(case_db.execute(f"SELECT part, count(*) FROM {view} GROUP BY part").fetchall())
     assert set(parts) == {"lr", "transition", "hr"}
@@ -466,7 +466,7 @@ def test_done_run_has_results_report_and_integrated_view(case_db: psycopg.Connec
     n_imported = case_db.execute("SELECT count(*) FROM model.run_lr_faces WHERE run_id = %s", (r,)).fetchone()[0]
     assert parts["lr"] == n_lr - n_imported
     assert case_db.execute(f"SELECT array_agg(DISTINCT ST_SRID(geom)) FROM {view}").fetchone()[0] == [SRID]
-    assert case_db.execute(f"SELECT count(*) = count(DISTINCT fid) FROM {view}").fetchone()[0]
+    assert case_db.execute(f"SELECT count(*) = count(DISTINCT ogc_fid) FROM {view}").fetchone()[0]
     gc = case_db.execute("SELECT srid, type, coord_dimension FROM geometry_columns "
                          "WHERE f_table_schema = 'model' AND f_table_name = %s", (f"run_{r}_integrated",)).fetchone()
     assert gc == (SRID, "POLYGON", 3)

@@ -9,6 +9,7 @@ The test (tests/gis/test_qgis_gdal.py) asserts on the output; this script only o
 """
 
 import json
+import os
 import sys
 
 from qgis.core import (
@@ -109,5 +110,7 @@ if spec.get("gpkg"):
         result["gpkg"][table] = describe(layer)
 
 result["log"] = [m for m in log if "PostGIS" in m or "OGR" in m][:20]
-print(json.dumps(result))
-app.exitQgis()
+print(json.dumps(result), flush=True)
+# QGIS 3.22 can crash in its own teardown (exitQgis, Qt object destruction) once the work is
+# done; the result is out, so leave without it
+os._exit(0)

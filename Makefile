@@ -8,6 +8,7 @@ STAMP  := $(VENV)/.installed
 
 deps:
 	@bash .ci/install-postgis.sh
+	@bash .ci/install-clients.sh
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)

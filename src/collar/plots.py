@@ -86,20 +86,71 @@ def plot_density(xyz: np.ndarray, faces: np.ndarray, d_n: np.ndarray, path: str 
     return means
 
 
-#: where nothing is drawn in the relief view: a crack or a height step shows in this colour
+#: where no face covers the ground in the relief view (a gap in plan shows in this colour)
 RELIEF_GAP_RGB = (255, 0, 255)
 
 
-def relief_image(integrated: TriMesh, *, width: int = 900, elevation_deg: float = 45.0, exaggeration: float = 1.5,
+def relief_image(integrated: TriMesh, *, width: int = 900, exaggeration: float = 3.0,
                  window: tuple[float, float, float, float] | None = None) -> np.ndarray:
-    """Shaded-relief oblique view of the integrated model in the paper's colours, (H, W, 3) uint8.
+    """Shaded relief of the integrated model in the paper's colours, plan view, (H, W, 3) uint8.
 
-    Seen from the south at ``elevation_deg`` with heights exaggerated: a gap in plan (a crack)
-    and a height step between neighbouring faces both leave a line of background, magenta
-    (:data:`RELIEF_GAP_RGB`), where a seamless model shows none. Faces are shaded by a light from
-    the north-west (hillshade), drawn far to near without antialiasing, so shared edges leave no
-    seam of their own. ``window`` (plan xmin, ymin, xmax, ymax) defaults to the transition and HR
-    parts plus a quarter margin.
+    The TIN is sampled on a pixel grid (the face under each pixel centre, its plane's height),
+    then hill-shaded from the grid's own gradient (light from the north-west at 45°, heights
+    exaggerated, slopes steeper than ~75° darkened): a height step between neighbouring faces is a
+    one-pixel cliff and shows as a dark line whatever its direction, a gap in plan leaves magenta
+    (:data:`RELIEF_GAP_RGB`) pixels; a seamless model shows neither. ``window`` (plan xmin, ymin,
+    xmax, ymax) defaults to the transition and HR parts plus a quarter margin.
+    """
+    part = np.asarray(integrated.face_data["part"])
+    rgb = np.column_stack([integrated.face_data[c] for c in ("red", "green", "blue")]).astype(np.float64)
+    centre = integrated.vertices.mean(axis=0)
+    v = integrated.vertices - centre
+    tri = v[integrated.faces]
+    if window is None:
+        near = tri[part != 0][:, :, :2].reshape(-1, 2)
+        lo, hi = near.min(axis=0), near.max(axis=0)
+        pad = 0.25 * (hi - lo).max()
+        lo, hi = lo - pad, hi + pad
+    else:
+        lo, hi = np.array(window[:2]) - centre[:2], np.array(window[2:]) - centre[:2]
+    keep = np.any(np.all((tri[:, :, :2] >= lo) & (tri[:, :, :2] <= hi), axis=2), axis=1)
+    faces, tri, rgb = integrated.faces[keep], tri[keep], rgb[keep]
+    pixel = (hi[0] - lo[0]) / width
+    height = max(int(round((hi[1] - lo[1]) / pixel)), 1)
+    xs = lo[0] + (np.arange(width) + 0.5) * pixel
+    ys = hi[1] - (np.arange(height) + 0.5) * pixel  # row 0 at the top (north)
+    gx, gy = np.meshgrid(xs, ys)
+    found = _face_under_pixels(tri[:, :, :2], (lo[0], lo[1], hi[0], lo[1] + height * pixel), width, height)
+    # the plane of each face: z = a x + b y + c
+    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    n = np.cross(e1, e2)
+    nz = np.where(np.abs(n[:, 2]) > 1e-300, n[:, 2], 1.0)
+    a, b = -n[:, 0] / nz, -n[:, 1] / nz
+    c = tri[:, 0, 2] - a * tri[:, 0, 0] - b * tri[:, 0, 1]
+    hit = found >= 0
+    f = np.where(hit, found, 0)
+    z = np.where(hit, a[f] * gx + b[f] * gy + c[f], np.nan)
+    zf = np.where(hit, z, np.nanmean(z) if hit.any() else 0.0) * exaggeration
+    dzdy, dzdx = np.gradient(zf, pixel)
+    dzdy = -dzdy  # rows run north to south
+    az, alt = np.radians(315.0), np.radians(45.0)
+    lx, ly, lz = np.sin(az) * np.cos(alt), np.cos(az) * np.cos(alt), np.sin(alt)
+    grad = np.sqrt(1 + dzdx ** 2 + dzdy ** 2)
+    shade = np.clip((-dzdx * lx - dzdy * ly + lz) / grad, 0.0, 1.0)
+    # cliffs dark whichever way they face: a step lit by the sun would otherwise be a faint line
+    shade *= 1.0 - 0.7 * np.clip((grad - 1.0) / 3.0, 0.0, 1.0)
+    img = np.clip(rgb[f] * (0.25 + 0.75 * shade)[:, :, None], 0, 255)  # flat ground: 0.78 of its colour
+    img[~hit] = RELIEF_GAP_RGB
+    return img.astype(np.uint8)
+
+
+def _face_under_pixels(tri_xy: np.ndarray, window: tuple[float, float, float, float], width: int,
+                       height: int) -> np.ndarray:
+    """Index of the face covering each pixel centre (-1: none), (height, width) int64, row 0 north.
+
+    Drawn by Agg, each face filled with its index + 1 as a 24-bit colour, without antialiasing:
+    fast for millions of faces, and unlike a point locator it takes a broken mesh (duplicate seam
+    vertices, overlaps), which is what this picture must show.
     """
     import matplotlib
 
@@ -107,46 +158,22 @@ def relief_image(integrated: TriMesh, *, width: int = 900, elevation_deg: float 
     import matplotlib.pyplot as plt
     from matplotlib.collections import PolyCollection
 
-    part = np.asarray(integrated.face_data["part"])
-    rgb = np.column_stack([integrated.face_data[c] for c in ("red", "green", "blue")]).astype(np.float64) / 255.0
-    v = integrated.vertices - integrated.vertices.mean(axis=0)
-    tri = v[integrated.faces]  # (F, 3, 3)
-    if window is None:
-        near = tri[part != 0][:, :, :2].reshape(-1, 2)
-        lo, hi = near.min(axis=0), near.max(axis=0)
-        pad = 0.25 * (hi - lo).max()
-        lo, hi = lo - pad, hi + pad
-    else:
-        centre = integrated.vertices[:, :2].mean(axis=0)
-        lo, hi = np.array(window[:2]) - centre, np.array(window[2:]) - centre
-    centroid = tri[:, :, :2].mean(axis=1)
-    keep = np.all((centroid >= lo) & (centroid <= hi), axis=1)
-    tri, rgb = tri[keep], rgb[keep]
-    tri = tri * np.array([1.0, 1.0, exaggeration])
-    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    normal /= np.linalg.norm(normal, axis=1, keepdims=True) + 1e-300
-    az, alt = np.radians(315.0), np.radians(45.0)
-    light = np.array([np.sin(az) * np.cos(alt), np.cos(az) * np.cos(alt), np.sin(alt)])
-    shade = np.clip(np.abs(normal @ light), 0.0, 1.0)
-    colour = rgb * (0.3 + 0.7 * shade)[:, None]
-    e = np.radians(elevation_deg)
-    screen = np.stack([tri[:, :, 0], tri[:, :, 1] * np.sin(e) + tri[:, :, 2] * np.cos(e)], axis=2)
-    order = np.argsort(-centroid[keep][:, 1], kind="stable")  # far (north) first
-    span = screen.reshape(-1, 2)
-    (u0, w0), (u1, w1) = span.min(axis=0), span.max(axis=0)
-    height = max(int(width * (w1 - w0) / max(u1 - u0, 1e-12)), 1)
+    code = np.arange(1, len(tri_xy) + 1)
+    # +0.25: Agg's float-to-byte conversion gives the same byte whether it rounds or truncates
+    colour = np.column_stack([(code >> 16) & 255, (code >> 8) & 255, code & 255]).astype(np.float64)
+    colour = np.minimum((colour + 0.25) / 255.0, 1.0)
     fig = plt.figure(figsize=(width / 100, height / 100), dpi=100)
     ax = fig.add_axes((0, 0, 1, 1))
-    ax.set_facecolor(np.array(RELIEF_GAP_RGB) / 255.0)
-    fig.patch.set_facecolor(np.array(RELIEF_GAP_RGB) / 255.0)
-    ax.add_collection(PolyCollection(screen[order], facecolors=colour[order], edgecolors="none", antialiased=False))
-    ax.set_xlim(u0, u1)
-    ax.set_ylim(w0, w1)
+    ax.set_facecolor((0, 0, 0))
+    fig.patch.set_facecolor((0, 0, 0))
+    ax.add_collection(PolyCollection(tri_xy, facecolors=colour, edgecolors="none", antialiased=False))
+    ax.set_xlim(window[0], window[2])
+    ax.set_ylim(window[1], window[3])
     ax.axis("off")
     fig.canvas.draw()
-    img = np.asarray(fig.canvas.buffer_rgba())[:, :, :3].copy()
+    buf = np.asarray(fig.canvas.buffer_rgba())[:height, :width, :3].astype(np.int64)
     plt.close(fig)
-    return img
+    return ((buf[:, :, 0] << 16) | (buf[:, :, 1] << 8) | buf[:, :, 2]) - 1
 
 
 def plot_relief(integrated: TriMesh, path: str | Path, **kw: object) -> None:

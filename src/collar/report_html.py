@@ -14,8 +14,9 @@ from pathlib import Path
 from typing import Any
 
 _PICTURES = [
-    ("relief", "Shaded relief of the integrated model (LR green, transition blue, HR yellow), seen from the south "
-               "with heights exaggerated; a crack or a height step would show as a magenta line"),
+    ("relief", "Shaded relief of the integrated model (LR green, transition blue, HR yellow), heights exaggerated "
+               "x3: a height step between faces would show as a dark line, a gap as magenta; the object's own walls "
+               "are dark lines too"),
     ("view", "Plan view of the integrated model in the paper's colours"),
     ("d_n_map", "Normalised distance d_n on the transition surface: 1 at the inner border (HR), 0 at the outer border (LR)"),
     ("density", "Mean triangle size against d_n: it falls towards the object"),

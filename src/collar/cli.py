@@ -392,11 +392,11 @@ def cancel(run_id: int, dsn: str | None, data_dir: Path | None) -> None:
 @data_dir_option
 def qgis(run_id: int, output: Path, dsn: str | None, data_dir: Path | None) -> None:
     """Write a QGIS project of a finished run: its layers with their styles, the model's CRS, no prompts."""
+    import psycopg
+
     from collar.db.connect import translate
     from collar.db.layers import run_project
     from collar.gis.project import write_qgz
-
-    import psycopg
 
     conn = _connect(dsn, data_dir)
     try:

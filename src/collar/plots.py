@@ -114,7 +114,7 @@ def relief_image(integrated: TriMesh, *, width: int = 900, exaggeration: float =
     else:
         lo, hi = np.array(window[:2]) - centre[:2], np.array(window[2:]) - centre[:2]
     keep = np.any(np.all((tri[:, :, :2] >= lo) & (tri[:, :, :2] <= hi), axis=2), axis=1)
-    faces, tri, rgb = integrated.faces[keep], tri[keep], rgb[keep]
+    tri, rgb = tri[keep], rgb[keep]
     pixel = (hi[0] - lo[0]) / width
     height = max(int(round((hi[1] - lo[1]) / pixel)), 1)
     xs = lo[0] + (np.arange(width) + 0.5) * pixel
@@ -166,12 +166,12 @@ def _face_under_pixels(tri_xy: np.ndarray, window: tuple[float, float, float, fl
     ax = fig.add_axes((0, 0, 1, 1))
     ax.set_facecolor((0, 0, 0))
     fig.patch.set_facecolor((0, 0, 0))
-    ax.add_collection(PolyCollection(tri_xy, facecolors=colour, edgecolors="none", antialiased=False))
+    ax.add_collection(PolyCollection(list(tri_xy), facecolors=colour, edgecolors="none", antialiased=False))
     ax.set_xlim(window[0], window[2])
     ax.set_ylim(window[1], window[3])
     ax.axis("off")
     fig.canvas.draw()
-    buf = np.asarray(fig.canvas.buffer_rgba())[:height, :width, :3].astype(np.int64)
+    buf = np.asarray(fig.canvas.buffer_rgba())[:height, :width, :3].astype(np.int64)  # type: ignore[attr-defined]
     plt.close(fig)
     return ((buf[:, :, 0] << 16) | (buf[:, :, 1] << 8) | buf[:, :, 2]) - 1
 

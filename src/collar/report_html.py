@@ -56,7 +56,7 @@ def _checks(checks: list[dict]) -> str:
     out = ["<table>", "<tr><th>check</th><th>passed</th><th>value</th><th>limit</th><th>details</th></tr>"]
     for c in checks:
         passed = c.get("passed")
-        mark = {True: '<span class="pass">pass</span>', False: '<span class="fail">FAIL</span>'}.get(passed, "—")
+        mark = '<span class="pass">pass</span>' if passed is True else ('<span class="fail">FAIL</span>' if passed is False else "—")
         details = {k: v for k, v in c.items() if k not in ("name", "passed", "value", "limit")}
         out.append(f'<tr{" class=fail" if passed is False else ""}><td>{html.escape(str(c.get("name")))}</td>'
                    f'<td>{mark}</td><td class="num">{html.escape(_fmt(c.get("value")))}</td>'

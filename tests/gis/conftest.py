@@ -7,9 +7,9 @@ import json
 
 import psycopg
 import pytest
+from gis_support import Demo
 
 from collar.db.cluster import Cluster
-from gis_support import Demo
 
 DEMO_DB = "collar_gis_demo"
 

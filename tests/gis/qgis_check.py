@@ -13,8 +13,16 @@ import os
 import sys
 
 from qgis.core import (
-    Qgis, QgsApplication, QgsDataSourceUri, QgsMapRendererSequentialJob, QgsMapSettings, QgsProject,
-    QgsProviderRegistry, QgsRectangle, QgsVectorLayer, QgsWkbTypes,
+    Qgis,
+    QgsApplication,
+    QgsDataSourceUri,
+    QgsMapRendererSequentialJob,
+    QgsMapSettings,
+    QgsProject,
+    QgsProviderRegistry,
+    QgsRectangle,
+    QgsVectorLayer,
+    QgsWkbTypes,
 )
 from qgis.PyQt.QtCore import QSize
 from qgis.PyQt.QtGui import QColor

@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 import psycopg
 import pytest
+from gis_support import Demo, client_missing, collar_cli, which
 
 from collar.integrate import PART_COLOURS, PART_HR, PART_LR, PART_TRANSITION
-from gis_support import Demo, client_missing, collar_cli, which
 
 QGIS_PYTHON = "/usr/bin/python3"  # Debian's QGIS bindings import there only, not in the venv
 HERE = Path(__file__).resolve().parent

@@ -10,7 +10,6 @@ from pathlib import Path
 
 import psycopg
 import pytest
-
 from gis_support import Demo, client_missing
 
 README = Path(__file__).resolve().parents[2] / "README.md"

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import psycopg
@@ -12,6 +13,9 @@ from psycopg.rows import dict_row
 
 from collar.errors import InputError
 from collar.gis.styles import GEOM_LINE, GEOM_POINT, GEOM_POLYGON, GEOMETRY_NAME, LayerFacts, Style, styles_for
+
+if TYPE_CHECKING:
+    from collar.gis.project import Crs
 
 #: (what, wkb type, geometry type, style kind) of each per-run layer, drawing order top to bottom
 RUN_LAYERS = (
@@ -36,6 +40,13 @@ class Layer:
     title: str
 
 
+def _row(cur: psycopg.Cursor) -> tuple[Any, ...]:
+    """The one row a statement returns (an aggregate or a function call always returns one)."""
+    row = cur.fetchone()
+    assert row is not None
+    return row
+
+
 def _plan_area(extent: tuple[float, float, float, float] | None) -> float:
     return 0.0 if extent is None else max(extent[2] - extent[0], 0.0) * max(extent[3] - extent[1], 0.0)
 
@@ -55,7 +66,7 @@ def write_styles(conn: psycopg.Connection, schema: str, table: str, styles: list
 def create_model_layers(conn: psycopg.Connection, kind: str, model_id: int, n_faces: int, n_points: int,
                         xy: np.ndarray) -> list[str]:
     """The views of a freshly loaded model (sql/layers.sql) and their default styles; ``xy`` its plan coordinates."""
-    names = conn.execute("SELECT model.create_model_layers(%s, %s)", (kind, model_id)).fetchone()[0]
+    names = _row(conn.execute("SELECT model.create_model_layers(%s, %s)", (kind, model_id)))[0]
     extent = (float(xy[:, 0].min()), float(xy[:, 1].min()), float(xy[:, 0].max()), float(xy[:, 1].max())) if len(xy) else None
     area = _plan_area(extent)
     for qualified in names:
@@ -73,14 +84,14 @@ def create_model_layers(conn: psycopg.Connection, kind: str, model_id: int, n_fa
 
 def create_run_layers(conn: psycopg.Connection, run_id: int, *, eps_max: float | None = None) -> list[str]:
     """The views of a run whose results were just written, and their default styles (same transaction)."""
-    names = conn.execute("SELECT model.create_run_layers(%s)", (run_id,)).fetchone()[0]
+    names = _row(conn.execute("SELECT model.create_run_layers(%s)", (run_id,)))[0]
     write_run_styles(conn, run_id, eps_max=eps_max)
     return names
 
 
 def write_run_styles(conn: psycopg.Connection, run_id: int, *, eps_max: float | None = None) -> None:
     """Default styles of a run's layers, from what the run's results hold (Δz range; ε_max, else the report's)."""
-    n_pts, n_faces, xmin, ymin, xmax, ymax, dz_absmax, has_eps, reported_eps, lr_faces, lr_area = conn.execute(
+    n_pts, n_faces, xmin, ymin, xmax, ymax, dz_absmax, has_eps, reported_eps, lr_faces, lr_area = _row(conn.execute(
         """SELECT (SELECT count(*) FROM model.transition_points WHERE run_id = r.run_id),
                   (SELECT count(*) FROM model.transition_faces WHERE run_id = r.run_id),
                   min(p.x), min(p.y), max(p.x), max(p.y), max(abs(p.dz)), bool_or(p.eps IS NOT NULL),
@@ -88,7 +99,7 @@ def write_run_styles(conn: psycopg.Connection, run_id: int, *, eps_max: float | 
                   ST_Area(ST_EstimatedExtent('lr_model', 'faces_m' || m.model_id, 'geom')::geometry)
              FROM model.runs r JOIN lr_model.models m ON m.model_id = r.lr_model_id
              LEFT JOIN model.transition_points p ON p.run_id = r.run_id
-            WHERE r.run_id = %s GROUP BY r.run_id, m.model_id""", (run_id,)).fetchone()
+            WHERE r.run_id = %s GROUP BY r.run_id, m.model_id""", (run_id,)))
     area = _plan_area(None if xmin is None else (xmin, ymin, xmax, ymax))
     eps_max = eps_max or reported_eps
     facts = {
@@ -112,7 +123,7 @@ def run_layers(conn: psycopg.Connection, run_id: int) -> tuple[dict, list[Layer]
         err = InputError(f"run {run_id} does not exist", hint="list runs with: SELECT run_id, status FROM model.runs")
         err.sqlstate = "CL040"  # type: ignore[attr-defined]
         raise err
-    if conn.execute("SELECT to_regclass(%s)", (f"model.run_{run_id}_integrated",)).fetchone()[0] is None:
+    if _row(conn.execute("SELECT to_regclass(%s)", (f"model.run_{run_id}_integrated",)))[0] is None:
         err = InputError(f"run {run_id} has no results yet (status {run['status']})",
                          hint=f"wait for it: collar status {run_id}")
         err.sqlstate = "CL041"  # type: ignore[attr-defined]
@@ -122,7 +133,7 @@ def run_layers(conn: psycopg.Connection, run_id: int) -> tuple[dict, list[Layer]
     layers = [_layer(conn, "model", f"run_{run_id}_{what}", wkb, run["srid"], _run_title(what, run),
                      measure=what != "integrated") for what, wkb, _, _ in RUN_LAYERS]
     for kind, name_col, model_col in (("hr", "hr_name", "hr_model_id"), ("lr", "lr_name", "lr_model_id")):
-        table = conn.execute("SELECT model.layer_name(%s, 'faces', %s)", (run[name_col], run[model_col])).fetchone()[0]
+        table = _row(conn.execute("SELECT model.layer_name(%s, 'faces', %s)", (run[name_col], run[model_col])))[0]
         layers.append(_layer(conn, f"{kind}_model", table, "PolygonZ", run["srid"],
                              f"{kind.upper()} model {run[name_col]} (all faces)", measure=False))
     return run, layers
@@ -143,37 +154,39 @@ def _layer(conn: psycopg.Connection, schema: str, table: str, wkb: str, srid: in
 
     n, xmin, ymin, xmax, ymax = -1, None, None, None, None
     if measure:
-        n, xmin, ymin, xmax, ymax = conn.execute(
+        n, xmin, ymin, xmax, ymax = _row(conn.execute(
             sql.SQL("SELECT n, ST_XMin(e), ST_YMin(e), ST_XMax(e), ST_YMax(e) "
-                    "FROM (SELECT count(*) AS n, ST_Extent(geom) AS e FROM {}) s").format(sql.Identifier(schema, table))).fetchone()
+                    "FROM (SELECT count(*) AS n, ST_Extent(geom) AS e FROM {}) s").format(sql.Identifier(schema, table))))
     rows = conn.execute(
         "SELECT stylename, styleqml::text, useasdefault, description, type FROM public.layer_styles "
         "WHERE f_table_catalog = current_database() AND f_table_schema = %s AND f_table_name = %s "
         "ORDER BY useasdefault DESC, id", (schema, table)).fetchall()
     geometry = {v: k for k, v in GEOMETRY_NAME.items()}
     styles = tuple(Style(r[0], r[1], bool(r[2]), r[3] or "", geometry.get(r[4], GEOM_POLYGON)) for r in rows)
-    extent = None if xmin is None else (float(xmin), float(ymin), float(xmax), float(ymax))
+    extent = None
+    if xmin is not None and ymin is not None and xmax is not None and ymax is not None:
+        extent = (float(xmin), float(ymin), float(xmax), float(ymax))
     return Layer(schema, table, wkb, srid, int(n), extent, styles, title)
 
 
 def write_model_styles(conn: psycopg.Connection, kind: str, model_id: int) -> None:
     """Default styles of a model's layers from its registry row (for models loaded before styles existed)."""
     s = f"{kind}_model"
-    name, n_faces, n_points, area = conn.execute(
+    name, n_faces, n_points, area = _row(conn.execute(
         f"SELECT name, n_faces, n_points, ST_Area(ST_EstimatedExtent('{s}', 'faces_m' || model_id, 'geom')::geometry) "
-        f"FROM {s}.models WHERE model_id = %s", (model_id,)).fetchone()
+        f"FROM {s}.models WHERE model_id = %s", (model_id,)))
     whats = [("faces", LayerFacts(f"{kind}_faces", n_faces, float(area or 0.0))),
              ("points", LayerFacts("points", n_points, float(area or 0.0)))]
     if kind == "hr":
         whats.append(("borders", LayerFacts("borders", 0, 0.0)))
     for what, facts in whats:
-        table = conn.execute("SELECT model.layer_name(%s, %s, %s)", (name, what, model_id)).fetchone()[0]
+        table = _row(conn.execute("SELECT model.layer_name(%s, %s, %s)", (name, what, model_id)))[0]
         write_styles(conn, s, table, styles_for(facts))
 
 
 def run_project(conn: psycopg.Connection, run_id: int) -> tuple[str, list[Layer]]:
     """The QGIS project XML of a finished run (styles written first where a layer has none)."""
-    from collar.gis.project import Crs, ProjectLayer, layer_id, postgres_uri, project_xml
+    from collar.gis.project import ProjectLayer, layer_id, postgres_uri, project_xml
 
     run, layers = run_layers(conn, run_id)
     if any(not lyr.styles for lyr in layers):
@@ -201,7 +214,7 @@ def run_project(conn: psycopg.Connection, run_id: int) -> tuple[str, list[Layer]
     return project_xml(title, crs, project_layers, view), layers
 
 
-def _crs(conn: psycopg.Connection, srid: int) -> "Crs":
+def _crs(conn: psycopg.Connection, srid: int) -> Crs:
     """The CRS from spatial_ref_sys for a project. PostGIS keeps WKT1 with a TOWGS84 clause, from
     which QGIS 3.22 builds an unnamed bound CRS (authid ''; layers in EPSG:N would then ask for a
     datum transformation); without the clause it identifies the EPSG code itself."""

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import math
 import xml.etree.ElementTree as ET
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 from collar.integrate import PART_COLOURS, PART_HR, PART_LR, PART_TRANSITION
 

@@ -8,9 +8,11 @@
 -- GeoPackage writer does not keep a FID 0) and has a readable name:
 --   hr_model.<model>_faces / _points / _borders, lr_model.<model>_faces / _points,
 --   model.run_<id>_integrated / _transition_faces / _transition_points / _borders.
--- The cast hides the plain geom index from the planner, so each layer's partition gets a GiST
--- index on the cast expression (on the 49 500 demo HR faces: 0.18 s beside 0.15 s for the plain
--- index), and QGIS's bounding-box filter stays an index scan.
+-- The cast hides the plain geom index from the planner, so a layer's partition gets a GiST index
+-- on the cast expression (model.index_layers) and QGIS's bounding-box filter stays an index scan.
+-- It costs what the plain index costs (1 M triangles: 4.8-5.3 s beside 5.0-5.2 s): LR models get
+-- it at load (loaded once, drawn by every run), run results always (small), HR models when
+-- `collar qgis` first makes a project with them, so the per-object load path does not pay it.
 -- Views are made with CREATE OR REPLACE and only ever gain columns at the end, so a later
 -- version (or a new column of a base table) re-creates them over existing ones; refresh_layers()
 -- at the end of this file does that for every model and finished run.
@@ -194,6 +196,22 @@ BEGIN
   PERFORM model._comment_columns(format('%I.%I', p_schema, p_view)::regclass, p_kind);
 END $$;
 
+-- The GiST index a model's faces layer filters on (see the head of this file); a no-op when built.
+CREATE OR REPLACE FUNCTION model.index_layers(kind text, model_id bigint) RETURNS void
+LANGUAGE plpgsql SET client_min_messages = warning AS $$
+DECLARE srid integer;
+BEGIN
+  IF kind NOT IN ('hr', 'lr') THEN
+    RAISE EXCEPTION 'model kind must be hr or lr, got %', kind USING ERRCODE = '22023';
+  END IF;
+  EXECUTE format('SELECT srid FROM %I.models WHERE model_id = $1', kind || '_model') INTO srid USING model_id;
+  IF srid IS NOT NULL AND to_regclass(format('%I.%I', kind || '_model', 'faces_m' || model_id)) IS NOT NULL THEN
+    PERFORM model._layer_index(kind || '_model', 'faces_m' || model_id, 'PolygonZ', srid);
+  END IF;
+END $$;
+COMMENT ON FUNCTION model.index_layers(text, bigint) IS
+  'Build the spatial index the faces layer (and the run layers) of a model draw through; collar load does it for LR models, collar qgis for the models of its run.';
+
 -- The layers of one model: <name>_faces, <name>_points and, for HR models, <name>_borders.
 CREATE OR REPLACE FUNCTION model.create_model_layers(kind text, model_id bigint) RETURNS text[]
 LANGUAGE plpgsql SET client_min_messages = warning AS $$
@@ -212,7 +230,6 @@ BEGIN
       DETAIL = format('No row in %s.models has model_id %s.', s, model_id), HINT = 'List models with: collar models';
   END IF;
   IF to_regclass(format('%I.%I', s, 'faces_m' || model_id)) IS NOT NULL THEN
-    PERFORM model._layer_index(s, 'faces_m' || model_id, 'PolygonZ', m.srid);
     EXECUTE format('COMMENT ON TABLE %I.%I IS %L', s, 'faces_m' || model_id,
       format('collar: storage of %s.faces for model %L; open the layer %s.%s instead', s, m.name, s,
              model.layer_name(m.name, 'faces', model_id)));

@@ -362,7 +362,10 @@ def status(run_id: int, dsn: str | None, data_dir: Path | None) -> None:
 
     row = run_row(_connect(dsn, data_dir), run_id)
     if row is None:
-        raise CollarError(f"run {run_id} does not exist")
+        from collar.errors import InputError
+
+        # the SQL API's CL040: an unknown run is an input error (exit 2) everywhere
+        raise InputError(f"run {run_id} does not exist", hint="list runs with: SELECT run_id, status FROM model.runs")
     click.echo(json.dumps({k: v for k, v in row.items() if k != "report"}, default=str, indent=2))
 
 

@@ -193,10 +193,10 @@ def test_build_errors_are_one_line_with_the_hint(db: psycopg.Connection, dsn: st
     line = _one_error_line(p)
     assert 'HR model "nope" not found' in line and "hint:" in line
     assert p.returncode == 3  # ModelNotFoundError is a DatabaseError
-    p = collar("status", "424242", dsn=dsn)
-    assert "424242 does not exist" in _one_error_line(p)
-    p = collar("cancel", "424242", dsn=dsn)
-    assert "424242 does not exist" in _one_error_line(p)
+    for command in ("status", "cancel", "qgis"):  # an unknown run: the same one-line input error (exit 2)
+        p = collar(command, "424242", *(["-o", "/tmp/never.qgz"] if command == "qgis" else []), dsn=dsn)
+        assert "424242 does not exist" in _one_error_line(p), command
+        assert p.returncode == 2, command
 
 
 def test_snap_tolerance_option_lets_loosely_drawn_borders_load(dsn: str, tmp_path: Path) -> None:

@@ -500,5 +500,7 @@ def test_unknown_run_is_cl040(db: psycopg.Connection, fn: str) -> None:
     assert err.diag.message_detail and err.diag.message_hint
 
 
-def test_run_status_of_unknown_run_is_empty(db: psycopg.Connection) -> None:
-    assert db.execute("SELECT * FROM model.run_status(424242)").fetchall() == []
+def test_run_status_of_unknown_run_is_cl040_like_cancel(db: psycopg.Connection) -> None:
+    with pytest.raises(psycopg.Error) as exc:
+        db.execute("SELECT * FROM model.run_status(424242)")
+    assert exc.value.diag.sqlstate == "CL040" and exc.value.diag.message_hint

@@ -72,3 +72,15 @@ def test_every_visible_table_view_and_column_has_a_comment(demo: Demo) -> None:
                   AND col_description(c.oid, a.attnum) IS NULL ORDER BY 1""").fetchall()
     assert no_table == []
     assert [r[0] for r in no_column] == []
+
+
+def test_layer_bounding_box_filters_can_use_an_index(demo: Demo) -> None:
+    """QGIS filters a layer by `geom && <view box>`; the cast in the view must not cost a full scan."""
+    with psycopg.connect(demo.url) as conn:
+        conn.execute("SET enable_seqscan = off")
+        xmin, ymin = conn.execute(f"SELECT min(x), min(y) FROM model.run_{demo.run_id}_transition_points").fetchone()
+        box = f"ST_MakeEnvelope({xmin}, {ymin}, {xmin + 5}, {ymin + 5}, {demo.srid})"
+        for layer in ("lr_model.demo_lr_faces", f"model.run_{demo.run_id}_transition_faces",
+                      f"model.run_{demo.run_id}_transition_points"):
+            plan = "\n".join(r[0] for r in conn.execute(f"EXPLAIN SELECT * FROM {layer} WHERE geom && {box}"))
+            assert "_layer_geom_idx" in plan, plan

@@ -67,6 +67,8 @@ def create_model_layers(conn: psycopg.Connection, kind: str, model_id: int, n_fa
                         xy: np.ndarray) -> list[str]:
     """The views of a freshly loaded model (sql/layers.sql) and their default styles; ``xy`` its plan coordinates."""
     names = _row(conn.execute("SELECT model.create_model_layers(%s, %s)", (kind, model_id)))[0]
+    if kind == "lr":  # HR models get theirs from collar qgis (see sql/layers.sql)
+        conn.execute("SELECT model.index_layers(%s, %s)", (kind, model_id))
     extent = (float(xy[:, 0].min()), float(xy[:, 1].min()), float(xy[:, 0].max()), float(xy[:, 1].max())) if len(xy) else None
     area = _plan_area(extent)
     for qualified in names:
@@ -189,6 +191,9 @@ def run_project(conn: psycopg.Connection, run_id: int) -> tuple[str, list[Layer]
     from collar.gis.project import ProjectLayer, layer_id, postgres_uri, project_xml
 
     run, layers = run_layers(conn, run_id)
+    with conn.transaction():
+        conn.execute("SELECT model.index_layers('hr', %s), model.index_layers('lr', %s)",
+                     (run["hr_model_id"], run["lr_model_id"]))
     if any(not lyr.styles for lyr in layers):
         with conn.transaction():
             write_run_styles(conn, run_id)

@@ -12,6 +12,7 @@ RUN pip wheel --no-cache-dir --no-deps -w /dist .
 FROM python:3.11-slim
 RUN apt-get update && apt-get install -y --no-install-recommends postgresql-client && rm -rf /var/lib/apt/lists/*
 COPY --from=build /dist/ /dist/
-RUN pip install --no-cache-dir /dist/*.whl && rm -rf /dist
+# compile the step-4 kernels ahead (numba cache)
+RUN pip install --no-cache-dir /dist/*.whl && rm -rf /dist && python -m collar.jit
 ENTRYPOINT []
 CMD ["collar", "worker"]

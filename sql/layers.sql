@@ -48,6 +48,11 @@ LANGUAGE sql IMMUTABLE AS $$
     ('*', 'cx', 'third corner x'), ('*', 'cy', 'third corner y'), ('*', 'cz', 'third corner z'),
     ('points', 'geom', 'the vertex as POINT Z in the model''s SRID'),
     ('faces', 'geom', 'the triangle as POLYGON Z in the model''s SRID'),
+    ('faces', 'born', 'terrain version that added this face (1: the load)'),
+    ('faces', 'died', 'terrain version that removed this face; NULL while it is in the newest version'),
+    ('faces', 'part', '0 LR terrain, 1 transition surface, 2 HR object (the run_id that applied it)'),
+    ('faces', 'run_id', 'the apply run that added this face to the terrain (NULL for faces of the load)'),
+    ('points', 'born', 'terrain version that added this vertex (1: the load)'),
     ('models', 'name', 'model name, unique per schema; names its layers (<name>_faces, <name>_points)'),
     ('models', 'srid', 'EPSG code of the coordinates (0 = local, no CRS)'),
     ('models', 'source_file', 'PLY file the model was loaded from'),
@@ -240,19 +245,27 @@ BEGIN
              model.layer_name(m.name, 'points', model_id)));
   END IF;
 
+  -- an LR terrain shows its newest version (the faces of version N: SELECT * FROM model.lr_faces('name@N'))
   v := model.layer_name(m.name, 'faces', model_id);
-  PERFORM model._layer_view(s, v, 'faces', format(
+  PERFORM model._layer_view(s, v, 'faces', CASE kind WHEN 'hr' THEN format(
     'SELECT f.face_id + 1 AS ogc_fid, f.face_id, f.v1, f.v2, f.v3, f.red, f.green, f.blue,
             f.geom::geometry(PolygonZ, %s) AS geom
-       FROM %I.faces f WHERE f.model_id = %s', m.srid, s, model_id),
-    format('collar: triangles of %s model %L (%s faces, SRID %s) as a QGIS/GDAL layer', upper(kind), m.name, m.n_faces, m.srid));
+       FROM hr_model.faces f WHERE f.model_id = %s', m.srid, model_id) ELSE format(
+    'SELECT f.face_id + 1 AS ogc_fid, f.face_id, f.v1, f.v2, f.v3, f.red, f.green, f.blue, f.part, f.run_id, f.born,
+            f.geom::geometry(PolygonZ, %s) AS geom
+       FROM lr_model.faces f
+      WHERE f.model_id = %s AND model._alive(f.born, f.died, model._newest_version(%s))', m.srid, model_id, model_id) END,
+    format('collar: triangles of %s model %L (SRID %s%s) as a QGIS/GDAL layer', upper(kind), m.name, m.srid,
+           CASE kind WHEN 'lr' THEN ', its newest version' ELSE '' END));
   made := made || format('%s.%s', s, v);
 
   v := model.layer_name(m.name, 'points', model_id);
   PERFORM model._layer_view(s, v, 'points', format(
     'SELECT p.vertex_id + 1 AS ogc_fid, p.vertex_id, p.x, p.y, p.z, p.geom::geometry(PointZ, %s) AS geom
-       FROM %I.points p WHERE p.model_id = %s', m.srid, s, model_id),
-    format('collar: vertices of %s model %L (%s vertices, SRID %s) as a QGIS/GDAL layer', upper(kind), m.name, m.n_points, m.srid));
+       FROM %I.points p WHERE p.model_id = %s', m.srid, s, model_id)
+    || CASE kind WHEN 'lr' THEN format(' AND p.born <= model._newest_version(%s)', model_id) ELSE '' END,
+    format('collar: vertices of %s model %L (SRID %s%s) as a QGIS/GDAL layer', upper(kind), m.name, m.srid,
+           CASE kind WHEN 'lr' THEN ', its newest version' ELSE '' END));
   made := made || format('%s.%s', s, v);
 
   IF kind = 'hr' THEN
@@ -302,7 +315,7 @@ BEGIN
       SELECT f.face_id::bigint * 4 + 1 AS ogc_fid, 'lr'::text AS part, 0::smallint AS part_code, f.face_id,
              f.geom::geometry(PolygonZ, %1$s) AS geom
         FROM lr_model.faces f
-       WHERE f.model_id = %3$s
+       WHERE f.model_id = %3$s AND model._alive(f.born, f.died, %5$s)
          AND NOT EXISTS (SELECT 1 FROM model.run_lr_faces s WHERE s.run_id = %2$s AND s.face_id = f.face_id)
       UNION ALL
       SELECT t.face_id::bigint * 4 + 2, 'transition', 1::smallint, t.face_id, t.geom::geometry(PolygonZ, %1$s)
@@ -310,9 +323,10 @@ BEGIN
       UNION ALL
       SELECT f.face_id::bigint * 4 + 3, 'hr', 2::smallint, f.face_id, f.geom::geometry(PolygonZ, %1$s)
         FROM hr_model.faces f JOIN model.run_hr_faces s ON s.run_id = %2$s AND s.face_id = f.face_id AND s.zone = 'A'
-       WHERE f.model_id = %4$s$v$, r.srid, run_id, r.lr_model_id, r.hr_model_id),
-    format('collar run %s: integrated model of LR %L and HR %L (SRID %s): LR terrain (zone B), transition surface, HR object (zone A); style by part',
-           run_id, r.lr_name, r.hr_name, r.srid));
+       WHERE f.model_id = %4$s$v$, r.srid, run_id, r.lr_model_id, r.hr_model_id,
+       coalesce(r.lr_version, model._newest_version(r.lr_model_id))),
+    format('collar run %s: integrated model of LR %L (version %s) and HR %L (SRID %s): LR terrain (zone B), transition surface, HR object (zone A); style by part',
+           run_id, r.lr_name, coalesce(r.lr_version, model._newest_version(r.lr_model_id)), r.hr_name, r.srid));
 
   PERFORM model._layer_view('model', p || '_transition_faces', 'transition_faces', format($v$
       SELECT t.face_id + 1 AS ogc_fid, t.face_id, t.v1, t.v2, t.v3,

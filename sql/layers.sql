@@ -14,8 +14,8 @@
 -- it at load (loaded once, drawn by every run), run results always (small), HR models when
 -- `collar qgis` first makes a project with them, so the per-object load path does not pay it.
 -- Views are made with CREATE OR REPLACE and only ever gain columns at the end, so a later
--- version (or a new column of a base table) re-creates them over existing ones; refresh_layers()
--- at the end of this file does that for every model and finished run.
+-- version (or a new column of a base table) re-creates them over existing ones; refresh_layers(),
+-- called by migrate after the sql/ files, does that for every model and finished run.
 -- Every table, view and column a user sees gets a comment from model._doc below (one text per
 -- meaning); QGIS shows them as field tooltips, psql with \d+.
 
@@ -87,6 +87,20 @@ LANGUAGE sql IMMUTABLE AS $$
     ('runs', 'started_at', 'when a worker claimed it'),
     ('runs', 'finished_at', 'when it ended'),
     ('runs', 'heartbeat_at', 'last sign of life of its worker'),
+    ('runs', 'error_code', 'SQLSTATE of a step-1 input error that failed the run (docs/errors.md); NULL otherwise'),
+    ('runs', 'apply', 'true: when done, the run''s result becomes the next version of its LR terrain'),
+    ('runs', 'lr_version', 'the LR terrain version the run reads (NULL while queued: the newest, fixed at claim)'),
+    ('versions', 'model_id', 'LR model (lr_model.models)'),
+    ('versions', 'version', 'version number: 1 is the load, each apply or revert adds one; name@N addresses it'),
+    ('versions', 'kind', 'load, apply or revert'),
+    ('versions', 'run_id', 'the run an apply published (NULL for load and revert)'),
+    ('versions', 'reverted_to', 'the version a revert restored (NULL otherwise)'),
+    ('versions', 'faces_added', 'faces this version added'),
+    ('versions', 'faces_removed', 'faces this version removed'),
+    ('versions', 'points_added', 'vertices this version added'),
+    ('versions', 'n_faces', 'faces in this version of the terrain'),
+    ('versions', 'seconds', 'time to publish the version'),
+    ('versions', 'created_at', 'when the version was made'),
     ('run_hr_faces', 'face_id', 'HR face (hr_model.faces.face_id of the run''s HR model)'),
     ('run_hr_faces', 'zone', 'A: object face, kept unchanged; C: collar face, replaced by the transition surface'),
     ('run_hr_points', 'vertex_id', 'HR collar vertex (hr_model.points.vertex_id)'),
@@ -161,6 +175,9 @@ BEGIN
     PERFORM model._comment_columns(format('model.%I', t.name)::regclass, t.name);
   END LOOP;
   PERFORM model._comment_columns('model.schema_migrations', 'migrations');
+  IF to_regclass('lr_model.versions') IS NOT NULL THEN
+    PERFORM model._comment_columns('lr_model.versions', 'versions');
+  END IF;
   IF to_regclass('model.sql_functions_state') IS NOT NULL THEN
     PERFORM model._comment_columns('model.sql_functions_state', 'sql_state');
     COMMENT ON TABLE model.sql_functions_state IS 'collar: checksum of the sql/ functions last applied (migrate re-applies them when it changes)';
@@ -196,7 +213,12 @@ END $$;
 CREATE OR REPLACE FUNCTION model._layer_view(p_schema text, p_view text, p_kind text, p_select text, p_comment text)
 RETURNS void LANGUAGE plpgsql AS $$
 BEGIN
-  EXECUTE format('CREATE OR REPLACE VIEW %I.%I AS %s', p_schema, p_view, p_select);
+  BEGIN
+    EXECUTE format('CREATE OR REPLACE VIEW %I.%I AS %s', p_schema, p_view, p_select);
+  EXCEPTION WHEN invalid_table_definition THEN  -- columns renamed or reordered by an upgrade
+    EXECUTE format('DROP VIEW %I.%I', p_schema, p_view);  -- fails, naming them, if user views depend on it
+    EXECUTE format('CREATE VIEW %I.%I AS %s', p_schema, p_view, p_select);
+  END;
   EXECUTE format('COMMENT ON VIEW %I.%I IS %L', p_schema, p_view, p_comment);
   PERFORM model._comment_columns(format('%I.%I', p_schema, p_view)::regclass, p_kind);
 END $$;
@@ -254,7 +276,7 @@ BEGIN
     'SELECT f.face_id + 1 AS ogc_fid, f.face_id, f.v1, f.v2, f.v3, f.red, f.green, f.blue, f.part, f.run_id, f.born,
             f.geom::geometry(PolygonZ, %s) AS geom
        FROM lr_model.faces f
-      WHERE f.model_id = %s AND model._alive(f.born, f.died, model._newest_version(%s))', m.srid, model_id, model_id) END,
+      WHERE f.model_id = %s AND model._alive(f.born, f.died, model._newest_version(%s::bigint))', m.srid, model_id, model_id) END,
     format('collar: triangles of %s model %L (SRID %s%s) as a QGIS/GDAL layer', upper(kind), m.name, m.srid,
            CASE kind WHEN 'lr' THEN ', its newest version' ELSE '' END));
   made := made || format('%s.%s', s, v);
@@ -263,7 +285,7 @@ BEGIN
   PERFORM model._layer_view(s, v, 'points', format(
     'SELECT p.vertex_id + 1 AS ogc_fid, p.vertex_id, p.x, p.y, p.z, p.geom::geometry(PointZ, %s) AS geom
        FROM %I.points p WHERE p.model_id = %s', m.srid, s, model_id)
-    || CASE kind WHEN 'lr' THEN format(' AND p.born <= model._newest_version(%s)', model_id) ELSE '' END,
+    || CASE kind WHEN 'lr' THEN format(' AND p.born <= model._newest_version(%s::bigint)', model_id) ELSE '' END,
     format('collar: vertices of %s model %L (SRID %s%s) as a QGIS/GDAL layer', upper(kind), m.name, m.srid,
            CASE kind WHEN 'lr' THEN ', its newest version' ELSE '' END));
   made := made || format('%s.%s', s, v);
@@ -420,4 +442,5 @@ END $$;
 COMMENT ON FUNCTION model.refresh_layers() IS
   'Re-create the layer views of every model and finished run and the column comments (collar db migrate does it when the SQL changes); returns how many views.';
 
-SELECT model.refresh_layers();
+-- collar db migrate calls model.refresh_layers() once every sql/ file is in (the views use
+-- functions of later files, e.g. versions.sql).

@@ -4,6 +4,7 @@ tree, it finds its SQL and migrations through importlib.resources and migrates a
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 import sysconfig
@@ -23,8 +24,15 @@ def _run(cmd: list[str], **kw: object) -> subprocess.CompletedProcess:
 
 
 def test_wheel_in_a_fresh_venv_migrates_an_empty_cluster(tmp_path: Path) -> None:
+    # build from a copy of what the Dockerfile copies: no stale build/ of the checkout in the wheel
+    src = tmp_path / "src"
+    for name in ("pyproject.toml", "setup.py", "README.md"):
+        src.mkdir(exist_ok=True)
+        shutil.copy2(REPO / name, src / name)
+    for folder in ("src", "sql", "migrations"):
+        shutil.copytree(REPO / folder, src / folder, ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
     dist = tmp_path / "dist"
-    _run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(dist), str(REPO)])
+    _run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(dist), str(src)])
     (wheel,) = dist.glob("collar-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
     for folder in ("sql", "migrations"):

@@ -132,6 +132,8 @@ def _apply_sql_functions(conn: psycopg.Connection, root: Path | None) -> None:
             conn.execute(path.read_text())
         except psycopg.Error as exc:
             raise DatabaseError(f"sql/{path.name} failed to apply: {exc}") from exc
+    # the layer views of existing models and runs, re-made over the new functions (sql/layers.sql)
+    conn.execute("SELECT model.refresh_layers()")
     conn.execute("DELETE FROM model.sql_functions_state")
     conn.execute("INSERT INTO model.sql_functions_state VALUES (%s)", (digest,))
 

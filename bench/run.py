@@ -26,6 +26,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from benchdb import BENCH_DB, bench_dsn, drop_bench_db
 from collar.mesh import TriMesh
 
 
@@ -150,46 +151,18 @@ def bench_transition(quick: bool, dsn: str) -> dict:
     return bench_transition.run(dsn, (10_000, 100_000) if quick else (10_000, 100_000, 1_000_000))
 
 
+# -- issue 7: per object against a terrain loaded once ------------------------------------------
+def bench_perobject(quick: bool, dsn: str) -> dict:
+    import bench_perobject as bp
+
+    return bp.run(dsn, bp.selected_sizes(quick))
+
+
 # -- issue 4: step 4, simplification --------------------------------------------------------------
 def bench_simplify(quick: bool) -> dict:
     import bench_simplify as bs
 
     return bs.run((10_000, 100_000) if quick else (10_000, 100_000, 1_000_000))
-
-
-BENCH_DB = "collar_bench"
-
-
-def bench_dsn(dsn: str | None) -> tuple[str, bool]:
-    """The database to measure in, and whether it is the bench's own (created fresh, dropped after).
-
-    With ``--dsn`` / ``$COLLAR_DSN`` / ``PG*`` that database is used as is. Otherwise the embedded
-    cluster is started and a fresh database ``collar_bench`` is made in it, so the figures do not
-    depend on what is loaded in (or which migrations were applied to) the user's ``collar`` database.
-    """
-
-    import psycopg
-
-    from collar.db.cluster import Cluster, default_data_dir
-    from collar.db.connect import resolve_dsn, user_database_given
-
-    url = resolve_dsn(dsn)
-    if user_database_given(dsn):
-        return url, False
-    cluster = Cluster(default_data_dir())
-    with psycopg.connect(cluster.url("postgres"), autocommit=True) as conn:
-        conn.execute(f'DROP DATABASE IF EXISTS "{BENCH_DB}"')
-        conn.execute(f'CREATE DATABASE "{BENCH_DB}"')
-    return cluster.url(BENCH_DB), True
-
-
-def drop_bench_db() -> None:
-    import psycopg
-
-    from collar.db.cluster import Cluster, default_data_dir
-
-    with psycopg.connect(Cluster(default_data_dir()).url("postgres"), autocommit=True) as conn:
-        conn.execute(f'DROP DATABASE IF EXISTS "{BENCH_DB}"')
 
 
 def bench_detect(quick: bool) -> dict:
@@ -210,15 +183,17 @@ def bench_versions(quick: bool, dsn: str) -> dict:
     return run(quick, dsn)
 
 
-SUITES: dict[str, Callable[..., dict]] = {"transition": bench_transition, "simplify": bench_simplify,
-                                          "detect": bench_detect, "queue": bench_queue, "versions": bench_versions}
-DB_SUITES = ("transition", "queue", "versions")
+SUITES: dict[str, Callable[..., dict]] = {"transition": bench_transition, "perobject": bench_perobject,
+                                          "simplify": bench_simplify, "detect": bench_detect, "queue": bench_queue,
+                                          "versions": bench_versions}
+DB_SUITES = ("transition", "perobject", "queue", "versions")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("bench/results.json"))
-    ap.add_argument("--only", default="", help="comma-separated suites: io,db,transition,simplify,detect,queue,versions")
+    ap.add_argument("--only", default="", help="comma-separated suites: io,db,transition,perobject,simplify,detect,"
+                                               "queue,versions (perobject sizes: BENCH_SIZES=10k,100k,1M; 10M opt-in)")
     ap.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
     ap.add_argument("--dsn", default=None)
     args = ap.parse_args()
@@ -230,6 +205,7 @@ def main() -> None:
                                   "cpu_count": os.cpu_count(), "loadavg_at_start": os.getloadavg()}
     def want(name: str) -> bool:
         return not only or name in only
+
     if want("io"):
         results["io"] = bench_io(args.quick)
         print("io", json.dumps(results["io"]))
@@ -282,14 +258,26 @@ def to_markdown(results: dict) -> str:
         if "target" in figures.get("summary", {}):
             lines.append(f"| {suite} | {figures['summary']['target']} | {figures['summary'].get('met')} |")
     lines.append("")
+    lines += NOTES
     for suite, figures in results.items():
         if not isinstance(figures, dict):
             continue
-        lines += [f"## {suite}", "", "| figure | value |", "|---|---|"]
-        for k, v in _flatten(figures):
+        lines += [f"## {suite}", ""]
+        if figures.get("table"):
+            lines += ["per stage, seconds (same-run baseline seconds, ratio):", "", *figures["table"], ""]
+        lines += ["| figure | value |", "|---|---|"]
+        for k, v in _flatten({k: v for k, v in figures.items() if k != "table"}):
             lines.append(f"| {k} | {v:.4g} |" if isinstance(v, float) else f"| {k} | {v} |")
         lines.append("")
     return "\n".join(lines)
+
+
+NOTES = [
+    "The machine is shared (2 cores, 8 engineers working at once): absolute seconds are noisy, so every",
+    "figure stands beside a baseline measured in the same run on the same rows; compare the ratios.",
+    "`loadavg_at_start` / `loadavg_after` / per-case `loadavg` say how loaded it was.",
+    "",
+]
 
 
 def _flatten(d: dict, prefix: str = ""):

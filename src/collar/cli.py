@@ -461,7 +461,7 @@ def qgis(run_id: int, output: Path, dsn: str | None, data_dir: Path | None) -> N
 @click.option("--borders", "borders_file", type=click.Path(path_type=Path), default=None,
               help="Borders (GeoJSON), or auto: detect them from the data (see collar borders detect).")
 @click.option("--out", "out_dir", type=click.Path(path_type=Path), required=True, help="Output folder.")
-@click.option("--srid", type=int, default=0, show_default=True, help="EPSG code of both meshes.")
+@click.option("--srid", type=int, default=0, show_default=True, help="EPSG code of both meshes (0 with --lr-model: the terrain's).")
 @click.option("--hr-name", default=None, help="HR model name (default: file stem); replaced if it exists.")
 @click.option("--lr-name", default=None, help="LR model name (default: file stem); replaced if it exists.")
 @_weight_option
@@ -479,6 +479,9 @@ def run_cmd(hr_file: Path, lr_file: Path | None, lr_model: str | None, borders_f
             data_dir: Path | None) -> None:
     """One shot: load HR + LR + borders, build the transition, export PLYs and report.json to --out."""
     from collar.oneshot import AutoBorders, one_shot
+
+    if lr_model is not None and lr_name is not None:
+        raise click.UsageError("--lr-name names the model loaded from --lr; with --lr-model there is none to name")
 
     auto = str(borders_file) == "auto" or inner_from_table is not None
     if borders_file is None and not auto:

@@ -27,17 +27,30 @@ from collar.worker import assemble_integrated, process_run, worker_name
 
 log = logging.getLogger(__name__)
 
+#: seconds between two plain progress lines of one step (logs in a non-terminal)
+PLAIN_EVERY_S = 2.0
+
 
 @contextlib.contextmanager
 def _progress_display() -> Iterator:
-    """A rich progress bar per step on a terminal; plain log lines otherwise."""
+    """A rich progress bar per step on a terminal; plain log lines otherwise.
+
+    The plain lines say the fraction of the step done: at most one per ``PLAIN_EVERY_S`` per
+    step and only when it advanced, plus the end of a step that printed any; a step quicker
+    than that prints nothing (a failing command then still says its error in one line), and a
+    fraction reported again (the worker repeats the last one every second) prints nothing."""
     if not sys.stderr.isatty():
-        last: dict[str, float] = {}
+        started: dict[str, float] = {}
+        last: dict[str, tuple[float, float]] = {}  # step -> (time, fraction) of its last line
 
         def plain(step: str, frac: float) -> None:
-            if frac == 0.0 or frac >= 1.0 or frac - last.get(step, 0.0) >= 0.25:
-                last[step] = frac
-                log.info("step %s %.0f%%", step, 100 * frac)
+            now = time.monotonic()
+            t0 = started.setdefault(step, now)
+            t_last, f_last = last.get(step, (t0, -1.0))
+            done_after_lines = frac >= 1.0 and step in last and f_last < 1.0
+            if done_after_lines or (now - t_last >= PLAIN_EVERY_S and frac > f_last):
+                last[step] = (now, frac)
+                log.info("%s %.0f%%", step, 100 * min(frac, 1.0))
 
         yield plain
         return
@@ -96,9 +109,12 @@ def one_shot(*, hr_file: Path, lr_file: Path | None, borders_file: Path | AutoBo
     t = time.perf_counter()
     if lr is None and not srid:  # the HR scan is in the terrain's coordinate system
         srid = model_info(conn, "lr", lr_name).srid
-    load_mesh(conn, "hr", hr, hr_name, srid=srid, source_file=str(hr_file), replace=True)
-    if lr is not None:
-        load_mesh(conn, "lr", lr, lr_name, srid=srid, source_file=str(lr_file), replace=True)
+    with _progress_display() as show:
+        load_mesh(conn, "hr", hr, hr_name, srid=srid, source_file=str(hr_file), replace=True,
+                  progress=lambda f: show("load HR", f))
+        if lr is not None:
+            load_mesh(conn, "lr", lr, lr_name, srid=srid, source_file=str(lr_file), replace=True,
+                      progress=lambda f: show("load LR", f))
     timings["load_s"] = time.perf_counter() - t
     t = time.perf_counter()
     border_set = "default"
@@ -135,7 +151,10 @@ def one_shot(*, hr_file: Path, lr_file: Path | None, borders_file: Path | AutoBo
     t = time.perf_counter()
     vertices, faces = fetch_transition(conn, run_id)
     write_ply(out_dir / "transition.ply", transition_mesh(vertices, faces), comments=[f"collar run {run_id}"])
-    integrated, *_ = assemble_integrated(conn, q.Run.from_row(row), vertices, faces, lr_scope="all")
+    # the meshes this process already holds are not read back from the database
+    integrated, *_ = assemble_integrated(conn, q.Run.from_row(row), vertices, faces, lr_scope="all",
+                                         hr_mesh=hr, lr_mesh=lr)
+    del hr, lr
     integrated.vertex_data.clear()
     write_ply(out_dir / "integrated.ply", integrated, comments=[f"collar run {run_id}", "part: 0 LR, 1 transition, 2 HR"])
     timings["export_s"] = time.perf_counter() - t

@@ -413,7 +413,10 @@ def status(run_id: int, dsn: str | None, data_dir: Path | None) -> None:
 
     row = run_row(_connect(dsn, data_dir), run_id)
     if row is None:
-        raise CollarError(f"run {run_id} does not exist")
+        from collar.errors import InputError
+
+        # the SQL API's CL040: an unknown run is an input error (exit 2) everywhere
+        raise InputError(f"run {run_id} does not exist", hint="list runs with: SELECT run_id, status FROM model.runs")
     click.echo(json.dumps({k: v for k, v in row.items() if k != "report"}, default=str, indent=2))
 
 
@@ -427,6 +430,28 @@ def cancel(run_id: int, dsn: str | None, data_dir: Path | None) -> None:
 
     cancel_run(_connect(dsn, data_dir), run_id)
     click.echo(f"run {run_id} cancelled")
+
+
+@cli.command("qgis")
+@click.argument("run_id", type=int)
+@click.option("-o", "--output", type=click.Path(path_type=Path), required=True, help="Project file to write (.qgz or .qgs).")
+@dsn_option
+@data_dir_option
+def qgis(run_id: int, output: Path, dsn: str | None, data_dir: Path | None) -> None:
+    """Write a QGIS project of a finished run: its layers with their styles, the model's CRS, no prompts."""
+    import psycopg
+
+    from collar.db.connect import translate
+    from collar.db.layers import run_project
+    from collar.gis.project import write_qgz
+
+    conn = _connect(dsn, data_dir)
+    try:
+        xml, layers = run_project(conn, run_id)
+    except psycopg.Error as exc:
+        raise translate(exc) from exc
+    write_qgz(output, xml)
+    click.echo(f"wrote {output}: {len(layers)} layers ({', '.join(f'{lyr.schema}.{lyr.name}' for lyr in layers)})")
 
 
 @cli.command("run")

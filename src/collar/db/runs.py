@@ -16,6 +16,7 @@ from collar.db.borders import fetch_loops
 from collar.db.bulk import attach_partition, copy_in, copy_out, new_partition
 from collar.db.connect import scalar
 from collar.db.geometry import pointz_ewkb, trianglez_ewkb
+from collar.db.layers import create_run_layers
 from collar.errors import InputError
 from collar.mesh import TriMesh
 
@@ -292,8 +293,8 @@ def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: 
         conn.execute(sql.SQL("CREATE INDEX ON {} USING gist (geom)").format(fcs))
         attach_partition(conn, m, "transition_points", pts, rid)
         attach_partition(conn, m, "transition_faces", fcs, rid)
-        if invalid is None:  # a broken invariant: the rows stay for inspection, nothing is published
-            conn.execute("SELECT model._create_run_views(%s)", (rid,))
+        if invalid is None:  # a broken invariant: the rows stay for inspection, no layer is published
+            create_run_layers(conn, rid, eps_max=(report.get("epsilon") or {}).get("value"))
         # apply, read from the row (collar apply may set it while the run computes): the next
         # terrain version, in the transaction that says done, so a failed run publishes nothing
         if row[2] and invalid is None:

@@ -57,6 +57,11 @@ from collar.triangulate import TransitionMesh
 
 Fraction = Callable[[float], None]
 
+
+def _scaled(report: Fraction, start: float, share: float) -> Fraction:
+    """``report`` for a sub-task that owns ``share`` of the work from ``start`` on."""
+    return lambda f: report(start + share * f)
+
 #: the paper's default weight function
 DEFAULT_WEIGHT = "spline"
 
@@ -219,7 +224,7 @@ def _eikonal(corners: _Corners, g, h: float, src: np.ndarray, n: int, sweeps: in
     for i in range(sweeps):
         key = np.where(np.isfinite(best), best, dmax + 2 * delta)  # unreachable: last band
         best = np.minimum(best, _sweep(corners, key, delta, src, n,
-                                       progress=lambda f, i=i: report(0.2 + 0.8 * (i + f) / sweeps)))
+                                       progress=_scaled(report, 0.2 + 0.8 * i / sweeps, 0.8 / sweeps)))
     return best
 
 
@@ -258,7 +263,7 @@ def geodesic_distances(mesh: TransitionMesh, progress: Fraction | None = None) -
         src = np.flatnonzero(src_mask & zc)
         if len(src) == 0:
             raise TriangulationError("a border has no vertex on the zone-C triangles")
-        d = _eikonal(corners, g, h, src, n, progress=lambda f, k=k: report((k + f) / 2))
+        d = _eikonal(corners, g, h, src, n, progress=_scaled(report, k / 2, 0.5))
         d[src] = 0.0
         res.append(d)
     d_in, d_out = res

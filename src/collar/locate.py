@@ -111,7 +111,7 @@ class PlanLocator:
         out = np.full(len(p), -1, dtype=np.int64)
         if self._nx == 0 or len(p) == 0:
             return out
-        ok = np.isfinite(p).all(axis=1)
+        ok = np.asarray(np.isfinite(p).all(axis=1))
         i, j = self._cell_ij(np.where(ok[:, None], p, 0.0))
         cell = j * self._nx + i
         start = self._cell_ptr[cell]

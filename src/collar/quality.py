@@ -422,7 +422,7 @@ def transition_outside_deviation(
         p = _overlay_points(t, lt)
         bt, bl = _bary(p, t), _bary(p, lt)
         eps = 1e-9
-        both = (bt >= -eps).all(axis=-1) & (bl >= -eps).all(axis=-1)
+        both = np.asarray((bt >= -eps).all(axis=-1) & (bl >= -eps).all(axis=-1))
         np.logical_or.at(corner_cov, a, both[:, :3])
         d = np.abs((bt * tz[:, None, :]).sum(-1) - (bl * lz[:, None, :]).sum(-1))
         d = np.where(both, d, -1.0)
@@ -962,7 +962,7 @@ def run_checks(
         # the HR collar is only ever asked for near the borders: locate in the faces there
         queried = txyz[(d >= 1 - band) | ((d > 0) & (d <= band)), :2]
         hr_loc = _collar_locator(hr, hr_object_face, near=queried)
-        kw = dict(band=band, rel_limit=rel_limit, tol=tol, hr_locator=hr_loc, lr_locator=lr_loc)
+        kw: dict[str, Any] = dict(band=band, rel_limit=rel_limit, tol=tol, hr_locator=hr_loc, lr_locator=lr_loc)
         out += [
             check_follows_hr(txyz, d_n, hr, hr_object_face, lr, **kw),
             check_slope_follows_hr(txyz, tf, d_n, hr, hr_object_face, band=band, limit_deg=slope_limit_deg, hr_locator=hr_loc),

@@ -123,12 +123,12 @@ def run_layers(conn: psycopg.Connection, run_id: int) -> tuple[dict, list[Layer]
         "JOIN lr_model.models l ON l.model_id = r.lr_model_id WHERE r.run_id = %s", (run_id,)).fetchone()
     if run is None:
         err = InputError(f"run {run_id} does not exist", hint="list runs with: SELECT run_id, status FROM model.runs")
-        err.sqlstate = "CL040"  # type: ignore[attr-defined]
+        err.sqlstate = "CL040"
         raise err
     if _row(conn.execute("SELECT to_regclass(%s)", (f"model.run_{run_id}_integrated",)))[0] is None:
         err = InputError(f"run {run_id} has no results yet (status {run['status']})",
                          hint=f"wait for it: collar status {run_id}")
-        err.sqlstate = "CL041"  # type: ignore[attr-defined]
+        err.sqlstate = "CL041"
         raise err
     # counts and extents of the run's own layers only: the integrated and model layers span the
     # whole terrain, whose full scan a project does not need

@@ -10,10 +10,10 @@ deps:
 	@bash .ci/install-postgis.sh
 	@bash .ci/install-clients.sh
 
-$(STAMP): pyproject.toml testing/pyproject.toml
+$(STAMP): pyproject.toml tests/support/pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[dev]' -e testing
+	$(PY) -m pip install -q -e '.[dev]' -e tests/support
 	$(PY) -m collar.jit
 	touch $(STAMP)
 
@@ -27,7 +27,7 @@ demo: deps venv
 
 # ruff (pyflakes, pycodestyle errors, isort, pyupgrade, bugbear) and mypy, as configured in pyproject.toml
 lint: venv
-	$(VENV)/bin/ruff check src testing tests bench
+	$(VENV)/bin/ruff check src tests bench
 	$(VENV)/bin/mypy
 
 bench: deps venv

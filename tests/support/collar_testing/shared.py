@@ -14,7 +14,7 @@ import pytest
 
 from collar.samples import shared_data_dir
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 EXPECTED = os.environ.get("COLLAR_SHARED_DATA") or str(REPO.parent / "shared" / "data")
 
 

@@ -1,7 +1,7 @@
 """Test and benchmark support for collar: case builders, an independent step-4 checker, helpers.
 
 Not part of the ``collar`` distribution (a user's installation has no use for it): the dev
-virtualenv installs it editable from ``testing/`` (``make venv``), and pytest also finds it
+virtualenv installs it editable from ``tests/support/`` (``make venv``), and pytest also finds it
 through ``pythonpath`` in ``pyproject.toml``. Tests and ``bench/`` import it by name, with no
 ``sys.path`` edits.
 

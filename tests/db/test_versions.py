@@ -255,3 +255,28 @@ def test_load_replace_never_creates_a_version(town: psycopg.Connection, dsn: str
     db = town
     load_mesh(db, "lr", terrain(), "dtm", srid=SRID, replace=True)
     assert [v[:2] for v in versions(db)] == [(1, "load")]
+
+
+def test_apply_run_publishes_a_finished_run_or_marks_a_queued_one(town: psycopg.Connection, dsn: str) -> None:
+    db = town
+    # a finished plain run, applied afterwards
+    ra = runs.build_transition(db, "a", "dtm")
+    run = runs.claim(db, "w", ra)
+    assert run is not None
+    process_run(dsn, run, "w")
+    db.commit()
+    assert [v[0] for v in versions(db)] == [1]
+    assert db.execute("SELECT model.apply_run(%s)", (ra,)).fetchone()[0] == 2
+    db.commit()
+    with pytest.raises(psycopg.Error) as info:
+        db.execute("SELECT model.apply_run(%s)", (ra,))
+    db.rollback()
+    assert info.value.diag.sqlstate == "CL050" and "already applied as version 2" in info.value.diag.message_primary
+    # a queued plain run, marked: it publishes when it succeeds, on top of version 2
+    rb = runs.build_transition(db, "b", "dtm")
+    assert db.execute("SELECT model.apply_run(%s)", (rb,)).fetchone()[0] is None
+    db.commit()
+    assert run_worker(dsn, once=True) == 1
+    row = run_row(db, rb)
+    assert row["status"] == "done" and row["lr_version"] == 2 and row["counts"]["applied_version"] == 3
+    assert [(v[0], v[2]) for v in versions(db)] == [(1, None), (2, ra), (3, rb)]

@@ -1,4 +1,4 @@
-"""Step 3: blend heights over zone C (DESIGN §3 step 3, paper eqs. 1, 3, 4).
+"""Step 3: blend heights over zone C (docs/design.md §3.3, paper eqs. 1, 3, 4).
 
 ``d_n = d_out / (d_out + d_in)`` with **geodesic** distances inside zone C, ``λ = f(d_n)``,
 ``z = z_low + λ·(z_high − z_low)`` inside zone C and ``z = z_low`` (the LR surface) outside.
@@ -118,6 +118,14 @@ class _Corners:
 
     __slots__ = ("c", "a", "b", "la", "lb", "u", "v", "w")
     _FIELDS = ("c", "a", "b", "la", "lb", "u", "v", "w")
+    c: NDArray[np.int32]  # (3F,) the corner's vertex
+    a: NDArray[np.int32]  # (3F,) the next vertex of its face
+    b: NDArray[np.int32]  # (3F,) the one after
+    la: NDArray[np.float64]  # (3F,) |a|
+    lb: NDArray[np.float64]  # (3F,) |b|
+    u: NDArray[np.float64]  # (3F,) |b|²/det
+    v: NDArray[np.float64]  # (3F,) |a|²/det
+    w: NDArray[np.float64]  # (3F,) a·b/det
 
     @classmethod
     def from_faces(cls, xy: np.ndarray, faces: np.ndarray) -> _Corners:

@@ -225,3 +225,28 @@ def test_an_applied_version_is_its_transition_surface(town: psycopg.Connection, 
                        (r,)).fetchall()
     tf = np.array(db.execute("SELECT v1, v2, v3 FROM model.transition_faces WHERE run_id = %s", (r,)).fetchall())
     assert tri_set(TriMesh(np.array(trans, dtype=np.float64), tf)) <= tri_set(export_mesh(db, "lr", "dtm"))
+
+
+def test_apply_run_publishes_a_finished_run_or_marks_a_queued_one(town: psycopg.Connection, dsn: str) -> None:
+    db = town
+    # a finished plain run, applied afterwards
+    ra = runs.build_transition(db, "a", "dtm")
+    run = runs.claim(db, "w", ra)
+    assert run is not None
+    process_run(dsn, run, "w")
+    db.commit()
+    assert [v[0] for v in versions(db)] == [1]
+    assert db.execute("SELECT model.apply_run(%s)", (ra,)).fetchone()[0] == 2
+    db.commit()
+    with pytest.raises(psycopg.Error) as info:
+        db.execute("SELECT model.apply_run(%s)", (ra,))
+    db.rollback()
+    assert info.value.diag.sqlstate == "CL050" and "already applied as version 2" in info.value.diag.message_primary
+    # a queued plain run, marked: it publishes when it succeeds, on top of version 2
+    rb = runs.build_transition(db, "b", "dtm")
+    assert db.execute("SELECT model.apply_run(%s)", (rb,)).fetchone()[0] is None
+    db.commit()
+    assert run_worker(dsn, once=True) == 1
+    row = run_row(db, rb)
+    assert row["status"] == "done" and row["lr_version"] == 2 and row["counts"]["applied_version"] == 3
+    assert [(v[0], v[2]) for v in versions(db)] == [(1, None), (2, ra), (3, rb)]

@@ -66,20 +66,24 @@ def db() -> None:
     """Manage the embedded local PostGIS cluster and the schema."""
 
 
-def _cluster(data_dir: Path | None, port: int, listen: str):
+def _cluster(data_dir: Path | None, port: int | None, listen: str | None):
     from collar.db.cluster import Cluster, default_data_dir
 
     return Cluster(data_dir or default_data_dir(), port=port, listen=listen)
 
 
-_port_option = click.option("--port", type=int, default=5439, show_default=True, help="Port number (also names the socket).")
+_port_option = click.option("--port", type=click.IntRange(1, 65535), default=None,
+                            help="Port number (also names the socket); default: as remembered from the last "
+                                 "`db up`, else 5439.")
 
 
 @db.command("up")
 @data_dir_option
 @_port_option
-@click.option("--listen", default="", help="Also listen on these TCP addresses (e.g. localhost).")
-def db_up(data_dir: Path | None, port: int, listen: str) -> None:
+@click.option("--listen", default=None,
+              help="Also listen on these TCP addresses (e.g. localhost), with a generated password; "
+                   "'' = socket only. Remembered for later commands.")
+def db_up(data_dir: Path | None, port: int | None, listen: str | None) -> None:
     """Initialise (once) and start the embedded cluster, then apply migrations."""
     from collar.db.connect import connect
 
@@ -87,22 +91,25 @@ def db_up(data_dir: Path | None, port: int, listen: str) -> None:
     cluster.up()
     connect(cluster.url()).close()
     click.echo(cluster.url())
+    if cluster.listen:
+        click.echo(f"listening on {cluster.listen}:{cluster.port}; password of role postgres in "
+                   f"{cluster.password_file} (mode 0600); `collar db url` prints the URL with it", err=True)
 
 
 @db.command("down")
 @data_dir_option
 @_port_option
-def db_down(data_dir: Path | None, port: int) -> None:
+def db_down(data_dir: Path | None, port: int | None) -> None:
     """Stop the embedded cluster (its data stays)."""
-    _cluster(data_dir, port, "").down()
+    _cluster(data_dir, port, None).down()
 
 
 @db.command("status")
 @data_dir_option
 @_port_option
-def db_status(data_dir: Path | None, port: int) -> None:
+def db_status(data_dir: Path | None, port: int | None) -> None:
     """Print the embedded cluster's state as JSON; exit 1 if it is not running."""
-    status = _cluster(data_dir, port, "").status()
+    status = _cluster(data_dir, port, None).status()
     click.echo(json.dumps(status, indent=2))
     sys.exit(0 if status["running"] else 1)
 
@@ -110,9 +117,11 @@ def db_status(data_dir: Path | None, port: int) -> None:
 @db.command("url")
 @data_dir_option
 @_port_option
-def db_url(data_dir: Path | None, port: int) -> None:
-    """Print the connection URL of the embedded cluster."""
-    click.echo(_cluster(data_dir, port, "").url())
+@click.option("--socket", "socket_only", is_flag=True, help="The unix-socket URL even when the cluster listens on TCP.")
+def db_url(data_dir: Path | None, port: int | None, socket_only: bool) -> None:
+    """Print the connection URL of the embedded cluster (TCP with its password when it listens on TCP)."""
+    cluster = _cluster(data_dir, port, None)
+    click.echo((None if socket_only else cluster.tcp_url()) or cluster.url())
 
 
 @db.command("migrate")

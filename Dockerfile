@@ -8,5 +8,8 @@ COPY sql ./sql
 COPY migrations ./migrations
 RUN pip install --no-cache-dir -e .
 ENV COLLAR_SQL_ROOT=/app
+# the worker needs no privileges in its container
+RUN useradd --system --create-home --home-dir /home/collar collar
+USER collar
 ENTRYPOINT []
 CMD ["collar", "worker"]

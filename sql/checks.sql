@@ -43,13 +43,48 @@ BEGIN
 END $$;
 
 -- Drop a model with its partitions (faster than a cascading DELETE of millions of rows).
-CREATE OR REPLACE FUNCTION model.drop_model(kind text, model_name text) RETURNS void
+-- History is not deleted by accident: a model with runs is refused (CL012, the run ids in
+-- DETAIL) unless cascade => true, and never while one of its runs is queued or running (CL013).
+-- The model row is locked first, so no run can be queued on it meanwhile, then its runs' rows,
+-- so no worker can claim one meanwhile.
+DROP FUNCTION IF EXISTS model.drop_model(text, text);
+CREATE OR REPLACE FUNCTION model.drop_model(kind text, model_name text, cascade boolean DEFAULT false) RETURNS void
 LANGUAGE plpgsql AS $$
 DECLARE id bigint := model._model_id(kind, model_name);
         s text := kind || '_model';
+        all_runs bigint[];
+        active bigint[];
 BEGIN
+  IF cascade IS NULL THEN
+    RAISE EXCEPTION 'cascade must be true or false, not NULL' USING ERRCODE = '22004';
+  END IF;
+  -- the lock every load of this kind takes (collar.db.meshes._lock_for_load): partitions are
+  -- dropped and attached in one order
+  PERFORM pg_advisory_xact_lock(25452, hashtext(kind || ':*'));  -- 25452 = 0x636C
+  EXECUTE format('SELECT 1 FROM %I.models WHERE model_id = $1 FOR UPDATE', s) USING id;
+  EXECUTE format('SELECT array_agg(run_id ORDER BY run_id), array_agg(run_id ORDER BY run_id) FILTER (WHERE status IN (''queued'', ''running''))
+                    FROM (SELECT run_id, status FROM model.runs WHERE %I = $1 ORDER BY run_id FOR UPDATE) r', kind || '_model_id')
+    INTO all_runs, active USING id;
+  IF active IS NOT NULL THEN
+    RAISE EXCEPTION '% model "%" has % queued or running run(s): %', upper(kind), model_name, cardinality(active),
+                    array_to_string(active, ', ')
+      USING ERRCODE = 'CL013',
+            DETAIL = 'A model cannot be replaced or dropped while a run on it is queued or running, with or without cascade.',
+            HINT = format('Wait for the run(s), or cancel them first: SELECT model.cancel_run(%s);', active[1]);
+  END IF;
+  IF all_runs IS NOT NULL AND NOT cascade THEN
+    RAISE EXCEPTION '% model "%" has % run(s) with results: %', upper(kind), model_name, cardinality(all_runs),
+                    array_to_string(all_runs, ', ')
+      USING ERRCODE = 'CL012',
+            DETAIL = 'Replacing or dropping the model would delete these runs, their results and views.',
+            HINT = format('To delete them with the model: collar load %s ... --replace --cascade, or SELECT model.drop_model(%L, %L, cascade => true);',
+                          kind, kind, model_name);
+  END IF;
+  IF all_runs IS NOT NULL THEN
+    DELETE FROM model.runs WHERE run_id = ANY (all_runs);  -- the trigger drops results and views
+  END IF;
   EXECUTE format('DROP TABLE IF EXISTS %I.%I, %I.%I', s, 'points_m' || id, s, 'faces_m' || id);
   EXECUTE format('DELETE FROM %I.models WHERE model_id = $1', s) USING id;
 END $$;
-COMMENT ON FUNCTION model.drop_model(text, text) IS
-  'Remove an HR (kind => ''hr'') or LR (kind => ''lr'') model, its points and its faces.';
+COMMENT ON FUNCTION model.drop_model(text, text, boolean) IS
+  'Remove an HR (kind => ''hr'') or LR (kind => ''lr'') model, its points, faces and borders. A model with runs is refused (CL012) unless cascade => true deletes them too; never while a run on it is queued or running (CL013).';

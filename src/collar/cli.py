@@ -144,19 +144,22 @@ def db_migrate(dsn: str | None, data_dir: Path | None) -> None:
 @click.argument("file", type=click.Path(path_type=Path))
 @click.option("--name", required=True, help="Model name (unique per kind).")
 @click.option("--srid", type=int, default=0, show_default=True, help="EPSG code of the coordinates; 0 = local.")
-@click.option("--replace", is_flag=True, help="Overwrite a model of the same name.")
+@click.option("--replace", is_flag=True, help="Overwrite a model of the same name (refused if it has runs).")
+@click.option("--cascade", is_flag=True, help="With --replace: also delete the old model's runs and their results.")
 @click.option("--drop-degenerate", is_flag=True, help="Drop degenerate faces instead of failing.")
 @dsn_option
 @data_dir_option
-def load(kind: str, file: Path, name: str, srid: int, replace: bool, drop_degenerate: bool,
+def load(kind: str, file: Path, name: str, srid: int, replace: bool, cascade: bool, drop_degenerate: bool,
          dsn: str | None, data_dir: Path | None) -> None:
     """Load a PLY mesh as an HR or LR model."""
     from collar.db.meshes import load_mesh
     from collar.ply import read_ply
 
+    if cascade and not replace:
+        raise click.UsageError("--cascade only goes with --replace")
     mesh = read_ply(file, drop_degenerate=drop_degenerate)
     conn = _connect(dsn, data_dir)
-    info = load_mesh(conn, kind, mesh, name, srid=srid, source_file=str(file), replace=replace)
+    info = load_mesh(conn, kind, mesh, name, srid=srid, source_file=str(file), replace=replace, cascade=cascade)
     click.echo(f"loaded {kind} model {info.name!r} (id {info.model_id}): {info.n_points} vertices, {info.n_faces} faces")
 
 

@@ -61,6 +61,10 @@ class ModelExistsError(DatabaseError):
     """A model of that name is already loaded."""
 
 
+class ModelBusyError(DatabaseError):
+    """The model is being loaded by another session, or has runs that a replace or drop would delete."""
+
+
 class ModelNotFoundError(DatabaseError):
     """No model of that name is loaded."""
 

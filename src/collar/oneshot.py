@@ -73,8 +73,8 @@ def one_shot(*, hr_file: Path, lr_file: Path, borders_file: Path, out_dir: Path,
     lr = read_ply(lr_file)
     timings["read_ply_s"] = time.perf_counter() - t
     t = time.perf_counter()
-    load_mesh(conn, "hr", hr, hr_name, srid=srid, source_file=str(hr_file), replace=True)
-    load_mesh(conn, "lr", lr, lr_name, srid=srid, source_file=str(lr_file), replace=True)
+    load_mesh(conn, "hr", hr, hr_name, srid=srid, source_file=str(hr_file), replace=True, cascade=True)
+    load_mesh(conn, "lr", lr, lr_name, srid=srid, source_file=str(lr_file), replace=True, cascade=True)
     timings["load_s"] = time.perf_counter() - t
     t = time.perf_counter()
     load_borders_file(conn, hr_name, borders_file, replace=True, tol=tol)

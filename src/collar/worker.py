@@ -4,6 +4,11 @@ Claims use ``FOR UPDATE SKIP LOCKED`` so many workers on many machines share one
 worker sleeps on ``LISTEN collar_runs`` between runs, sends a heartbeat from a side thread (which
 also notices cancellation), and puts runs of workers that stopped heartbeating back in the queue.
 Results and the ``done`` status are written in one transaction.
+
+Faults: a worker that loses its database (PostgreSQL restarted, network cut) reconnects with
+backoff and keeps serving; the run it was working is given back to the queue on reconnecting.
+The forked compute child dies with its worker (parent-death signal), and so do the processes it
+started. Every worker looks for stale runs on a timer, busy or idle.
 """
 
 from __future__ import annotations
@@ -34,13 +39,28 @@ from collar.triangulate import CollarInput
 log = logging.getLogger(__name__)
 
 HEARTBEAT_S = 5.0
-STALE_AFTER_S = 120.0
+#: a run is stale after this long without a heartbeat: 6 missed beats (procrastinate: 10 s beats,
+#: stalled after 30 s). Stale checks run every STALE_CHECK_S, so a run of a killed worker is
+#: back in work within about 30-35 s.
+STALE_AFTER_S = 30.0
+STALE_CHECK_S = 5.0
+#: reconnect delays after a lost connection: doubling from 0.5 s up to 10 s
+BACKOFF_S = (0.5, 10.0)
 
 Progress = Callable[[str, float], None]
 
 
 class RunCancelled(CollarError):
     """The run was cancelled while it was being worked on."""
+
+
+class ConnectionLost(CollarError):
+    """The worker lost its database connection in the middle of a run."""
+
+    def __init__(self, run_id: int, cause: BaseException) -> None:
+        super().__init__(f"lost the database connection while working run {run_id}: "
+                         f"{str(cause).strip().splitlines()[0] if str(cause).strip() else type(cause).__name__}")
+        self.run_id = run_id
 
 
 def worker_name() -> str:
@@ -63,13 +83,18 @@ _SLICES = {"fetch": (0.10, 0.15), "triangulate": (0.15, 0.35), "blend": (0.35, 0
 
 
 def _heartbeat(dsn: str, run_id: int, worker: str, beat: _Beat) -> None:
+    """Beat every HEARTBEAT_S; also the busy worker's stale-run timer (every STALE_CHECK_S)."""
     conn: psycopg.Connection | None = None
+    last_check = time.monotonic()
     while not beat.stop.wait(HEARTBEAT_S):
         try:
             if conn is None or conn.closed:
-                conn = psycopg.connect(dsn, autocommit=True)
+                conn = psycopg.connect(dsn, autocommit=True, connect_timeout=5)
             row = conn.execute(q.HEARTBEAT, {"progress": beat.progress, "step": beat.step,
                                              "run_id": run_id, "worker": worker}).fetchone()
+            if time.monotonic() - last_check >= STALE_CHECK_S:
+                last_check = time.monotonic()
+                q.requeue_stale(conn, STALE_AFTER_S)
         except psycopg.Error as exc:  # a lost connection must not end the heartbeats
             log.warning("heartbeat for run %s failed (%s); retrying", run_id, str(exc).strip())
             if conn is not None:
@@ -99,7 +124,11 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
     thread = threading.Thread(target=_heartbeat, args=(dsn, run.run_id, worker, beat), daemon=True)
     thread.start()
     # autocommit: each `with conn.transaction()` below is then a real transaction, not a savepoint
-    conn = connect(dsn, migrate=False, autocommit=True)
+    try:
+        conn = connect(dsn, migrate=False, autocommit=True)
+    except CollarError as exc:
+        beat.stop.set()
+        raise ConnectionLost(run.run_id, exc) from exc
     try:
         t0 = time.perf_counter()
         report("fetch", 0.0)
@@ -130,17 +159,33 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
     except RunCancelled:
         log.info("run %s cancelled", run.run_id)
         return False
+    except psycopg.Error as exc:
+        if conn.broken or conn.closed:  # not the run's fault: the worker reconnects and gives it back
+            raise ConnectionLost(run.run_id, exc) from exc
+        _fail(conn, run, worker, beat, exc)
+        return False
     except Exception as exc:  # the run row must say why, whatever broke
-        message = exc.one_line() if isinstance(exc, CollarError) else f"{type(exc).__name__}: {exc}"
-        if isinstance(exc, CollarError):
-            log.error("run %s failed: %s", run.run_id, message)
-        else:  # a bug, not bad input: keep the traceback in the log
-            log.exception("run %s failed: %s", run.run_id, message)
-        conn.execute(q.FAIL, {"error": message, "run_id": run.run_id, "worker": worker, "step": f"failed in {beat.step}"})
+        _fail(conn, run, worker, beat, exc)
         return False
     finally:
         beat.stop.set()
         conn.close()
+
+
+def _fail(conn: psycopg.Connection, run: q.Run, worker: str, beat: _Beat, exc: BaseException) -> None:
+    """Mark the run failed with one line saying why (the traceback only for bugs, in the log)."""
+    message = exc.one_line() if isinstance(exc, CollarError) else f"{type(exc).__name__}: {exc}"
+    if isinstance(exc, CollarError):
+        log.error("run %s failed: %s", run.run_id, message)
+    else:  # a bug, not bad input: keep the traceback in the log
+        log.exception("run %s failed: %s", run.run_id, message)
+    try:
+        conn.execute(q.FAIL, {"error": message, "run_id": run.run_id, "worker": worker,
+                              "step": f"failed in {beat.step}"})
+    except psycopg.Error as db_exc:
+        if conn.broken or conn.closed:
+            raise ConnectionLost(run.run_id, db_exc) from exc
+        raise
 
 
 def _isolated(fn: Callable, *args: object, progress: Progress, **kwargs: object):
@@ -152,7 +197,10 @@ def _isolated(fn: Callable, *args: object, progress: Progress, **kwargs: object)
     ctx = mp.get_context("fork")
     recv, send = ctx.Pipe(duplex=False)
 
+    parent = os.getpid()
+
     def child() -> None:
+        _die_with_parent(parent)
         try:
             res = fn(*args, progress=lambda step, frac: send.send(("progress", step, frac)), **kwargs)
             send.send(("result", res))
@@ -189,9 +237,41 @@ def _isolated(fn: Callable, *args: object, progress: Progress, **kwargs: object)
                 raise msg[1]
     finally:
         if proc.is_alive():
-            proc.kill()
+            _kill_group(proc)
         proc.join()
         recv.close()
+
+
+def _die_with_parent(parent: int) -> None:
+    """In the compute child: lead a process group of its own, and have the kernel signal it when
+    the worker dies (SIGKILL included); the signal handler then takes the whole group down, so
+    the processes the child started (the curve strategy's pool) go too. Without this a killed
+    worker left its child running for ever (~0.5 GB, stuck writing to a dead pipe)."""
+    import signal
+
+    os.setpgid(0, 0)
+    signal.signal(signal.SIGTERM, lambda *_: os.killpg(0, signal.SIGKILL))
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        PR_SET_PDEATHSIG = 1
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except (OSError, AttributeError):  # not Linux: the pipe EOF (BrokenPipeError on send) ends the child
+        pass
+    if os.getppid() != parent:  # the worker died before the signal was armed
+        os.killpg(0, signal.SIGKILL)
+
+
+def _kill_group(proc) -> None:  # noqa: ANN001 - a multiprocessing Process
+    """Kill the compute child and everything it started (it leads its own process group)."""
+    import signal
+
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:  # the child had not made its group yet
+        pass
+    proc.kill()
 
 
 def check_result(conn: psycopg.Connection, run: q.Run, result: TransitionResult, data: q.StepOneData) -> list[dict]:
@@ -304,25 +384,65 @@ def _simplification_summary(result: TransitionResult) -> dict:
 
 def run_worker(dsn: str, *, once: bool = False, poll_s: float = 30.0, run_id: int | None = None,
                progress: Progress | None = None, curve_png: Path | None = None) -> int:
-    """Work runs until stopped (or, with ``once``, until the queue is empty). Returns runs worked."""
+    """Work runs until stopped (or, with ``once``, until the queue is empty). Returns runs worked.
+
+    A lost connection (PostgreSQL restarted, network cut) is logged on one line and retried with
+    backoff, for ever: the worker keeps serving once the database is back, and first gives back
+    the run it was working when the connection went.
+    """
     name = worker_name()
-    listener = psycopg.connect(dsn, autocommit=True)
-    listener.execute(f"LISTEN {q.CHANNEL}")
-    worked = 0
+    state = _WorkerState()
+    delay = BACKOFF_S[0]
+    while True:
+        try:
+            return _serve(dsn, name, state, once=once, poll_s=poll_s, run_id=run_id, progress=progress,
+                          curve_png=curve_png)
+        except (psycopg.OperationalError, psycopg.InterfaceError, ConnectionLost) as exc:
+            if isinstance(exc, ConnectionLost):
+                state.to_release = exc.run_id
+            if state.just_connected:  # it had worked again: start the backoff afresh
+                delay, state.just_connected = BACKOFF_S[0], False
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            log.warning("worker %s: database connection lost (%s); reconnecting in %.1f s", name, first, delay)
+            time.sleep(delay)
+            delay = min(delay * 2, BACKOFF_S[1])
+
+
+@dataclass
+class _WorkerState:
+    worked: int = 0
+    to_release: int | None = None  # a run given up on a lost connection, to hand back
+    connected_once: bool = False
+    just_connected: bool = False
+
+
+def _serve(dsn: str, name: str, state: _WorkerState, *, once: bool, poll_s: float, run_id: int | None,
+           progress: Progress | None, curve_png: Path | None) -> int:
+    """One connection's worth of serving: claim, work, wait; raises on a lost connection."""
+    listener = psycopg.connect(dsn, autocommit=True, connect_timeout=5)
     try:
+        listener.execute(f"LISTEN {q.CHANNEL}")
+        if state.connected_once:
+            log.info("worker %s: reconnected", name)
+        state.connected_once = state.just_connected = True
+        if state.to_release is not None:
+            if q.release(listener, state.to_release, name):
+                log.info("run %s given back to the queue", state.to_release)
+            state.to_release = None
         while True:
             q.requeue_stale(listener, STALE_AFTER_S)
             run = q.claim(listener, name, run_id)
             if run is None:
                 if once:
-                    return worked
-                for _ in listener.notifies(timeout=poll_s, stop_after=1):
+                    return state.worked
+                # wake on NOTIFY, or on the stale-check timer
+                for _ in listener.notifies(timeout=min(poll_s, STALE_CHECK_S), stop_after=1):
                     pass
                 continue
             log.info("claimed run %s", run.run_id)
             process_run(dsn, run, name, progress=progress, curve_png=curve_png)
-            worked += 1
+            state.worked += 1
             if run_id is not None:
-                return worked
+                return state.worked
     finally:
         listener.close()

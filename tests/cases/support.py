@@ -31,8 +31,8 @@ def rings_geojson(outer_xy: np.ndarray | None, inner_xy: list[np.ndarray]) -> di
 
 def load_case(conn: psycopg.Connection, hr: TriMesh, lr: TriMesh, borders: dict | Path, *, srid: int = 0,
               name: str = "case") -> None:
-    load_mesh(conn, "hr", hr, f"{name}_hr", srid=srid, replace=True)
-    load_mesh(conn, "lr", lr, f"{name}_lr", srid=srid, replace=True)
+    load_mesh(conn, "hr", hr, f"{name}_hr", srid=srid, replace=True, cascade=True)
+    load_mesh(conn, "lr", lr, f"{name}_lr", srid=srid, replace=True, cascade=True)
     load_borders_file(conn, f"{name}_hr", borders, replace=True)
 
 

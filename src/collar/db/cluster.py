@@ -28,6 +28,7 @@ import subprocess
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from collar.errors import ClusterError
 
@@ -164,7 +165,7 @@ class Cluster:
         res = self._run(["pg_ctl", "status", "-D", str(self.pgdata)], check=False)
         return res.returncode == 0
 
-    def live(self) -> dict[str, object] | None:
+    def live(self) -> dict[str, Any] | None:
         """Port, socket folder and listen addresses of the running server (from postmaster.pid)."""
         try:
             lines = (self.pgdata / "postmaster.pid").read_text().splitlines()
@@ -176,7 +177,7 @@ class Cluster:
         running = self.running()
         live = self.live() if running else None
         if live:  # what the server really uses, whatever was asked
-            self.port = int(live["port"])  # type: ignore[arg-type]
+            self.port = int(live["port"])
             self.listen = str(live["listen"]) if live["listen"] not in ("", None) else ""
         return {
             "data_dir": str(self.data_dir),
@@ -190,7 +191,7 @@ class Cluster:
             "password_file": str(self.password_file) if self.password_file.exists() else None,
         }
 
-    def _remembered(self) -> dict[str, object]:
+    def _remembered(self) -> dict[str, Any]:
         import json
 
         try:
@@ -222,7 +223,7 @@ class Cluster:
             elif changed:
                 self._run(["pg_ctl", "reload", "-D", str(self.pgdata)])
             else:
-                self.port = int(live.get("port", self.port))  # type: ignore[arg-type]
+                self.port = int(live["port"]) if "port" in live else self.port
         if not self.running():
             self._start()
         self._remember()

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import psycopg
 
-from collar.errors import CollarError, DatabaseError, ModelExistsError, ModelNotFoundError, InputError
+from collar.errors import CollarError, DatabaseError, InputError, ModelBusyError, ModelExistsError, ModelNotFoundError
 
 _PG_ENV = ("PGHOST", "PGDATABASE", "PGSERVICE", "PGPORT")
 
@@ -63,6 +63,8 @@ _SQLSTATE_CLASS: dict[str, type[CollarError]] = {
     "CL002": InputError,
     "CL010": ModelNotFoundError,
     "CL011": InputError,
+    "CL012": ModelBusyError,
+    "CL013": ModelBusyError,
 }
 _CONSTRAINT_CLASS: dict[str, tuple[type[CollarError], str]] = {
     "hr_model_models_name_key": (ModelExistsError, "an HR model of that name is already loaded"),

@@ -15,7 +15,7 @@ from psycopg import sql
 from collar.db.connect import translate
 from collar.db.bulk import attach_partition, copy_in, copy_out, new_partition
 from collar.db.geometry import pointz_ewkb, trianglez_ewkb
-from collar.errors import InputError, ModelExistsError, ModelNotFoundError
+from collar.errors import InputError, ModelBusyError, ModelExistsError, ModelNotFoundError
 from collar.mesh import TriMesh
 from collar.ply import FACE_EXTRAS, VERTEX_EXTRAS
 
@@ -53,14 +53,20 @@ def load_mesh(
     srid: int = 0,
     source_file: str | None = None,
     replace: bool = False,
+    cascade: bool = False,
 ) -> ModelInfo:
-    """Store ``mesh`` as model ``name`` in one transaction and return its registry row."""
+    """Store ``mesh`` as model ``name`` in one transaction and return its registry row.
+
+    ``replace`` drops a model of that name first; one with runs only with ``cascade`` (which
+    deletes the runs too), never one with a queued or running run (``model.drop_model``).
+    """
     mesh.validate()
     s = sql.Identifier(schema(kind))
     vprops = [k for k in _VERTEX_EXTRA_KIND if k in mesh.vertex_data]
     fprops = [k for k in _FACE_EXTRA_KIND if k in mesh.face_data]
     try:
         with conn.transaction():
+            _lock_for_load(conn, kind, name)
             old = conn.execute(sql.SQL("SELECT model_id FROM {}.models WHERE name = %s FOR UPDATE").format(s), (name,)).fetchone()
             if old and not replace:
                 raise ModelExistsError(
@@ -68,7 +74,7 @@ def load_mesh(
                     hint="pass --replace to overwrite it, or choose another --name",
                 )
             if old:
-                conn.execute("SELECT model.drop_model(%s, %s)", (kind, name))
+                conn.execute("SELECT model.drop_model(%s, %s, cascade => %s)", (kind, name, cascade))
             model_id = conn.execute(
                 sql.SQL("INSERT INTO {}.models (name, srid, source_file, properties) VALUES (%s, %s, %s, %s) RETURNING model_id").format(s),
                 (name, srid, source_file, vprops + [f"face_{p}" for p in fprops]),
@@ -94,6 +100,29 @@ def load_mesh(
     if not conn.autocommit:
         conn.commit()
     return ModelInfo(model_id, name, srid, mesh.n_vertices, mesh.n_faces, source_file)
+
+
+#: first key of collar's two-key advisory locks on loads (any constant; "cl")
+_LOAD_LOCK_CLASS = 0x636C
+
+
+def _lock_for_load(conn: psycopg.Connection, kind: str, name: str) -> None:
+    """Serialise loads of one kind; refuse at once a second load of the same name.
+
+    Two loads attaching partitions to the same parents deadlocked (each held the RowExclusive
+    lock of its registry insert while the other's ATTACH asked for ShareRowExclusive on the
+    registry, through the partitions' foreign key): 3 of 4 parallel loads failed. One
+    transaction-scoped advisory lock per kind, taken before the registry is touched, orders
+    them; the mesh parsing, the bulk of a load's time, stays parallel.
+    """
+    key = f"{kind}:{name}"
+    got = conn.execute("SELECT pg_try_advisory_xact_lock(%s, hashtext(%s))", (_LOAD_LOCK_CLASS, key)).fetchone()[0]
+    if not got:
+        raise ModelBusyError(
+            f"{kind.upper()} model {name!r} is being loaded by another session",
+            hint="wait for that load to finish (then --replace if you mean to overwrite it), or choose another --name",
+        )
+    conn.execute("SELECT pg_advisory_xact_lock(%s, hashtext(%s))", (_LOAD_LOCK_CLASS, f"{kind}:*"))
 
 
 def _copy_points(conn: psycopg.Connection, table: sql.Composable, model_id: int, mesh: TriMesh, srid: int, props: list[str]) -> None:

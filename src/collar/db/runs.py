@@ -40,7 +40,17 @@ UPDATE model.runs SET status = 'failed', error = %(error)s, finished_at = now(),
  WHERE run_id = %(run_id)s AND status = 'running' AND worker = %(worker)s
 """
 
+# a worker that lost its connection mid-run gives the run back at once on reconnecting (rather
+# than leaving it for the stale check), if it is still its own
+RELEASE = """
+UPDATE model.runs SET status = 'queued', worker = NULL, step = 'requeued: worker lost its database connection'
+ WHERE run_id = %(run_id)s AND worker = %(worker)s AND status = 'running'
+RETURNING run_id
+"""
+
 LOCK_FOR_FINISH = "SELECT status, worker FROM model.runs WHERE run_id = %s FOR UPDATE"
+
+RESULTS_WRITTEN = "INSERT INTO model.run_results (run_id, worker) VALUES (%(run_id)s, %(worker)s)"
 
 FINISH = """
 UPDATE model.runs SET status = 'done', progress = 1, step = 'done', finished_at = now(),
@@ -93,7 +103,21 @@ def claim(conn: psycopg.Connection, worker: str, run_id: int | None = None) -> R
 
 
 def requeue_stale(conn: psycopg.Connection, stale_after_s: float) -> int:
-    return conn.execute("SELECT model.requeue_stale_runs(make_interval(secs => %s))", (stale_after_s,)).fetchone()[0]
+    """Requeue runs without a heartbeat for ``stale_after_s``; wakes idle workers when any were.
+
+    ``conn`` must be in autocommit (the worker's listener and heartbeat connections are)."""
+    n = conn.execute("SELECT model.requeue_stale_runs(make_interval(secs => %s))", (stale_after_s,)).fetchone()[0]
+    if n:
+        conn.execute("SELECT pg_notify(%s, 'requeued')", (CHANNEL,))
+    return int(n)
+
+
+def release(conn: psycopg.Connection, run_id: int, worker: str) -> bool:
+    """Put a run this worker could not finish back in the queue (True if it was still ours)."""
+    row = conn.execute(RELEASE, {"run_id": run_id, "worker": worker}).fetchone()
+    if row:
+        conn.execute("SELECT pg_notify(%s, %s)", (CHANNEL, str(run_id)))
+    return row is not None
 
 
 @dataclass
@@ -170,6 +194,9 @@ def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: 
         row = conn.execute(LOCK_FOR_FINISH, (rid,)).fetchone()
         if row is None or row[0] != "running" or row[1] != worker:  # cancelled, taken over or deleted
             return False
+        # one result set per run, enforced by the primary key of model.run_results (a second
+        # writer for the same run id fails here with 23505, whatever the status said)
+        conn.execute(RESULTS_WRITTEN, {"run_id": rid, "worker": worker})
         n = len(vertices["x"])
         xyz = np.column_stack([vertices["x"], vertices["y"], vertices["z"]])
         pts = new_partition(conn, m, "transition_points", f"r{rid}", "run_id", rid)

@@ -1,0 +1,21 @@
+-- Reliability: history is not deleted by accident, and one result set per run.
+
+-- A model's runs are no longer deleted by a cascade from the model row: model.drop_model
+-- deletes them explicitly, and only when asked (cascade => true); a plain DELETE of a model
+-- with runs is refused by the foreign key.
+ALTER TABLE model.runs
+  DROP CONSTRAINT runs_hr_model_id_fkey,
+  ADD CONSTRAINT runs_hr_model_id_fkey FOREIGN KEY (hr_model_id) REFERENCES hr_model.models (model_id) ON DELETE RESTRICT,
+  DROP CONSTRAINT runs_lr_model_id_fkey,
+  ADD CONSTRAINT runs_lr_model_id_fkey FOREIGN KEY (lr_model_id) REFERENCES lr_model.models (model_id) ON DELETE RESTRICT;
+
+-- The results of a run are written once: the worker inserts this row in the transaction that
+-- writes them, so a second writer for the same run id fails on the primary key (23505) instead
+-- of relying on the status check alone.
+CREATE TABLE model.run_results (
+  run_id     bigint PRIMARY KEY REFERENCES model.runs (run_id) ON DELETE CASCADE,
+  worker     text NOT NULL,
+  written_at timestamptz NOT NULL DEFAULT now()
+);
+COMMENT ON TABLE model.run_results IS
+  'collar: one row per run whose results were written (by which worker, when); its primary key makes result writing idempotent';

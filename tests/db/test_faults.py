@@ -18,15 +18,13 @@ from pathlib import Path
 import psycopg
 import pytest
 
-import synthetic
 from collar import worker as worker_module
 from collar.db import runs
 from collar.db.cluster import Cluster
 from collar.db.migrate import migrate
 from collar.mesh import TriMesh
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "cases"))
-from support import load_case, rings_geojson  # noqa: E402
+from collar_testing import synthetic
+from collar_testing.pipeline import load_case, rings_geojson
 
 SRID = 25832
 
@@ -171,7 +169,7 @@ def test_kill_9_in_each_step_one_result_set_no_orphan_recovery_within_40s(db: ps
         _wait(all_reclaimed, 90, "the killed runs to be claimed again", step=0.25)
         _wait(lambda: db.execute("SELECT bool_and(status = 'done') FROM model.runs WHERE run_id = ANY(%s)",
                                  (run_ids,)).fetchone()[0] and (db.commit() or True), 120, "the runs to finish")
-        print(f"\nkill -9 recovery (kill -> claimed again), s: "
+        print("\nkill -9 recovery (kill -> claimed again), s: "
               + ", ".join(f"{s} {reclaimed[r]:.1f}" for s, r in zip(steps, run_ids)))
         assert max(reclaimed.values()) <= 40.0, reclaimed
         _exactly_once(db, run_ids)

@@ -3,23 +3,19 @@ while a run on it is queued or running; concurrent loads neither deadlock nor cl
 
 from __future__ import annotations
 
-import sys
 import threading
-from pathlib import Path
 
 import numpy as np
 import psycopg
 import pytest
 
-import synthetic
 from collar.db import runs
 from collar.db.meshes import load_mesh
 from collar.errors import ModelBusyError, ModelExistsError
 from collar.mesh import TriMesh
 from collar.worker import run_worker
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "cases"))
-from support import load_case, rings_geojson  # noqa: E402
+from collar_testing import synthetic
+from collar_testing.pipeline import load_case, rings_geojson
 
 SRID = 25832
 
@@ -124,7 +120,7 @@ def test_four_loads_of_different_models_at_once_all_succeed(db: psycopg.Connecti
                 barrier.wait()
                 load_mesh(conn, "hr", _grid(30, offset=100.0 * i), f"par_test_{i}", srid=SRID)
                 load_mesh(conn, "lr", _grid(12, offset=100.0 * i), f"par_lr_{i}", srid=SRID)
-        except BaseException as exc:  # noqa: BLE001 - collected and asserted below
+        except BaseException as exc:
             errors.append(exc)
 
     threads = [threading.Thread(target=load, args=(i,)) for i in range(4)]
@@ -155,7 +151,7 @@ def test_concurrent_loads_of_one_name_one_wins_the_others_are_told(db: psycopg.C
                 outcomes.append("ok")
         except (ModelBusyError, ModelExistsError) as exc:
             outcomes.append(exc)
-        except BaseException as exc:  # noqa: BLE001 - a deadlock or anything else fails the test below
+        except BaseException as exc:
             outcomes.append(("unexpected", exc))
 
     threads = [threading.Thread(target=load) for _ in range(4)]

@@ -19,3 +19,12 @@ CREATE TABLE model.run_results (
 );
 COMMENT ON TABLE model.run_results IS
   'collar: one row per run whose results were written (by which worker, when); its primary key makes result writing idempotent';
+
+-- Names are printable one-liners of 1-63 characters (collar/names.py says why), also when given
+-- through SQL. NOT VALID: rows stored before keep their names.
+ALTER TABLE hr_model.models ADD CONSTRAINT hr_model_models_name_check
+  CHECK (name ~ '^[^[:cntrl:]]{1,63}$' AND name = btrim(name)) NOT VALID;
+ALTER TABLE lr_model.models ADD CONSTRAINT lr_model_models_name_check
+  CHECK (name ~ '^[^[:cntrl:]]{1,63}$' AND name = btrim(name)) NOT VALID;
+ALTER TABLE hr_model.borders ADD CONSTRAINT borders_border_set_check
+  CHECK (border_set ~ '^[^[:cntrl:]]{1,63}$' AND border_set = btrim(border_set)) NOT VALID;

@@ -20,6 +20,15 @@ DECLARE
   t0 timestamptz := clock_timestamp();
   t1 timestamptz;
 BEGIN
+  IF border_set IS NULL OR weight IS NULL OR eps_strategy IS NULL OR density_floor IS NULL THEN
+    RAISE EXCEPTION 'build_transition: % must not be NULL',
+        concat_ws(', ', CASE WHEN border_set IS NULL THEN 'border_set' END, CASE WHEN weight IS NULL THEN 'weight' END,
+                  CASE WHEN eps_strategy IS NULL THEN 'eps_strategy' END,
+                  CASE WHEN density_floor IS NULL THEN 'density_floor' END)
+      USING ERRCODE = '22004',
+            DETAIL = 'NULL is no choice: leave the argument out to get its default.',
+            HINT = 'Defaults: border_set => ''default'', weight => ''spline'', eps_strategy => ''none'', density_floor => false.';
+  END IF;
   SELECT srid INTO hr_srid FROM hr_model.models WHERE model_id = hr_id;
   SELECT srid INTO lr_srid FROM lr_model.models WHERE model_id = lr_id;
   IF hr_srid <> lr_srid THEN

@@ -83,7 +83,7 @@ def _is_auto(v: Any) -> bool:
     return isinstance(v, str) and v.strip().lower() == "auto" or v is True
 
 
-def read_geojson(source: str | Path | dict, tol: Tolerance = DEFAULT) -> list[DrawnBorder]:
+def read_geojson(source: str | Path | dict, tol: Tolerance = DEFAULT, *, srid: int | None = None) -> list[DrawnBorder]:
     """Read drawn borders from a GeoJSON FeatureCollection.
 
     Parameters
@@ -92,6 +92,8 @@ def read_geojson(source: str | Path | dict, tol: Tolerance = DEFAULT) -> list[Dr
         A file path, a JSON text (a string starting with ``{``) or the parsed object.
     tol : Tolerance
         ``tol.snap`` decides whether an open LineString counts as closed.
+    srid : int, optional
+        The HR model's SRID: a (pre-RFC 7946) ``crs`` member naming another one is refused.
 
     Returns
     -------
@@ -126,6 +128,7 @@ def read_geojson(source: str | Path | dict, tol: Tolerance = DEFAULT) -> list[Dr
             f"{label} is not a GeoJSON FeatureCollection",
             hint="save the border layer from QGIS as GeoJSON with a 'role' attribute (inner/outer)",
         )
+    _check_crs(label, obj.get("crs"), srid)
     inners: list[DrawnBorder] = []
     outers: list[DrawnBorder] = []
     auto_outer = _is_auto(obj.get("outer"))
@@ -134,6 +137,8 @@ def read_geojson(source: str | Path | dict, tol: Tolerance = DEFAULT) -> list[Dr
         if not isinstance(feat, dict) or feat.get("type") != "Feature":
             raise BorderError(f"{where} is not a GeoJSON Feature")
         props = feat.get("properties") or {}
+        if not isinstance(props, dict):
+            raise BorderError(f"{where}: 'properties' is not an object")
         role = props.get("role")
         if not isinstance(role, str) or role.strip().lower() not in ("inner", "outer"):
             raise BorderError(
@@ -152,6 +157,11 @@ def read_geojson(source: str | Path | dict, tol: Tolerance = DEFAULT) -> list[Dr
             if gtype == "LineString":
                 coords = np.asarray(geom["coordinates"], dtype=np.float64)
             elif gtype == "Polygon":
+                if len(geom["coordinates"]) > 1:
+                    raise BorderError(
+                        f"{where}: the {role} Polygon has {len(geom['coordinates']) - 1} hole(s)",
+                        hint="a border is one ring: draw each hole's outline as an inner border feature of its own",
+                    )
                 coords = np.asarray(geom["coordinates"][0], dtype=np.float64)
             else:
                 raise BorderError(
@@ -185,6 +195,26 @@ def read_geojson(source: str | Path | dict, tol: Tolerance = DEFAULT) -> list[Dr
 # ---------------------------------------------------------------------------------------
 # loops
 # ---------------------------------------------------------------------------------------
+def _check_crs(label: str, crs: Any, srid: int | None) -> None:
+    """Refuse a ``crs`` member that names a CRS other than the model's (it was ignored before)."""
+    if crs is None:
+        return
+    name = crs.get("properties", {}).get("name") if isinstance(crs, dict) and isinstance(crs.get("properties"), dict) else None
+    epsg = None
+    if isinstance(name, str):
+        tail = name.replace("::", ":").rsplit(":", 1)[-1]
+        if "EPSG" in name.upper() and tail.isdigit():
+            epsg = int(tail)
+        elif name.upper().endswith("CRS84"):
+            epsg = 4326
+    if epsg is None:
+        raise BorderError(f"{label}: unreadable 'crs' member {crs!r}",
+                          hint="drop the crs member (RFC 7946) and give coordinates in the HR model's SRID")
+    if srid is not None and srid != 0 and epsg != srid:
+        raise BorderError(f"{label} is in EPSG:{epsg} but the HR model is in EPSG:{srid}",
+                          hint=f"reproject the borders to EPSG:{srid} (QGIS: Export > Save Features As, CRS)")
+
+
 def _signed_area(xy: np.ndarray) -> float:
     x, y = xy[:, 0], xy[:, 1]
     return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))

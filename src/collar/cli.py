@@ -14,7 +14,7 @@ from pathlib import Path
 
 import click
 
-from collar.errors import CollarError
+from collar.errors import CollarError, InputError
 
 log = logging.getLogger("collar")
 
@@ -174,6 +174,8 @@ def export(kind: str, name: str, output: Path, dsn: str | None, data_dir: Path |
     from collar.db.meshes import export_mesh
     from collar.ply import write_ply
 
+    if output.is_dir():
+        raise InputError(f"-o {output} is a folder", hint=f"give a file name, e.g. -o {output / (name + '.ply')}")
     mesh = export_mesh(_connect(dsn, data_dir), kind, name)
     output.parent.mkdir(parents=True, exist_ok=True)
     write_ply(output, mesh)
@@ -310,7 +312,8 @@ def status(run_id: int, dsn: str | None, data_dir: Path | None) -> None:
 
     row = run_row(_connect(dsn, data_dir), run_id)
     if row is None:
-        raise CollarError(f"run {run_id} does not exist")
+        raise InputError(f"run {run_id} does not exist",
+                         hint="list runs with: SELECT run_id, status FROM model.runs ORDER BY run_id DESC")
     click.echo(json.dumps({k: v for k, v in row.items() if k != "report"}, default=str, indent=2))
 
 

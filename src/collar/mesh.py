@@ -11,6 +11,7 @@ A :class:`TriMesh` holds
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -24,6 +25,12 @@ from collar.errors import MeshError
 ORIGIN_HR: int = 0  #: an HR collar vertex (``source_vertex_id`` is its HR vertex id)
 ORIGIN_LR: int = 1  #: an LR vertex of zone C (``source_vertex_id`` is its LR vertex id)
 ORIGIN_CROSSING: int = 2  #: a crossing of an LR edge with the outer border (no source vertex)
+
+#: Largest coordinate magnitude accepted (m). Beyond any Earth CRS (ECEF ~6.4e6, Web Mercator
+#: ~2e7); a float64 there still resolves 2 µm. Coordinates scaled by 1e300 made ST_Area Infinity.
+MAX_ABS_COORDINATE: float = 1e10
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -70,6 +77,14 @@ def validate_arrays(vertices: np.ndarray, faces: np.ndarray) -> None:
             f"{int(bad.sum())} vertices have NaN or infinite coordinates (first: vertex {first})",
             hint="remove or fix those vertices before loading",
         )
+    big = (np.abs(vertices) > MAX_ABS_COORDINATE).any(axis=1)
+    if big.any():
+        first = int(np.flatnonzero(big)[0])
+        raise MeshError(
+            f"{int(big.sum())} vertices have coordinates beyond ±{MAX_ABS_COORDINATE:.0e} (first: vertex {first}, "
+            f"{vertices[first].tolist()})",
+            hint="the coordinates are not metres of a projected or local CRS; check the export's units and scale",
+        )
     if faces.size:
         lo, hi = int(faces.min()), int(faces.max())
         if lo < 0 or hi >= len(vertices):
@@ -104,3 +119,33 @@ def boundary_edges(faces: np.ndarray) -> np.ndarray:
     key = np.sort(he, axis=1)
     _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
     return he[counts[inverse.ravel()] == 1]
+
+
+def mesh_problems(mesh: TriMesh) -> dict[str, int]:
+    """Counts of the defects that do not stop a load but can break a collar built on them:
+    duplicate vertices (same x, y, z), unreferenced vertices, non-manifold edges (shared by
+    more than two faces), and faces facing against the majority in plan (folds, or overlapping
+    layers where the surface should be 2.5D)."""
+    v, f = mesh.vertices, mesh.faces
+    out = {"duplicate_vertices": 0, "unreferenced_vertices": 0, "non_manifold_edges": 0, "faces_against_majority": 0}
+    if len(v):
+        out["duplicate_vertices"] = int(len(v) - len(np.unique(v, axis=0)))
+    if len(f):
+        used = np.bincount(f.ravel(), minlength=len(v))
+        out["unreferenced_vertices"] = int((used == 0).sum())
+        e = np.sort(edges_of(f), axis=1)
+        _, counts = np.unique(e[:, 0] * np.int64(len(v)) + e[:, 1], return_counts=True)
+        out["non_manifold_edges"] = int((counts > 2).sum())
+        area = signed_area_2d(v, f)
+        pos, neg = int((area > 0).sum()), int((area < 0).sum())
+        out["faces_against_majority"] = min(pos, neg)
+    return out
+
+
+def report_mesh_problems(label: str, mesh: TriMesh) -> dict[str, int]:
+    """Log the counts of :func:`mesh_problems` (one warning line when any is non-zero)."""
+    found = mesh_problems(mesh)
+    if any(found.values()):
+        text = ", ".join(f"{n} {k.replace('_', ' ')}" for k, n in found.items() if n)
+        log.warning("%s: %s (loaded as is)", label, text)
+    return found

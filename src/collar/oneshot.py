@@ -10,12 +10,14 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+from collar.borders import read_geojson
 from collar.db import runs as q
 from collar.db.borders import load_borders_file
 from collar.db.connect import connect, resolve_dsn
 from collar.db.meshes import load_mesh
 from collar.db.results import fetch_transition, run_row, transition_mesh
-from collar.errors import RunFailedError
+from collar.errors import CollarError, InputError, RunFailedError
+from collar.names import check_name
 from collar.ply import read_ply, write_ply
 from collar.tolerance import DEFAULT, Tolerance
 from collar.worker import assemble_integrated, process_run, worker_name
@@ -63,27 +65,36 @@ def one_shot(*, hr_file: Path, lr_file: Path, borders_file: Path, out_dir: Path,
     """Run the whole job; returns a one-paragraph summary. Writes transition.ply, integrated.ply, report.json."""
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
-    url = resolve_dsn(dsn, data_dir=data_dir)
-    conn = connect(url)
-    hr_name = hr_name or Path(hr_file).stem
-    lr_name = lr_name or Path(lr_file).stem
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError(f"--out {out_dir} is a file, not a folder", hint="give a folder for the results")
+    hr_name = check_name("HR model", hr_name or Path(hr_file).stem)
+    lr_name = check_name("LR model", lr_name or Path(lr_file).stem)
 
+    # everything that can be checked without the database first
     t = time.perf_counter()
     hr = read_ply(hr_file)
     lr = read_ply(lr_file)
+    read_geojson(borders_file, tol)
     timings["read_ply_s"] = time.perf_counter() - t
-    t = time.perf_counter()
-    load_mesh(conn, "hr", hr, hr_name, srid=srid, source_file=str(hr_file), replace=True, cascade=True)
-    load_mesh(conn, "lr", lr, lr_name, srid=srid, source_file=str(lr_file), replace=True, cascade=True)
-    timings["load_s"] = time.perf_counter() - t
-    t = time.perf_counter()
-    load_borders_file(conn, hr_name, borders_file, replace=True, tol=tol)
-    timings["borders_s"] = time.perf_counter() - t
+    url = resolve_dsn(dsn, data_dir=data_dir)
+    conn = connect(url)
+    try:
+        t = time.perf_counter()
+        load_mesh(conn, "hr", hr, hr_name, srid=srid, source_file=str(hr_file), replace=True, cascade=True)
+        load_mesh(conn, "lr", lr, lr_name, srid=srid, source_file=str(lr_file), replace=True, cascade=True)
+        timings["load_s"] = time.perf_counter() - t
+        t = time.perf_counter()
+        load_borders_file(conn, hr_name, borders_file, replace=True, tol=tol)
+        timings["borders_s"] = time.perf_counter() - t
 
-    t = time.perf_counter()
-    run_id = q.build_transition(conn, hr_name, lr_name, weight=weight, eps_strategy=eps_strategy, eps_max=eps_max,
-                                sigma_h=sigma_h, density_floor=density_floor)
-    timings["step1_sql_s"] = time.perf_counter() - t
+        t = time.perf_counter()
+        run_id = q.build_transition(conn, hr_name, lr_name, weight=weight, eps_strategy=eps_strategy, eps_max=eps_max,
+                                    sigma_h=sigma_h, density_floor=density_floor)
+        timings["step1_sql_s"] = time.perf_counter() - t
+    except CollarError:
+        _drop_loaded(conn, hr_name, lr_name)  # one command, one outcome: nothing of it stays behind
+        raise
     log.info("queued run %s", run_id)
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -138,6 +149,15 @@ def _pictures(out_dir: Path, integrated, vertices: dict, faces) -> dict[str, str
     if (out_dir / "simplification_curve.png").exists():
         files["simplification_curve"] = "simplification_curve.png"
     return files
+
+
+def _drop_loaded(conn, hr_name: str, lr_name: str) -> None:
+    """Drop the models this command loaded (with any borders), after a failure before its run."""
+    conn.rollback()
+    for kind, name in (("hr", hr_name), ("lr", lr_name)):
+        if conn.execute(f"SELECT 1 FROM {kind}_model.models WHERE name = %s", (name,)).fetchone():
+            conn.execute("SELECT model.drop_model(%s, %s, cascade => true)", (kind, name))
+    conn.commit()
 
 
 def _wait(conn, run_id: int, timeout_s: float = 3600.0) -> None:

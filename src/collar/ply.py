@@ -69,6 +69,8 @@ def read_ply(path: str | Path, *, drop_degenerate: bool = False) -> TriMesh:
     MeshError : NaN/inf coordinates, indices out of range, non-convex polygons, degenerate faces.
     """
     path = Path(path)
+    if path.is_dir():
+        raise PlyFormatError(f"{path}: is a folder, not a PLY file", hint="give the path of the .ply file in it")
     if not path.is_file():
         raise PlyFormatError(f"{path}: no such file")
     data = _parse(path)
@@ -81,7 +83,7 @@ def read_ply(path: str | Path, *, drop_degenerate: bool = False) -> TriMesh:
         raise PlyFormatError(f"{path}: vertex element lacks coordinate(s) {', '.join(missing)}")
     vertices = np.column_stack([np.asarray(vert[c], dtype=np.float64) for c in "xyz"])
     _warn_float32_georef(path, vert, vertices)
-    vertex_data = {k: np.asarray(vert[k], dtype=t) for k, t in VERTEX_EXTRAS.items() if k in names}
+    vertex_data = {k: _extra(path, "vertex", k, vert[k], t) for k, t in VERTEX_EXTRAS.items() if k in names}
     dropped = [k for k in names if k not in "xyz" and k not in VERTEX_EXTRAS]
     if dropped:
         log.warning("%s: vertex properties not kept (no column for them): %s", path, ", ".join(dropped))
@@ -194,7 +196,7 @@ def _faces(
     list_name = next((n for n in _FACE_LIST_NAMES if n in names), None)
     if list_name is None:
         raise PlyFormatError(f"{path}: face element has no vertex_indices list")
-    face_data = {k: np.asarray(face[k], dtype=t) for k, t in FACE_EXTRAS.items() if k in names}
+    face_data = {k: _extra(path, "face", k, face[k], t) for k, t in FACE_EXTRAS.items() if k in names}
     col = face[list_name]
     if col.dtype != object:  # fast path: (m, 3) array
         return np.asarray(col, dtype=np.int64).reshape(-1, 3), face_data, None
@@ -271,3 +273,19 @@ def _warn_float32_georef(path: Path, vert: np.ndarray, vertices: np.ndarray) -> 
             "precision; export the mesh with double coordinates to keep millimetres",
             path, np.abs(vertices[:, :2]).max(), np.spacing(np.float32(np.abs(vertices[:, :2]).max())),
         )
+
+
+def _extra(path: Path, element: str, name: str, values: np.ndarray, kind: str) -> np.ndarray:
+    """An extra property as its column type, refusing values the type would silently change
+    (a float red = 300.7 was stored as 44)."""
+    src = np.asarray(values)
+    if kind == "u1":
+        if src.dtype.kind == "f" and len(src) and not (np.isfinite(src).all() and (src == np.round(src)).all()):
+            raise MeshError(f"{path}: {element} property {name!r} holds non-integer values (e.g. {src[np.flatnonzero(src != np.round(src))[0]]!r})",
+                            hint="colour channels are integers 0..255")
+        if len(src) and (src.min() < 0 or src.max() > 255):
+            raise MeshError(f"{path}: {element} property {name!r} has values outside 0..255 "
+                            f"(seen {src.min()!r}..{src.max()!r})", hint="colour channels are integers 0..255")
+    elif kind == "f4" and src.dtype.kind == "f" and len(src) and not np.isfinite(src).all():
+        raise MeshError(f"{path}: {element} property {name!r} contains NaN or infinity")
+    return src.astype(kind)

@@ -12,6 +12,7 @@ from collar.borders import BorderLoops, read_geojson, snap_borders
 from collar.db.connect import translate
 from collar.db.meshes import export_mesh, model_info
 from collar.errors import InputError
+from collar.names import check_name
 from collar.tolerance import DEFAULT, Tolerance
 
 
@@ -47,7 +48,12 @@ def store_borders(conn: psycopg.Connection, hr_name: str, loops: BorderLoops, hr
 def load_borders_file(conn: psycopg.Connection, hr_name: str, path: str | Path | dict, *, border_set: str = "default",
                       replace: bool = False, tol: Tolerance = DEFAULT) -> BorderLoops:
     """Read GeoJSON borders, snap them to the HR model's vertices and edges, and store them."""
-    drawn = read_geojson(path, tol)
+    check_name("border set", border_set)
+    info = model_info(conn, "hr", hr_name)
+    drawn = read_geojson(path, tol, srid=info.srid)
+    if info.n_faces == 0:
+        raise InputError(f"HR model {hr_name!r} has no faces: borders cannot follow its edges",
+                         hint=f"reload it from a triangle mesh: collar load hr FILE.ply --name {hr_name} --replace")
     hr = export_mesh(conn, "hr", hr_name)
     loops = snap_borders(drawn, hr.vertices, hr.faces, tol)
     store_borders(conn, hr_name, loops, hr.vertices, border_set=border_set,

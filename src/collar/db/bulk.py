@@ -19,8 +19,10 @@ def new_partition(conn: psycopg.Connection, s: sql.Identifier, parent: str, suff
 
 def attach_partition(conn: psycopg.Connection, s: sql.Identifier, parent: str, table: sql.Composable, value: int) -> None:
     """Attach ``table``; indexes already built on it are adopted, missing ones are built now."""
-    conn.execute(sql.SQL("ALTER TABLE {}.{} ATTACH PARTITION {} FOR VALUES IN ({})").format(
-        s, sql.Identifier(parent), table, sql.Literal(value)))
+    # through model.attach_partition (SECURITY DEFINER): the loading or writing role owns the
+    # partition but not the parent, and readers must see the new partition
+    conn.execute("SELECT model.attach_partition(%s::regclass, %s::regclass, %s)",
+                 (sql.SQL("{}.{}").format(s, sql.Identifier(parent)).as_string(conn), table.as_string(conn), value))
 
 
 def copy_in(conn: psycopg.Connection, table: sql.Composable, cols: list[tuple[str, str, np.ndarray]], chunk: int = 500_000) -> None:

@@ -15,8 +15,9 @@ from psycopg import sql
 from collar.db.bulk import attach_partition, copy_in, copy_out, new_partition
 from collar.db.connect import translate
 from collar.db.geometry import pointz_ewkb, trianglez_ewkb
-from collar.errors import InputError, ModelBusyError, ModelExistsError, ModelNotFoundError
-from collar.mesh import TriMesh
+from collar.errors import InputError, MeshError, ModelBusyError, ModelExistsError, ModelNotFoundError
+from collar.mesh import TriMesh, report_mesh_problems
+from collar.names import check_name
 from collar.ply import FACE_EXTRAS, VERTEX_EXTRAS
 
 log = logging.getLogger(__name__)
@@ -60,8 +61,13 @@ def load_mesh(
     ``replace`` drops a model of that name first; one with runs only with ``cascade`` (which
     deletes the runs too), never one with a queued or running run (``model.drop_model``).
     """
-    mesh.validate()
     s = sql.Identifier(schema(kind))
+    check_name(f"{kind.upper()} model", name)
+    mesh.validate()
+    if mesh.n_faces == 0:
+        raise MeshError(f"{kind.upper()} model {name!r} has no faces ({mesh.n_vertices} vertices only)",
+                        hint="collar needs a triangle mesh; a point cloud must be triangulated first")
+    report_mesh_problems(f"{kind.upper()} model {name!r}", mesh)
     vprops = [k for k in _VERTEX_EXTRA_KIND if k in mesh.vertex_data]
     fprops = [k for k in _FACE_EXTRA_KIND if k in mesh.face_data]
     try:

@@ -78,14 +78,18 @@ def migrate(conn: psycopg.Connection, *, upto: int | None = None, root: Path | N
     applied_now: list[int] = []
     with conn.transaction():
         conn.execute("SELECT pg_advisory_xact_lock(%s)", (_LOCK_KEY,))
-        conn.execute("CREATE SCHEMA IF NOT EXISTS model")
-        conn.execute(
-            """CREATE TABLE IF NOT EXISTS model.schema_migrations (
-                 version integer PRIMARY KEY,
-                 name text NOT NULL,
-                 checksum text NOT NULL,
-                 applied_at timestamptz NOT NULL DEFAULT now())"""
-        )
+        # only when missing: even IF NOT EXISTS needs CREATE privileges, which the collar roles
+        # (reader, writer, worker) lack; they can still check that nothing is pending
+        if conn.execute("SELECT to_regnamespace('model') IS NULL").fetchone()[0]:
+            conn.execute("CREATE SCHEMA model")
+        if conn.execute("SELECT to_regclass('model.schema_migrations') IS NULL").fetchone()[0]:
+            conn.execute(
+                """CREATE TABLE model.schema_migrations (
+                     version integer PRIMARY KEY,
+                     name text NOT NULL,
+                     checksum text NOT NULL,
+                     applied_at timestamptz NOT NULL DEFAULT now())"""
+            )
         done = {v: c for v, c in conn.execute("SELECT version, checksum FROM model.schema_migrations")}
         for mig in migrations(root):
             if upto is not None and mig.version > upto:
@@ -112,7 +116,8 @@ def migrate(conn: psycopg.Connection, *, upto: int | None = None, root: Path | N
 def _apply_sql_functions(conn: psycopg.Connection, root: Path | None) -> None:
     files = sql_files(root)
     digest = hashlib.sha256(b"".join(p.name.encode() + p.read_bytes() for p in files)).hexdigest()
-    conn.execute("CREATE TABLE IF NOT EXISTS model.sql_functions_state (checksum text NOT NULL)")
+    if conn.execute("SELECT to_regclass('model.sql_functions_state') IS NULL").fetchone()[0]:
+        conn.execute("CREATE TABLE model.sql_functions_state (checksum text NOT NULL)")
     row = conn.execute("SELECT checksum FROM model.sql_functions_state").fetchone()
     if row and row[0] == digest:
         return

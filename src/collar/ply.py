@@ -281,11 +281,11 @@ def _extra(path: Path, element: str, name: str, values: np.ndarray, kind: str) -
     src = np.asarray(values)
     if kind == "u1":
         if src.dtype.kind == "f" and len(src) and not (np.isfinite(src).all() and (src == np.round(src)).all()):
-            raise MeshError(f"{path}: {element} property {name!r} holds non-integer values (e.g. {src[np.flatnonzero(src != np.round(src))[0]]!r})",
+            raise MeshError(f"{path}: {element} property {name!r} holds non-integer values (e.g. {src[np.flatnonzero(src != np.round(src))[0]].item():g})",
                             hint="colour channels are integers 0..255")
         if len(src) and (src.min() < 0 or src.max() > 255):
             raise MeshError(f"{path}: {element} property {name!r} has values outside 0..255 "
-                            f"(seen {src.min()!r}..{src.max()!r})", hint="colour channels are integers 0..255")
+                            f"(seen {src.min().item()}..{src.max().item()})", hint="colour channels are integers 0..255")
     elif kind == "f4" and src.dtype.kind == "f" and len(src) and not np.isfinite(src).all():
         raise MeshError(f"{path}: {element} property {name!r} contains NaN or infinity")
     return src.astype(kind)

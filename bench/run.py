@@ -98,7 +98,7 @@ def bench_db(quick: bool, dsn: str) -> dict:
     nv, nf = mesh.n_vertices, mesh.n_faces
 
     def our_load() -> None:
-        load_mesh(conn, "lr", mesh, "bench", srid=25832, replace=True)
+        load_mesh(conn, "lr", mesh, "bench", srid=25832, replace=True, cascade=True)
 
     def baseline_copy() -> None:
         # the same rows, binary COPY into bare tables: no registry, no indexes, no constraints

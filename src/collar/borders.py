@@ -109,6 +109,7 @@ def read_geojson(source: str | Path | dict, tol: Tolerance = DEFAULT, *, srid: i
     label = "GeoJSON"
     if isinstance(source, dict):
         obj = source
+        label = str(source.get("name") or label)
     else:
         text = str(source)
         if isinstance(source, str) and text.lstrip().startswith("{"):
@@ -136,6 +137,8 @@ def read_geojson(source: str | Path | dict, tol: Tolerance = DEFAULT, *, srid: i
         where = f"{label} feature {i}"
         if not isinstance(feat, dict) or feat.get("type") != "Feature":
             raise BorderError(f"{where} is not a GeoJSON Feature")
+        if feat.get("id") is not None:  # e.g. a layer's primary key (collar.db.borders.read_layer)
+            where = f"{label} feature {feat['id']}"
         props = feat.get("properties") or {}
         if not isinstance(props, dict):
             raise BorderError(f"{where}: 'properties' is not an object")
@@ -152,6 +155,7 @@ def read_geojson(source: str | Path | dict, tol: Tolerance = DEFAULT, *, srid: i
             continue
         if not isinstance(geom, dict):
             raise BorderError(f"{where} ({role}) has no geometry")
+<<<<<<< HEAD
         gtype = geom.get("type")
         try:
             if gtype == "LineString":
@@ -181,6 +185,10 @@ def read_geojson(source: str | Path | dict, tol: Tolerance = DEFAULT, *, srid: i
                 hint="a border must be a closed loop: end the line on its first vertex or use a Polygon",
             )
         (inners if role == "inner" else outers).append(DrawnBorder(role, coords, where))
+=======
+        for part, coords in _parts(geom, where):
+            (inners if role == "inner" else outers).append(_drawn(role, coords, part, tol))
+>>>>>>> main
     if len(outers) > 1:
         raise BorderError(f"{label} has {len(outers)} outer borders; at most one is allowed")
     if not inners:
@@ -190,6 +198,46 @@ def read_geojson(source: str | Path | dict, tol: Tolerance = DEFAULT, *, srid: i
     elif auto_outer and not outers[0].auto:
         raise BorderError(f"{label} says outer = auto but also has an outer feature")
     return inners + outers
+
+
+def _parts(geom: dict, where: str) -> list[tuple[str, np.ndarray]]:
+    """(label, coordinates) of each part: a LineString, a Polygon's exterior ring, or every part
+    of a MultiLineString / MultiPolygon (GIS layers are often multi-part)."""
+    gtype = geom.get("type")
+    try:
+        if gtype == "LineString":
+            parts = [geom["coordinates"]]
+        elif gtype == "Polygon":
+            parts = [geom["coordinates"][0]]
+        elif gtype == "MultiLineString":
+            parts = list(geom["coordinates"])
+        elif gtype == "MultiPolygon":
+            parts = [p[0] for p in geom["coordinates"]]
+        else:
+            raise BorderError(
+                f"{where}: unsupported geometry type {gtype!r}",
+                hint="borders must be (Multi)LineString (closed) or (Multi)Polygon features",
+            )
+        out = [np.asarray(c, dtype=np.float64) for c in parts]
+    except (KeyError, IndexError, TypeError, ValueError):
+        raise BorderError(f"{where}: malformed {gtype} coordinates") from None
+    if len(out) == 1:
+        return [(where, out[0])]
+    return [(f"{where} part {k + 1}", c) for k, c in enumerate(out)]
+
+
+def _drawn(role: str, coords: np.ndarray, where: str, tol: Tolerance) -> DrawnBorder:
+    if coords.ndim != 2 or coords.shape[1] not in (2, 3) or len(coords) < 3:
+        raise BorderError(f"{where}: a border needs at least 3 vertices with 2 or 3 coordinates")
+    if not np.isfinite(coords).all():
+        raise BorderError(f"{where}: coordinates contain NaN or infinity")
+    gap = float(np.hypot(*(coords[0, :2] - coords[-1, :2])))
+    if gap > tol.snap:
+        raise BorderError(
+            f"{where}: the {role} LineString is not closed (ends {gap:.3f} from its start)",
+            hint="a border must be a closed loop: end the line on its first vertex or use a Polygon",
+        )
+    return DrawnBorder(role, coords, where)
 
 
 # ---------------------------------------------------------------------------------------

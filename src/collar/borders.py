@@ -155,40 +155,8 @@ def read_geojson(source: str | Path | dict, tol: Tolerance = DEFAULT, *, srid: i
             continue
         if not isinstance(geom, dict):
             raise BorderError(f"{where} ({role}) has no geometry")
-<<<<<<< HEAD
-        gtype = geom.get("type")
-        try:
-            if gtype == "LineString":
-                coords = np.asarray(geom["coordinates"], dtype=np.float64)
-            elif gtype == "Polygon":
-                if len(geom["coordinates"]) > 1:
-                    raise BorderError(
-                        f"{where}: the {role} Polygon has {len(geom['coordinates']) - 1} hole(s)",
-                        hint="a border is one ring: draw each hole's outline as an inner border feature of its own",
-                    )
-                coords = np.asarray(geom["coordinates"][0], dtype=np.float64)
-            else:
-                raise BorderError(
-                    f"{where}: unsupported geometry type {gtype!r}",
-                    hint="borders must be LineString (closed) or Polygon features; split Multi* geometries",
-                )
-        except (KeyError, IndexError, TypeError, ValueError):
-            raise BorderError(f"{where}: malformed {gtype} coordinates") from None
-        if coords.ndim != 2 or coords.shape[1] not in (2, 3) or len(coords) < 3:
-            raise BorderError(f"{where}: a border needs at least 3 vertices with 2 or 3 coordinates")
-        if not np.isfinite(coords).all():
-            raise BorderError(f"{where}: coordinates contain NaN or infinity")
-        gap = float(np.hypot(*(coords[0, :2] - coords[-1, :2])))
-        if gap > tol.snap:
-            raise BorderError(
-                f"{where}: the {role} LineString is not closed (ends {gap:.3f} from its start)",
-                hint="a border must be a closed loop: end the line on its first vertex or use a Polygon",
-            )
-        (inners if role == "inner" else outers).append(DrawnBorder(role, coords, where))
-=======
-        for part, coords in _parts(geom, where):
+        for part, coords in _parts(geom, where, role):
             (inners if role == "inner" else outers).append(_drawn(role, coords, part, tol))
->>>>>>> main
     if len(outers) > 1:
         raise BorderError(f"{label} has {len(outers)} outer borders; at most one is allowed")
     if not inners:
@@ -200,18 +168,22 @@ def read_geojson(source: str | Path | dict, tol: Tolerance = DEFAULT, *, srid: i
     return inners + outers
 
 
-def _parts(geom: dict, where: str) -> list[tuple[str, np.ndarray]]:
+def _parts(geom: dict, where: str, role: str) -> list[tuple[str, np.ndarray]]:
     """(label, coordinates) of each part: a LineString, a Polygon's exterior ring, or every part
-    of a MultiLineString / MultiPolygon (GIS layers are often multi-part)."""
+    of a MultiLineString / MultiPolygon (GIS layers are often multi-part). A polygon with holes
+    is refused (the holes were silently ignored)."""
     gtype = geom.get("type")
     try:
         if gtype == "LineString":
             parts = [geom["coordinates"]]
         elif gtype == "Polygon":
+            _no_holes(geom["coordinates"], where, role)
             parts = [geom["coordinates"][0]]
         elif gtype == "MultiLineString":
             parts = list(geom["coordinates"])
         elif gtype == "MultiPolygon":
+            for p in geom["coordinates"]:
+                _no_holes(p, where, role)
             parts = [p[0] for p in geom["coordinates"]]
         else:
             raise BorderError(
@@ -224,6 +196,14 @@ def _parts(geom: dict, where: str) -> list[tuple[str, np.ndarray]]:
     if len(out) == 1:
         return [(where, out[0])]
     return [(f"{where} part {k + 1}", c) for k, c in enumerate(out)]
+
+
+def _no_holes(rings: Any, where: str, role: str) -> None:
+    if isinstance(rings, list) and len(rings) > 1:
+        raise BorderError(
+            f"{where}: the {role} Polygon has {len(rings) - 1} hole(s)",
+            hint="a border is one ring: draw each hole's outline as an inner border feature of its own",
+        )
 
 
 def _drawn(role: str, coords: np.ndarray, where: str, tol: Tolerance) -> DrawnBorder:

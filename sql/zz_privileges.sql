@@ -40,19 +40,21 @@ BEGIN
   FOR f IN SELECT p.oid::regprocedure FROM pg_proc p
             WHERE p.pronamespace = 'model'::regnamespace
               AND p.proname IN ('attach_partition', 'build_transition', 'cancel_run', 'delete_run', 'drop_model',
-                                '_create_run_views')
+                                '_create_run_views', 'run_step_one', '_apply_run', 'apply_run', 'revert_model')
   LOOP
     EXECUTE format('ALTER FUNCTION %s SECURITY DEFINER SET search_path = pg_catalog, public, pg_temp', f);
     EXECUTE format('REVOKE ALL ON FUNCTION %s FROM PUBLIC', f);
   END LOOP;
   FOR f IN SELECT p.oid::regprocedure FROM pg_proc p
             WHERE p.pronamespace = 'model'::regnamespace
-              AND p.proname IN ('attach_partition', 'build_transition', 'cancel_run', 'delete_run', 'drop_model')
+              AND p.proname IN ('attach_partition', 'build_transition', 'cancel_run', 'delete_run', 'drop_model',
+                                'apply_run', 'revert_model')
   LOOP
     EXECUTE format('GRANT EXECUTE ON FUNCTION %s TO collar_writer', f);
   END LOOP;
   FOR f IN SELECT p.oid::regprocedure FROM pg_proc p
-            WHERE p.pronamespace = 'model'::regnamespace AND p.proname IN ('attach_partition', '_create_run_views')
+            WHERE p.pronamespace = 'model'::regnamespace
+              AND p.proname IN ('attach_partition', '_create_run_views', 'run_step_one', '_apply_run')
   LOOP
     EXECUTE format('GRANT EXECUTE ON FUNCTION %s TO collar_worker', f);
   END LOOP;

@@ -11,14 +11,15 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+from collar.api import run_error, wait
 from collar.borders import read_geojson
 from collar.db import runs as q
 from collar.db.borders import detect_and_store, load_borders_file
 from collar.db.connect import connect, resolve_dsn
-from collar.db.meshes import load_mesh
+from collar.db.meshes import load_mesh, model_info
 from collar.db.results import fetch_transition, run_row, transition_mesh
 from collar.detect import DetectParams
-from collar.errors import CollarError, InputError, RunFailedError
+from collar.errors import CollarError, InputError
 from collar.names import check_name
 from collar.ply import read_ply, write_ply
 from collar.tolerance import DEFAULT, Tolerance
@@ -68,24 +69,31 @@ class AutoBorders:
     ids: list[str] | None = None
 
 
-def one_shot(*, hr_file: Path, lr_file: Path, borders_file: Path | AutoBorders, out_dir: Path, srid: int = 0,
+def one_shot(*, hr_file: Path, lr_file: Path | None, borders_file: Path | AutoBorders, out_dir: Path, srid: int = 0,
              hr_name: str | None = None, lr_name: str | None = None, weight: str = "spline",
              eps_strategy: str = "none", eps_max: float | None = None, sigma_h: float | None = None,
              density_floor: bool = False, dsn: str | None = None, data_dir: Path | None = None,
-             tol: Tolerance = DEFAULT) -> str:
-    """Run the whole job; returns a one-paragraph summary. Writes transition.ply, integrated.ply, report.json."""
+             tol: Tolerance = DEFAULT, lr_model: str | None = None, apply: bool = False) -> str:
+    """Run the whole job; returns a one-paragraph summary. Writes transition.ply, integrated.ply, report.json.
+
+    ``lr_model`` names a terrain already in the database instead of ``lr_file`` (it is not
+    replaced); with ``apply`` the result becomes that terrain's next version.
+    """
+    if (lr_file is None) == (lr_model is None):
+        raise InputError("give either an LR file or the name of a loaded LR model",
+                         hint="collar run --lr TERRAIN.ply ... or --lr-model dtm (a terrain loaded with collar load lr)")
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise InputError(f"--out {out_dir} is a file, not a folder", hint="give a folder for the results")
     hr_name = check_name("HR model", hr_name or Path(hr_file).stem)
-    lr_name = check_name("LR model", lr_name or Path(lr_file).stem)
+    lr_name = check_name("LR model", lr_model or lr_name or Path(str(lr_file)).stem)
 
     # everything that can be checked without the database first
     t = time.perf_counter()
     hr = read_ply(hr_file)
-    lr = read_ply(lr_file)
+    lr = read_ply(lr_file) if lr_file is not None else None
     if not isinstance(borders_file, AutoBorders):
         read_geojson(borders_file, tol)
     timings["read_ply_s"] = time.perf_counter() - t
@@ -93,8 +101,11 @@ def one_shot(*, hr_file: Path, lr_file: Path, borders_file: Path | AutoBorders, 
     conn = connect(url)
     try:
         t = time.perf_counter()
+        if lr is None and not srid:  # the HR scan is in the terrain's coordinate system
+            srid = model_info(conn, "lr", lr_name).srid
         load_mesh(conn, "hr", hr, hr_name, srid=srid, source_file=str(hr_file), replace=True, cascade=True)
-        load_mesh(conn, "lr", lr, lr_name, srid=srid, source_file=str(lr_file), replace=True, cascade=True)
+        if lr is not None:
+            load_mesh(conn, "lr", lr, lr_name, srid=srid, source_file=str(lr_file), replace=True, cascade=True)
         timings["load_s"] = time.perf_counter() - t
         t = time.perf_counter()
         border_set = "default"
@@ -109,10 +120,12 @@ def one_shot(*, hr_file: Path, lr_file: Path, borders_file: Path | AutoBorders, 
         t = time.perf_counter()
         run_id = q.build_transition(conn, hr_name, lr_name, border_set=border_set, weight=weight,
                                     eps_strategy=eps_strategy, eps_max=eps_max, sigma_h=sigma_h,
-                                    density_floor=density_floor)
-        timings["step1_sql_s"] = time.perf_counter() - t
+                                    density_floor=density_floor, apply=apply)
+        timings["queue_s"] = time.perf_counter() - t
     except CollarError:
-        _drop_loaded(conn, hr_name, lr_name)  # one command, one outcome: nothing of it stays behind
+        # one command, one outcome: what it loaded does not stay behind (a terrain named with
+        # --lr-model was not loaded by it and stays)
+        _drop_loaded(conn, [("hr", hr_name)] + ([("lr", lr_name)] if lr is not None else []))
         raise
     log.info("queued run %s", run_id)
 
@@ -128,7 +141,7 @@ def one_shot(*, hr_file: Path, lr_file: Path, borders_file: Path | AutoBorders, 
     timings["worker_s"] = time.perf_counter() - t
     row = run_row(conn, run_id)
     if row["status"] != "done":
-        raise RunFailedError(f"run {run_id} {row['status']}: {row['error'] or row['step']}")
+        raise run_error(row)
 
     t = time.perf_counter()
     vertices, faces = fetch_transition(conn, run_id)
@@ -147,13 +160,16 @@ def one_shot(*, hr_file: Path, lr_file: Path, borders_file: Path | AutoBorders, 
     report["files"] = {"transition": "transition.ply", "integrated": "integrated.ply", **pictures}
     borders_in = (("auto" if borders_file.inner_from_table is None else f"footprints {borders_file.inner_from_table}")
                   if isinstance(borders_file, AutoBorders) else str(borders_file))
-    report["inputs"] = {"hr": str(hr_file), "lr": str(lr_file), "borders": borders_in, "srid": srid}
+    report["inputs"] = {"hr": str(hr_file), "lr": str(lr_file) if lr_file else f"model {lr_model}",
+                        "borders": borders_in, "srid": srid}
     (out_dir / "report.json").write_text(json.dumps(report, indent=2, default=str))
     passed = sum(1 for c in report.get("checks", []) if c.get("passed") is True)
     failed = [c["name"] for c in report.get("checks", []) if c.get("passed") is False]
     return (f"run {run_id}: {len(faces)} transition faces, {len(vertices['x'])} vertices; "
             f"integrated model {integrated.n_faces} faces; checks passed {passed}"
-            + (f", FAILED: {', '.join(failed)}" if failed else "") + f"; wrote {out_dir}/")
+            + (f", FAILED: {', '.join(failed)}" if failed else "")
+            + (f"; applied to {lr_name} as version {row['counts']['applied_version']}" if apply else "")
+            + f"; wrote {out_dir}/")
 
 
 def _pictures(out_dir: Path, integrated, vertices: dict, faces) -> dict[str, str]:
@@ -172,27 +188,18 @@ def _pictures(out_dir: Path, integrated, vertices: dict, faces) -> dict[str, str
     return files
 
 
-def _drop_loaded(conn, hr_name: str, lr_name: str) -> None:
+def _drop_loaded(conn, models: list[tuple[str, str]]) -> None:
     """Drop the models this command loaded (with any borders), after a failure before its run."""
     conn.rollback()
-    for kind, name in (("hr", hr_name), ("lr", lr_name)):
+    for kind, name in models:
         if conn.execute(f"SELECT 1 FROM {kind}_model.models WHERE name = %s", (name,)).fetchone():
             conn.execute("SELECT model.drop_model(%s, %s, cascade => true)", (kind, name))
     conn.commit()
 
 
 def _wait(conn, run_id: int, timeout_s: float = 3600.0) -> None:
-    """Another worker claimed the run: wait for it to finish."""
-    conn.autocommit = True
-    conn.execute(f"LISTEN {q.CHANNEL}")
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        status = conn.execute("SELECT status FROM model.runs WHERE run_id = %s", (run_id,)).fetchone()[0]
-        if status in ("done", "failed", "cancelled"):
-            return
-        for _ in conn.notifies(timeout=2.0, stop_after=1):
-            pass
-    raise RunFailedError(f"run {run_id} did not finish within {timeout_s:.0f} s")
+    """Another worker claimed the run: wait for it (raises as the run failed, see collar.api.wait)."""
+    wait(conn, run_id, timeout=timeout_s)
 
 
 def demo(out_dir: Path, *, dsn: str | None = None, data_dir: Path | None = None) -> str:

@@ -201,8 +201,8 @@ def _kinds(f: dict[str, Path], ids: dict[str, int], tmp: Path) -> list[Kind]:
         K("unreachable database", ["models", "--dsn", "postgresql://postgres@127.0.0.1:1/collar"],
           "cannot connect to the database", 3),
         # -- SQL -------------------------------------------------------------------------------
-        K("NULL weight (SQL)", None, "22004", sql="SELECT model.build_transition('case_hr', 'case_lr', weight => NULL)"),
-        K("NULL density_floor (SQL)", None, "22004",
+        K("NULL weight (SQL)", None, "22023", sql="SELECT model.build_transition('case_hr', 'case_lr', weight => NULL)"),
+        K("NULL density_floor (SQL)", None, "22023",
           sql="SELECT model.build_transition('case_hr', 'case_lr', density_floor => NULL)"),
         K("NULL cascade (SQL)", None, "22004", sql="SELECT model.drop_model('lr', 'case_lr', cascade => NULL)"),
         K("drop a model with runs (SQL)", None, "CL012", sql="SELECT model.drop_model('hr', 'case_hr')"),

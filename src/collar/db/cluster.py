@@ -99,6 +99,9 @@ class Cluster:
     data_dir: Path
     port: int | None = None
     listen: str | None = None  # TCP addresses to listen on; '' = unix socket only
+    #: the database pg_cron keeps its jobs in (preloaded when the system has it: scheduled ETL,
+    #: model.queue_pending); jobs run in any database through cron.schedule_in_database
+    cron_database: str = DATABASE
 
     def __post_init__(self) -> None:
         self.data_dir = Path(self.data_dir).absolute()
@@ -297,7 +300,8 @@ class Cluster:
                 psycopg.sql.Identifier(SUPERUSER), psycopg.sql.Literal(password)))
 
     def _start(self) -> None:
-        opts = f"-p {self.port} -c listen_addresses='{self.listen}' -c unix_socket_permissions=0700"
+        opts = (f"-p {self.port} -c listen_addresses='{self.listen}' -c unix_socket_permissions=0700"
+                + self._cron_options())
         res = self._run(
             ["pg_ctl", "start", "-D", str(self.pgdata), "-w", "-t", "60", "-l", str(self.log_file), "-o", opts],
             check=False,
@@ -309,6 +313,14 @@ class Cluster:
             if "already in use" in tail or "could not bind" in tail:
                 hint = "another server uses that port: collar db up --port N with a free port"
             raise ClusterError(f"the embedded PostgreSQL did not start: {last}", hint=hint)
+
+    def _cron_options(self) -> str:
+        """Preload pg_cron when installed (Debian postgresql-NN-cron). Jobs run in background
+        workers, so they need neither TCP nor a password (the cluster listens on a socket only)."""
+        if not (find_bindir().parent / "lib" / "pg_cron.so").exists():
+            return ""
+        return (" -c shared_preload_libraries=pg_cron"
+                f" -c cron.database_name={self.cron_database} -c cron.use_background_workers=on")
 
     def _ensure_database(self) -> None:
         """Create the collar database and PostGIS. ``pg_ctl start -w`` returned once the server

@@ -165,7 +165,10 @@ def _copy_faces(conn: psycopg.Connection, table: sql.Composable, model_id: int, 
 
 
 def model_info(conn: psycopg.Connection, kind: str, name: str) -> ModelInfo:
+    """The registry row of ``name``; for LR, ``dtm@N`` is the row of ``dtm`` (see :func:`lr_version`)."""
     s = sql.Identifier(schema(kind))
+    if kind == "lr":
+        name = _base_name(conn, name)
     row = conn.execute(
         sql.SQL("SELECT model_id, name, srid, n_points, n_faces, source_file FROM {}.models WHERE name = %s").format(s), (name,)
     ).fetchone()
@@ -180,8 +183,30 @@ def list_models(conn: psycopg.Connection, kind: str) -> list[ModelInfo]:
     return [ModelInfo(*r) for r in rows]
 
 
+def _base_name(conn: psycopg.Connection, name: str) -> str:
+    """``dtm@3`` -> ``dtm`` (a model literally named ``x@3`` keeps its name)."""
+    return conn.execute("SELECT name FROM model._split_version(%s)", (name,)).fetchone()[0]
+
+
+def lr_version(conn: psycopg.Connection, name: str) -> tuple[int, int]:
+    """(model id, version) of an LR model name: ``dtm`` is the newest version, ``dtm@N`` version N."""
+    try:
+        row = conn.execute("SELECT model_id, version FROM model.lr_version(%s)", (name,)).fetchone()
+    except psycopg.Error as exc:
+        conn.rollback()
+        raise translate(exc) from exc
+    return int(row[0]), int(row[1])
+
+
 def export_mesh(conn: psycopg.Connection, kind: str, name: str) -> TriMesh:
-    """Read model ``name`` back as a TriMesh (vertices in vertex_id order, faces in face_id order)."""
+    """Read model ``name`` back as a TriMesh (vertices in vertex_id order, faces in face_id order).
+
+    An LR name means a terrain version (``dtm`` the newest, ``dtm@N``): its faces, and only the
+    vertices they use, renumbered in vertex_id order, plus a face ``part`` (0 LR, 1 transition,
+    2 HR object) once a run was applied to it.
+    """
+    if kind == "lr":
+        return _export_lr_version(conn, name)
     info = model_info(conn, kind, name)
     s = sql.Identifier(schema(kind))
     props = conn.execute(sql.SQL("SELECT properties FROM {}.models WHERE model_id = %s").format(s), (info.model_id,)).fetchone()[0]
@@ -197,6 +222,49 @@ def export_mesh(conn: psycopg.Connection, kind: str, name: str) -> TriMesh:
     faces = np.column_stack([fcs["v1"], fcs["v2"], fcs["v3"]]).astype(np.int64) if len(fcs) else np.empty((0, 3), np.int64)
     vdata = {p: pts[p].astype(VERTEX_EXTRAS[p]) for p in vprops}
     fdata = {p: fcs[p].astype(FACE_EXTRAS[p]) for p in fprops}
+    return TriMesh(vertices, faces, vdata, fdata)
+
+
+def _zero_null(column: str, pg_type: str) -> sql.Composed:
+    return sql.SQL("coalesce({}, 0)::{}").format(sql.Identifier(column), sql.SQL(pg_type))
+
+
+def _export_lr_version(conn: psycopg.Connection, name: str) -> TriMesh:
+    """One version of an LR terrain. Rows come unordered (a sequential scan; PostgreSQL sorting 10 M
+    rows itself cost minutes on a loaded machine) and are put in id order here in O(n)."""
+    model_id, version = lr_version(conn, name)
+    info = model_info(conn, "lr", name)
+    props = conn.execute("SELECT properties FROM lr_model.models WHERE model_id = %s", (model_id,)).fetchone()[0]
+    vprops = [p for p in _VERTEX_EXTRA_KIND if p in props]
+    fprops = [p for p in _FACE_EXTRA_KIND if f"face_{p}" in props]
+    fcols = [("id", "int4"), ("v1", "int4"), ("v2", "int4"), ("v3", "int4"), ("part", "int2")]
+    fcols += [(p, _FACE_EXTRA_KIND[p]) for p in fprops]
+    # NULL extras (faces an apply added) come back as 0: the COPY parser reads fixed-width columns
+    fsel = [sql.Identifier("face_id")] + [sql.Identifier(c) for c, _ in fcols[1:5]] + [_zero_null(c, t) for c, t in fcols[5:]]
+    fcs = copy_out(conn, sql.SQL("SELECT {} FROM lr_model.faces WHERE model_id = {} AND model._alive(born, died, {})").format(
+        sql.SQL(", ").join(fsel), sql.Literal(model_id), sql.Literal(version)), fcols)
+    fcs = fcs[np.argsort(fcs["id"], kind="stable")]
+    face_vids = np.column_stack([fcs["v1"], fcs["v2"], fcs["v3"]]).astype(np.int64) if len(fcs) else np.empty((0, 3), np.int64)
+    vcols = [("id", "int8"), ("x", "float8"), ("y", "float8"), ("z", "float8")] + [(p, _VERTEX_EXTRA_KIND[p]) for p in vprops]
+    vsel = [sql.SQL("vertex_id::int8")] + [sql.Identifier(c) for c, _ in vcols[1:4]] + [_zero_null(c, t) for c, t in vcols[4:]]
+    pts = copy_out(conn, sql.SQL("SELECT {} FROM lr_model.points WHERE model_id = {} AND born <= {}").format(
+        sql.SQL(", ").join(vsel), sql.Literal(model_id), sql.Literal(version)), vcols)
+    pts = pts[np.argsort(pts["id"], kind="stable")]
+    ids = pts["id"].astype(np.int64)
+    keep = np.ones(len(ids), dtype=bool)
+    if version > 1:  # a version drops the vertices only its replaced faces used
+        used = np.zeros(int(ids.max()) + 1 if len(ids) else 0, dtype=bool)
+        used[face_vids.ravel()] = True
+        keep = used[ids]
+    index_of = np.full(int(ids.max()) + 1 if len(ids) else 0, -1, dtype=np.int64)
+    index_of[ids[keep]] = np.arange(int(keep.sum()))
+    vertices = np.column_stack([pts["x"], pts["y"], pts["z"]])[keep].astype(np.float64)
+    faces = index_of[face_vids]
+    vdata = {p: pts[p][keep].astype(VERTEX_EXTRAS[p]) for p in vprops}
+    fdata = {p: fcs[p].astype(FACE_EXTRAS[p]) for p in fprops}
+    if (fcs["part"] != 0).any():
+        fdata["part"] = fcs["part"].astype(np.uint8)
+    log.debug("exported %s version %s: %d faces", info.name, version, len(faces))
     return TriMesh(vertices, faces, vdata, fdata)
 
 

@@ -40,7 +40,8 @@ BEGIN
   FOR f IN SELECT p.oid::regprocedure FROM pg_proc p
             WHERE p.pronamespace = 'model'::regnamespace
               AND p.proname IN ('attach_partition', 'build_transition', 'cancel_run', 'delete_run', 'drop_model',
-                                '_create_run_views', 'run_step_one', '_apply_run', 'apply_run', 'revert_model')
+                                '_create_run_views', 'run_step_one', '_apply_run', 'apply_run', 'revert_model',
+                                '_version_one')
   LOOP
     EXECUTE format('ALTER FUNCTION %s SECURITY DEFINER SET search_path = pg_catalog, public, pg_temp', f);
     EXECUTE format('REVOKE ALL ON FUNCTION %s FROM PUBLIC', f);

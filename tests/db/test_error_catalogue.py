@@ -192,7 +192,7 @@ def _kinds(f: dict[str, Path], ids: dict[str, int], tmp: Path) -> list[Kind]:
         K("status of an unknown run", ["status", "99999"], "run 99999 does not exist"),
         K("cancel an unknown run", ["cancel", "99999"], "run 99999 does not exist"),
         K("cancel a done run", ["cancel", str(rid)], f"run {rid} is already done"),
-        K("export an unknown model", ["export", "lr", "ghost", "-o", str(tmp / "g.ply")], "LR model 'ghost' not found", 3),
+        K("export an unknown model", ["export", "lr", "ghost", "-o", str(tmp / "g.ply")], 'LR model "ghost" not found', 3),
         K("export to a folder", ["export", "lr", "case_lr", "-o", str(tmp)], "is a folder"),
         K("run --out a file", ["run", "--hr", g, "--lr", g, "--borders", str(f["geo_open"]), "--out", str(f["outfile"])],
           "is a file, not a folder"),

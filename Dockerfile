@@ -6,7 +6,7 @@ COPY pyproject.toml README.md ./
 COPY src ./src
 COPY sql ./sql
 COPY migrations ./migrations
-RUN pip install --no-cache-dir -e .
+RUN pip install --no-cache-dir -e . && python -m collar.jit  # compile the step-4 kernels ahead (numba cache)
 ENV COLLAR_SQL_ROOT=/app
 # the worker needs no privileges in its container
 RUN useradd --system --create-home --home-dir /home/collar collar

@@ -13,6 +13,7 @@ $(STAMP): pyproject.toml testing/pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[dev]' -e testing
+	$(PY) -m collar.jit
 	touch $(STAMP)
 
 venv: $(STAMP)

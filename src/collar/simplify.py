@@ -1,4 +1,11 @@
-"""Step 4: variable-error simplification of the transition surface by vertex removal.
+"""Step 4: variable-error simplification of the transition surface; the vertex-removal pass.
+
+:func:`simplify` is step 4's entry point. Its default, ``method="refine"``
+(:mod:`collar.refine`), builds a coarse surface by greedy insertion and then runs the removal
+pass of this module on it; ``method="removal"`` runs the removal pass on the full surface (the
+simplifier before issue 14, kept as the reference: at 1 M vertices on the Minnesota DEM it gives
+1.04x the refinement's faces in 3-21x its time, bench/results_simplify.md; it does not win
+anywhere measured). The removal pass:
 
 The surface is a height field over its plan domain: a triangle mesh with counter-clockwise
 faces in plan. A vertex is removed by deleting its star (the triangles around it) and
@@ -20,7 +27,7 @@ change. So the test checks (a) and (c) exactly:
 
 (a) every removed original vertex is kept in a list attached to the current triangle that
     contains it; the hole's lists plus the vertex being removed are located in the new
-    triangles;
+    triangles
 (c) each new diagonal is traced through the *original* triangulation by a straight walk
     (orientation tests against the one line of the diagonal, so every vertex is classified once
     and the walk is consistent), evaluating every edge crossing and every original vertex the
@@ -34,7 +41,7 @@ Retriangulation. First choice: ear clipping that takes, among valid ears (convex
 polygon vertex in the closed ear, smallest angle >= ``tol.sliver_angle_deg``, new diagonal
 within the density floor), the one with the smallest power of the removed point with respect
 to its circumcircle (Devillers' rule: Delaunay-like triangles). If that candidate fails the
-error test and the star has at most ``_FANMAX`` vertices, every valid fan is tried and the one
+error test and the star has at most ``FANMAX`` vertices, every valid fan is tried and the one
 with the smallest error ratio is taken: the data-dependent alternative that keeps diagonals
 along ridges and valleys, which roughly halves the triangle count on terrain.
 
@@ -50,28 +57,29 @@ two orders of magnitude faster than the pure-Python fallback, which runs the sam
 from __future__ import annotations
 
 import math
+import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 from numpy.typing import NDArray
 
-from collar.errors import InputError, MeshError
-from collar.mesh import signed_area_2d, validate_arrays
+from collar._kernels import (
+    FANMAX,
+    HAVE_NUMBA,
+    KMAX,
+    OriginalTIN,
+    adjacency,
+    ear_clip,
+    fan,
+    njit,
+    orient,
+    ring,
+    vertex_triangles,
+    walk,
+)
+from collar.errors import InputError
 from collar.tolerance import DEFAULT, Tolerance
-
-try:  # numba is optional: the same code runs as plain Python (slowly) without it
-    from numba import njit
-
-    HAVE_NUMBA = True
-except ImportError:  # pragma: no cover - exercised only where numba is missing
-    HAVE_NUMBA = False
-
-    def njit(*args, **kwargs):  # type: ignore[no-redef]
-        if args and callable(args[0]):
-            return args[0]
-        return lambda f: f
-
 
 __all__ = [
     "SimplifyResult",
@@ -80,12 +88,6 @@ __all__ = [
     "density_floor_field",
     "HAVE_NUMBA",
 ]
-
-#: largest star (one-ring) a removal considers; bigger stars are left alone
-_KMAX = 1024
-#: stars up to this size also try every fan when the Delaunay-like choice fails
-_FANMAX = 12
-
 
 @dataclass
 class SimplifyResult:
@@ -149,7 +151,8 @@ def density_floor_field(
     """Longest edge allowed at each vertex: HR spacing at the inner border, LR at the outer.
 
     Paper §6.1 asks for a point-density threshold that varies from the inner to the outer
-    border; the mutual distance of connected points is the measure. The bound grows linearly
+    border
+    the mutual distance of connected points is the measure. The bound grows linearly
     with ``1 - d_n``.
 
     Parameters
@@ -175,135 +178,7 @@ def density_floor_field(
 # --------------------------------------------------------------------------------------------
 
 
-@njit(cache=True, inline="always")
-def _orient(ax, ay, bx, by, cx, cy):
-    return (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
 
-
-@njit(cache=True)
-def _ring(v, CF, CN, vtri, ring_v, ring_t, ring_i, kmax):
-    """Ordered CCW one-ring of interior vertex v: polygon vertices, triangles, v's local index.
-
-    Returns k, or -1 if the ring is open (boundary) or too large.
-    """
-    t0 = vtri[v]
-    if t0 < 0:
-        return -1
-    t = t0
-    k = 0
-    while True:
-        if k >= kmax:
-            return -1
-        i = 0
-        if CF[t, 1] == v:
-            i = 1
-        elif CF[t, 2] == v:
-            i = 2
-        ring_v[k] = CF[t, (i + 1) % 3]
-        ring_t[k] = t
-        ring_i[k] = i
-        k += 1
-        t = CN[t, (i + 2) % 3]  # across edge (c, v): next triangle CCW around v
-        if t < 0:
-            return -1
-        if t == t0:
-            return k
-
-
-@njit(cache=True)
-def _ear_clip(k, px, py, vx, vy, sin_min, use_floor, fl, tris, diag, prv, nxt):
-    """Triangulate the CCW star polygon (px, py)[:k] by ear clipping.
-
-    Ear choice: smallest power of the removed point (vx, vy) with respect to the ear's
-    circumcircle (Devillers' Delaunay-removal rule), among ears that are convex, contain no
-    other polygon vertex (closed test), are not slivers (min angle sine >= sin_min) and whose
-    new diagonal respects the density floor. Writes tris (k-2, 3) and diag (k-3, 2) as
-    polygon-local indices; returns k - 2, or -1 if no valid ear exists.
-    """
-    for i in range(k):
-        prv[i] = (i - 1) % k
-        nxt[i] = (i + 1) % k
-    remaining = k
-    nt = 0
-    start = 0
-    while remaining > 3:
-        best = -1
-        bestscore = np.inf
-        i = start
-        for _ in range(remaining):
-            a = prv[i]
-            c = nxt[i]
-            ax = px[a]; ay = py[a]; bx = px[i]; by = py[i]; cx = px[c]; cy = py[c]
-            d2 = _orient(ax, ay, bx, by, cx, cy)
-            if d2 > 0.0:
-                ok = True
-                # sliver guard: sin(min angle) = 2A / (product of the two longer sides)
-                lab = math.sqrt((bx - ax) ** 2 + (by - ay) ** 2)
-                lbc = math.sqrt((cx - bx) ** 2 + (cy - by) ** 2)
-                lca = math.sqrt((ax - cx) ** 2 + (ay - cy) ** 2)
-                smallest = min(lab, min(lbc, lca))
-                prod = lab * lbc * lca / smallest
-                if d2 < sin_min * prod:
-                    ok = False
-                if ok and use_floor:
-                    if lca > max(fl[a], fl[c]):
-                        ok = False
-                if ok:
-                    j = nxt[c]
-                    while j != a:
-                        qx = px[j]; qy = py[j]
-                        if (_orient(ax, ay, bx, by, qx, qy) >= 0.0
-                                and _orient(bx, by, cx, cy, qx, qy) >= 0.0
-                                and _orient(cx, cy, ax, ay, qx, qy) >= 0.0):
-                            ok = False
-                            break
-                        j = nxt[j]
-                if ok:
-                    # power of v wrt circumcircle(a, b, c) = -incircle / orient
-                    adx = ax - vx; ady = ay - vy
-                    bdx = bx - vx; bdy = by - vy
-                    cdx = cx - vx; cdy = cy - vy
-                    inc = ((adx * adx + ady * ady) * (bdx * cdy - cdx * bdy)
-                           - (bdx * bdx + bdy * bdy) * (adx * cdy - cdx * ady)
-                           + (cdx * cdx + cdy * cdy) * (adx * bdy - bdx * ady))
-                    score = -inc / d2
-                    if score < bestscore:
-                        bestscore = score
-                        best = i
-            i = nxt[i]
-        if best < 0:
-            return -1
-        a = prv[best]
-        c = nxt[best]
-        tris[nt, 0] = a
-        tris[nt, 1] = best
-        tris[nt, 2] = c
-        diag[nt, 0] = a
-        diag[nt, 1] = c
-        nt += 1
-        nxt[a] = c
-        prv[c] = a
-        start = c
-        remaining -= 1
-    # the last triangle: only its shape needs checking
-    b = start
-    a = prv[b]
-    c = nxt[b]
-    ax = px[a]; ay = py[a]; bx = px[b]; by = py[b]; cx = px[c]; cy = py[c]
-    d2 = _orient(ax, ay, bx, by, cx, cy)
-    if not d2 > 0.0:
-        return -1
-    lab = math.sqrt((bx - ax) ** 2 + (by - ay) ** 2)
-    lbc = math.sqrt((cx - bx) ** 2 + (cy - by) ** 2)
-    lca = math.sqrt((ax - cx) ** 2 + (ay - cy) ** 2)
-    smallest = min(lab, min(lbc, lca))
-    if d2 < sin_min * (lab * lbc * lca / smallest):
-        return -1
-    tris[nt, 0] = a
-    tris[nt, 1] = b
-    tris[nt, 2] = c
-    nt += 1
-    return nt
 
 
 @njit(cache=True)
@@ -311,171 +186,28 @@ def _locate(x, y, ntri, tris, px, py):
     """Index of the new triangle containing (x, y) (largest min barycentric) and barycentrics."""
     best = 0
     bestmin = -np.inf
-    b0b = 0.0; b1b = 0.0; b2b = 0.0
+    b0b = 0.0
+    b1b = 0.0
+    b2b = 0.0
     for j in range(ntri):
-        a = tris[j, 0]; b = tris[j, 1]; c = tris[j, 2]
-        d = _orient(px[a], py[a], px[b], py[b], px[c], py[c])
-        w0 = _orient(x, y, px[b], py[b], px[c], py[c]) / d
-        w1 = _orient(px[a], py[a], x, y, px[c], py[c]) / d
+        a = tris[j, 0]
+        b = tris[j, 1]
+        c = tris[j, 2]
+        d = orient(px[a], py[a], px[b], py[b], px[c], py[c])
+        w0 = orient(x, y, px[b], py[b], px[c], py[c]) / d
+        w1 = orient(px[a], py[a], x, y, px[c], py[c]) / d
         w2 = 1.0 - w0 - w1
         m = min(w0, min(w1, w2))
         if m > bestmin:
             bestmin = m
             best = j
-            b0b = w0; b1b = w1; b2b = w2
+            b0b = w0
+            b1b = w1
+            b2b = w2
             if m >= 0.0:
                 break
     return best, b0b, b1b, b2b
 
-
-@njit(cache=True)
-def _walk(p, q, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, slack, maxsteps, out):
-    """Trace the segment p->q (original vertices) through the original triangulation.
-
-    Evaluates ``|dz| - eps`` at every crossing with an original edge and at every original
-    vertex on the segment. out[0] = max excess, out[1] = max ratio, out[2] = max |dz|.
-    Returns False on excess > slack or on any walk failure (conservative).
-    """
-    px = X[p]; py = Y[p]; zp = Z[p]
-    dx = X[q] - px; dy = Y[q] - py; dz = Z[q] - zp
-    L2 = dx * dx + dy * dy
-    if L2 <= 0.0:
-        return False
-    cur = p
-    steps = 0
-    while cur != q:
-        # at an original vertex on the line: find where the segment leaves it
-        found = 0
-        R = -1; Lv = -1; tri = -1; nxtv = -1
-        cx0 = X[cur]; cy0 = Y[cur]
-        for s in range(vt_ptr[cur], vt_ptr[cur + 1]):
-            t = vt_idx[s]
-            i = 0
-            if F0[t, 1] == cur:
-                i = 1
-            elif F0[t, 2] == cur:
-                i = 2
-            x = F0[t, (i + 1) % 3]
-            y = F0[t, (i + 2) % 3]
-            sx = dx * (Y[x] - py) - dy * (X[x] - px)
-            sy = dx * (Y[y] - py) - dy * (X[y] - px)
-            if sx == 0.0 and (X[x] - cx0) * dx + (Y[x] - cy0) * dy > 0.0:
-                found = 2; nxtv = x
-                break
-            if sy == 0.0 and (X[y] - cx0) * dx + (Y[y] - cy0) * dy > 0.0:
-                found = 2; nxtv = y
-                break
-            if sx < 0.0 and sy > 0.0:
-                found = 1; R = x; Lv = y; tri = t
-                break
-        if found == 0:
-            return False
-        if found == 2:
-            w = nxtv
-        else:
-            w = -1
-            # signed distances of the current edge's ends to the line (carried along: each
-            # vertex is classified once, which keeps the walk consistent)
-            sR = dx * (P[R, 1] - py) - dy * (P[R, 0] - px)
-            sL = dx * (P[Lv, 1] - py) - dy * (P[Lv, 0] - px)
-            while True:
-                steps += 1
-                if steps > maxsteps:
-                    return False
-                # crossing of the line with original edge R -> Lv
-                tt = sR / (sR - sL)
-                xR = P[R, 0]; yR = P[R, 1]
-                ix = xR + tt * (P[Lv, 0] - xR)
-                iy = yR + tt * (P[Lv, 1] - yR)
-                ss = ((ix - px) * dx + (iy - py) * dy) / L2
-                if ss < 0.0:
-                    ss = 0.0
-                elif ss > 1.0:
-                    ss = 1.0
-                z0 = P[R, 2] + tt * (P[Lv, 2] - P[R, 2])
-                e0 = P[R, 3] + tt * (P[Lv, 3] - P[R, 3])
-                d = abs(zp + ss * dz - z0)
-                ex = d - e0
-                if ex > slack:
-                    return False
-                if ex > out[0]:
-                    out[0] = ex
-                r = d / (e0 + slack)
-                if r > out[1]:
-                    out[1] = r
-                if d > out[2]:
-                    out[2] = d
-                # step into the triangle across R -> Lv
-                j = 0
-                if F0[tri, 1] == R:
-                    j = 1
-                elif F0[tri, 2] == R:
-                    j = 2
-                nt = N0[tri, j]
-                if nt < 0:
-                    return False
-                o = F0[nt, 0]
-                if o == R or o == Lv:
-                    o = F0[nt, 1]
-                    if o == R or o == Lv:
-                        o = F0[nt, 2]
-                so = dx * (P[o, 1] - py) - dy * (P[o, 0] - px)
-                tri = nt
-                if so == 0.0:
-                    w = o
-                    break
-                elif so > 0.0:
-                    Lv = o
-                    sL = so
-                else:
-                    R = o
-                    sR = so
-        # original vertex w on the segment
-        if w != q:
-            ss = ((X[w] - px) * dx + (Y[w] - py) * dy) / L2
-            if ss <= 0.0 or ss >= 1.0:
-                return False  # not progressing: numerically inconsistent, refuse
-            d = abs(zp + ss * dz - Z[w])
-            ex = d - E[w]
-            if ex > slack:
-                return False
-            if ex > out[0]:
-                out[0] = ex
-            r = d / (E[w] + slack)
-            if r > out[1]:
-                out[1] = r
-            if d > out[2]:
-                out[2] = d
-        steps += 1
-        if steps > maxsteps:
-            return False
-        cur = w
-    return True
-
-
-@njit(cache=True)
-def _fan(k, apex, px, py, sin_min, use_floor, fl, tris, diag):
-    """Fan triangulation of the star polygon from `apex`; False if a triangle is invalid."""
-    for j in range(k - 2):
-        a = apex
-        b = (apex + 1 + j) % k
-        c = (apex + 2 + j) % k
-        ax = px[a]; ay = py[a]; bx = px[b]; by = py[b]; cx = px[c]; cy = py[c]
-        d2 = _orient(ax, ay, bx, by, cx, cy)
-        if not d2 > 0.0:
-            return False
-        lab = math.sqrt((bx - ax) ** 2 + (by - ay) ** 2)
-        lbc = math.sqrt((cx - bx) ** 2 + (cy - by) ** 2)
-        lca = math.sqrt((ax - cx) ** 2 + (ay - cy) ** 2)
-        smallest = min(lab, min(lbc, lca))
-        if d2 < sin_min * (lab * lbc * lca / smallest):
-            return False
-        if use_floor and j < k - 3 and lca > max(fl[a], fl[c]):
-            return False
-        tris[j, 0] = a; tris[j, 1] = b; tris[j, 2] = c
-        if j < k - 3:
-            diag[j, 0] = a; diag[j, 1] = c
-    return True
 
 
 
@@ -495,29 +227,45 @@ def _hole_error(v, k, tris, diag, ring_v, ring_t, px, py, X, Y, Z, E, P, F0, N0,
     # large coordinates): w1 = (U x C) / d, w2 = (B x U) / d with U = u - a
     bc = np.empty((ntri, 7))
     for j in range(ntri):
-        a = tris[j, 0]; b = tris[j, 1]; c = tris[j, 2]
-        ax = px[a]; ay = py[a]
-        Bx = px[b] - ax; By = py[b] - ay; Cx = px[c] - ax; Cy = py[c] - ay
+        a = tris[j, 0]
+        b = tris[j, 1]
+        c = tris[j, 2]
+        ax = px[a]
+        ay = py[a]
+        Bx = px[b] - ax
+        By = py[b] - ay
+        Cx = px[c] - ax
+        Cy = py[c] - ay
         d = Bx * Cy - By * Cx
-        bc[j, 0] = ax; bc[j, 1] = ay
-        bc[j, 2] = Bx / d; bc[j, 3] = By / d; bc[j, 4] = Cx / d; bc[j, 5] = Cy / d
+        bc[j, 0] = ax
+        bc[j, 1] = ay
+        bc[j, 2] = Bx / d
+        bc[j, 3] = By / d
+        bc[j, 4] = Cx / d
+        bc[j, 5] = Cy / d
         za = Z[ring_v[a]]
         bc[j, 6] = za
     # (a) the removed point and the original vertices already under the hole
     u = v
     j = -1
     while True:
-        x = P[u, 0]; y = P[u, 1]
+        x = P[u, 0]
+        y = P[u, 1]
         best = 0
         bestmin = -np.inf
-        w1b = 0.0; w2b = 0.0
+        w1b = 0.0
+        w2b = 0.0
         for t in range(ntri):
-            Ux = x - bc[t, 0]; Uy = y - bc[t, 1]
+            Ux = x - bc[t, 0]
+            Uy = y - bc[t, 1]
             w1 = Ux * bc[t, 5] - Uy * bc[t, 4]
             w2 = bc[t, 2] * Uy - bc[t, 3] * Ux
             m = min(w1, min(w2, 1.0 - w1 - w2))
             if m > bestmin:
-                bestmin = m; best = t; w1b = w1; w2b = w2
+                bestmin = m
+                best = t
+                w1b = w1
+                w2b = w2
                 if m >= 0.0:
                     break
         za = bc[best, 6]
@@ -547,12 +295,13 @@ def _hole_error(v, k, tris, diag, ring_v, ring_t, px, py, X, Y, Z, E, P, F0, N0,
         if u < 0:
             break
     # (c) crossings of the new diagonals with original edges
+    hit = np.empty(4, dtype=np.int64)
     out[0] = maxex
     out[1] = maxr
     out[2] = maxd
     for dd in range(k - 3):
-        if not _walk(ring_v[diag[dd, 0]], ring_v[diag[dd, 1]], X, Y, Z, E, P, F0, N0, vt_ptr,
-                     vt_idx, slack, maxsteps, out):
+        if not walk(ring_v[diag[dd, 0]], ring_v[diag[dd, 1]], X, Y, Z, E, P, F0, N0, vt_ptr,
+                     vt_idx, slack, maxsteps, out, hit):
             return False
     return True
 
@@ -568,7 +317,7 @@ def _evaluate(v, commit, thr, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, ali
     = 1 then, else 0).
     """
     res[3] = 0.0
-    k = _ring(v, CF, CN, vtri, ring_v, ring_t, ring_i, ring_v.shape[0])
+    k = ring(v, CF, CN, vtri, ring_v, ring_t, ring_i, ring_v.shape[0])
     if k < 3:
         return -1
     for j in range(k):
@@ -579,27 +328,31 @@ def _evaluate(v, commit, thr, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, ali
     out = np.empty(3)
     ntri = k - 2
     # 1st choice: Delaunay-like ear clipping
-    ok = _ear_clip(k, px, py, X[v], Y[v], sin_min, use_floor, fl, tris, diag, prv, nxt) == ntri
+    ok = ear_clip(k, px, py, X[v], Y[v], sin_min, use_floor, fl, tris, diag, prv, nxt) == ntri
     if ok:
         ok = _hole_error(v, k, tris, diag, ring_v, ring_t, px, py, X, Y, Z, E, P, F0, N0, vt_ptr,
                          vt_idx, head, nxt_l, slack, maxsteps, out)
-    if not ok and 3 < k <= _FANMAX:
+    if not ok and 3 < k <= FANMAX:
         # 2nd choice: the best valid fan (data-dependent alternatives: along a ridge or a
         # valley the Delaunay diagonals are often the wrong ones)
         best_apex = -1
         best = np.empty(3)
         best[1] = np.inf
         for apex in range(k):
-            if not _fan(k, apex, px, py, sin_min, use_floor, fl, tris, diag):
+            if not fan(k, apex, px, py, sin_min, use_floor, fl, tris, diag):
                 continue
             if _hole_error(v, k, tris, diag, ring_v, ring_t, px, py, X, Y, Z, E, P, F0, N0,
                            vt_ptr, vt_idx, head, nxt_l, slack, maxsteps, out):
                 if out[1] < best[1]:
-                    best[0] = out[0]; best[1] = out[1]; best[2] = out[2]
+                    best[0] = out[0]
+                    best[1] = out[1]
+                    best[2] = out[2]
                     best_apex = apex
         if best_apex >= 0:
-            _fan(k, best_apex, px, py, sin_min, use_floor, fl, tris, diag)
-            out[0] = best[0]; out[1] = best[1]; out[2] = best[2]
+            fan(k, best_apex, px, py, sin_min, use_floor, fl, tris, diag)
+            out[0] = best[0]
+            out[1] = best[1]
+            out[2] = best[2]
             ok = True
     if not ok:
         return -1
@@ -686,18 +439,26 @@ def _heap_push(hk, hv, hs, hn, key, v, st):
         p = (i - 1) >> 1
         if hk[p] <= key:
             break
-        hk[i] = hk[p]; hv[i] = hv[p]; hs[i] = hs[p]
+        hk[i] = hk[p]
+        hv[i] = hv[p]
+        hs[i] = hs[p]
         i = p
-    hk[i] = key; hv[i] = v; hs[i] = st
+    hk[i] = key
+    hv[i] = v
+    hs[i] = st
 
 
 @njit(cache=True)
 def _heap_pop(hk, hv, hs, hn):
-    key = hk[0]; v = hv[0]; st = hs[0]
+    key = hk[0]
+    v = hv[0]
+    st = hs[0]
     n = hn[0] - 1
     hn[0] = n
     if n > 0:
-        lk = hk[n]; lv = hv[n]; ls = hs[n]
+        lk = hk[n]
+        lv = hv[n]
+        ls = hs[n]
         i = 0
         while True:
             c = 2 * i + 1
@@ -707,9 +468,13 @@ def _heap_pop(hk, hv, hs, hn):
                 c += 1
             if hk[c] >= lk:
                 break
-            hk[i] = hk[c]; hv[i] = hv[c]; hs[i] = hs[c]
+            hk[i] = hk[c]
+            hv[i] = hv[c]
+            hs[i] = hs[c]
             i = c
-        hk[i] = lk; hv[i] = lv; hs[i] = ls
+        hk[i] = lk
+        hv[i] = lv
+        hs[i] = ls
     return key, v, st
 
 
@@ -720,10 +485,14 @@ def _heap_compact(hk, hv, hs, hn, stamp, keep):
     m = 0
     for i in range(n):
         if hs[i] == stamp[hv[i]] and keep[hv[i]]:
-            hk[m] = hk[i]; hv[m] = hv[i]; hs[m] = hs[i]
+            hk[m] = hk[i]
+            hv[m] = hv[i]
+            hs[m] = hs[i]
             m += 1
     hn[0] = 0
-    tk = hk[:m].copy(); tv = hv[:m].copy(); ts = hs[:m].copy()
+    tk = hk[:m].copy()
+    tv = hv[:m].copy()
+    ts = hs[:m].copy()
     for i in range(m):
         _heap_push(hk, hv, hs, hn, tk[i], tv[i], ts[i])
 
@@ -737,11 +506,13 @@ def _run(phase, budget, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vt
     acc: [removed, evaluations, max_excess, max_abs_dz]. Returns the number of removals done
     (phase 1) and stops after `budget` removals so that the caller can report progress.
     """
-    kmax = _KMAX
+    kmax = KMAX
     ring_v = np.empty(kmax, dtype=np.int64)
     ring_t = np.empty(kmax, dtype=np.int64)
     ring_i = np.empty(kmax, dtype=np.int64)
-    px = np.empty(kmax); py = np.empty(kmax); fl = np.empty(kmax)
+    px = np.empty(kmax)
+    py = np.empty(kmax)
+    fl = np.empty(kmax)
     tris = np.empty((kmax, 3), dtype=np.int64)
     diag = np.empty((kmax, 2), dtype=np.int64)
     prv = np.empty(kmax, dtype=np.int64)
@@ -818,35 +589,6 @@ def _run(phase, budget, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vt
 # --------------------------------------------------------------------------------------------
 
 
-def _adjacency(faces: NDArray[np.int64], n: int) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
-    """Triangle adjacency (m, 3) across edge j = (f[j], f[j+1]) and a boundary-vertex mask.
-
-    Raises MeshError for an edge used twice in the same direction (inconsistent orientation or
-    a non-manifold edge).
-    """
-    m = len(faces)
-    a = faces.reshape(-1)
-    b = np.roll(faces, -1, axis=1).reshape(-1)
-    key = a * n + b
-    order = np.argsort(key, kind="stable")
-    ks = key[order]
-    if m and np.any(ks[1:] == ks[:-1]):
-        raise MeshError(
-            "an edge is used twice in the same direction: faces are not consistently oriented "
-            "or the surface is not a manifold",
-            hint="the transition surface must be a 2.5D manifold triangulation, CCW in plan",
-        )
-    twin_key = b * n + a
-    pos = np.searchsorted(ks, twin_key)
-    pos = np.minimum(pos, len(ks) - 1)
-    has = ks[pos] == twin_key if m else np.zeros(0, bool)
-    nbr = np.full(3 * m, -1, dtype=np.int64)
-    nbr[has] = order[pos[has]] // 3
-    boundary = np.zeros(n, dtype=bool)
-    boundary[a[~has]] = True
-    boundary[b[~has]] = True
-    return nbr.reshape(m, 3), boundary
-
 
 def simplify(
     vertices: NDArray[np.float64],
@@ -857,13 +599,15 @@ def simplify(
     density_floor: NDArray[np.float64] | None = None,
     progress: Callable[[float], None] | None = None,
     tol: Tolerance = DEFAULT,
+    method: str = "refine",
 ) -> SimplifyResult:
-    """Greedy variable-error vertex-removal simplification of a height-field TIN.
+    """Variable-error simplification of a height-field TIN, exact vertical bound.
 
     Parameters
     ----------
     vertices : (n, 3) float64
-        Vertex coordinates (any origin; computations run in a local origin).
+        Vertex coordinates (any origin
+        computations run in a local origin).
     faces : (m, 3) int64
         Triangles, counter-clockwise and non-degenerate in plan, a consistently oriented manifold.
     eps : (n,) float64
@@ -872,88 +616,97 @@ def simplify(
         Vertices that must stay (inner borders, boundary of R). Vertices on the mesh boundary
         are frozen in any case.
     density_floor : (n,) float64, optional
-        Longest edge allowed at each vertex (see :func:`density_floor_field`): a removal is
-        refused if it creates an edge longer than the larger bound of its two endpoints.
+        Longest edge allowed at each vertex (see :func:`density_floor_field`): a new edge
+        longer than the larger bound of its two endpoints is refused.
     progress : callable(float), optional
-        Called with a fraction in [0, 1] from time to time (removals done over removable
-        vertices, then 1.0 at the end).
+        Called with a fraction in [0, 1] from time to time, then 1.0 at the end.
     tol : Tolerance
         ``sliver_angle_deg`` is the smallest angle a new triangle may have.
+    method : ``"refine"`` (default) or ``"removal"``
+        ``refine`` (:func:`collar.refine.refine`): greedy insertion from the frozen vertices,
+        then removal on the refined surface -- cost follows the output, 8-15x faster at 1 M
+        vertices with fewer or equal faces (bench/results.md). ``removal``: greedy vertex removal
+        from the full surface (this module), kept as the reference the refinement is measured
+        against.
 
     Returns
     -------
     SimplifyResult
     """
-    import time
+    if method == "refine":
+        from collar.refine import refine  # the refinement builds on this module's removal pass
 
+        return refine(vertices, faces, eps, frozen, density_floor=density_floor, progress=progress, tol=tol)
+    if method != "removal":
+        raise InputError(f"unknown simplification method {method!r}", hint="use refine or removal")
     t_start = time.perf_counter()
-    vertices = np.ascontiguousarray(vertices, dtype=np.float64)
-    faces = np.ascontiguousarray(faces, dtype=np.int64)
-    validate_arrays(vertices, faces)
-    n = len(vertices)
-    m = len(faces)
-    eps = np.ascontiguousarray(eps, dtype=np.float64)
-    frozen = np.ascontiguousarray(frozen, dtype=bool)
-    if eps.shape != (n,):
-        raise InputError(f"eps must have shape ({n},), got {eps.shape}")
-    if frozen.shape != (n,):
-        raise InputError(f"frozen must have shape ({n},), got {frozen.shape}")
-    if not np.all(np.isfinite(eps)) or np.any(eps < 0):
-        raise InputError("eps must be finite and >= 0 at every vertex")
-    use_floor = density_floor is not None
-    if use_floor:
-        floor = np.ascontiguousarray(density_floor, dtype=np.float64)
-        if floor.shape != (n,):
-            raise InputError(f"density_floor must have shape ({n},), got {floor.shape}")
-    else:
-        floor = np.zeros(1)
+    tin = OriginalTIN(vertices, faces, eps, frozen, density_floor)
+    n = tin.n
+    if tin.m == 0:
+        return SimplifyResult(np.zeros(n, bool), tin.faces.copy(), 0, {"max_excess": 0.0})
+    state = RemovalState.full(tin)
+    return remove_vertices(tin, state, progress=progress, tol=tol, t_start=t_start)
 
-    if m == 0:
-        return SimplifyResult(np.zeros(n, bool), faces.copy(), 0, {"max_excess": 0.0})
-    area2 = signed_area_2d(vertices, faces)
-    if np.any(~(area2 > 0)):
-        nbad = int(np.count_nonzero(~(area2 > 0)))
-        raise MeshError(
-            f"{nbad} faces are clockwise or degenerate in plan (first: face "
-            f"{int(np.flatnonzero(~(area2 > 0))[0])})",
-            hint="simplification needs a height field: CCW, non-degenerate triangles in plan",
-        )
-    N0, boundary = _adjacency(faces, n)
 
-    # local origin: keep the georeferenced decimals out of the arithmetic
-    lo = vertices.min(axis=0)
-    hi = vertices.max(axis=0)
-    centre = 0.5 * (lo + hi)
-    X = vertices[:, 0] - centre[0]
-    Y = vertices[:, 1] - centre[1]
-    Z = vertices[:, 2] - centre[2]
-    # x, y, z, eps side by side: the hole's points are visited in no spatial order, one
-    # cache line per point instead of four
-    P = np.ascontiguousarray(np.stack([X, Y, Z, eps], axis=1))
-    scale = max(1.0, float(np.max(hi[:2] - lo[:2])), float(hi[2] - lo[2]))
-    slack = 1e-12 * scale
+@dataclass
+class RemovalState:
+    """The current surface a removal pass starts from: triangles (``CF``, indexing the
+    original vertices), their adjacency ``CN``, one incident triangle per kept vertex and, per
+    current triangle, the linked list of the original vertices already gone that lie in it."""
 
-    # vertex -> original triangles (CSR) and one incident triangle per vertex
-    flat = faces.reshape(-1)
-    counts = np.bincount(flat, minlength=n)
-    vt_ptr = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum(counts, out=vt_ptr[1:])
-    vt_idx = (np.argsort(flat, kind="stable") // 3).astype(np.int64)
-    referenced = counts > 0
-    vtri = np.full(n, -1, dtype=np.int64)
-    vtri[flat[::-1]] = (np.arange(3 * m, dtype=np.int64) // 3)[::-1]
+    CF: NDArray[np.int64]
+    CN: NDArray[np.int64]
+    vtri: NDArray[np.int64]
+    keep: NDArray[np.bool_]
+    head: NDArray[np.int64]
+    nxt_l: NDArray[np.int64]
 
-    # interior vertices whose star is not one closed fan ("pinched") are frozen as well
-    ring_len = _ring_lengths(faces, N0, vtri, counts)
-    pinched = referenced & ~boundary & (ring_len != counts)
-    removable = referenced & ~boundary & ~frozen & ~pinched
+    @classmethod
+    def full(cls, tin: OriginalTIN) -> RemovalState:
+        """The unsimplified surface itself: nothing removed yet."""
+        return cls(tin.faces.copy(), tin.N0.copy(), tin.vt.first.copy(), tin.referenced.copy(),
+                   np.full(tin.m, -1, dtype=np.int64), np.full(tin.n, -1, dtype=np.int64))
 
-    CF = faces.copy()
-    CN = N0.copy()
+    @classmethod
+    def from_surface(cls, tin: OriginalTIN, faces: NDArray[np.int64], keep: NDArray[np.bool_],
+                     point_tri: NDArray[np.int64]) -> RemovalState:
+        """A coarser surface over the same domain: ``faces`` (current triangles), ``keep``
+        (their vertices) and ``point_tri`` (the current triangle holding each removed vertex)."""
+        faces = np.ascontiguousarray(faces, dtype=np.int64)
+        CN, _ = adjacency(faces, tin.n)
+        vtri = vertex_triangles(faces, tin.n).first
+        head = np.full(len(faces), -1, dtype=np.int64)
+        nxt_l = np.full(tin.n, -1, dtype=np.int64)
+        _link_points(point_tri, head, nxt_l)
+        return cls(faces.copy(), CN, vtri, keep.copy(), head, nxt_l)
+
+
+@njit(cache=True)
+def _link_points(point_tri, head, nxt_l):
+    for u in range(point_tri.shape[0]):
+        t = point_tri[u]
+        if t >= 0:
+            nxt_l[u] = head[t]
+            head[t] = u
+
+
+def remove_vertices(
+    tin: OriginalTIN,
+    state: RemovalState,
+    *,
+    progress: Callable[[float], None] | None = None,
+    tol: Tolerance = DEFAULT,
+    t_start: float | None = None,
+) -> SimplifyResult:
+    """Greedy removal from ``state`` (a surface within eps of ``tin``) until nothing can go.
+
+    Every removal is tested against the ORIGINAL surface, so the result stays within eps.
+    """
+    t_start = time.perf_counter() if t_start is None else t_start
+    n, m = tin.n, len(state.CF)
+    keep = state.keep
+    removable = tin.removable & keep
     alive = np.ones(m, dtype=bool)
-    keep = referenced.copy()
-    head = np.full(m, -1, dtype=np.int64)
-    nxt_l = np.full(n, -1, dtype=np.int64)
     stamp = np.zeros(n, dtype=np.int64)
     dirty = np.zeros(n, dtype=bool)
     lastkey = np.full(n, np.inf)
@@ -964,11 +717,10 @@ def simplify(
     hn = np.zeros(1, dtype=np.int64)
     acc = np.array([0.0, 0.0, -np.inf, 0.0])
     sin_min = math.sin(math.radians(tol.sliver_angle_deg))
-    maxsteps = 4 * m + 16
-
-    args = (X, Y, Z, eps, P, faces, N0, vt_ptr, vt_idx, CF, CN, alive, vtri, keep, removable,
-            head, nxt_l, stamp, dirty, lastkey, hk, hv, hs, hn, sin_min, use_floor, floor, slack,
-            maxsteps, acc)
+    args = (tin.X, tin.Y, tin.Z, tin.eps, tin.P, tin.faces, tin.N0, tin.vt.ptr, tin.vt.idx,
+            state.CF, state.CN, alive, state.vtri, keep, removable, state.head, state.nxt_l, stamp,
+            dirty, lastkey, hk, hv, hs, hn, sin_min, tin.use_floor, tin.floor, tin.slack,
+            tin.maxsteps, acc)
     t_prep = time.perf_counter()
     _run(0, 0, *args)
     t_init = time.perf_counter()
@@ -982,14 +734,15 @@ def simplify(
             break
     if progress is not None:
         progress(1.0)
-    out_faces = CF[alive]
+    out_faces = state.CF[alive]
     stats = {
+        "method": "removal",
         "max_excess": float(acc[2]) if acc[0] > 0 else 0.0,
         "max_abs_dz": float(acc[3]),
-        "slack": slack,
+        "slack": tin.slack,
         "evaluations": int(acc[1]),
-        "frozen": int(np.count_nonzero(referenced & ~removable)),
-        "unreferenced": int(np.count_nonzero(~referenced)),
+        "frozen": int(np.count_nonzero(tin.referenced & ~tin.removable)),
+        "unreferenced": int(np.count_nonzero(~tin.referenced)),
         "removable": n_removable,
         "seconds": time.perf_counter() - t_start,
         "seconds_prepare": t_prep - t_start,
@@ -997,31 +750,3 @@ def simplify(
         "numba": HAVE_NUMBA,
     }
     return SimplifyResult(keep=keep, faces=out_faces, removed=int(acc[0]), stats=stats)
-
-
-@njit(cache=True)
-def _ring_lengths(faces, N0, vtri, counts):
-    """Length of the closed fan found by rotating around each interior vertex (-1 if open)."""
-    n = vtri.shape[0]
-    out = np.full(n, -1, dtype=np.int64)
-    for v in range(n):
-        t0 = vtri[v]
-        if t0 < 0:
-            continue
-        t = t0
-        k = 0
-        while True:
-            i = 0
-            if faces[t, 1] == v:
-                i = 1
-            elif faces[t, 2] == v:
-                i = 2
-            k += 1
-            t = N0[t, (i + 2) % 3]
-            if t < 0:
-                k = -1
-                break
-            if t == t0 or k > counts[v]:
-                break
-        out[v] = k
-    return out

@@ -31,6 +31,7 @@ import numpy as np
 import psycopg
 
 from collar.db import runs as q
+from collar.db.borders import AUTO_SET, ensure_auto_borders
 from collar.db.connect import connect
 from collar.db.meshes import export_mesh_by_id
 from collar.errors import CollarError, TriangulationError
@@ -134,6 +135,9 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
         raise ConnectionLost(run.run_id, exc) from exc
     try:
         report("select", 0.0)
+        if run.border_set == AUTO_SET:  # border_set => 'auto': detected here unless done ahead
+            ensure_auto_borders(conn, run.hr_model_id, run.lr_model_id, sigma_h=run.params.get("sigma_h"),
+                                lr_version=run.lr_version)
         run = q.step_one(conn, run)  # step 1 in the database, under this worker's claim
         t0 = time.perf_counter()
         report("fetch", 0.0)
@@ -286,7 +290,7 @@ def _kill_group(proc: BaseProcess) -> None:
 
 
 def check_result(conn: psycopg.Connection, run: q.Run, result: TransitionResult, data: q.StepOneData) -> list[dict]:
-    """The checks of DESIGN §5 on the integrated model around the collar."""
+    """The checks of docs/design.md §5 on the integrated model around the collar."""
     integrated, lr, lr_keep, hr, hr_object = assemble_integrated(conn, run, result.vertices, result.faces, lr_scope="local")
     outer_xy = data.hr_xyz[data.outer_loop, :2]
     return run_checks(

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -16,6 +15,7 @@ from plyfile import PlyData
 from collar.mesh import ORIGIN_CROSSING, ORIGIN_HR, ORIGIN_LR, TriMesh
 from collar.samples import bundled_sample_dir
 from collar_testing import synthetic
+from collar_testing.cli import collar
 from collar_testing.pipeline import load_case, rings_geojson
 
 SAMPLE = bundled_sample_dir()
@@ -29,12 +29,6 @@ def _schema_up_to_date(dsn: str) -> None:
     from collar.db.connect import connect
 
     connect(dsn).close()
-
-
-def collar(*args: str | Path, dsn: str, timeout: float = 120) -> subprocess.CompletedProcess:
-    env = {k: v for k, v in os.environ.items() if k not in ("COLLAR_DSN", "PGHOST", "PGDATABASE", "PGSERVICE", "PGPORT")}
-    return subprocess.run([sys.executable, "-m", "collar.cli", *map(str, args), "--dsn", dsn],
-                          capture_output=True, text=True, timeout=timeout, env=env)
 
 
 def sample_run(tmp: Path, dsn: str, *extra: str) -> tuple[subprocess.CompletedProcess, Path]:
@@ -65,7 +59,7 @@ def check_names(report: dict) -> dict[str, bool | None]:
 def test_run_on_the_bundled_sample_writes_ply_and_report(tmp_path: Path, dsn: str, db: psycopg.Connection) -> None:
     p, out = sample_run(tmp_path, dsn)
     assert "transition faces" in p.stdout
-    # transition.ply: the vertex attributes of DESIGN §4, doubles, origin as uchar
+    # transition.ply: the vertex attributes of docs/design.md §4, doubles, origin as uchar
     tr = PlyData.read(str(out / "transition.ply"))
     vprops = props(tr, "vertex")
     for name in ("x", "y", "z", "z_low", "z_high", "dz", "d_n", "lambda"):

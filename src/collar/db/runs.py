@@ -14,6 +14,7 @@ from psycopg.rows import dict_row
 
 from collar.db.borders import fetch_loops
 from collar.db.bulk import attach_partition, copy_in, copy_out, new_partition
+from collar.db.connect import scalar
 from collar.db.geometry import pointz_ewkb, trianglez_ewkb
 from collar.errors import InputError
 from collar.mesh import TriMesh
@@ -93,6 +94,18 @@ def fail(conn: psycopg.Connection, run_id: int, worker: str, *, error: str, step
     conn.execute(FAIL, {"error": error, "code": code, "run_id": run_id, "worker": worker, "step": step})
 
 
+def cancel_run(conn: psycopg.Connection, run_id: int) -> None:
+    """``model.cancel_run`` and commit; a :class:`CollarError` (CL040) when the run cannot be cancelled."""
+    from collar.db.connect import translate
+
+    try:
+        conn.execute("SELECT model.cancel_run(%s)", (run_id,))
+        conn.commit()
+    except psycopg.Error as exc:
+        conn.rollback()
+        raise translate(exc) from exc
+
+
 def build_transition(conn: psycopg.Connection, hr_model: str, lr_model: str, *, border_set: str = "default",
                      weight: str = "spline", eps_strategy: str = "none", eps_max: float | None = None,
                      sigma_h: float | None = None, density_floor: bool = False, apply: bool = False) -> int:
@@ -100,10 +113,11 @@ def build_transition(conn: psycopg.Connection, hr_model: str, lr_model: str, *, 
     from collar.db.connect import translate
 
     try:
-        run_id = conn.execute(
+        run_id = scalar(
+            conn,
             "SELECT model.build_transition(hr_model => %s, lr_model => %s, border_set => %s, weight => %s, "
             "eps_strategy => %s, eps_max => %s, sigma_h => %s, density_floor => %s, apply => %s)",
-            (hr_model, lr_model, border_set, weight, eps_strategy, eps_max, sigma_h, density_floor, apply)).fetchone()[0]
+            (hr_model, lr_model, border_set, weight, eps_strategy, eps_max, sigma_h, density_floor, apply))
         conn.commit()
     except psycopg.Error as exc:
         conn.rollback()
@@ -134,6 +148,8 @@ def step_one(conn: psycopg.Connection, run: Run) -> Run:
                                                            (run.run_id,)).fetchone()
     except psycopg.Error as exc:
         raise translate(exc) from exc
+    if row is None:
+        raise InputError(f"run {run.run_id} was deleted during step 1")
     return Run.from_row(row)
 
 
@@ -141,7 +157,7 @@ def requeue_stale(conn: psycopg.Connection, stale_after_s: float) -> int:
     """Requeue runs without a heartbeat for ``stale_after_s``; wakes idle workers when any were.
 
     ``conn`` must be in autocommit (the worker's listener and heartbeat connections are)."""
-    n = conn.execute("SELECT model.requeue_stale_runs(make_interval(secs => %s))", (stale_after_s,)).fetchone()[0]
+    n = scalar(conn, "SELECT model.requeue_stale_runs(make_interval(secs => %s))", (stale_after_s,))
     if n:
         conn.execute("SELECT pg_notify(%s, 'requeued')", (CHANNEL,))
     return int(n)
@@ -197,7 +213,8 @@ def fetch_step_one(conn: psycopg.Connection, run: Run) -> StepOneData:
     hr_ids = hr["id"].astype(np.int64)
     lr_ids = lr["id"].astype(np.int64)
     loops = fetch_loops(conn, run.hr_model_id, run.border_set)
-    to_hr = lambda ids: np.searchsorted(hr_ids, ids)  # ids are sorted, all present
+    def to_hr(ids: np.ndarray) -> np.ndarray:
+        return np.searchsorted(hr_ids, ids)  # ids are sorted, all present
     faces = np.searchsorted(lr_ids, np.column_stack([lf["v1"], lf["v2"], lf["v3"]]).astype(np.int64))
     return StepOneData(
         hr_vertex_id=hr_ids, hr_xyz=np.column_stack([hr["x"], hr["y"], hr["z"]]), hr_z_low=hr["z_low"].astype(np.float64),
@@ -296,7 +313,7 @@ def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: 
 
             try:
                 with conn.transaction():
-                    counts = {**counts, "applied_version": conn.execute("SELECT model._apply_run(%s)", (rid,)).fetchone()[0]}
+                    counts = {**counts, "applied_version": scalar(conn, "SELECT model._apply_run(%s)", (rid,))}
             except psycopg.Error as exc:
                 raise translate(exc) from exc
         timings = {**timings, "write_s": time.perf_counter() - t0}

@@ -36,9 +36,12 @@ def _psql() -> str:
 
 
 def _test_cluster() -> Cluster:
-    from conftest import CLUSTER
+    """The session's test cluster (tests/conftest.py), found from its socket folder and port."""
+    import tempfile
 
-    return CLUSTER
+    folders = sorted(Path(tempfile.gettempdir()).glob(f"collar-test-{os.getpid()}"))
+    assert folders, "the test cluster of this session"
+    return Cluster(folders[0], port=5440)
 
 
 def test_socket_folder_and_socket_closed_to_others() -> None:

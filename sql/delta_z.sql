@@ -29,7 +29,7 @@ $$;
 -- p_lr_version: the terrain version to read (model.run_step_one passes the one it fixed)
 DROP FUNCTION IF EXISTS model._project_heights(bigint);
 CREATE OR REPLACE FUNCTION model._project_heights(p_run_id bigint, p_lr_version integer DEFAULT NULL) RETURNS void
-LANGUAGE plpgsql SET jit = off SET enable_bitmapscan = off AS $$
+LANGUAGE plpgsql SET jit = off SET enable_bitmapscan = off SET client_min_messages = warning AS $$
 DECLARE
   r model.runs;
   zc geometry := model.zone_c((SELECT name FROM hr_model.models m JOIN model.runs x ON x.hr_model_id = m.model_id WHERE x.run_id = p_run_id),

@@ -218,6 +218,6 @@ def integrated_view(run_id: int) -> sa.Table:
     name = f"run_{int(run_id)}_integrated"
     if (key := f"model.{name}") in metadata.tables:
         return metadata.tables[key]
-    return sa.Table(name, metadata, sa.Column("fid", sa.BigInteger, primary_key=True), sa.Column("part", sa.Text),
-                    sa.Column("face_id", sa.Integer), sa.Column("geom", Geometry("POLYGONZ", srid=-1, spatial_index=False)),
+    return sa.Table(name, metadata, sa.Column("ogc_fid", sa.BigInteger, primary_key=True), sa.Column("part", sa.Text),
+                    sa.Column("part_code", sa.SmallInteger), sa.Column("face_id", sa.Integer), sa.Column("geom", Geometry("POLYGONZ", srid=-1, spatial_index=False)),
                     schema="model")

@@ -16,6 +16,7 @@ from psycopg import sql
 from collar.db.bulk import attach_partition, copy_in, copy_out, new_partition
 from collar.db.connect import scalar, translate
 from collar.db.geometry import pointz_ewkb, trianglez_ewkb
+from collar.db.layers import create_model_layers
 from collar.errors import InputError, MeshError, ModelBusyError, ModelExistsError, ModelNotFoundError
 from collar.mesh import TriMesh, report_mesh_problems
 from collar.names import check_name
@@ -119,6 +120,7 @@ def load_mesh(
                 sql.SQL("UPDATE {}.models SET n_points = %s, n_faces = %s WHERE model_id = %s").format(s),
                 (mesh.n_vertices, mesh.n_faces, model_id),
             )
+            create_model_layers(conn, kind, model_id, mesh.n_faces, mesh.n_vertices, mesh.vertices[:, :2])
     except psycopg.Error as exc:
         raise translate(exc) from exc
     for i, table in enumerate((points, faces)):

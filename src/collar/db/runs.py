@@ -15,6 +15,7 @@ from psycopg.rows import dict_row
 from collar.db.borders import fetch_loops
 from collar.db.bulk import attach_partition, copy_in, copy_out, new_partition
 from collar.db.connect import scalar
+from collar.db.layers import create_run_layers
 from collar.db.geometry import pointz_ewkb, trianglez_ewkb
 from collar.errors import InputError
 from collar.mesh import TriMesh
@@ -305,7 +306,7 @@ def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: 
         conn.execute(sql.SQL("CREATE INDEX ON {} USING gist (geom)").format(fcs))
         attach_partition(conn, m, "transition_points", pts, rid)
         attach_partition(conn, m, "transition_faces", fcs, rid)
-        conn.execute("SELECT model._create_run_views(%s)", (rid,))
+        create_run_layers(conn, rid, eps_max=(report.get("epsilon") or {}).get("value"))
         # apply, read from the row (collar apply may set it while the run computes): the next
         # terrain version, in the transaction that says done, so a failed run publishes nothing
         if row[2]:

@@ -1,20 +1,31 @@
 """The correctness checks of docs/design.md §5, each a small JSON-ready dict for the run report.
 
-Every check returns ``{"name", "passed", "value", "limit", ...}`` with plain Python numbers
-(``passed`` is ``None`` for a check that could not run, with the reason in ``"note"``).
+Every check returns ``{"name", "kind", "status", "passed", "value", "limit", ...}`` with plain
+Python numbers. ``kind`` is ``"invariant"`` or ``"indicator"``; ``status`` is ``"passed"``,
+``"failed"`` or ``"not applicable"`` (``passed`` is then ``None`` and ``"note"`` says why).
 :func:`run_checks` runs them all and returns the list that ``report.json`` stores.
 
-Checks
-------
+Invariants (:data:`INVARIANTS`) are correctness: a failed one fails the run (the worker writes
+the rows for inspection, publishes no integrated view and names the check, its value and its
+location, ``at``, in ``model.runs.error``):
+
 - ``edges_manifold``: every edge of the integrated model is shared by at most two faces.
 - ``orientation_consistent``: each interior edge is used once in each direction.
 - ``seams_watertight``: the only boundary edges are LR's own outer boundary and the HR object's own
   open edges; any other boundary edge is a crack (``value`` = number of cracks).
 - ``zone_b_unchanged`` / ``zone_a_unchanged``: the LR / HR parts equal the input faces bit for bit.
-- ``transition_on_lr``: outside the outer border the (unsimplified) transition lies on the LR surface.
-- ``height_field_ccw``, ``height_field_no_overlap``, ``no_slivers``, ``euler_characteristic``.
-- ``follows_hr_near_inner``, ``slope_follows_hr_near_inner``, ``follows_lr_near_outer``.
-- ``density_grows_outward``: mean triangle area in ten d_n bins grows from inner to outer.
+- ``transition_on_lr``: outside the outer border the (unsimplified) transition is the LR surface,
+  to 1e-9 × (plan extent + height range), at every point (exact overlay).
+- ``height_field_ccw``, ``height_field_no_overlap``, ``euler_characteristic``.
+- ``eps_bound``: the simplified surface departs from the unsimplified one by at most ε (the
+  simplifier's exact overlay measure); not applicable without simplification.
+
+Indicators (:data:`INDICATORS`) measure quality; a failed one is a warning in the report
+(``report.warnings``, ``model.runs.warnings``), not a failure:
+
+- ``no_slivers`` (with the smallest angle and its cause), ``follows_hr_near_inner``,
+  ``slope_follows_hr_near_inner``, ``follows_lr_near_outer``, ``density_grows_outward``
+  (not applicable without simplification: an unsimplified surface has HR-sized triangles).
 """
 
 from __future__ import annotations
@@ -26,17 +37,32 @@ import numpy as np
 from numpy.typing import NDArray
 
 from collar.integrate import PART_HR, PART_LR
+from collar.locate import PlanLocator, face_gradient
 from collar.mesh import TriMesh, edges_of, signed_area_2d
 from collar.tolerance import DEFAULT, Tolerance
 
+INVARIANTS: tuple[str, ...] = (
+    "edges_manifold", "orientation_consistent", "seams_watertight", "zone_a_unchanged", "zone_b_unchanged",
+    "transition_on_lr", "height_field_ccw", "height_field_no_overlap", "euler_characteristic", "eps_bound",
+)
+INDICATORS: tuple[str, ...] = (
+    "no_slivers", "follows_hr_near_inner", "slope_follows_hr_near_inner", "follows_lr_near_outer",
+    "density_grows_outward",
+)
+
 __all__ = [
-    "PlanLocator",
+    "INVARIANTS",
+    "INDICATORS",
+    "failed_invariants",
+    "warnings_of",
+    "check_eps_bound",
     "check_edges_manifold",
     "check_orientation",
     "check_seams",
     "check_zone_b_unchanged",
     "check_zone_a_unchanged",
     "check_transition_on_lr",
+    "transition_outside_deviation",
     "check_ccw",
     "check_no_overlap",
     "check_slivers",
@@ -64,10 +90,38 @@ def _num(x: Any) -> Any:
 
 
 def _result(name: str, passed: bool | None, value: Any, limit: Any, **extra: Any) -> dict[str, Any]:
-    out = {"name": name, "passed": None if passed is None else bool(passed), "value": _num(value), "limit": _num(limit)}
+    status = "not applicable" if passed is None else ("passed" if passed else "failed")
+    out = {"name": name, "kind": "invariant" if name in INVARIANTS else "indicator", "status": status,
+           "passed": None if passed is None else bool(passed), "value": _num(value), "limit": _num(limit)}
     for k, v in extra.items():
         out[k] = v if isinstance(v, str) else _num(v)
     return out
+
+
+def failed_invariants(checks: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The invariants among ``checks`` that failed (any fails the run)."""
+    return [c for c in checks if c["name"] in INVARIANTS and c.get("passed") is False]
+
+
+def warnings_of(checks: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The failed indicators, as report warnings: name, value, limit and what it means."""
+    return [{"check": c["name"], "value": c.get("value"), "limit": c.get("limit"),
+             "explanation": c.get("explanation") or _EXPLAIN.get(c["name"], "")}
+            for c in checks if c["name"] in INDICATORS and c.get("passed") is False]
+
+
+_EXPLAIN = {
+    "no_slivers": "a transition triangle is thinner than tol.sliver_angle_deg; see 'cause'",
+    "follows_hr_near_inner": "near the inner border the surface departs from the HR collar by more than the share allowed",
+    "slope_follows_hr_near_inner": "near the inner border the surface's slope departs from the HR collar's",
+    "follows_lr_near_outer": "near the outer border the surface departs from the LR by more than the share allowed",
+    "density_grows_outward": "triangle size does not grow clearly from the object outward",
+}
+
+
+def _face_at(vertices: np.ndarray, faces: np.ndarray, i: int) -> list[float]:
+    """Plan centroid of face i (a location for an error message)."""
+    return np.asarray(vertices, dtype=np.float64)[np.asarray(faces)[i], :2].mean(axis=0).tolist()
 
 
 # --------------------------------------------------------------------------------------------
@@ -142,181 +196,6 @@ def _parts(integrated: TriMesh) -> NDArray[np.uint8]:
     return np.asarray(integrated.face_data["part"])
 
 
-class PlanLocator:
-    """Point location and linear height interpolation on a 2.5D triangle mesh in plan.
-
-    Parameters
-    ----------
-    vertices : (n, 3) float64
-    faces : (m, 3) int
-        Faces forming a valid plan triangulation (no overlaps, no repeated xy among used vertices).
-
-    Works in a local origin (the mean of the used vertices) so that georeferenced coordinates keep
-    their precision.
-
-    Point location uses a uniform grid of buckets (cell ≈ the median face extent): each face is
-    listed in every cell its bounding box meets, and a query point tests the faces of its cell.
-    Building is one argsort over ~2–4 (face, cell) pairs per face, O(m log m) in numpy (~1 s for
-    2·10⁶ faces, where matplotlib's trapezoid map took 30 s); queries are vectorised. A face
-    contains a point when all three barycentric coordinates are ≥ −1e-10 (so a point on a shared
-    edge, or rounded off it by an ulp, is never lost between two faces); of several faces the one
-    with the largest smallest coordinate wins. Points outside every face give −1, like
-    matplotlib's ``TrapezoidMapTriFinder``.
-
-    ``near`` (k, 2), optional: the only points that will be asked for. Faces are then listed in
-    the grid cells holding one of them only, so building costs little more than the faces near
-    those points; results for points in those cells are the same as without ``near``, any other
-    point gives −1. Face indices always refer to ``faces`` as given.
-    """
-
-    _BARY_TOL = 1e-10
-    _PAIRS_PER_CHUNK = 4_000_000
-
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray, *, near: np.ndarray | None = None) -> None:
-        faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-        used = np.zeros(len(vertices), dtype=bool)
-        used[faces.ravel()] = True
-        remap = np.cumsum(used) - 1
-        self.v = np.asarray(vertices, dtype=np.float64)[used]
-        self.f = remap[faces]
-        self.origin = self.v[:, :2].mean(axis=0) if len(self.v) else np.zeros(2)
-        loc = self.v[:, :2] - self.origin
-        m = len(self.f)
-        self._nx = self._ny = 0
-        if m == 0:
-            return
-        tri = loc[self.f]  # (m, 3, 2)
-        self._tri = np.ascontiguousarray(tri.reshape(m, 6))
-        a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
-        self._det = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
-        lo, hi = tri.min(axis=1), tri.max(axis=1)
-        x0, y0 = lo.min(axis=0)
-        x1, y1 = hi.max(axis=0)
-        ext = np.maximum(hi - lo, 0.0).max(axis=1)
-        h = float(np.median(ext))
-        span = max(x1 - x0, y1 - y0, 1e-300)
-        # no more cells than ~2 per face, and at most 4096 a side
-        h = max(h, math.sqrt(max(x1 - x0, 1e-300) * max(y1 - y0, 1e-300) / (2.0 * m)), span / 4096.0, 1e-300)
-        nx = int(min((x1 - x0) // h, 4095)) + 1
-        ny = int(min((y1 - y0) // h, 4095)) + 1
-        self._x0, self._y0, self._h, self._nx, self._ny = float(x0), float(y0), h, nx, ny
-        i0, j0 = self._cell_ij(lo)
-        i1, j1 = self._cell_ij(hi)
-        wi, wj = i1 - i0 + 1, j1 - j0 + 1
-        cnt = wi * wj
-        if near is not None:
-            # cells holding a point of `near`; a face is listed only in those (summed-area table
-            # of the occupied cells tells in O(1) whether its box meets one)
-            q = np.asarray(near, dtype=np.float64).reshape(-1, 2) - self.origin
-            q = q[np.isfinite(q).all(axis=1)]
-            qi, qj = self._cell_ij(q)
-            occ = np.zeros((ny, nx), dtype=bool)
-            occ[qj, qi] = True
-            sat = np.zeros((ny + 1, nx + 1), dtype=np.int64)
-            sat[1:, 1:] = occ.cumsum(0).cumsum(1)
-            hits = sat[j1 + 1, i1 + 1] - sat[j0, i1 + 1] - sat[j1 + 1, i0] + sat[j0, i0]
-            cnt = np.where(hits > 0, cnt, 0)
-        tid = np.repeat(np.arange(m, dtype=np.int64), cnt)
-        k = np.arange(len(tid), dtype=np.int64) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-        w = wi[tid]
-        cell = (j0[tid] + k // w) * nx + i0[tid] + k % w
-        if near is not None:
-            inside = occ.ravel()[cell]
-            tid, cell = tid[inside], cell[inside]
-        order = np.argsort(cell)
-        self._cell_face = tid[order]
-        self._cell_ptr = np.zeros(nx * ny + 1, dtype=np.int64)
-        np.cumsum(np.bincount(cell, minlength=nx * ny), out=self._cell_ptr[1:])
-
-    def _cell_ij(self, p: np.ndarray) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-        i = np.clip(np.floor((p[:, 0] - self._x0) / self._h), 0, self._nx - 1).astype(np.int64)
-        j = np.clip(np.floor((p[:, 1] - self._y0) / self._h), 0, self._ny - 1).astype(np.int64)
-        return i, j
-
-    def find(self, xy: np.ndarray) -> NDArray[np.int64]:
-        """Face index (k,) int64 under each point of ``xy`` (k, 2); −1 where none."""
-        p = np.asarray(xy, dtype=np.float64).reshape(-1, 2) - self.origin
-        out = np.full(len(p), -1, dtype=np.int64)
-        if self._nx == 0 or len(p) == 0:
-            return out
-        ok = np.isfinite(p).all(axis=1)
-        i, j = self._cell_ij(np.where(ok[:, None], p, 0.0))
-        cell = j * self._nx + i
-        start = self._cell_ptr[cell]
-        cnt = np.where(ok, self._cell_ptr[cell + 1] - start, 0)
-        # chunks of queries holding about _PAIRS_PER_CHUNK (point, face) candidate pairs each
-        csum = np.cumsum(cnt)
-        cuts = [0]
-        if csum[-1] > self._PAIRS_PER_CHUNK:
-            cuts += np.searchsorted(csum, np.arange(self._PAIRS_PER_CHUNK, csum[-1], self._PAIRS_PER_CHUNK)).tolist()
-        cuts.append(len(p))
-        for q0, q1 in zip(cuts[:-1], cuts[1:]):
-            if q1 > q0:
-                self._find_chunk(p, start, cnt, q0, q1, out)
-        return out
-
-    def _find_chunk(self, p: np.ndarray, start: np.ndarray, cnt: np.ndarray, q0: int, q1: int, out: np.ndarray) -> None:
-        c = cnt[q0:q1]
-        tot = int(c.sum())
-        if tot == 0:
-            return
-        q = np.repeat(np.arange(q0, q1, dtype=np.int64), c)
-        off = np.arange(tot, dtype=np.int64) - np.repeat(np.cumsum(c) - c, c)
-        fi = self._cell_face[start[q] + off]
-        t = self._tri[fi]  # (k, 6): ax ay bx by cx cy
-        px, py = p[q, 0], p[q, 1]
-        ax, ay, bx, by, cx, cy = t.T
-        # barycentric coordinates times det: orient(b, c, p), orient(c, a, p), orient(a, b, p)
-        l0 = (cx - bx) * (py - by) - (cy - by) * (px - bx)
-        l1 = (ax - cx) * (py - cy) - (ay - cy) * (px - cx)
-        l2 = (bx - ax) * (py - ay) - (by - ay) * (px - ax)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            score = np.minimum(np.minimum(l0, l1), l2) / self._det[fi]
-        hit = score >= -self._BARY_TOL  # False for NaN (degenerate faces)
-        if not hit.any():
-            return
-        q, fi, score = q[hit], fi[hit], score[hit]
-        # of several faces under a point (on an edge or a vertex) keep the one it is deepest in
-        best = np.full(q1 - q0, -np.inf)
-        np.maximum.at(best, q - q0, score)
-        keep = score == best[q - q0]
-        out[q[keep]] = fi[keep]
-
-    def z(self, xy: np.ndarray, face_index: np.ndarray | None = None) -> NDArray[np.float64]:
-        """Height (k,) float64 of the mesh at ``xy`` (k, 2) by barycentric interpolation; NaN outside.
-        ``face_index``: the result of :meth:`find` for ``xy`` when the caller has it already."""
-        xy = np.asarray(xy, dtype=np.float64)
-        fi = self.find(xy) if face_index is None else np.asarray(face_index, dtype=np.int64)
-        out = np.full(len(xy), np.nan)
-        ok = fi >= 0
-        if ok.any():
-            tri = self.v[self.f[fi[ok]]]  # (k, 3, 3)
-            p = xy[ok] - self.origin
-            a, b, c = (tri[:, i, :2] - self.origin for i in range(3))
-            det = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
-            l1 = ((p[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (p[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])) / det
-            l2 = ((b[:, 0] - a[:, 0]) * (p[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (p[:, 0] - a[:, 0])) / det
-            out[ok] = (1 - l1 - l2) * tri[:, 0, 2] + l1 * tri[:, 1, 2] + l2 * tri[:, 2, 2]
-        return out
-
-    def gradient(self, face_index: np.ndarray) -> NDArray[np.float64]:
-        """Plane gradient (k, 2) float64 (dz/dx, dz/dy) of the given faces (−1 gives NaN)."""
-        fi = np.asarray(face_index, dtype=np.int64)
-        out = np.full((len(fi), 2), np.nan)
-        ok = fi >= 0
-        out[ok] = _face_gradient(self.v, self.f[fi[ok]])
-        return out
-
-
-def _face_gradient(vertices: np.ndarray, faces: np.ndarray) -> NDArray[np.float64]:
-    """(m, 2) plane gradient of each face; NaN for faces degenerate in plan."""
-    a, b, c = (vertices[faces[:, i]] for i in range(3))
-    e1, e2 = b - a, c - a
-    n = np.cross(e1, e2)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.stack([-n[:, 0] / n[:, 2], -n[:, 1] / n[:, 2]], axis=1)
-
-
 # --------------------------------------------------------------------------------------------
 # watertight seams
 # --------------------------------------------------------------------------------------------
@@ -327,9 +206,11 @@ def check_edges_manifold(mesh: TriMesh, *, edges: _EdgeTable | None = None) -> d
 
     ``edges``: the mesh's :class:`_EdgeTable`, if already built (``run_checks`` shares one).
     """
-    counts = (edges or _EdgeTable(mesh.faces)).counts
+    t = edges or _EdgeTable(mesh.faces)
+    counts = t.counts
     bad = int((counts > 2).sum())
-    return _result("edges_manifold", bad == 0, bad, 0, edges=len(counts), max_faces_per_edge=int(counts.max(initial=0)))
+    return _result("edges_manifold", bad == 0, bad, 0, edges=len(counts), max_faces_per_edge=int(counts.max(initial=0)),
+                   at=_edge_at(mesh, t, counts > 2))
 
 
 def check_orientation(mesh: TriMesh, *, edges: _EdgeTable | None = None) -> dict[str, Any]:
@@ -341,8 +222,18 @@ def check_orientation(mesh: TriMesh, *, edges: _EdgeTable | None = None) -> dict
     directed pairs, without a second sort).
     """
     t = edges or _EdgeTable(mesh.faces)
+    twice = (t.forward > 1) | ((t.counts - t.forward) > 1)
     bad = int((t.forward > 1).sum() + ((t.counts - t.forward) > 1).sum())
-    return _result("orientation_consistent", bad == 0, bad, 0)
+    return _result("orientation_consistent", bad == 0, bad, 0, at=_edge_at(mesh, t, twice))
+
+
+def _edge_at(mesh: TriMesh, t: _EdgeTable, bad_edge: np.ndarray) -> list[float] | None:
+    """Plan midpoint of the first flagged undirected edge, or None."""
+    if len(t.inv) == 0 or not bad_edge.any():
+        return None
+    h = int(np.flatnonzero(bad_edge[t.inv])[0])
+    a, b = t.he[h]
+    return ((mesh.vertices[a, :2] + mesh.vertices[b, :2]) / 2).tolist()
 
 
 def _on_segments(p: np.ndarray, a: np.ndarray, b: np.ndarray, tol: float) -> NDArray[np.bool_]:
@@ -423,7 +314,8 @@ def _zone_unchanged(name: str, integrated: TriMesh, part_code: int, mesh: TriMes
         return _result(name, False, abs(len(got) - len(want)), 0, note=f"{len(got)} faces, expected {len(want)}")
     # bit for bit: compare the float64 bit patterns (so -0.0 vs 0.0 and NaN are caught too)
     diff = (got.view(np.int64) != want.view(np.int64)).any(axis=(1, 2))
-    return _result(name, not diff.any(), int(diff.sum()), 0, faces=len(got))
+    at = want[int(np.flatnonzero(diff)[0]), :, :2].mean(axis=0).tolist() if diff.any() else None
+    return _result(name, not diff.any(), int(diff.sum()), 0, faces=len(got), at=at)
 
 
 def check_zone_b_unchanged(integrated: TriMesh, lr: TriMesh, lr_keep_face: np.ndarray) -> dict[str, Any]:
@@ -441,39 +333,121 @@ def check_zone_a_unchanged(integrated: TriMesh, hr: TriMesh, hr_object_face: np.
 # --------------------------------------------------------------------------------------------
 
 
+def _bary(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
+    """Barycentric coordinates (P, K, 3) of points p (P, K, 2) in triangles tri (P, 3, 2)."""
+    a, b, c = (tri[:, None, i, :] for i in range(3))
+    det = (b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        l1 = ((p[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1]) - (p[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0])) / det
+        l2 = ((b[..., 0] - a[..., 0]) * (p[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (p[..., 0] - a[..., 0])) / det
+    return np.stack([1.0 - l1 - l2, l1, l2], axis=-1)
+
+
+def _overlay_points(t: np.ndarray, lt: np.ndarray) -> np.ndarray:
+    """Candidate vertices (P, 15, 2) of the overlay of triangle pairs: both triangles' corners
+    and the 9 crossings of their edges (NaN where two edges do not cross)."""
+    pts = [t, lt]
+    for i in range(3):
+        a, b = t[:, i], t[:, (i + 1) % 3]
+        for j in range(3):
+            c, d = lt[:, j], lt[:, (j + 1) % 3]
+            r, q = b - a, d - c
+            den = r[:, 0] * q[:, 1] - r[:, 1] * q[:, 0]
+            w = c - a
+            with np.errstate(divide="ignore", invalid="ignore"):
+                s = (w[:, 0] * q[:, 1] - w[:, 1] * q[:, 0]) / den
+                u = (w[:, 0] * r[:, 1] - w[:, 1] * r[:, 0]) / den
+                ok = (den != 0) & (s >= 0) & (s <= 1) & (u >= 0) & (u <= 1)
+                x = np.where(ok[:, None], a + s[:, None] * r, np.nan)
+            pts.append(x[:, None, :])
+    return np.concatenate(pts, axis=1)
+
+
+def transition_outside_deviation(
+    transition_xyz: np.ndarray,
+    transition_faces: np.ndarray,
+    lr: TriMesh,
+    outer_border_xy: np.ndarray,
+    tol: Tolerance = DEFAULT,
+) -> dict[str, Any]:
+    """Largest vertical distance, at any point, between the transition faces outside the outer
+    border and the LR surface under them (an exact overlay, not a sampling).
+
+    A face is outside when its centroid is not inside the polygon ``outer_border_xy`` (the
+    border is a constraint of step 2, so a face is on one side of it). The difference of a face's
+    plane and the piecewise-linear LR surface is linear on each piece of their overlay, so its
+    maximum is reached at a vertex of the overlay: a corner of the face, an LR vertex inside it,
+    or a crossing of an LR edge with the face's edges. Those points are found per (face, LR face)
+    pair whose boxes meet (shapely STRtree) and the difference is evaluated there by
+    barycentric interpolation in a local origin (georeferenced data keeps its precision).
+    ``limit`` = :meth:`Tolerance.exact_height` of the transition vertices (plan extent of R +
+    height range). ``at`` = plan position of the worst point; ``uncovered`` = face corners with no
+    LR face under them (any fails the check).
+    """
+    import shapely
+
+    txyz = np.asarray(transition_xyz, dtype=np.float64)
+    tf = np.asarray(transition_faces, dtype=np.int64)
+    used = np.zeros(len(txyz), dtype=bool)
+    used[tf.ravel()] = True  # (np.unique of 5e6 indices takes seconds)
+    limit = tol.exact_height(txyz[used] if len(tf) else txyz)
+    ring = np.asarray(outer_border_xy, dtype=np.float64)[:, :2]
+    # centroids and polygon in a local origin: a sliver under a crossing rounded 1e-10 off the
+    # border line must not change sides by the rounding of world coordinates (1e-9 at 5e6 m)
+    origin = np.round(ring.mean(axis=0)) if len(ring) else np.zeros(2)
+    poly = shapely.Polygon(ring - origin)
+    shapely.prepare(poly)  # 1.7e6 centroids against a 10^4-vertex ring: ~20x faster prepared
+    cen = (txyz[tf, :2] - origin).mean(axis=1) if len(tf) else np.zeros((0, 2))
+    out_f = tf[~shapely.contains_xy(poly, cen[:, 0], cen[:, 1])] if len(tf) else tf
+    base = {"faces": int(len(out_f)), "uncovered": 0, "at": None}
+    if len(out_f) == 0:
+        return {"value": 0.0, "limit": limit, **base}
+    lv = lr.vertices[:, :2] - origin
+    tv = txyz[:, :2] - origin
+    ltri = lv[lr.faces]
+    tree = shapely.STRtree(shapely.polygons(ltri))
+    la, lb_, lc = ltri[:, 0], ltri[:, 1], ltri[:, 2]
+    lr_ccw = (lb_[:, 0] - la[:, 0]) * (lc[:, 1] - la[:, 1]) - (lb_[:, 1] - la[:, 1]) * (lc[:, 0] - la[:, 0]) > 0
+    lo, hi = tv[out_f].min(axis=1), tv[out_f].max(axis=1)
+    ti, li = tree.query(shapely.box(lo[:, 0], lo[:, 1], hi[:, 0], hi[:, 1]))
+    ti, li = ti[lr_ccw[li]], li[lr_ccw[li]]  # the LR surface seen from above (no walls, no undersides)
+    # every face corner must be over an LR face
+    corner_cov = np.zeros((len(out_f), 3), dtype=bool)
+    worst, at = 0.0, None
+    step = 200_000
+    for k in range(0, len(ti), step):
+        a, b = ti[k : k + step], li[k : k + step]
+        t, lt = tv[out_f[a]], ltri[b]
+        tz, lz = txyz[out_f[a], 2], lr.vertices[lr.faces[b], 2]
+        p = _overlay_points(t, lt)
+        bt, bl = _bary(p, t), _bary(p, lt)
+        eps = 1e-9
+        both = (bt >= -eps).all(axis=-1) & (bl >= -eps).all(axis=-1)
+        np.logical_or.at(corner_cov, a, both[:, :3])
+        d = np.abs((bt * tz[:, None, :]).sum(-1) - (bl * lz[:, None, :]).sum(-1))
+        d = np.where(both, d, -1.0)
+        i = int(np.argmax(d))
+        if d.flat[i] > worst:
+            worst = float(d.flat[i])
+            at = (p.reshape(-1, 2)[i] + origin).tolist()
+    base["uncovered"] = int((~corner_cov).sum())
+    base["at"] = at
+    return {"value": worst if base["uncovered"] == 0 else math.inf, "limit": limit, **base}
+
+
 def check_transition_on_lr(
     transition_xyz: np.ndarray,
     transition_faces: np.ndarray,
     lr: TriMesh,
     outer_border_xy: np.ndarray,
     tol: Tolerance = DEFAULT,
-    lr_locator: PlanLocator | None = None,
 ) -> dict[str, Any]:
-    """Outside (or on) the outer border the transition lies on the LR surface.
-
-    Tested at every transition vertex and face centroid not strictly inside the outer border
-    polygon ``outer_border_xy`` (k, 2): ``value`` = max |z − z_LR(x, y)|, ``limit`` =
-    ``tol.height``. A test point with no LR face under it fails the check.
-    """
-    import shapely
-
-    txyz = np.asarray(transition_xyz, dtype=np.float64)
-    tf = np.asarray(transition_faces, dtype=np.int64)
-    ring = np.asarray(outer_border_xy, dtype=np.float64)[:, :2]
-    poly = shapely.Polygon(ring)
-    pts = np.concatenate([txyz, txyz[tf].mean(axis=1)])
-    outside = ~shapely.contains_xy(poly, pts[:, 0], pts[:, 1])
-    p = pts[outside]
-    if len(p) == 0:
-        return _result("transition_on_lr", True, 0.0, tol.height, points=0)
-    loc = lr_locator or PlanLocator(lr.vertices, lr.faces)
-    zl = loc.z(p[:, :2])
-    uncovered = int(np.isnan(zl).sum())
-    dev = np.abs(p[:, 2] - zl)
-    worst = float(np.nanmax(dev)) if uncovered < len(p) else math.inf
-    return _result(
-        "transition_on_lr", uncovered == 0 and worst <= tol.height, worst, tol.height, points=len(p), uncovered=uncovered
-    )
+    """Outside the outer border the (unsimplified) transition is the LR surface cut by the border:
+    max vertical deviation at any point ≤ 1e-9 × (plan extent of R + its height range), see
+    :func:`transition_outside_deviation`."""
+    r = transition_outside_deviation(transition_xyz, transition_faces, lr, outer_border_xy, tol)
+    return _result("transition_on_lr", r["value"] <= r["limit"], r["value"], r["limit"], faces=r["faces"],
+                   uncovered=r["uncovered"], at=r["at"])
 
 
 # --------------------------------------------------------------------------------------------
@@ -485,7 +459,8 @@ def check_ccw(transition_xyz: np.ndarray, transition_faces: np.ndarray, tol: Tol
     """All transition faces counter-clockwise in plan (``value`` = faces with area ≤ 0: fold-overs)."""
     area = signed_area_2d(np.asarray(transition_xyz), np.asarray(transition_faces, dtype=np.int64))
     bad = int((area <= 0).sum())
-    return _result("height_field_ccw", bad == 0, bad, 0, min_signed_area=area.min(initial=np.inf))
+    at = _face_at(transition_xyz, transition_faces, int(np.argmin(area))) if bad else None
+    return _result("height_field_ccw", bad == 0, bad, 0, min_signed_area=area.min(initial=np.inf), at=at)
 
 
 def _boundary_chain(faces: np.ndarray, edges: _EdgeTable | None = None) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -578,40 +553,108 @@ def check_no_overlap(
                    chain_edges=len(segs))
 
 
-def check_slivers(transition_xyz: np.ndarray, transition_faces: np.ndarray, tol: Tolerance = DEFAULT) -> dict[str, Any]:
+def check_slivers(transition_xyz: np.ndarray, transition_faces: np.ndarray, tol: Tolerance = DEFAULT, *,
+                  origin: np.ndarray | None = None, on_border: np.ndarray | None = None) -> dict[str, Any]:
     """Smallest interior plan angle of the transition faces ≥ ``tol.sliver_angle_deg``.
 
     ``value`` = the smallest angle in degrees; ``below`` = number of faces under the limit;
-    ``min_angle_3d_deg`` is given for information.
+    ``min_angle_3d_deg`` is given for information; ``at`` and ``cause`` describe the worst face
+    (:func:`sliver_cause`; ``origin`` (N,) 0 HR / 1 LR / 2 crossing and ``on_border`` (N,) bool
+    name the points).
     """
     v = np.asarray(transition_xyz, dtype=np.float64)
     f = np.asarray(transition_faces, dtype=np.int64)
     if len(f) == 0:
         return _result("no_slivers", True, 180.0, tol.sliver_angle_deg)
 
-    def min_angles(p: np.ndarray) -> np.ndarray:
-        corners = [p[f[:, i]] for i in range(3)]  # gathered once
-        out = np.full(len(f), np.inf)
-        for i in range(3):
-            a, b, c = corners[i], corners[(i + 1) % 3], corners[(i + 2) % 3]
-            u, w = b - a, c - a
-            if p.shape[1] == 2:
-                cr = np.abs(u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0])
-                dot = u[:, 0] * w[:, 0] + u[:, 1] * w[:, 1]
-            else:  # |u × w|, written out (np.cross is several times slower)
-                cx = u[:, 1] * w[:, 2] - u[:, 2] * w[:, 1]
-                cy = u[:, 2] * w[:, 0] - u[:, 0] * w[:, 2]
-                cz = u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]
-                cr = np.sqrt(cx * cx + cy * cy + cz * cz)
-                dot = u[:, 0] * w[:, 0] + u[:, 1] * w[:, 1] + u[:, 2] * w[:, 2]
-            out = np.minimum(out, np.degrees(np.arctan2(cr, dot)))
-        return out
+    def smallest(p: np.ndarray) -> np.ndarray:
+        """Smallest angle (degrees) of each face: the one opposite the shortest edge, with
+        sin θ = 2·area·l_min / (l0·l1·l2) (θ ≤ 60°): one arcsin per face, no arctan2 per corner."""
+        a, b, c = (p[f[:, i]] for i in range(3))
+        u, w, x = b - a, c - a, c - b
+        l2 = np.stack([(u * u).sum(axis=1), (w * w).sum(axis=1), (x * x).sum(axis=1)], axis=1)
+        if p.shape[1] == 2:
+            twice_area = np.abs(u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0])
+        else:  # |u × w|, written out (np.cross is several times slower)
+            cx = u[:, 1] * w[:, 2] - u[:, 2] * w[:, 1]
+            cy = u[:, 2] * w[:, 0] - u[:, 0] * w[:, 2]
+            cz = u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]
+            twice_area = np.sqrt(cx * cx + cy * cy + cz * cz)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            sin_t = twice_area * np.sqrt(l2.min(axis=1) / l2.prod(axis=1))
+        return np.degrees(np.arcsin(np.clip(np.nan_to_num(sin_t), 0.0, 1.0)))
 
-    origin = v[f[0, 0]]
-    ang2 = min_angles(v[:, :2] - origin[:2])
-    ang3 = min_angles(v - origin)
+    o = v[f[0, 0]]
+    ang2 = smallest(v[:, :2] - o[:2])
+    ang3 = smallest(v - o)
     below = int((ang2 < tol.sliver_angle_deg).sum())
-    return _result("no_slivers", below == 0, ang2.min(), tol.sliver_angle_deg, below=below, min_angle_3d_deg=ang3.min())
+    worst = int(np.argmin(ang2))
+    ang = _corner_angles(v[f[worst], :2] - o[:2])
+    cause = sliver_cause(v[:, :2] - o[:2], f[worst], ang, origin, on_border, tol)
+    return _result("no_slivers", below == 0, ang2.min(), tol.sliver_angle_deg, below=below, min_angle_3d_deg=ang3.min(),
+                   at=(v[f[worst], :2].mean(axis=0)).tolist(), cause=cause)
+
+
+def _corner_angles(t: np.ndarray) -> np.ndarray:
+    """The three interior angles (degrees) of one triangle t (3, 2)."""
+    out = np.empty(3)
+    for i in range(3):
+        u, w = t[(i + 1) % 3] - t[i], t[(i + 2) % 3] - t[i]
+        out[i] = math.degrees(math.atan2(abs(u[0] * w[1] - u[1] * w[0]), float(u @ w)))
+    return out
+
+
+_KIND = {0: "HR point", 1: "LR vertex", 2: "crossing"}
+
+
+def sliver_cause(xy: np.ndarray, face: np.ndarray, angles: np.ndarray, origin: np.ndarray | None,
+                 on_border: np.ndarray | None, tol: Tolerance = DEFAULT) -> str:
+    """Why one face is thin, from its points' kinds and the distances that make it so.
+
+    A needle (one short edge) is two points close together; a cap (one angle near 180°) is a point
+    close to the opposite edge. Step 2 adds no Steiner points, so such a pair of input points
+    forces a thin face; the text says which pair and how close (see the rule in
+    :mod:`collar.triangulate`).
+    """
+    def name(i: int) -> str:
+        k = _KIND.get(int(origin[i]), "point") if origin is not None else "point"
+        return k + (" on a border" if on_border is not None and on_border[i] else "")
+
+    k_max = int(np.argmax(angles))
+    if angles[k_max] > 150.0:  # a cap: the point at the obtuse corner lies near the opposite edge
+        a, b, c = face[k_max], face[(k_max + 1) % 3], face[(k_max + 2) % 3]
+        ab = xy[c] - xy[b]
+        ap = xy[a] - xy[b]
+        h = abs(float(ab[0] * ap[1] - ab[1] * ap[0])) / max(float(np.hypot(*ab)), 1e-300)
+        return f"cap: {name(a)} {h:.3g} from the edge between a {name(b)} and a {name(c)}"
+    k_min = int(np.argmin(angles))
+    u, w = face[(k_min + 1) % 3], face[(k_min + 2) % 3]
+    d = float(np.hypot(*(xy[u] - xy[w])))
+    why = ""
+    if origin is not None:
+        kinds = {int(origin[u]), int(origin[w])}
+        if 2 in kinds:
+            why = ": an LR edge crosses the outer border that close to a border point; made exactly on the LR edge"
+        elif kinds == {0, 1} and d <= tol.merge:
+            why = ": kept apart, merging would bend the LR surface outside the outer border"
+        elif kinds == {0}:
+            why = ": the HR collar's own spacing"
+        elif kinds == {1}:
+            why = ": the LR TIN's own spacing"
+    return f"needle: a {name(u)} and a {name(w)} {d:.3g} apart{why}"
+
+
+def check_eps_bound(simplify_stats: dict[str, Any] | None, eps_max: float | None) -> dict[str, Any]:
+    """The simplified transition departs from the unsimplified one by at most the tolerance field
+    ε(d_n) everywhere (eq. 5), as the simplifier measured it exactly on the overlay of the two
+    surfaces for every removal it accepted: ``value`` = max(|dz| − ε) over them, ``limit`` = the
+    simplifier's float slack. Not applicable without simplification."""
+    st = simplify_stats or {}
+    if not st or "max_excess" not in st:
+        return _result("eps_bound", None, None, None, note="no simplification")
+    excess = float(st["max_excess"]) if st.get("max_excess") is not None else -math.inf
+    slack = float(st.get("slack") or 0.0)
+    return _result("eps_bound", excess <= slack, excess, slack, max_abs_dz=st.get("max_abs_dz"), eps_max=eps_max)
 
 
 def check_euler(transition_faces: np.ndarray, n_inner_borders: int, *, edges: _EdgeTable | None = None) -> dict[str, Any]:
@@ -714,8 +757,8 @@ def check_slope_follows_hr(
     vh = v[used].copy()
     vh[:, 2] = hl.z(vh[:, :2])
     fl = local.reshape(-1, 3)
-    g_t = _face_gradient(v, fs)
-    g_h = _face_gradient(vh, fl)
+    g_t = face_gradient(v, fs)
+    g_h = face_gradient(vh, fl)
     n_t = np.c_[-g_t, np.ones(len(g_t))]
     n_h = np.c_[-g_h, np.ones(len(g_h))]
     cosang = (n_t * n_h).sum(1) / (np.linalg.norm(n_t, axis=1) * np.linalg.norm(n_h, axis=1))
@@ -786,8 +829,10 @@ def check_density(
     bins: int = 10,
     min_tau: float = 0.6,
     include_outside: bool = False,
+    simplified: bool = True,
 ) -> dict[str, Any]:
-    """Triangle size grows with distance from the object (after simplification).
+    """Triangle size grows with distance from the object (after simplification; not applicable
+    to an unsimplified surface, ``simplified=False``, whose triangles are the HR collar's).
 
     Mean plan area of the transition faces in ``bins`` bins of their mean d_n (bin 0: d_n in
     [0, 0.1), ..., bin 9: [0.9, 1]). Passes if, over the non-empty bins read from the inner
@@ -800,6 +845,8 @@ def check_density(
     the border, fixed by constraints rather than by the simplification; they are left out unless
     ``include_outside``.
     """
+    if not simplified:
+        return _result("density_grows_outward", None, None, min_tau, note="no simplification")
     v = np.asarray(transition_xyz, dtype=np.float64)
     f = np.asarray(transition_faces, dtype=np.int64)
     dv = np.asarray(d_n, dtype=np.float64)[f]
@@ -839,6 +886,10 @@ def run_checks(
     outer_border_xy: np.ndarray | None = None,
     d_n: np.ndarray | None = None,
     unsimplified: tuple[np.ndarray, np.ndarray] | None = None,
+    simplify_stats: dict[str, Any] | None = None,
+    eps_max: float | None = None,
+    origin: np.ndarray | None = None,
+    on_border: np.ndarray | None = None,
     tol: Tolerance = DEFAULT,
     band: float = 0.1,
     rel_limit: float = 0.25,
@@ -865,6 +916,12 @@ def run_checks(
         reported as not run.
     unsimplified : ((N0, 3), (F0, 3)), optional
         The transition before simplification, for ``transition_on_lr`` (default: the given one).
+    simplify_stats, eps_max
+        The simplifier's measure (:attr:`collar.simplify.SimplifyResult.stats`) for ``eps_bound``
+        and ``density_grows_outward``; None: not simplified, both not applicable.
+    origin, on_border : (N,), optional
+        Kind (0 HR, 1 LR, 2 crossing) and border flag of each transition vertex, to name the
+        cause of the smallest angle.
     tol : Tolerance
     band, rel_limit, slope_limit_deg
         Parameters of the near-border checks.
@@ -890,14 +947,15 @@ def run_checks(
     lr_loc = PlanLocator(lr.vertices, lr.faces)
     if outer_border_xy is not None:
         u_xyz, u_f = unsimplified if unsimplified is not None else (txyz, tf)
-        out.append(check_transition_on_lr(u_xyz, u_f, lr, outer_border_xy, tol, lr_locator=lr_loc))
+        out.append(check_transition_on_lr(u_xyz, u_f, lr, outer_border_xy, tol))
     else:
         out.append(_result("transition_on_lr", None, None, tol.height, note="no outer border given"))
     out += [check_ccw(txyz, tf, tol)]
     t_edges = _EdgeTable(tf)
     if overlap:
         out.append(check_no_overlap(txyz, tf, edges=t_edges))
-    out += [check_slivers(txyz, tf, tol), check_euler(tf, n_inner_borders, edges=t_edges)]
+    out += [check_euler(tf, n_inner_borders, edges=t_edges), check_eps_bound(simplify_stats, eps_max),
+            check_slivers(txyz, tf, tol, origin=origin, on_border=on_border)]
     del t_edges
     if d_n is not None:
         d = np.asarray(d_n, dtype=np.float64)
@@ -909,7 +967,7 @@ def run_checks(
             check_follows_hr(txyz, d_n, hr, hr_object_face, lr, **kw),
             check_slope_follows_hr(txyz, tf, d_n, hr, hr_object_face, band=band, limit_deg=slope_limit_deg, hr_locator=hr_loc),
             check_follows_lr(txyz, d_n, hr, hr_object_face, lr, **kw),
-            check_density(txyz, tf, d_n),
+            check_density(txyz, tf, d_n, simplified=bool(simplify_stats)),
         ]
     else:
         for name in ("follows_hr_near_inner", "slope_follows_hr_near_inner", "follows_lr_near_outer", "density_grows_outward"):

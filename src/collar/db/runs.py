@@ -15,8 +15,8 @@ from psycopg.rows import dict_row
 from collar.db.borders import fetch_loops
 from collar.db.bulk import attach_partition, copy_in, copy_out, new_partition
 from collar.db.connect import scalar
-from collar.db.layers import create_run_layers
 from collar.db.geometry import pointz_ewkb, trianglez_ewkb
+from collar.db.layers import create_run_layers
 from collar.errors import InputError
 from collar.mesh import TriMesh
 
@@ -53,7 +53,16 @@ RESULTS_WRITTEN = "INSERT INTO model.run_results (run_id, worker) VALUES (%(run_
 
 FINISH = """
 UPDATE model.runs SET status = 'done', progress = 1, step = 'done', finished_at = now(),
-       counts = counts || %(counts)s, timings = timings || %(timings)s, report = %(report)s
+       counts = counts || %(counts)s, timings = timings || %(timings)s, report = %(report)s,
+       warnings = %(warnings)s
+ WHERE run_id = %(run_id)s
+"""
+
+# a broken invariant: the rows stay under the run id for inspection, no view is published
+FINISH_INVALID = """
+UPDATE model.runs SET status = 'failed', progress = 1, step = 'failed in check', finished_at = now(),
+       counts = counts || %(counts)s, timings = timings || %(timings)s, report = %(report)s,
+       warnings = %(warnings)s, error = %(error)s
  WHERE run_id = %(run_id)s
 """
 
@@ -267,11 +276,15 @@ def fetch_lr_mesh(conn: psycopg.Connection, run: Run, *, local: bool) -> tuple[T
 
 
 def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: dict[str, np.ndarray],
-                  faces: np.ndarray, counts: dict, timings: dict, report: dict) -> bool:
+                  faces: np.ndarray, counts: dict, timings: dict, report: dict, warnings: int = 0,
+                  invalid: str | None = None) -> bool:
     """Write the transition surface and set the run done, in one transaction.
 
     Returns False (writing nothing) when the run was cancelled or taken over meanwhile.
     ``vertices`` holds (N,) arrays x, y, z, z_low, z_high, dz, d_n, lambda, eps, origin, source_vertex_id.
+    ``warnings``: failed quality indicators (``model.runs.warnings``). ``invalid``: the message of a
+    broken invariant — the rows are written for inspection, the run ends ``failed`` with it as
+    ``error`` and no integrated view is created.
     """
     m = sql.Identifier("model")
     rid = run.run_id
@@ -306,10 +319,11 @@ def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: 
         conn.execute(sql.SQL("CREATE INDEX ON {} USING gist (geom)").format(fcs))
         attach_partition(conn, m, "transition_points", pts, rid)
         attach_partition(conn, m, "transition_faces", fcs, rid)
-        create_run_layers(conn, rid, eps_max=(report.get("epsilon") or {}).get("value"))
+        if invalid is None:  # a broken invariant: the rows stay for inspection, no layer is published
+            create_run_layers(conn, rid, eps_max=(report.get("epsilon") or {}).get("value"))
         # apply, read from the row (collar apply may set it while the run computes): the next
         # terrain version, in the transaction that says done, so a failed run publishes nothing
-        if row[2]:
+        if row[2] and invalid is None:
             from collar.db.connect import translate
 
             try:
@@ -319,8 +333,10 @@ def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: 
                 raise translate(exc) from exc
         timings = {**timings, "write_s": time.perf_counter() - t0}
         report = {**report, "timings": {**report.get("timings", {}), "write_s": timings["write_s"]}}
-        conn.execute(FINISH, {"run_id": rid, "counts": json.dumps(counts), "timings": json.dumps(timings),
-                              "report": json.dumps(report, default=_json_default)})
+        conn.execute(FINISH if invalid is None else FINISH_INVALID,
+                     {"run_id": rid, "counts": json.dumps(counts), "timings": json.dumps(timings),
+                      "report": json.dumps(report, default=_json_default), "warnings": int(warnings),
+                      "error": invalid})
     return True
 
 

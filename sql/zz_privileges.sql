@@ -40,8 +40,8 @@ BEGIN
   FOR f IN SELECT p.oid::regprocedure FROM pg_proc p
             WHERE p.pronamespace = 'model'::regnamespace
               AND p.proname IN ('attach_partition', 'build_transition', 'cancel_run', 'delete_run', 'drop_model',
-                                '_create_run_views', 'run_step_one', '_apply_run', 'apply_run', 'revert_model',
-                                '_version_one')
+                                'create_run_layers', 'create_model_layers', 'index_layers', 'run_step_one',
+                                '_apply_run', 'apply_run', 'revert_model', '_version_one')
   LOOP
     EXECUTE format('ALTER FUNCTION %s SECURITY DEFINER SET search_path = pg_catalog, public, pg_temp', f);
     EXECUTE format('REVOKE ALL ON FUNCTION %s FROM PUBLIC', f);
@@ -49,13 +49,13 @@ BEGIN
   FOR f IN SELECT p.oid::regprocedure FROM pg_proc p
             WHERE p.pronamespace = 'model'::regnamespace
               AND p.proname IN ('attach_partition', 'build_transition', 'cancel_run', 'delete_run', 'drop_model',
-                                'apply_run', 'revert_model')
+                                'apply_run', 'revert_model', 'create_model_layers', 'index_layers')
   LOOP
     EXECUTE format('GRANT EXECUTE ON FUNCTION %s TO collar_writer', f);
   END LOOP;
   FOR f IN SELECT p.oid::regprocedure FROM pg_proc p
             WHERE p.pronamespace = 'model'::regnamespace
-              AND p.proname IN ('attach_partition', '_create_run_views', 'run_step_one', '_apply_run')
+              AND p.proname IN ('attach_partition', 'create_run_layers', 'run_step_one', '_apply_run')
   LOOP
     EXECUTE format('GRANT EXECUTE ON FUNCTION %s TO collar_worker', f);
   END LOOP;
@@ -75,6 +75,17 @@ GRANT INSERT ON model.run_results TO collar_worker;
 GRANT INSERT, UPDATE, DELETE ON model.run_hr_faces, model.run_hr_points, model.run_lr_faces, model.run_lr_points
   TO collar_worker;
 GRANT CREATE ON SCHEMA model TO collar_worker;
+-- QGIS's default styles (migrations/0011): readers open them, loads and workers write those of
+-- the layers they create (collar.db.layers)
+GRANT SELECT ON public.layer_styles TO collar_reader;
+GRANT SELECT, INSERT, UPDATE, DELETE ON public.layer_styles TO collar_writer, collar_worker;
+DO $$
+DECLARE s text := pg_get_serial_sequence('public.layer_styles', 'id');
+BEGIN
+  IF s IS NOT NULL THEN
+    EXECUTE format('GRANT USAGE ON SEQUENCE %s TO collar_writer, collar_worker', s);
+  END IF;
+END $$;
 -- the per-run views of runs done before the roles existed
 DO $$
 DECLARE v regclass;

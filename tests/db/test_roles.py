@@ -85,7 +85,7 @@ BEYOND_THEIR_JOB = [
     ("collar_reader", "COPY (SELECT 1) TO PROGRAM 'id'"),
     ("collar_writer", "UPDATE model.runs SET status = 'running', worker = 'me'"),  # claiming is the worker's
     ("collar_writer", "INSERT INTO model.run_results (run_id, worker) VALUES ({run}, 'me')"),
-    ("collar_writer", "SELECT model._create_run_views({run})"),
+    ("collar_writer", "SELECT model.create_run_layers({run})"),
     ("collar_writer", "CREATE TABLE model.transition_faces_r999 (LIKE model.transition_faces)"),
     ("collar_writer", "DELETE FROM model.runs"),
     ("collar_writer", "DROP TABLE model.transition_faces_r{run}"),
@@ -133,7 +133,7 @@ def test_security_definer_functions_pin_their_search_path(db: psycopg.Connection
     rows = db.execute("""SELECT p.proname, p.proconfig FROM pg_proc p
                           WHERE p.pronamespace = 'model'::regnamespace AND p.prosecdef ORDER BY 1""").fetchall()
     names = {r[0] for r in rows}
-    assert {"attach_partition", "build_transition", "cancel_run", "delete_run", "drop_model", "_create_run_views"} <= names
+    assert {"attach_partition", "build_transition", "cancel_run", "delete_run", "drop_model", "create_run_layers", "create_model_layers"} <= names
     for name, config in rows:
         assert config and any(c.startswith("search_path=pg_catalog") for c in config), (name, config)
     public = db.execute("""SELECT p.proname FROM pg_proc p WHERE p.pronamespace = 'model'::regnamespace AND p.prosecdef

@@ -19,6 +19,9 @@ CREATE TABLE model.run_results (
 );
 COMMENT ON TABLE model.run_results IS
   'collar: one row per run whose results were written (by which worker, when); its primary key makes result writing idempotent';
+COMMENT ON COLUMN model.run_results.run_id IS 'the run whose transition surface was written (one row per run: a second writer fails on this key)';
+COMMENT ON COLUMN model.run_results.worker IS 'the worker (host:pid) that wrote the results';
+COMMENT ON COLUMN model.run_results.written_at IS 'when the results were committed';
 
 -- Names are printable one-liners of 1-63 characters (collar/names.py says why), also when given
 -- through SQL. NOT VALID: rows stored before keep their names.

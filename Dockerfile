@@ -14,5 +14,8 @@ RUN apt-get update && apt-get install -y --no-install-recommends postgresql-clie
 COPY --from=build /dist/ /dist/
 # compile the step-4 kernels ahead (numba cache)
 RUN pip install --no-cache-dir /dist/*.whl && rm -rf /dist && python -m collar.jit
+# the worker needs no privileges in its container
+RUN useradd --system --create-home --home-dir /home/collar collar
+USER collar
 ENTRYPOINT []
 CMD ["collar", "worker"]

@@ -191,10 +191,10 @@ def bench_case(conn, dsn: str, n_target: int, *, repeat: int,
 
     # ---- load (HR + LR + borders, as `collar load` does) vs bare binary COPY of the same rows --
     t = time.perf_counter()
-    load_mesh(conn, "hr", hr, f"{name}_hr", srid=SRID, replace=True)
+    load_mesh(conn, "hr", hr, f"{name}_hr", srid=SRID, replace=True, cascade=True)
     load_hr_s = time.perf_counter() - t
     t = time.perf_counter()
-    load_mesh(conn, "lr", lr, f"{name}_lr", srid=SRID, replace=True)
+    load_mesh(conn, "lr", lr, f"{name}_lr", srid=SRID, replace=True, cascade=True)
     load_lr_s = time.perf_counter() - t
     t = time.perf_counter()
     load_borders_file(conn, f"{name}_hr", case.borders, replace=True)

@@ -83,7 +83,7 @@ def _is_auto(v: Any) -> bool:
     return isinstance(v, str) and v.strip().lower() == "auto" or v is True
 
 
-def read_geojson(source: str | Path | dict, tol: Tolerance = DEFAULT) -> list[DrawnBorder]:
+def read_geojson(source: str | Path | dict, tol: Tolerance = DEFAULT, *, srid: int | None = None) -> list[DrawnBorder]:
     """Read drawn borders from a GeoJSON FeatureCollection.
 
     Parameters
@@ -92,6 +92,8 @@ def read_geojson(source: str | Path | dict, tol: Tolerance = DEFAULT) -> list[Dr
         A file path, a JSON text (a string starting with ``{``) or the parsed object.
     tol : Tolerance
         ``tol.snap`` decides whether an open LineString counts as closed.
+    srid : int, optional
+        The HR model's SRID: a (pre-RFC 7946) ``crs`` member naming another one is refused.
 
     Returns
     -------
@@ -127,6 +129,7 @@ def read_geojson(source: str | Path | dict, tol: Tolerance = DEFAULT) -> list[Dr
             f"{label} is not a GeoJSON FeatureCollection",
             hint="save the border layer from QGIS as GeoJSON with a 'role' attribute (inner/outer)",
         )
+    _check_crs(label, obj.get("crs"), srid)
     inners: list[DrawnBorder] = []
     outers: list[DrawnBorder] = []
     auto_outer = _is_auto(obj.get("outer"))
@@ -137,6 +140,8 @@ def read_geojson(source: str | Path | dict, tol: Tolerance = DEFAULT) -> list[Dr
         if feat.get("id") is not None:  # e.g. a layer's primary key (collar.db.borders.read_layer)
             where = f"{label} feature {feat['id']}"
         props = feat.get("properties") or {}
+        if not isinstance(props, dict):
+            raise BorderError(f"{where}: 'properties' is not an object")
         role = props.get("role")
         if not isinstance(role, str) or role.strip().lower() not in ("inner", "outer"):
             raise BorderError(
@@ -150,7 +155,7 @@ def read_geojson(source: str | Path | dict, tol: Tolerance = DEFAULT) -> list[Dr
             continue
         if not isinstance(geom, dict):
             raise BorderError(f"{where} ({role}) has no geometry")
-        for part, coords in _parts(geom, where):
+        for part, coords in _parts(geom, where, role):
             (inners if role == "inner" else outers).append(_drawn(role, coords, part, tol))
     if len(outers) > 1:
         raise BorderError(f"{label} has {len(outers)} outer borders; at most one is allowed")
@@ -163,18 +168,22 @@ def read_geojson(source: str | Path | dict, tol: Tolerance = DEFAULT) -> list[Dr
     return inners + outers
 
 
-def _parts(geom: dict, where: str) -> list[tuple[str, np.ndarray]]:
+def _parts(geom: dict, where: str, role: str) -> list[tuple[str, np.ndarray]]:
     """(label, coordinates) of each part: a LineString, a Polygon's exterior ring, or every part
-    of a MultiLineString / MultiPolygon (GIS layers are often multi-part)."""
+    of a MultiLineString / MultiPolygon (GIS layers are often multi-part). A polygon with holes
+    is refused (the holes were silently ignored)."""
     gtype = geom.get("type")
     try:
         if gtype == "LineString":
             parts = [geom["coordinates"]]
         elif gtype == "Polygon":
+            _no_holes(geom["coordinates"], where, role)
             parts = [geom["coordinates"][0]]
         elif gtype == "MultiLineString":
             parts = list(geom["coordinates"])
         elif gtype == "MultiPolygon":
+            for p in geom["coordinates"]:
+                _no_holes(p, where, role)
             parts = [p[0] for p in geom["coordinates"]]
         else:
             raise BorderError(
@@ -187,6 +196,14 @@ def _parts(geom: dict, where: str) -> list[tuple[str, np.ndarray]]:
     if len(out) == 1:
         return [(where, out[0])]
     return [(f"{where} part {k + 1}", c) for k, c in enumerate(out)]
+
+
+def _no_holes(rings: Any, where: str, role: str) -> None:
+    if isinstance(rings, list) and len(rings) > 1:
+        raise BorderError(
+            f"{where}: the {role} Polygon has {len(rings) - 1} hole(s)",
+            hint="a border is one ring: draw each hole's outline as an inner border feature of its own",
+        )
 
 
 def _drawn(role: str, coords: np.ndarray, where: str, tol: Tolerance) -> DrawnBorder:
@@ -206,6 +223,26 @@ def _drawn(role: str, coords: np.ndarray, where: str, tol: Tolerance) -> DrawnBo
 # ---------------------------------------------------------------------------------------
 # loops
 # ---------------------------------------------------------------------------------------
+def _check_crs(label: str, crs: Any, srid: int | None) -> None:
+    """Refuse a ``crs`` member that names a CRS other than the model's (it was ignored before)."""
+    if crs is None:
+        return
+    name = crs.get("properties", {}).get("name") if isinstance(crs, dict) and isinstance(crs.get("properties"), dict) else None
+    epsg = None
+    if isinstance(name, str):
+        tail = name.replace("::", ":").rsplit(":", 1)[-1]
+        if "EPSG" in name.upper() and tail.isdigit():
+            epsg = int(tail)
+        elif name.upper().endswith("CRS84"):
+            epsg = 4326
+    if epsg is None:
+        raise BorderError(f"{label}: unreadable 'crs' member {crs!r}",
+                          hint="drop the crs member (RFC 7946) and give coordinates in the HR model's SRID")
+    if srid is not None and srid != 0 and epsg != srid:
+        raise BorderError(f"{label} is in EPSG:{epsg} but the HR model is in EPSG:{srid}",
+                          hint=f"reproject the borders to EPSG:{srid} (QGIS: Export > Save Features As, CRS)")
+
+
 def _signed_area(xy: np.ndarray) -> float:
     x, y = xy[:, 0], xy[:, 1]
     return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))

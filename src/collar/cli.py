@@ -15,7 +15,7 @@ from pathlib import Path
 import click
 
 from collar.eps_strategies import STRATEGIES
-from collar.errors import CollarError
+from collar.errors import CollarError, InputError
 
 log = logging.getLogger("collar")
 
@@ -67,20 +67,24 @@ def db() -> None:
     """Manage the embedded local PostGIS cluster and the schema."""
 
 
-def _cluster(data_dir: Path | None, port: int, listen: str):
+def _cluster(data_dir: Path | None, port: int | None, listen: str | None):
     from collar.db.cluster import Cluster, default_data_dir
 
     return Cluster(data_dir or default_data_dir(), port=port, listen=listen)
 
 
-_port_option = click.option("--port", type=int, default=5439, show_default=True, help="Port number (also names the socket).")
+_port_option = click.option("--port", type=click.IntRange(1, 65535), default=None,
+                            help="Port number (also names the socket); default: as remembered from the last "
+                                 "`db up`, else 5439.")
 
 
 @db.command("up")
 @data_dir_option
 @_port_option
-@click.option("--listen", default="", help="Also listen on these TCP addresses (e.g. localhost).")
-def db_up(data_dir: Path | None, port: int, listen: str) -> None:
+@click.option("--listen", default=None,
+              help="Also listen on these TCP addresses (e.g. localhost), with a generated password; "
+                   "'' = socket only. Remembered for later commands.")
+def db_up(data_dir: Path | None, port: int | None, listen: str | None) -> None:
     """Initialise (once) and start the embedded cluster, then apply migrations."""
     from collar.db.connect import connect
 
@@ -88,22 +92,25 @@ def db_up(data_dir: Path | None, port: int, listen: str) -> None:
     cluster.up()
     connect(cluster.url()).close()
     click.echo(cluster.url())
+    if cluster.listen:
+        click.echo(f"listening on {cluster.listen}:{cluster.port}; password of role postgres in "
+                   f"{cluster.password_file} (mode 0600); `collar db url` prints the URL with it", err=True)
 
 
 @db.command("down")
 @data_dir_option
 @_port_option
-def db_down(data_dir: Path | None, port: int) -> None:
+def db_down(data_dir: Path | None, port: int | None) -> None:
     """Stop the embedded cluster (its data stays)."""
-    _cluster(data_dir, port, "").down()
+    _cluster(data_dir, port, None).down()
 
 
 @db.command("status")
 @data_dir_option
 @_port_option
-def db_status(data_dir: Path | None, port: int) -> None:
+def db_status(data_dir: Path | None, port: int | None) -> None:
     """Print the embedded cluster's state as JSON; exit 1 if it is not running."""
-    status = _cluster(data_dir, port, "").status()
+    status = _cluster(data_dir, port, None).status()
     click.echo(json.dumps(status, indent=2))
     sys.exit(0 if status["running"] else 1)
 
@@ -111,9 +118,11 @@ def db_status(data_dir: Path | None, port: int) -> None:
 @db.command("url")
 @data_dir_option
 @_port_option
-def db_url(data_dir: Path | None, port: int) -> None:
-    """Print the connection URL of the embedded cluster."""
-    click.echo(_cluster(data_dir, port, "").url())
+@click.option("--socket", "socket_only", is_flag=True, help="The unix-socket URL even when the cluster listens on TCP.")
+def db_url(data_dir: Path | None, port: int | None, socket_only: bool) -> None:
+    """Print the connection URL of the embedded cluster (TCP with its password when it listens on TCP)."""
+    cluster = _cluster(data_dir, port, None)
+    click.echo((None if socket_only else cluster.tcp_url()) or cluster.url())
 
 
 @db.command("migrate")
@@ -138,19 +147,22 @@ def db_migrate(dsn: str | None, data_dir: Path | None, reapply_sql: bool) -> Non
 @click.argument("file", type=click.Path(path_type=Path))
 @click.option("--name", required=True, help="Model name (unique per kind).")
 @click.option("--srid", type=int, default=0, show_default=True, help="EPSG code of the coordinates; 0 = local.")
-@click.option("--replace", is_flag=True, help="Overwrite a model of the same name.")
+@click.option("--replace", is_flag=True, help="Overwrite a model of the same name (refused if it has runs).")
+@click.option("--cascade", is_flag=True, help="With --replace: also delete the old model's runs and their results.")
 @click.option("--drop-degenerate", is_flag=True, help="Drop degenerate faces instead of failing.")
 @dsn_option
 @data_dir_option
-def load(kind: str, file: Path, name: str, srid: int, replace: bool, drop_degenerate: bool,
+def load(kind: str, file: Path, name: str, srid: int, replace: bool, cascade: bool, drop_degenerate: bool,
          dsn: str | None, data_dir: Path | None) -> None:
     """Load a PLY mesh as an HR or LR model."""
     from collar.db.meshes import load_mesh
     from collar.ply import read_ply
 
+    if cascade and not replace:
+        raise click.UsageError("--cascade only goes with --replace")
     mesh = read_ply(file, drop_degenerate=drop_degenerate)
     conn = _connect(dsn, data_dir)
-    info = load_mesh(conn, kind, mesh, name, srid=srid, source_file=str(file), replace=replace)
+    info = load_mesh(conn, kind, mesh, name, srid=srid, source_file=str(file), replace=replace, cascade=cascade)
     click.echo(f"loaded {kind} model {info.name!r} (id {info.model_id}): {info.n_points} vertices, {info.n_faces} faces")
 
 
@@ -165,6 +177,8 @@ def export(kind: str, name: str, output: Path, dsn: str | None, data_dir: Path |
     from collar.db.meshes import export_mesh
     from collar.ply import write_ply
 
+    if output.is_dir():
+        raise InputError(f"-o {output} is a folder", hint=f"give a file name, e.g. -o {output / (name + '.ply')}")
     mesh = export_mesh(_connect(dsn, data_dir), kind, name)
     output.parent.mkdir(parents=True, exist_ok=True)
     write_ply(output, mesh)
@@ -413,10 +427,8 @@ def status(run_id: int, dsn: str | None, data_dir: Path | None) -> None:
 
     row = run_row(_connect(dsn, data_dir), run_id)
     if row is None:
-        from collar.errors import InputError
-
-        # the SQL API's CL040: an unknown run is an input error (exit 2) everywhere
-        raise InputError(f"run {run_id} does not exist", hint="list runs with: SELECT run_id, status FROM model.runs")
+        raise InputError(f"run {run_id} does not exist",
+                         hint="list runs with: SELECT run_id, status FROM model.runs ORDER BY run_id DESC")
     click.echo(json.dumps({k: v for k, v in row.items() if k != "report"}, default=str, indent=2))
 
 

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from collar.api import run_error, wait
+from collar.borders import read_geojson
 from collar.db import runs as q
 from collar.db.borders import detect_and_store, load_borders_file
 from collar.db.connect import connect, resolve_dsn
@@ -19,7 +20,8 @@ from collar.db.layers import run_layer_names
 from collar.db.meshes import load_mesh, model_info
 from collar.db.results import fetch_transition, run_row, transition_mesh
 from collar.detect import DetectParams
-from collar.errors import InputError, RunFailedError
+from collar.errors import CollarError, InputError, RunFailedError
+from collar.names import check_name
 from collar.ply import read_ply, write_ply
 from collar.report_html import write_report_html
 from collar.tolerance import DEFAULT, Tolerance
@@ -97,39 +99,52 @@ def one_shot(*, hr_file: Path, lr_file: Path | None, borders_file: Path | AutoBo
                          hint="collar run --lr TERRAIN.ply ... or --lr-model dtm (a terrain loaded with collar load lr)")
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
-    url = resolve_dsn(dsn, data_dir=data_dir)
-    conn = connect(url)
-    hr_name = hr_name or Path(hr_file).stem
-    lr_name = lr_model or lr_name or Path(str(lr_file)).stem
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError(f"--out {out_dir} is a file, not a folder", hint="give a folder for the results")
+    hr_name = check_name("HR model", hr_name or Path(hr_file).stem)
+    lr_name = check_name("LR model", lr_model or lr_name or Path(str(lr_file)).stem)
 
+    # everything that can be checked without the database first
     t = time.perf_counter()
     hr = read_ply(hr_file)
     lr = read_ply(lr_file) if lr_file is not None else None
+    if not isinstance(borders_file, AutoBorders):
+        read_geojson(borders_file, tol)
     timings["read_ply_s"] = time.perf_counter() - t
-    t = time.perf_counter()
-    if lr is None and not srid:  # the HR scan is in the terrain's coordinate system
-        srid = model_info(conn, "lr", lr_name).srid
-    with _progress_display() as show:
-        load_mesh(conn, "hr", hr, hr_name, srid=srid, source_file=str(hr_file), replace=True,
-                  progress=lambda f: show("load HR", f))
-        if lr is not None:
-            load_mesh(conn, "lr", lr, lr_name, srid=srid, source_file=str(lr_file), replace=True,
-                      progress=lambda f: show("load LR", f))
-    timings["load_s"] = time.perf_counter() - t
-    t = time.perf_counter()
-    border_set = "default"
-    if isinstance(borders_file, AutoBorders):
-        border_set = "auto"
-        detect_and_store(conn, hr_name, lr_name, border_set=border_set, params=borders_file.params,
-                         inner_from_table=borders_file.inner_from_table, ids=borders_file.ids)
-    else:
-        load_borders_file(conn, hr_name, borders_file, replace=True, tol=tol)
-    timings["borders_s"] = time.perf_counter() - t
+    url = resolve_dsn(dsn, data_dir=data_dir)
+    conn = connect(url)
+    try:
+        t = time.perf_counter()
+        if lr is None and not srid:  # the HR scan is in the terrain's coordinate system
+            srid = model_info(conn, "lr", lr_name).srid
+        with _progress_display() as show:
+            load_mesh(conn, "hr", hr, hr_name, srid=srid, source_file=str(hr_file), replace=True, cascade=True,
+                      progress=lambda f: show("load HR", f))
+            if lr is not None:
+                load_mesh(conn, "lr", lr, lr_name, srid=srid, source_file=str(lr_file), replace=True, cascade=True,
+                          progress=lambda f: show("load LR", f))
+        timings["load_s"] = time.perf_counter() - t
+        t = time.perf_counter()
+        border_set = "default"
+        if isinstance(borders_file, AutoBorders):
+            border_set = "auto"
+            detect_and_store(conn, hr_name, lr_name, border_set=border_set, params=borders_file.params,
+                             inner_from_table=borders_file.inner_from_table, ids=borders_file.ids)
+        else:
+            load_borders_file(conn, hr_name, borders_file, replace=True, tol=tol)
+        timings["borders_s"] = time.perf_counter() - t
 
-    t = time.perf_counter()
-    run_id = q.build_transition(conn, hr_name, lr_name, border_set=border_set, weight=weight, eps_strategy=eps_strategy,
-                                eps_max=eps_max, sigma_h=sigma_h, density_floor=density_floor, apply=apply)
-    timings["queue_s"] = time.perf_counter() - t
+        t = time.perf_counter()
+        run_id = q.build_transition(conn, hr_name, lr_name, border_set=border_set, weight=weight,
+                                    eps_strategy=eps_strategy, eps_max=eps_max, sigma_h=sigma_h,
+                                    density_floor=density_floor, apply=apply)
+        timings["queue_s"] = time.perf_counter() - t
+    except CollarError:
+        # one command, one outcome: what it loaded does not stay behind (a terrain named with
+        # --lr-model was not loaded by it and stays)
+        _drop_loaded(conn, [("hr", hr_name)] + ([("lr", lr_name)] if lr is not None else []))
+        raise
     log.info("queued run %s", run_id)
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -198,6 +213,15 @@ def _pictures(out_dir: Path, integrated, vertices: dict, faces) -> dict[str, str
     if (out_dir / "simplification_curve.png").exists():
         files["simplification_curve"] = "simplification_curve.png"
     return files
+
+
+def _drop_loaded(conn, models: list[tuple[str, str]]) -> None:
+    """Drop the models this command loaded (with any borders), after a failure before its run."""
+    conn.rollback()
+    for kind, name in models:
+        if conn.execute(f"SELECT 1 FROM {kind}_model.models WHERE name = %s", (name,)).fetchone():
+            conn.execute("SELECT model.drop_model(%s, %s, cascade => true)", (kind, name))
+    conn.commit()
 
 
 def _part_counts(integrated) -> dict[str, int]:

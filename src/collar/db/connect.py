@@ -12,7 +12,7 @@ from typing import Any
 
 import psycopg
 
-from collar.errors import CollarError, DatabaseError, InputError, ModelExistsError, ModelNotFoundError
+from collar.errors import CollarError, DatabaseError, InputError, ModelBusyError, ModelExistsError, ModelNotFoundError
 
 #: libpq variables that name a database: any of them set means "not the embedded cluster".
 PG_ENV = ("PGHOST", "PGDATABASE", "PGSERVICE", "PGPORT")
@@ -80,6 +80,8 @@ _SQLSTATE_CLASS: dict[str, type[CollarError]] = {
     "CL002": InputError,
     "CL010": ModelNotFoundError,
     "CL011": InputError,
+    "CL012": ModelBusyError,
+    "CL013": ModelBusyError,
 }
 _CONSTRAINT_CLASS: dict[str, tuple[type[CollarError], str]] = {
     "hr_model_models_name_key": (ModelExistsError, "an HR model of that name is already loaded"),

@@ -17,8 +17,9 @@ from collar.db.bulk import attach_partition, copy_in, copy_out, new_partition
 from collar.db.connect import scalar, translate
 from collar.db.geometry import pointz_ewkb, trianglez_ewkb
 from collar.db.layers import create_model_layers
-from collar.errors import InputError, ModelExistsError, ModelNotFoundError
-from collar.mesh import TriMesh
+from collar.errors import InputError, MeshError, ModelBusyError, ModelExistsError, ModelNotFoundError
+from collar.mesh import TriMesh, report_mesh_problems
+from collar.names import check_name
 from collar.ply import FACE_EXTRAS, VERTEX_EXTRAS
 
 log = logging.getLogger(__name__)
@@ -71,18 +72,28 @@ def load_mesh(
     srid: int = 0,
     source_file: str | None = None,
     replace: bool = False,
+    cascade: bool = False,
     progress: Fraction | None = None,
 ) -> ModelInfo:
     """Store ``mesh`` as model ``name`` in one transaction and return its registry row.
 
-    ``progress`` gets the fraction of the load done (rows copied, indexes built)."""
-    mesh.validate()
+    ``replace`` drops a model of that name first; one with runs only with ``cascade`` (which
+    deletes the runs too), never one with a queued or running run (``model.drop_model``).
+    ``progress`` gets the fraction of the load done (rows copied, indexes built).
+    """
     s = sql.Identifier(schema(kind))
+    check_name(f"{kind.upper()} model", name)
+    mesh.validate()
+    if mesh.n_faces == 0:
+        raise MeshError(f"{kind.upper()} model {name!r} has no faces ({mesh.n_vertices} vertices only)",
+                        hint="collar needs a triangle mesh; a point cloud must be triangulated first")
+    report_mesh_problems(f"{kind.upper()} model {name!r}", mesh)
     vprops = [k for k in _VERTEX_EXTRA_KIND if k in mesh.vertex_data]
     fprops = [k for k in _FACE_EXTRA_KIND if k in mesh.face_data]
     report = _phases(progress)
     try:
         with conn.transaction():
+            _lock_for_load(conn, kind, name)
             for key, value in LOAD_SETTINGS.items():
                 conn.execute("SELECT set_config(%s, %s, true)", (key, value))
             old = conn.execute(sql.SQL("SELECT model_id FROM {}.models WHERE name = %s FOR UPDATE").format(s), (name,)).fetchone()
@@ -92,7 +103,7 @@ def load_mesh(
                     hint="pass --replace to overwrite it, or choose another --name",
                 )
             if old:
-                conn.execute("SELECT model.drop_model(%s, %s)", (kind, name))
+                conn.execute("SELECT model.drop_model(%s, %s, cascade => %s)", (kind, name, cascade))
             model_id = scalar(
                 conn,
                 sql.SQL("INSERT INTO {}.models (name, srid, source_file, properties) VALUES (%s, %s, %s, %s) RETURNING model_id").format(s),
@@ -118,6 +129,29 @@ def load_mesh(
     if not conn.autocommit:
         conn.commit()
     return ModelInfo(model_id, name, srid, mesh.n_vertices, mesh.n_faces, source_file)
+
+
+#: first key of collar's two-key advisory locks on loads (any constant; "cl")
+_LOAD_LOCK_CLASS = 0x636C
+
+
+def _lock_for_load(conn: psycopg.Connection, kind: str, name: str) -> None:
+    """Serialise loads of one kind; refuse at once a second load of the same name.
+
+    Two loads attaching partitions to the same parents deadlocked (each held the RowExclusive
+    lock of its registry insert while the other's ATTACH asked for ShareRowExclusive on the
+    registry, through the partitions' foreign key): 3 of 4 parallel loads failed. One
+    transaction-scoped advisory lock per kind, taken before the registry is touched, orders
+    them; the mesh parsing, the bulk of a load's time, stays parallel.
+    """
+    key = f"{kind}:{name}"
+    row = conn.execute("SELECT pg_try_advisory_xact_lock(%s, hashtext(%s))", (_LOAD_LOCK_CLASS, key)).fetchone()
+    if not (row and row[0]):
+        raise ModelBusyError(
+            f"{kind.upper()} model {name!r} is being loaded by another session",
+            hint="wait for that load to finish (then --replace if you mean to overwrite it), or choose another --name",
+        )
+    conn.execute("SELECT pg_advisory_xact_lock(%s, hashtext(%s))", (_LOAD_LOCK_CLASS, f"{kind}:*"))
 
 
 def _phases(progress: Fraction | None) -> Callable[[str], Fraction]:

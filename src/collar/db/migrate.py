@@ -100,9 +100,9 @@ def migrate(conn: psycopg.Connection, *, upto: int | None = None, root: Path | N
         conn.execute("SELECT pg_advisory_xact_lock(%s)", (_LOCK_KEY,))
         # only when missing: even IF NOT EXISTS needs CREATE privileges, which the collar roles
         # (reader, writer, worker) lack; they can still check that nothing is pending
-        if conn.execute("SELECT to_regnamespace('model') IS NULL").fetchone()[0]:
+        if scalar(conn, "SELECT to_regnamespace('model') IS NULL"):
             conn.execute("CREATE SCHEMA model")
-        if conn.execute("SELECT to_regclass('model.schema_migrations') IS NULL").fetchone()[0]:
+        if scalar(conn, "SELECT to_regclass('model.schema_migrations') IS NULL"):
             conn.execute(
                 """CREATE TABLE model.schema_migrations (
                      version integer PRIMARY KEY,
@@ -137,7 +137,7 @@ def _apply_sql_functions(conn: psycopg.Connection, root: Path | None, *, force: 
     """Apply every ``sql/*.sql`` file when ``force`` or when their combined checksum changed."""
     files = sql_files(root)
     digest = hashlib.sha256(b"".join(p.name.encode() + p.read_bytes() for p in files)).hexdigest()
-    if conn.execute("SELECT to_regclass('model.sql_functions_state') IS NULL").fetchone()[0]:
+    if scalar(conn, "SELECT to_regclass('model.sql_functions_state') IS NULL"):
         conn.execute("CREATE TABLE model.sql_functions_state (checksum text NOT NULL)")
     row = conn.execute("SELECT checksum FROM model.sql_functions_state").fetchone()
     if row and row[0] == digest and not force:

@@ -21,7 +21,7 @@ import sqlalchemy as sa
 from geoalchemy2 import Geometry
 
 from collar.db import runs as q
-from collar.db.connect import translate
+from collar.db import versions as db_versions
 from collar.errors import CollarError, InputError, RunFailedError
 
 Bind = sa.Engine | sa.Connection | psycopg.Connection
@@ -109,14 +109,6 @@ def _psycopg(bind: Bind) -> Iterator[psycopg.Connection]:
         raw.commit()
 
 
-def _sql(conn: psycopg.Connection, query: str, params: tuple) -> Any:
-    try:
-        return conn.execute(query, params).fetchone()
-    except psycopg.Error as exc:
-        conn.rollback()
-        raise translate(exc) from exc
-
-
 def load_model(bind: Bind, kind: str, path: str | Path, name: str, *, srid: int = 0, replace: bool = False,
                drop_degenerate: bool = False) -> int:
     """Load a PLY as HR or LR model ``name`` in one transaction; returns its model id."""
@@ -155,7 +147,7 @@ def wait(bind: Bind, run_id: int, *, timeout: float = 3600.0, poll: float = 2.0)
         was = conn.autocommit
         conn.autocommit = True
         try:
-            conn.execute(f"LISTEN {q.CHANNEL}")
+            q.listen(conn)
             deadline = time.monotonic() + timeout
             while True:
                 row = run_row(conn, run_id)
@@ -172,7 +164,7 @@ def wait(bind: Bind, run_id: int, *, timeout: float = 3600.0, poll: float = 2.0)
                 for _ in conn.notifies(timeout=min(poll, left), stop_after=1):
                     pass
         finally:
-            conn.execute(f"UNLISTEN {q.CHANNEL}")
+            q.unlisten(conn)
             conn.autocommit = was
 
 
@@ -192,25 +184,19 @@ def apply_run(bind: Bind, run_id: int) -> int | None:
     """Publish finished run ``run_id`` as the next terrain version (returned), or mark a queued or
     running run to publish when it succeeds (returns None)."""
     with _psycopg(bind) as conn:
-        return _sql(conn, "SELECT model.apply_run(%s)", (run_id,))[0]
+        return db_versions.apply_run(conn, run_id)
 
 
 def versions(bind: Bind, lr_model: str) -> list[dict[str, Any]]:
     """The versions of LR terrain ``lr_model`` (``model.versions``), oldest first."""
     with _psycopg(bind) as conn:
-        try:
-            cur = conn.execute("SELECT * FROM model.versions(%s)", (lr_model,))
-        except psycopg.Error as exc:
-            conn.rollback()
-            raise translate(exc) from exc
-        names = [d.name for d in cur.description or []]
-        return [dict(zip(names, r)) for r in cur.fetchall()]
+        return db_versions.list_versions(conn, lr_model)
 
 
 def revert(bind: Bind, lr_model: str, version: int) -> int:
     """Make version ``version`` of ``lr_model`` the newest again (as a new version, returned)."""
     with _psycopg(bind) as conn:
-        return int(_sql(conn, "SELECT model.revert_model(%s, version => %s)", (lr_model, version))[0])
+        return db_versions.revert_model(conn, lr_model, version)
 
 
 def integrated_view(run_id: int) -> sa.Table:

@@ -91,6 +91,11 @@ def listen(conn: psycopg.Connection) -> None:
     conn.execute(sql.SQL("LISTEN {}").format(sql.Identifier(CHANNEL)))
 
 
+def unlisten(conn: psycopg.Connection) -> None:
+    """End the subscription :func:`listen` started."""
+    conn.execute(sql.SQL("UNLISTEN {}").format(sql.Identifier(CHANNEL)))
+
+
 def heartbeat(conn: psycopg.Connection, run_id: int, worker: str, *, progress: float, step: str) -> bool:
     """Record that ``worker`` still works ``run_id``; False when the run is no longer its own
     (cancelled, requeued to another worker, or deleted)."""

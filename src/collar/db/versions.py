@@ -1,0 +1,42 @@
+"""Terrain versions from Python: the thin callers of ``sql/versions.sql`` (apply, list, revert).
+
+The SQL functions hold the logic (which faces a version adds and retires); these only translate
+their SQLSTATEs into collar's errors.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import psycopg
+
+from collar.db.connect import scalar, translate
+
+
+def apply_run(conn: psycopg.Connection, run_id: int) -> int | None:
+    """``model.apply_run``: the new version number, or None when the run was only marked to
+    publish once it succeeds (it is queued or running)."""
+    return _call(conn, lambda: scalar(conn, "SELECT model.apply_run(%s)", (run_id,)))
+
+
+def list_versions(conn: psycopg.Connection, lr_model: str) -> list[dict[str, Any]]:
+    """``model.versions``: one dict per version of ``lr_model``, oldest first."""
+    def query() -> list[dict[str, Any]]:
+        cur = conn.execute("SELECT * FROM model.versions(%s)", (lr_model,))
+        names = [d.name for d in cur.description or []]
+        return [dict(zip(names, r, strict=True)) for r in cur.fetchall()]
+    return _call(conn, query)
+
+
+def revert_model(conn: psycopg.Connection, lr_model: str, version: int) -> int:
+    """``model.revert_model``: the number of the new version holding version ``version``'s content."""
+    return int(_call(conn, lambda: scalar(conn, "SELECT model.revert_model(%s, version => %s)", (lr_model, version))))
+
+
+def _call(conn: psycopg.Connection, query: Any) -> Any:
+    """Run ``query()``; a database error rolls the transaction back and becomes a collar error."""
+    try:
+        return query()
+    except psycopg.Error as exc:
+        conn.rollback()
+        raise translate(exc) from exc

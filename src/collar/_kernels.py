@@ -66,6 +66,24 @@ def ring(v, CF, CN, vtri, ring_v, ring_t, ring_i, kmax):
 
 
 @njit(cache=True)
+def edge_length(ax, ay, bx, by):
+    """Plan length of the edge a-b."""
+    return math.sqrt((bx - ax) ** 2 + (by - ay) ** 2)
+
+
+@njit(cache=True)
+def is_sliver(ax, ay, bx, by, cx, cy, d2, sin_min):
+    """True when the CCW triangle abc (twice its area ``d2``) has its smallest angle below
+    asin(sin_min): 2·area = product of the two edges at the smallest angle × its sine, and the
+    smallest angle lies between the two longest edges."""
+    lab = edge_length(ax, ay, bx, by)
+    lbc = edge_length(bx, by, cx, cy)
+    lca = edge_length(cx, cy, ax, ay)
+    smallest = min(lab, min(lbc, lca))
+    return d2 < sin_min * (lab * lbc * lca / smallest)
+
+
+@njit(cache=True)
 def ear_clip(k, px, py, vx, vy, sin_min, use_floor, fl, tris, diag, prv, nxt):
     """Triangulate the CCW star polygon (px, py)[:k] by ear clipping.
 
@@ -99,15 +117,10 @@ def ear_clip(k, px, py, vx, vy, sin_min, use_floor, fl, tris, diag, prv, nxt):
             if d2 > 0.0:
                 ok = True
                 # sliver guard: sin(min angle) = 2A / (product of the two longer sides)
-                lab = math.sqrt((bx - ax) ** 2 + (by - ay) ** 2)
-                lbc = math.sqrt((cx - bx) ** 2 + (cy - by) ** 2)
-                lca = math.sqrt((ax - cx) ** 2 + (ay - cy) ** 2)
-                smallest = min(lab, min(lbc, lca))
-                prod = lab * lbc * lca / smallest
-                if d2 < sin_min * prod:
+                if is_sliver(ax, ay, bx, by, cx, cy, d2, sin_min):
                     ok = False
                 if ok and use_floor:
-                    if lca > max(fl[a], fl[c]):
+                    if edge_length(ax, ay, cx, cy) > max(fl[a], fl[c]):
                         ok = False
                 if ok:
                     j = nxt[c]
@@ -163,11 +176,7 @@ def ear_clip(k, px, py, vx, vy, sin_min, use_floor, fl, tris, diag, prv, nxt):
     d2 = orient(ax, ay, bx, by, cx, cy)
     if not d2 > 0.0:
         return -1
-    lab = math.sqrt((bx - ax) ** 2 + (by - ay) ** 2)
-    lbc = math.sqrt((cx - bx) ** 2 + (cy - by) ** 2)
-    lca = math.sqrt((ax - cx) ** 2 + (ay - cy) ** 2)
-    smallest = min(lab, min(lbc, lca))
-    if d2 < sin_min * (lab * lbc * lca / smallest):
+    if is_sliver(ax, ay, bx, by, cx, cy, d2, sin_min):
         return -1
     tris[nt, 0] = a
     tris[nt, 1] = b
@@ -346,13 +355,9 @@ def fan(k, apex, px, py, sin_min, use_floor, fl, tris, diag):
         d2 = orient(ax, ay, bx, by, cx, cy)
         if not d2 > 0.0:
             return False
-        lab = math.sqrt((bx - ax) ** 2 + (by - ay) ** 2)
-        lbc = math.sqrt((cx - bx) ** 2 + (cy - by) ** 2)
-        lca = math.sqrt((ax - cx) ** 2 + (ay - cy) ** 2)
-        smallest = min(lab, min(lbc, lca))
-        if d2 < sin_min * (lab * lbc * lca / smallest):
+        if is_sliver(ax, ay, bx, by, cx, cy, d2, sin_min):
             return False
-        if use_floor and j < k - 3 and lca > max(fl[a], fl[c]):
+        if use_floor and j < k - 3 and edge_length(ax, ay, cx, cy) > max(fl[a], fl[c]):
             return False
         tris[j, 0] = a
         tris[j, 1] = b

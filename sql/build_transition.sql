@@ -65,9 +65,10 @@ BEGIN
   -- borders first (CL020): cheap, and the commonest mistake; the rest of the input checks need
   -- step 1 and run under the worker's claim (model.run_step_one)
   -- border_set 'auto' not detected yet: the worker detects it at claim (collar.detect), then checks
+  -- and the mesh problems the load recorded that touch the collar (CL032, sql/mesh_problems.sql)
   IF border_set <> 'auto' OR EXISTS (SELECT 1 FROM hr_model.borders b
                                       WHERE b.model_id = hr_id AND b.border_set = 'auto') THEN
-    PERFORM model.zone_c(hr_model, border_set);
+    PERFORM model._check_collar_problems(hr_id, model.zone_c(hr_model, border_set), border_set);
   END IF;
   IF apply AND lr_ver IS NOT NULL THEN
     RAISE EXCEPTION 'cannot apply a run to version % of LR model "%": versions are added to the newest one', lr_ver, lr_name
@@ -128,8 +129,11 @@ BEGIN
       USING ERRCODE = 'CL040', DETAIL = 'A finished run keeps the selection it was computed from.',
             HINT = 'Queue a new run with model.build_transition(...).';
   END IF;
-  -- the borders may have been edited since the run was queued: the clear CL020 first
-  PERFORM model.zone_c((SELECT m.name FROM hr_model.models m WHERE m.model_id = r.hr_model_id), r.border_set);
+  -- the borders may have been edited (or detected: 'auto') since the run was queued: the clear
+  -- CL020 first, then the mesh problems in the collar (CL032)
+  PERFORM model._check_collar_problems(
+      r.hr_model_id, model.zone_c((SELECT m.name FROM hr_model.models m WHERE m.model_id = r.hr_model_id), r.border_set),
+      r.border_set);
   DELETE FROM model.run_hr_faces s WHERE s.run_id = r.run_id;
   DELETE FROM model.run_hr_points s WHERE s.run_id = r.run_id;
   DELETE FROM model.run_lr_faces s WHERE s.run_id = r.run_id;
@@ -166,5 +170,5 @@ END $$;
 COMMENT ON FUNCTION model.run_step_one(bigint) IS
 $$Step 1 of a queued or running transition run (the worker calls it right after its claim):
 zone C, collar and object faces, the LR faces to import and the vertical projections both ways.
-Raises the input errors CL021, CL030, CL031 and CL052 (collar on an earlier object). Call it by
+Raises the input errors CL021, CL030, CL031, CL032 (mesh problems in the collar) and CL052 (collar on an earlier object). Call it by
 hand inside a transaction you roll back to see those errors before a worker takes the run.$$;

@@ -67,6 +67,7 @@ GRANT SELECT ON ALL TABLES IN SCHEMA model, hr_model, lr_model TO collar_reader;
 -- writer: models and borders; tables of its own in the model schemas (the partitions it fills)
 GRANT INSERT, UPDATE ON hr_model.models, lr_model.models TO collar_writer;
 GRANT INSERT, UPDATE, DELETE ON hr_model.borders TO collar_writer;
+GRANT INSERT ON hr_model.mesh_problems TO collar_writer;  -- a load records where its mesh problems are
 GRANT CREATE ON SCHEMA hr_model, lr_model TO collar_writer;
 -- worker: the run rows (claim, heartbeat, finish, requeue), the result slot, its result
 -- partitions; the step-1 selections (step 1 runs under the worker's claim)

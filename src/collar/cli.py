@@ -11,11 +11,15 @@ import json
 import logging
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
 from collar.eps_strategies import STRATEGIES
 from collar.errors import CollarError, InputError
+
+if TYPE_CHECKING:
+    from collar.mesh import TriMesh
 
 log = logging.getLogger("collar")
 
@@ -150,10 +154,12 @@ def db_migrate(dsn: str | None, data_dir: Path | None, reapply_sql: bool) -> Non
 @click.option("--replace", is_flag=True, help="Overwrite a model of the same name (refused if it has runs).")
 @click.option("--cascade", is_flag=True, help="With --replace: also delete the old model's runs and their results.")
 @click.option("--drop-degenerate", is_flag=True, help="Drop degenerate faces instead of failing.")
+@click.option("--merge-duplicates", is_flag=True,
+              help="Point faces at one vertex per repeated x, y, z (a build refuses duplicates in its collar).")
 @dsn_option
 @data_dir_option
 def load(kind: str, file: Path, name: str, srid: int, replace: bool, cascade: bool, drop_degenerate: bool,
-         dsn: str | None, data_dir: Path | None) -> None:
+         merge_duplicates: bool, dsn: str | None, data_dir: Path | None) -> None:
     """Load a PLY mesh as an HR or LR model."""
     from collar.db.meshes import load_mesh
     from collar.ply import read_ply
@@ -161,9 +167,21 @@ def load(kind: str, file: Path, name: str, srid: int, replace: bool, cascade: bo
     if cascade and not replace:
         raise click.UsageError("--cascade only goes with --replace")
     mesh = read_ply(file, drop_degenerate=drop_degenerate)
+    if merge_duplicates:
+        mesh = _merged(mesh)
     conn = _connect(dsn, data_dir)
     info = load_mesh(conn, kind, mesh, name, srid=srid, source_file=str(file), replace=replace, cascade=cascade)
     click.echo(f"loaded {kind} model {info.name!r} (id {info.model_id}): {info.n_points} vertices, {info.n_faces} faces")
+
+
+def _merged(mesh: TriMesh) -> TriMesh:
+    """``--merge-duplicates``: the merged mesh, saying how many vertices were merged."""
+    from collar.mesh import merge_duplicate_vertices
+
+    mesh, n = merge_duplicate_vertices(mesh)
+    if n:
+        click.echo(f"merged {n} duplicate vertices (kept as unreferenced vertices: ids do not change)")
+    return mesh
 
 
 @cli.command("export")

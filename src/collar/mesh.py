@@ -121,34 +121,100 @@ def boundary_edges(faces: np.ndarray) -> np.ndarray:
     return he[counts[inverse.ravel()] == 1]
 
 
-def mesh_problems(mesh: TriMesh) -> dict[str, int]:
-    """Counts of the defects that do not stop a load but can break a collar built on them:
-    duplicate vertices (same x, y, z), unreferenced vertices, non-manifold edges (shared by
+#: the kinds of :func:`mesh_problem_sites`, in report order; the same names are the ``kind``
+#: values of ``hr_model.mesh_problems`` (migrations/0020) minus the plural
+PROBLEM_KINDS: tuple[str, ...] = ("duplicate_vertices", "unreferenced_vertices", "non_manifold_edges",
+                                  "faces_against_majority")
+
+
+@dataclass(frozen=True)
+class ProblemSites:
+    """Where the defects of :func:`mesh_problem_sites` are, by element id.
+
+    ``duplicate_vertices`` (k, 2): a vertex and another at the same x, y, z (both used by faces);
+    ``unreferenced_vertices`` (k,); ``non_manifold_edges`` (k, 2) vertex pairs;
+    ``faces_against_majority`` (k,) face ids."""
+
+    duplicate_vertices: NDArray[np.int64]
+    unreferenced_vertices: NDArray[np.int64]
+    non_manifold_edges: NDArray[np.int64]
+    faces_against_majority: NDArray[np.int64]
+
+    def counts(self) -> dict[str, int]:
+        return {k: int(len(getattr(self, k))) for k in PROBLEM_KINDS}
+
+
+def mesh_problem_sites(mesh: TriMesh) -> ProblemSites:
+    """The defects that do not stop a load but can break a collar built on them, located:
+    duplicate vertices (two vertices faces use at the same x, y, z: a seam), unreferenced vertices, non-manifold edges (shared by
     more than two faces), and faces facing against the majority in plan (folds, or overlapping
     layers where the surface should be 2.5D). Sorts only, no set operations on rows: 4.6 s at
     1M vertices / 2M faces measured on the shared machine at load average 11 on 2 cores (16.5 s
-    with np.unique on rows), so a fraction of a load's time."""
+    with np.unique on rows), so a fraction of a load's time. The ids let a build refuse the
+    problems that lie in its collar and accept those elsewhere (hr_model.mesh_problems)."""
     v, f = mesh.vertices, mesh.faces
-    out = {"duplicate_vertices": 0, "unreferenced_vertices": 0, "non_manifold_edges": 0, "faces_against_majority": 0}
-    if len(v) > 1:
-        order = np.lexsort((v[:, 2], v[:, 1], v[:, 0]))
+    none1, none2 = np.empty(0, np.int64), np.empty((0, 2), np.int64)
+    dup, unref, fins, against = none2, none1, none2, none1
+    used = np.bincount(f.ravel(), minlength=len(v)) > 0 if len(f) else np.ones(len(v), dtype=bool)
+    if len(v) > 1:  # among the vertices faces use: an unused copy is an unreferenced vertex
+        ids = np.flatnonzero(used)
+        order = ids[np.lexsort((v[ids, 2], v[ids, 1], v[ids, 0]))]
         s = v[order]
-        out["duplicate_vertices"] = int((s[1:] == s[:-1]).all(axis=1).sum())
+        same = (s[1:] == s[:-1]).all(axis=1)
+        dup = np.column_stack([order[1:][same], order[:-1][same]]).astype(np.int64)
     if len(f):
-        out["unreferenced_vertices"] = int((np.bincount(f.ravel(), minlength=len(v)) == 0).sum())
+        unref = np.flatnonzero(~used).astype(np.int64)
         nxt = np.roll(f, -1, axis=1)
-        key = np.sort((np.minimum(f, nxt) * np.int64(len(v)) + np.maximum(f, nxt)).ravel())
-        third = key[2:] == key[:-2]  # an edge seen three or more times
-        out["non_manifold_edges"] = int((third & np.concatenate(([True], key[1:-2] != key[:-3]))).sum()) if len(key) > 2 else 0
+        n = np.int64(len(v))
+        key = np.sort((np.minimum(f, nxt) * n + np.maximum(f, nxt)).ravel())
+        if len(key) > 2:
+            third = key[2:] == key[:-2]  # an edge seen three or more times, counted once
+            first = third & np.concatenate(([True], key[1:-2] != key[:-3]))
+            k = key[2:][first]
+            fins = np.column_stack([k // n, k % n]).astype(np.int64)
         area = signed_area_2d(v, f)
-        out["faces_against_majority"] = min(int((area > 0).sum()), int((area < 0).sum()))
-    return out
+        ccw, cw = int((area > 0).sum()), int((area < 0).sum())
+        against = np.flatnonzero(area < 0 if ccw >= cw else area > 0).astype(np.int64)
+    return ProblemSites(dup, unref, fins, against)
 
 
-def report_mesh_problems(label: str, mesh: TriMesh) -> dict[str, int]:
-    """Log the counts of :func:`mesh_problems` (one warning line when any is non-zero)."""
-    found = mesh_problems(mesh)
+def mesh_problems(mesh: TriMesh) -> dict[str, int]:
+    """Counts of :func:`mesh_problem_sites`."""
+    return mesh_problem_sites(mesh).counts()
+
+
+def log_mesh_problems(label: str, sites: ProblemSites) -> dict[str, int]:
+    """Log the counts of ``sites`` (one warning line when any is non-zero)."""
+    found = sites.counts()
     if any(found.values()):
         text = ", ".join(f"{n} {k.replace('_', ' ')}" for k, n in found.items() if n)
         log.warning("%s: %s (loaded as is)", label, text)
     return found
+
+
+def report_mesh_problems(label: str, mesh: TriMesh) -> dict[str, int]:
+    """Log the counts of :func:`mesh_problems` (one warning line when any is non-zero)."""
+    return log_mesh_problems(label, mesh_problem_sites(mesh))
+
+
+def merge_duplicate_vertices(mesh: TriMesh) -> tuple[TriMesh, int]:
+    """Point every face at the first of each group of vertices with the same x, y, z; returns the
+    mesh and the number of vertices no face uses any more. The vertices themselves stay (a
+    vertex_id is its PLY index, and borders or other tables may name them): the merged copies
+    become unreferenced vertices, which a build accepts (sql/mesh_problems.sql says why). Exact
+    equality only, like :func:`mesh_problem_sites`: a tolerance would move the scan's geometry."""
+    v, f = mesh.vertices, mesh.faces
+    if len(v) < 2:
+        return mesh, 0
+    order = np.lexsort((v[:, 2], v[:, 1], v[:, 0]))
+    s = v[order]
+    new_group = np.concatenate(([True], ~(s[1:] == s[:-1]).all(axis=1)))
+    group = np.cumsum(new_group) - 1
+    first = np.full(int(group[-1]) + 1, len(v), dtype=np.int64)
+    np.minimum.at(first, group, order)
+    target = np.empty(len(v), dtype=np.int64)
+    target[order] = first[group]
+    merged = int((target != np.arange(len(v))).sum())
+    if not merged:
+        return mesh, 0
+    return TriMesh(v, target[f], dict(mesh.vertex_data), dict(mesh.face_data)), merged

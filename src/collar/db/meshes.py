@@ -17,8 +17,9 @@ from collar.db.bulk import attach_partition, copy_in, copy_out, new_partition
 from collar.db.connect import scalar, translate
 from collar.db.geometry import pointz_ewkb, trianglez_ewkb
 from collar.db.layers import create_model_layers
+from collar.db.problems import store_mesh_problems
 from collar.errors import InputError, MeshError, ModelBusyError, ModelExistsError, ModelNotFoundError
-from collar.mesh import TriMesh, report_mesh_problems
+from collar.mesh import TriMesh, log_mesh_problems, mesh_problem_sites
 from collar.names import check_name
 from collar.ply import FACE_EXTRAS, VERTEX_EXTRAS
 
@@ -87,7 +88,8 @@ def load_mesh(
     if mesh.n_faces == 0:
         raise MeshError(f"{kind.upper()} model {name!r} has no faces ({mesh.n_vertices} vertices only)",
                         hint="collar needs a triangle mesh; a point cloud must be triangulated first")
-    report_mesh_problems(f"{kind.upper()} model {name!r}", mesh)
+    sites = mesh_problem_sites(mesh)
+    log_mesh_problems(f"{kind.upper()} model {name!r}", sites)
     vprops = [k for k in _VERTEX_EXTRA_KIND if k in mesh.vertex_data]
     fprops = [k for k in _FACE_EXTRA_KIND if k in mesh.face_data]
     report = _phases(progress)
@@ -116,6 +118,8 @@ def load_mesh(
             _build_indexes(conn, points, faces, srid, report("indexes"))
             attach_partition(conn, s, "points", points, model_id)
             attach_partition(conn, s, "faces", faces, model_id)
+            if kind == "hr":  # where they are: a build refuses those in its collar (CL032)
+                store_mesh_problems(conn, model_id, srid, sites)
             conn.execute(
                 sql.SQL("UPDATE {}.models SET n_points = %s, n_faces = %s WHERE model_id = %s").format(s),
                 (mesh.n_vertices, mesh.n_faces, model_id),

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from urllib.parse import quote
 
+import numpy as np
 import psycopg
 import pytest
 
@@ -139,3 +140,46 @@ def test_security_definer_functions_pin_their_search_path(db: psycopg.Connection
     public = db.execute("""SELECT p.proname FROM pg_proc p WHERE p.pronamespace = 'model'::regnamespace AND p.prosecdef
                               AND has_function_privilege('public', p.oid, 'EXECUTE')""").fetchall()
     assert public == []
+
+
+def test_worker_role_completes_an_apply_run_that_the_writer_queued(dsn: str) -> None:
+    """collar_writer loads a terrain and an object and queues an apply run; `collar worker` as
+    collar_worker publishes version 2; collar_reader reads the new version's layers, not more."""
+    from collar.db.meshes import export_mesh
+    from collar_testing.cli import collar
+    from collar_testing.town import load_object, terrain
+
+    with connect(as_role(dsn, "collar_writer")) as writer:
+        load_mesh(writer, "lr", terrain(), "dtm", srid=SRID)
+        load_object(writer, "a")
+        run_id = runs.build_transition(writer, "a", "dtm", apply=True)
+    done = collar("worker", "--once", dsn=as_role(dsn, "collar_worker"))  # the command, as deployed
+    assert done.returncode == 0, done.stderr
+    with psycopg.connect(as_role(dsn, "collar_reader")) as reader:
+        status, error, applied = reader.execute(
+            "SELECT status, error, counts->>'applied_version' FROM model.runs WHERE run_id = %s", (run_id,)).fetchone()
+        assert (status, error, applied) == ("done", None, "2")
+        assert reader.execute("SELECT version, kind, run_id FROM model.versions('dtm')").fetchall() == [
+            (1, "load", None), (2, "apply", run_id)]
+        parts = dict(reader.execute("SELECT part, count(*) FROM lr_model.dtm_faces GROUP BY part").fetchall())
+        assert set(parts) == {0, 1, 2}  # the layer QGIS opens shows the new version
+        assert reader.execute("SELECT count(*) FROM lr_model.dtm_points").fetchone()[0] > terrain().n_vertices
+        assert reader.execute("SELECT count(*) FROM model.lr_faces('dtm@2') WHERE run_id = %s",
+                              (run_id,)).fetchone()[0] == sum(n for p, n in parts.items() if p)
+        assert set(np.unique(export_mesh(reader, "lr", "dtm").face_data["part"])) == {0, 1, 2}
+        reader.rollback()
+        refused = []
+        for query in ("UPDATE lr_model.faces SET died = NULL WHERE died = 2",
+                      "INSERT INTO lr_model.versions (model_id, version, kind, n_faces) SELECT model_id, 3, 'apply', 0 "
+                      "FROM lr_model.models",
+                      "DELETE FROM lr_model.points WHERE born = 2",
+                      f"SELECT model.apply_run({run_id})",
+                      "SELECT model.revert_model('dtm', 1)"):
+            try:
+                reader.execute(query)
+                refused.append((query, "accepted"))
+            except psycopg.Error as exc:
+                if exc.diag.sqlstate != "42501":
+                    refused.append((query, exc.diag.sqlstate))
+            reader.rollback()
+        assert refused == []

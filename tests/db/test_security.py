@@ -128,6 +128,17 @@ def test_port_and_listen_are_remembered(listening_cluster) -> None:
     assert time.monotonic() - t < 10
 
 
+def test_parallel_commands_on_a_listening_cluster_all_succeed(listening_cluster) -> None:
+    """Each command makes sure the TCP password is set; four parallel loads once failed one with a
+    traceback ("tuple concurrently updated" from four ALTER ROLEs)."""
+    folder, env, _ = listening_cluster
+    procs = [subprocess.Popen([*COLLAR, "models"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for _ in range(8)]
+    outs = [(p.wait(timeout=60), p.stderr.read() if p.stderr else "") for p in procs]
+    assert [code for code, _ in outs] == [0] * 8, outs
+    assert not any("Traceback" in err for _, err in outs)
+
+
 def test_connection_failure_is_one_line_and_fast() -> None:
     t = time.monotonic()
     res = subprocess.run([*COLLAR, "models", "--dsn", "postgresql://postgres@127.0.0.1:1/collar"],

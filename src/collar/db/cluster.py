@@ -282,22 +282,46 @@ class Cluster:
         return changed
 
     def _ensure_password(self) -> None:
-        """Generate the TCP password once (0600 in the folder) and set it on the postgres role."""
-        import secrets
+        """Generate the TCP password once (0600 in the folder) and set it on the postgres role.
 
+        Every command on a listening cluster passes here, often several at once (an ETL job's
+        parallel loads): the file is published whole by one link(2), so a racing reader never sees
+        it half-written, and the role is altered only when the password is new or missing. Four
+        parallel ``collar load`` each running ALTER ROLE failed one with "tuple concurrently updated".
+        """
         import psycopg
 
-        if not self.password_file.exists():
-            password = secrets.token_urlsafe(24)
-            fd = os.open(self.password_file, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-            with os.fdopen(fd, "w") as fh:
-                fh.write(password + "\n")
-            self._own(self.password_file)
+        created = self._publish_password()
         password = self.password_file.read_text().strip()
         with psycopg.connect(self.url("postgres"), autocommit=True) as conn:
+            unset = conn.execute("SELECT rolpassword IS NULL FROM pg_authid WHERE rolname = %s", (SUPERUSER,)).fetchone()
+            if not (created or (unset and unset[0])):
+                return
             conn.execute("SET password_encryption = 'scram-sha-256'")
-            conn.execute(psycopg.sql.SQL("ALTER ROLE {} PASSWORD {}").format(
-                psycopg.sql.Identifier(SUPERUSER), psycopg.sql.Literal(password)))
+            try:
+                conn.execute(psycopg.sql.SQL("ALTER ROLE {} PASSWORD {}").format(
+                    psycopg.sql.Identifier(SUPERUSER), psycopg.sql.Literal(password)))
+            except psycopg.errors.InternalError:  # another session set the same password just now
+                pass
+
+    def _publish_password(self) -> bool:
+        """Write a new password file unless there is one; True if this call made it."""
+        import secrets
+
+        if self.password_file.exists():
+            return False
+        tmp = self.password_file.with_name(f".{self.password_file.name}.{os.getpid()}")
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w") as fh:
+            fh.write(secrets.token_urlsafe(24) + "\n")
+        try:
+            os.link(tmp, self.password_file)
+            self._own(self.password_file)
+            return True
+        except FileExistsError:
+            return False
+        finally:
+            tmp.unlink()
 
     def _start(self) -> None:
         opts = (f"-p {self.port} -c listen_addresses='{self.listen}' -c unix_socket_permissions=0700"

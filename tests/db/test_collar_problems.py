@@ -25,6 +25,7 @@ from collar.mesh import TriMesh, merge_duplicate_vertices
 from collar.ply import write_ply
 from collar.worker import run_worker
 from collar_testing import synthetic
+from collar_testing.broken import duplicate_at, far_fragment, fin_at, flipped_at, loose_at, vertex_at
 from collar_testing.pipeline import rings_geojson
 
 SRID = 25832
@@ -36,51 +37,10 @@ def case() -> synthetic.SyntheticCase:
     return synthetic.annulus_case(r_in=R_IN, r_out=R_OUT, h=0.5, lr_spacing=2.0)
 
 
-def _vertex_at(mesh: TriMesh, x: float, y: float = 0.0) -> int:
-    """The vertex nearest (x, y): in the collar for 3 < x < 6, in the object for x < 3."""
-    return int(np.argmin(np.hypot(mesh.vertices[:, 0] - x, mesh.vertices[:, 1] - y)))
-
-
-def duplicate_at(mesh: TriMesh, *xy: float) -> TriMesh:
-    """A seam: a copy of the vertex nearest xy, used by one of its faces instead of the original."""
-    k = _vertex_at(mesh, *xy)
-    v = np.vstack([mesh.vertices, mesh.vertices[k]])
-    f = mesh.faces.copy()
-    face = int(np.flatnonzero((f == k).any(axis=1))[0])
-    f[face][f[face] == k] = len(mesh.vertices)
-    return TriMesh(v, f)
-
-
-def fin_at(mesh: TriMesh, *xy: float) -> TriMesh:
-    """A third face on an interior edge near xy (a fin standing up from the surface)."""
-    k = _vertex_at(mesh, *xy)
-    face = mesh.faces[int(np.flatnonzero((mesh.faces == k).any(axis=1))[0])]
-    face = np.roll(face, -int(np.flatnonzero(face == k)[0]))
-    a, b = int(face[0]), int(face[1])  # an edge at an interior vertex: interior
-    d = mesh.vertices[b, :2] - mesh.vertices[a, :2]
-    left = 0.1 * np.array([-d[1], d[0]]) / np.hypot(*d)  # counter-clockwise in plan, like the rest
-    tip = (mesh.vertices[a] + mesh.vertices[b]) / 2 + [left[0], left[1], 0.4]
-    return TriMesh(np.vstack([mesh.vertices, tip]), np.vstack([mesh.faces, [a, b, len(mesh.vertices)]]))
-
-
-def flipped_at(mesh: TriMesh, *xy: float) -> TriMesh:
-    """One face near xy turned the other way round (a fold in plan)."""
-    k = _vertex_at(mesh, *xy)
-    f = mesh.faces.copy()
-    face = int(np.flatnonzero((f == k).any(axis=1))[0])
-    f[face] = f[face][::-1]
-    return TriMesh(mesh.vertices, f)
-
-
-def loose_at(mesh: TriMesh, x: float, y: float = 0.0) -> TriMesh:
-    """A vertex near xy that no face uses."""
-    return TriMesh(np.vstack([mesh.vertices, [x, y + 0.01, 1.0]]), mesh.faces)
-
-
 def _link(mesh: TriMesh, x: float) -> np.ndarray:
     """The plan loop (counter-clockwise) of the neighbours of the vertex nearest (x, 0): a small
     inner border along HR edges."""
-    k = _vertex_at(mesh, x)
+    k = vertex_at(mesh, x)
     nxt = {}
     for face in mesh.faces[(mesh.faces == k).any(axis=1)]:
         face = np.roll(face, -int(np.flatnonzero(face == k)[0]))
@@ -121,15 +81,6 @@ def test_problem_in_the_collar_is_refused_before_queueing(db: psycopg.Connection
     assert ("--merge-duplicates" if kind == "duplicate_vertex" else "Repair non Manifold Edges") in d.message_hint
     db.rollback()
     assert db.execute("SELECT count(*) FROM model.runs").fetchone()[0] == 0
-
-
-def far_fragment(mesh: TriMesh) -> TriMesh:
-    """A patch of HR ground outside the drawn outer border (the far HR): a 2 x 2 grid at x ~ 20."""
-    xs, ys = np.meshgrid([20.0, 20.5, 21.0], [0.0, 0.5, 1.0])
-    v = np.column_stack([xs.ravel(), ys.ravel(), np.full(9, 101.0)])
-    a = np.array([0, 1, 3, 4])
-    f = np.vstack([np.column_stack([a, a + 1, a + 4]), np.column_stack([a, a + 4, a + 3])]) + len(mesh.vertices)
-    return TriMesh(np.vstack([mesh.vertices, v]), np.vstack([mesh.faces, f]))
 
 
 def test_problems_outside_the_collar_leave_the_run_alone(db: psycopg.Connection, dsn: str,

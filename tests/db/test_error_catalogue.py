@@ -18,15 +18,18 @@ import pytest
 
 from collar.cli import main
 from collar.db import runs
+from collar.db.borders import load_borders_file
 from collar.db.meshes import load_mesh
 from collar.mesh import TriMesh
 from collar.worker import run_worker
 from collar_testing import synthetic
+from collar_testing.broken import duplicate_at, fin_at
 from collar_testing.pipeline import load_case, rings_geojson
 
 SRID = 25832
 COUNTED = ("hr_model.models", "lr_model.models", "hr_model.points", "hr_model.faces", "lr_model.points",
-           "lr_model.faces", "hr_model.borders", "model.runs", "model.run_results", "model.transition_faces")
+           "lr_model.faces", "hr_model.borders", "model.runs", "model.run_results", "model.transition_faces",
+           "hr_model.mesh_problems")
 
 
 @dataclass
@@ -186,6 +189,10 @@ def _kinds(f: dict[str, Path], ids: dict[str, int], tmp: Path) -> list[Kind]:
         K("sigma-h strategy without sigma_h", ["build", "--hr", "case_hr", "--lr", "case_lr", "--eps-strategy", "sigma-h"],
           "needs a finite non-negative sigma_h"),
         K("unknown border set", ["build", "--hr", "case_hr", "--lr", "case_lr", "--set", "nope"], 'has no outer border in border set "nope"'),
+        K("duplicate vertex in the collar", ["build", "--hr", "dup_hr", "--lr", "case_lr"],
+          'HR model "dup_hr" has mesh problems in the collar of border set "default": 1 duplicate vertices'),
+        K("non-manifold edge in the collar", ["build", "--hr", "fin_hr", "--lr", "case_lr"],
+          'HR model "fin_hr" has mesh problems in the collar of border set "default": 1 non-manifold edges'),
         K("negative --snap", ["borders", "load", "case_hr", str(f["geo_open"]), "--snap", "-1"], "must be a positive distance",
           usage=True),
         # -- CLI misuse ------------------------------------------------------------------------
@@ -209,6 +216,7 @@ def _kinds(f: dict[str, Path], ids: dict[str, int], tmp: Path) -> list[Kind]:
         K("DELETE a model with runs (SQL)", None, "23503", sql="DELETE FROM lr_model.models WHERE name = 'case_lr'"),
         K("name with a newline (SQL)", None, "23514", sql="INSERT INTO hr_model.models (name, srid) VALUES (E'a\\nb', 0)"),
         K("cancel an unknown run (SQL)", None, "CL040", sql="SELECT model.cancel_run(99999)"),
+        K("mesh problem in the collar (SQL)", None, "CL032", sql="SELECT model.build_transition('fin_hr', 'case_lr')"),
         K("unknown eps_strategy (SQL)", None, "22023",
           sql="SELECT model.build_transition('case_hr', 'case_lr', eps_strategy => 'magic')"),
     ]
@@ -242,6 +250,9 @@ def test_every_bad_input_gets_one_line_its_exit_code_and_changes_nothing(
     load_case(db, TriMesh(case.hr_xyz, case.hr_faces), TriMesh(case.lr_xyz, case.lr_faces),
               rings_geojson(case.outer_xy, case.inner_xy), srid=SRID)
     load_mesh(db, "lr", TriMesh(case.lr_xyz, case.lr_faces), "other_lr", srid=25833)
+    for name, broken in (("dup_hr", duplicate_at), ("fin_hr", fin_at)):  # one mesh problem in the collar each
+        load_mesh(db, "hr", broken(TriMesh(case.hr_xyz, case.hr_faces), 4.5), name, srid=SRID)
+        load_borders_file(db, name, rings_geojson(case.outer_xy, case.inner_xy))
     run_id = runs.build_transition(db, "case_hr", "case_lr")
     assert run_worker(dsn, once=True) == 1
     files = _files(tmp_path)

@@ -1,4 +1,5 @@
-"""Soak and fault tests, bounded in time: kill -9 of workers in each step, a PostgreSQL restart
+"""Soak and fault tests, bounded in time: kill -9 of workers in each step (step 1 in the database
+under the claim, the compute child, the checks, the result write), a PostgreSQL restart
 under two workers, two workers draining twenty runs. Real worker processes, real signals.
 
 Recovery figures are printed (``-s`` shows them); the bounds asserted are the design's (stale
@@ -40,7 +41,13 @@ def stall():
     marker.write_text(step)
     time.sleep(3600)
 
-if step == "compute":  # inside the forked compute child
+if step == "select":  # inside step 1's transaction in the database (under the claim), before its commit
+    def held(conn, run):
+        with conn.transaction():
+            conn.execute(q.STEP_ONE, (run.run_id,))
+            stall()
+    q.step_one = held
+elif step == "compute":  # inside the forked compute child
     def slow(*args, progress, **kwargs):
         progress("triangulate", 0.5)
         stall()
@@ -133,7 +140,7 @@ def _exactly_once(conn: psycopg.Connection, run_ids: list[int]) -> None:
 def test_kill_9_in_each_step_one_result_set_no_orphan_recovery_within_40s(db: psycopg.Connection, dsn: str,
                                                                         tmp_path: Path) -> None:
     _case_db(db)
-    steps = ["compute", "check", "write"]
+    steps = ["select", "compute", "check", "write"]
     run_ids = [runs.build_transition(db, "case_hr", "case_lr") for _ in steps]
     victims: dict[str, subprocess.Popen] = {}
     for step, run_id in zip(steps, run_ids):

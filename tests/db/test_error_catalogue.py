@@ -21,6 +21,7 @@ from collar.db import runs
 from collar.db.borders import load_borders_file
 from collar.db.meshes import load_mesh
 from collar.mesh import TriMesh
+from collar.ply import write_ply
 from collar.worker import run_worker
 from collar_testing import synthetic
 from collar_testing.broken import duplicate_at, fin_at
@@ -191,6 +192,10 @@ def _kinds(f: dict[str, Path], ids: dict[str, int], tmp: Path) -> list[Kind]:
         K("unknown border set", ["build", "--hr", "case_hr", "--lr", "case_lr", "--set", "nope"], 'has no outer border in border set "nope"'),
         K("duplicate vertex in the collar", ["build", "--hr", "dup_hr", "--lr", "case_lr"],
           'HR model "dup_hr" has mesh problems in the collar of border set "default": 1 duplicate vertices'),
+        K("one-shot run with a duplicate vertex in the collar",
+          ["run", "--hr", str(tmp / "dup_hr.ply"), "--lr", str(tmp / "case_lr.ply"), "--borders", str(f["geo_case"]),
+           "--srid", str(SRID), "--hr-name", "oneshot_hr", "--lr-name", "oneshot_lr", "--out", str(tmp / "oneshot")],
+          'HR model "oneshot_hr" has mesh problems in the collar'),
         K("non-manifold edge in the collar", ["build", "--hr", "fin_hr", "--lr", "case_lr"],
           'HR model "fin_hr" has mesh problems in the collar of border set "default": 1 non-manifold edges'),
         K("negative --snap", ["borders", "load", "case_hr", str(f["geo_open"]), "--snap", "-1"], "must be a positive distance",
@@ -258,6 +263,8 @@ def test_every_bad_input_gets_one_line_its_exit_code_and_changes_nothing(
     files = _files(tmp_path)
     files["geo_case"] = tmp_path / "case.geojson"
     files["geo_case"].write_text(json.dumps(rings_geojson(case.outer_xy, case.inner_xy)))
+    write_ply(tmp_path / "dup_hr.ply", duplicate_at(TriMesh(case.hr_xyz, case.hr_faces), 4.5))
+    write_ply(tmp_path / "case_lr.ply", TriMesh(case.lr_xyz, case.lr_faces))
     kinds = _kinds(files, {"run": run_id}, tmp_path)
     monkeypatch.setenv("COLLAR_DSN", dsn)
     monkeypatch.setenv("COLLAR_DATA_DIR", str(tmp_path / "no-cluster"))  # never the embedded cluster

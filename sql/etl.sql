@@ -44,7 +44,7 @@ BEGIN
       run_id := model.build_transition(hr_model => m.name, lr_model => lr_model, border_set => queue_pending.border_set,
                                        weight => weight, eps_strategy => eps_strategy, eps_max => eps_max,
                                        sigma_h => sigma_h, density_floor => density_floor, apply => true);
-    EXCEPTION WHEN sqlstate 'CL020' OR sqlstate 'CL011' THEN
+    EXCEPTION WHEN sqlstate 'CL020' OR sqlstate 'CL011' OR sqlstate 'CL032' THEN  -- CL032: mesh problems in the collar
       RAISE WARNING 'queue_pending: HR model "%" not queued: %', m.name, SQLERRM;
       CONTINUE;
     END;

@@ -174,3 +174,17 @@ def test_merge_keeps_vertex_ids_and_points_faces_at_the_first_copy() -> None:
     merged, n = merge_duplicate_vertices(TriMesh(v, f))
     assert n == 1 and merged.n_vertices == 5
     assert merged.faces.tolist() == [[0, 1, 2], [0, 2, 4], [1, 2, 4]]
+
+
+def test_scheduled_etl_skips_a_scan_with_problems_in_its_collar(db: psycopg.Connection,
+                                                               case: synthetic.SyntheticCase) -> None:
+    """model.queue_pending queues the clean scan; the broken one is named in a warning, not fatal."""
+    _load(db, case, duplicate_at(_hr(case), 4.5))
+    load_mesh(db, "hr", _hr(case), "clean", srid=SRID)
+    load_borders_file(db, "clean", rings_geojson(case.outer_xy, case.inner_xy))
+    db.commit()
+    notices: list[str] = []
+    db.add_notice_handler(lambda d: notices.append(d.message_primary or ""))
+    queued = db.execute("SELECT hr_model FROM model.queue_pending(lr_model => 'lr')").fetchall()
+    assert queued == [("clean",)]
+    assert any('HR model "hr" not queued: HR model "hr" has mesh problems in the collar' in n for n in notices), notices

@@ -150,8 +150,9 @@ def mesh_problem_sites(mesh: TriMesh) -> ProblemSites:
     more than two faces), and faces facing against the majority in plan (folds, or overlapping
     layers where the surface should be 2.5D). Sorts only, no set operations on rows: 4.6 s at
     1M vertices / 2M faces measured on the shared machine at load average 11 on 2 cores (16.5 s
-    with np.unique on rows), so a fraction of a load's time. The ids let a build refuse the
-    problems that lie in its collar and accept those elsewhere (hr_model.mesh_problems)."""
+    with np.unique on rows), so a fraction of a load's time; locating them as well costs nothing
+    more (0.66 s against 0.95 s for the counts alone at load average 3). The ids let a build refuse
+    the problems that lie in its collar and accept those elsewhere (hr_model.mesh_problems)."""
     v, f = mesh.vertices, mesh.faces
     none1, none2 = np.empty(0, np.int64), np.empty((0, 2), np.int64)
     dup, unref, fins, against = none2, none1, none2, none1

@@ -30,6 +30,7 @@ import statistics
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -167,29 +168,75 @@ def mesh_cols(mesh, srid: int) -> tuple[list, list]:
 # -- one case -----------------------------------------------------------------------------------
 def bench_case(conn, dsn: str, n_target: int, *, repeat: int,
                keep_case_dir: Path | None = None) -> dict:
-    import triangle
+    """One case through steps 1-3 as ``collar`` runs it, each stage beside its same-run baseline.
 
+    The recipe: build the case, load it (beside a bare COPY), queue the run, let one worker pass
+    do it (observed, not changed), then time the baselines on the very data the worker used:
+    Triangle alone, the z projection in memory, Dijkstra, a bare COPY out and in.
+    """
     import collar.db.runs as q
-    from collar.db.borders import load_borders_file
-    from collar.db.meshes import load_mesh
-    from collar.db.results import run_row
-    from collar.triangulate import CollarInput, triangulate_transition
-    from collar.worker import process_run
-    from collar_testing.cases import make_case, write_case
 
     name = f"bench{n_target}"
+    case, out = _make_case(name, n_target, keep_case_dir)
+    out["load"] = _load_case(conn, case, name)
+    t = time.perf_counter()
+    run_id = q.build_transition(conn, f"{name}_hr", f"{name}_lr", eps_strategy="none")
+    queue_s = time.perf_counter() - t
+    wp = _worker_pass(conn, dsn, run_id)
+    wt, counts = wp.row["timings"], wp.row["counts"]
+    step1 = _step1_record(wt, counts, queue_s)
+    tri, mesh = _cdt_stage_beside_triangle(_collar_input(wp.data), float(wt["triangulate_s"]), repeat)
+    proj_base_s, proj_max_dev = _projection_baseline(conn, run_id, case, wp.data, repeat)
+    dij_s = _dijkstra_baseline(mesh)
+    fetch_base_s = _fetch_baseline(conn, wp.data)
+    write_base_s = _write_baseline(conn, wp.write_kwargs)
+    drop_tables(conn, "bench_hp", "bench_hf", "bench_lp", "bench_lf", "bench_fh", "bench_tp", "bench_tf")
+
+    fetch_s, tri_s, blend_s, check_s = (float(wt[k]) for k in ("fetch_s", "triangulate_s", "blend_s", "check_s"))
+    checks = wp.row["report"]["checks"]
+    out.update({
+        "counts": {k: int(counts[k]) for k in ("hr_collar_vertices", "hr_collar_faces", "lr_imported_faces",
+                                          "lr_imported_vertices", "lr_vertices_in_zone_c")},
+        "step1": {**step1, "baseline_in_memory_lookup_s": proj_base_s,
+                  "project_ratio": step1["project_s"] / proj_base_s,
+                  "baseline_max_abs_dz_vs_sql": proj_max_dev},
+        "fetch": {"s": fetch_s, "baseline_copy_out_hr_rows_s": fetch_base_s},
+        "triangulate": {"worker_s": tri_s, **tri},
+        "blend": {"s": blend_s, "baseline_dijkstra_s": dij_s, "ratio": blend_s / dij_s},
+        "checks": {"s": check_s, "failed": [c["name"] for c in checks if c.get("passed") is False], "n": len(checks)},
+        "write": {"s": wp.write_s, "baseline_bare_copy_s": write_base_s, "ratio": wp.write_s / write_base_s,
+                  "transition_vertices": int(counts["transition_vertices"]),
+                  "transition_faces": int(counts["transition_faces"])},
+        "worker_wall_s": wp.wall_s,
+        "worker_unaccounted_s": wp.wall_s - fetch_s - tri_s - blend_s - check_s - wp.write_s,
+        "steps_1_3_s": step1["wall_s"] + fetch_s + tri_s + blend_s,
+    })
+    _drop_case(conn, run_id, name)
+    return out
+
+
+def _make_case(name: str, n_target: int, keep_case_dir: Path | None):
+    """The case on the Minnesota DEM, and its record (sizes, spacings, seconds to build)."""
+    from collar_testing.cases import make_case, write_case
+
     t = time.perf_counter()
     case = make_case(DEM, hr_vertices_target=n_target, name=name)
     make_case_s = time.perf_counter() - t
     if keep_case_dir is not None:
         write_case(case, keep_case_dir / name)
     hr, lr = case.hr, case.lr
-    out: dict = {"case": {"name": name, "hr_vertices": hr.n_vertices, "hr_faces": hr.n_faces,
-                          "hr_cell_m": case.meta["hr"]["cell"], "lr_vertices": lr.n_vertices,
-                          "lr_faces": lr.n_faces, "lr_spacing_m": case.meta["lr"]["spacing"],
-                          "make_case_s": make_case_s}}
+    return case, {"case": {"name": name, "hr_vertices": hr.n_vertices, "hr_faces": hr.n_faces,
+                           "hr_cell_m": case.meta["hr"]["cell"], "lr_vertices": lr.n_vertices,
+                           "lr_faces": lr.n_faces, "lr_spacing_m": case.meta["lr"]["spacing"],
+                           "make_case_s": make_case_s}}
 
-    # ---- load (HR + LR + borders, as `collar load` does) vs bare binary COPY of the same rows --
+
+def _load_case(conn, case, name: str) -> dict:
+    """HR + LR + borders loaded as ``collar load`` does, beside a bare binary COPY of the same rows."""
+    from collar.db.borders import load_borders_file
+    from collar.db.meshes import load_mesh
+
+    hr, lr = case.hr, case.lr
     t = time.perf_counter()
     load_mesh(conn, "hr", hr, f"{name}_hr", srid=SRID, replace=True, cascade=True)
     load_hr_s = time.perf_counter() - t
@@ -205,68 +252,86 @@ def bench_case(conn, dsn: str, n_target: int, *, repeat: int,
     base_load = bare_copy_in(conn, {"bench_hp": hp, "bench_hf": hf, "bench_lp": lp, "bench_lf": lf})
     del hp, hf, lp, lf
     load_s = load_hr_s + load_lr_s + load_borders_s
-    out["load"] = {"s": load_s, "hr_s": load_hr_s, "lr_s": load_lr_s, "borders_s": load_borders_s,
-                   "vertices_per_s": (hr.n_vertices + lr.n_vertices) / load_s,
-                   "baseline_bare_copy_s": base_load, "ratio": load_s / base_load}
+    return {"s": load_s, "hr_s": load_hr_s, "lr_s": load_lr_s, "borders_s": load_borders_s,
+            "vertices_per_s": (hr.n_vertices + lr.n_vertices) / load_s,
+            "baseline_bare_copy_s": base_load, "ratio": load_s / base_load}
 
-    # ---- queue; step 1 (SQL) runs under the worker's claim and records classify_s / project_s --
-    t = time.perf_counter()
-    run_id = q.build_transition(conn, f"{name}_hr", f"{name}_lr", eps_strategy="none")
-    queue_wall = time.perf_counter() - t
 
-    # ---- worker pass: step 1, fetch, triangulate, blend, checks, write (observed, not changed) --
+@dataclass
+class _WorkerPass:
+    row: dict  # the run's row after the pass (status, timings, counts, report)
+    wall_s: float
+    data: object  # the step-1 data the worker fetched (collar.db.runs.fetch_step_one)
+    write_kwargs: dict  # what write_results was given
+    write_s: float
+
+
+def _worker_pass(conn, dsn: str, run_id: int) -> _WorkerPass:
+    """One worker pass over the queued run, exactly as ``collar worker`` does it: step 1 under the
+    claim, fetch, triangulate, blend, checks, write. ``write_results`` and ``fetch_step_one`` are
+    observed (their input kept for the baselines), not changed."""
+    import collar.db.runs as q
+    import collar.worker as worker_mod
+    from collar.db.results import run_row
+
     run = q.claim(conn, "bench-worker", run_id)
     assert run is not None
     write_calls: list = []
+    fetched: dict = {}
+    orig_fetch = q.fetch_step_one
+
+    def fetch_keep(*a, **k):
+        fetched["data"] = orig_fetch(*a, **k)
+        return fetched["data"]
+
     # No heartbeat during the bench: with the 5 s default, a heartbeat that fires while
     # write_results holds the run row FOR UPDATE deadlocks with its ATTACH PARTITION (which
     # locks model.runs through the foreign key) -- the 1M write takes ~15 s. Reported as a bug.
-    import collar.worker as worker_mod
-
     heartbeat_s, worker_mod.HEARTBEAT_S = worker_mod.HEARTBEAT_S, 3600.0
     t = time.perf_counter()
     with observe(q, "write_results", write_calls):
-        # keep the fetched step-1 data for the baselines (same arrays the worker used)
-        orig_fetch = q.fetch_step_one
-        box: dict = {}
-
-        def fetch_keep(*a, **k):
-            box["data"] = orig_fetch(*a, **k)
-            return box["data"]
-
         q.fetch_step_one = fetch_keep
         try:
-            ok = process_run(dsn, run, "bench-worker")
+            ok = worker_mod.process_run(dsn, run, "bench-worker")
         finally:
             q.fetch_step_one = orig_fetch
-    worker_wall = time.perf_counter() - t
+    wall_s = time.perf_counter() - t
     worker_mod.HEARTBEAT_S = heartbeat_s
     conn.commit()
     row = run_row(conn, run_id)
     if not ok or row["status"] != "done":
         raise RuntimeError(f"run {run_id} did not finish: {row['status']} {row.get('error')}")
-    wt = row["timings"]
-    counts = row["counts"]
-    n_proj = int(counts["hr_collar_vertices"]) + int(counts["lr_vertices_in_zone_c"])
-    step1_rec = {"run_id": run_id, "queue_s": queue_wall, "wall_s": float(wt["classify_s"]) + float(wt["project_s"]),
-                 "classify_s": float(wt["classify_s"]), "project_s": float(wt["project_s"]),
-                 "projected_points": n_proj, "project_points_per_s": n_proj / float(wt["project_s"])}
-    write_s = write_calls[-1][2]
-    checks = row["report"]["checks"]
-    failed = [c["name"] for c in checks if c.get("passed") is False]
+    return _WorkerPass(row, wall_s, fetched["data"], write_calls[-1][1], write_calls[-1][2])
 
-    # ---- baselines on the same data ---------------------------------------------------------
-    data = box["data"]
-    inp = CollarInput(hr_xyz=data.hr_xyz, hr_id=data.hr_vertex_id, hr_z_low=data.hr_z_low,
-                      lr_xyz=data.lr_xyz, lr_id=data.lr_vertex_id, lr_z_high=data.lr_z_high,
-                      lr_faces=data.lr_faces, inner_loops=data.inner_loops, outer_loop=data.outer_loop)
-    # the CDT stage again, in this process, on the same input (the worker may run steps 2-4 in a
-    # child process, where its Triangle call cannot be observed); Triangle's input is taken here
-    extra = max(1, repeat - 1)
-    cdt_samples = [float(wt["triangulate_s"])]
+
+def _step1_record(wt: dict, counts: dict, queue_s: float) -> dict:
+    """Step 1 as the worker recorded it (classify, project) and its projection rate."""
+    n_proj = int(counts["hr_collar_vertices"]) + int(counts["lr_vertices_in_zone_c"])
+    classify_s, project_s = float(wt["classify_s"]), float(wt["project_s"])
+    return {"queue_s": queue_s, "wall_s": classify_s + project_s, "classify_s": classify_s,
+            "project_s": project_s, "projected_points": n_proj, "project_points_per_s": n_proj / project_s}
+
+
+def _collar_input(data):
+    """The fetched step-1 data as step 2's input (the same arrays the worker used)."""
+    from collar.triangulate import CollarInput
+
+    return CollarInput(hr_xyz=data.hr_xyz, hr_id=data.hr_vertex_id, hr_z_low=data.hr_z_low,
+                       lr_xyz=data.lr_xyz, lr_id=data.lr_vertex_id, lr_z_high=data.lr_z_high,
+                       lr_faces=data.lr_faces, inner_loops=data.inner_loops, outer_loop=data.outer_loop)
+
+
+def _cdt_stage_beside_triangle(inp, worker_triangulate_s: float, repeat: int):
+    """The CDT stage re-timed in this process on the same input (the worker may run steps 2-4 in a
+    child process, where its Triangle call cannot be observed), Triangle's input taken from it and
+    Triangle timed alone on that. Returns the triangulate record and the stage's mesh."""
+    import triangle
+
+    from collar.triangulate import triangulate_transition
+
+    cdt_samples = [worker_triangulate_s]
     tri_inside = []
-    tri_in = None
-    for _ in range(extra):
+    for _ in range(max(1, repeat - 1)):
         calls: list = []
         gc.collect()
         with observe(triangle, "triangulate", calls):
@@ -280,8 +345,21 @@ def bench_case(conn, dsn: str, n_target: int, *, repeat: int,
     tri_alone_s, n_tri = triangle_alone(tri_in, repeat)
     if n_tri != len(mesh.faces):
         raise RuntimeError(f"Triangle alone gave {n_tri} triangles, the CDT stage {len(mesh.faces)}")
+    return {"cdt_stage_median_s": cdt_s, "cdt_samples_s": cdt_samples,
+            "triangle_inside_stage_s": statistics.median(tri_inside),
+            "triangle_calls_per_stage": n_calls,
+            "triangle_alone_s": tri_alone_s,
+            "triangle_points": int(len(tri_in["vertices"])), "triangle_segments": int(len(tri_in["segments"])),
+            "triangle_holes": int(len(tri_in.get("holes", []))), "triangles": n_tri,
+            "cdt_over_triangle": cdt_s / tri_alone_s}, mesh
 
-    # z projection in memory: HR collar vertices over the LR faces, LR zone-C vertices over HR faces
+
+def _projection_baseline(conn, run_id: int, case, data, repeat: int) -> tuple[float, float]:
+    """Step 1's z projection done in memory: HR collar vertices over the LR faces, LR zone-C
+    vertices over the HR zone-C faces. Returns (median seconds, max |dz| against the SQL's z_low)."""
+    import collar.db.runs as q
+
+    hr, lr = case.hr, case.lr
     lr_tri = lr.vertices[lr.faces]
     hr_ids = data.hr_vertex_id
     zc_lr = np.isfinite(data.lr_z_high)
@@ -294,76 +372,48 @@ def bench_case(conn, dsn: str, n_target: int, *, repeat: int,
 
     proj_base_s, _ = _median_time(proj, 1 if hr.n_vertices > 300_000 else repeat)
     zl = z_lookup_numpy(hr.vertices[hr_ids, :2], lr_tri)
-    proj_max_dev = float(np.nanmax(np.abs(zl - data.hr_z_low)))
+    return proj_base_s, float(np.nanmax(np.abs(zl - data.hr_z_low)))
 
-    dij_s = _dijkstra_baseline(mesh)
 
-    # fetch baseline: COPY out of the same rows and columns from bare tables
-    from collar.db.bulk import copy_out_stream as copy_out  # the baseline: a plain binary COPY TO
-    base_fetch = bare_copy_in(conn, {
-        "bench_fh": [("vertex_id", "int8", hr_ids), ("x", "float8", data.hr_xyz[:, 0]), ("y", "float8", data.hr_xyz[:, 1]),
-                     ("z", "float8", data.hr_xyz[:, 2]), ("z_low", "float8", data.hr_z_low)]})
-    del base_fetch
+def _fetch_baseline(conn, data) -> float:
+    """A plain binary COPY TO of the fetched HR rows and columns, out of a bare table."""
+    from collar.db.bulk import copy_out_stream as copy_out
+
+    cols = [("vertex_id", "int8", data.hr_vertex_id), ("x", "float8", data.hr_xyz[:, 0]),
+            ("y", "float8", data.hr_xyz[:, 1]), ("z", "float8", data.hr_xyz[:, 2]), ("z_low", "float8", data.hr_z_low)]
+    bare_copy_in(conn, {"bench_fh": cols})
     t = time.perf_counter()
     copy_out(conn, "SELECT vertex_id, x, y, z, z_low FROM bench_fh", [("id", "int8"), ("x", "float8"), ("y", "float8"),
                                                                       ("z", "float8"), ("z_low", "float8")])
-    fetch_base_s = time.perf_counter() - t
+    return time.perf_counter() - t
 
-    # write baseline: the same transition rows, binary COPY into bare tables
-    wkw = write_calls[-1][1]
+
+def _write_baseline(conn, wkw: dict) -> float:
+    """The transition rows the worker wrote, binary COPY into bare tables (no registry, index, key)."""
     from collar.db.geometry import pointz_ewkb, trianglez_ewkb
 
-    def write_base() -> float:
-        v, fc = wkw["vertices"], wkw["faces"]
-        nv, nf = len(v["x"]), len(fc)
-        xyz = np.column_stack([v["x"], v["y"], v["z"]])
-        cols = [("run_id", "int8", np.zeros(nv, np.int64)), ("vertex_id", "int4", np.arange(nv))]
-        cols += [(k, "float8", v[k]) for k in ("x", "y", "z", "z_low", "z_high", "dz", "d_n", "lambda", "eps")]
-        cols += [("origin", "int2", v["origin"]), ("source_vertex_id", "int4", v["source_vertex_id"]),
-                 ("geom", "bytes", pointz_ewkb(xyz, SRID))]
-        fcols = [("run_id", "int8", np.zeros(nf, np.int64)), ("face_id", "int4", np.arange(nf)),
-                 ("v1", "int4", fc[:, 0]), ("v2", "int4", fc[:, 1]), ("v3", "int4", fc[:, 2]),
-                 ("geom", "bytes", trianglez_ewkb(xyz.take(fc, axis=0), SRID))]
-        t0 = time.perf_counter()
-        bare_copy_in(conn, {"bench_tp": [(("lambda_" if c == "lambda" else c), k, a) for c, k, a in cols],
-                             "bench_tf": fcols})
-        return time.perf_counter() - t0
+    v, fc = wkw["vertices"], wkw["faces"]
+    nv, nf = len(v["x"]), len(fc)
+    xyz = np.column_stack([v["x"], v["y"], v["z"]])
+    cols = [("run_id", "int8", np.zeros(nv, np.int64)), ("vertex_id", "int4", np.arange(nv))]
+    cols += [(k, "float8", v[k]) for k in ("x", "y", "z", "z_low", "z_high", "dz", "d_n", "lambda", "eps")]
+    cols += [("origin", "int2", v["origin"]), ("source_vertex_id", "int4", v["source_vertex_id"]),
+             ("geom", "bytes", pointz_ewkb(xyz, SRID))]
+    fcols = [("run_id", "int8", np.zeros(nf, np.int64)), ("face_id", "int4", np.arange(nf)),
+             ("v1", "int4", fc[:, 0]), ("v2", "int4", fc[:, 1]), ("v3", "int4", fc[:, 2]),
+             ("geom", "bytes", trianglez_ewkb(xyz.take(fc, axis=0), SRID))]
+    t0 = time.perf_counter()
+    bare_copy_in(conn, {"bench_tp": [(("lambda_" if c == "lambda" else c), k, a) for c, k, a in cols],
+                        "bench_tf": fcols})
+    return time.perf_counter() - t0
 
-    write_base_s = write_base()
-    drop_tables(conn, "bench_hp", "bench_hf", "bench_lp", "bench_lf", "bench_fh", "bench_tp", "bench_tf")
 
-    fetch_s, tri_s, blend_s = float(wt["fetch_s"]), float(wt["triangulate_s"]), float(wt["blend_s"])
-    steps13 = step1_rec["wall_s"] + fetch_s + tri_s + blend_s
-    out.update({
-        "counts": {k: int(counts[k]) for k in ("hr_collar_vertices", "hr_collar_faces", "lr_imported_faces",
-                                          "lr_imported_vertices", "lr_vertices_in_zone_c")},
-        "step1": {**{k: v for k, v in step1_rec.items() if k != "run_id"},
-                  "baseline_in_memory_lookup_s": proj_base_s,
-                  "project_ratio": step1_rec["project_s"] / proj_base_s,
-                  "baseline_max_abs_dz_vs_sql": proj_max_dev},
-        "fetch": {"s": fetch_s, "baseline_copy_out_hr_rows_s": fetch_base_s},
-        "triangulate": {"worker_s": tri_s, "cdt_stage_median_s": cdt_s, "cdt_samples_s": cdt_samples,
-                        "triangle_inside_stage_s": statistics.median(tri_inside),
-                        "triangle_calls_per_stage": n_calls,
-                        "triangle_alone_s": tri_alone_s,
-                        "triangle_points": int(len(tri_in["vertices"])), "triangle_segments": int(len(tri_in["segments"])),
-                        "triangle_holes": int(len(tri_in.get("holes", []))), "triangles": n_tri,
-                        "cdt_over_triangle": cdt_s / tri_alone_s},
-        "blend": {"s": blend_s, "baseline_dijkstra_s": dij_s, "ratio": blend_s / dij_s},
-        "checks": {"s": float(wt["check_s"]), "failed": failed, "n": len(checks)},
-        "write": {"s": write_s, "baseline_bare_copy_s": write_base_s, "ratio": write_s / write_base_s,
-                  "transition_vertices": int(row["counts"]["transition_vertices"]),
-                  "transition_faces": int(row["counts"]["transition_faces"])},
-        "worker_wall_s": worker_wall,
-        "worker_unaccounted_s": worker_wall - fetch_s - tri_s - blend_s - float(wt["check_s"]) - write_s,
-        "steps_1_3_s": steps13,
-    })
-    # clean up the models and the run (the cases are rebuilt each time)
+def _drop_case(conn, run_id: int, name: str) -> None:
+    """The run and both models go (the cases are rebuilt each time)."""
     conn.execute("SELECT model.delete_run(%s)", (run_id,))
     conn.execute("SELECT model.drop_model('hr', %s)", (f"{name}_hr",))
     conn.execute("SELECT model.drop_model('lr', %s)", (f"{name}_lr",))
     conn.commit()
-    return out
 
 
 def run(dsn: str, sizes=(10_000, 100_000, 1_000_000)) -> dict:

@@ -91,75 +91,89 @@ def measure_error(orig_v, orig_f, simp_v, simp_f, eps=None) -> ErrorReport:
     ov = orig_v - c
     sv = simp_v - c
     scale = max(1.0, float(np.ptp(ov[:, 0])), float(np.ptp(ov[:, 1])), float(np.ptp(ov[:, 2])))
-    ox, oy, oz = ov[:, 0], ov[:, 1], ov[:, 2]
-    sx, sy, sz = sv[:, 0], sv[:, 1], sv[:, 2]
-
-    excess = []
-    dzs = []
-    n_out = 0
-    # 1. original vertices (used ones) in the simplified TIN
-    ou = np.unique(orig_f)
-    zs, _, ins = _tin_eval(sx, sy, sz, simp_f, ox[ou], oy[ou])
-    d = np.abs(zs - oz[ou])[ins]
-    excess.append(d - eps[ou][ins])
-    dzs.append(d)
-    n_out += int((~ins).sum())
-    # 2. simplified vertices in the original TIN
-    su = np.unique(simp_f)
-    zo, eo, ins = _tin_eval(ox, oy, oz, orig_f, sx[su], sy[su], extra=eps)
-    d = np.abs(sz[su] - zo)[ins]
-    excess.append(d - eo[ins])
-    dzs.append(d)
-    n_out += int((~ins).sum())
-    # 3. crossings of original edges with simplified edges (STRtree buckets, numpy math)
-    eo_ = _unique_edges(orig_f)
-    es_ = _unique_edges(simp_f)
-    ncross = 0
-    if len(es_) and len(eo_):
-        lo = linestrings(np.stack([ov[eo_[:, 0], :2], ov[eo_[:, 1], :2]], axis=1))
-        ls = linestrings(np.stack([sv[es_[:, 0], :2], sv[es_[:, 1], :2]], axis=1))
-        tree = STRtree(lo)
-        for chunk in range(0, len(ls), 200_000):
-            qi, oi = tree.query(ls[chunk : chunk + 200_000], predicate="intersects")
-            qi = qi + chunk
-            a = ov[eo_[oi, 0]]
-            b = ov[eo_[oi, 1]]
-            p = sv[es_[qi, 0]]
-            q = sv[es_[qi, 1]]
-            # proper crossings only, from orientations (well conditioned): a and b strictly on
-            # opposite sides of line pq, p and q strictly on opposite sides of line ab. Touching
-            # and collinear pairs meet at vertices, which steps 1-2 evaluated already.
-            def orient(o, d, x):
-                return (d[:, 0] - o[:, 0]) * (x[:, 1] - o[:, 1]) - (d[:, 1] - o[:, 1]) * (x[:, 0] - o[:, 0])
-            oa = orient(p, q, a)
-            ob = orient(p, q, b)
-            op = orient(a, b, p)
-            oq = orient(a, b, q)
-            lr = np.hypot(*(b[:, :2] - a[:, :2]).T)
-            lq = np.hypot(*(q[:, :2] - p[:, :2]).T)
-            noise = 1e-13 * scale
-            ok = ((np.abs(oa) > noise * lq) & (np.abs(ob) > noise * lq) & (np.sign(oa) != np.sign(ob))
-                  & (np.abs(op) > noise * lr) & (np.abs(oq) > noise * lr) & (np.sign(op) != np.sign(oq)))
-            t = np.clip(oa[ok] / (oa[ok] - ob[ok]), 0, 1)
-            u = np.clip(op[ok] / (op[ok] - oq[ok]), 0, 1)
-            ea = eps[eo_[oi[ok], 0]]
-            eb = eps[eo_[oi[ok], 1]]
-            z_o = a[ok, 2] + t * (b[ok, 2] - a[ok, 2])
-            z_s = p[ok, 2] + u * (q[ok, 2] - p[ok, 2])
-            d = np.abs(z_s - z_o)
-            excess.append(d - (ea + t * (eb - ea)))
-            dzs.append(d)
-            ncross += int(ok.sum())
-    ex = np.concatenate(excess)
-    dz = np.concatenate(dzs)
+    # 1. original vertices (used ones) in the simplified TIN; 2. simplified vertices in the original
+    ex1, dz1, out1 = _vertices_on(ov, orig_f, sv, simp_f, eps, simplified_in_original=False)
+    ex2, dz2, out2 = _vertices_on(ov, orig_f, sv, simp_f, eps, simplified_in_original=True)
+    # 3. crossings of original edges with simplified edges
+    ex3, dz3, ncross = _crossing_corners(ov, orig_f, sv, simp_f, eps, scale)
+    ex = np.concatenate([ex1, ex2, *ex3])
+    dz = np.concatenate([dz1, dz2, *dz3])
     return ErrorReport(
         max_excess=float(ex.max()) if len(ex) else 0.0,
         max_abs_dz=float(dz.max()) if len(dz) else 0.0,
         n_points=int(len(ex)),
         n_crossings=ncross,
-        n_outside=n_out,
+        n_outside=out1 + out2,
         scale=scale,
     )
+
+
+def _vertices_on(ov, orig_f, sv, simp_f, eps, *, simplified_in_original: bool):
+    """Corners at the vertices of one TIN, evaluated on the other: (excess, |dz|, number outside).
+
+    ``eps`` lives on the original vertices: read directly there, interpolated at simplified ones."""
+    if simplified_in_original:
+        su = np.unique(simp_f)
+        zo, eo, ins = _tin_eval(ov[:, 0], ov[:, 1], ov[:, 2], orig_f, sv[su, 0], sv[su, 1], extra=eps)
+        d = np.abs(sv[su, 2] - zo)[ins]
+        return d - eo[ins], d, int((~ins).sum())
+    ou = np.unique(orig_f)
+    zs, _, ins = _tin_eval(sv[:, 0], sv[:, 1], sv[:, 2], simp_f, ov[ou, 0], ov[ou, 1])
+    d = np.abs(zs - ov[ou, 2])[ins]
+    return d - eps[ou][ins], d, int((~ins).sum())
+
+
+def _crossing_corners(ov, orig_f, sv, simp_f, eps, scale):
+    """Corners where original edges properly cross simplified edges (STRtree buckets of 200k query
+    edges, numpy math): (excess chunks, |dz| chunks, number of crossings)."""
+    eo_ = _unique_edges(orig_f)
+    es_ = _unique_edges(simp_f)
+    excess, dzs, ncross = [], [], 0
+    if not (len(es_) and len(eo_)):
+        return excess, dzs, ncross
+    lo = linestrings(np.stack([ov[eo_[:, 0], :2], ov[eo_[:, 1], :2]], axis=1))
+    ls = linestrings(np.stack([sv[es_[:, 0], :2], sv[es_[:, 1], :2]], axis=1))
+    tree = STRtree(lo)
+    for chunk in range(0, len(ls), 200_000):
+        qi, oi = tree.query(ls[chunk : chunk + 200_000], predicate="intersects")
+        qi = qi + chunk
+        a = ov[eo_[oi, 0]]
+        b = ov[eo_[oi, 1]]
+        p = sv[es_[qi, 0]]
+        q = sv[es_[qi, 1]]
+        ok, oa, ob, op, oq = _proper_crossings(a, b, p, q, scale)
+        t = np.clip(oa[ok] / (oa[ok] - ob[ok]), 0, 1)
+        u = np.clip(op[ok] / (op[ok] - oq[ok]), 0, 1)
+        ea = eps[eo_[oi[ok], 0]]
+        eb = eps[eo_[oi[ok], 1]]
+        z_o = a[ok, 2] + t * (b[ok, 2] - a[ok, 2])
+        z_s = p[ok, 2] + u * (q[ok, 2] - p[ok, 2])
+        d = np.abs(z_s - z_o)
+        excess.append(d - (ea + t * (eb - ea)))
+        dzs.append(d)
+        ncross += int(ok.sum())
+    return excess, dzs, ncross
+
+
+def _proper_crossings(a, b, p, q, scale):
+    """Which segment pairs ab, pq cross properly, from orientations (well conditioned): a and b
+    strictly on opposite sides of line pq, p and q strictly on opposite sides of line ab. Touching
+    and collinear pairs meet at vertices, which the vertex corners evaluated already. Returns the
+    mask and the four orientations (a, b against pq; p, q against ab)."""
+
+    def orient(o, d, x):
+        return (d[:, 0] - o[:, 0]) * (x[:, 1] - o[:, 1]) - (d[:, 1] - o[:, 1]) * (x[:, 0] - o[:, 0])
+
+    oa = orient(p, q, a)
+    ob = orient(p, q, b)
+    op = orient(a, b, p)
+    oq = orient(a, b, q)
+    lr = np.hypot(*(b[:, :2] - a[:, :2]).T)
+    lq = np.hypot(*(q[:, :2] - p[:, :2]).T)
+    noise = 1e-13 * scale
+    ok = ((np.abs(oa) > noise * lq) & (np.abs(ob) > noise * lq) & (np.sign(oa) != np.sign(ob))
+          & (np.abs(op) > noise * lr) & (np.abs(oq) > noise * lr) & (np.sign(op) != np.sign(oq)))
+    return ok, oa, ob, op, oq
 
 
 def _euler(faces):

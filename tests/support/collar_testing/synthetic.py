@@ -151,24 +151,11 @@ def build_case(
     offset : (2,) floats
         Added to all coordinates, which are then rounded to mm.
     """
-    rng = np.random.default_rng(seed)
-    hr_z = hr_z or hr_z_default(0.5)
     off = np.asarray(offset, float)
-    outer = _ccw(np.asarray(outer, float))
-    inners = [_ccw(np.asarray(r, float)) for r in inners]
-    rings = [_densify(outer, h) if densify else outer] + [_densify(r, h) if densify else r for r in inners]
+    rings = _border_rings(outer, inners, h, densify)
     zone = shapely.Polygon(rings[0], rings[1:])
-    pts, hf, starts = _hr_mesh(rings, zone, h, jitter, rng, off)
-    in_obj = np.zeros(len(hf), bool)
-    cen = pts[hf].mean(axis=1)
-    for r in rings[1:]:
-        in_obj |= shapely.contains_xy(shapely.Polygon(r), cen[:, 0], cen[:, 1])
-    interior_obj = np.zeros(len(pts), bool)
-    interior_obj[hf[in_obj].ravel()] = True
-    interior_obj[: starts[-1]] = False  # border vertices keep the collar height
-    hz = hr_z(pts[:, 0], pts[:, 1])
-    hz = np.where(interior_obj, hz + object_z, hz)
-
+    pts, hf, starts = _hr_mesh(rings, zone, h, jitter, np.random.default_rng(seed), off)
+    in_obj, hz = _hr_heights(pts, hf, rings, starts, hr_z or hr_z_default(0.5), object_z)
     x0, y0, x1, y1 = shapely.Polygon(rings[0]).bounds
     if lr_origin is None:
         lr_origin = (x0 - lr_margin * lr_spacing - 0.137 * lr_spacing, y0 - lr_margin * lr_spacing - 0.291 * lr_spacing)
@@ -177,9 +164,66 @@ def build_case(
     # step 1: LR faces meeting zone C, buffered by tol.merge + tol.on_segment (2 mm) so the
     # boundary of R keeps clear of the outer border
     imported = shapely.intersects(shapely.polygons(lxy[lf]), zone.buffer(import_buffer))
+    p1 = _step_one(pts, hf[~in_obj], hz, lxy, lf, lzv, imported, zone)
 
-    # vertical projections (local frame: no precision games)
-    collar_f = hf[~in_obj]
+    def place(xy: np.ndarray) -> np.ndarray:
+        return np.round(xy + off, 3) if off.any() else xy.copy()
+
+    hr_xyz = np.column_stack([place(pts), hz])
+    lr_xyz = np.column_stack([place(lxy), lzv])
+    cv, used_lr = p1.collar_vertices, p1.used_lr
+    loops = [p1.remap[np.arange(s, e)] for s, e in zip(starts[:-1], starts[1:])]
+    inp = CollarInput(
+        hr_xyz=hr_xyz[cv], hr_id=cv.astype(np.int64) + 1000, hr_z_low=p1.z_low,
+        lr_xyz=lr_xyz[used_lr], lr_id=used_lr.astype(np.int64) + 1, lr_z_high=p1.z_high,
+        lr_faces=p1.lremap[lf[imported]], inner_loops=loops[1:], outer_loop=loops[0],
+    )
+    return SyntheticCase(
+        inp=inp, hr_xyz=hr_xyz, hr_faces=hf, hr_collar=cv, hr_collar_faces=p1.remap[hf[~in_obj]],
+        lr_xyz=lr_xyz, lr_faces=lf, lr_imported=imported,
+        outer_xy=hr_xyz[cv[loops[0]], :2], inner_xy=[hr_xyz[cv[lp], :2] for lp in loops[1:]],
+        offset=off, h=h,
+    )
+
+
+def _border_rings(outer: np.ndarray, inners: list[np.ndarray], h: float, densify: bool) -> list[np.ndarray]:
+    """The outer ring, then the inner ones: CCW, densified to ``h`` unless told not to."""
+    rings = [_ccw(np.asarray(outer, float))] + [_ccw(np.asarray(r, float)) for r in inners]
+    return [_densify(r, h) for r in rings] if densify else rings
+
+
+def _hr_heights(pts: np.ndarray, hf: np.ndarray, rings: list[np.ndarray], starts: np.ndarray, hr_z: ZFunc,
+                object_z: float) -> tuple[np.ndarray, np.ndarray]:
+    """Which HR faces are the object's (centroid inside an inner ring), and the HR heights: the
+    ground ``hr_z``, raised by ``object_z`` at the object's interior vertices (border vertices keep
+    the collar height)."""
+    in_obj = np.zeros(len(hf), bool)
+    cen = pts[hf].mean(axis=1)
+    for r in rings[1:]:
+        in_obj |= shapely.contains_xy(shapely.Polygon(r), cen[:, 0], cen[:, 1])
+    interior_obj = np.zeros(len(pts), bool)
+    interior_obj[hf[in_obj].ravel()] = True
+    interior_obj[: starts[-1]] = False
+    hz = hr_z(pts[:, 0], pts[:, 1])
+    return in_obj, np.where(interior_obj, hz + object_z, hz)
+
+
+@dataclass
+class _StepOne:
+    """What step 1 makes of the synthetic meshes: the collar's HR vertices and the imported LR ones
+    (with their re-numberings), and the vertical projections between the two surfaces."""
+
+    collar_vertices: np.ndarray  # HR vertices of the collar faces
+    remap: np.ndarray  # HR vertex -> collar vertex index (-1 none)
+    z_low: np.ndarray  # LR height under each collar vertex
+    used_lr: np.ndarray  # LR vertices of the imported faces
+    lremap: np.ndarray  # LR vertex -> imported vertex index (-1 none)
+    z_high: np.ndarray  # HR height over each imported LR vertex (NaN outside zone C)
+
+
+def _step_one(pts: np.ndarray, collar_f: np.ndarray, hz: np.ndarray, lxy: np.ndarray, lf: np.ndarray,
+              lzv: np.ndarray, imported: np.ndarray, zone: shapely.Polygon) -> _StepOne:
+    """The vertical projections of step 1, in the local frame (no precision games)."""
     cv = np.unique(collar_f.ravel())
     remap = np.full(len(pts), -1, np.int64)
     remap[cv] = np.arange(len(cv))
@@ -192,24 +236,7 @@ def build_case(
     z_high = np.asarray(LinearTriInterpolator(Triangulation(pts[:, 0], pts[:, 1], collar_f), hz)(
         ul[:, 0], ul[:, 1]).filled(np.nan))
     z_high = np.where(shapely.covers(zone, shapely.points(ul)), z_high, np.nan)
-
-    def place(xy: np.ndarray) -> np.ndarray:
-        return np.round(xy + off, 3) if off.any() else xy.copy()
-
-    hr_xyz = np.column_stack([place(pts), hz])
-    lr_xyz = np.column_stack([place(lxy), lzv])
-    loops = [remap[np.arange(s, e)] for s, e in zip(starts[:-1], starts[1:])]
-    inp = CollarInput(
-        hr_xyz=hr_xyz[cv], hr_id=cv.astype(np.int64) + 1000, hr_z_low=z_low,
-        lr_xyz=lr_xyz[used_lr], lr_id=used_lr.astype(np.int64) + 1, lr_z_high=z_high,
-        lr_faces=lremap[lf[imported]], inner_loops=loops[1:], outer_loop=loops[0],
-    )
-    return SyntheticCase(
-        inp=inp, hr_xyz=hr_xyz, hr_faces=hf, hr_collar=cv, hr_collar_faces=remap[collar_f],
-        lr_xyz=lr_xyz, lr_faces=lf, lr_imported=imported,
-        outer_xy=hr_xyz[cv[loops[0]], :2], inner_xy=[hr_xyz[cv[lp], :2] for lp in loops[1:]],
-        offset=off, h=h,
-    )
+    return _StepOne(cv, remap, z_low, used_lr, lremap, z_high)
 
 
 def _hr_mesh(rings: list[np.ndarray], zone: shapely.Polygon, h: float, jitter: float,

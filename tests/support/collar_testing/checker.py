@@ -128,7 +128,9 @@ def _crossing_corners(ov, orig_f, sv, simp_f, eps, scale):
     edges, numpy math): (excess chunks, |dz| chunks, number of crossings)."""
     eo_ = _unique_edges(orig_f)
     es_ = _unique_edges(simp_f)
-    excess, dzs, ncross = [], [], 0
+    excess: list[np.ndarray] = []
+    dzs: list[np.ndarray] = []
+    ncross = 0
     if not (len(es_) and len(eo_)):
         return excess, dzs, ncross
     lo = linestrings(np.stack([ov[eo_[:, 0], :2], ov[eo_[:, 1], :2]], axis=1))

@@ -106,24 +106,7 @@ def read_geojson(source: str | Path | dict, tol: Tolerance = DEFAULT, *, srid: i
         Not GeoJSON, a feature without a role, two outer borders, no inner border, a geometry
         other than LineString / Polygon, an open LineString.
     """
-    label = "GeoJSON"
-    if isinstance(source, dict):
-        obj = source
-        label = str(source.get("name") or label)
-    else:
-        text = str(source)
-        if isinstance(source, str) and text.lstrip().startswith("{"):
-            raw = text
-        else:
-            label = str(source)
-            try:
-                raw = Path(source).read_text(encoding="utf-8")
-            except OSError as exc:
-                raise BorderError(f"cannot read border file {label}: {exc.strerror or exc}") from None
-        try:
-            obj = json.loads(raw)
-        except json.JSONDecodeError as exc:
-            raise BorderError(f"{label} is not GeoJSON (JSON error: {exc.msg} at line {exc.lineno})") from None
+    obj, label = _load_json(source)
     if not isinstance(obj, dict) or obj.get("type") != "FeatureCollection" or not isinstance(obj.get("features"), list):
         raise BorderError(
             f"{label} is not a GeoJSON FeatureCollection",
@@ -132,40 +115,69 @@ def read_geojson(source: str | Path | dict, tol: Tolerance = DEFAULT, *, srid: i
     _check_crs(label, obj.get("crs"), srid)
     inners: list[DrawnBorder] = []
     outers: list[DrawnBorder] = []
-    auto_outer = _is_auto(obj.get("outer"))
     for i, feat in enumerate(obj["features"]):
-        where = f"{label} feature {i}"
-        if not isinstance(feat, dict) or feat.get("type") != "Feature":
-            raise BorderError(f"{where} is not a GeoJSON Feature")
-        if feat.get("id") is not None:  # e.g. a layer's primary key (collar.db.borders.read_layer)
-            where = f"{label} feature {feat['id']}"
-        props = feat.get("properties") or {}
-        if not isinstance(props, dict):
-            raise BorderError(f"{where}: 'properties' is not an object")
-        role = props.get("role")
-        if not isinstance(role, str) or role.strip().lower() not in ("inner", "outer"):
-            raise BorderError(
-                f"{where} has no valid 'role' property (got {role!r})",
-                hint="give every border feature role = 'inner' or 'outer'",
-            )
-        role = role.strip().lower()
-        geom = feat.get("geometry")
-        if role == "outer" and (geom is None or _is_auto(props.get("auto")) or _is_auto(props.get("outer"))):
-            outers.append(DrawnBorder("outer", np.empty((0, 2)), where, auto=True))
-            continue
-        if not isinstance(geom, dict):
-            raise BorderError(f"{where} ({role}) has no geometry")
-        for part, coords in _parts(geom, where, role):
-            (inners if role == "inner" else outers).append(_drawn(role, coords, part, tol))
+        role, drawn = _feature_borders(feat, f"{label} feature {i}", label, tol)
+        (inners if role == "inner" else outers).extend(drawn)
+    return inners + [_the_outer_border(outers, bool(inners), label, auto=_is_auto(obj.get("outer")))]
+
+
+def _load_json(source: str | Path | dict) -> tuple[Any, str]:
+    """The parsed GeoJSON and the label messages call it by (its file, its name, or "GeoJSON")."""
+    if isinstance(source, dict):
+        return source, str(source.get("name") or "GeoJSON")
+    label = "GeoJSON"
+    text = str(source)
+    if isinstance(source, str) and text.lstrip().startswith("{"):
+        raw = text
+    else:
+        label = str(source)
+        try:
+            raw = Path(source).read_text(encoding="utf-8")
+        except OSError as exc:
+            raise BorderError(f"cannot read border file {label}: {exc.strerror or exc}") from None
+    try:
+        return json.loads(raw), label
+    except json.JSONDecodeError as exc:
+        raise BorderError(f"{label} is not GeoJSON (JSON error: {exc.msg} at line {exc.lineno})") from None
+
+
+def _feature_borders(feat: Any, where: str, label: str, tol: Tolerance) -> tuple[str, list[DrawnBorder]]:
+    """The role of one feature and the drawn borders it holds (one per part; an automatic outer
+    border when it says so or has no geometry)."""
+    if not isinstance(feat, dict) or feat.get("type") != "Feature":
+        raise BorderError(f"{where} is not a GeoJSON Feature")
+    if feat.get("id") is not None:  # e.g. a layer's primary key (collar.db.borders.read_layer)
+        where = f"{label} feature {feat['id']}"
+    props = feat.get("properties") or {}
+    if not isinstance(props, dict):
+        raise BorderError(f"{where}: 'properties' is not an object")
+    role = props.get("role")
+    if not isinstance(role, str) or role.strip().lower() not in ("inner", "outer"):
+        raise BorderError(
+            f"{where} has no valid 'role' property (got {role!r})",
+            hint="give every border feature role = 'inner' or 'outer'",
+        )
+    role = role.strip().lower()
+    geom = feat.get("geometry")
+    if role == "outer" and (geom is None or _is_auto(props.get("auto")) or _is_auto(props.get("outer"))):
+        return role, [DrawnBorder("outer", np.empty((0, 2)), where, auto=True)]
+    if not isinstance(geom, dict):
+        raise BorderError(f"{where} ({role}) has no geometry")
+    return role, [_drawn(role, coords, part, tol) for part, coords in _parts(geom, where, role)]
+
+
+def _the_outer_border(outers: list[DrawnBorder], has_inner: bool, label: str, *, auto: bool) -> DrawnBorder:
+    """The one outer border of a collection (automatic when none is drawn), once it is known to
+    have an inner border and at most one outer one."""
     if len(outers) > 1:
         raise BorderError(f"{label} has {len(outers)} outer borders; at most one is allowed")
-    if not inners:
+    if not has_inner:
         raise BorderError(f"{label} has no inner border", hint="add a feature with role = 'inner'")
     if not outers:
-        outers = [DrawnBorder("outer", np.empty((0, 2)), f"{label} (auto)", auto=True)]
-    elif auto_outer and not outers[0].auto:
+        return DrawnBorder("outer", np.empty((0, 2)), f"{label} (auto)", auto=True)
+    if auto and not outers[0].auto:
         raise BorderError(f"{label} says outer = auto but also has an outer feature")
-    return inners + outers
+    return outers[0]
 
 
 def _parts(geom: dict, where: str, role: str) -> list[tuple[str, np.ndarray]]:

@@ -569,91 +569,164 @@ def _split_lr_edges_at_outer_border(inp: CollarInput, fr: _Frame, le: _LrEdges, 
     made, exactly on the LR edge, however close to a border vertex: the LR surface outside the
     border keeps every edge's trace (the cost is a short border edge, see the module docstring).
     """
-    n, n_keep = fr.n, lv.n_keep
-    outer = fr.outer
-    L = len(outer)
     r_seg, r_s, r_p, pre, pre_seg, pre_s = _ring_with_lr_vertices(fr, lv)
+    m = len(le.edges)
+    ends = [lv.pidx[le.edges[:, 0]], lv.pidx[le.edges[:, 1]]]
+    out = _Splits([np.arange(m), np.arange(m)], [np.zeros(m), np.ones(m)], ends, r_seg, r_s, r_p,
+                  np.zeros((0, 3)), np.zeros(0))
+    pairs = _lr_edges_beside_chain(fr, le, lv, pre, tol)
+    if pairs is None:
+        return out
+    _route_through_chain_vertices(out, pairs, pre)
+    cr = _proper_crossings(pairs)
+    if cr is None:
+        return out
+    cr = _snap_crossings_to_chain_vertices(out, pairs, cr, pre, tol)
+    _make_crossings(out, inp, fr, le, lv, cr, pre_seg, pre_s)
+    return out
+
+
+@dataclass
+class _EdgeChainPairs:
+    """LR edges beside segments of the outer chain (within ``tol.on_segment``), one row per pair:
+    edge ``ei`` from ``a`` to ``b``, chain segment ``kj`` from ``p`` to ``q``, how far a chain
+    vertex may stand in for a crossing on that edge (``reach``), each chain end's distance to the
+    edge and parameter along it, and whether it lies on the edge's interior within reach."""
+
+    ei: NDArray[np.int64]
+    kj: NDArray[np.int64]
+    a: NDArray[np.float64]
+    b: NDArray[np.float64]
+    p: NDArray[np.float64]
+    q: NDArray[np.float64]
+    reach: NDArray[np.float64]
+    dp: NDArray[np.float64]
+    tp: NDArray[np.float64]
+    dq: NDArray[np.float64]
+    tq: NDArray[np.float64]
+    on_p: NDArray[np.bool_]
+    on_q: NDArray[np.bool_]
+
+
+def _lr_edges_beside_chain(fr: _Frame, le: _LrEdges, lv: _LrVertices, pre: np.ndarray,
+                           tol: Tolerance) -> _EdgeChainPairs | None:
+    """Pairs of LR edges and chain segments (chain segment k: ``pre[k] -> pre[k+1]``) that come
+    within ``tol.on_segment`` of each other; None if there are none."""
     pre_xy = np.vstack([fr.hxy, fr.lxy[lv.keep]])[pre]
-    ca, cb = pre_xy, np.roll(pre_xy, -1, axis=0)  # chain segment k: pre[k] -> pre[k+1]
+    ca, cb = pre_xy, np.roll(pre_xy, -1, axis=0)
     edges = le.edges
     # edges at their original position, but those of a vertex merged outside (where the LR is flat)
     # move with it: the constraint pieces are drawn from there
-    lxy = np.where(lv.moved[:, None], fr.hxy[np.clip(lv.pidx, 0, n - 1)], fr.lxy)
+    lxy = np.where(lv.moved[:, None], fr.hxy[np.clip(lv.pidx, 0, fr.n - 1)], fr.lxy)
     ea, eb = lxy[edges[:, 0]], lxy[edges[:, 1]]
     # a chain vertex may stand in for a crossing only this close to the edge: the height that
     # counts as none (as a length, ~1e-9 of the site) — a larger move could cross a neighbouring
     # edge of the same LR vertex, and on bent LR it changes heights (fr.free / bend)
     with np.errstate(divide="ignore"):
         reach = np.minimum(fr.free / le.bend, fr.free)
-    e_seg = [np.arange(len(edges)), np.arange(len(edges))]
-    e_t = [np.zeros(len(edges)), np.ones(len(edges))]
-    e_p = [lv.pidx[edges[:, 0]], lv.pidx[edges[:, 1]]]
-    out = _Splits(e_seg, e_t, e_p, r_seg, r_s, r_p, np.zeros((0, 3)), np.zeros(0))
     tree = shapely.STRtree(shapely.linestrings(np.stack([ca, cb], axis=1)))
     ei, kj = tree.query(shapely.linestrings(np.stack([ea, eb], axis=1)), predicate="dwithin", distance=tol.on_segment)
     if len(ei) == 0:
-        return out
+        return None
     a, b, p, q = ea[ei], eb[ei], ca[kj], cb[kj]
     rch = reach[ei]
-    # chain vertices lying on the edge's interior, where routing the edge through them is free
     dp, tp = _seg_point_dist(p, a, b)
     dq, tq = _seg_point_dist(q, a, b)
     on_p = (dp <= rch) & (tp > 0) & (tp < 1)
     on_q = (dq <= rch) & (tq > 0) & (tq < 1)
-    kn = (kj + 1) % len(pre)
-    for hit, tv, vid in [(on_p, tp, pre[kj]), (on_q, tq, pre[kn])]:
-        e_seg.append(ei[hit])
-        e_t.append(tv[hit])
-        e_p.append(vid[hit])
-    # proper crossings (strict signs: an edge ending on the chain or through a vertex has none)
+    return _EdgeChainPairs(ei, kj, a, b, p, q, rch, dp, tp, dq, tq, on_p, on_q)
+
+
+def _route_through_chain_vertices(out: _Splits, pairs: _EdgeChainPairs, pre: np.ndarray) -> None:
+    """Chain vertices lying on an edge's interior, where routing the edge through them is free,
+    split that edge."""
+    kn = (pairs.kj + 1) % len(pre)
+    for hit, tv, vid in [(pairs.on_p, pairs.tp, pre[pairs.kj]), (pairs.on_q, pairs.tq, pre[kn])]:
+        out.e_seg.append(pairs.ei[hit])
+        out.e_t.append(tv[hit])
+        out.e_p.append(vid[hit])
+
+
+@dataclass
+class _Crossings:
+    """Proper crossings of LR edges with chain segments: the pair rows they come from
+    (``sel``, a mask or index into the pairs), the edge, the chain segment, the parameters along
+    the edge (``t``) and along the chain segment (``s``), and the point."""
+
+    sel: np.ndarray
+    edge: NDArray[np.int64]
+    seg: NDArray[np.int64]
+    t: NDArray[np.float64]
+    s: NDArray[np.float64]
+    xy: NDArray[np.float64]
+
+
+def _proper_crossings(pairs: _EdgeChainPairs) -> _Crossings | None:
+    """The pairs that cross properly (strict signs: an edge ending on the chain or through a vertex
+    has none, nor one already routed through a chain vertex of the pair); None if none do."""
+    a, b, p, q = pairs.a, pairs.b, pairs.p, pairs.q
     c1, c2 = _cross(a, b, p), _cross(a, b, q)
     c3, c4 = _cross(p, q, a), _cross(p, q, b)
     proper = (np.sign(c1) * np.sign(c2) < 0) & (np.sign(c3) * np.sign(c4) < 0)
-    proper &= ~(on_p | on_q)
+    proper &= ~(pairs.on_p | pairs.on_q)
     if not proper.any():
-        return out
-    ci, ck = ei[proper], kj[proper]
+        return None
     t = c3[proper] / (c3[proper] - c4[proper])
     s = c1[proper] / (c1[proper] - c2[proper])
-    # a crossing a hair from a chain vertex is that vertex, where the LR surface allows it
     xy = a[proper] + t[:, None] * (b[proper] - a[proper])
-    dp_, dq_ = dp[proper], dq[proper]
-    near_p = (np.hypot(*(xy - p[proper]).T) <= tol.merge) & (dp_ <= rch[proper])
-    near_q = (np.hypot(*(xy - q[proper]).T) <= tol.merge) & (dq_ <= rch[proper]) & ~near_p
-    # an edge already routed through a chain vertex crosses nowhere else within tol.merge of it
-    touched = {(int(e), int(v)) for e, v in zip(np.concatenate(e_seg[2:]), np.concatenate(e_p[2:]))}
+    return _Crossings(proper, pairs.ei[proper], pairs.kj[proper], t, s, xy)
+
+
+def _snap_crossings_to_chain_vertices(out: _Splits, pairs: _EdgeChainPairs, cr: _Crossings, pre: np.ndarray,
+                                      tol: Tolerance) -> _Crossings:
+    """A crossing a hair (``tol.merge``) from a chain vertex is that vertex, where the LR surface
+    allows it (within reach); an edge already routed through a chain vertex crosses nowhere else
+    within ``tol.merge`` of it. Splits the edges at the snapped ones; returns the crossings left."""
+    sel, ci, ck, xy = cr.sel, cr.edge, cr.seg, cr.xy
+    p, q, rch = pairs.p[sel], pairs.q[sel], pairs.reach[sel]
+    near_p = (np.hypot(*(xy - p).T) <= tol.merge) & (pairs.dp[sel] <= rch)
+    near_q = (np.hypot(*(xy - q).T) <= tol.merge) & (pairs.dq[sel] <= rch) & ~near_p
+    touched = {(int(e), int(v)) for e, v in zip(np.concatenate(out.e_seg[2:]), np.concatenate(out.e_p[2:]))}
     vp, vq = pre[ck], pre[(ck + 1) % len(pre)]
     dup = np.array([((int(e), int(u)) in touched and dpp <= tol.merge) or ((int(e), int(w)) in touched and dqq <= tol.merge)
-                    for e, u, w, dpp, dqq in zip(ci, vp, vq, np.hypot(*(xy - p[proper]).T), np.hypot(*(xy - q[proper]).T))],
+                    for e, u, w, dpp, dqq in zip(ci, vp, vq, np.hypot(*(xy - p).T), np.hypot(*(xy - q).T))],
                    dtype=bool) if touched else np.zeros(len(ci), bool)
     snap = near_p | near_q
-    e_seg.append(ci[snap & ~dup])
-    e_t.append(t[snap & ~dup])
-    e_p.append(np.where(near_p, vp, vq)[snap & ~dup])
+    out.e_seg.append(ci[snap & ~dup])
+    out.e_t.append(cr.t[snap & ~dup])
+    out.e_p.append(np.where(near_p, vp, vq)[snap & ~dup])
     new = ~snap & ~dup
-    ci, ck, t, s = ci[new], ck[new], t[new], s[new]
-    la, lb = edges[ci, 0], edges[ci, 1]
+    return _Crossings(np.flatnonzero(sel)[new], ci[new], ck[new], cr.t[new], cr.s[new], xy[new])
+
+
+def _make_crossings(out: _Splits, inp: CollarInput, fr: _Frame, le: _LrEdges, lv: _LrVertices, cr: _Crossings,
+                    pre_seg: np.ndarray, pre_s: np.ndarray) -> None:
+    """New points where LR edges cross the outer border: exactly on the LR edge in original
+    coordinates (LR height), numbered after the HR and kept LR points, placed on the ring by
+    segment and parameter, with the HR border edge's height there as their ``z_high``."""
+    ci, ck, t, s = cr.edge, cr.seg, cr.t, cr.s
+    la, lb = le.edges[ci, 0], le.edges[ci, 1]
     oa, ob = inp.lr_xyz[la].copy(), inp.lr_xyz[lb].copy()
     for o, li in ((oa, la), (ob, lb)):  # a moved end: at its HR vertex, with the LR height there
         mv = lv.moved[li]
         o[mv, :2] = inp.hr_xyz[lv.pidx[li[mv]], :2]
         o[mv, 2] = inp.hr_z_low[lv.pidx[li[mv]]]
     cxyz = oa + t[:, None] * (ob - oa)  # original coordinates, on the LR edge
-    cid = n + n_keep + np.arange(len(ci))
+    cid = fr.n + lv.n_keep + np.arange(len(ci))
     # the ring parameter of a crossing: on ring segment pre_seg[k], between pre_s[k] and the next
+    n_pre, L = len(pre_seg), len(fr.outer)
     s0 = pre_s[ck]
-    s1 = np.where(pre_seg[(ck + 1) % len(pre)] == pre_seg[ck], pre_s[(ck + 1) % len(pre)], 1.0)
+    s1 = np.where(pre_seg[(ck + 1) % n_pre] == pre_seg[ck], pre_s[(ck + 1) % n_pre], 1.0)
     rs = s0 + s * (s1 - s0)
     seg = pre_seg[ck]
-    ha, hb = inp.hr_xyz[outer[seg], 2], inp.hr_xyz[outer[(seg + 1) % L], 2]
-    e_seg.append(ci)
-    e_t.append(t)
-    e_p.append(cid)
-    r_seg.append(seg)
-    r_s.append(rs)
-    r_p.append(cid)
+    ha, hb = inp.hr_xyz[fr.outer[seg], 2], inp.hr_xyz[fr.outer[(seg + 1) % L], 2]
+    out.e_seg.append(ci)
+    out.e_t.append(t)
+    out.e_p.append(cid)
+    out.r_seg.append(seg)
+    out.r_s.append(rs)
+    out.r_p.append(cid)
     out.cross_xyz, out.cross_zh = cxyz, ha + rs * (hb - ha)
-    return out
 
 
 def _outer_chain(sp: _Splits) -> NDArray[np.int64]:

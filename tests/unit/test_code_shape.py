@@ -402,8 +402,11 @@ def test_worker_sql_rule_catches_sql():
             conn.execute("UPDATE model.runs SET status = 'done' WHERE id = %s", (run_id,))
             q = f"delete from model.runs where id = {run_id}"
             return "select id from model.runs"
+        def g(cur, xyz):
+            cur.copy("COPY model.run_vertices FROM STDIN (FORMAT BINARY)")
+            return xyz.copy()
     ''')
-    assert [h.split(":")[0] for h in sql_in(src)] == ["line 2", "line 6", "line 6", "line 7", "line 8"]
+    assert [h.split(":")[0] for h in sql_in(src)] == ["line 2", "line 6", "line 6", "line 7", "line 8", "line 10"]
 
 
 @pytest.mark.parametrize("rel", [WORKER, "tests/unit/test_code_shape.py"])

@@ -380,7 +380,9 @@ def make_case(
     seed: int = 0,
     name: str | None = None,
 ) -> Case:
-    """Build an HR/LR/borders case from a DEM.
+    """Build an HR/LR/borders case from a DEM. Long because it documents its twenty keyword
+    arguments here, where callers look; the body is the recipe of the module docstring, one line
+    per step (plan, ground grid, carve, misregister, outer border, LR, describe).
 
     Lengths are in the DEM's units (metres for the shared DEMs). Defaults that are ``None`` scale
     with the DEM cell size ``c``.

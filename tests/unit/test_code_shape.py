@@ -414,3 +414,28 @@ def test_checkers_parse_real_files(rel):
     """The checkers run on real files without error (a syntax they cannot read would hide offences)."""
     src = (REPO / rel).read_text(encoding="utf-8")
     assert functions(src) and isinstance(blanket_suppressions(src), list)
+
+
+def census() -> str:
+    """The counts of the shape rules, for a closing note: ``python tests/unit/test_code_shape.py``."""
+    long = [(_rel(p), f) for p in _py_files(*LENGTH_ROOTS) for f in functions(p.read_text(encoding="utf-8"))
+            if f.length > MAX_LINES]
+    noqa = [tok for p in _py_files(*SOURCE_ROOTS)
+            for tok in tokenize.generate_tokens(io.StringIO(p.read_text(encoding="utf-8")).readline)
+            if tok.type == tokenize.COMMENT and _NOQA.search(tok.string)]
+    blanket = [hit for p in _py_files(*SOURCE_ROOTS) for hit in blanket_suppressions(p.read_text(encoding="utf-8"))]
+    lines = [f"functions over {MAX_LINES} lines: {len(long)} "
+             f"({sum(not f.reason for _, f in long)} without a reason, "
+             f"{sum((r, f.qualname) in PENDING_IN_OTHER_BRANCHES for r, f in long)} pending in other branches)"]
+    lines += [f"  {f.length:4d} {r}::{f.qualname}{'  [Long because]' if f.reason else ''}"
+              for r, f in sorted(long, key=lambda rf: -rf[1].length)]
+    uses = _all_private_uses()
+    lines.append(f"private cross-module uses: {len(uses)}")
+    lines += [f"  {rel} {hit}" for rel, hit in uses]
+    lines.append(f"noqa comments: {len(noqa)} ({len(blanket)} blanket noqa / type: ignore)")
+    lines.append(f"SQL in {WORKER}: {len(sql_in((REPO / WORKER).read_text(encoding='utf-8')))}")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    print(census())

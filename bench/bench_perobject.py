@@ -1,6 +1,6 @@
 """Per-object benchmark (issue 7): a terrain loaded once, then ``collar run --lr-model`` per object.
 
-Shape of a case of size N (HR collar vertices): the HR patch of :func:`collar.samples.make_case`
+Shape of a case of size N (HR collar vertices): the HR patch of :func:`collar_testing.cases.make_case`
 on the Minnesota DEM, and an LR TIN of 10·N faces (capped at 10.04 M, the national-terrain shape
 of the issue: 1 M collar vertices against 10 M LR faces) on the case's 5 m LR lattice, extended
 far beyond the DEM (heights clamped at its edge). Every stage is measured beside a baseline taken

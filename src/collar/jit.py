@@ -1,7 +1,7 @@
 """numba for the step-4 kernels, optional, with its machine code compiled ahead.
 
-Why ahead: compiling the step-4 kernels costs tens of seconds of CPU (DESIGN §7: ~30 s on the
-first demo of a fresh install). ``cache=True`` keeps the machine code on disk (in
+Why ahead: compiling the step-4 kernels costs tens of seconds of CPU (docs/design.md §7: ~30 s
+on the first demo of a fresh install). ``cache=True`` keeps the machine code on disk (in
 ``__pycache__`` next to the sources, or numba's per-user cache directory when that is not
 writable, or ``NUMBA_CACHE_DIR``), so only the very first process pays. ``python -m
 collar.jit`` pays it at install time instead: ``make venv`` and the Docker image run it, so a

@@ -16,6 +16,11 @@ once over the repository and once over a snippet that breaks it, so each test is
   privates are their own business and are not checked.
 * **noqa / type: ignore name what they silence**: ``# noqa`` and ``# type: ignore`` without a
   code silence everything on the line, now and for every later mistake on it.
+* **the geometry core knows no database**: only ``collar.db.*`` and the modules that join the
+  steps to it (``DATABASE_AWARE``: worker, api, cli, oneshot) import ``collar.db``, psycopg,
+  SQLAlchemy or GeoAlchemy2, at module level or inside a function.
+* **design citations resolve**: every ``docs/design.md §N`` in code, SQL and docs names a section
+  that exists, and no comment cites a design document the repository does not hold (``DESIGN §N``).
 * **the worker holds no SQL**: ``collar/worker.py`` has no SQL string literals (docstrings aside)
   and sends no statement itself (``execute`` / ``executemany`` / ``psycopg.sql``);
   queries live in ``collar/db/`` (procrastinate's worker, likewise, calls its manager).
@@ -24,6 +29,7 @@ once over the repository and once over a snippet that breaks it, so each test is
 from __future__ import annotations
 
 import ast
+import functools
 import io
 import re
 import textwrap
@@ -206,7 +212,7 @@ def _private_module_home(module: str) -> str | None:
 def private_imports(source: str, importer: str, modules: set[str], tops: set[str]) -> list[str]:
     """Imports (and attribute uses) of first-party private names by module ``importer``."""
     out: list[str] = []
-    is_package = importer in {m for m in modules if any(x.startswith(m + ".") for x in modules)}
+    is_package = any(m.startswith(importer + ".") for m in modules)
     bound: dict[str, str] = {}  # local name -> first-party module it refers to
 
     def first_party(mod: str) -> bool:
@@ -258,6 +264,7 @@ def private_imports(source: str, importer: str, modules: set[str], tops: set[str
     return out
 
 
+@functools.cache
 def _all_private_uses() -> list[tuple[str, str]]:
     """(file, "line N: what") of every private use in the repository."""
     modules, tops = _first_party()
@@ -409,6 +416,113 @@ def test_worker_sql_rule_catches_sql():
     assert [h.split(":")[0] for h in sql_in(src)] == ["line 2", "line 6", "line 6", "line 7", "line 8", "line 10"]
 
 
+# ------------------------------------------------------------------------------------------------
+# rule 5: the geometry core knows no database
+# ------------------------------------------------------------------------------------------------
+#: the modules of collar that may know the database besides collar.db.* (docs/design.md §6)
+DATABASE_AWARE = {"collar.worker", "collar.api", "collar.cli", "collar.oneshot"}
+_DATABASE_LIBS = ("collar.db", "psycopg", "sqlalchemy", "geoalchemy2")
+
+
+def database_imports(source: str) -> list[str]:
+    """Imports of the database layer or a database library, anywhere in a module."""
+    def is_db(mod: str) -> bool:
+        return any(mod == lib or mod.startswith(lib + ".") for lib in _DATABASE_LIBS)
+
+    out = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            out += [f"line {node.lineno}: import {a.name}" for a in node.names if is_db(a.name)]
+        elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+            if is_db(node.module):
+                out.append(f"line {node.lineno}: from {node.module} import ...")
+            else:
+                out += [f"line {node.lineno}: from {node.module} import {a.name}" for a in node.names
+                        if is_db(f"{node.module}.{a.name}")]
+    return out
+
+
+def test_geometry_core_knows_no_database():
+    offenders = []
+    for p in _py_files("src"):
+        mod = module_name(_rel(p))
+        if mod == "collar.db" or mod.startswith("collar.db.") or mod in DATABASE_AWARE:
+            continue
+        offenders += [f"{_rel(p)} {hit}" for hit in database_imports(p.read_text(encoding="utf-8"))]
+    assert not offenders, (
+        "database imports in the geometry core: pass arrays in and out, and let collar.db / the worker "
+        "do the database side:\n  " + "\n  ".join(offenders)
+    )
+
+
+def test_database_rule_catches_imports():
+    src = textwrap.dedent("""\
+        import numpy as np
+        from collar import db
+        from collar.db.runs import claim
+        def f():
+            import psycopg
+            import sqlalchemy.orm as orm
+            from geoalchemy2 import Geometry
+        from collar.mesh import TriMesh  # collar.db in a comment is fine
+    """)
+    assert database_imports(src) == ["line 2: from collar import db", "line 3: from collar.db.runs import ...",
+                                     "line 5: import psycopg", "line 6: import sqlalchemy.orm",
+                                     "line 7: from geoalchemy2 import ..."]
+
+
+# ------------------------------------------------------------------------------------------------
+# rule 6: design citations resolve
+# ------------------------------------------------------------------------------------------------
+DESIGN = "docs/design.md"
+CITING_ROOTS = ("src", "sql", "migrations", "tests", "bench")
+#: (file, citation) still unresolved on this branch because the file belongs to another branch
+PENDING_CITATIONS: dict[tuple[str, str], str] = {
+    ("src/collar/transition.py", "DESIGN §3"): "refine (transition.py): cite docs/design.md §3.2",
+}
+_CITATION = re.compile(r"(docs/design\.md|\bDESIGN(?:\.md)?)\s+§\s*(\d+(?:\.\d+)*)")
+
+
+def design_sections(design_text: str) -> set[str]:
+    """Section numbers of the design document's headings (``## 3. The four steps`` -> ``3``)."""
+    return {m.group(1) for m in re.finditer(r"^#{2,4}\s+(\d+(?:\.\d+)*)\.?\s", design_text, re.MULTILINE)}
+
+
+def unresolved_citations(text: str, sections: set[str]) -> list[str]:
+    out = []
+    for m in _CITATION.finditer(text):
+        doc, number = m.groups()
+        if doc != DESIGN or number not in sections:
+            out.append(f"{doc} §{number}")
+    return out
+
+
+def _citing_files() -> list[Path]:
+    files = [p for root in CITING_ROOTS for p in sorted((REPO / root).rglob("*"))
+             if p.suffix in {".py", ".sql", ".md"} and p.is_file() and "__pycache__" not in p.parts
+             and not any(part.startswith(".") or part.endswith(".egg-info") for part in p.relative_to(REPO).parts)]
+    files = [p for p in files if p != Path(__file__).resolve()]  # this file cites dangling ones on purpose
+    return files + [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
+
+
+def test_design_citations_resolve():
+    sections = design_sections((REPO / DESIGN).read_text(encoding="utf-8"))
+    assert {"2", "3.2", "5", "7"} <= sections  # the headings are found at all
+    found = {(_rel(p), c) for p in _citing_files() for c in unresolved_citations(p.read_text(encoding="utf-8"), sections)}
+    offenders = sorted(found - set(PENDING_CITATIONS))
+    assert not offenders, f"citations of sections {DESIGN} does not have (or of a document the repository lacks):\n  " + \
+        "\n  ".join(f"{rel}: {c}" for rel, c in offenders)
+    stale = sorted(set(PENDING_CITATIONS) - found)
+    assert not stale, "remove from PENDING_CITATIONS (tests/unit/test_code_shape.py): " + ", ".join(map(str, stale))
+
+
+def test_citation_rule_catches_dangling_ones():
+    sections = design_sections("# t\n\n## 3. Steps\n\n### 3.2 Step 2 — CDT\n\n## 5. Invariants\n")
+    assert sections == {"3", "3.2", "5"}
+    text = "see docs/design.md §3.2 and docs/design.md §5, not docs/design.md §9 nor DESIGN §7 or DESIGN.md §3"
+    assert unresolved_citations(text, sections) == ["docs/design.md §9", "DESIGN §7", "DESIGN.md §3"]
+
+
 @pytest.mark.parametrize("rel", [WORKER, "tests/unit/test_code_shape.py"])
 def test_checkers_parse_real_files(rel):
     """The checkers run on real files without error (a syntax they cannot read would hide offences)."""
@@ -434,6 +548,14 @@ def census() -> str:
     lines += [f"  {rel} {hit}" for rel, hit in uses]
     lines.append(f"noqa comments: {len(noqa)} ({len(blanket)} blanket noqa / type: ignore)")
     lines.append(f"SQL in {WORKER}: {len(sql_in((REPO / WORKER).read_text(encoding='utf-8')))}")
+    core = [p for p in _py_files("src") if not module_name(_rel(p)).startswith("collar.db")
+            and module_name(_rel(p)) not in DATABASE_AWARE | {"collar.db"}]
+    lines.append(f"database imports in the geometry core: "
+                 f"{sum(len(database_imports(p.read_text(encoding='utf-8'))) for p in core)}")
+    sections = design_sections((REPO / DESIGN).read_text(encoding="utf-8"))
+    cites = [(_rel(p), c) for p in _citing_files() for c in unresolved_citations(p.read_text(encoding="utf-8"), sections)]
+    lines.append(f"unresolved design citations: {len(cites)}")
+    lines += [f"  {rel}: {c}" for rel, c in cites]
     return "\n".join(lines)
 
 

@@ -16,14 +16,14 @@ once over the repository and once over a snippet that breaks it, so each test is
   privates are their own business and are not checked.
 * **noqa / type: ignore name what they silence**: ``# noqa`` and ``# type: ignore`` without a
   code silence everything on the line, now and for every later mistake on it.
+* **the worker holds no SQL**: ``collar/worker.py`` has no SQL string literals (docstrings aside)
+  and sends no statement itself (``execute`` / ``executemany`` / ``psycopg.sql``);
+  queries live in ``collar/db/`` (procrastinate's worker, likewise, calls its manager).
 * **the geometry core knows no database**: only ``collar.db.*`` and the modules that join the
   steps to it (``DATABASE_AWARE``: worker, api, cli, oneshot) import ``collar.db``, psycopg,
   SQLAlchemy or GeoAlchemy2, at module level or inside a function.
 * **design citations resolve**: every ``docs/design.md §N`` in code, SQL and docs names a section
   that exists, and no comment cites a design document the repository does not hold (``DESIGN §N``).
-* **the worker holds no SQL**: ``collar/worker.py`` has no SQL string literals (docstrings aside)
-  and sends no statement itself (``execute`` / ``executemany`` / ``psycopg.sql``);
-  queries live in ``collar/db/`` (procrastinate's worker, likewise, calls its manager).
 """
 
 from __future__ import annotations

@@ -183,7 +183,8 @@ def _parse(path: Path) -> plyfile.PlyData:
             f"{path}: PLY body is truncated or malformed ({exc})",
             hint="the file may have been cut off during transfer; export it again",
         ) from None
-    except (ValueError, EOFError) as exc:
+    except (ValueError, EOFError, OverflowError) as exc:
+        # OverflowError: an ASCII value that does not fit its declared type (a list count of 300 for uchar)
         raise PlyFormatError(f"{path}: PLY body is truncated or malformed ({exc})") from None
 
 

@@ -113,6 +113,14 @@ def test_truncated_binary_body(tmp_path: Path) -> None:
         read_ply(p)
 
 
+def test_ascii_value_too_large_for_its_type(tmp_path: Path) -> None:
+    p = tmp_path / "o.ply"
+    p.write_text("ply\nformat ascii 1.0\nelement vertex 0\nproperty double x\nproperty double y\nproperty double z\n"
+                 "element face 1\nproperty list uchar int vertex_indices\nend_header\n300\n")
+    with pytest.raises(PlyFormatError, match="truncated or malformed"):
+        read_ply(p)
+
+
 def test_nan_coordinates(tmp_path: Path) -> None:
     p = tmp_path / "n.ply"
     bad = GEO.copy()

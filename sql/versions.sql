@@ -347,3 +347,96 @@ BEGIN
 END $$;
 COMMENT ON FUNCTION model.apply_run(bigint) IS
   'Apply a finished run to its LR terrain as the next version (or mark a queued/running run to apply when it succeeds).';
+
+-- collar versions NAME --check: every version's TIN as stored. Two defects are looked for, in
+-- the faces some version added or removed only (the load is taken as loaded):
+--  * corner_mismatch: an added face whose corner columns (what step 1 and QGIS read) differ from
+--    the points its v1..v3 name (what the export and the worker read). _apply_run before
+--    3d69294 ("only seam LR vertices keep their id") wrote such versions: it kept the LR id of
+--    the transition's zone C vertices, whose blended heights were 0.51 m off on the two-object
+--    test case; the next run on such a version then left the LR by 0.225 m.
+--  * open_edges: a crack at a seam. The faces version v added minus the load faces it removed
+--    must have the same boundary chain (directed edges cancel in pairs), except on the load's own
+--    outer boundary, which a transition may split.
+CREATE OR REPLACE FUNCTION model._version_open_edges(lr_id bigint, v integer, OUT n bigint, OUT at text)
+LANGUAGE plpgsql STABLE AS $$
+BEGIN
+  WITH changed AS (  -- +1: added and alive in v; -1: a load face removed by v (the partial index)
+    SELECT f.v1, f.v2, f.v3, CASE WHEN f.born > 1 THEN 1 ELSE -1 END AS sign
+      FROM lr_model.faces f
+     WHERE f.model_id = lr_id AND (f.born > 1 OR f.died IS NOT NULL)
+       AND (f.born > 1 AND model._alive(f.born, f.died, v) OR f.born = 1 AND f.died <= v)
+  ), net AS (
+    SELECT least(e.a, e.b) AS lo, greatest(e.a, e.b) AS hi
+      FROM changed c CROSS JOIN LATERAL (VALUES (c.v1, c.v2), (c.v2, c.v3), (c.v3, c.v1)) e(a, b)
+     GROUP BY 1, 2 HAVING sum(c.sign * CASE WHEN e.a < e.b THEN 1 ELSE -1 END) <> 0
+  ), ends AS (
+    SELECT ST_Force2D(p.geom) AS p, ST_Force2D(q.geom) AS q
+      FROM net e JOIN lr_model.points p ON p.model_id = lr_id AND p.vertex_id = e.lo
+                 JOIN lr_model.points q ON q.model_id = lr_id AND q.vertex_id = e.hi
+  ), near AS (  -- load faces around those edges: the load's own boundary there (edges of one face)
+    SELECT DISTINCT f.face_id, f.v1, f.v2, f.v3
+      FROM ends e JOIN lr_model.faces f ON f.model_id = lr_id AND f.born = 1
+                                       AND f.geom && ST_Expand(ST_MakeLine(e.p, e.q), 0.001)
+  ), rim AS (
+    SELECT ST_MakeLine(ST_Force2D(p.geom), ST_Force2D(q.geom)) AS seg
+      FROM (SELECT least(e.a, e.b) AS lo, greatest(e.a, e.b) AS hi
+              FROM near c CROSS JOIN LATERAL (VALUES (c.v1, c.v2), (c.v2, c.v3), (c.v3, c.v1)) e(a, b)
+             GROUP BY 1, 2 HAVING count(*) = 1) r
+      JOIN lr_model.points p ON p.model_id = lr_id AND p.vertex_id = r.lo
+      JOIN lr_model.points q ON q.model_id = lr_id AND q.vertex_id = r.hi
+  )
+  -- 0.001: tol.on_segment (collar.tolerance, 1 mm), as collar.quality.check_seams
+  SELECT count(*), min(ST_AsText(e.p)) INTO n, at
+    FROM ends e
+   WHERE NOT EXISTS (SELECT 1 FROM rim s WHERE ST_DWithin(s.seg, e.p, 0.001) AND ST_DWithin(s.seg, e.q, 0.001));
+END $$;
+
+CREATE OR REPLACE FUNCTION model.check_versions(lr_model text)
+RETURNS TABLE (version integer, kind text, run_id bigint, n_faces bigint, corner_mismatch bigint, worst_dz float8,
+               open_edges bigint, at text, ok boolean, hint text)
+LANGUAGE plpgsql STABLE AS $$
+#variable_conflict use_column
+DECLARE
+  name text := (model._split_version(lr_model)).name;
+  lr_id bigint := model._model_id('lr', name);
+  vr record;
+  oe record;
+  last_ok integer := 1;
+BEGIN
+  FOR vr IN SELECT w.version, w.kind, w.run_id, w.n_faces FROM lr_model.versions w WHERE w.model_id = lr_id ORDER BY w.version
+  LOOP
+    version := vr.version; kind := vr.kind; run_id := vr.run_id; n_faces := vr.n_faces;
+    SELECT count(*), max(greatest(abs(f.az - a.z), abs(f.bz - b.z), abs(f.cz - c.z))),
+           min(ST_AsText(ST_Centroid(ST_Force2D(f.geom))))
+      INTO corner_mismatch, worst_dz, at
+      FROM lr_model.faces f
+      LEFT JOIN lr_model.points a ON a.model_id = f.model_id AND a.vertex_id = f.v1
+      LEFT JOIN lr_model.points b ON b.model_id = f.model_id AND b.vertex_id = f.v2
+      LEFT JOIN lr_model.points c ON c.model_id = f.model_id AND c.vertex_id = f.v3
+     WHERE f.model_id = lr_id AND (f.born > 1 OR f.died IS NOT NULL) AND f.born > 1 AND model._alive(f.born, f.died, vr.version)
+       AND (a.vertex_id IS NULL OR b.vertex_id IS NULL OR c.vertex_id IS NULL
+            OR greatest(a.born, b.born, c.born) > f.born
+            OR (f.ax, f.ay, f.az, f.bx, f.by, f.bz, f.cx, f.cy, f.cz)
+               IS DISTINCT FROM (a.x, a.y, a.z, b.x, b.y, b.z, c.x, c.y, c.z));
+    oe := model._version_open_edges(lr_id, vr.version);
+    open_edges := oe.n;
+    at := coalesce(at, oe.at);
+    ok := corner_mismatch = 0 AND open_edges = 0;
+    hint := CASE WHEN ok THEN NULL ELSE format(
+      'version %s is not a valid TIN: %s faces name points that are not at their corners (up to %s m), %s open edges at its seams, around %s. '
+      'Versions written by collar before the _apply_run seam fix (2026-12-15) look like this. Repair: make version %s the newest again '
+      '(collar revert %s --to %s; SQL: SELECT model.revert_model(%L, version => %s)), then apply the scans of the later versions again '
+      '(collar build --hr HR --lr %s --apply, or collar run ... --lr-model %s --apply).',
+      version, corner_mismatch, coalesce(round(worst_dz::numeric, 4)::text, '?'), open_edges, coalesce(at, '?'),
+      last_ok, name, last_ok, name, last_ok, name, name) END;
+    IF ok THEN
+      last_ok := version;
+    END IF;
+    RETURN NEXT;
+  END LOOP;
+END $$;
+COMMENT ON FUNCTION model.check_versions(text) IS
+$$Check every version of an LR terrain as stored: faces whose points are not at their corners
+(versions written before the _apply_run seam fix) and open edges at the seams. ok = false rows
+carry a hint naming the repair (revert to the last good version, apply again).$$;

@@ -27,7 +27,8 @@ from collar.errors import CollarError, InputError, RunFailedError
 Bind = sa.Engine | sa.Connection | psycopg.Connection
 
 __all__ = ["Bind", "metadata", "runs", "transition_points", "transition_faces", "lr_faces", "lr_versions",
-           "load_model", "load_borders", "build", "wait", "run_error", "apply_run", "versions", "revert", "integrated_view"]
+           "load_model", "load_borders", "build", "wait", "run_error", "apply_run", "versions", "check_versions", "revert",
+           "integrated_view"]
 
 metadata = sa.MetaData()
 
@@ -191,6 +192,13 @@ def versions(bind: Bind, lr_model: str) -> list[dict[str, Any]]:
     """The versions of LR terrain ``lr_model`` (``model.versions``), oldest first."""
     with _psycopg(bind) as conn:
         return db_versions.list_versions(conn, lr_model)
+
+
+def check_versions(bind: Bind, lr_model: str) -> list[dict[str, Any]]:
+    """Every version of ``lr_model`` checked as stored (``model.check_versions``): ``ok``, the faces
+    whose points are not at their corners, the open seam edges, and a repair ``hint`` when not ok."""
+    with _psycopg(bind) as conn:
+        return db_versions.check_versions(conn, lr_model)
 
 
 def revert(bind: Bind, lr_model: str, version: int) -> int:

@@ -375,17 +375,41 @@ def apply_cmd(run_id: int, dsn: str | None, data_dir: Path | None) -> None:
 
 @cli.command("versions")
 @click.argument("lr_name")
+@click.option("--check", is_flag=True,
+              help="Check every version's TIN as stored (points at their faces' corners, no open seam edge); "
+                   "exit 1 naming the bad versions and the repair.")
 @dsn_option
 @data_dir_option
-def versions_cmd(lr_name: str, dsn: str | None, data_dir: Path | None) -> None:
+def versions_cmd(lr_name: str, check: bool, dsn: str | None, data_dir: Path | None) -> None:
     """List the versions of an LR terrain (1 is the load; each apply or revert adds one)."""
     from collar import api
 
+    if check:
+        _check_versions(api.check_versions(_connect(dsn, data_dir), lr_name), lr_name)
+        return
     click.echo(f"{'version':>7}  {'kind':<6}  {'run':>5}  {'hr model':<16}  {'faces':>10}  {'added':>8}  {'removed':>8}  created")
     for v in api.versions(_connect(dsn, data_dir), lr_name):
         what = v["hr_model"] or (f"-> {v['reverted_to']}" if v["reverted_to"] else "")
         click.echo(f"{v['version']:>6}{'*' if v['newest'] else ' '}  {v['kind']:<6}  {v['run_id'] or '':>5}  {what:<16}  "
                    f"{v['n_faces']:>10}  {v['faces_added']:>8}  {v['faces_removed']:>8}  {v['created_at']:%Y-%m-%d %H:%M:%S}")
+
+
+def _check_versions(rows: list[dict], lr_name: str) -> None:
+    """Print ``collar versions --check``'s table; bad versions: their hints, then exit 1."""
+    click.echo(f"{'version':>7}  {'kind':<6}  {'run':>5}  {'faces':>10}  {'check':<5}  {'off corner':>10}  "
+               f"{'worst dz m':>10}  {'open edges':>10}  at")
+    for v in rows:
+        dz = f"{v['worst_dz']:.4f}" if v["worst_dz"] is not None else ""
+        click.echo(f"{v['version']:>7}  {v['kind']:<6}  {v['run_id'] or '':>5}  {v['n_faces']:>10}  "
+                   f"{'ok' if v['ok'] else 'BAD':<5}  {v['corner_mismatch']:>10}  {dz:>10}  {v['open_edges']:>10}  {v['at'] or ''}")
+    bad = [v for v in rows if not v["ok"]]
+    for v in bad:
+        click.echo(f"version {v['version']}: {v['hint']}")
+    if bad:
+        raise CollarError(f"{len(bad)} of the {len(rows)} versions of {lr_name} are not valid TINs: "
+                          + ", ".join(str(v["version"]) for v in bad),
+                          hint=f"revert to the last good version and apply again (see above); "
+                               f"{'the newest version is fine' if rows[-1]['ok'] else 'the newest version is one of them'}")
 
 
 @cli.command("revert")

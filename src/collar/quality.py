@@ -31,6 +31,8 @@ Indicators (:data:`INDICATORS`) measure quality; a failed one is a warning in th
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -72,6 +74,8 @@ __all__ = [
     "check_follows_lr",
     "check_density",
     "run_checks",
+    "TerrainObject",
+    "check_terrain",
 ]
 
 
@@ -973,3 +977,129 @@ def run_checks(
         for name in ("follows_hr_near_inner", "slope_follows_hr_near_inner", "follows_lr_near_outer", "density_grows_outward"):
             out.append(_result(name, None, None, None, note="no d_n given"))
     return out
+
+
+# --------------------------------------------------------------------------------------------
+# a whole terrain (many objects integrated one after another)
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TerrainObject:
+    """One object integrated into a terrain, as :func:`check_terrain` needs it.
+
+    Attributes
+    ----------
+    hr : TriMesh
+        The full HR scan (object and collar).
+    object_face : (mh,) bool
+        Its object faces (zone A): they must be in the terrain bit for bit.
+    outer_border_xy : (k, 2) float64
+        The outer border polygon: terrain faces meeting it may have been replaced.
+    n_inner_borders : int
+        Inner border loops of the object (holes it cut into the ground surface).
+    """
+
+    hr: TriMesh
+    object_face: np.ndarray
+    outer_border_xy: np.ndarray
+    n_inner_borders: int = 1
+
+
+def check_terrain(terrain: TriMesh, base: TriMesh, objects: Sequence[TerrainObject] = (), *,
+                  tol: Tolerance = DEFAULT) -> list[dict[str, Any]]:
+    """The invariants that hold for a terrain with objects integrated one run after another.
+
+    :func:`run_checks` needs one run's context (its zones, its transition); a terrain version
+    (``collar export lr dtm@N``) has none left, only its faces' ``part`` (0 LR, 1 transition,
+    2 HR object; none at all for the load). So the checks are stated against the loaded terrain
+    ``base`` (version 1) and the objects integrated so far, under the invariant names of
+    :data:`INVARIANTS` (so :func:`failed_invariants` applies):
+
+    - ``edges_manifold``, ``orientation_consistent`` on the whole terrain;
+    - ``seams_watertight``: the only boundary edges are ``base``'s outer boundary (or pieces of
+      it) and the HR scans' own open edges of object faces: no crack at any seam;
+    - ``zone_b_unchanged``: every LR face (part 0) is a face of ``base`` bit for bit, and every
+      face of ``base`` away from all outer borders (by more than ``tol.merge + tol.on_segment``,
+      the import buffer of step 1) is still there: far terrain untouched;
+    - ``zone_a_unchanged``: the object faces (part 2) are exactly the objects' faces, bit for bit;
+    - ``height_field_ccw``, ``height_field_no_overlap``: the ground (parts 0 and 1; an object
+      need not be a height field) is counter-clockwise in plan and covers no point twice;
+    - ``euler_characteristic`` of the ground: that of ``base`` less one per inner border.
+
+    Cost is that of the same checks in :func:`run_checks` on a mesh of the terrain's size plus
+    one sort of the LR faces' corner bytes.
+    """
+    part = np.asarray(terrain.face_data.get("part", np.zeros(terrain.n_faces, dtype=np.uint8)))
+    hr_all, obj_all = _merged_objects(objects)
+    edges = _EdgeTable(terrain.faces)
+    out = [
+        check_edges_manifold(terrain, edges=edges),
+        check_orientation(terrain, edges=edges),
+        check_seams(terrain, base, np.ones(base.n_faces, dtype=bool), hr_all, obj_all, tol, edges=edges),
+    ]
+    del edges
+    out.append(_terrain_lr_unchanged(terrain, part, base, objects, tol))
+    out.append(_terrain_objects_unchanged(terrain, part, hr_all, obj_all))
+    ground = np.asarray(terrain.faces, dtype=np.int64)[part != PART_HR]
+    ground_edges = _EdgeTable(ground)
+    holes = sum(o.n_inner_borders for o in objects)
+    base_chi = check_euler(base.faces, 0)["value"]
+    out += [check_ccw(terrain.vertices, ground, tol), check_no_overlap(terrain.vertices, ground, edges=ground_edges),
+            check_euler(ground, holes + 1 - base_chi, edges=ground_edges)]
+    return out
+
+
+def _merged_objects(objects: Sequence[TerrainObject]) -> tuple[TriMesh, NDArray[np.bool_]]:
+    """All HR scans as one mesh (vertex indices offset) and the object-face mask over it."""
+    verts, faces, masks, n = [np.zeros((0, 3))], [np.zeros((0, 3), dtype=np.int64)], [np.zeros(0, dtype=bool)], 0
+    for o in objects:
+        verts.append(np.asarray(o.hr.vertices, dtype=np.float64))
+        faces.append(np.asarray(o.hr.faces, dtype=np.int64) + n)
+        masks.append(np.asarray(o.object_face, dtype=bool))
+        n += o.hr.n_vertices
+    return TriMesh(np.vstack(verts), np.vstack(faces)), np.concatenate(masks)
+
+
+def _corner_rows(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(m,) opaque rows of each face's 9 float64 corner coordinates, in corner order (bit patterns)."""
+    c = np.ascontiguousarray(np.asarray(vertices, dtype=np.float64)[np.asarray(faces, dtype=np.int64)].reshape(-1, 9))
+    return c.view(np.dtype((np.void, 72))).ravel()
+
+
+def _terrain_lr_unchanged(terrain: TriMesh, part: np.ndarray, base: TriMesh, objects: Sequence[TerrainObject],
+                          tol: Tolerance) -> dict[str, Any]:
+    """``zone_b_unchanged`` of :func:`check_terrain`: LR faces are load faces, far load faces are kept."""
+    import shapely
+
+    lr_faces = np.asarray(terrain.faces)[part == PART_LR]
+    base_rows = _corner_rows(base.vertices, base.faces)
+    got = _corner_rows(terrain.vertices, lr_faces)
+    altered = ~np.isin(got, base_rows)
+    near = np.zeros(base.n_faces, dtype=bool)
+    if objects:
+        tris = shapely.polygons(np.asarray(base.vertices, dtype=np.float64)[np.asarray(base.faces)][:, :, :2])
+        for o in objects:
+            zone = shapely.Polygon(np.asarray(o.outer_border_xy, dtype=np.float64)).buffer(tol.merge + tol.on_segment)
+            near |= shapely.intersects(tris, zone)
+    lost = ~near & ~np.isin(base_rows, got)
+    at = None
+    if altered.any():
+        at = _face_at(terrain.vertices, lr_faces, int(np.flatnonzero(altered)[0]))
+    elif lost.any():
+        at = _face_at(base.vertices, base.faces, int(np.flatnonzero(lost)[0]))
+    return _result("zone_b_unchanged", not (altered.any() or lost.any()), int(altered.sum() + lost.sum()), 0,
+                   faces=len(lr_faces), altered=int(altered.sum()), far_faces=int((~near).sum()),
+                   far_faces_missing=int(lost.sum()), at=at)
+
+
+def _terrain_objects_unchanged(terrain: TriMesh, part: np.ndarray, hr_all: TriMesh, obj_all: np.ndarray) -> dict[str, Any]:
+    """``zone_a_unchanged`` of :func:`check_terrain`: the object faces are the objects' faces, bit for bit."""
+    got = _corner_rows(terrain.vertices, np.asarray(terrain.faces)[part == PART_HR])
+    want = _corner_rows(hr_all.vertices, np.asarray(hr_all.faces)[obj_all])
+    missing = ~np.isin(want, got)
+    extra = ~np.isin(got, want)
+    bad = int(missing.sum() + extra.sum()) + abs(len(got) - len(want))
+    at = _face_at(hr_all.vertices, hr_all.faces[obj_all], int(np.flatnonzero(missing)[0])) if missing.any() else None
+    return _result("zone_a_unchanged", bad == 0, bad, 0, faces=len(got), expected=len(want),
+                   missing=int(missing.sum()), at=at)

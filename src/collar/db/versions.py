@@ -1,4 +1,4 @@
-"""Terrain versions from Python: the thin callers of ``sql/versions.sql`` (apply, list, revert).
+"""Terrain versions from Python: the thin callers of ``sql/versions.sql`` (apply, list, revert, check).
 
 The SQL functions hold the logic (which faces a version adds and retires); these only translate
 their SQLSTATEs into collar's errors.
@@ -21,16 +21,27 @@ def apply_run(conn: psycopg.Connection, run_id: int) -> int | None:
 
 def list_versions(conn: psycopg.Connection, lr_model: str) -> list[dict[str, Any]]:
     """``model.versions``: one dict per version of ``lr_model``, oldest first."""
-    def query() -> list[dict[str, Any]]:
-        cur = conn.execute("SELECT * FROM model.versions(%s)", (lr_model,))
-        names = [d.name for d in cur.description or []]
-        return [dict(zip(names, r, strict=True)) for r in cur.fetchall()]
-    return _call(conn, query)
+    return _rows(conn, "SELECT * FROM model.versions(%s)", lr_model)
+
+
+def check_versions(conn: psycopg.Connection, lr_model: str) -> list[dict[str, Any]]:
+    """``model.check_versions``: one dict per version of ``lr_model`` with ``ok`` and, when not, the
+    defect (faces whose points are not at their corners, open seam edges) and a repair ``hint``."""
+    return _rows(conn, "SELECT * FROM model.check_versions(%s)", lr_model)
 
 
 def revert_model(conn: psycopg.Connection, lr_model: str, version: int) -> int:
     """``model.revert_model``: the number of the new version holding version ``version``'s content."""
     return int(_call(conn, lambda: scalar(conn, "SELECT model.revert_model(%s, version => %s)", (lr_model, version))))
+
+
+def _rows(conn: psycopg.Connection, query: str, lr_model: str) -> list[dict[str, Any]]:
+    """The rows of a set-returning function of one LR name, as dicts."""
+    def run() -> list[dict[str, Any]]:
+        cur = conn.execute(query, (lr_model,))
+        names = [d.name for d in cur.description or []]
+        return [dict(zip(names, r, strict=True)) for r in cur.fetchall()]
+    return _call(conn, run)
 
 
 def _call(conn: psycopg.Connection, query: Any) -> Any:

@@ -96,7 +96,7 @@ RETURNS TABLE (version integer, kind text, run_id bigint, hr_model text, reverte
                faces_removed bigint, points_added bigint, n_faces bigint, seconds float8, created_at timestamptz,
                newest boolean)
 LANGUAGE sql STABLE AS $$
-  SELECT v.version, v.kind, v.run_id, h.name, v.reverted_to, v.faces_added, v.faces_removed, v.points_added,
+  SELECT v.version, v.kind, v.run_id, coalesce(h.name, v.hr_model), v.reverted_to, v.faces_added, v.faces_removed, v.points_added,
          v.n_faces, v.seconds, v.created_at, v.version = max(v.version) OVER ()
     FROM lr_model.versions v
     LEFT JOIN model.runs r ON r.run_id = v.run_id
@@ -125,7 +125,9 @@ BEGIN
   IF hit.n > 0 THEN
     RAISE EXCEPTION 'the collar of run % overlaps object "%" applied by run % (terrain version %)', p_run_id,
         coalesce((SELECT h.name FROM model.runs o JOIN hr_model.models h ON h.model_id = o.hr_model_id
-                   WHERE o.run_id = hit.obj_run), '?'),
+                   WHERE o.run_id = hit.obj_run),
+                 (SELECT w.hr_model FROM lr_model.versions w WHERE w.model_id = r.lr_model_id AND w.run_id = hit.obj_run
+                   ORDER BY w.version LIMIT 1), '?'),
         hit.obj_run,
         (SELECT min(f.born) FROM lr_model.faces f WHERE f.model_id = r.lr_model_id AND f.run_id = hit.obj_run)
       USING ERRCODE = 'CL052',
@@ -251,9 +253,10 @@ BEGIN
   n_new_faces := n_new_faces + n_t;
 
   -- the version row first: the registry update below must not look like a load to models_version_one
-  INSERT INTO lr_model.versions (model_id, version, kind, run_id, faces_added, faces_removed, points_added, n_faces, seconds)
-  SELECT r.lr_model_id, v, 'apply', p_run_id, n_new_faces, n_killed, n_pts, m.n_faces - n_killed + n_new_faces,
-         extract(epoch FROM clock_timestamp() - t0)
+  INSERT INTO lr_model.versions (model_id, version, kind, run_id, hr_model, faces_added, faces_removed, points_added,
+                                 n_faces, seconds)
+  SELECT r.lr_model_id, v, 'apply', p_run_id, (SELECT h.name FROM hr_model.models h WHERE h.model_id = r.hr_model_id),
+         n_new_faces, n_killed, n_pts, m.n_faces - n_killed + n_new_faces, extract(epoch FROM clock_timestamp() - t0)
     FROM lr_model.models m WHERE m.model_id = r.lr_model_id;
   UPDATE lr_model.models m SET n_faces = m.n_faces - n_killed + n_new_faces, n_points = m.n_points + n_pts
    WHERE m.model_id = r.lr_model_id;
@@ -278,7 +281,7 @@ BEGIN
   IF target IS NULL THEN
     RAISE EXCEPTION 'revert_model needs a version' USING ERRCODE = '22023',
       DETAIL = 'version => N names the version whose content becomes the newest again.',
-      HINT = format('List versions with: SELECT * FROM model.versions(%L);', lr_model);
+      HINT = format('List versions with: collar versions %s (SQL: SELECT * FROM model.versions(%L))', lr_model, lr_model);
   END IF;
   PERFORM 1 FROM lr_model.models m WHERE m.model_id = lr_id FOR UPDATE;
   newest := model._newest_version(lr_id);
@@ -287,7 +290,7 @@ BEGIN
       USING ERRCODE = 'CL051',
             DETAIL = CASE WHEN target = newest THEN 'That version is already the newest.'
                           ELSE format('Its versions are 1 to %s.', newest) END,
-            HINT = format('List versions with: SELECT * FROM model.versions(%L);', lr_model);
+            HINT = format('List versions with: collar versions %s (SQL: SELECT * FROM model.versions(%L))', lr_model, lr_model);
   END IF;
   v := newest + 1;
   EXECUTE format('SELECT coalesce(max(face_id), -1) + 1 FROM lr_model.faces WHERE model_id = %s', lr_id) INTO base_fid;

@@ -80,7 +80,8 @@ lr_faces = sa.Table(
 lr_versions = sa.Table(
     "versions", metadata,
     sa.Column("model_id", sa.BigInteger, primary_key=True), sa.Column("version", sa.Integer, primary_key=True),
-    sa.Column("kind", sa.Text), sa.Column("run_id", sa.BigInteger), sa.Column("reverted_to", sa.Integer),
+    sa.Column("kind", sa.Text), sa.Column("run_id", sa.BigInteger), sa.Column("hr_model", sa.Text),
+    sa.Column("reverted_to", sa.Integer),
     sa.Column("faces_added", sa.BigInteger), sa.Column("faces_removed", sa.BigInteger),
     sa.Column("points_added", sa.BigInteger), sa.Column("n_faces", sa.BigInteger), sa.Column("seconds", sa.Float),
     sa.Column("created_at", sa.DateTime(timezone=True)),

@@ -11,6 +11,8 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+import psycopg
+
 from collar.api import run_error, wait
 from collar.borders import read_geojson
 from collar.db import runs as q
@@ -19,6 +21,7 @@ from collar.db.connect import connect, resolve_dsn
 from collar.db.layers import run_layer_names
 from collar.db.meshes import load_mesh, model_info
 from collar.db.results import fetch_transition, run_row, transition_mesh
+from collar.db.versions import applied_versions_of
 from collar.detect import DetectParams
 from collar.errors import CollarError, InputError, RunFailedError
 from collar.names import check_name
@@ -114,6 +117,7 @@ def one_shot(*, hr_file: Path, lr_file: Path | None, borders_file: Path | AutoBo
     timings["read_ply_s"] = time.perf_counter() - t
     url = resolve_dsn(dsn, data_dir=data_dir)
     conn = connect(url)
+    _refuse_replacing_an_applied_scan(conn, hr_name)  # before the try: its clean-up would drop that scan
     try:
         t = time.perf_counter()
         if lr is None and not srid:  # the HR scan is in the terrain's coordinate system
@@ -213,6 +217,18 @@ def _pictures(out_dir: Path, integrated, vertices: dict, faces) -> dict[str, str
     if (out_dir / "simplification_curve.png").exists():
         files["simplification_curve"] = "simplification_curve.png"
     return files
+
+
+def _refuse_replacing_an_applied_scan(conn: psycopg.Connection, hr_name: str) -> None:
+    """``collar run`` replaces the HR model of the scan's name (cascade: with its runs). One whose run
+    is in a terrain as a version must stay: the next scan of a survey is often another hr.ply."""
+    applied = applied_versions_of(conn, hr_name)
+    if applied:
+        conn.close()
+        lr, version, run_id = applied[-1]
+        raise InputError(f"HR model {hr_name!r} is in terrain {lr} as version {version} (run {run_id}); loading this "
+                         f"scan under the same name would replace it and delete that run",
+                         hint="name the scan: collar run --hr-name NAME ... (the default name is the file's stem)")
 
 
 def _drop_loaded(conn, models: list[tuple[str, str]]) -> None:

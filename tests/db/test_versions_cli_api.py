@@ -116,3 +116,33 @@ def test_python_api_on_an_sqlalchemy_engine(tmp_path: Path, dsn: str) -> None:
     with pytest.raises(InputError, match="cannot revert LR model \"dtm\" to version 7"):
         api.revert(engine, "dtm", 7)
     engine.dispose()
+
+
+def test_one_shot_apply_keeps_an_applied_scan_of_the_same_file_name(tmp_path: Path, dsn: str) -> None:
+    """Scans of a survey often share a file name (east/hr.ply, west/hr.ply): collar run names the
+    HR model after the file and replaces it, which would delete the run that made a version. It
+    refuses (exit 2, hint --hr-name) and leaves everything as it was; a version keeps its object's
+    name when the HR model is replaced later on purpose."""
+    write_ply(tmp_path / "dtm.ply", terrain())
+    assert collar("load", "lr", tmp_path / "dtm.ply", "--name", "dtm", "--srid", SRID, dsn=dsn).returncode == 0
+    for name in ("a", "b"):
+        (tmp_path / name).mkdir()
+        ply, geo = write_scan(tmp_path / name, "hr", CENTRES[name])
+    p = collar("run", "--hr", tmp_path / "a/hr.ply", "--lr-model", "dtm", "--borders", tmp_path / "a/hr.geojson",
+               "--out", tmp_path / "out_a", "--apply", dsn=dsn)
+    assert p.returncode == 0 and "applied to dtm as version 2" in p.stdout, p.stderr
+    p = collar("run", "--hr", tmp_path / "b/hr.ply", "--lr-model", "dtm", "--borders", tmp_path / "b/hr.geojson",
+               "--out", tmp_path / "out_b", "--apply", dsn=dsn)
+    assert p.returncode == 2, p.stderr
+    assert "HR model 'hr' is in terrain dtm as version 2 (run 1)" in p.stderr and "--hr-name" in p.stderr
+    with psycopg.connect(dsn) as conn:
+        assert conn.execute("SELECT count(*) FROM model.runs WHERE run_id = 1").fetchone()[0] == 1
+        assert conn.execute("SELECT count(*) FROM hr_model.models").fetchone()[0] == 1
+    p = collar("run", "--hr", tmp_path / "b/hr.ply", "--hr-name", "b", "--lr-model", "dtm",
+               "--borders", tmp_path / "b/hr.geojson", "--out", tmp_path / "out_b", "--apply", dsn=dsn)
+    assert p.returncode == 0 and "applied to dtm as version 3" in p.stdout, p.stderr
+    # replaced on purpose, with its runs: the terrain's history still names the object
+    assert collar("load", "hr", tmp_path / "a/hr.ply", "--name", "hr", "--srid", SRID, "--replace", "--cascade",
+                  dsn=dsn).returncode == 0
+    lines = collar("versions", "dtm", dsn=dsn).stdout.strip().splitlines()
+    assert [ln.split()[3] for ln in lines[2:]] == ["hr", "b"]

@@ -30,6 +30,15 @@ def check_versions(conn: psycopg.Connection, lr_model: str) -> list[dict[str, An
     return _rows(conn, "SELECT * FROM model.check_versions(%s)", lr_model)
 
 
+def applied_versions_of(conn: psycopg.Connection, hr_model: str) -> list[tuple[str, int, int]]:
+    """(LR terrain, version, run id) of every terrain version the runs of HR model ``hr_model``
+    published; empty if there is no such HR model or none of its runs was applied."""
+    return [(str(r[0]), int(r[1]), int(r[2])) for r in conn.execute(
+        "SELECT m.name, v.version, v.run_id FROM lr_model.versions v JOIN lr_model.models m USING (model_id) "
+        "JOIN model.runs r ON r.run_id = v.run_id JOIN hr_model.models h ON h.model_id = r.hr_model_id "
+        "WHERE v.kind = 'apply' AND h.name = %s ORDER BY m.name, v.version", (hr_model,)).fetchall()]
+
+
 def revert_model(conn: psycopg.Connection, lr_model: str, version: int) -> int:
     """``model.revert_model``: the number of the new version holding version ``version``'s content."""
     return int(_call(conn, lambda: scalar(conn, "SELECT model.revert_model(%s, version => %s)", (lr_model, version))))

@@ -6,8 +6,10 @@ result partitions. Baseline: the old path, step 1 in the caller's transaction, t
 
 ``versions``: a large LR grid terrain, then objects applied one after another as versions. Per
 version: faces written and removed, points added, apply seconds, growth of the terrain's tables,
-and export of the newest version. Baseline: copying the terrain's face partition once (what a
-copy per version would cost at least).
+and export of the newest version. Baselines: copying the terrain's face partition once (what a
+copy per version would cost at least); for the export, a bare binary COPY of the same rows and
+columns and numpy writing as many bytes as the PLY has. Last, ``model.check_versions`` over all
+versions.
 """
 
 from __future__ import annotations
@@ -158,16 +160,56 @@ def bench_versions(quick: bool, dsn: str) -> dict:
                             "step1_s": row[2].get("classify_s", 0) + row[2].get("project_s", 0),
                             "table_growth_bytes": size - size0, "faces_written_per_terrain_face": v[1] / grid.n_faces})
         size0 = size
+    export = _export_newest(conn, info.model_id, per_version[-1]["version"])
     t = time.perf_counter()
-    newest = export_mesh(conn, "lr", "big_dtm")
-    export_s = time.perf_counter() - t
-    conn.execute("SELECT model.drop_model('lr', 'big_dtm')")
+    checked = conn.execute("SELECT version, ok FROM model.check_versions('big_dtm')").fetchall()
+    check_s = time.perf_counter() - t
+    conn.execute("SELECT model.drop_model('lr', 'big_dtm', cascade => true)")
     conn.commit()
     conn.close()
     return {
         "terrain_faces": grid.n_faces, "terrain_vertices": grid.n_vertices, "load_s": load_s,
         "baseline_copy_face_partition_s": copy_s, "terrain_tables_mib": size_load / 2**20,
-        "versions": per_version, "export_newest_s": export_s, "export_newest_faces": newest.n_faces,
+        "versions": per_version, **export,
+        "check_versions_s": check_s, "check_versions_all_ok": all(ok for _, ok in checked),
         "target": "a version writes only the change (faces written << terrain faces; apply << copy)",
         "met": all(p["faces_added"] < grid.n_faces / 100 and p["apply_s"] < copy_s for p in per_version),
     }
+
+
+def _export_newest(conn: psycopg.Connection, model_id: int, version: int) -> dict:
+    """``collar export lr big_dtm`` in its two halves, each beside a same-run baseline: reading the
+    newest version (export_mesh) against a bare binary COPY of the same rows and columns, and
+    writing the PLY against numpy writing the same number of bytes."""
+    import tempfile
+    from pathlib import Path
+
+    from collar.ply import write_ply
+
+    t = time.perf_counter()
+    newest = export_mesh(conn, "lr", "big_dtm")
+    read_s = time.perf_counter() - t
+    t = time.perf_counter()
+    copied = 0
+    for query in (f"SELECT face_id, v1, v2, v3, part FROM lr_model.faces WHERE model_id = {model_id} "
+                  f"AND model._alive(born, died, {version})",
+                  f"SELECT vertex_id::int8, x, y, z FROM lr_model.points WHERE model_id = {model_id} AND born <= {version}"):
+        with conn.cursor().copy(f"COPY ({query}) TO STDOUT (FORMAT binary)") as cp:
+            for block in cp:
+                copied += len(block)
+    copy_s = time.perf_counter() - t
+    conn.commit()
+    with tempfile.TemporaryDirectory() as tmp:
+        ply = Path(tmp) / "newest.ply"
+        t = time.perf_counter()
+        write_ply(ply, newest)
+        write_s = time.perf_counter() - t
+        n_bytes = ply.stat().st_size
+        ply.unlink()
+        t = time.perf_counter()
+        np.ones(n_bytes, dtype=np.uint8).tofile(Path(tmp) / "raw.bin")
+        numpy_s = time.perf_counter() - t
+    return {"export_newest_faces": newest.n_faces, "export_newest_s": read_s + write_s,
+            "export_read_s": read_s, "baseline_bare_copy_same_rows_s": copy_s, "bare_copy_mib": copied / 2**20,
+            "export_read_vs_copy": read_s / copy_s, "export_write_ply_s": write_s, "ply_mib": n_bytes / 2**20,
+            "baseline_numpy_write_same_bytes_s": numpy_s, "export_write_vs_numpy": write_s / numpy_s}

@@ -362,7 +362,7 @@ COMMENT ON FUNCTION model.apply_run(bigint) IS
 --    must have the same boundary chain (directed edges cancel in pairs), except on the load's own
 --    outer boundary, which a transition may split.
 CREATE OR REPLACE FUNCTION model._version_open_edges(lr_id bigint, v integer, OUT n bigint, OUT at text)
-LANGUAGE plpgsql STABLE AS $$
+LANGUAGE plpgsql STABLE SET jit = off AS $$
 BEGIN
   WITH changed AS (  -- +1: added and alive in v; -1: a load face removed by v (the partial index)
     SELECT f.v1, f.v2, f.v3, CASE WHEN f.born > 1 THEN 1 ELSE -1 END AS sign
@@ -398,7 +398,7 @@ END $$;
 CREATE OR REPLACE FUNCTION model.check_versions(lr_model text)
 RETURNS TABLE (version integer, kind text, run_id bigint, n_faces bigint, corner_mismatch bigint, worst_dz float8,
                open_edges bigint, at text, ok boolean, hint text)
-LANGUAGE plpgsql STABLE AS $$
+LANGUAGE plpgsql STABLE SET jit = off AS $$  -- the planner has no statistics of fresh versions: JIT cost 1.7 s of 1.5 s
 #variable_conflict use_column
 DECLARE
   name text := (model._split_version(lr_model)).name;
@@ -407,24 +407,28 @@ DECLARE
   oe record;
   last_ok integer := 1;
 BEGIN
-  FOR vr IN SELECT w.version, w.kind, w.run_id, w.n_faces FROM lr_model.versions w WHERE w.model_id = lr_id ORDER BY w.version
+  FOR vr IN
+    WITH bad AS (  -- added faces whose corners are not their points: looked up once, counted per version
+      SELECT f.born, f.died, greatest(abs(f.az - a.z), abs(f.bz - b.z), abs(f.cz - c.z)) AS dz,
+             ST_AsText(ST_Centroid(ST_Force2D(f.geom))) AS at
+        FROM lr_model.faces f
+        LEFT JOIN lr_model.points a ON a.model_id = f.model_id AND a.vertex_id = f.v1
+        LEFT JOIN lr_model.points b ON b.model_id = f.model_id AND b.vertex_id = f.v2
+        LEFT JOIN lr_model.points c ON c.model_id = f.model_id AND c.vertex_id = f.v3
+       WHERE f.model_id = lr_id AND (f.born > 1 OR f.died IS NOT NULL) AND f.born > 1
+         AND (a.vertex_id IS NULL OR b.vertex_id IS NULL OR c.vertex_id IS NULL
+              OR greatest(a.born, b.born, c.born) > f.born
+              OR (f.ax, f.ay, f.az, f.bx, f.by, f.bz, f.cx, f.cy, f.cz)
+                 IS DISTINCT FROM (a.x, a.y, a.z, b.x, b.y, b.z, c.x, c.y, c.z)))
+    SELECT w.version, w.kind, w.run_id, w.n_faces, count(x.born) AS n_bad, max(x.dz) AS dz, min(x.at) AS at
+      FROM lr_model.versions w LEFT JOIN bad x ON model._alive(x.born, x.died, w.version)
+     WHERE w.model_id = lr_id GROUP BY 1, 2, 3, 4 ORDER BY w.version
   LOOP
     version := vr.version; kind := vr.kind; run_id := vr.run_id; n_faces := vr.n_faces;
-    SELECT count(*), max(greatest(abs(f.az - a.z), abs(f.bz - b.z), abs(f.cz - c.z))),
-           min(ST_AsText(ST_Centroid(ST_Force2D(f.geom))))
-      INTO corner_mismatch, worst_dz, at
-      FROM lr_model.faces f
-      LEFT JOIN lr_model.points a ON a.model_id = f.model_id AND a.vertex_id = f.v1
-      LEFT JOIN lr_model.points b ON b.model_id = f.model_id AND b.vertex_id = f.v2
-      LEFT JOIN lr_model.points c ON c.model_id = f.model_id AND c.vertex_id = f.v3
-     WHERE f.model_id = lr_id AND (f.born > 1 OR f.died IS NOT NULL) AND f.born > 1 AND model._alive(f.born, f.died, vr.version)
-       AND (a.vertex_id IS NULL OR b.vertex_id IS NULL OR c.vertex_id IS NULL
-            OR greatest(a.born, b.born, c.born) > f.born
-            OR (f.ax, f.ay, f.az, f.bx, f.by, f.bz, f.cx, f.cy, f.cz)
-               IS DISTINCT FROM (a.x, a.y, a.z, b.x, b.y, b.z, c.x, c.y, c.z));
+    corner_mismatch := vr.n_bad; worst_dz := vr.dz;
     oe := model._version_open_edges(lr_id, vr.version);
     open_edges := oe.n;
-    at := coalesce(at, oe.at);
+    at := coalesce(vr.at, oe.at);
     ok := corner_mismatch = 0 AND open_edges = 0;
     hint := CASE WHEN ok THEN NULL ELSE format(
       'version %s is not a valid TIN: %s faces name points that are not at their corners (up to %s m), %s open edges at its seams, around %s. '

@@ -22,7 +22,7 @@ from collar.ply import read_ply, write_ply
 from collar.quality import INVARIANTS, check_terrain, failed_invariants
 from collar.worker import process_run
 from collar_testing.cli import collar
-from collar_testing.town import CENTRES, GEO, SRID, load_object, terrain, terrain_object
+from collar_testing.town import GEO, SRID, load_object, terrain, terrain_object
 
 ORDER = ("a", "b", "d")
 TERRAIN_CHECKS = {"edges_manifold", "orientation_consistent", "seams_watertight", "zone_b_unchanged", "zone_a_unchanged",
@@ -218,4 +218,13 @@ def test_check_versions_reports_a_version_from_before_the_seam_fix(db: psycopg.C
     assert ok == {1: True, 2: False, 3: True, 4: True, 5: True}
     p = collar("versions", "dtm", "--check", dsn=dsn)
     assert p.returncode == 1 and "the newest version is fine" in p.stderr
-    assert CENTRES["a"] != CENTRES["b"]
+    # cracks by hand: a transition face taken out of version 5 leaves its 3 edges open; a load
+    # face on the terrain's outer edge taken out of every version leaves its 2 inner edges open
+    # (its outer edge lies on the terrain's own boundary, which is allowed to move)
+    db.execute("UPDATE lr_model.faces SET died = 5 WHERE model_id = %s AND face_id = "
+               "(SELECT min(face_id) FROM lr_model.faces WHERE model_id = %s AND born = 5 AND part = 1)", (lr_id, lr_id))
+    db.execute("UPDATE lr_model.faces SET died = 1 WHERE model_id = %s AND face_id = 0", (lr_id,))  # the grid's corner
+    db.commit()
+    rows = {r[0]: r[1:] for r in db.execute("SELECT version, ok, corner_mismatch, open_edges, at FROM model.check_versions('dtm')")}
+    assert rows[5][:3] == (False, 0, 3 + 2) and rows[5][3].startswith("POINT(")
+    assert rows[1][:3] == rows[4][:3] == (False, 0, 2)

@@ -30,6 +30,7 @@ from collar.db.meshes import export_mesh, load_mesh
 from collar.mesh import TriMesh
 from collar_testing import synthetic
 from collar_testing.pipeline import load_case, rings_geojson
+from collar_testing.town import terrain_object
 
 SRID = 25832
 
@@ -135,6 +136,7 @@ def bench_versions(quick: bool, dsn: str) -> dict:
 
     centre = grid.vertices[:, :2].mean(axis=0)
     per_version = []
+    objects = []
     for k, dx in enumerate((0.0, 30.0, 60.0)):
         c = (float(centre[0] + dx), float(centre[1]))
         case = synthetic.build_case(synthetic.circle(10.0, 0.35, c), [synthetic.circle(5.0, 0.35, c)], 0.35, 2.0,
@@ -142,6 +144,7 @@ def bench_versions(quick: bool, dsn: str) -> dict:
         name = f"obj{k}"
         load_mesh(conn, "hr", TriMesh(case.hr_xyz, case.hr_faces), name, srid=SRID, replace=True)
         load_borders_file(conn, name, rings_geojson(case.outer_xy, case.inner_xy), replace=True)
+        objects.append(terrain_object(case))
         t = time.perf_counter()
         rid = q.build_transition(conn, name, "big_dtm", apply=True)
         run = q.claim(conn, "bench", rid)
@@ -160,7 +163,9 @@ def bench_versions(quick: bool, dsn: str) -> dict:
                             "step1_s": row[2].get("classify_s", 0) + row[2].get("project_s", 0),
                             "table_growth_bytes": size - size0, "faces_written_per_terrain_face": v[1] / grid.n_faces})
         size0 = size
-    export = _export_newest(conn, info.model_id, per_version[-1]["version"])
+    export, newest = _export_newest(conn, info.model_id, per_version[-1]["version"])
+    terrain_check = _check_newest(newest, grid, objects)
+    del newest
     t = time.perf_counter()
     checked = conn.execute("SELECT version, ok FROM model.check_versions('big_dtm')").fetchall()
     check_s = time.perf_counter() - t
@@ -171,13 +176,25 @@ def bench_versions(quick: bool, dsn: str) -> dict:
         "terrain_faces": grid.n_faces, "terrain_vertices": grid.n_vertices, "load_s": load_s,
         "baseline_copy_face_partition_s": copy_s, "terrain_tables_mib": size_load / 2**20,
         "versions": per_version, **export,
-        "check_versions_s": check_s, "check_versions_all_ok": all(ok for _, ok in checked),
+        "check_versions_s": check_s, "check_versions_all_ok": all(ok for _, ok in checked), **terrain_check,
         "target": "a version writes only the change (faces written << terrain faces; apply << copy)",
         "met": all(p["faces_added"] < grid.n_faces / 100 and p["apply_s"] < copy_s for p in per_version),
     }
 
 
-def _export_newest(conn: psycopg.Connection, model_id: int, version: int) -> dict:
+def _check_newest(newest: TriMesh, base: TriMesh, objects: list) -> dict:
+    """collar.quality.check_terrain on the exported newest version (against the load and the three
+    objects): its seconds, and the invariants that failed (none expected)."""
+    from collar.quality import check_terrain, failed_invariants
+
+    t = time.perf_counter()
+    checks = check_terrain(newest, base, objects)
+    return {"check_terrain_newest_s": time.perf_counter() - t,
+            "check_terrain_failed": [c["name"] for c in failed_invariants(checks)] or "none",
+            "check_terrain_checks": len(checks)}
+
+
+def _export_newest(conn: psycopg.Connection, model_id: int, version: int) -> tuple[dict, TriMesh]:
     """``collar export lr big_dtm`` in its two halves, each beside a same-run baseline: reading the
     newest version (export_mesh) against a bare binary COPY of the same rows and columns, and
     writing the PLY against numpy writing the same number of bytes."""
@@ -212,4 +229,4 @@ def _export_newest(conn: psycopg.Connection, model_id: int, version: int) -> dic
     return {"export_newest_faces": newest.n_faces, "export_newest_s": read_s + write_s,
             "export_read_s": read_s, "baseline_bare_copy_same_rows_s": copy_s, "bare_copy_mib": copied / 2**20,
             "export_read_vs_copy": read_s / copy_s, "export_write_ply_s": write_s, "ply_mib": n_bytes / 2**20,
-            "baseline_numpy_write_same_bytes_s": numpy_s, "export_write_vs_numpy": write_s / numpy_s}
+            "baseline_numpy_write_same_bytes_s": numpy_s, "export_write_vs_numpy": write_s / numpy_s}, newest

@@ -1077,11 +1077,13 @@ def _terrain_lr_unchanged(terrain: TriMesh, part: np.ndarray, base: TriMesh, obj
     got = _corner_rows(terrain.vertices, lr_faces)
     altered = ~np.isin(got, base_rows)
     near = np.zeros(base.n_faces, dtype=bool)
-    if objects:
-        tris = shapely.polygons(np.asarray(base.vertices, dtype=np.float64)[np.asarray(base.faces)][:, :, :2])
-        for o in objects:
-            zone = shapely.Polygon(np.asarray(o.outer_border_xy, dtype=np.float64)).buffer(tol.merge + tol.on_segment)
-            near |= shapely.intersects(tris, zone)
+    corners = np.asarray(base.vertices, dtype=np.float64)[np.asarray(base.faces)][:, :, :2]
+    lo, hi = corners.min(axis=1), corners.max(axis=1)
+    for o in objects:  # shapely only for the faces in the border's box (a national TIN has 10⁷)
+        zone = shapely.Polygon(np.asarray(o.outer_border_xy, dtype=np.float64)).buffer(tol.merge + tol.on_segment)
+        x0, y0, x1, y1 = zone.bounds
+        cand = np.flatnonzero((hi[:, 0] >= x0) & (lo[:, 0] <= x1) & (hi[:, 1] >= y0) & (lo[:, 1] <= y1))
+        near[cand[shapely.intersects(shapely.polygons(corners[cand]), zone)]] = True
     lost = ~near & ~np.isin(base_rows, got)
     at = None
     if altered.any():

@@ -103,6 +103,17 @@ weight ('spline' eq. 3, 'linear', 'power:A'); eps_strategy ('none', 'sigma-h', '
 growing from HR to LR spacing), apply.
 Example: SELECT model.build_transition(hr_model => 'portal', lr_model => 'dtm', apply => true);$$;
 
+-- Progress of step 1 (fraction 0..1 of the step) as a NOTICE 'collar step 1: 0.42': step 1 is
+-- one transaction, so an UPDATE of model.runs from inside it stays invisible until commit (and
+-- would hold the run row's lock); the worker relays these notices onto its heartbeat
+-- connection instead (collar.db.runs.step_one). Its own client_min_messages, so that the
+-- functions which silence their DROP TABLE IF EXISTS notices still report.
+CREATE OR REPLACE FUNCTION model._step_progress(frac float8) RETURNS void
+LANGUAGE plpgsql SET client_min_messages = notice AS $$
+BEGIN
+  RAISE NOTICE 'collar step 1: %', round(frac::numeric, 3);
+END $$;
+
 -- Step 1 of a run, under the worker's claim: zone C, the faces of each zone, the LR faces to
 -- import and the vertical projections, with their counts on the run row. Idempotent: a run
 -- requeued after its worker died starts from a clean selection. A run against the newest
@@ -142,15 +153,19 @@ BEGIN
     r.lr_version := model._newest_version(r.lr_model_id);
   END IF;
 
+  PERFORM model._step_progress(0.0);
   PERFORM model._classify_hr_faces(r.run_id);
   t1 := clock_timestamp();
   PERFORM model._project_heights(r.run_id, r.lr_version);
   PERFORM model._check_object_overlap(r.run_id);
+  PERFORM model._step_progress(1.0);
 
+  -- the counts of the big selections from the step's own temp tables (the same rows: counting
+  -- them in model.run_hr_faces / run_hr_points took 1.8 s at 1.7M collar faces)
   c := jsonb_build_object(
-      'hr_collar_faces', (SELECT count(*) FROM model.run_hr_faces s WHERE s.run_id = r.run_id AND zone = 'C'),
-      'hr_object_faces', (SELECT count(*) FROM model.run_hr_faces s WHERE s.run_id = r.run_id AND zone = 'A'),
-      'hr_collar_vertices', (SELECT count(*) FROM model.run_hr_points s WHERE s.run_id = r.run_id),
+      'hr_collar_faces', (SELECT count(*) FROM _collar_faces),
+      'hr_object_faces', (SELECT count(*) FROM _fill),
+      'hr_collar_vertices', (SELECT count(*) FROM _hr_c),
       'lr_imported_faces', (SELECT count(*) FROM model.run_lr_faces s WHERE s.run_id = r.run_id AND zone = 'C'),
       'lr_faces_under_object', (SELECT count(*) FROM model.run_lr_faces s WHERE s.run_id = r.run_id AND zone = 'A'),
       'lr_imported_vertices', (SELECT count(*) FROM model.run_lr_points s WHERE s.run_id = r.run_id),

@@ -1,6 +1,7 @@
 -- Step 1b: the imported LR faces and the vertical projections both ways (eq. 1: dz = z_high - z_low).
--- A z lookup finds candidate triangles through the GiST index on box(geom) and tests them
--- with barycentric arithmetic on the corner columns (no geometry functions per candidate).
+-- A z lookup finds candidate triangles (by a plan grid for the HR collar vertices, by the HR
+-- faces' GiST index for the few LR vertices in zone C) and tests them with barycentric
+-- arithmetic on the corner columns (no geometry functions per candidate).
 -- SQLSTATE CL030: a vertex with no face of the other model under / over it.
 
 -- Height at (x, y) of the triangle with corners a, b, c, or NULL when (x, y) is outside it.
@@ -25,17 +26,23 @@ RETURNS float8 LANGUAGE sql IMMUTABLE PARALLEL SAFE AS $$
   END
 $$;
 
--- bitmap scans cost 2x per probe here (one heap page per candidate): plain index scans instead
+-- bitmap scans cost 2x per probe here (one heap page per candidate): plain index scans instead;
+-- work_mem: the sort of the z_low candidates (~1M rows) stays in memory (it spilled at 64 MB).
+-- Reads _collar_faces, the temp table model._classify_hr_faces leaves in the same transaction.
 -- p_lr_version: the terrain version to read (model.run_step_one passes the one it fixed)
 DROP FUNCTION IF EXISTS model._project_heights(bigint);
 CREATE OR REPLACE FUNCTION model._project_heights(p_run_id bigint, p_lr_version integer DEFAULT NULL) RETURNS void
-LANGUAGE plpgsql SET jit = off SET enable_bitmapscan = off SET client_min_messages = warning AS $$
+LANGUAGE plpgsql SET jit = off SET enable_bitmapscan = off SET client_min_messages = warning SET work_mem = '256MB' AS $$
 DECLARE
   r model.runs;
   zc geometry := model.zone_c((SELECT name FROM hr_model.models m JOIN model.runs x ON x.hr_model_id = m.model_id WHERE x.run_id = p_run_id),
                               (SELECT border_set FROM model.runs WHERE run_id = p_run_id));
   outer_box geometry;
   missing record;
+  grid record;
+  n_rows int8;
+  n_hr bigint;
+  n_found bigint;
 BEGIN
   SELECT * INTO r FROM model.runs WHERE run_id = p_run_id;
   outer_box := ST_Envelope(zc);
@@ -52,55 +59,106 @@ BEGIN
      AND model._alive(f.born, f.died, coalesce(p_lr_version, r.lr_version, model._newest_version(r.lr_model_id)))
      AND ST_DWithin(f.geom, ST_MakePolygon(ST_ExteriorRing(zc)), 0.002);
 
+  -- the imported LR faces with their corners, for the lookups below (temp table: analysed here,
+  -- independent of the size of a national TIN)
+  DROP TABLE IF EXISTS _lr_imported;
+  CREATE TEMP TABLE _lr_imported ON COMMIT DROP AS
+    SELECT f.face_id, f.v1, f.v2, f.v3, f.ax, f.ay, f.az, f.bx, f.by, f.bz, f.cx, f.cy, f.cz
+      FROM model.run_lr_faces s JOIN lr_model.faces f ON f.model_id = r.lr_model_id AND f.face_id = s.face_id
+     WHERE s.run_id = p_run_id AND s.zone = 'C';
+  ANALYZE _lr_imported;
+
   INSERT INTO model.run_lr_points (run_id, vertex_id, in_zone_c)
   SELECT p_run_id, p.vertex_id, ST_Intersects(ST_Force2D(p.geom), zc)
-    FROM (SELECT DISTINCT unnest(ARRAY[f.v1, f.v2, f.v3]) AS vertex_id
-            FROM model.run_lr_faces s JOIN lr_model.faces f ON f.model_id = r.lr_model_id AND f.face_id = s.face_id
-           WHERE s.run_id = p_run_id AND s.zone = 'C') v
+    FROM (SELECT DISTINCT unnest(ARRAY[f.v1, f.v2, f.v3]) AS vertex_id FROM _lr_imported f) v
     JOIN lr_model.points p ON p.model_id = r.lr_model_id AND p.vertex_id = v.vertex_id;
 
   -- SKIP_LOCKED: another worker's step 1 holding the ANALYZE lock until it commits must not
-  -- make this one wait (parallel step 1); the planner then reads the PK index's actual range
+  -- make this one wait (parallel step 1). The lookups below read temp tables analysed here, so
+  -- their plans never depend on whether these statistics were taken.
   ANALYZE (SKIP_LOCKED) model.run_lr_faces;
   ANALYZE (SKIP_LOCKED) model.run_lr_points;
-  -- the imported LR faces with their own small box index: probing it is 1.7x faster than the
-  -- model's index (measured at 873k HR points), and independent of the size of a national TIN
-  DROP TABLE IF EXISTS _lr_imported;
-  CREATE TEMP TABLE _lr_imported ON COMMIT DROP AS
-    SELECT f.face_id, f.ax, f.ay, f.az, f.bx, f.by, f.bz, f.cx, f.cy, f.cz, box(f.geom) AS bbox
-      FROM model.run_lr_faces s JOIN lr_model.faces f ON f.model_id = r.lr_model_id AND f.face_id = s.face_id
-     WHERE s.run_id = p_run_id AND s.zone = 'C';
-  CREATE INDEX ON _lr_imported USING gist (bbox);
-  ANALYZE _lr_imported;
-  -- HR collar vertices get z_low from the LR surface below them. Dynamic SQL with literal ids
-  -- gives a custom plan with partition pruning (a generic plan probed every partition).
-  EXECUTE format($q$
-  INSERT INTO model.run_hr_points (run_id, vertex_id, z_low)
-  SELECT %1$s, p.vertex_id, lr.z
-    FROM (SELECT DISTINCT unnest(ARRAY[f.v1, f.v2, f.v3]) AS vertex_id
-            FROM model.run_hr_faces s JOIN hr_model.faces f ON f.model_id = %2$s AND f.face_id = s.face_id
-           WHERE s.run_id = %1$s AND s.zone = 'C') v
-    JOIN hr_model.points p ON p.model_id = %2$s AND p.vertex_id = v.vertex_id
-    LEFT JOIN LATERAL (
-      SELECT z FROM (
-        SELECT model._tri_z(p.x, p.y, f.ax, f.ay, f.az, f.bx, f.by, f.bz, f.cx, f.cy, f.cz) AS z
-          FROM _lr_imported f
-         WHERE f.bbox @> box(point(p.x, p.y))) c
-       WHERE z IS NOT NULL LIMIT 1) lr ON true
-  $q$, p_run_id, r.hr_model_id, r.lr_model_id);
+  PERFORM model._step_progress(0.7);
 
-  SELECT count(*) AS n, min(format('(%s, %s)', p.x, p.y)) AS at INTO missing
-    FROM model.run_hr_points h JOIN hr_model.points p ON p.model_id = r.hr_model_id AND p.vertex_id = h.vertex_id
-   WHERE h.run_id = p_run_id AND h.z_low IS NULL;
-  IF missing.n > 0 THEN
+  -- HR collar vertices get z_low from the LR surface below them, in one set-based statement:
+  -- the imported LR faces are registered in the cells of a plan grid (cell side = their mean
+  -- box side, so a face covers ~4 cells) and each vertex is tested, with barycentric
+  -- arithmetic, against the faces of its own cell only (a hash join). One GiST probe per
+  -- vertex cost 7 us, the whole lookup 20 s at 873k vertices (bench/results.md). A vertex on a
+  -- shared edge takes the face with the smallest id. Dynamic SQL with literal ids: a custom
+  -- plan with partition pruning.
+  SELECT min(least(f.ax, f.bx, f.cx)) AS x0, min(least(f.ay, f.by, f.cy)) AS y0,
+         max(greatest(f.ay, f.by, f.cy)) AS y1,
+         greatest(avg(greatest(f.ax, f.bx, f.cx) - least(f.ax, f.bx, f.cx)),
+                  avg(greatest(f.ay, f.by, f.cy) - least(f.ay, f.by, f.cy))) AS side INTO grid
+    FROM _lr_imported f;
+  grid.side := CASE WHEN grid.side > 0 THEN grid.side ELSE 1.0 END;
+  n_rows := floor((grid.y1 - grid.y0) / grid.side)::int8 + 2;
+  DROP TABLE IF EXISTS _lr_cell;
+  -- cells half-open on the box's upper side (a face whose box ends on a grid line is not in the
+  -- next cell: a vertex on that line lies on the face's edge, which the face beyond shares)
+  -- Each cell row carries its face's barycentric coefficients, normalised to a positive
+  -- determinant ad (model._tri_z's arithmetic, rearranged: the same float results, as a sign
+  -- flip is exact), so the test per candidate is two dot products, not _tri_z's repeated
+  -- determinant (the candidate tests were 1.6 of the lookup's 1.9 s at 873k vertices).
+  CREATE TEMP TABLE _lr_cell ON COMMIT DROP AS
+    SELECT i * n_rows + j AS cell, f.face_id, f.cx, f.cy, f.cz,
+           sd.s * (f.by - f.cy) AS k1x, sd.s * (f.cx - f.bx) AS k1y, sd.s * (f.cy - f.ay) AS k2x,
+           sd.s * (f.ax - f.cx) AS k2y, sd.s * dd.d AS ad, f.az - f.cz AS dza, f.bz - f.cz AS dzb
+      FROM _lr_imported f,
+           LATERAL (SELECT (f.by - f.cy) * (f.ax - f.cx) + (f.cx - f.bx) * (f.ay - f.cy) AS d) dd,
+           LATERAL (SELECT sign(dd.d) AS s) sd,
+           LATERAL (SELECT floor((least(f.ax, f.bx, f.cx) - grid.x0) / grid.side)::int8 AS i0,
+                           ceil((greatest(f.ax, f.bx, f.cx) - grid.x0) / grid.side)::int8 - 1 AS i1,
+                           floor((least(f.ay, f.by, f.cy) - grid.y0) / grid.side)::int8 AS j0,
+                           ceil((greatest(f.ay, f.by, f.cy) - grid.y0) / grid.side)::int8 - 1 AS j1) b,
+           generate_series(b.i0, greatest(b.i0, b.i1)) i,
+           generate_series(b.j0, greatest(b.j0, b.j1)) j
+     WHERE dd.d <> 0;
+  ANALYZE _lr_cell;
+  -- the collar vertices, deduplicated first: with the ids analysed the planner hash-joins them
+  -- with one scan of the points (it probed the key once per vertex, 11 s at 873k, estimating
+  -- 200 rows for the unnest)
+  DROP TABLE IF EXISTS _hr_ids;
+  CREATE TEMP TABLE _hr_ids ON COMMIT DROP AS
+    SELECT DISTINCT unnest(ARRAY[c.v1, c.v2, c.v3]) AS vertex_id FROM _collar_faces c;
+  ANALYZE _hr_ids;
+  DROP TABLE IF EXISTS _hr_c;
+  EXECUTE format($q$
+  CREATE TEMP TABLE _hr_c ON COMMIT DROP AS
+    SELECT p.vertex_id, p.x, p.y FROM hr_model.points p JOIN _hr_ids USING (vertex_id) WHERE p.model_id = %1$s
+  $q$, r.hr_model_id);
+  GET DIAGNOSTICS n_hr = ROW_COUNT;
+  ANALYZE _hr_c;
+  PERFORM model._step_progress(0.8);
+  n_found := 0;
+  IF grid.x0 IS NOT NULL THEN
+    EXECUTE format($q$
+    INSERT INTO model.run_hr_points (run_id, vertex_id, z_low)
+    SELECT DISTINCT ON (h.vertex_id) %1$s, h.vertex_id, f.cz + (l.l1 * f.dza + l.l2 * f.dzb) / f.ad
+      FROM _hr_c h
+      JOIN _lr_cell f ON f.cell = floor((h.x - %2$s) / %3$s)::int8 * %4$s + floor((h.y - %5$s) / %3$s)::int8
+      CROSS JOIN LATERAL (SELECT f.k1x * (h.x - f.cx) + f.k1y * (h.y - f.cy) AS l1,
+                                 f.k2x * (h.x - f.cx) + f.k2y * (h.y - f.cy) AS l2) l
+     WHERE l.l1 >= -1e-12 * f.ad AND l.l2 >= -1e-12 * f.ad AND f.ad - l.l1 - l.l2 >= -1e-12 * f.ad
+     ORDER BY h.vertex_id, f.face_id
+    $q$, p_run_id, grid.x0, grid.side, n_rows, grid.y0);
+    GET DIAGNOSTICS n_found = ROW_COUNT;
+  END IF;
+  IF n_found < n_hr THEN
+    SELECT count(*) AS n, min(format('(%s, %s)', h.x, h.y)) AS at INTO missing
+      FROM _hr_c h WHERE NOT EXISTS (SELECT 1 FROM model.run_hr_points z WHERE z.run_id = p_run_id AND z.vertex_id = h.vertex_id);
     RAISE EXCEPTION '% HR collar vertices have no LR face below them', missing.n
       USING ERRCODE = 'CL030',
             DETAIL = format('The LR model does not cover the collar; first uncovered vertex at %s.', missing.at),
             HINT = 'Load an LR model that covers the whole outer border, or draw the outer border inside the LR coverage.';
   END IF;
+  PERFORM model._step_progress(0.9);
 
-  -- LR vertices inside zone C get z_high from the HR collar above them (the zone C points are
-  -- selected first: letting the planner drive the lookup from all LR points cost 40x)
+  -- LR vertices inside zone C get z_high from the HR collar above them: candidates from the HR
+  -- faces' geometry index, collar membership by a primary-key probe per candidate (a scalar
+  -- subquery, so the planner cannot turn it into a join driven by all collar faces: with
+  -- run_hr_faces' statistics skipped that plan probed 830k faces per LR vertex, minutes)
   EXECUTE format($q$
   UPDATE model.run_lr_points l SET z_high = hr.z
     FROM (SELECT l2.vertex_id,
@@ -108,8 +166,8 @@ BEGIN
                     SELECT model._tri_z(p.x, p.y, f.ax, f.ay, f.az, f.bx, f.by, f.bz, f.cx, f.cy, f.cz) AS z
                       FROM hr_model.faces f
                      WHERE f.model_id = %2$s AND f.geom ~ p.geom
-                       AND EXISTS (SELECT 1 FROM model.run_hr_faces s
-                                    WHERE s.run_id = %1$s AND s.face_id = f.face_id AND s.zone = 'C')) c
+                       AND (SELECT s.zone FROM model.run_hr_faces s WHERE s.run_id = %1$s AND s.face_id = f.face_id) = 'C'
+                     OFFSET 0) c
                    WHERE z IS NOT NULL LIMIT 1) AS z
             FROM model.run_lr_points l2
             JOIN lr_model.points p ON p.model_id = %3$s AND p.vertex_id = l2.vertex_id

@@ -124,6 +124,7 @@ BEGIN
      WHERE t.turn <> 0 OR be.role = 'inner'
   $q$, r.hr_model_id);
   has_outside := EXISTS (SELECT 1 FROM _seed WHERE zone = 'O');
+  PERFORM model._step_progress(0.05);
 
   -- the window: the inner borders' plan box plus a margin
   EXECUTE format($q$
@@ -184,6 +185,7 @@ BEGIN
               HINT = 'Each inner border must be a closed counter-clockwise loop of HR mesh edges around the whole object; check for gaps.';
     END IF;
     SELECT count(*) INTO n_rim FROM _fill f JOIN _k k ON k.face_id = f.face_id WHERE k.rim;
+    PERFORM model._step_progress(0.35);
     EXIT WHEN n_rim = 0;
     margin := 2 * margin + greatest(win.x1 - win.x0, win.y1 - win.y0);
   END LOOP;
@@ -208,23 +210,29 @@ BEGIN
   $q$, r.hr_model_id, hr_srid) USING inner_polys;
   CREATE INDEX ON _not_c (face_id);
   ANALYZE _not_c;
+  PERFORM model._step_progress(0.4);
 
-  INSERT INTO model.run_hr_faces (run_id, face_id, zone) SELECT p_run_id, face_id, 'A' FROM _fill;
-  -- zone C in one pass over the faces, which also counts their turns in plan: a 2.5D collar
-  -- has every face turning the same way; a flipped or vertical face is a fold
+  -- zone C in one pass over the faces, kept as a temp table for the projection
+  -- (model._project_heights reads _collar_faces: going back from model.run_hr_faces to the
+  -- faces cost one primary-key probe per collar face, 5 s at 1.7M faces)
+  DROP TABLE IF EXISTS _collar_faces;
   EXECUTE format($q$
-  WITH c AS MATERIALIZED (
-    SELECT f.face_id, (f.bx - f.ax) * (f.cy - f.ay) - (f.by - f.ay) * (f.cx - f.ax) AS t
+  CREATE TEMP TABLE _collar_faces ON COMMIT DROP AS
+    SELECT f.face_id, f.v1, f.v2, f.v3, (f.bx - f.ax) * (f.cy - f.ay) - (f.by - f.ay) * (f.cx - f.ax) AS t
       FROM hr_model.faces f
      WHERE f.model_id = %1$s AND NOT EXISTS (SELECT 1 FROM _not_c n WHERE n.face_id = f.face_id)
        AND (NOT %3$s OR ST_Intersects($1, ST_SetSRID(ST_Point((f.ax + f.bx + f.cx) / 3, (f.ay + f.by + f.cy) / 3), %2$s)))
-  ), ins AS (
-    INSERT INTO model.run_hr_faces (run_id, face_id, zone) SELECT %4$s, face_id, 'C' FROM c
-  )
+  $q$, r.hr_model_id, hr_srid, has_outside::text) USING outer_poly;
+  PERFORM model._step_progress(0.55);
+  -- the turns of the collar faces in plan: a 2.5D collar has every face turning the same way;
+  -- a flipped or vertical face is a fold
   SELECT count(*) FILTER (WHERE t > 0) AS ccw, count(*) FILTER (WHERE t < 0) AS cw,
-         count(*) FILTER (WHERE t = 0) AS flat, count(*) AS n FROM c
-  $q$, r.hr_model_id, hr_srid, has_outside::text, p_run_id) INTO turns USING outer_poly;
-  -- fresh rows: the lookups below plan well only with statistics (SKIP_LOCKED: see delta_z.sql)
+         count(*) FILTER (WHERE t = 0) AS flat, count(*) AS n INTO turns FROM _collar_faces;
+  -- in key order (the fill's order is breadth-first: random primary-key insertions)
+  INSERT INTO model.run_hr_faces (run_id, face_id, zone) SELECT p_run_id, face_id, 'A' FROM _fill ORDER BY face_id;
+  INSERT INTO model.run_hr_faces (run_id, face_id, zone) SELECT p_run_id, face_id, 'C' FROM _collar_faces;
+  PERFORM model._step_progress(0.65);
+  -- fresh rows: later readers plan well only with statistics (SKIP_LOCKED: see delta_z.sql)
   ANALYZE (SKIP_LOCKED) model.run_hr_faces;
   n_collar := turns.n;
   IF n_collar = 0 THEN
@@ -237,9 +245,8 @@ BEGIN
   SELECT least(turns.ccw, turns.cw) + turns.flat AS n, NULL::text AS at INTO flipped;
   IF flipped.n > 0 THEN
     SELECT min(ST_AsText(ST_Centroid(f.geom))) INTO flipped.at
-      FROM model.run_hr_faces z JOIN hr_model.faces f ON f.model_id = r.hr_model_id AND f.face_id = z.face_id
-     WHERE z.run_id = p_run_id AND z.zone = 'C'
-       AND sign((f.bx - f.ax) * (f.cy - f.ay) - (f.by - f.ay) * (f.cx - f.ax))
+      FROM _collar_faces z JOIN hr_model.faces f ON f.model_id = r.hr_model_id AND f.face_id = z.face_id
+     WHERE sign((f.bx - f.ax) * (f.cy - f.ay) - (f.by - f.ay) * (f.cx - f.ax))
            <> CASE WHEN turns.ccw >= turns.cw THEN 1 ELSE -1 END;
     RAISE EXCEPTION 'the HR collar is not 2.5D: % collar faces are folded over or vertical in plan', flipped.n
       USING ERRCODE = 'CL031',

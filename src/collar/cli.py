@@ -156,13 +156,17 @@ def load(kind: str, file: Path, name: str, srid: int, replace: bool, cascade: bo
          dsn: str | None, data_dir: Path | None) -> None:
     """Load a PLY mesh as an HR or LR model."""
     from collar.db.meshes import load_mesh
+    from collar.oneshot import progress_display
     from collar.ply import read_ply
 
     if cascade and not replace:
         raise click.UsageError("--cascade only goes with --replace")
     mesh = read_ply(file, drop_degenerate=drop_degenerate)
     conn = _connect(dsn, data_dir)
-    info = load_mesh(conn, kind, mesh, name, srid=srid, source_file=str(file), replace=replace, cascade=cascade)
+    step = f"load {kind.upper()}"
+    with progress_display() as show:  # a bar on a terminal, fraction lines in a log
+        info = load_mesh(conn, kind, mesh, name, srid=srid, source_file=str(file), replace=replace, cascade=cascade,
+                         progress=lambda f: show(step, f))
     click.echo(f"loaded {kind} model {info.name!r} (id {info.model_id}): {info.n_points} vertices, {info.n_faces} faces")
 
 

@@ -75,6 +75,10 @@ def _progress_display() -> Iterator:
             bar.update(tid, completed=100)
 
 
+#: the same display for other commands with a long wait (``collar load``)
+progress_display = _progress_display
+
+
 @dataclass(frozen=True)
 class AutoBorders:
     """``--borders auto`` / ``--inner-from-table``: borders detected from the data (border set ``auto``)."""

@@ -17,6 +17,7 @@ started. Every worker looks for stale runs on a timer, busy or idle.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import socket
@@ -138,7 +139,11 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
         if run.border_set == AUTO_SET:  # border_set => 'auto': detected here unless done ahead
             ensure_auto_borders(conn, run.hr_model_id, run.lr_model_id, sigma_h=run.params.get("sigma_h"),
                                 lr_version=run.lr_version)
-        run = q.step_one(conn, run)  # step 1 in the database, under this worker's claim
+        def select_progress(frac: float) -> None:  # step 1's fractions, relayed from its notices
+            with contextlib.suppress(RunCancelled):  # a cancel is acted on once step 1 returns
+                report("select", frac)
+
+        run = q.step_one(conn, run, progress=select_progress)  # step 1 in the database, under this worker's claim
         t0 = time.perf_counter()
         report("fetch", 0.0)
         data = q.fetch_step_one(conn, run)

@@ -75,6 +75,17 @@ def _has_postgis(bindir: Path) -> bool:
     )
 
 
+#: server settings of the embedded cluster, a bulk-load cluster (given at every start, so a
+#: cluster made by an earlier collar gets them at its next start). ``wal_level = minimal``
+#: (which needs ``max_wal_senders = 0``): a table created or truncated in the transaction that
+#: fills it is not WAL-logged row by row but synced once at commit -- a model load fills fresh
+#: partitions that way (collar.db.meshes), and its COPY wrote every row twice before. The price:
+#: no streaming replica or point-in-time recovery of this cluster; a server that needs those is
+#: given with --dsn and keeps its own settings. ``max_parallel_maintenance_workers = 2`` lets the
+#: primary-key builds sort in parallel (the GiST builds are single-process in PostgreSQL 15).
+#: See docs/performance.md.
+BULK_LOAD_SETTINGS = {"wal_level": "minimal", "max_wal_senders": "0", "max_parallel_maintenance_workers": "2"}
+
 #: the file in the data folder remembering the port and listen addresses of ``collar db up``
 STATE_FILE = "collar.json"
 #: the generated password of the ``postgres`` role (TCP connections only), mode 0600
@@ -301,7 +312,7 @@ class Cluster:
 
     def _start(self) -> None:
         opts = (f"-p {self.port} -c listen_addresses='{self.listen}' -c unix_socket_permissions=0700"
-                + self._cron_options())
+                + "".join(f" -c {k}={v}" for k, v in BULK_LOAD_SETTINGS.items()) + self._cron_options())
         res = self._run(
             ["pg_ctl", "start", "-D", str(self.pgdata), "-w", "-t", "60", "-l", str(self.log_file), "-o", opts],
             check=False,

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import json
+import logging
+import re
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -19,6 +22,8 @@ from collar.db.geometry import pointz_ewkb, trianglez_ewkb
 from collar.db.layers import create_run_layers
 from collar.errors import InputError
 from collar.mesh import TriMesh
+
+log = logging.getLogger(__name__)
 
 CHANNEL = "collar_runs"
 
@@ -148,14 +153,33 @@ def claim(conn: psycopg.Connection, worker: str, run_id: int | None = None) -> R
     return Run.from_row(row) if row else None
 
 
-def step_one(conn: psycopg.Connection, run: Run) -> Run:
+#: the NOTICE of sql/build_transition.sql (model._step_progress) saying the fraction of step 1 done
+STEP_ONE_PROGRESS = re.compile(r"^collar step 1: ([0-9.]+)$")
+
+
+def step_one(conn: psycopg.Connection, run: Run, *, progress: Callable[[float], None] | None = None) -> Run:
     """Step 1 of a claimed run in the database, in its own transaction; returns the updated run.
+
+    ``progress`` gets the fraction of step 1 done while it runs: the SQL reports it as notices
+    (an UPDATE of the run row from inside the transaction would stay invisible until commit),
+    which arrive here as the server sends them; the worker's heartbeat connection writes them
+    to ``model.runs.progress``. An exception in ``progress`` is logged, not raised (it would
+    run inside psycopg's notice dispatch).
 
     Raises the translated :class:`CollarError` (with ``sqlstate``) on bad input; nothing of the
     selection is left then.
     """
     from collar.db.connect import translate
 
+    def relay(diag: psycopg.errors.Diagnostic) -> None:
+        m = STEP_ONE_PROGRESS.match(diag.message_primary or "")
+        if m and progress is not None:
+            try:
+                progress(min(max(float(m.group(1)), 0.0), 1.0))
+            except Exception:
+                log.exception("step 1 progress callback failed")
+
+    conn.add_notice_handler(relay)
     try:
         with conn.transaction():
             conn.execute(STEP_ONE, (run.run_id,))
@@ -163,6 +187,8 @@ def step_one(conn: psycopg.Connection, run: Run) -> Run:
                                                            (run.run_id,)).fetchone()
     except psycopg.Error as exc:
         raise translate(exc) from exc
+    finally:
+        conn.remove_notice_handler(relay)
     if row is None:
         raise InputError(f"run {run.run_id} was deleted during step 1")
     return Run.from_row(row)

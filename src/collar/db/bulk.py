@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 import psycopg
 from psycopg import sql
+from psycopg.copy import QueuedLibpqWriter
 
 from collar.db.geometry import COPY_HEADER, copy_rows, parse_copy
 
@@ -38,7 +39,11 @@ def copy_in(conn: psycopg.Connection, table: sql.Composable, cols: list[tuple[st
     """
     names = sql.SQL(", ").join(sql.Identifier(c[0]) for c in cols)
     n = next(len(v) for _, _, v in cols if not callable(v))
-    with conn.cursor().copy(sql.SQL("COPY {} ({}) FROM STDIN (FORMAT binary)").format(table, names)) as cp:
+    cur = conn.cursor()
+    # a writer thread sends a chunk while the next one is packed here (packing and sending were
+    # each ~half of a 1M-face COPY, one after the other)
+    with cur.copy(sql.SQL("COPY {} ({}) FROM STDIN (FORMAT binary)").format(table, names),
+                  writer=QueuedLibpqWriter(cur)) as cp:
         # one COPY, fed in chunks so peak memory stays bounded for national-scale meshes
         for start in range(0, max(n, 1), chunk):
             stop = min(start + chunk, n)

@@ -175,13 +175,16 @@ def _build_indexes(conn: psycopg.Connection, points: sql.Composable, faces: sql.
     """Keys, SRID checks and the faces' GiST index, each built once over the filled table.
 
     The GiST index uses gist_geometry_ops_2d, whose sortsupport gives a sorted bottom-up build
-    (the box opclass, without one, took 5x as long per face)."""
+    (the box opclass, without one, took 5x as long per face). The SRID checks are added NOT
+    VALID: every row of the load was just written with that SRID by :func:`pointz_ewkb` /
+    :func:`trianglez_ewkb`, and validating re-read both tables (a full scan with a detoast of
+    each geometry); rows added later (an apply) are checked all the same."""
     steps = [sql.SQL("ALTER TABLE {} ADD PRIMARY KEY (model_id, vertex_id)").format(points),
-             sql.SQL("ALTER TABLE {} ADD CHECK (ST_SRID(geom) = {})").format(points, sql.Literal(srid)),
+             sql.SQL("ALTER TABLE {} ADD CHECK (ST_SRID(geom) = {}) NOT VALID").format(points, sql.Literal(srid)),
              sql.SQL("ALTER TABLE {} ADD PRIMARY KEY (model_id, face_id)").format(faces),
-             sql.SQL("ALTER TABLE {} ADD CHECK (ST_SRID(geom) = {})").format(faces, sql.Literal(srid)),
+             sql.SQL("ALTER TABLE {} ADD CHECK (ST_SRID(geom) = {}) NOT VALID").format(faces, sql.Literal(srid)),
              sql.SQL("CREATE INDEX ON {} USING gist (geom)").format(faces)]
-    weights = [0.1, 0.05, 0.2, 0.1, 0.55]  # measured shares at 10M faces
+    weights = [0.15, 0.01, 0.3, 0.01, 0.53]  # measured shares at 1M faces
     done = 0.0
     for step, w in zip(steps, weights):
         conn.execute(step)

@@ -386,3 +386,85 @@ def test_python_wrapper_raises_input_errors_with_hint(db: psycopg.Connection, pr
     assert err.hint
     assert "\n" not in err.one_line()
     assert_nothing_left(db)
+
+
+# -- the vertical projections, against numpy ----------------------------------------------
+def lr_height_below(lr_xyz: np.ndarray, lr_faces: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """The LR surface's height under each point, by brute force over all LR faces (relative to
+    each face's third corner, as in model._tri_z; NaN where no face contains the point)."""
+    a, b, c = (lr_xyz[lr_faces[:, i]] for i in range(3))
+    out = np.full(len(xy), np.nan)
+    for k, (x, y) in enumerate(xy):
+        d = (b[:, 1] - c[:, 1]) * (a[:, 0] - c[:, 0]) + (c[:, 0] - b[:, 0]) * (a[:, 1] - c[:, 1])
+        l1 = ((b[:, 1] - c[:, 1]) * (x - c[:, 0]) + (c[:, 0] - b[:, 0]) * (y - c[:, 1])) / d
+        l2 = ((c[:, 1] - a[:, 1]) * (x - c[:, 0]) + (a[:, 0] - c[:, 0]) * (y - c[:, 1])) / d
+        inside = (l1 >= -1e-9) & (l2 >= -1e-9) & (1 - l1 - l2 >= -1e-9)
+        if inside.any():
+            j = np.flatnonzero(inside)[0]
+            out[k] = c[j, 2] + l1[j] * (a[j, 2] - c[j, 2]) + l2[j] * (b[j, 2] - c[j, 2])
+    return out
+
+
+def grid_mesh(x0: float, y0: float, n: int, step: float, z: object) -> TriMesh:
+    """A square grid of n x n cells, each split along its a-c diagonal (counter-clockwise)."""
+    xs = x0 + step * np.arange(n + 1)
+    gx, gy = np.meshgrid(xs, y0 + step * np.arange(n + 1))
+    xyz = np.column_stack([gx.ravel(), gy.ravel(), z(gx.ravel() - x0, gy.ravel() - y0)])  # type: ignore[operator]
+    idx = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    return TriMesh(xyz, np.concatenate([np.column_stack([a, b, c]), np.column_stack([a, c, d])]))
+
+
+def square_ring(x0: float, y0: float, side: float, step: float) -> list[tuple[float, float]]:
+    """The counter-clockwise ring of grid vertices around a square (every vertex listed)."""
+    k = int(round(side / step))
+    t = [i * step for i in range(k)]
+    return ([(x0 + u, y0) for u in t] + [(x0 + side, y0 + u) for u in t]
+            + [(x0 + side - u, y0 + side) for u in t] + [(x0, y0 + side - u) for u in t])
+
+
+@pytest.mark.parametrize("offset", [(0.0, 0.0), (5_000_000.0, 5_800_000.0)], ids=["local", "x=5e6"])
+def test_z_low_is_the_lr_surface_below_each_collar_vertex(db: psycopg.Connection, offset: tuple[float, float]) -> None:
+    """Step 1's plan-grid lookup gives every collar vertex the LR height under it, to 1e-6 m even at
+    x = 5,000,000. The HR grid is aligned with the LR grid, so many collar vertices sit exactly on
+    LR vertices, edges and diagonals, and on the lookup's cell lines (the LR spacing is its cell)."""
+    ox, oy = offset
+    lr = grid_mesh(ox - 8.0, oy - 8.0, 8, 2.0, lambda x, y: 100.0 + 0.3 * x - 0.2 * y + np.sin(x * y))
+    hr = grid_mesh(ox - 6.0, oy - 6.0, 24, 0.5, lambda x, y: 101.0 + 0.1 * np.cos(x + 2 * y))
+    borders = {"type": "FeatureCollection", "features": [
+        {"type": "Feature", "properties": {"role": role},
+         "geometry": {"type": "LineString", "coordinates": [list(p) for p in ring + ring[:1]]}}
+        for role, ring in (("outer", square_ring(ox - 6.0, oy - 6.0, 12.0, 0.5)),
+                           ("inner", square_ring(ox - 2.0, oy - 2.0, 4.0, 0.5)))]}
+    load_case(db, hr, lr, borders, srid=25832)
+    run_id = call_build(db)
+    rows = np.array(db.execute("SELECT p.x, p.y, h.z_low FROM model.run_hr_points h JOIN hr_model.points p "
+                               "ON p.model_id = %s AND p.vertex_id = h.vertex_id WHERE h.run_id = %s ORDER BY h.vertex_id",
+                               (hr_model_id(db), run_id)).fetchall(), dtype=np.float64)
+    db.rollback()
+    # every vertex but the 7 x 7 - 1 strictly inside the inner square is a collar vertex
+    assert len(rows) == 25 * 25 - 7 * 7
+    on_lr_lines = np.isin(rows[:, 0], lr.vertices[:, 0]) | np.isin(rows[:, 1], lr.vertices[:, 1])
+    assert on_lr_lines.sum() > 100
+    expected = lr_height_below(lr.vertices, lr.faces, rows[:, :2])
+    assert not np.isnan(expected).any()
+    np.testing.assert_allclose(rows[:, 2], expected, rtol=0, atol=1e-6)
+
+
+def test_step_one_reports_its_progress_while_it_runs(db: psycopg.Connection) -> None:
+    """The fractions of step 1 arrive through runs.step_one's callback as the SQL reaches them
+    (notices: an UPDATE of the run row inside the step's transaction would be invisible), rising
+    from 0 to 1; psql users see them as NOTICE lines."""
+    load_small(db)
+    run_id = runs.build_transition(db, "case_hr", "case_lr")
+    claimed = runs.claim(db, "w", run_id)
+    assert claimed is not None
+    seen: list[float] = []
+    runs.step_one(db, claimed, progress=seen.append)
+    db.commit()
+    assert seen[0] == 0.0 and seen[-1] == 1.0
+    assert len(set(seen)) >= 5, seen
+    assert seen == sorted(seen), seen
+    # a failing callback does not break step 1
+    runs.step_one(db, claimed, progress=lambda f: 1 / 0)
+    db.commit()

@@ -228,12 +228,6 @@ BEGIN
   -- a flipped or vertical face is a fold
   SELECT count(*) FILTER (WHERE t > 0) AS ccw, count(*) FILTER (WHERE t < 0) AS cw,
          count(*) FILTER (WHERE t = 0) AS flat, count(*) AS n INTO turns FROM _collar_faces;
-  -- in key order (the fill's order is breadth-first: random primary-key insertions)
-  INSERT INTO model.run_hr_faces (run_id, face_id, zone) SELECT p_run_id, face_id, 'A' FROM _fill ORDER BY face_id;
-  INSERT INTO model.run_hr_faces (run_id, face_id, zone) SELECT p_run_id, face_id, 'C' FROM _collar_faces;
-  PERFORM model._step_progress(0.65);
-  -- fresh rows: later readers plan well only with statistics (SKIP_LOCKED: see delta_z.sql)
-  ANALYZE (SKIP_LOCKED) model.run_hr_faces;
   n_collar := turns.n;
   IF n_collar = 0 THEN
     RAISE EXCEPTION 'no HR collar faces between the borders'
@@ -246,11 +240,18 @@ BEGIN
   IF flipped.n > 0 THEN
     SELECT min(ST_AsText(ST_Centroid(f.geom))) INTO flipped.at
       FROM _collar_faces z JOIN hr_model.faces f ON f.model_id = r.hr_model_id AND f.face_id = z.face_id
-     WHERE sign((f.bx - f.ax) * (f.cy - f.ay) - (f.by - f.ay) * (f.cx - f.ax))
-           <> CASE WHEN turns.ccw >= turns.cw THEN 1 ELSE -1 END;
+     WHERE sign(z.t) <> CASE WHEN turns.ccw >= turns.cw THEN 1 ELSE -1 END;
     RAISE EXCEPTION 'the HR collar is not 2.5D: % collar faces are folded over or vertical in plan', flipped.n
       USING ERRCODE = 'CL031',
             DETAIL = format('First near %s. The collar must be a height field; only the object inside the inner borders may be 3D.', flipped.at),
             HINT = 'Move the inner border outward so that walls, overhangs and folds lie inside it.';
   END IF;
+
+  -- the selection, once the input passed its checks
+  -- in key order (the fill's order is breadth-first: random primary-key insertions)
+  INSERT INTO model.run_hr_faces (run_id, face_id, zone) SELECT p_run_id, face_id, 'A' FROM _fill ORDER BY face_id;
+  INSERT INTO model.run_hr_faces (run_id, face_id, zone) SELECT p_run_id, face_id, 'C' FROM _collar_faces;
+  PERFORM model._step_progress(0.65);
+  -- fresh rows: later readers plan well only with statistics (SKIP_LOCKED: see delta_z.sql)
+  ANALYZE (SKIP_LOCKED) model.run_hr_faces;
 END $$;

@@ -44,3 +44,13 @@ def test_missing_model_raises_cl010(db: psycopg.Connection) -> None:
         db.execute("SELECT model._model_id('lr', 'nope')")
     assert info.value.diag.sqlstate == "CL010"
     assert "collar load lr" in info.value.diag.message_hint
+
+
+def test_embedded_cluster_runs_as_a_bulk_load_cluster(db: psycopg.Connection) -> None:
+    """The embedded cluster (the tests run on one) gets collar.db.cluster.BULK_LOAD_SETTINGS at its
+    start: a load's fresh partitions are then synced once at commit instead of WAL-logged row by row."""
+    from collar.db.cluster import BULK_LOAD_SETTINGS
+
+    for key, value in BULK_LOAD_SETTINGS.items():
+        assert db.execute(f"SHOW {key}").fetchone()[0] == value, key
+    assert BULK_LOAD_SETTINGS["wal_level"] == "minimal"

@@ -165,3 +165,24 @@ def test_borders_drawn_in_a_postgis_table(db: psycopg.Connection) -> None:
     assert rows == [("inner", len(case.inner_xy[0])), ("outer", len(case.outer_xy))]
     with pytest.raises(InputError, match="no_such_table does not exist"):
         drawn_layer_geojson(db, "public.no_such_table")
+
+
+def test_cli_load_logs_its_progress_in_a_non_terminal(tmp_path: Path, dsn: str, db: psycopg.Connection,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    """``collar load`` reports the fraction loaded (rows copied, indexes built) as the run's steps
+    do: fraction lines in a log, rising to 100 %, a bar on a terminal."""
+    import re
+
+    from click.testing import CliRunner
+
+    import collar.oneshot as oneshot
+    from collar.cli import cli
+
+    monkeypatch.setattr(oneshot, "PLAIN_EVERY_S", 0.0)  # every advance prints (the load takes < 2 s)
+    write_ply(tmp_path / "t.ply", _grid(30))
+    res = CliRunner().invoke(cli, ["load", "lr", str(tmp_path / "t.ply"), "--name", "prog", "--srid", "25832", "--dsn", dsn])
+    assert res.exit_code == 0, res.output
+    fracs = [float(m) for m in re.findall(r"load LR (\d+)%", res.output)]
+    assert len(fracs) >= 4 and fracs[-1] == 100.0, res.output
+    assert fracs == sorted(fracs), res.output
+    assert db.execute("SELECT n_faces FROM lr_model.models WHERE name = 'prog'").fetchone()[0] == 2 * 29 * 29

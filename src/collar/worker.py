@@ -113,6 +113,13 @@ def _heartbeat(dsn: str, run_id: int, worker: str, beat: _Beat) -> None:
         conn.close()
 
 
+def _report_quietly(report: Callable[[str, float], None], step: str, frac: float) -> None:
+    """Progress from inside a database call (step 1's notices): a cancel cannot be raised there,
+    it is acted on at the next report after the call returns."""
+    with contextlib.suppress(RunCancelled):
+        report(step, frac)
+
+
 def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None = None,
                 curve_png: Path | None = None) -> bool:
     """Work one claimed run to ``done`` (True) or ``failed``/``cancelled`` (False)."""
@@ -139,11 +146,8 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
         if run.border_set == AUTO_SET:  # border_set => 'auto': detected here unless done ahead
             ensure_auto_borders(conn, run.hr_model_id, run.lr_model_id, sigma_h=run.params.get("sigma_h"),
                                 lr_version=run.lr_version)
-        def select_progress(frac: float) -> None:  # step 1's fractions, relayed from its notices
-            with contextlib.suppress(RunCancelled):  # a cancel is acted on once step 1 returns
-                report("select", frac)
-
-        run = q.step_one(conn, run, progress=select_progress)  # step 1 in the database, under this worker's claim
+        # step 1 in the database, under this worker's claim; its fractions relayed from its notices
+        run = q.step_one(conn, run, progress=lambda f: _report_quietly(report, "select", f))
         t0 = time.perf_counter()
         report("fetch", 0.0)
         data = q.fetch_step_one(conn, run)

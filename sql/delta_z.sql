@@ -43,6 +43,7 @@ DECLARE
   n_rows int8;
   n_hr bigint;
   n_found bigint;
+  n_more bigint;
 BEGIN
   SELECT * INTO r FROM model.runs WHERE run_id = p_run_id;
   outer_box := ST_Envelope(zc);
@@ -81,16 +82,19 @@ BEGIN
   PERFORM model._step_progress(0.7);
 
   -- HR collar vertices get z_low from the LR surface below them, in one set-based statement:
-  -- the imported LR faces are registered in the cells of a plan grid (cell side = their mean
-  -- box side, so a face covers ~4 cells) and each vertex is tested, with barycentric
+  -- the imported LR faces are registered in the cells of a plan grid (cell side = their median
+  -- box side, so a typical face covers 1-4 cells) and each vertex is tested, with barycentric
   -- arithmetic, against the faces of its own cell only (a hash join). One GiST probe per
-  -- vertex cost 7 us, the whole lookup 20 s at 873k vertices (bench/results.md). A vertex on a
-  -- shared edge takes the face with the smallest id. Dynamic SQL with literal ids: a custom
-  -- plan with partition pruning.
+  -- vertex cost 7 us, the whole lookup 20 s at 873k vertices (bench/results.md). A face
+  -- spanning more than 64 cells (a huge triangle among small ones) is left out of the grid:
+  -- the vertices the grid does not place are looked up through a GiST index afterwards, so a
+  -- mixed TIN costs no more than that. A vertex on a shared edge takes the face with the
+  -- smallest id. Dynamic SQL with literal ids: a custom plan with partition pruning.
   SELECT min(least(f.ax, f.bx, f.cx)) AS x0, min(least(f.ay, f.by, f.cy)) AS y0,
          max(greatest(f.ay, f.by, f.cy)) AS y1,
-         greatest(avg(greatest(f.ax, f.bx, f.cx) - least(f.ax, f.bx, f.cx)),
-                  avg(greatest(f.ay, f.by, f.cy) - least(f.ay, f.by, f.cy))) AS side INTO grid
+         percentile_cont(0.5) WITHIN GROUP (ORDER BY greatest(greatest(f.ax, f.bx, f.cx) - least(f.ax, f.bx, f.cx),
+                                                              greatest(f.ay, f.by, f.cy) - least(f.ay, f.by, f.cy))) AS side
+    INTO grid
     FROM _lr_imported f;
   grid.side := CASE WHEN grid.side > 0 THEN grid.side ELSE 1.0 END;
   n_rows := floor((grid.y1 - grid.y0) / grid.side)::int8 + 2;
@@ -114,7 +118,7 @@ BEGIN
                            ceil((greatest(f.ay, f.by, f.cy) - grid.y0) / grid.side)::int8 - 1 AS j1) b,
            generate_series(b.i0, greatest(b.i0, b.i1)) i,
            generate_series(b.j0, greatest(b.j0, b.j1)) j
-     WHERE dd.d <> 0;
+     WHERE dd.d <> 0 AND (greatest(b.i0, b.i1) - b.i0 + 1) * (greatest(b.j0, b.j1) - b.j0 + 1) <= 64;
   ANALYZE _lr_cell;
   -- the collar vertices, deduplicated first: with the ids analysed the planner hash-joins them
   -- with one scan of the points (it probed the key once per vertex, 11 s at 873k, estimating
@@ -144,6 +148,25 @@ BEGIN
      ORDER BY h.vertex_id, f.face_id
     $q$, p_run_id, grid.x0, grid.side, n_rows, grid.y0);
     GET DIAGNOSTICS n_found = ROW_COUNT;
+  END IF;
+  IF n_found < n_hr THEN  -- vertices under faces left out of the grid (or under no face)
+    CREATE INDEX ON _lr_imported USING gist (box(point(least(ax, bx, cx), least(ay, by, cy)),
+                                                 point(greatest(ax, bx, cx), greatest(ay, by, cy))));
+    EXECUTE format($q$
+    INSERT INTO model.run_hr_points (run_id, vertex_id, z_low)
+    SELECT %1$s, h.vertex_id, lr.z
+      FROM _hr_c h
+      CROSS JOIN LATERAL (
+        SELECT z FROM (
+          SELECT f.face_id, model._tri_z(h.x, h.y, f.ax, f.ay, f.az, f.bx, f.by, f.bz, f.cx, f.cy, f.cz) AS z
+            FROM _lr_imported f
+           WHERE box(point(least(f.ax, f.bx, f.cx), least(f.ay, f.by, f.cy)),
+                     point(greatest(f.ax, f.bx, f.cx), greatest(f.ay, f.by, f.cy))) @> box(point(h.x, h.y), point(h.x, h.y))) c
+         WHERE z IS NOT NULL ORDER BY face_id LIMIT 1) lr
+     WHERE NOT EXISTS (SELECT 1 FROM model.run_hr_points z WHERE z.run_id = %1$s AND z.vertex_id = h.vertex_id)
+    $q$, p_run_id);
+    GET DIAGNOSTICS n_more = ROW_COUNT;
+    n_found := n_found + n_more;
   END IF;
   IF n_found < n_hr THEN
     SELECT count(*) AS n, min(format('(%s, %s)', h.x, h.y)) AS at INTO missing

@@ -423,13 +423,33 @@ def square_ring(x0: float, y0: float, side: float, step: float) -> list[tuple[fl
             + [(x0 + side - u, y0 + side) for u in t] + [(x0, y0 + side - u) for u in t])
 
 
-@pytest.mark.parametrize("offset", [(0.0, 0.0), (5_000_000.0, 5_800_000.0)], ids=["local", "x=5e6"])
-def test_z_low_is_the_lr_surface_below_each_collar_vertex(db: psycopg.Connection, offset: tuple[float, float]) -> None:
+def lr_terrain(ox: float, oy: float, mixed: bool) -> TriMesh:
+    """The LR grid of the z_low test; ``mixed``: its right half is two huge triangles instead (a
+    TIN with faces of very different sizes; the T-junctions on x = 0 do not matter to a lookup)."""
+    def z(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return 100.0 + 0.3 * x - 0.2 * y + np.sin(x * y)
+    if not mixed:
+        return grid_mesh(ox - 8.0, oy - 8.0, 8, 2.0, z)
+    left = grid_mesh(ox - 8.0, oy - 8.0, 16, 1.0, z)
+    keep = left.vertices[left.faces].max(axis=1)[:, 0] <= ox + 1e-9
+    corners = np.array([[ox, oy - 8.0], [ox + 8.0, oy - 8.0], [ox + 8.0, oy + 8.0], [ox, oy + 8.0]])
+    big = np.column_stack([corners, z(corners[:, 0] - ox + 8.0, corners[:, 1] - oy + 8.0)])
+    n = left.n_vertices
+    faces = np.concatenate([left.faces[keep], [[n, n + 1, n + 2], [n, n + 2, n + 3]]])
+    return TriMesh(np.concatenate([left.vertices, big]), faces)
+
+
+@pytest.mark.parametrize("offset, mixed", [((0.0, 0.0), False), ((5_000_000.0, 5_800_000.0), False),
+                                           ((5_000_000.0, 5_800_000.0), True)], ids=["local", "x=5e6", "mixed-sizes"])
+def test_z_low_is_the_lr_surface_below_each_collar_vertex(db: psycopg.Connection, offset: tuple[float, float],
+                                                         mixed: bool) -> None:
     """Step 1's plan-grid lookup gives every collar vertex the LR height under it, to 1e-6 m even at
     x = 5,000,000. The HR grid is aligned with the LR grid, so many collar vertices sit exactly on
-    LR vertices, edges and diagonals, and on the lookup's cell lines (the LR spacing is its cell)."""
+    LR vertices, edges and diagonals, and on the lookup's cell lines (the LR spacing is its cell).
+    With faces of very different sizes the huge ones stay out of the grid and the vertices under
+    them are found through the index."""
     ox, oy = offset
-    lr = grid_mesh(ox - 8.0, oy - 8.0, 8, 2.0, lambda x, y: 100.0 + 0.3 * x - 0.2 * y + np.sin(x * y))
+    lr = lr_terrain(ox, oy, mixed)
     hr = grid_mesh(ox - 6.0, oy - 6.0, 24, 0.5, lambda x, y: 101.0 + 0.1 * np.cos(x + 2 * y))
     borders = {"type": "FeatureCollection", "features": [
         {"type": "Feature", "properties": {"role": role},

@@ -48,7 +48,8 @@ import numpy as np
 import triangle as _triangle
 from numpy.typing import NDArray
 
-from collar._kernels import OriginalTIN, njit, vt_csr, walk
+from collar import _insertion as ins
+from collar._kernels import OriginalTIN, njit, vt_csr
 from collar.errors import MeshError
 from collar.simplify import RemovalState, SimplifyResult, remove_vertices
 from collar.tolerance import DEFAULT, Tolerance
@@ -150,122 +151,6 @@ def _locate_and_measure(F, X, Y, Z, E, cnt, order, x0, y0, h, nx, ny, slack, tri
                         dz = abs(zz - Z[u])
                         ratio[u] = dz / (E[u] + slack)
                         excess[u] = dz - E[u]
-
-
-@njit(cache=True)
-def _worst_per_triangle(pts, tri_of, best, ratio, excess, slack, ntri, outside_tol):
-    """Per triangle, its worst point breaking the bound (-1 if none); points located nowhere
-    count as breaking it (conservative: they get inserted)."""
-    worst = np.full(ntri, -1, dtype=np.int64)
-    wr = np.full(ntri, -1.0)
-    lost = np.zeros(0, dtype=np.int64)
-    nlost = 0
-    for i in range(pts.shape[0]):
-        u = pts[i]
-        if best[u] < -outside_tol:
-            nlost += 1
-            continue
-        if excess[u] > slack:
-            t = tri_of[u]
-            if ratio[u] > wr[t]:
-                wr[t] = ratio[u]
-                worst[t] = u
-    if nlost:
-        lost = np.empty(nlost, dtype=np.int64)
-        k = 0
-        for i in range(pts.shape[0]):
-            u = pts[i]
-            if best[u] < -outside_tol:
-                lost[k] = u
-                k += 1
-    return worst, lost
-
-
-@njit(cache=True)
-def _worst_per_cell(pts, ratio, excess, X, Y, x0, y0, H, nx, ny, slack):
-    """Worst point breaking the bound per cell of an nx x ny grid of size H (-1: none)."""
-    worst = np.full(nx * ny, -1, dtype=np.int64)
-    for i in range(pts.shape[0]):
-        u = pts[i]
-        if excess[u] > slack:
-            cx = min(nx - 1, max(0, int((X[u] - x0) / H)))
-            cy = min(ny - 1, max(0, int((Y[u] - y0) / H)))
-            c = cy * nx + cx
-            if worst[c] < 0 or ratio[u] > ratio[worst[c]]:
-                worst[c] = u
-    return worst
-
-
-@njit(cache=True)
-def _check_edges(E2, is_orig, force, X, Y, Z, Eps, P, F0, N0, vt_ptr, vt_idx, slack, maxsteps, kept,
-                 ratio, use_floor, floor, ins_out, seg_out, acc, passed):
-    """Walk every new edge of the result through the original triangulation.
-
-    Broken bound at a crossing with original edge (a, b): insert the worse of a, b not yet
-    kept, or make (a, b) a constraint when both are kept. Over-long new edges (density floor)
-    get the crossed original edge nearest their midpoint the same way. Returns (number of
-    insertions, number of new segments) written to ins_out / seg_out
-    acc[0] = max excess over
-    the edges that passed, acc[1] = max |dz|.
-    """
-    out = np.empty(3)
-    hit = np.empty(4, dtype=np.int64)
-    ni = 0
-    ns = 0
-    for e in range(E2.shape[0]):
-        if is_orig[e]:
-            continue
-        p = E2[e, 0]
-        q = E2[e, 1]
-        out[0] = -np.inf
-        out[1] = 0.0
-        out[2] = 0.0
-        ok = walk(p, q, X, Y, Z, Eps, P, F0, N0, vt_ptr, vt_idx, slack, maxsteps, out, hit)
-        a = -1
-        b = -1
-        passed[e] = ok
-        if ok:
-            if out[0] > acc[0]:
-                acc[0] = out[0]
-            if out[2] > acc[1]:
-                acc[1] = out[2]
-            if force[e] and hit[2] >= 0:  # an edge of a new sliver
-                a = hit[2]
-                b = hit[3]
-            elif use_floor:
-                L = math.sqrt((X[p] - X[q]) ** 2 + (Y[p] - Y[q]) ** 2)
-                if L > max(floor[p], floor[q]) and hit[2] >= 0:
-                    a = hit[2]
-                    b = hit[3]
-            passed[e] = a < 0
-        elif hit[0] >= 0 and hit[1] < 0:  # an original vertex on the edge is off
-            ins_out[ni] = hit[0]
-            ni += 1
-            continue
-        elif hit[0] >= 0:
-            a = hit[0]
-            b = hit[1]
-        elif hit[2] >= 0:  # walk failure: refine where it was
-            a = hit[2]
-            b = hit[3]
-        else:  # nothing crossed and no way through: the input is not one planar surface
-            return ni, -1 - e
-        if a < 0:
-            continue
-        if kept[a] and kept[b]:
-            seg_out[ns, 0] = a
-            seg_out[ns, 1] = b
-            ns += 1
-        elif kept[a]:
-            ins_out[ni] = b
-            ni += 1
-        elif kept[b]:
-            ins_out[ni] = a
-            ni += 1
-        else:
-            ins_out[ni] = a if ratio[a] >= ratio[b] else b
-            ni += 1
-    return ni, ns
 
 
 @njit(cache=True)
@@ -398,40 +283,6 @@ def _flood_holes(nbr, seeds, seg_edge):
     return out
 
 
-@njit(cache=True)
-def _slivers(F, X, Y, sin_min, is_orig_tri):
-    """Mask of new triangles whose smallest angle is below the sliver angle."""
-    out = np.zeros(F.shape[0], dtype=np.bool_)
-    for t in range(F.shape[0]):
-        if is_orig_tri[t]:
-            continue
-        a = F[t, 0]
-        b = F[t, 1]
-        c = F[t, 2]
-        d2 = (X[b] - X[a]) * (Y[c] - Y[a]) - (Y[b] - Y[a]) * (X[c] - X[a])
-        lab = math.sqrt((X[b] - X[a]) ** 2 + (Y[b] - Y[a]) ** 2)
-        lbc = math.sqrt((X[c] - X[b]) ** 2 + (Y[c] - Y[b]) ** 2)
-        lca = math.sqrt((X[a] - X[c]) ** 2 + (Y[a] - Y[c]) ** 2)
-        smallest = min(lab, min(lbc, lca))
-        if d2 < sin_min * (lab * lbc * lca / smallest):
-            out[t] = True
-    return out
-
-
-@njit(cache=True)
-def _worst_in_triangles(mask, pts, tri_of, best, ratio, ntri):
-    """Worst point (largest ratio) of each masked triangle, -1 where it holds none."""
-    worst = np.full(ntri, -1, dtype=np.int64)
-    wr = np.full(ntri, -1.0)
-    for i in range(pts.shape[0]):
-        u = pts[i]
-        t = tri_of[u]
-        if t >= 0 and mask[t] and best[u] >= -1e-12 and ratio[u] > wr[t]:
-            wr[t] = ratio[u]
-            worst[t] = u
-    return worst
-
-
 # --------------------------------------------------------------------------------------------
 # the refinement
 # --------------------------------------------------------------------------------------------
@@ -444,29 +295,37 @@ def _in_sorted(keys: NDArray[np.int64], table: NDArray[np.int64]) -> NDArray[np.
     return table[pos] == keys
 
 
+def _area2(X, Y, F):
+    a, b, c = F[:, 0], F[:, 1], F[:, 2]
+    return (X[b] - X[a]) * (Y[c] - Y[a]) - (Y[b] - Y[a]) * (X[c] - X[a])
+
+
+#: relative tolerance of the insertion's predicates (on an edge, strictly convex flip quad)
+_PREDICATE_TOL = 1e-12
+#: insertions between two progress reports
+_CHUNK = 50_000
+
+
 class _Refiner:
-    """The state of one refinement: kept vertices, constraint segments, the last CDT."""
+    """One refinement: kept vertices, constraint segments, and the incremental CDT."""
 
     def __init__(self, tin: OriginalTIN, tol: Tolerance) -> None:
         self.tin = tin
-        n = tin.n
         f = tin.faces
         self.kept = tin.referenced & ~tin.removable
         # constraints: the original edges between frozen vertices (borders, boundary of R, LR
         # pieces outside the outer border). Not those between inserted vertices: forcing them
-        # would cost the Delaunay choice its freedom (and Triangle its speed) for nothing.
+        # would cost the Delaunay choice its freedom for nothing.
         orig_edges = _canonical_orig_edges(f, tin.N0)
         self.frozen_segs = orig_edges[self.kept[orig_edges[:, 0]] & self.kept[orig_edges[:, 1]]]
         # original boundary half-edges (a, b), mesh on the left: (b, a) seeds the hole fill
         bd = tin.N0 < 0
         self.bnd_half = np.stack([f[bd], np.roll(f, -1, axis=1)[bd]], axis=1)
         self.extra_seg = np.zeros((0, 2), dtype=np.int64)
-        self.extra_keys = np.zeros(0, dtype=np.int64)
-        self.verified = np.zeros(0, dtype=np.int64)  # new edges that passed the walk
-        self.edge_acc = np.array([-np.inf, 0.0])  # max excess, max |dz| over walked edges
+        self.acc = np.array([-np.inf, 0.0])  # max excess, max |dz| over the walked edges
         self.pts_all = np.flatnonzero(tin.referenced)
         self.sin_min = math.sin(math.radians(tol.sliver_angle_deg))
-        # bucket grid over the referenced vertices, ~2 per cell
+        # bucket grid over the referenced vertices, ~2 per cell (the one global location)
         X, Y = tin.X, tin.Y
         self.x0, self.y0 = float(X[self.pts_all].min()), float(Y[self.pts_all].min())
         w = float(X[self.pts_all].max()) - self.x0
@@ -475,12 +334,9 @@ class _Refiner:
         self.h = max(math.sqrt(2.0 * area / max(1, len(self.pts_all))), 1e-12 * tin.scale, 1e-300)
         self.nx = max(1, int(w / self.h) + 1)
         self.ny = max(1, int(hgt / self.h) + 1)
-        self.passes = 0
         self.orig_area2 = float(_area2(tin.X, tin.Y, f).sum())
-        self.ratio = np.zeros(n)
-        self.excess = np.full(n, -np.inf)
-        self.best = np.full(n, -np.inf)
-        self.tri_of = np.full(n, -1, dtype=np.int64)
+        self.builds = 0
+        self.rounds = 0
 
     def triangulate(self) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
         """CDT of the kept vertices with the segments, holes of R removed: (faces in original
@@ -505,7 +361,7 @@ class _Refiner:
         nbr = np.ascontiguousarray(tn[:, [2, 0, 1]])  # Triangle: opposite vertex j; here: edge j
         ptr, idx = vt_csr(F, n)
         seeds = _hole_seeds(self.bnd_half, ptr, idx, F)
-        _, seg_edge = _half_edge_info(F, nbr, tin.vt.ptr, tin.vt.idx, tin.faces, self.extra_keys, n)
+        _, seg_edge = _half_edge_info(F, nbr, tin.vt.ptr, tin.vt.idx, tin.faces, self._seg_keys(), n)
         hole = _flood_holes(nbr, seeds, seg_edge)
         F, nbr = _drop_triangles(F, nbr, hole)
         a2 = float(_area2(tin.X, tin.Y, F).sum())
@@ -517,100 +373,142 @@ class _Refiner:
             )
         return F, nbr
 
-    def measure(self, F: NDArray[np.int64]) -> NDArray[np.int64]:
-        """Locate and measure every vertex not kept; returns those points."""
-        tin = self.tin
-        pts = self.pts_all[~self.kept[self.pts_all]]
-        cnt, order = _bucket_grid(tin.X, tin.Y, pts, self.x0, self.y0, self.h, self.nx, self.ny)
-        self.best[pts] = -np.inf
-        self.tri_of[pts] = -1
-        _locate_and_measure(F, tin.X, tin.Y, tin.Z, tin.eps, cnt, order, self.x0, self.y0, self.h,
-                            self.nx, self.ny, tin.slack, self.tri_of, self.best, self.ratio, self.excess)
-        return pts
+    def _seg_keys(self) -> NDArray[np.int64]:
+        n = self.tin.n
+        s = np.sort(np.concatenate([self.frozen_segs, self.extra_seg]), axis=1)
+        return np.unique(s[:, 0] * n + s[:, 1])
 
-    def fixes(self, F: NDArray[np.int64], nbr: NDArray[np.int64],
-              pts: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-        """Vertices to insert and segments to add so that the next pass is closer to the bound."""
+    def build(self) -> None:
+        """The incremental mesh from a fresh CDT of the kept vertices: every other point
+        located (once, by a bucket grid) and measured, one heap entry per triangle."""
+        self.builds += 1
         tin = self.tin
         n = tin.n
-        worst, lost = _worst_per_triangle(pts, self.tri_of, self.best, self.ratio, self.excess, tin.slack,
-                                          len(F), 1e-12)
-        # plus the worst point per cell of a grid with about as many cells as kept vertices:
-        # the kept set can double per pass while triangles are still large (geometric growth,
-        # ~log2(output / frozen) passes instead of one pass per ring of new triangles)
-        H = math.sqrt(abs(self.orig_area2) / 2.0 / max(1, int(self.kept.sum())))
-        cw = _worst_per_cell(pts, self.ratio, self.excess, tin.X, tin.Y, self.x0, self.y0, H,
-                             int(self.nx * self.h / H) + 1, int(self.ny * self.h / H) + 1, tin.slack)
-        ins = np.concatenate([worst[worst >= 0], cw[cw >= 0], lost])
-        orig_he, _ = _half_edge_info(F, nbr, tin.vt.ptr, tin.vt.idx, tin.faces, self.extra_keys, n)
-        sl = _slivers(F, tin.X, tin.Y, self.sin_min, orig_he.all(axis=1))
-        empty = np.zeros(len(F), bool)
-        if sl.any():
-            w = _worst_in_triangles(sl, pts, self.tri_of, self.best, self.ratio, len(F))
-            ins = np.concatenate([ins, w[w >= 0]])
-            empty = sl & (w < 0)  # a new sliver holding no vertex: its edges get refined
-        if len(ins) > 0.05 * int(self.kept.sum()):
-            return np.unique(ins), np.zeros((0, 2), np.int64)
-        # (nearly) every vertex within eps: walk the new edges through the original surface too,
-        # so that the tail of few insertions does not cost one rebuild per kind of fix
-        E2, where = _canonical_edges(F, nbr)
-        is_orig = orig_he[where[:, 0], where[:, 1]]
-        keys = np.minimum(E2[:, 0], E2[:, 1]) * n + np.maximum(E2[:, 0], E2[:, 1])
-        # an edge that passed in an earlier pass passes again (same eps): walk only new ones
-        is_orig = is_orig | _in_sorted(keys, self.verified)
-        o = nbr[where[:, 0], where[:, 1]]
-        force = empty[where[:, 0]] | ((o >= 0) & empty[np.maximum(o, 0)])
-        ins_out = np.empty(len(E2), dtype=np.int64)
-        seg_out = np.empty((len(E2), 2), dtype=np.int64)
-        passed = np.zeros(len(E2), bool)
-        ni, ns = _check_edges(E2, is_orig, force, tin.X, tin.Y, tin.Z, tin.eps, tin.P, tin.faces, tin.N0,
-                              tin.vt.ptr, tin.vt.idx, tin.slack, tin.maxsteps, self.kept, self.ratio,
-                              tin.use_floor, tin.floor, ins_out, seg_out, self.edge_acc, passed)
-        if ns < 0:
-            e = -1 - ns
+        F, nbr = self.triangulate()
+        m = len(F)
+        pts = self.pts_all[~self.kept[self.pts_all]]
+        cap = m + 2 * len(pts) + 16
+        T = np.zeros((cap, 3), np.int64)
+        T[:m] = F
+        N = np.full((cap, 3), -1, np.int64)
+        N[:m] = nbr
+        C = np.zeros((cap, 3), np.bool_)
+        a, b = F, np.roll(F, -1, axis=1)
+        C[:m] = (nbr < 0) | _in_sorted(np.minimum(a, b) * n + np.maximum(a, b), self._seg_keys())
+        vt = np.full(n, -1, np.int64)
+        vt[F.ravel()] = np.repeat(np.arange(m), 3)
+        self.st = np.zeros(5, np.int64)
+        self.st[ins.NTRI] = m
+        self.T, self.N, self.C, self.vt = T, N, C, vt
+        self.ver = np.zeros(cap, np.int64)
+        self.dirty = np.ones(cap, np.bool_)
+        self.head = np.full(cap, -1, np.int64)
+        self.nxt = np.full(n, -1, np.int64)
+        self.tri_of = np.full(n, -1, np.int64)
+        self.wv = np.full(cap, -1, np.int64)
+        self.wr = np.full(cap, -1.0)
+        self.buf = np.empty(n, np.int64)
+        self.stack = np.empty(cap, np.int64)
+        self.star = np.empty(cap, np.int64)
+        self.theta = np.empty(cap)
+        self.hk = np.empty(3 * cap)
+        self.ht = np.empty(3 * cap, np.int64)
+        self.hv = np.empty(3 * cap, np.int64)
+        cnt, order = _bucket_grid(tin.X, tin.Y, pts, self.x0, self.y0, self.h, self.nx, self.ny)
+        best = np.full(n, -np.inf)
+        tri = np.full(n, -1, np.int64)
+        scratch = np.zeros(n)
+        _locate_and_measure(F, tin.X, tin.Y, tin.Z, tin.eps, cnt, order, self.x0, self.y0, self.h,
+                            self.nx, self.ny, tin.slack, tri, best, scratch, scratch.copy())
+        lost = pts[best[pts] < -1e-9]
+        if len(lost):
             raise MeshError(
-                f"refinement: edge ({int(E2[e, 0])}, {int(E2[e, 1])}) of the refined surface cannot be traced "
-                "through the original one",
+                f"refinement: {len(lost)} vertices lie outside the triangulation of the kept ones "
+                f"(first: {int(lost[0])})",
+                hint="the surface must be one planar triangulation whose boundary is frozen",
+            )
+        ins.locate_all(pts, T, tin.X, tin.Y, tin.Z, tin.eps, self.kept, tri, self.head, self.nxt,
+                       self.tri_of, self.wv, self.wr, tin.slack)
+        ins.init_heap(self.st, self.wv, self.wr, self.ver, self.hk, self.ht, self.hv)
+        self.pts = pts
+
+    def _mesh(self) -> tuple:
+        tin = self.tin
+        return (tin.X, tin.Y, tin.Z, tin.eps, self.T, self.N, self.C, self.ver, self.vt, self.dirty,
+                self.kept, self.head, self.nxt, self.buf, self.st, self.tri_of, self.wv, self.wr,
+                self.stack, self.star, self.theta, tin.slack, _PREDICATE_TOL, self.hk, self.ht, self.hv)
+
+    def _check_error(self) -> None:
+        if self.st[ins.ERR]:
+            raise MeshError(f"refinement: incremental insertion failed (code {int(self.st[ins.ERR])}, "
+                            "internal error)", hint="report the input; method='removal' simplifies it meanwhile")
+
+    def greedy(self, stop: float, progress: Callable[[float], None] | None = None) -> None:
+        """Insert the worst point while its ratio |dz| / eps exceeds ``stop``."""
+        none = np.zeros(0, np.int64)
+        top0 = None
+        done = 0.0
+        while True:
+            k = ins.greedy(stop, *self._mesh(), none, np.zeros(0), none, np.zeros(1, np.int64), _CHUNK)
+            self._check_error()
+            if k < _CHUNK:
+                return
+            if progress is not None and self.st[ins.HSIZE] > 0:
+                top = max(float(self.hk[0]), stop * 1.0001)
+                top0 = top0 or top * 2.0
+                done = max(done, 1.0 - math.log(top / stop) / math.log(top0 / stop))
+                progress(done)
+
+    def accept(self) -> bool:
+        """One exact check of the changed triangles, its fixes applied; False when clean."""
+        tin = self.tin
+        self.rounds += 1
+        cap = 4 * int(self.st[ins.NTRI]) + 8
+        fix = np.empty(cap, np.int64)
+        segs = np.empty((cap, 2), np.int64)
+        ni, ns = ins.check_edges(tin.X, tin.Y, tin.Z, tin.eps, tin.P, tin.faces, tin.N0, tin.vt.ptr,
+                                 tin.vt.idx, tin.maxsteps, self.T, self.N, self.dirty, self.st, self.kept,
+                                 self.tri_of, self.wr, tin.slack, self.sin_min, tin.use_floor, tin.floor,
+                                 self.wv, fix, segs, self.acc)
+        if ni < 0:
+            t = -1 - ni
+            raise MeshError(
+                f"refinement: an edge of triangle {tuple(int(v) for v in self.T[t])} of the refined surface "
+                "cannot be traced through the original one",
                 hint="the surface must be one planar triangulation of its domain (method='removal' may cope)",
             )
-        segs = np.sort(seg_out[:ns], axis=1)
-        self.verified = np.unique(np.concatenate([self.verified, keys[passed & ~is_orig]]))
-        return np.unique(np.concatenate([ins, ins_out[:ni]])), segs
+        if ni == 0 and ns == 0:
+            return False
+        if ni:
+            ins.insert_many(np.unique(fix[:ni]), *self._mesh())
+        if ns:
+            s = np.unique(segs[:ns], axis=0)
+            t = self.tin
+            bad = ins.force_many(s, t.X, t.Y, self.T, self.N, self.C, self.ver, self.vt, self.dirty, self.st,
+                                 self.head, self.nxt, self.buf, self.kept, self.tri_of, self.wv, self.wr,
+                                 t.Z, t.eps, t.slack, self.hk, self.ht, self.hv, _PREDICATE_TOL)
+            if bad.any():  # not a plain diagonal swap: the CDT is rebuilt with the segment
+                self.extra_seg = np.concatenate([self.extra_seg, s[bad]])
+                self.build()
+        self._check_error()
+        return True
 
     def run(self, progress: Callable[[float], None] | None = None) -> NDArray[np.int64]:
-        """Passes until nothing is off; returns the refined triangles."""
-        n_ref = max(1, len(self.pts_all))
-        while True:
-            self.passes += 1
-            F, nbr = self.triangulate()
-            pts = self.measure(F)
-            ins, segs = self.fixes(F, nbr, pts)
-            if progress is not None:
-                progress(float(np.count_nonzero(self.excess[pts] <= self.tin.slack)) / n_ref)
-            if len(ins) == 0 and len(segs) == 0:
-                self.F, self.pts = F, pts
-                return F
-            if len(ins) and self.kept[ins].any():
-                raise MeshError("refinement: a kept vertex was asked for again (internal error)")
-            if len(segs):
-                keys = segs[:, 0] * self.tin.n + segs[:, 1]
-                fresh = ~_in_sorted(keys, self.extra_keys)
-                if not fresh.any() and len(ins) == 0:
-                    raise MeshError("refinement made no progress (internal error)",
-                                    hint="report the input; method='removal' simplifies it meanwhile")
-                self.extra_seg = np.concatenate([self.extra_seg, segs[fresh]])
-                self.extra_keys = np.unique(np.concatenate([self.extra_keys, keys[fresh]]))
-            self.kept[ins] = True
+        """Greedy insertion, then exact checks with their fixes until clean: the triangles."""
+        self.build()
+        report = progress or (lambda f: None)
+        self.greedy(1.0, lambda f: report(0.9 * f))
+        while self.accept():
+            self.greedy(1.0)
+        return self.faces()
 
+    def faces(self) -> NDArray[np.int64]:
+        return self.T[: int(self.st[ins.NTRI])].copy()
 
-def _area2(X, Y, F):
-    a, b, c = F[:, 0], F[:, 1], F[:, 2]
-    return (X[b] - X[a]) * (Y[c] - Y[a]) - (Y[b] - Y[a]) * (X[c] - X[a])
-
-
-def _ccw(F, X, Y):
-    s = _area2(X, Y, F)
-    return np.where((s < 0)[:, None], F[:, ::-1], F)
+    def vertex_error(self) -> tuple[float, float]:
+        t = self.tin
+        mx, md = ins.worst_points(self.pts, self.kept, self.tri_of, t.X, t.Y, t.Z, t.eps, self.T, t.slack)
+        return float(mx), float(md)
 
 
 def refine(
@@ -622,14 +520,15 @@ def refine(
     density_floor: NDArray[np.float64] | None = None,
     progress: Callable[[float], None] | None = None,
     tol: Tolerance = DEFAULT,
-    removal_pass: bool = True,
+    removal_pass: bool = False,
 ) -> SimplifyResult:
-    """Greedy refinement with the exact vertical bound (then a removal pass); see the module.
+    """Greedy insertion with the exact vertical bound; see the module.
 
-    Same parameters and result as :func:`collar.simplify.simplify`
-    ``removal_pass=False``
-    returns the refined surface alone. ``stats`` adds ``passes``, ``refined_vertices``,
-    ``seconds_refine`` and ``seconds_removal``.
+    Same parameters and result as :func:`collar.simplify.simplify`. ``removal_pass=True``
+    runs the greedy removal of :mod:`collar.simplify` on the refined surface afterwards
+    (fewer faces, much slower: bench/results_simplify.md). ``stats`` adds ``builds`` (CDTs
+    built by Triangle), ``rounds`` (exact checks), ``refined_vertices``, ``seconds_refine``
+    and ``seconds_removal``.
     """
     t0 = time.perf_counter()
     tin = OriginalTIN(vertices, faces, eps, frozen, density_floor)
@@ -637,16 +536,16 @@ def refine(
         return SimplifyResult(np.zeros(tin.n, bool), tin.faces.copy(), 0, {"max_excess": 0.0, "method": "refine"})
     r = _Refiner(tin, tol)
     report = progress or (lambda f: None)
-    F = r.run(lambda f: report(0.7 * f))
+    F = r.run(lambda f: report((0.7 if removal_pass else 1.0) * f))
     t1 = time.perf_counter()
-    pts = r.pts
-    max_ex = max(float(r.excess[pts].max()) if len(pts) else -np.inf, float(r.edge_acc[0]))
-    max_dz = max(float((r.excess[pts] + tin.eps[pts]).max()) if len(pts) else 0.0, float(r.edge_acc[1]))
+    vx, vd = r.vertex_error()
+    max_ex = max(vx, float(r.acc[0]))
+    max_dz = max(vd, float(r.acc[1]))
     refined = int(r.kept.sum())
     keep = r.kept.copy()
     if removal_pass:
         point_tri = np.full(tin.n, -1, dtype=np.int64)
-        point_tri[pts] = r.tri_of[pts]
+        point_tri[r.pts] = r.tri_of[r.pts]
         state = RemovalState.from_surface(tin, F, keep, point_tri)
         res = remove_vertices(tin, state, progress=lambda f: report(0.7 + 0.3 * f), tol=tol)
         keep, F = res.keep, res.faces
@@ -658,7 +557,8 @@ def refine(
         "max_excess": max_ex,
         "max_abs_dz": max_dz,
         "slack": tin.slack,
-        "passes": r.passes,
+        "builds": r.builds,
+        "rounds": r.rounds,
         "refined_vertices": refined,
         "constraint_edges_added": int(len(r.extra_seg)),
         "frozen": int(np.count_nonzero(tin.referenced & ~tin.removable)),
@@ -682,32 +582,31 @@ def refine_levels(
     max_fraction: float = 0.5,
     tol: Tolerance = DEFAULT,
 ) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.int64]]:
-    """The simplification curve in one refinement: faces and vertices at each eps level.
+    """The simplification curve in one greedy insertion: faces and vertices at each eps level.
 
-    ``eps = eps_unit * level``. Levels are taken from the largest down
-    the refinement of a
-    level goes on from the previous one's vertices and constraints (a surface within a larger
-    eps is a valid start for a smaller one), so the whole sweep costs about one refinement at
-    its smallest level. The sweep stops after the first level whose output exceeds
-    ``max_fraction`` of the input vertices (the knee lies well above
-    issue 14 allows raising
-    the smallest eps to where the output is 50 % of the input). Counts are those of the refined
-    surface, before the removal pass of :func:`refine`: an upper bound of its output, measured
-    in bench/results.md.
+    ``eps = eps_unit * level``. The greedy order does not depend on the level (the ratio
+    ``|dz| / (eps_unit * level)`` scales with 1 / level), so one insertion against the smallest
+    positive level, stopped at each level from the largest down, gives every level's
+    vertex-bound surface: the count at a level is that of the greedy insertion stopped there.
+    Counts are before the exact edge check of :func:`refine` (which adds a few vertices:
+    bench/results_simplify.md). The sweep stops after the first level whose output exceeds
+    ``max_fraction`` of the input vertices (issue 14 allows raising the smallest eps to where
+    the output is 50 % of the input).
 
-    Returns (levels done, increasing
-    n_faces
-    n_vertices).
+    Returns (levels done, increasing; n_faces; n_vertices).
     """
     lv = np.sort(np.asarray(levels, dtype=np.float64))[::-1]
     unit = np.asarray(eps_unit, dtype=np.float64)
-    tin = OriginalTIN(vertices, faces, unit * (lv[0] if len(lv) else 0.0), frozen)
+    positive = lv[lv > 0]
+    lmin = float(positive[-1]) if len(positive) else 1.0
+    tin = OriginalTIN(vertices, faces, unit * lmin, frozen)
     done_e: list[float] = []
     nf: list[int] = []
     nv: list[int] = []
     if tin.m == 0:
         return np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64)
     r = _Refiner(tin, tol)
+    r.build()
     n_ref = int(tin.referenced.sum())
     for e in lv.tolist():
         if e == 0.0:  # eps 0: the unsimplified surface (exactly coplanar vertices not counted)
@@ -715,11 +614,9 @@ def refine_levels(
             nf.append(tin.m)
             nv.append(n_ref)
             break
-        tin.set_eps(unit * e)
-        r.verified = np.zeros(0, dtype=np.int64)  # an edge within a larger eps may not be within this one
-        F = r.run()
+        r.greedy(e / lmin)
         done_e.append(e)
-        nf.append(len(F))
+        nf.append(int(r.st[ins.NTRI]))
         nv.append(int(r.kept.sum()))
         if nv[-1] > max_fraction * n_ref:
             break

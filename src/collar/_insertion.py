@@ -329,25 +329,107 @@ def _star(u, T, N, vt, star):
 
 
 @njit(cache=True)
-def _measure(p, t, X, Y, Z, E, T, slack):
-    """(ratio, excess) of point p against the plane of triangle t."""
+def _measure(p, t, X, Y, P, T, slack):
+    """(ratio, excess) of point p against the plane of triangle t (P: x, y, z, eps rows)."""
     a = T[t, 0]
     b = T[t, 1]
     c = T[t, 2]
-    ax = X[a]
-    ay = Y[a]
-    Bx = X[b] - ax
-    By = Y[b] - ay
-    Cx = X[c] - ax
-    Cy = Y[c] - ay
+    ax = P[a, 0]
+    ay = P[a, 1]
+    az = P[a, 2]
+    Bx = P[b, 0] - ax
+    By = P[b, 1] - ay
+    Cx = P[c, 0] - ax
+    Cy = P[c, 1] - ay
     d = Bx * Cy - By * Cx
-    Ux = X[p] - ax
-    Uy = Y[p] - ay
+    Ux = P[p, 0] - ax
+    Uy = P[p, 1] - ay
     w1 = (Ux * Cy - Uy * Cx) / d
     w2 = (Bx * Uy - By * Ux) / d
-    zz = Z[a] + w1 * (Z[b] - Z[a]) + w2 * (Z[c] - Z[a])
-    dz = abs(zz - Z[p])
-    return dz / (E[p] + slack), dz - E[p]
+    dz = abs(az + w1 * (P[b, 2] - az) + w2 * (P[c, 2] - az) - P[p, 2])
+    return dz / (P[p, 3] + slack), dz - P[p, 3]
+
+
+@njit(cache=True)
+def _ratio3(p, a, b, c, X, Y, P, slack):
+    """|dz| / (eps + slack) of point p against the plane of the CCW triangle (a, b, c)."""
+    ax = P[a, 0]
+    ay = P[a, 1]
+    az = P[a, 2]
+    Bx = P[b, 0] - ax
+    By = P[b, 1] - ay
+    Cx = P[c, 0] - ax
+    Cy = P[c, 1] - ay
+    d = Bx * Cy - By * Cx
+    Ux = P[p, 0] - ax
+    Uy = P[p, 1] - ay
+    w1 = (Ux * Cy - Uy * Cx) / d
+    w2 = (Bx * Uy - By * Ux) / d
+    return abs(az + w1 * (P[b, 2] - az) + w2 * (P[c, 2] - az) - P[p, 2]) / (P[p, 3] + slack)
+
+
+@njit(cache=True)
+def _flipped_error(t, o, j, X, Y, P, T, head, nxt, slack, tol):
+    """Worst ratio of the points of t = (a, b, u) and its neighbour o (j: its edge b -> a, d
+    opposite) if edge a-b were flipped into u-d; inf when that flip is not valid."""
+    a = T[t, 0]
+    b = T[t, 1]
+    u = T[t, 2]
+    d = T[o, (j + 2) % 3]
+    ux = X[u]
+    uy = Y[u]
+    la = abs(X[d] - ux) + abs(Y[d] - uy)
+    if orient(0.0, 0.0, X[a] - ux, Y[a] - uy, X[d] - ux, Y[d] - uy) <= tol * la * la:
+        return np.inf
+    if orient(0.0, 0.0, X[d] - ux, Y[d] - uy, X[b] - ux, Y[b] - uy) <= tol * la * la:
+        return np.inf
+    mx = -1.0
+    for s in range(2):
+        p = head[t] if s == 0 else head[o]
+        while p >= 0:
+            if orient(ux, uy, X[d], Y[d], P[p, 0], P[p, 1]) < 0.0:
+                r = _ratio3(p, a, d, u, X, Y, P, slack)
+            else:
+                r = _ratio3(p, d, b, u, X, Y, P, slack)
+            mx = max(mx, r)
+            p = nxt[p]
+    return mx
+
+
+@njit(cache=True)
+def _data_dependent_flips(u, k, X, Y, P, T, N, C, ver, vt, dirty, st, head, nxt, buf, kept, tri_of, wv, wr,
+                          stack, star, slack, tol, hk, ht, hv):
+    """Flip the edges around the new vertex u where that lowers the worst ratio of the two
+    triangles' points (data-dependent triangulation: diagonals follow ridges and valleys, which
+    the Delaunay choice ignores). Ties keep the Delaunay edge; at most 4k + 16 flips."""
+    ns = 0
+    for j in range(k):
+        stack[ns] = star[j]
+        ns += 1
+    budget = 4 * k + 16
+    while ns > 0 and budget > 0:
+        ns -= 1
+        t = stack[ns]
+        o = N[t, 0]
+        if o < 0 or C[t, 0] or T[t, 2] != u:
+            continue
+        cur = max(wr[t], wr[o])
+        if cur <= 0.0:
+            continue
+        a = T[t, 0]
+        b = T[t, 1]
+        j = 0
+        for m in range(3):
+            if T[o, m] == b and T[o, (m + 1) % 3] == a:
+                j = m
+        if _flipped_error(t, o, j, X, Y, P, T, head, nxt, slack, tol) < cur * (1.0 - 1e-9):
+            d = T[o, (j + 2) % 3]
+            _flip_diagonal(t, 0, o, j, u, d, X, Y, T, N, C, ver, vt, dirty, st, head, nxt, buf, kept, tri_of,
+                           wv, wr, P, slack, hk, ht, hv, tol, False)
+            budget -= 1
+            stack[ns] = t  # (a, d, u): edge 0 = a-d
+            stack[ns + 1] = o  # (d, b, u): edge 0 = d-b
+            ns += 2
 
 
 @njit(cache=True)
@@ -361,7 +443,7 @@ def _add_point(p, t, r, head, nxt, tri_of, wv, wr):
 
 
 @njit(cache=True)
-def _redistribute(u, X, Y, Z, E, T, N, vt, kept, head, nxt, buf, st, tri_of, wv, wr, star, theta,
+def _redistribute(u, X, Y, P, T, N, vt, kept, head, nxt, buf, st, tri_of, wv, wr, star, theta,
                   slack, hk, ht, hv, ver):
     """Place the buffered points in the star of the new vertex u (by their angle around u),
     measure them, and push the star's triangles on the heap."""
@@ -384,7 +466,7 @@ def _redistribute(u, X, Y, Z, E, T, N, vt, kept, head, nxt, buf, st, tri_of, wv,
         p = buf[s]
         if kept[p]:
             continue
-        ph = _pseudo_angle(X[p] - ux, Y[p] - uy)
+        ph = _pseudo_angle(P[p, 0] - ux, P[p, 1] - uy)
         while ph < theta[0]:
             ph += 4.0
         while ph >= theta[0] + 4.0:
@@ -398,7 +480,7 @@ def _redistribute(u, X, Y, Z, E, T, N, vt, kept, head, nxt, buf, st, tri_of, wv,
             else:
                 hi = mid - 1
         t = star[lo]
-        r, _ = _measure(p, t, X, Y, Z, E, T, slack)
+        r, _ = _measure(p, t, X, Y, P, T, slack)
         _add_point(p, t, r, head, nxt, tri_of, wv, wr)
     st[NBUF] = 0
     for j in range(k):
@@ -408,8 +490,8 @@ def _redistribute(u, X, Y, Z, E, T, N, vt, kept, head, nxt, buf, st, tri_of, wv,
 
 
 @njit(cache=True)
-def insert(u, X, Y, Z, E, T, N, C, ver, vt, dirty, kept, head, nxt, buf, st, tri_of, wv, wr, stack,
-           star, theta, slack, tol, hk, ht, hv):
+def insert(u, X, Y, P, T, N, C, ver, vt, dirty, kept, head, nxt, buf, st, tri_of, wv, wr, stack,
+           star, theta, slack, tol, hk, ht, hv, ddt):
     """Insert point u (in triangle tri_of[u]), restore Delaunay by flips, redistribute."""
     t = tri_of[u]
     kept[u] = True
@@ -442,19 +524,18 @@ def insert(u, X, Y, Z, E, T, N, C, ver, vt, dirty, kept, head, nxt, buf, st, tri
             stack[ns] = t
             stack[ns + 1] = o
             ns += 2
-    _redistribute(u, X, Y, Z, E, T, N, vt, kept, head, nxt, buf, st, tri_of, wv, wr, star, theta, slack,
+    _redistribute(u, X, Y, P, T, N, vt, kept, head, nxt, buf, st, tri_of, wv, wr, star, theta, slack,
                   hk, ht, hv, ver)
+    if ddt:
+        _data_dependent_flips(u, st[NSTAR], X, Y, P, T, N, C, ver, vt, dirty, st, head, nxt, buf, kept,
+                              tri_of, wv, wr, stack, star, slack, tol, hk, ht, hv)
 
 
 @njit(cache=True)
-def greedy(stop, X, Y, Z, E, T, N, C, ver, vt, dirty, kept, head, nxt, buf, st, tri_of, wv, wr, stack,
-           star, theta, slack, tol, hk, ht, hv, order, tops, ntris, nrec, max_insert):
-    """Insert the worst point while its ratio exceeds ``stop`` (at most max_insert of them).
-
-    With ``order`` non-empty, records each inserted point, the ratio it had (the surface's
-    worst before it went in) and the triangle count after it: the simplification curve.
-    Returns the number inserted.
-    """
+def greedy(stop, X, Y, P, T, N, C, ver, vt, dirty, kept, head, nxt, buf, st, tri_of, wv, wr, stack,
+           star, theta, slack, tol, hk, ht, hv, ddt, max_insert):
+    """Insert the worst point while its ratio exceeds ``stop`` (at most max_insert of them);
+    returns the number inserted."""
     done = 0
     while st[HSIZE] > 0 and done < max_insert and st[ERR] == 0:
         if st[HSIZE] + st[NTRI] > hk.shape[0]:  # room for a whole star after the next insertion
@@ -468,26 +549,21 @@ def greedy(stop, X, Y, Z, E, T, N, C, ver, vt, dirty, kept, head, nxt, buf, st, 
             break
         heap_pop(hk, ht, hv, st)
         u = wv[t]
-        insert(u, X, Y, Z, E, T, N, C, ver, vt, dirty, kept, head, nxt, buf, st, tri_of, wv, wr, stack,
-               star, theta, slack, tol, hk, ht, hv)
-        if order.shape[0] > 0 and nrec[0] < order.shape[0]:
-            order[nrec[0]] = u
-            tops[nrec[0]] = key
-            ntris[nrec[0]] = st[NTRI]
-            nrec[0] += 1
+        insert(u, X, Y, P, T, N, C, ver, vt, dirty, kept, head, nxt, buf, st, tri_of, wv, wr, stack,
+               star, theta, slack, tol, hk, ht, hv, ddt)
         done += 1
     return done
 
 
 @njit(cache=True)
-def locate_all(pts, T, X, Y, Z, E, kept, tri_in, head, nxt, tri_of, wv, wr, slack):
+def locate_all(pts, T, X, Y, P, kept, tri_in, head, nxt, tri_of, wv, wr, slack):
     """Link every point to its triangle (tri_in from a global location) and measure it."""
     for i in range(pts.shape[0]):
         p = pts[i]
         if kept[p]:
             continue
         t = tri_in[p]
-        r, _ = _measure(p, t, X, Y, Z, E, T, slack)
+        r, _ = _measure(p, t, X, Y, P, T, slack)
         _add_point(p, t, r, head, nxt, tri_of, wv, wr)
 
 
@@ -501,7 +577,7 @@ def _is_orig_edge(p, q, vt_ptr, vt_idx, F0):
 
 
 @njit(cache=True)
-def _fix_for(a, b, kept, tri_of, X, Y, Z, E, T, slack, ins, ni, segs, nseg):
+def _fix_for(a, b, kept, tri_of, X, Y, P, T, slack, ins, ni, segs, nseg):
     """The fix of a broken crossing with original edge (a, b): insert the worse of its ends not
     yet kept, or force (a, b) as an edge when both are kept."""
     if kept[a] and kept[b]:
@@ -513,14 +589,14 @@ def _fix_for(a, b, kept, tri_of, X, Y, Z, E, T, slack, ins, ni, segs, nseg):
     elif kept[b]:
         ins[ni] = a
     else:
-        ra, _ = _measure(a, tri_of[a], X, Y, Z, E, T, slack)
-        rb, _ = _measure(b, tri_of[b], X, Y, Z, E, T, slack)
+        ra, _ = _measure(a, tri_of[a], X, Y, P, T, slack)
+        rb, _ = _measure(b, tri_of[b], X, Y, P, T, slack)
         ins[ni] = a if ra >= rb else b
     return ni + 1, nseg
 
 
 @njit(cache=True)
-def check_edges(X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, maxsteps, T, N, dirty, st, kept, tri_of, wr,
+def check_edges(X, Y, ZZ, EE, P, F0, N0, vt_ptr, vt_idx, maxsteps, T, N, dirty, st, kept, tri_of, wr,
                 slack, sin_min, use_floor, floor, wv, ins, segs, acc):
     """The exact test on the triangles changed since the last call (their edges walked through
     the original triangulation, see :func:`collar._kernels.walk`), plus the density floor
@@ -554,7 +630,7 @@ def check_edges(X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, maxsteps, T, N, dirty, st
             out[0] = -np.inf
             out[1] = 0.0
             out[2] = 0.0
-            ok = walk(p, q, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, slack, maxsteps, out, hit)
+            ok = walk(p, q, X, Y, ZZ, EE, P, F0, N0, vt_ptr, vt_idx, slack, maxsteps, out, hit)
             a = -1
             b = -1
             if ok:
@@ -585,7 +661,7 @@ def check_edges(X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, maxsteps, T, N, dirty, st
             else:
                 return -1 - t, 0
             if a >= 0:
-                ni, nseg = _fix_for(a, b, kept, tri_of, X, Y, Z, E, T, slack, ins, ni, segs, nseg)
+                ni, nseg = _fix_for(a, b, kept, tri_of, X, Y, P, T, slack, ins, ni, segs, nseg)
                 failed[nfail] = t
                 nfail += 1
     for t in range(st[NTRI]):
@@ -596,7 +672,7 @@ def check_edges(X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, maxsteps, T, N, dirty, st
 
 
 @njit(cache=True)
-def force_by_flip(a, b, X, Y, T, N, C, ver, vt, dirty, st, head, nxt, buf, kept, tri_of, wv, wr, Z, E,
+def force_by_flip(a, b, X, Y, T, N, C, ver, vt, dirty, st, head, nxt, buf, kept, tri_of, wv, wr, P,
                   slack, hk, ht, hv, tol):
     """Make (a, b) a constrained edge when it is the other diagonal of a quad of two triangles
     (the cocircular grid cell whose Delaunay diagonal is not the original one). Returns False
@@ -629,7 +705,7 @@ def force_by_flip(a, b, X, Y, T, N, C, ver, vt, dirty, st, head, nxt, buf, kept,
                         j = k
                 if T[o, (j + 2) % 3] == q:
                     return _flip_diagonal(t, e, o, j, p, q, X, Y, T, N, C, ver, vt, dirty, st, head, nxt,
-                                          buf, kept, tri_of, wv, wr, Z, E, slack, hk, ht, hv, tol)
+                                          buf, kept, tri_of, wv, wr, P, slack, hk, ht, hv, tol)
             t = N[t, (i + 2) % 3]
             if t < 0 or t == t0:
                 break
@@ -638,8 +714,9 @@ def force_by_flip(a, b, X, Y, T, N, C, ver, vt, dirty, st, head, nxt, buf, kept,
 
 @njit(cache=True)
 def _flip_diagonal(t, e, o, j, p, q, X, Y, T, N, C, ver, vt, dirty, st, head, nxt, buf, kept, tri_of, wv,
-                   wr, Z, E, slack, hk, ht, hv, tol):
-    """Flip edge e of t (x -> y, p opposite) with o (q opposite) into the constrained p-q."""
+                   wr, P, slack, hk, ht, hv, tol, constrain=True):
+    """Flip edge e of t (x -> y, p opposite) with o (q opposite) into p-q (constrained or not):
+    t becomes (x, q, p), o becomes (q, y, p)."""
     x = T[t, e]
     y = T[t, (e + 1) % 3]
     ux = X[p]
@@ -670,11 +747,11 @@ def _flip_diagonal(t, e, o, j, p, q, X, Y, T, N, C, ver, vt, dirty, st, head, nx
     N[o, 1] = n_yp
     N[o, 2] = t
     C[t, 0] = c_xq
-    C[t, 1] = True
+    C[t, 1] = constrain
     C[t, 2] = c_px
     C[o, 0] = c_qy
     C[o, 1] = c_yp
-    C[o, 2] = True
+    C[o, 2] = constrain
     _link(T, N, n_xq, q, x, t)
     _link(T, N, n_yp, p, y, o)
     for x2 in (t, o):
@@ -685,9 +762,9 @@ def _flip_diagonal(t, e, o, j, p, q, X, Y, T, N, C, ver, vt, dirty, st, head, nx
         if kept[pt]:
             continue
         # the side of p -> q the point lies on picks the triangle
-        side = orient(X[p], Y[p], X[q], Y[q], X[pt], Y[pt])
-        tt = t if side >= 0.0 else o
-        r, _ = _measure(pt, tt, X, Y, Z, E, T, slack)
+        side = orient(X[p], Y[p], X[q], Y[q], P[pt, 0], P[pt, 1])
+        tt = o if side >= 0.0 else t  # t = (x, q, p) is right of p -> q
+        r, _ = _measure(pt, tt, X, Y, P, T, slack)
         _add_point(pt, tt, r, head, nxt, tri_of, wv, wr)
     st[NBUF] = 0
     for x2 in (t, o):
@@ -706,20 +783,20 @@ def init_heap(st, wv, wr, ver, hk, ht, hv):
 
 
 @njit(cache=True)
-def insert_many(ws, X, Y, Z, E, T, N, C, ver, vt, dirty, kept, head, nxt, buf, st, tri_of, wv, wr, stack,
-                star, theta, slack, tol, hk, ht, hv):
+def insert_many(ws, X, Y, P, T, N, C, ver, vt, dirty, kept, head, nxt, buf, st, tri_of, wv, wr, stack,
+                star, theta, slack, tol, hk, ht, hv, ddt):
     """Insert each of ws not yet kept (the fixes of one exact check)."""
     for w in ws:
         if kept[w] or st[ERR] != 0:
             continue
         if st[HSIZE] + st[NTRI] > hk.shape[0]:
             init_heap(st, wv, wr, ver, hk, ht, hv)
-        insert(w, X, Y, Z, E, T, N, C, ver, vt, dirty, kept, head, nxt, buf, st, tri_of, wv, wr, stack,
-               star, theta, slack, tol, hk, ht, hv)
+        insert(w, X, Y, P, T, N, C, ver, vt, dirty, kept, head, nxt, buf, st, tri_of, wv, wr, stack,
+               star, theta, slack, tol, hk, ht, hv, ddt)
 
 
 @njit(cache=True)
-def force_many(segs, X, Y, T, N, C, ver, vt, dirty, st, head, nxt, buf, kept, tri_of, wv, wr, Z, E, slack,
+def force_many(segs, X, Y, T, N, C, ver, vt, dirty, st, head, nxt, buf, kept, tri_of, wv, wr, P, slack,
                hk, ht, hv, tol):
     """force_by_flip for each segment; returns the mask of those that need a CDT rebuild."""
     bad = np.zeros(segs.shape[0], dtype=np.bool_)
@@ -727,19 +804,19 @@ def force_many(segs, X, Y, T, N, C, ver, vt, dirty, st, head, nxt, buf, kept, tr
         if st[HSIZE] + st[NTRI] > hk.shape[0]:
             init_heap(st, wv, wr, ver, hk, ht, hv)
         bad[i] = not force_by_flip(segs[i, 0], segs[i, 1], X, Y, T, N, C, ver, vt, dirty, st, head, nxt, buf,
-                                   kept, tri_of, wv, wr, Z, E, slack, hk, ht, hv, tol)
+                                   kept, tri_of, wv, wr, P, slack, hk, ht, hv, tol)
     return bad
 
 
 @njit(cache=True)
-def worst_points(pts, kept, tri_of, X, Y, Z, E, T, slack):
+def worst_points(pts, kept, tri_of, X, Y, P, T, slack):
     """(max excess, max |dz|) over the points not kept, against their triangles."""
     mx = -np.inf
     md = 0.0
     for p in pts:
         if kept[p]:
             continue
-        _, ex = _measure(p, tri_of[p], X, Y, Z, E, T, slack)
+        _, ex = _measure(p, tri_of[p], X, Y, P, T, slack)
         mx = max(mx, ex)
-        md = max(md, ex + E[p])
+        md = max(md, ex + P[p, 3])
     return mx, md

@@ -20,7 +20,7 @@ from collar.errors import MeshError
 from collar.jit import HAVE_NUMBA, njit
 
 __all__ = [
-    "HAVE_NUMBA", "njit", "KMAX", "FANMAX", "orient", "ring", "ear_clip", "fan", "walk",
+    "HAVE_NUMBA", "njit", "KMAX", "FANMAX", "orient", "area2", "is_sliver", "edge_length", "ring", "ear_clip", "fan", "walk",
     "adjacency", "vt_csr", "ring_lengths", "VertexTriangles", "vertex_triangles",
 ]
 
@@ -63,6 +63,21 @@ def ring(v, CF, CN, vtri, ring_v, ring_t, ring_i, kmax):
             return -1
         if t == t0:
             return k
+
+
+@njit(cache=True)
+def area2(X, Y, F):
+    """Twice the signed plan area of each triangle of F (positive: counter-clockwise).
+
+    A kernel rather than numpy: the fancy indexing of six coordinate arrays cost 0.5 s at 2 M
+    triangles (bench/results_simplify.md, loaded machine); one pass costs 0.02 s."""
+    out = np.empty(F.shape[0])
+    for t in range(F.shape[0]):
+        a = F[t, 0]
+        b = F[t, 1]
+        c = F[t, 2]
+        out[t] = (X[b] - X[a]) * (Y[c] - Y[a]) - (Y[b] - Y[a]) * (X[c] - X[a])
+    return out
 
 
 @njit(cache=True)
@@ -407,7 +422,13 @@ def _adjacency_csr(faces, ptr, idx):
                         bad = t
                     if faces[o, e2] == b and faces[o, (e2 + 1) % 3] == a:
                         nbr[t, e] = o
-    return nbr, bad
+    boundary = np.zeros(ptr.shape[0] - 1, dtype=np.bool_)
+    for t in range(m):
+        for e in range(3):
+            if nbr[t, e] < 0:
+                boundary[faces[t, e]] = True
+                boundary[faces[t, (e + 1) % 3]] = True
+    return nbr, bad, boundary
 
 
 def adjacency(faces: NDArray[np.int64], n: int) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
@@ -418,17 +439,13 @@ def adjacency(faces: NDArray[np.int64], n: int) -> tuple[NDArray[np.int64], NDAr
     """
     faces = np.ascontiguousarray(faces, dtype=np.int64)
     ptr, idx = vt_csr(faces, n)
-    nbr, bad = _adjacency_csr(faces, ptr, idx)
+    nbr, bad, boundary = _adjacency_csr(faces, ptr, idx)
     if bad >= 0:
         raise MeshError(
             "an edge is used twice in the same direction: faces are not consistently oriented "
             f"or the surface is not a manifold (face {int(bad)})",
             hint="the transition surface must be a 2.5D manifold triangulation, CCW in plan",
         )
-    open_ = nbr < 0
-    boundary = np.zeros(n, dtype=bool)
-    boundary[faces[open_]] = True
-    boundary[np.roll(faces, -1, axis=1)[open_]] = True
     return nbr, boundary
 
 
@@ -490,7 +507,7 @@ class OriginalTIN:
 
     def __init__(self, vertices, faces, eps, frozen, density_floor=None) -> None:
         from collar.errors import InputError
-        from collar.mesh import signed_area_2d, validate_arrays
+        from collar.mesh import validate_arrays
 
         vertices = np.ascontiguousarray(vertices, dtype=np.float64)
         faces = np.ascontiguousarray(faces, dtype=np.int64)
@@ -517,23 +534,24 @@ class OriginalTIN:
             self.removable = np.zeros(n, bool)
             self.referenced = np.zeros(n, bool)
             return
-        area2 = signed_area_2d(vertices, faces)
-        if np.any(~(area2 > 0)):
-            bad = np.flatnonzero(~(area2 > 0))
-            raise MeshError(
-                f"{len(bad)} faces are clockwise or degenerate in plan (first: face {int(bad[0])})",
-                hint="simplification needs a height field: CCW, non-degenerate triangles in plan",
-            )
-        self.N0, self.boundary = adjacency(faces, n)
         lo = vertices.min(axis=0)
         hi = vertices.max(axis=0)
         self.centre = 0.5 * (lo + hi)
         self.X = vertices[:, 0] - self.centre[0]
         self.Y = vertices[:, 1] - self.centre[1]
         self.Z = vertices[:, 2] - self.centre[2]
+        a2 = area2(self.X, self.Y, faces)  # in the local origin: georeferenced decimals kept
+        if np.any(~(a2 > 0)):
+            bad = np.flatnonzero(~(a2 > 0))
+            raise MeshError(
+                f"{len(bad)} faces are clockwise or degenerate in plan (first: face {int(bad[0])})",
+                hint="simplification needs a height field: CCW, non-degenerate triangles in plan",
+            )
+        self.area2_total = float(a2.sum())
         self.P = np.ascontiguousarray(np.stack([self.X, self.Y, self.Z, eps], axis=1))
         self.scale = max(1.0, float(np.max(hi[:2] - lo[:2])), float(hi[2] - lo[2]))
         self.slack = 1e-12 * self.scale
+        self.N0, self.boundary = adjacency(faces, n)
         self.vt = vertex_triangles(faces, n)
         self.referenced = self.vt.counts > 0
         # interior vertices whose star is not one closed fan ("pinched") are frozen as well

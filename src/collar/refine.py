@@ -49,7 +49,7 @@ import triangle as _triangle
 from numpy.typing import NDArray
 
 from collar import _insertion as ins
-from collar._kernels import OriginalTIN, njit, vt_csr
+from collar._kernels import OriginalTIN, area2, njit, vt_csr
 from collar.errors import MeshError
 from collar.simplify import RemovalState, SimplifyResult, remove_vertices
 from collar.tolerance import DEFAULT, Tolerance
@@ -251,6 +251,42 @@ def _canonical_edges(F, nbr):
 
 
 @njit(cache=True)
+def _boundary_half_edges(F, N):
+    """The half-edges (a, b) of F with no neighbour (the mesh lies on their left)."""
+    k = 0
+    for t in range(F.shape[0]):
+        for e in range(3):
+            if N[t, e] < 0:
+                k += 1
+    out = np.empty((k, 2), dtype=np.int64)
+    k = 0
+    for t in range(F.shape[0]):
+        for e in range(3):
+            if N[t, e] < 0:
+                out[k, 0] = F[t, e]
+                out[k, 1] = F[t, (e + 1) % 3]
+                k += 1
+    return out
+
+
+@njit(cache=True)
+def _constrained(F, N, keys, n):
+    """Per half-edge: on the boundary or a segment (key min * n + max in the sorted keys)."""
+    C = np.zeros((F.shape[0], 3), dtype=np.bool_)
+    for t in range(F.shape[0]):
+        for e in range(3):
+            if N[t, e] < 0:
+                C[t, e] = True
+            elif keys.shape[0] > 0:
+                a = F[t, e]
+                b = F[t, (e + 1) % 3]
+                k = min(a, b) * n + max(a, b)
+                i = np.searchsorted(keys, k)
+                C[t, e] = i < keys.shape[0] and keys[i] == k
+    return C
+
+
+@njit(cache=True)
 def _canonical_orig_edges(F0, N0):
     """Original edges, each once."""
     E2, _ = _canonical_edges(F0, N0)
@@ -295,15 +331,14 @@ def _in_sorted(keys: NDArray[np.int64], table: NDArray[np.int64]) -> NDArray[np.
     return table[pos] == keys
 
 
-def _area2(X, Y, F):
-    a, b, c = F[:, 0], F[:, 1], F[:, 2]
-    return (X[b] - X[a]) * (Y[c] - Y[a]) - (Y[b] - Y[a]) * (X[c] - X[a])
-
-
 #: relative tolerance of the insertion's predicates (on an edge, strictly convex flip quad)
 _PREDICATE_TOL = 1e-12
 #: insertions between two progress reports
 _CHUNK = 50_000
+#: seeding (:meth:`_Refiner.seed`): subsample step, smallest subsample, points per kept vertex
+_SEED_STEP = 16
+_SEED_SMALLEST = 2048
+_SEED_DENSITY = 256
 
 
 class _Refiner:
@@ -319,8 +354,7 @@ class _Refiner:
         orig_edges = _canonical_orig_edges(f, tin.N0)
         self.frozen_segs = orig_edges[self.kept[orig_edges[:, 0]] & self.kept[orig_edges[:, 1]]]
         # original boundary half-edges (a, b), mesh on the left: (b, a) seeds the hole fill
-        bd = tin.N0 < 0
-        self.bnd_half = np.stack([f[bd], np.roll(f, -1, axis=1)[bd]], axis=1)
+        self.bnd_half = _boundary_half_edges(f, tin.N0)
         self.extra_seg = np.zeros((0, 2), dtype=np.int64)
         self.acc = np.array([-np.inf, 0.0])  # max excess, max |dz| over the walked edges
         self.pts_all = np.flatnonzero(tin.referenced)
@@ -334,8 +368,9 @@ class _Refiner:
         self.h = max(math.sqrt(2.0 * area / max(1, len(self.pts_all))), 1e-12 * tin.scale, 1e-300)
         self.nx = max(1, int(w / self.h) + 1)
         self.ny = max(1, int(hgt / self.h) + 1)
-        self.orig_area2 = float(_area2(tin.X, tin.Y, f).sum())
+        self.orig_area2 = tin.area2_total
         self.builds = 0
+        self.ddt = __import__("os").environ.get("COLLAR_DDT") == "1"  # TEMP
         self.rounds = 0
 
     def triangulate(self) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -364,7 +399,7 @@ class _Refiner:
         _, seg_edge = _half_edge_info(F, nbr, tin.vt.ptr, tin.vt.idx, tin.faces, self._seg_keys(), n)
         hole = _flood_holes(nbr, seeds, seg_edge)
         F, nbr = _drop_triangles(F, nbr, hole)
-        a2 = float(_area2(tin.X, tin.Y, F).sum())
+        a2 = float(area2(tin.X, tin.Y, F).sum())
         if abs(a2 - self.orig_area2) > 1e-9 * abs(self.orig_area2):
             raise MeshError(
                 f"refinement: the CDT of the kept vertices covers plan area {a2 / 2:.6g} instead of "
@@ -378,23 +413,23 @@ class _Refiner:
         s = np.sort(np.concatenate([self.frozen_segs, self.extra_seg]), axis=1)
         return np.unique(s[:, 0] * n + s[:, 1])
 
-    def build(self) -> None:
-        """The incremental mesh from a fresh CDT of the kept vertices: every other point
-        located (once, by a bucket grid) and measured, one heap entry per triangle."""
+    def build(self, pts: NDArray[np.int64] | None = None) -> None:
+        """The incremental mesh from a fresh CDT of the kept vertices: the other points (all,
+        or ``pts``) located once by a bucket grid and measured, one heap entry per triangle."""
         self.builds += 1
         tin = self.tin
         n = tin.n
         F, nbr = self.triangulate()
         m = len(F)
-        pts = self.pts_all[~self.kept[self.pts_all]]
+        pts = self.pts_all if pts is None else pts
+        pts = pts[~self.kept[pts]]
         cap = m + 2 * len(pts) + 16
         T = np.zeros((cap, 3), np.int64)
         T[:m] = F
         N = np.full((cap, 3), -1, np.int64)
         N[:m] = nbr
         C = np.zeros((cap, 3), np.bool_)
-        a, b = F, np.roll(F, -1, axis=1)
-        C[:m] = (nbr < 0) | _in_sorted(np.minimum(a, b) * n + np.maximum(a, b), self._seg_keys())
+        C[:m] = _constrained(F, nbr, self._seg_keys(), n)
         vt = np.full(n, -1, np.int64)
         vt[F.ravel()] = np.repeat(np.arange(m), 3)
         self.st = np.zeros(5, np.int64)
@@ -427,31 +462,57 @@ class _Refiner:
                 f"(first: {int(lost[0])})",
                 hint="the surface must be one planar triangulation whose boundary is frozen",
             )
-        ins.locate_all(pts, T, tin.X, tin.Y, tin.Z, tin.eps, self.kept, tri, self.head, self.nxt,
+        ins.locate_all(pts, T, tin.X, tin.Y, tin.P, self.kept, tri, self.head, self.nxt,
                        self.tri_of, self.wv, self.wr, tin.slack)
         ins.init_heap(self.st, self.wv, self.wr, self.ver, self.hk, self.ht, self.hv)
         self.pts = pts
 
     def _mesh(self) -> tuple:
         tin = self.tin
-        return (tin.X, tin.Y, tin.Z, tin.eps, self.T, self.N, self.C, self.ver, self.vt, self.dirty,
+        return (tin.X, tin.Y, tin.P, self.T, self.N, self.C, self.ver, self.vt, self.dirty,
                 self.kept, self.head, self.nxt, self.buf, self.st, self.tri_of, self.wv, self.wr,
-                self.stack, self.star, self.theta, tin.slack, _PREDICATE_TOL, self.hk, self.ht, self.hv)
+                self.stack, self.star, self.theta, tin.slack, _PREDICATE_TOL, self.hk, self.ht, self.hv, self.ddt)
 
     def _check_error(self) -> None:
         if self.st[ins.ERR]:
             raise MeshError(f"refinement: incremental insertion failed (code {int(self.st[ins.ERR])}, "
                             "internal error)", hint="report the input; method='removal' simplifies it meanwhile")
 
-    def greedy(self, stop: float, progress: Callable[[float], None] | None = None) -> None:
-        """Insert the worst point while its ratio |dz| / eps exceeds ``stop``."""
-        none = np.zeros(0, np.int64)
+    def seed(self) -> None:
+        """Greedy insertion on subsamples first (every 16th point, every 256th, ...), so that
+        the full insertion starts from a triangulation that covers the interior.
+
+        Why: from the frozen vertices alone (a boundary, often) the first triangles span the
+        whole domain, each insertion flips through many of them and relocates a large part of
+        all points: the first 1000 insertions took 4.4 s of 8 at 1 M vertices (eps 0.5 m). On
+        a subsample the same start costs 16x less; each stage stops when the next, 16x denser
+        one has ~256 points per kept vertex (or nothing is off), and the points it inserted
+        are original vertices the full insertion measures like any other."""
+        free = self.pts_all[~self.kept[self.pts_all]]
+        stages = []
+        step = _SEED_STEP
+        while len(free) // step >= _SEED_SMALLEST:
+            stages.append(step)
+            step *= _SEED_STEP
+        for step in reversed(stages):
+            sub = free[::step]
+            self.build(sub)
+            target = len(free) // (step // _SEED_STEP) // _SEED_DENSITY
+            self.greedy(1.0, limit=max(0, target - int(self.kept[sub].sum())))
+
+    def greedy(self, stop: float, progress: Callable[[float], None] | None = None,
+               limit: int | None = None) -> None:
+        """Insert the worst point while its ratio |dz| / eps exceeds ``stop`` (at most
+        ``limit`` points)."""
         top0 = None
         done = 0.0
-        while True:
-            k = ins.greedy(stop, *self._mesh(), none, np.zeros(0), none, np.zeros(1, np.int64), _CHUNK)
+        left = np.iinfo(np.int64).max if limit is None else limit
+        while left > 0:
+            chunk = min(_CHUNK, left)
+            k = ins.greedy(stop, *self._mesh(), chunk)
+            left -= k
             self._check_error()
-            if k < _CHUNK:
+            if k < chunk:
                 return
             if progress is not None and self.st[ins.HSIZE] > 0:
                 top = max(float(self.hk[0]), stop * 1.0001)
@@ -486,7 +547,7 @@ class _Refiner:
             t = self.tin
             bad = ins.force_many(s, t.X, t.Y, self.T, self.N, self.C, self.ver, self.vt, self.dirty, self.st,
                                  self.head, self.nxt, self.buf, self.kept, self.tri_of, self.wv, self.wr,
-                                 t.Z, t.eps, t.slack, self.hk, self.ht, self.hv, _PREDICATE_TOL)
+                                 t.P, t.slack, self.hk, self.ht, self.hv, _PREDICATE_TOL)
             if bad.any():  # not a plain diagonal swap: the CDT is rebuilt with the segment
                 self.extra_seg = np.concatenate([self.extra_seg, s[bad]])
                 self.build()
@@ -495,6 +556,7 @@ class _Refiner:
 
     def run(self, progress: Callable[[float], None] | None = None) -> NDArray[np.int64]:
         """Greedy insertion, then exact checks with their fixes until clean: the triangles."""
+        self.seed()
         self.build()
         report = progress or (lambda f: None)
         self.greedy(1.0, lambda f: report(0.9 * f))
@@ -507,7 +569,7 @@ class _Refiner:
 
     def vertex_error(self) -> tuple[float, float]:
         t = self.tin
-        mx, md = ins.worst_points(self.pts, self.kept, self.tri_of, t.X, t.Y, t.Z, t.eps, self.T, t.slack)
+        mx, md = ins.worst_points(self.pts, self.kept, self.tri_of, t.X, t.Y, t.P, self.T, t.slack)
         return float(mx), float(md)
 
 
@@ -545,7 +607,8 @@ def refine(
     keep = r.kept.copy()
     if removal_pass:
         point_tri = np.full(tin.n, -1, dtype=np.int64)
-        point_tri[r.pts] = r.tri_of[r.pts]
+        free = r.pts[~r.kept[r.pts]]
+        point_tri[free] = r.tri_of[free]
         state = RemovalState.from_surface(tin, F, keep, point_tri)
         res = remove_vertices(tin, state, progress=lambda f: report(0.7 + 0.3 * f), tol=tol)
         keep, F = res.keep, res.faces

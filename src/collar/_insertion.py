@@ -671,45 +671,142 @@ def check_edges(X, Y, ZZ, EE, P, F0, N0, vt_ptr, vt_idx, maxsteps, T, N, dirty, 
     return ni, nseg
 
 
+@njit(cache=True, inline="always")
+def _index(T, t, v):
+    return 0 if T[t, 0] == v else (1 if T[t, 1] == v else 2)
+
+
 @njit(cache=True)
-def force_by_flip(a, b, X, Y, T, N, C, ver, vt, dirty, st, head, nxt, buf, kept, tri_of, wv, wr, P,
-                  slack, hk, ht, hv, tol):
-    """Make (a, b) a constrained edge when it is the other diagonal of a quad of two triangles
-    (the cocircular grid cell whose Delaunay diagonal is not the original one). Returns False
-    when it is not (the caller rebuilds the CDT with the segment)."""
-    for s in range(2):
-        p = a if s == 0 else b
-        q = b if s == 0 else a
-        # triangles at p: find one whose opposite edge's far side holds q
-        t0 = vt[p]
+def _find_edge(x, y, T, N, vt):
+    """(t, e) with T[t, e] = x and T[t, e + 1] = y, or (-1, -1): around x both ways."""
+    t0 = vt[x]
+    for direction in range(2):
         t = t0
-        for _ in range(4096):
-            i = 0 if T[t, 0] == p else (1 if T[t, 1] == p else 2)
-            x = T[t, (i + 1) % 3]
-            y = T[t, (i + 2) % 3]
-            if x == q or y == q:  # already an edge
-                e = i if x == q else (i + 2) % 3
-                C[t, e] = True
-                o = N[t, e]
-                if o >= 0:
-                    for k in range(3):
-                        if N[o, k] == t and (T[o, k] == q or T[o, k] == p):
-                            C[o, k] = True
-                return True
-            e = (i + 1) % 3
-            o = N[t, e]
-            if o >= 0:
-                j = 0
-                for k in range(3):
-                    if T[o, k] == y and T[o, (k + 1) % 3] == x:
-                        j = k
-                if T[o, (j + 2) % 3] == q:
-                    return _flip_diagonal(t, e, o, j, p, q, X, Y, T, N, C, ver, vt, dirty, st, head, nxt,
-                                          buf, kept, tri_of, wv, wr, P, slack, hk, ht, hv, tol)
-            t = N[t, (i + 2) % 3]
+        while True:
+            i = _index(T, t, x)
+            if T[t, (i + 1) % 3] == y:
+                return t, i
+            t = N[t, (i + 2) % 3] if direction == 0 else N[t, i]
             if t < 0 or t == t0:
                 break
-    return False
+    return -1, -1
+
+
+@njit(cache=True)
+def _first_crossing(a, b, X, Y, T, N, vt):
+    """The triangle (a, x, y) at a whose wedge holds b strictly: (t, i of a), (-1, 0) when a-b
+    is an edge already, (-1, -1) when no wedge holds it (b on a ray: a vertex on a-b)."""
+    t0 = vt[a]
+    for direction in range(2):
+        t = t0
+        while True:
+            i = _index(T, t, a)
+            x = T[t, (i + 1) % 3]
+            y = T[t, (i + 2) % 3]
+            if x == b or y == b:
+                return -1, 0
+            if (orient(X[a], Y[a], X[x], Y[x], X[b], Y[b]) > 0.0
+                    and orient(X[a], Y[a], X[y], Y[y], X[b], Y[b]) < 0.0):
+                return t, i
+            t = N[t, (i + 2) % 3] if direction == 0 else N[t, i]
+            if t < 0 or t == t0:
+                break
+    return -1, -1
+
+
+@njit(cache=True)
+def _crossings(a, b, X, Y, T, N, vt, qx, qy):
+    """The edges (x, y) that segment a -> b crosses, in order, x right of it and y left:
+    their number, 0 when a-b is an edge, -1 when the segment meets a vertex or leaves the mesh."""
+    t, i = _first_crossing(a, b, X, Y, T, N, vt)
+    if t < 0:
+        return 0 if i == 0 else -1
+    x = T[t, (i + 1) % 3]
+    y = T[t, (i + 2) % 3]
+    e = (i + 1) % 3
+    k = 0
+    while k < qx.shape[0]:
+        qx[k] = x
+        qy[k] = y
+        k += 1
+        o = N[t, e]
+        if o < 0:
+            return -1
+        j = _index(T, o, y)  # o holds y -> x -> d
+        d = T[o, (j + 2) % 3]
+        if d == b:
+            return k
+        sd = orient(X[a], Y[a], X[b], Y[b], X[d], Y[d])
+        if sd == 0.0:
+            return -1
+        if sd < 0.0:
+            x = d
+            e = (j + 2) % 3  # d -> y
+        else:
+            y = d
+            e = (j + 1) % 3  # x -> d
+        t = o
+    return -1
+
+
+@njit(cache=True)
+def _strictly_cross(a, b, p, q, X, Y):
+    s1 = orient(X[a], Y[a], X[b], Y[b], X[p], Y[p])
+    s2 = orient(X[a], Y[a], X[b], Y[b], X[q], Y[q])
+    s3 = orient(X[p], Y[p], X[q], Y[q], X[a], Y[a])
+    s4 = orient(X[p], Y[p], X[q], Y[q], X[b], Y[b])
+    return s1 * s2 < 0.0 and s3 * s4 < 0.0
+
+
+@njit(cache=True)
+def force_segment(a, b, X, Y, T, N, C, ver, vt, dirty, st, head, nxt, buf, kept, tri_of, wv, wr, P,
+                  slack, hk, ht, hv, tol, qx, qy):
+    """Make the original edge a-b (both ends kept) a constrained edge of the mesh by flipping
+    the edges it crosses (Sloan 1993: a crossing edge whose quad is not convex waits in the
+    queue until its neighbours moved). Points of flipped triangles are redistributed. Returns
+    False when it cannot (a constrained edge in the way, a vertex on a-b, no progress)."""
+    k = _crossings(a, b, X, Y, T, N, vt, qx, qy)
+    if k < 0:
+        return False
+    head_q = 0
+    n_q = k
+    budget = 64 * k + 64
+    while n_q > 0 and budget > 0:
+        budget -= 1
+        x = qx[head_q]
+        y = qy[head_q]
+        head_q = (head_q + 1) % qx.shape[0]
+        n_q -= 1
+        t, e = _find_edge(x, y, T, N, vt)
+        if t < 0 or C[t, e]:
+            return False
+        o = N[t, e]
+        p = T[t, (e + 2) % 3]
+        j = _index(T, o, y)
+        q = T[o, (j + 2) % 3]
+        if _flip_diagonal(t, e, o, j, p, q, X, Y, T, N, C, ver, vt, dirty, st, head, nxt, buf, kept, tri_of,
+                          wv, wr, P, slack, hk, ht, hv, tol, False):
+            if p != a and p != b and q != a and q != b and _strictly_cross(a, b, p, q, X, Y):
+                r = (head_q + n_q) % qx.shape[0]
+                right = orient(X[a], Y[a], X[b], Y[b], X[p], Y[p]) < 0.0
+                qx[r] = p if right else q
+                qy[r] = q if right else p
+                n_q += 1
+        else:
+            r = (head_q + n_q) % qx.shape[0]
+            qx[r] = x
+            qy[r] = y
+            n_q += 1
+    if n_q > 0:
+        return False
+    t, e = _find_edge(a, b, T, N, vt)
+    if t < 0:
+        return False
+    C[t, e] = True
+    o = N[t, e]
+    if o >= 0:
+        C[o, (_index(T, o, b))] = True  # o holds b -> a
+    return True
 
 
 @njit(cache=True)
@@ -798,13 +895,15 @@ def insert_many(ws, X, Y, P, T, N, C, ver, vt, dirty, kept, head, nxt, buf, st, 
 @njit(cache=True)
 def force_many(segs, X, Y, T, N, C, ver, vt, dirty, st, head, nxt, buf, kept, tri_of, wv, wr, P, slack,
                hk, ht, hv, tol):
-    """force_by_flip for each segment; returns the mask of those that need a CDT rebuild."""
+    """force_segment for each segment; returns the mask of those that need a CDT rebuild."""
     bad = np.zeros(segs.shape[0], dtype=np.bool_)
+    qx = np.empty(4096, dtype=np.int64)
+    qy = np.empty(4096, dtype=np.int64)
     for i in range(segs.shape[0]):
         if st[HSIZE] + st[NTRI] > hk.shape[0]:
             init_heap(st, wv, wr, ver, hk, ht, hv)
-        bad[i] = not force_by_flip(segs[i, 0], segs[i, 1], X, Y, T, N, C, ver, vt, dirty, st, head, nxt, buf,
-                                   kept, tri_of, wv, wr, P, slack, hk, ht, hv, tol)
+        bad[i] = not force_segment(segs[i, 0], segs[i, 1], X, Y, T, N, C, ver, vt, dirty, st, head, nxt, buf,
+                                   kept, tri_of, wv, wr, P, slack, hk, ht, hv, tol, qx, qy)
     return bad
 
 

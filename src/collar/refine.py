@@ -370,6 +370,7 @@ class _Refiner:
         self.ny = max(1, int(hgt / self.h) + 1)
         self.orig_area2 = tin.area2_total
         self.builds = 0
+        self.forced = 0
         self.ddt = __import__("os").environ.get("COLLAR_DDT") == "1"  # TEMP
         self.rounds = 0
 
@@ -548,8 +549,10 @@ class _Refiner:
             bad = ins.force_many(s, t.X, t.Y, self.T, self.N, self.C, self.ver, self.vt, self.dirty, self.st,
                                  self.head, self.nxt, self.buf, self.kept, self.tri_of, self.wv, self.wr,
                                  t.P, t.slack, self.hk, self.ht, self.hv, _PREDICATE_TOL)
-            if bad.any():  # not a plain diagonal swap: the CDT is rebuilt with the segment
-                self.extra_seg = np.concatenate([self.extra_seg, s[bad]])
+            # kept as segments: a later rebuild keeps them
+            self.extra_seg = np.concatenate([self.extra_seg, s])
+            self.forced += len(s)
+            if bad.any():  # the flips could not make it (rare): the CDT is rebuilt with them
                 self.build()
         self._check_error()
         return True
@@ -582,7 +585,7 @@ def refine(
     density_floor: NDArray[np.float64] | None = None,
     progress: Callable[[float], None] | None = None,
     tol: Tolerance = DEFAULT,
-    removal_pass: bool = False,
+    removal_pass: bool = True,
 ) -> SimplifyResult:
     """Greedy insertion with the exact vertical bound; see the module.
 

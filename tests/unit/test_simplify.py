@@ -301,7 +301,10 @@ def test_refine_no_worse_than_removal_at_equal_error():
         assert len(ref.faces) <= 1.02 * len(rem.faces)
 
 
-def test_refine_levels_is_an_upper_bound_of_each_refinement():
+def test_refine_levels_counts_the_greedy_insertion_of_each_level():
+    """One greedy insertion stopped at each level gives the curve: a level's count is that of
+    the vertex-bound insertion (the first stage of refine), so it is at most the refinement's
+    count before its removal pass, and it falls as eps grows."""
     from collar.refine import refine, refine_levels
 
     rng = np.random.default_rng(23)
@@ -310,13 +313,14 @@ def test_refine_levels_is_an_upper_bound_of_each_refinement():
     levels = np.array([0.0, 0.02, 0.05, 0.1, 0.3])
     e, nf, nv = refine_levels(v, f, unit, border, levels, max_fraction=1.0)
     assert np.array_equal(e, levels)
-    assert np.all(np.diff(nf) <= 0) and np.all(np.diff(nv) <= 0)
+    assert np.all(np.diff(nf) <= 0) and np.all(np.diff(nv) <= 0) and nf[-1] < nf[1]
     assert nf[0] == len(f)  # eps 0: the unsimplified surface
     for lv, count in zip(e[1:], nf[1:]):
         eps = unit * lv
         alone = refine(v, f, eps, border, removal_pass=False)
         check_simplification(v, f, eps, alone.keep, alone.faces, frozen=border, min_angle_deg=0.01)
-        assert len(refine(v, f, eps, border).faces) <= count
+        assert count <= len(alone.faces)
+        assert count >= 0.7 * len(alone.faces)  # the exact edge check adds a few vertices, not many
     # the sweep stops after the first level past max_fraction of the input
     e2, _, nv2 = refine_levels(v, f, unit, border, levels, max_fraction=0.5)
     assert e2[0] > 0.0 and nv2[0] > 0.5 * len(np.unique(f)) and (nv2[1:] <= 0.5 * len(np.unique(f))).all()

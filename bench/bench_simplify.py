@@ -235,13 +235,15 @@ def _pydelatin(z: np.ndarray, eps: float):
     from pydelatin import Delatin
 
     t = time.perf_counter()
+    c = time.process_time()
     d = Delatin(z, max_error=eps)
     dt = time.perf_counter() - t
+    cpu = time.process_time() - c
     H, W = z.shape
     pv = np.rint(d.vertices[:, :2]).astype(np.int64)
     ours = (H - 1 - pv[:, 1]) * W + pv[:, 0]
     pf = ours[np.asarray(d.triangles, np.int64)]
-    return pf, dt
+    return pf, dt, cpu
 
 
 def bench_issue14(sides=(316, 1000), eps_values=(0.05, 0.1, 0.2, 0.5), true_error_up_to: int = 316) -> list[dict]:
@@ -257,21 +259,26 @@ def bench_issue14(sides=(316, 1000), eps_values=(0.05, 0.1, 0.2, 0.5), true_erro
         for e in eps_values:
             eps = np.full(len(v), e)
             row: dict = {"vertices": int(len(v)), "faces_in": int(len(f)), "eps": e}
+            row["load_average_1min"] = round(os.getloadavg()[0], 1)
             for method in ("refine", "removal"):
                 t = time.perf_counter()
+                c = time.process_time()
                 r = simplify(v, f, eps, frozen, method=method)
                 row[f"{method}_faces"] = int(len(r.faces))
                 row[f"{method}_seconds"] = round(time.perf_counter() - t, 3)
+                row[f"{method}_cpu_seconds"] = round(time.process_time() - c, 3)
                 row[f"{method}_max_excess"] = r.stats["max_excess"]
                 if method == "refine":
-                    row["refine_passes"] = r.stats["passes"]
+                    row["refine_builds"] = r.stats["builds"]
+                    row["refine_rounds"] = r.stats["rounds"]
                     row["refine_refined_vertices"] = r.stats["refined_vertices"]
                     row["refine_seconds_refinement"] = round(r.stats["seconds_refine"], 3)
                     row["refine_seconds_removal_pass"] = round(r.stats["seconds_removal"], 3)
             try:
-                pf, pdt = _pydelatin(z, e)
+                pf, pdt, pcpu = _pydelatin(z, e)
                 row["pydelatin_faces"] = int(len(pf))
                 row["pydelatin_seconds"] = round(pdt, 3)
+                row["pydelatin_cpu_seconds"] = round(pcpu, 3)
                 if side <= true_error_up_to:
                     row["pydelatin_true_max_error"] = measure_error(v, f, v, pf).max_abs_dz
             except ImportError:
@@ -292,21 +299,27 @@ def bench_curve(side: int = 1000) -> dict:
     frozen = np.zeros(len(v), bool)
     d_n = np.zeros(len(v))  # eps = eps_max everywhere (d_n = 0: outer border and beyond)
     t = time.perf_counter()
+    c = time.process_time()
     curve = simplification_curve(v, f, d_n, frozen, np.linspace(0.05, 1.0, 20))
     sweep = time.perf_counter() - t
+    sweep_cpu = time.process_time() - c
     # eps of the ~10 % output, from the curve itself
     target = 0.1 * len(f)
     i = int(np.argmin(np.abs(curve.n_faces - target)))
     e10 = float(curve.eps[i])
     t = time.perf_counter()
+    c = time.process_time()
     r = simplify(v, f, np.full(len(v), e10), frozen)
     one = time.perf_counter() - t
+    one_cpu = time.process_time() - c
     return {
         "vertices": int(len(v)), "sweep_seconds": round(sweep, 3), "levels_done": int(len(curve.eps)),
         "smallest_eps_done": float(curve.eps[0]), "faces_at_smallest": int(curve.n_faces[0]),
         "eps_10pct": e10, "one_simplification_seconds": round(one, 3), "faces_one": int(len(r.faces)),
-        "sweep_over_one": round(sweep / max(one, 1e-9), 2), "target_sweep_over_one": 4.0,
-        "met": sweep <= 4.0 * one,
+        "sweep_cpu_seconds": round(sweep_cpu, 3), "one_simplification_cpu_seconds": round(one_cpu, 3),
+        "sweep_over_one": round(sweep / max(one, 1e-9), 2),
+        "sweep_over_one_cpu": round(sweep_cpu / max(one_cpu, 1e-9), 2), "target_sweep_over_one": 4.0,
+        "met": sweep_cpu <= 4.0 * one_cpu, "load_average_1min": round(os.getloadavg()[0], 1),
     }
 
 
@@ -352,7 +365,11 @@ def issue14_table(rows: list[dict], curve: dict | None = None) -> str:
         def line(label, fn, rs=rs, out=out):
             out.append(f"| {label} | " + " | ".join(fn(r) for r in rs) + " |")
 
+        line("load average (1 min) at the row's start", lambda r: f"{r.get('load_average_1min', '-')}")
         line("collar refine (default): faces / s", lambda r: f"{r['refine_faces']:,} / {r['refine_seconds']:.2f}")
+        line("  CPU s: refine / removal / pydelatin",
+             lambda r: f"{r.get('refine_cpu_seconds', 0):.2f} / {r.get('removal_cpu_seconds', 0):.2f} / "
+                       f"{r.get('pydelatin_cpu_seconds', 0):.2f}")
         line("  of which refinement / removal pass (s)",
              lambda r: f"{r['refine_seconds_refinement']:.2f} / {r['refine_seconds_removal_pass']:.2f}")
         line("collar removal (before): faces / s", lambda r: f"{r['removal_faces']:,} / {r['removal_seconds']:.2f}")

@@ -38,13 +38,14 @@ def njit(*args: Any, **kwargs: Any) -> Any:
 def compile_ahead() -> float:
     """Compile (or load from the cache) every step-4 kernel on a tiny surface; returns seconds.
 
-    Runs both simplifiers, the exactness walk and the ``lr-irregularity`` kernel with the
+    Runs both simplifiers (and the insertion's fix kernels), the exactness walk, the curve and the
+    ``lr-irregularity`` kernel with the
     argument types a real run uses, so the cache holds exactly the signatures a run needs.
     """
     import numpy as np
 
     from collar.epsilon import lr_irregularity
-    from collar.refine import refine
+    from collar.refine import refine, refine_levels, warm_up_insertion
     from collar.simplify import simplify
 
     t = time.perf_counter()
@@ -61,7 +62,9 @@ def compile_ahead() -> float:
     for fl in (None, floor):
         simplify(v, f, eps, frozen, density_floor=fl, method="removal")
         refine(v, f, eps, frozen, density_floor=fl)
+    warm_up_insertion()  # the fixes' kernels a tiny surface may not need
     lr_irregularity(v, f)
+    refine_levels(v, f, eps, frozen, np.array([0.0, 1.0, 2.0]))
     return time.perf_counter() - t
 
 

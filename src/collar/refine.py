@@ -576,6 +576,20 @@ class _Refiner:
         return float(mx), float(md)
 
 
+def warm_up_insertion() -> None:
+    """Compile (or load) the kernels of the exact check's fixes, which a tiny surface may never
+    call: inserting a given list of points and forcing segments (empty lists suffice)."""
+    g = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 1.0], [0.0, 1.0, 0.0], [0.5, 0.4, 0.3]])
+    f = np.array([[0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]], np.int64)
+    tin = OriginalTIN(g, f, np.zeros(5), np.zeros(5, bool))
+    r = _Refiner(tin, DEFAULT)
+    r.build()
+    ins.insert_many(np.zeros(0, np.int64), *r._mesh())
+    t = tin
+    ins.force_many(np.zeros((0, 2), np.int64), t.X, t.Y, r.T, r.N, r.C, r.ver, r.vt, r.dirty, r.st, r.head,
+                   r.nxt, r.buf, r.kept, r.tri_of, r.wv, r.wr, t.P, t.slack, r.hk, r.ht, r.hv, _PREDICATE_TOL)
+
+
 def refine(
     vertices: NDArray[np.float64],
     faces: NDArray[np.int64],
@@ -609,10 +623,8 @@ def refine(
     refined = int(r.kept.sum())
     keep = r.kept.copy()
     if removal_pass:
-        point_tri = np.full(tin.n, -1, dtype=np.int64)
-        free = r.pts[~r.kept[r.pts]]
-        point_tri[free] = r.tri_of[free]
-        state = RemovalState.from_surface(tin, F, keep, point_tri)
+        m = len(F)  # the incremental mesh is the removal's state as it is: no conversion
+        state = RemovalState(r.T[:m].copy(), r.N[:m].copy(), r.vt, keep, r.head[:m].copy(), r.nxt)
         res = remove_vertices(tin, state, progress=lambda f: report(0.7 + 0.3 * f), tol=tol)
         keep, F = res.keep, res.faces
         max_ex = max(max_ex, res.stats["max_excess"])
@@ -672,6 +684,7 @@ def refine_levels(
     if tin.m == 0:
         return np.zeros(0), np.zeros(0, np.int64), np.zeros(0, np.int64)
     r = _Refiner(tin, tol)
+    r.seed()
     r.build()
     n_ref = int(tin.referenced.sum())
     for e in lv.tolist():

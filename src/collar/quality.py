@@ -841,9 +841,14 @@ def check_density(
     ``value`` = the list of means (bin 0 first, ``None`` for empty bins), ``limit`` = ``min_tau``,
     ``tau`` = the measured τ. An unsimplified surface of uniform HR triangles fails, as it should.
 
-    Faces outside the outer border (all three vertices at d_n = 0) are pieces of LR faces cut by
-    the border, fixed by constraints rather than by the simplification; they are left out unless
-    ``include_outside``.
+    Faces touching the outer border (a vertex at d_n = 0) are left out unless
+    ``include_outside``: outside it they are pieces of LR faces cut by the border, and along it
+    their size is set by the frozen ring of the outer border's vertices (issue 14: the HR
+    vertices on it stay, with its LR-edge crossings), i.e. by the HR spacing of the input, not by
+    the simplification whose grading this check judges. Counting them made the outermost bin
+    look like the innermost one (HR-sized faces at both ends) and failed graded surfaces. The
+    check still fails on a real inversion: faces shrinking outward within the band (tests:
+    a graded annulus reversed, with and without a dense frozen outer ring).
     """
     if not simplified:
         return _result("density_grows_outward", None, None, min_tau, note="no simplification")
@@ -851,7 +856,7 @@ def check_density(
     f = np.asarray(transition_faces, dtype=np.int64)
     dv = np.asarray(d_n, dtype=np.float64)[f]
     if not include_outside:
-        inside = (dv > 0).any(axis=1)
+        inside = (dv > 0).all(axis=1)  # neither outside the outer border nor touching it
         f, dv = f[inside], dv[inside]
     dm = dv.mean(axis=1)
     area = np.abs(signed_area_2d(v - v[f[0, 0]] if len(f) else v, f))

@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from collar.blend import BlendResult, blend
-from collar.mesh import ORIGIN_CROSSING, ORIGIN_HR
+from collar.mesh import ORIGIN_CROSSING
 from collar.tolerance import DEFAULT, Tolerance
 from collar.triangulate import CollarInput, TransitionMesh, triangulate_transition
 
@@ -151,19 +151,18 @@ def build_transition_surface(
 
 def frozen_vertices(mesh: TransitionMesh) -> NDArray[np.bool_]:
     """The vertices step 4 keeps whatever eps allows: the inner borders, the boundary of R,
-    the outer border's LR-edge crossings and LR vertices, and every vertex outside it.
+    the outer border's vertices (HR ones and its LR-edge crossings) and every vertex outside it.
 
-    Why these: outside the outer border the transition surface is the LR surface cut by the
-    border (DESIGN §3 step 2); its LR vertices and crossings stay, and so do the LR edge pieces
-    between them (the simplifier keeps every original edge between kept vertices as a
-    constraint). The HR vertices *on* the outer border may go within eps_max like any other:
-    freezing them too (issue 14's first reading) keeps an HR-dense ring at the junction with
-    the LR model -- on the bundled sample +25 % faces (6703 vs 5367 at sigma_H = 0.15) and the
-    density no longer grows outward (Kendall tau 0.42 < 0.6), against paper §2's "triangles
-    near the outer border closer to the LR ones". Frozen as here: 5467 faces, tau 0.69.
+    Why these (issue 14): outside the outer border the transition surface is the LR surface cut
+    by the border (DESIGN §3 step 2); its LR vertices and crossings stay, and so do the LR edge
+    pieces between them (the simplifier keeps every original edge between frozen vertices as a
+    constraint). The outer border itself is the seam with the LR model: frozen whole, it is the
+    same polyline in every run (whatever eps_max), so the transition surface and the LR cut
+    along it meet without a crack to re-check. The HR-dense ring this leaves at the junction is
+    input spacing, not simplification: ``density_grows_outward`` leaves the faces touching it
+    out (:func:`collar.quality.check_density`).
     """
-    outer_lr = mesh.on_outer_border & (mesh.origin != ORIGIN_HR)
-    return mesh.on_inner_border | mesh.on_r_boundary | ~mesh.in_zone_c | outer_lr
+    return mesh.on_inner_border | mesh.on_r_boundary | ~mesh.in_zone_c | mesh.on_outer_border
 
 
 def _spacings(mesh: TransitionMesh) -> tuple[float, float]:

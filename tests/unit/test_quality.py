@@ -248,8 +248,11 @@ def test_linear_lambda_still_passes(toy: Toy) -> None:
     assert spline(np.array([0.9]))[0] == pytest.approx(0.98)
 
 
-def graded_annulus(r_in: float = 5.0, r_out: float = 30.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A simplified-looking collar: rings whose spacing grows outward; d_n from the radius."""
+def graded_annulus(r_in: float = 5.0, r_out: float = 30.0,
+                   dense_outer: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A simplified-looking collar: rings whose spacing grows outward; d_n from the radius.
+    ``dense_outer``: the outer border ring keeps the HR spacing (0.5), as a frozen outer border
+    does after step 4."""
     import triangle
 
     radii, r, step = [], r_in, 0.5
@@ -260,6 +263,8 @@ def graded_annulus(r_in: float = 5.0, r_out: float = 30.0) -> tuple[np.ndarray, 
     pts = []
     for rad in radii:
         k = max(8, int(2 * np.pi * rad / (0.5 * (rad - r_in) + 0.5)))
+        if dense_outer and rad == r_out:
+            k = int(2 * np.pi * rad / 0.5)
         t = np.linspace(0, 2 * np.pi, k, endpoint=False)
         pts.append(np.c_[rad * np.cos(t), rad * np.sin(t)])
     pts = np.concatenate(pts)
@@ -268,7 +273,8 @@ def graded_annulus(r_in: float = 5.0, r_out: float = 30.0) -> tuple[np.ndarray, 
     tri = triangle.triangulate({"vertices": pts, "segments": segs, "holes": [[0.0, 0.0]]}, "pcQ")
     assert len(tri["vertices"]) == len(pts)
     rad = np.linalg.norm(pts, axis=1)
-    d_n = (r_out - rad) / (r_out - r_in)
+    d_n = np.clip((r_out - rad) / (r_out - r_in), 0.0, 1.0)
+    d_n[np.abs(rad - r_out) < 1e-9] = 0.0  # on the outer border: exactly 0, as blend gives it
     xyz = np.c_[pts + [600000.0, 5500000.0], np.zeros(len(pts))]
     return xyz, tri["triangles"].astype(np.int64), d_n
 
@@ -282,6 +288,21 @@ def test_density_grows_outward_and_fails_when_reversed(toy: Toy) -> None:
     assert len(bad["value"]) == 10
     # uniform triangles (the unsimplified toy): no growth
     assert not q.check_density(toy.xyz, toy.faces, toy.d_n)["passed"]
+
+
+def test_density_check_leaves_out_the_frozen_outer_ring_not_an_inversion() -> None:
+    """Issue 14 freezes the outer border's HR vertices: the faces along it keep the HR size of
+    the input. The check leaves them out and judges the grading inside; sizes shrinking
+    outward still fail it."""
+    xyz, f, d_n = graded_annulus(dense_outer=True)
+    assert (d_n == 0).sum() > 300  # the HR-dense ring on the outer border
+    good = q.check_density(xyz, f, d_n)
+    assert good["passed"], good
+    counted = q.check_density(xyz, f, d_n, include_outside=True)  # the ring's faces counted
+    outer_band = [v for v in good["value"][:4] if v is not None]
+    assert counted["value"][0] < 0.5 * max(outer_band)  # HR-sized faces at the outer end
+    bad = q.check_density(xyz, f, 1.0 - d_n)  # sizes shrinking outward, dense ring inside
+    assert not bad["passed"] and bad["tau"] < 0
 
 
 def test_run_checks_reports_failures_and_skips(toy: Toy, model: TriMesh) -> None:

@@ -841,14 +841,17 @@ def check_density(
     ``value`` = the list of means (bin 0 first, ``None`` for empty bins), ``limit`` = ``min_tau``,
     ``tau`` = the measured τ. An unsimplified surface of uniform HR triangles fails, as it should.
 
-    Faces touching the outer border (a vertex at d_n = 0) are left out unless
-    ``include_outside``: outside it they are pieces of LR faces cut by the border, and along it
-    their size is set by the frozen ring of the outer border's vertices (issue 14: the HR
-    vertices on it stay, with its LR-edge crossings), i.e. by the HR spacing of the input, not by
-    the simplification whose grading this check judges. Counting them made the outermost bin
-    look like the innermost one (HR-sized faces at both ends) and failed graded surfaces. The
-    check still fails on a real inversion: faces shrinking outward within the band (tests:
-    a graded annulus reversed, with and without a dense frozen outer ring).
+    Faces outside the outer border (all three vertices at d_n = 0) are pieces of LR faces cut by
+    the border, fixed by constraints rather than by the simplification; they are left out unless
+    ``include_outside``. So is, from the trend (not from ``value``), the outermost bin: the band
+    along the outer border, whose vertices step 4 keeps (issue 14: the HR ones and the LR-edge
+    crossings), so its faces' size is set by that frozen ring -- the input's spacing -- rather
+    than by the simplification this check judges. Measured: with the ring frozen, that band was
+    the smallest on a graded annulus with an HR-dense ring (1.3 against 22 m² next to it) and
+    the largest on the Autzen LiDAR case (3.2 against 4.3 and 2.8: long triangles fanning in
+    from the ring), either way one bin that says nothing about the grading. The check still
+    fails on a real inversion (tests: the graded annulus reversed, with and without the dense
+    ring; uniform triangles).
     """
     if not simplified:
         return _result("density_grows_outward", None, None, min_tau, note="no simplification")
@@ -856,7 +859,7 @@ def check_density(
     f = np.asarray(transition_faces, dtype=np.int64)
     dv = np.asarray(d_n, dtype=np.float64)[f]
     if not include_outside:
-        inside = (dv > 0).all(axis=1)  # neither outside the outer border nor touching it
+        inside = (dv > 0).any(axis=1)
         f, dv = f[inside], dv[inside]
     dm = dv.mean(axis=1)
     area = np.abs(signed_area_2d(v - v[f[0, 0]] if len(f) else v, f))
@@ -864,7 +867,8 @@ def check_density(
     cnt = np.bincount(b, minlength=bins)
     sums = np.bincount(b, weights=area, minlength=bins)
     means = np.where(cnt > 0, sums / np.maximum(cnt, 1), np.nan)
-    seq = np.array([m for m in means[::-1] if np.isfinite(m)])  # inner -> outer
+    judged = means if include_outside else means[1:]  # without the band along the frozen ring
+    seq = np.array([m for m in judged[::-1] if np.isfinite(m)])  # inner -> outer
     if len(seq) < 3:
         return _result("density_grows_outward", None, means, min_tau, counts=cnt, note="fewer than 3 non-empty d_n bins")
     tau = kendall_tau_b_vs_rank(seq)

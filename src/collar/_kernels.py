@@ -100,7 +100,11 @@ def is_sliver(ax, ay, bx, by, cx, cy, d2, sin_min):
 
 @njit(cache=True)
 def ear_clip(k, px, py, vx, vy, sin_min, use_floor, fl, tris, diag, prv, nxt):
-    """Triangulate the CCW star polygon (px, py)[:k] by ear clipping.
+    """Long because the ear search, its validity tests (convex, empty, sliver, floor) and the
+    polygon's linked-list update share prv/nxt in one numba loop: a helper per test would be
+    called per candidate ear with most of the arguments.
+
+    Triangulate the CCW star polygon (px, py)[:k] by ear clipping.
 
     Ear choice: smallest power of the removed point (vx, vy) with respect to the ear's
     circumcircle (Devillers' Delaunay-removal rule), among ears that are convex, contain no
@@ -202,7 +206,12 @@ def ear_clip(k, px, py, vx, vy, sin_min, use_floor, fl, tris, diag, prv, nxt):
 
 @njit(cache=True)
 def walk(p, q, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, slack, maxsteps, out, hit):
-    """Trace the segment p->q (original vertices) through the original triangulation.
+    """Long because the walk's state (current edge, its ends' signed distances to the line,
+    the step count) runs through both phases -- leaving a vertex, crossing edges -- in one
+    numba loop on the hottest path of step 4 (every new edge of every exact test); split, each
+    phase would take and return that state per crossing.
+
+    Trace the segment p->q (original vertices) through the original triangulation.
 
     Evaluates ``|dz| - eps`` at every crossing with an original edge and at every original
     vertex on the segment. out[0] = max excess, out[1] = max ratio, out[2] = max |dz|.

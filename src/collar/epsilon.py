@@ -263,6 +263,53 @@ def _removal_errors(v: NDArray[np.float64], f: NDArray[np.int64], candidates: ND
                                 sin_min, vt.counts)
 
 
+def _widen_to_ring(
+    v: NDArray[np.float64], f: NDArray[np.int64], interior: NDArray[np.bool_],
+    ring_vertices: NDArray[np.float64] | None, ring_faces: NDArray[np.int64] | None, details: dict[str, object],
+) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.bool_], str]:
+    """Zone C inside one LR triangle (no interior vertex among the imported ones): the LR ring
+    around them instead, when given and it has one (paper §3.4.1.3). Returns (v, f, interior,
+    what was measured)."""
+    where = "imported LR triangles"
+    if not interior.any() and ring_vertices is not None and ring_faces is not None:
+        rv = np.ascontiguousarray(ring_vertices, dtype=np.float64)
+        rf = np.ascontiguousarray(ring_faces, dtype=np.int64)
+        validate_arrays(rv, rf)
+        rf, rint = _lr_tin(rv, rf)
+        if rint.any():
+            details.update(widened_to_lr_ring=True, imported_faces=int(len(f)), ring_faces=int(len(rf)),
+                           ring_interior_vertices=int(rint.sum()))
+            v, f, interior = rv, rf, rint
+            where = f"LR ring of {len(rf)} triangles around zone C (it lies inside {details['imported_faces']} LR triangle(s))"
+    return v, f, interior, where
+
+
+def _without_redundant_samples(
+    v: NDArray[np.float64], f: NDArray[np.int64], interior: NDArray[np.bool_], err: NDArray[np.float64],
+    zero: float, where: str, details: dict[str, object],
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """eps_DP^r = 0 (an oversampled LR): the vertices removable at zero error go first (exact
+    removal at eps = 0), then the single-removal errors are measured again; only positive
+    ones count. Returns (errors, finite mask); LRPlanarError when nothing positive is left."""
+    finite = np.isfinite(err)
+    details["eps_dp_r_before"] = float(err[finite].min())
+    r = simplify(v, f, np.zeros(len(v)), ~interior, method="removal")
+    details["zero_error_vertices_removed"] = int(r.removed)
+    f = np.ascontiguousarray(r.faces)
+    _, interior2 = _lr_tin(v, f)
+    interior = interior2 & interior
+    err = _removal_errors(v, f, interior) if interior.any() else np.full(len(v), np.inf)
+    err = np.where(err > zero, err, np.inf)
+    finite = np.isfinite(err)
+    if not finite.any():
+        raise LRPlanarError(
+            f"lr-irregularity: the {where} are one plane: all {details['zero_error_vertices_removed']} "
+            f"interior vertices that can go, go at zero error, so no positive eps_max follows from them",
+            hint="use --eps-strategy curve, --sigma-h or --eps-max",
+        )
+    return err, finite
+
+
 def lr_irregularity(
     lr_vertices: NDArray[np.float64],
     lr_faces: NDArray[np.int64],
@@ -306,17 +353,7 @@ def lr_irregularity(
         raise InputError("lr-irregularity: no LR triangles given")
     details: dict[str, object] = {}
     f, interior = _lr_tin(v, f)
-    where = "imported LR triangles"
-    if not interior.any() and ring_vertices is not None and ring_faces is not None:
-        rv = np.ascontiguousarray(ring_vertices, dtype=np.float64)
-        rf = np.ascontiguousarray(ring_faces, dtype=np.int64)
-        validate_arrays(rv, rf)
-        rf, rint = _lr_tin(rv, rf)
-        if rint.any():
-            details.update(widened_to_lr_ring=True, imported_faces=int(len(f)), ring_faces=int(len(rf)),
-                           ring_interior_vertices=int(rint.sum()))
-            v, f, interior = rv, rf, rint
-            where = f"LR ring of {len(rf)} triangles around zone C (it lies inside {details['imported_faces']} LR triangle(s))"
+    v, f, interior, where = _widen_to_ring(v, f, interior, ring_vertices, ring_faces, details)
     if not interior.any():
         raise InputError(
             "lr-irregularity: the imported LR triangles have no interior vertex, so no LR vertex "
@@ -334,22 +371,7 @@ def lr_irregularity(
         )
     n_int = int(interior.sum())
     if float(err[finite].min()) <= zero:
-        # redundant samples first: exact (eps = 0) removal, then the first positive error
-        details["eps_dp_r_before"] = float(err[finite].min())
-        r = simplify(v, f, np.zeros(len(v)), ~interior, method="removal")
-        details["zero_error_vertices_removed"] = int(r.removed)
-        f = np.ascontiguousarray(r.faces)
-        _, interior2 = _lr_tin(v, f)
-        interior = interior2 & interior
-        err = _removal_errors(v, f, interior) if interior.any() else np.full(len(v), np.inf)
-        err = np.where(err > zero, err, np.inf)
-        finite = np.isfinite(err)
-        if not finite.any():
-            raise LRPlanarError(
-                f"lr-irregularity: the {where} are one plane: all {details['zero_error_vertices_removed']} "
-                f"interior vertices that can go, go at zero error, so no positive eps_max follows from them",
-                hint="use --eps-strategy curve, --sigma-h or --eps-max",
-            )
+        err, finite = _without_redundant_samples(v, f, interior, err, zero, where, details)
     i = int(np.argmin(np.where(finite, err, np.inf)))
     val = float(err[i])
     details["eps_dp_r"] = val

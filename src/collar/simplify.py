@@ -216,7 +216,11 @@ def _locate(x, y, ntri, tris, px, py):
 @njit(cache=True)
 def _hole_error(v, k, tris, diag, ring_v, ring_t, px, py, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx,
                 head, nxt_l, slack, maxsteps, out):
-    """Exact test of one retriangulation of v's hole against the original surface.
+    """Long because one numba kernel runs both corner kinds of the exact test (the points in
+    the hole, the new diagonals' crossings) over the same hole triangles with one early exit;
+    split, every part would take the same 20 arrays and hand the exit back.
+
+    Exact test of one retriangulation of v's hole against the original surface.
 
     out[0] = max(|dz| - eps), out[1] = max |dz| / (eps + slack) (the greedy key),
     out[2] = max |dz|. Returns False as soon as |dz| - eps > slack somewhere.
@@ -312,7 +316,11 @@ def _hole_error(v, k, tris, diag, ring_v, ring_t, px, py, X, Y, Z, E, P, F0, N0,
 def _evaluate(v, commit, thr, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vtri, keep,
               head, nxt_l, sin_min, use_floor, floor, slack, maxsteps,
               ring_v, ring_t, ring_i, px, py, fl, tris, diag, prv, nxt, res):
-    """Try removing v. res[0] = key (error ratio), res[1] = max excess, res[2] = max |dz|.
+    """Long because the removal's steps (ring, retriangulation with the fan fallback, exact
+    test, commit) share ~35 arrays inside numba: helpers would carry 30-argument signatures,
+    harder to read than one function in commented sections.
+
+    Try removing v. res[0] = key (error ratio), res[1] = max excess, res[2] = max |dz|.
 
     Returns k (ring size, polygon vertices in ring_v[:k]) when the removal is valid, else -1.
     With commit, a valid removal whose key is <= thr is applied to the current mesh (res[3]
@@ -503,7 +511,10 @@ def _heap_compact(hk, hv, hs, hn, stamp, keep):
 def _run(phase, budget, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vtri, keep, removable,
          head, nxt_l, stamp, dirty, lastkey, hk, hv, hs, hn, sin_min, use_floor, floor, slack,
          maxsteps, acc):
-    """phase 0: evaluate every removable vertex into the heap; phase 1: greedy removals.
+    """Long because the heap loop with its lazy re-evaluation and its progress budget is one
+    numba loop over the ~35 arrays of :func:`_evaluate`.
+
+    phase 0: evaluate every removable vertex into the heap; phase 1: greedy removals.
 
     acc: [removed, evaluations, max_excess, max_abs_dz]. Returns the number of removals done
     (phase 1) and stops after `budget` removals so that the caller can report progress.

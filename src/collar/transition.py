@@ -97,34 +97,9 @@ def build_transition_surface(
     epsilon: dict[str, object] = {"strategy": "none", "value": None, "reason": "no simplification asked for"}
     stats: dict[str, object] = {}
     if params.eps_strategy != "none":
-        from collar.epsilon import choose_eps_max
-        from collar.simplify import density_floor_field, simplify, tolerance_field
-
         report("simplify", 0.0)
         t = time.perf_counter()
-        frozen = frozen_vertices(mesh)
-        strategy: str | float = params.eps_strategy
-        if params.eps_strategy == "value" and params.eps_max is not None:
-            strategy = params.eps_max
-        lr_imported = inp.lr_xyz
-        choice = choose_eps_max(
-            strategy, sigma_h_value=params.sigma_h, lr_vertices=lr_imported, lr_faces=inp.lr_faces,
-            lr_ring_vertices=None if lr_ring is None else lr_ring[0],
-            lr_ring_faces=None if lr_ring is None else lr_ring[1],
-            vertices=xyz, faces=faces, d_n=bl.d_n, frozen=frozen, kind=params.weight, plot_path=curve_png,
-        )
-        epsilon = {"strategy": choice.strategy, "value": choice.value, "reason": choice.reason, **choice.details}
-        if choice.value is not None and choice.value > 0:
-            eps = tolerance_field(bl.d_n, choice.value, params.weight)
-            floor = None
-            if params.density_floor:
-                hr_spacing, lr_spacing = _spacings(mesh)
-                floor = density_floor_field(bl.d_n, hr_spacing, lr_spacing)
-            res = simplify(xyz, faces, eps, frozen, density_floor=floor, tol=tol,
-                           progress=lambda f: report("simplify", f))
-            keep, faces = res.keep, res.faces
-            stats = dict(res.stats) if hasattr(res, "stats") else {}
-            stats["removed"] = int(res.removed)
+        keep, faces, eps, epsilon, stats = _simplify_step(inp, params, mesh, bl, xyz, tol, report, curve_png, lr_ring)
         timings["simplify_s"] = time.perf_counter() - t
 
     # compact to the kept vertices, keeping their order
@@ -147,6 +122,45 @@ def build_transition_surface(
         **{f"triangulate_{k}": v for k, v in mesh.stats.items() if isinstance(v, (int, float))},
     }
     return TransitionResult(cols, out_faces, mesh, bl, (xyz, mesh.faces), counts, timings, epsilon, stats, keep)
+
+
+def _simplify_step(
+    inp: CollarInput, params: TransitionParams, mesh: TransitionMesh, bl: BlendResult, xyz: NDArray[np.float64],
+    tol: Tolerance, report: Progress, curve_png: Path | None,
+    lr_ring: tuple[NDArray[np.float64], NDArray[np.int64]] | None,
+) -> tuple[NDArray[np.bool_], NDArray[np.int64], NDArray[np.float64], dict[str, object], dict[str, object]]:
+    """Step 4: eps_max by the chosen strategy, then the simplification within eq. 5's field.
+    Returns (keep, faces, eps, epsilon description, simplifier stats)."""
+    from collar.epsilon import choose_eps_max
+    from collar.simplify import density_floor_field, simplify, tolerance_field
+
+    faces = mesh.faces
+    keep = np.ones(len(xyz), dtype=bool)
+    eps = np.full(len(xyz), np.nan)
+    stats: dict[str, object] = {}
+    frozen = frozen_vertices(mesh)
+    strategy: str | float = params.eps_strategy
+    if params.eps_strategy == "value" and params.eps_max is not None:
+        strategy = params.eps_max
+    choice = choose_eps_max(
+        strategy, sigma_h_value=params.sigma_h, lr_vertices=inp.lr_xyz, lr_faces=inp.lr_faces,
+        lr_ring_vertices=None if lr_ring is None else lr_ring[0],
+        lr_ring_faces=None if lr_ring is None else lr_ring[1],
+        vertices=xyz, faces=faces, d_n=bl.d_n, frozen=frozen, kind=params.weight, plot_path=curve_png,
+    )
+    epsilon = {"strategy": choice.strategy, "value": choice.value, "reason": choice.reason, **choice.details}
+    if choice.value is not None and choice.value > 0:
+        eps = tolerance_field(bl.d_n, choice.value, params.weight)
+        floor = None
+        if params.density_floor:
+            hr_spacing, lr_spacing = _spacings(mesh)
+            floor = density_floor_field(bl.d_n, hr_spacing, lr_spacing)
+        res = simplify(xyz, faces, eps, frozen, density_floor=floor, tol=tol,
+                       progress=lambda f: report("simplify", f))
+        keep, faces = res.keep, res.faces
+        stats = dict(res.stats) if hasattr(res, "stats") else {}
+        stats["removed"] = int(res.removed)
+    return keep, faces, eps, epsilon, stats
 
 
 def frozen_vertices(mesh: TransitionMesh) -> NDArray[np.bool_]:

@@ -168,7 +168,7 @@ def frozen_vertices(mesh: TransitionMesh) -> NDArray[np.bool_]:
     the outer border's vertices (HR ones and its LR-edge crossings) and every vertex outside it.
 
     Why these (issue 14): outside the outer border the transition surface is the LR surface cut
-    by the border (DESIGN §3 step 2); its LR vertices and crossings stay, and so do the LR edge
+    by the border (docs/design.md §3.2); its LR vertices and crossings stay, and so do the LR edge
     pieces between them (the simplifier keeps every original edge between frozen vertices as a
     constraint). The outer border itself is the seam with the LR model: frozen whole, it is the
     same polyline in every run (whatever eps_max), so the transition surface and the LR cut

@@ -52,13 +52,6 @@ WORKER = "src/collar/worker.py"
 #: each; the lead empties this list at integration as those branches land. An entry that is no
 #: longer long (or now states its reason) fails ``test_pending_long_functions_are_still_pending``.
 PENDING_IN_OTHER_BRANCHES: dict[tuple[str, str], str] = {
-    ("src/collar/_kernels.py", "walk"): "refine",
-    ("src/collar/_kernels.py", "ear_clip"): "refine",
-    ("src/collar/simplify.py", "_evaluate"): "refine",
-    ("src/collar/simplify.py", "_hole_error"): "refine",
-    ("src/collar/simplify.py", "_run"): "refine",
-    ("src/collar/epsilon.py", "lr_irregularity"): "refine",
-    ("src/collar/transition.py", "build_transition_surface"): "refine",
     ("src/collar/oneshot.py", "one_shot"): "perf",
     ("src/collar/quality.py", "run_checks"): "perf",
     ("src/collar/integrate.py", "integrate"): "perf",
@@ -478,7 +471,6 @@ DESIGN = "docs/design.md"
 CITING_ROOTS = ("src", "sql", "migrations", "tests", "bench")
 #: (file, citation) still unresolved on this branch because the file belongs to another branch
 PENDING_CITATIONS: dict[tuple[str, str], str] = {
-    ("src/collar/transition.py", "DESIGN §3"): "refine (transition.py): cite docs/design.md §3.2",
 }
 _CITATION = re.compile(r"(docs/design\.md|\bDESIGN(?:\.md)?)\s+§\s*(\d+(?:\.\d+)*)")
 

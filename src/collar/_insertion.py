@@ -351,88 +351,6 @@ def _measure(p, t, X, Y, P, T, slack):
 
 
 @njit(cache=True)
-def _ratio3(p, a, b, c, X, Y, P, slack):
-    """|dz| / (eps + slack) of point p against the plane of the CCW triangle (a, b, c)."""
-    ax = P[a, 0]
-    ay = P[a, 1]
-    az = P[a, 2]
-    Bx = P[b, 0] - ax
-    By = P[b, 1] - ay
-    Cx = P[c, 0] - ax
-    Cy = P[c, 1] - ay
-    d = Bx * Cy - By * Cx
-    Ux = P[p, 0] - ax
-    Uy = P[p, 1] - ay
-    w1 = (Ux * Cy - Uy * Cx) / d
-    w2 = (Bx * Uy - By * Ux) / d
-    return abs(az + w1 * (P[b, 2] - az) + w2 * (P[c, 2] - az) - P[p, 2]) / (P[p, 3] + slack)
-
-
-@njit(cache=True)
-def _flipped_error(t, o, j, X, Y, P, T, head, nxt, slack, tol):
-    """Worst ratio of the points of t = (a, b, u) and its neighbour o (j: its edge b -> a, d
-    opposite) if edge a-b were flipped into u-d; inf when that flip is not valid."""
-    a = T[t, 0]
-    b = T[t, 1]
-    u = T[t, 2]
-    d = T[o, (j + 2) % 3]
-    ux = X[u]
-    uy = Y[u]
-    la = abs(X[d] - ux) + abs(Y[d] - uy)
-    if orient(0.0, 0.0, X[a] - ux, Y[a] - uy, X[d] - ux, Y[d] - uy) <= tol * la * la:
-        return np.inf
-    if orient(0.0, 0.0, X[d] - ux, Y[d] - uy, X[b] - ux, Y[b] - uy) <= tol * la * la:
-        return np.inf
-    mx = -1.0
-    for s in range(2):
-        p = head[t] if s == 0 else head[o]
-        while p >= 0:
-            if orient(ux, uy, X[d], Y[d], P[p, 0], P[p, 1]) < 0.0:
-                r = _ratio3(p, a, d, u, X, Y, P, slack)
-            else:
-                r = _ratio3(p, d, b, u, X, Y, P, slack)
-            mx = max(mx, r)
-            p = nxt[p]
-    return mx
-
-
-@njit(cache=True)
-def _data_dependent_flips(u, k, X, Y, P, T, N, C, ver, vt, dirty, st, head, nxt, buf, kept, tri_of, wv, wr,
-                          stack, star, slack, tol, hk, ht, hv):
-    """Flip the edges around the new vertex u where that lowers the worst ratio of the two
-    triangles' points (data-dependent triangulation: diagonals follow ridges and valleys, which
-    the Delaunay choice ignores). Ties keep the Delaunay edge; at most 4k + 16 flips."""
-    ns = 0
-    for j in range(k):
-        stack[ns] = star[j]
-        ns += 1
-    budget = 4 * k + 16
-    while ns > 0 and budget > 0:
-        ns -= 1
-        t = stack[ns]
-        o = N[t, 0]
-        if o < 0 or C[t, 0] or T[t, 2] != u:
-            continue
-        cur = max(wr[t], wr[o])
-        if cur <= 0.0:
-            continue
-        a = T[t, 0]
-        b = T[t, 1]
-        j = 0
-        for m in range(3):
-            if T[o, m] == b and T[o, (m + 1) % 3] == a:
-                j = m
-        if _flipped_error(t, o, j, X, Y, P, T, head, nxt, slack, tol) < cur * (1.0 - 1e-9):
-            d = T[o, (j + 2) % 3]
-            _flip_diagonal(t, 0, o, j, u, d, X, Y, T, N, C, ver, vt, dirty, st, head, nxt, buf, kept, tri_of,
-                           wv, wr, P, slack, hk, ht, hv, tol, False)
-            budget -= 1
-            stack[ns] = t  # (a, d, u): edge 0 = a-d
-            stack[ns + 1] = o  # (d, b, u): edge 0 = d-b
-            ns += 2
-
-
-@njit(cache=True)
 def _add_point(p, t, r, head, nxt, tri_of, wv, wr):
     nxt[p] = head[t]
     head[t] = p
@@ -491,7 +409,7 @@ def _redistribute(u, X, Y, P, T, N, vt, kept, head, nxt, buf, st, tri_of, wv, wr
 
 @njit(cache=True)
 def insert(u, X, Y, P, T, N, C, ver, vt, dirty, kept, head, nxt, buf, st, tri_of, wv, wr, stack,
-           star, theta, slack, tol, hk, ht, hv, ddt):
+           star, theta, slack, tol, hk, ht, hv):
     """Insert point u (in triangle tri_of[u]), restore Delaunay by flips, redistribute."""
     t = tri_of[u]
     kept[u] = True
@@ -526,14 +444,11 @@ def insert(u, X, Y, P, T, N, C, ver, vt, dirty, kept, head, nxt, buf, st, tri_of
             ns += 2
     _redistribute(u, X, Y, P, T, N, vt, kept, head, nxt, buf, st, tri_of, wv, wr, star, theta, slack,
                   hk, ht, hv, ver)
-    if ddt:
-        _data_dependent_flips(u, st[NSTAR], X, Y, P, T, N, C, ver, vt, dirty, st, head, nxt, buf, kept,
-                              tri_of, wv, wr, stack, star, slack, tol, hk, ht, hv)
 
 
 @njit(cache=True)
 def greedy(stop, X, Y, P, T, N, C, ver, vt, dirty, kept, head, nxt, buf, st, tri_of, wv, wr, stack,
-           star, theta, slack, tol, hk, ht, hv, ddt, max_insert):
+           star, theta, slack, tol, hk, ht, hv, max_insert):
     """Insert the worst point while its ratio exceeds ``stop`` (at most max_insert of them);
     returns the number inserted."""
     done = 0
@@ -550,7 +465,7 @@ def greedy(stop, X, Y, P, T, N, C, ver, vt, dirty, kept, head, nxt, buf, st, tri
         heap_pop(hk, ht, hv, st)
         u = wv[t]
         insert(u, X, Y, P, T, N, C, ver, vt, dirty, kept, head, nxt, buf, st, tri_of, wv, wr, stack,
-               star, theta, slack, tol, hk, ht, hv, ddt)
+               star, theta, slack, tol, hk, ht, hv)
         done += 1
     return done
 
@@ -881,7 +796,7 @@ def init_heap(st, wv, wr, ver, hk, ht, hv):
 
 @njit(cache=True)
 def insert_many(ws, X, Y, P, T, N, C, ver, vt, dirty, kept, head, nxt, buf, st, tri_of, wv, wr, stack,
-                star, theta, slack, tol, hk, ht, hv, ddt):
+                star, theta, slack, tol, hk, ht, hv):
     """Insert each of ws not yet kept (the fixes of one exact check)."""
     for w in ws:
         if kept[w] or st[ERR] != 0:
@@ -889,7 +804,7 @@ def insert_many(ws, X, Y, P, T, N, C, ver, vt, dirty, kept, head, nxt, buf, st, 
         if st[HSIZE] + st[NTRI] > hk.shape[0]:
             init_heap(st, wv, wr, ver, hk, ht, hv)
         insert(w, X, Y, P, T, N, C, ver, vt, dirty, kept, head, nxt, buf, st, tri_of, wv, wr, stack,
-               star, theta, slack, tol, hk, ht, hv, ddt)
+               star, theta, slack, tol, hk, ht, hv)
 
 
 @njit(cache=True)

@@ -426,11 +426,12 @@ def simplification_curve(
     workers : int
         Processes for ``method="each"`` (1 runs in this process).
     method : ``"levels"`` (default) or ``"each"``
-        ``levels``: one refinement from the largest eps_max down
-        (:func:`collar.refine.refine_levels`): the sweep costs about one refinement
-        it stops
-        after the first eps_max whose output exceeds ``max_fraction`` of the input vertices, and
-        counts the refined surface (an upper bound of the final output). ``each``: a full
+        ``levels``: one greedy insertion stopped at each eps_max from the largest down
+        (:func:`collar.refine.refine_levels`): the sweep costs about one insertion to its
+        smallest level (at 1 M vertices 0.52x one simplification at the ~10 % eps,
+        bench/results_simplify.md); it stops after the first eps_max whose output exceeds
+        ``max_fraction`` of the input vertices, and counts the vertex-bound insertion (before
+        the exact edge check and the removal pass of :func:`collar.refine.refine`). ``each``: a full
         simplification per eps_max (in parallel), exact counts, the old way.
     """
     vertices = np.ascontiguousarray(vertices, dtype=np.float64)

@@ -1,39 +1,43 @@
 """Step 4 by greedy refinement: insert the worst vertices into a CDT of the frozen ones.
 
-Why: vertex removal (:mod:`collar.simplify`) touches every input vertex at least once and its
-holes grow with the output's coarseness; at 1 M vertices it removes ~30 k vertices/s (issue
-14: 28-33 s). Refinement starts from the vertices that must stay and only ever triangulates
-the vertices it keeps, so its cost follows the output (10 % of the input in a typical
-transition surface) rather than the input.
+Why: vertex removal (:mod:`collar.simplify`) touches every input vertex at least once; at 1 M
+vertices it took 32-39 CPU s (93-108 s wall on the shared machine). Refinement starts from the
+vertices that must stay and only ever triangulates the vertices it keeps, so its cost follows
+the output (10 % of the input in a typical transition surface) rather than the input: 1.96-5.8
+CPU s at 1 M where the output is 0.6-11 % of the input (bench/results_simplify.md).
 
 Recipe
 ------
-1. **Start**: the frozen vertices (inner borders, outer border with its LR-edge crossings,
+1. **Start**: the frozen vertices (inner borders, the outer border with its LR-edge crossings,
    boundary of R, LR vertices outside the outer border -- whatever the caller freezes -- plus
    the mesh boundary and pinched vertices). Every original edge whose two ends are frozen is a
    constraint segment: the boundary of R, the borders and the LR edge pieces outside the outer
    border are original edges between frozen vertices, so the constrained segments are respected
-   and the surface outside the outer border stays the LR surface bit for bit.
-2. **Pass**: the constrained Delaunay triangulation (Triangle, ``p``: no Steiner points
-the
-   holes of R are removed by a flood fill from the original boundary) of the kept vertices
-   every original vertex not kept is located in it (bucket grid, largest smallest barycentric
-   coordinate) and its ratio ``|dz| / eps`` measured.
-3. **Insert**: in every triangle holding a vertex with ``|dz| - eps > slack``, its worst vertex
-   (the batched form of Garland & Heckbert's greedy insertion). When no vertex is off, the
-   result's new edges are walked through the original triangulation (the exact test of
-   :func:`collar._kernels.walk`): an edge whose crossing with an original edge (a, b) breaks
-   the bound gets the worse of a, b inserted, or (a, b) as a constraint when both are kept
-   already (the original triangulation is not always the Delaunay one of its vertices: grids
-   have cocircular quads). The density floor and the sliver angle are enforced the same way.
-   Repeat from 2 until nothing is off: then every corner of the overlay of the result with the
-   original -- original vertices, result vertices, edge crossings -- is within eps, which is
-   the exact bound (both surfaces and eps are linear on every overlay cell).
+   and the surface outside the outer border stays the LR surface bit for bit. Their CDT
+   (Triangle, ``p``: no Steiner points; the holes of R removed by a flood fill from the
+   original boundary) is built once; every other original vertex is located in it once (bucket
+   grid) and attached to its triangle.
+2. **Greedy insertion** (Garland & Heckbert; :mod:`collar._insertion`): a heap holds each
+   triangle's worst point by ``|dz| / (eps + slack)``; the worst point goes in (split of its
+   triangle or of the edge it lies on), Lawson flips restore the Delaunay property without
+   crossing a constrained edge, and only the points of the new star are placed again and
+   measured. Until no original vertex is off. Subsamples go first (:meth:`_Refiner.seed`) so
+   that the insertion does not start from triangles spanning the whole domain.
+3. **Exact check**: the edges of the triangles changed since the last check are walked through
+   the original triangulation (:func:`collar._kernels.walk`); a crossing with an original edge
+   (a, b) that breaks the bound gets the worse of a, b inserted, or (a, b) forced as an edge by
+   flips when both are kept already (grids have cocircular quads whose Delaunay diagonal is not
+   the original one). The density floor and the sliver angle are enforced the same way. Back
+   to 2 until nothing is off: then every corner of the overlay of the result with the original
+   -- original vertices, result vertices, edge crossings -- is within eps, which is the exact
+   bound (both surfaces and eps are linear on every overlay cell).
 4. **Removal pass**: the greedy removal of :mod:`collar.simplify` runs on the refined surface
-   with the original vertices attached to the triangles holding them, measuring against the
-   original surface: it takes out what batched insertion put in without need (Delaunay
-   diagonals across ridges, batch overshoot), so the face count at equal error is no worse
-   than removal from the full surface, at a fraction of its cost.
+   (the incremental mesh and its point lists as they are), measuring against the original
+   surface: it takes out what insertion put in without need -- Delaunay diagonals across ridges
+   where the removal's data-dependent fans follow them. Measured on the Minnesota DEM: insertion
+   alone gives 1.4x the removal simplifier's faces (17,264 vs 12,284 at 100 k, eps 0.1), with
+   the pass 0.93-0.98x (bench/results_simplify.md); a data-dependent flip rule inside the
+   insertion was tried and gave more faces, not fewer (the exact check then added more).
 
 Every output vertex is an input vertex with identical coordinates (indices into the input).
 """
@@ -371,7 +375,6 @@ class _Refiner:
         self.orig_area2 = tin.area2_total
         self.builds = 0
         self.forced = 0
-        self.ddt = __import__("os").environ.get("COLLAR_DDT") == "1"  # TEMP
         self.rounds = 0
 
     def triangulate(self) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -472,7 +475,7 @@ class _Refiner:
         tin = self.tin
         return (tin.X, tin.Y, tin.P, self.T, self.N, self.C, self.ver, self.vt, self.dirty,
                 self.kept, self.head, self.nxt, self.buf, self.st, self.tri_of, self.wv, self.wr,
-                self.stack, self.star, self.theta, tin.slack, _PREDICATE_TOL, self.hk, self.ht, self.hv, self.ddt)
+                self.stack, self.star, self.theta, tin.slack, _PREDICATE_TOL, self.hk, self.ht, self.hv)
 
     def _check_error(self) -> None:
         if self.st[ins.ERR]:

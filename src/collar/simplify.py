@@ -1,12 +1,14 @@
 """Step 4: variable-error simplification of the transition surface; the vertex-removal pass.
 
 :func:`simplify` is step 4's entry point. Its default, ``method="refine"``
-(:mod:`collar.refine`), builds a coarse surface by greedy insertion and then runs the removal
-pass of this module on it; ``method="removal"`` runs the removal pass on the full surface (the
-simplifier before issue 14, kept as the reference and for large outputs: on the Minnesota DEM
-(100 k and 1 M vertices, bench/results_simplify.md) it gives 1.03-1.06x the refinement's faces;
-it takes 1.3-21x the refinement's time where the output is <= 10 % of the input, but at 1 M and
-eps 0.05 m (output 14 %, 21 refinement passes) it is the faster one: 242 s vs 335 s, same run).
+(:mod:`collar.refine`), builds the surface by greedy insertion and then runs the removal pass
+of this module on it. ``method="removal"`` runs the removal pass on the full surface: kept
+because it wins where the output is close to the input -- at eps 0 (the zero-error removal
+of ``lr-irregularity``'s eps_DP^r) 0.36 CPU s against 1.49 for the refinement on the 100 k
+Minnesota grid, at eps 0.005 m (87 % of the faces stay) 0.73 against 1.17 with the same face
+count (173,426 vs 173,526) -- and loses from about half the input down: at eps 0.02 m (41 %)
+1.65 against 1.06 CPU s and 1 % more faces; at the ~10 % outputs of a collar 6-20x the time
+and 1.02-1.07x the faces (bench/results_simplify.md).
 The removal pass:
 
 The surface is a height field over its plan domain: a triangle mesh with counter-clockwise
@@ -637,11 +639,11 @@ def simplify(
         ``sliver_angle_deg`` is the smallest angle a new triangle may have.
     method : ``"refine"`` (default) or ``"removal"``
         ``refine`` (:func:`collar.refine.refine`): greedy insertion from the frozen vertices,
-        then removal on the refined surface -- cost follows the output: at 1 M vertices 3-21x
-        faster where the output is <= 10 % of the input, 0.72x at 14 %, always 0.96-0.97x the
-        faces (bench/results_simplify.md). ``removal``: greedy vertex removal
-        from the full surface (this module), kept as the reference the refinement is measured
-        against.
+        then removal on the refined surface -- cost follows the output: at 1 M vertices 3-20x
+        faster than ``removal`` where the output is <= 14 % of the input, 0.93-0.98x its faces
+        (bench/results_simplify.md). ``removal``: greedy vertex removal from the full surface
+        (this module), the faster one where the output stays above about half the input (the
+        module docstring gives the figures).
 
     Returns
     -------

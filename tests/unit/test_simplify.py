@@ -332,3 +332,18 @@ def test_unknown_method_is_refused():
     v = np.c_[xy, np.zeros(len(xy))]
     with pytest.raises(InputError, match="method"):
         simplify(v, f, np.zeros(len(v)), np.zeros(len(v), bool), method="quadric")
+
+
+def test_refine_forces_original_diagonals_by_flips_without_a_rebuild():
+    """On a grid the Delaunay diagonal of a cell of four kept vertices is a coin toss; where the
+    other one breaks the bound at its crossing with the original diagonal, the exact check
+    forces the original edge by flips in the incremental CDT (one Triangle build in all)."""
+    g = np.arange(70.0)
+    x, y = np.meshgrid(g, g)
+    z = 2 * np.sin(x / 6) * np.cos(y / 4) + 0.05 * np.random.default_rng(5).normal(size=x.shape)
+    v = np.c_[x.ravel() + 5e6, y.ravel() + 1e6, z.ravel()]  # georeferenced
+    idx = np.arange(4900).reshape(70, 70)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    f = np.concatenate([np.c_[a, b, c], np.c_[a, c, d]]).astype(np.int64)
+    r, _ = _run(v, f, np.full(len(v), 0.03), method="refine")
+    assert r.stats["constraint_edges_added"] > 0 and r.stats["builds"] == 1

@@ -96,7 +96,7 @@ RETURNS TABLE (version integer, kind text, run_id bigint, hr_model text, reverte
                faces_removed bigint, points_added bigint, n_faces bigint, seconds float8, created_at timestamptz,
                newest boolean)
 LANGUAGE sql STABLE AS $$
-  SELECT v.version, v.kind, v.run_id, h.name, v.reverted_to, v.faces_added, v.faces_removed, v.points_added,
+  SELECT v.version, v.kind, v.run_id, coalesce(h.name, v.hr_model), v.reverted_to, v.faces_added, v.faces_removed, v.points_added,
          v.n_faces, v.seconds, v.created_at, v.version = max(v.version) OVER ()
     FROM lr_model.versions v
     LEFT JOIN model.runs r ON r.run_id = v.run_id
@@ -125,7 +125,9 @@ BEGIN
   IF hit.n > 0 THEN
     RAISE EXCEPTION 'the collar of run % overlaps object "%" applied by run % (terrain version %)', p_run_id,
         coalesce((SELECT h.name FROM model.runs o JOIN hr_model.models h ON h.model_id = o.hr_model_id
-                   WHERE o.run_id = hit.obj_run), '?'),
+                   WHERE o.run_id = hit.obj_run),
+                 (SELECT w.hr_model FROM lr_model.versions w WHERE w.model_id = r.lr_model_id AND w.run_id = hit.obj_run
+                   ORDER BY w.version LIMIT 1), '?'),
         hit.obj_run,
         (SELECT min(f.born) FROM lr_model.faces f WHERE f.model_id = r.lr_model_id AND f.run_id = hit.obj_run)
       USING ERRCODE = 'CL052',
@@ -251,9 +253,10 @@ BEGIN
   n_new_faces := n_new_faces + n_t;
 
   -- the version row first: the registry update below must not look like a load to models_version_one
-  INSERT INTO lr_model.versions (model_id, version, kind, run_id, faces_added, faces_removed, points_added, n_faces, seconds)
-  SELECT r.lr_model_id, v, 'apply', p_run_id, n_new_faces, n_killed, n_pts, m.n_faces - n_killed + n_new_faces,
-         extract(epoch FROM clock_timestamp() - t0)
+  INSERT INTO lr_model.versions (model_id, version, kind, run_id, hr_model, faces_added, faces_removed, points_added,
+                                 n_faces, seconds)
+  SELECT r.lr_model_id, v, 'apply', p_run_id, (SELECT h.name FROM hr_model.models h WHERE h.model_id = r.hr_model_id),
+         n_new_faces, n_killed, n_pts, m.n_faces - n_killed + n_new_faces, extract(epoch FROM clock_timestamp() - t0)
     FROM lr_model.models m WHERE m.model_id = r.lr_model_id;
   UPDATE lr_model.models m SET n_faces = m.n_faces - n_killed + n_new_faces, n_points = m.n_points + n_pts
    WHERE m.model_id = r.lr_model_id;
@@ -278,7 +281,7 @@ BEGIN
   IF target IS NULL THEN
     RAISE EXCEPTION 'revert_model needs a version' USING ERRCODE = '22023',
       DETAIL = 'version => N names the version whose content becomes the newest again.',
-      HINT = format('List versions with: SELECT * FROM model.versions(%L);', lr_model);
+      HINT = format('List versions with: collar versions %s (SQL: SELECT * FROM model.versions(%L))', lr_model, lr_model);
   END IF;
   PERFORM 1 FROM lr_model.models m WHERE m.model_id = lr_id FOR UPDATE;
   newest := model._newest_version(lr_id);
@@ -287,7 +290,7 @@ BEGIN
       USING ERRCODE = 'CL051',
             DETAIL = CASE WHEN target = newest THEN 'That version is already the newest.'
                           ELSE format('Its versions are 1 to %s.', newest) END,
-            HINT = format('List versions with: SELECT * FROM model.versions(%L);', lr_model);
+            HINT = format('List versions with: collar versions %s (SQL: SELECT * FROM model.versions(%L))', lr_model, lr_model);
   END IF;
   v := newest + 1;
   EXECUTE format('SELECT coalesce(max(face_id), -1) + 1 FROM lr_model.faces WHERE model_id = %s', lr_id) INTO base_fid;
@@ -347,3 +350,100 @@ BEGIN
 END $$;
 COMMENT ON FUNCTION model.apply_run(bigint) IS
   'Apply a finished run to its LR terrain as the next version (or mark a queued/running run to apply when it succeeds).';
+
+-- collar versions NAME --check: every version's TIN as stored. Two defects are looked for, in
+-- the faces some version added or removed only (the load is taken as loaded):
+--  * corner_mismatch: an added face whose corner columns (what step 1 and QGIS read) differ from
+--    the points its v1..v3 name (what the export and the worker read). _apply_run before
+--    3d69294 ("only seam LR vertices keep their id") wrote such versions: it kept the LR id of
+--    the transition's zone C vertices, whose blended heights were 0.51 m off on the two-object
+--    test case; the next run on such a version then left the LR by 0.225 m.
+--  * open_edges: a crack at a seam. The faces version v added minus the load faces it removed
+--    must have the same boundary chain (directed edges cancel in pairs), except on the load's own
+--    outer boundary, which a transition may split.
+CREATE OR REPLACE FUNCTION model._version_open_edges(lr_id bigint, v integer, OUT n bigint, OUT at text)
+LANGUAGE plpgsql STABLE SET jit = off AS $$
+BEGIN
+  WITH changed AS (  -- +1: added and alive in v; -1: a load face removed by v (the partial index)
+    SELECT f.v1, f.v2, f.v3, CASE WHEN f.born > 1 THEN 1 ELSE -1 END AS sign
+      FROM lr_model.faces f
+     WHERE f.model_id = lr_id AND (f.born > 1 OR f.died IS NOT NULL)
+       AND (f.born > 1 AND model._alive(f.born, f.died, v) OR f.born = 1 AND f.died <= v)
+  ), net AS (
+    SELECT least(e.a, e.b) AS lo, greatest(e.a, e.b) AS hi
+      FROM changed c CROSS JOIN LATERAL (VALUES (c.v1, c.v2), (c.v2, c.v3), (c.v3, c.v1)) e(a, b)
+     GROUP BY 1, 2 HAVING sum(c.sign * CASE WHEN e.a < e.b THEN 1 ELSE -1 END) <> 0
+  ), ends AS (
+    SELECT ST_Force2D(p.geom) AS p, ST_Force2D(q.geom) AS q
+      FROM net e JOIN lr_model.points p ON p.model_id = lr_id AND p.vertex_id = e.lo
+                 JOIN lr_model.points q ON q.model_id = lr_id AND q.vertex_id = e.hi
+  ), near AS (  -- load faces around those edges: the load's own boundary there (edges of one face)
+    SELECT DISTINCT f.face_id, f.v1, f.v2, f.v3
+      FROM ends e JOIN lr_model.faces f ON f.model_id = lr_id AND f.born = 1
+                                       AND f.geom && ST_Expand(ST_MakeLine(e.p, e.q), 0.001)
+  ), rim AS (
+    SELECT ST_MakeLine(ST_Force2D(p.geom), ST_Force2D(q.geom)) AS seg
+      FROM (SELECT least(e.a, e.b) AS lo, greatest(e.a, e.b) AS hi
+              FROM near c CROSS JOIN LATERAL (VALUES (c.v1, c.v2), (c.v2, c.v3), (c.v3, c.v1)) e(a, b)
+             GROUP BY 1, 2 HAVING count(*) = 1) r
+      JOIN lr_model.points p ON p.model_id = lr_id AND p.vertex_id = r.lo
+      JOIN lr_model.points q ON q.model_id = lr_id AND q.vertex_id = r.hi
+  )
+  -- 0.001: tol.on_segment (collar.tolerance, 1 mm), as collar.quality.check_seams
+  SELECT count(*), min(ST_AsText(e.p)) INTO n, at
+    FROM ends e
+   WHERE NOT EXISTS (SELECT 1 FROM rim s WHERE ST_DWithin(s.seg, e.p, 0.001) AND ST_DWithin(s.seg, e.q, 0.001));
+END $$;
+
+CREATE OR REPLACE FUNCTION model.check_versions(lr_model text)
+RETURNS TABLE (version integer, kind text, run_id bigint, n_faces bigint, corner_mismatch bigint, worst_dz float8,
+               open_edges bigint, at text, ok boolean, hint text)
+LANGUAGE plpgsql STABLE SET jit = off AS $$  -- the planner has no statistics of fresh versions: JIT cost 1.7 s of 1.5 s
+#variable_conflict use_column
+DECLARE
+  name text := (model._split_version(lr_model)).name;
+  lr_id bigint := model._model_id('lr', name);
+  vr record;
+  oe record;
+  last_ok integer := 1;
+BEGIN
+  FOR vr IN
+    WITH bad AS (  -- added faces whose corners are not their points: looked up once, counted per version
+      SELECT f.born, f.died, greatest(abs(f.az - a.z), abs(f.bz - b.z), abs(f.cz - c.z)) AS dz,
+             ST_AsText(ST_Centroid(ST_Force2D(f.geom))) AS at
+        FROM lr_model.faces f
+        LEFT JOIN lr_model.points a ON a.model_id = f.model_id AND a.vertex_id = f.v1
+        LEFT JOIN lr_model.points b ON b.model_id = f.model_id AND b.vertex_id = f.v2
+        LEFT JOIN lr_model.points c ON c.model_id = f.model_id AND c.vertex_id = f.v3
+       WHERE f.model_id = lr_id AND (f.born > 1 OR f.died IS NOT NULL) AND f.born > 1
+         AND (a.vertex_id IS NULL OR b.vertex_id IS NULL OR c.vertex_id IS NULL
+              OR greatest(a.born, b.born, c.born) > f.born
+              OR (f.ax, f.ay, f.az, f.bx, f.by, f.bz, f.cx, f.cy, f.cz)
+                 IS DISTINCT FROM (a.x, a.y, a.z, b.x, b.y, b.z, c.x, c.y, c.z)))
+    SELECT w.version, w.kind, w.run_id, w.n_faces, count(x.born) AS n_bad, max(x.dz) AS dz, min(x.at) AS at
+      FROM lr_model.versions w LEFT JOIN bad x ON model._alive(x.born, x.died, w.version)
+     WHERE w.model_id = lr_id GROUP BY 1, 2, 3, 4 ORDER BY w.version
+  LOOP
+    version := vr.version; kind := vr.kind; run_id := vr.run_id; n_faces := vr.n_faces;
+    corner_mismatch := vr.n_bad; worst_dz := vr.dz;
+    oe := model._version_open_edges(lr_id, vr.version);
+    open_edges := oe.n;
+    at := coalesce(vr.at, oe.at);
+    ok := corner_mismatch = 0 AND open_edges = 0;
+    hint := CASE WHEN ok THEN NULL ELSE format(
+      'version %s is not a valid TIN: %s faces name points that are not at their corners (up to %s m), %s open edges at its seams, around %s. '
+      'Versions written by collar before the _apply_run seam fix (2026-12-15) look like this. Repair: make version %s the newest again '
+      '(collar revert %s --to %s; SQL: SELECT model.revert_model(%L, version => %s)), then apply the scans of the later versions again '
+      '(collar build --hr HR --lr %s --apply, or collar run ... --lr-model %s --apply).',
+      version, corner_mismatch, coalesce(round(worst_dz::numeric, 4)::text, '?'), open_edges, coalesce(at, '?'),
+      last_ok, name, last_ok, name, last_ok, name, name) END;
+    IF ok THEN
+      last_ok := version;
+    END IF;
+    RETURN NEXT;
+  END LOOP;
+END $$;
+COMMENT ON FUNCTION model.check_versions(text) IS
+$$Check every version of an LR terrain as stored: faces whose points are not at their corners
+(versions written before the _apply_run seam fix) and open edges at the seams. ok = false rows
+carry a hint naming the repair (revert to the last good version, apply again).$$;

@@ -847,7 +847,15 @@ def check_density(
 
     Faces outside the outer border (all three vertices at d_n = 0) are pieces of LR faces cut by
     the border, fixed by constraints rather than by the simplification; they are left out unless
-    ``include_outside``.
+    ``include_outside``. So is, from the trend (not from ``value``), the outermost bin: the band
+    along the outer border, whose vertices step 4 keeps (issue 14: the HR ones and the LR-edge
+    crossings), so its faces' size is set by that frozen ring -- the input's spacing -- rather
+    than by the simplification this check judges. Measured: with the ring frozen, that band was
+    the smallest on a graded annulus with an HR-dense ring (1.3 against 22 m² next to it) and
+    the largest on the Autzen LiDAR case (3.2 against 4.3 and 2.8: long triangles fanning in
+    from the ring), either way one bin that says nothing about the grading. The check still
+    fails on a real inversion (tests: the graded annulus reversed, with and without the dense
+    ring; uniform triangles).
     """
     if not simplified:
         return _result("density_grows_outward", None, None, min_tau, note="no simplification")
@@ -863,7 +871,8 @@ def check_density(
     cnt = np.bincount(b, minlength=bins)
     sums = np.bincount(b, weights=area, minlength=bins)
     means = np.where(cnt > 0, sums / np.maximum(cnt, 1), np.nan)
-    seq = np.array([m for m in means[::-1] if np.isfinite(m)])  # inner -> outer
+    judged = means if include_outside else means[1:]  # without the band along the frozen ring
+    seq = np.array([m for m in judged[::-1] if np.isfinite(m)])  # inner -> outer
     if len(seq) < 3:
         return _result("density_grows_outward", None, means, min_tau, counts=cnt, note="fewer than 3 non-empty d_n bins")
     tau = kendall_tau_b_vs_rank(seq)

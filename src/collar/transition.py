@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from collar.blend import BlendResult, blend
-from collar.mesh import ORIGIN_CROSSING, ORIGIN_HR
+from collar.mesh import ORIGIN_CROSSING
 from collar.tolerance import DEFAULT, Tolerance
 from collar.triangulate import CollarInput, TransitionMesh, triangulate_transition
 
@@ -97,34 +97,9 @@ def build_transition_surface(
     epsilon: dict[str, object] = {"strategy": "none", "value": None, "reason": "no simplification asked for"}
     stats: dict[str, object] = {}
     if params.eps_strategy != "none":
-        from collar.epsilon import choose_eps_max
-        from collar.simplify import density_floor_field, simplify, tolerance_field
-
         report("simplify", 0.0)
         t = time.perf_counter()
-        frozen = frozen_vertices(mesh)
-        strategy: str | float = params.eps_strategy
-        if params.eps_strategy == "value" and params.eps_max is not None:
-            strategy = params.eps_max
-        lr_imported = inp.lr_xyz
-        choice = choose_eps_max(
-            strategy, sigma_h_value=params.sigma_h, lr_vertices=lr_imported, lr_faces=inp.lr_faces,
-            lr_ring_vertices=None if lr_ring is None else lr_ring[0],
-            lr_ring_faces=None if lr_ring is None else lr_ring[1],
-            vertices=xyz, faces=faces, d_n=bl.d_n, frozen=frozen, kind=params.weight, plot_path=curve_png,
-        )
-        epsilon = {"strategy": choice.strategy, "value": choice.value, "reason": choice.reason, **choice.details}
-        if choice.value is not None and choice.value > 0:
-            eps = tolerance_field(bl.d_n, choice.value, params.weight)
-            floor = None
-            if params.density_floor:
-                hr_spacing, lr_spacing = _spacings(mesh)
-                floor = density_floor_field(bl.d_n, hr_spacing, lr_spacing)
-            res = simplify(xyz, faces, eps, frozen, density_floor=floor, tol=tol,
-                           progress=lambda f: report("simplify", f))
-            keep, faces = res.keep, res.faces
-            stats = dict(res.stats) if hasattr(res, "stats") else {}
-            stats["removed"] = int(res.removed)
+        keep, faces, eps, epsilon, stats = _simplify_step(inp, params, mesh, bl, xyz, tol, report, curve_png, lr_ring)
         timings["simplify_s"] = time.perf_counter() - t
 
     # compact to the kept vertices, keeping their order
@@ -149,21 +124,59 @@ def build_transition_surface(
     return TransitionResult(cols, out_faces, mesh, bl, (xyz, mesh.faces), counts, timings, epsilon, stats, keep)
 
 
+def _simplify_step(
+    inp: CollarInput, params: TransitionParams, mesh: TransitionMesh, bl: BlendResult, xyz: NDArray[np.float64],
+    tol: Tolerance, report: Progress, curve_png: Path | None,
+    lr_ring: tuple[NDArray[np.float64], NDArray[np.int64]] | None,
+) -> tuple[NDArray[np.bool_], NDArray[np.int64], NDArray[np.float64], dict[str, object], dict[str, object]]:
+    """Step 4: eps_max by the chosen strategy, then the simplification within eq. 5's field.
+    Returns (keep, faces, eps, epsilon description, simplifier stats)."""
+    from collar.epsilon import choose_eps_max
+    from collar.simplify import density_floor_field, simplify, tolerance_field
+
+    faces = mesh.faces
+    keep = np.ones(len(xyz), dtype=bool)
+    eps = np.full(len(xyz), np.nan)
+    stats: dict[str, object] = {}
+    frozen = frozen_vertices(mesh)
+    strategy: str | float = params.eps_strategy
+    if params.eps_strategy == "value" and params.eps_max is not None:
+        strategy = params.eps_max
+    choice = choose_eps_max(
+        strategy, sigma_h_value=params.sigma_h, lr_vertices=inp.lr_xyz, lr_faces=inp.lr_faces,
+        lr_ring_vertices=None if lr_ring is None else lr_ring[0],
+        lr_ring_faces=None if lr_ring is None else lr_ring[1],
+        vertices=xyz, faces=faces, d_n=bl.d_n, frozen=frozen, kind=params.weight, plot_path=curve_png,
+    )
+    epsilon = {"strategy": choice.strategy, "value": choice.value, "reason": choice.reason, **choice.details}
+    if choice.value is not None and choice.value > 0:
+        eps = tolerance_field(bl.d_n, choice.value, params.weight)
+        floor = None
+        if params.density_floor:
+            hr_spacing, lr_spacing = _spacings(mesh)
+            floor = density_floor_field(bl.d_n, hr_spacing, lr_spacing)
+        res = simplify(xyz, faces, eps, frozen, density_floor=floor, tol=tol,
+                       progress=lambda f: report("simplify", f))
+        keep, faces = res.keep, res.faces
+        stats = dict(res.stats) if hasattr(res, "stats") else {}
+        stats["removed"] = int(res.removed)
+    return keep, faces, eps, epsilon, stats
+
+
 def frozen_vertices(mesh: TransitionMesh) -> NDArray[np.bool_]:
     """The vertices step 4 keeps whatever eps allows: the inner borders, the boundary of R,
-    the outer border's LR-edge crossings and LR vertices, and every vertex outside it.
+    the outer border's vertices (HR ones and its LR-edge crossings) and every vertex outside it.
 
-    Why these: outside the outer border the transition surface is the LR surface cut by the
-    border (DESIGN §3 step 2); its LR vertices and crossings stay, and so do the LR edge pieces
-    between them (the simplifier keeps every original edge between kept vertices as a
-    constraint). The HR vertices *on* the outer border may go within eps_max like any other:
-    freezing them too (issue 14's first reading) keeps an HR-dense ring at the junction with
-    the LR model -- on the bundled sample +25 % faces (6703 vs 5367 at sigma_H = 0.15) and the
-    density no longer grows outward (Kendall tau 0.42 < 0.6), against paper §2's "triangles
-    near the outer border closer to the LR ones". Frozen as here: 5467 faces, tau 0.69.
+    Why these (issue 14): outside the outer border the transition surface is the LR surface cut
+    by the border (docs/design.md §3.2); its LR vertices and crossings stay, and so do the LR edge
+    pieces between them (the simplifier keeps every original edge between frozen vertices as a
+    constraint). The outer border itself is the seam with the LR model: frozen whole, it is the
+    same polyline in every run (whatever eps_max), so the transition surface and the LR cut
+    along it meet without a crack to re-check. The HR-dense ring this leaves at the junction is
+    input spacing, not simplification: ``density_grows_outward`` leaves the faces touching it
+    out (:func:`collar.quality.check_density`).
     """
-    outer_lr = mesh.on_outer_border & (mesh.origin != ORIGIN_HR)
-    return mesh.on_inner_border | mesh.on_r_boundary | ~mesh.in_zone_c | outer_lr
+    return mesh.on_inner_border | mesh.on_r_boundary | ~mesh.in_zone_c | mesh.on_outer_border
 
 
 def _spacings(mesh: TransitionMesh) -> tuple[float, float]:

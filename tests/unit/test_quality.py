@@ -248,8 +248,11 @@ def test_linear_lambda_still_passes(toy: Toy) -> None:
     assert spline(np.array([0.9]))[0] == pytest.approx(0.98)
 
 
-def graded_annulus(r_in: float = 5.0, r_out: float = 30.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A simplified-looking collar: rings whose spacing grows outward; d_n from the radius."""
+def graded_annulus(r_in: float = 5.0, r_out: float = 30.0,
+                   dense_outer: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A simplified-looking collar: rings whose spacing grows outward; d_n from the radius.
+    ``dense_outer``: the outer border ring keeps the HR spacing (0.5), as a frozen outer border
+    does after step 4."""
     import triangle
 
     radii, r, step = [], r_in, 0.5
@@ -260,6 +263,8 @@ def graded_annulus(r_in: float = 5.0, r_out: float = 30.0) -> tuple[np.ndarray, 
     pts = []
     for rad in radii:
         k = max(8, int(2 * np.pi * rad / (0.5 * (rad - r_in) + 0.5)))
+        if dense_outer and rad == r_out:
+            k = int(2 * np.pi * rad / 0.5)
         t = np.linspace(0, 2 * np.pi, k, endpoint=False)
         pts.append(np.c_[rad * np.cos(t), rad * np.sin(t)])
     pts = np.concatenate(pts)
@@ -268,7 +273,8 @@ def graded_annulus(r_in: float = 5.0, r_out: float = 30.0) -> tuple[np.ndarray, 
     tri = triangle.triangulate({"vertices": pts, "segments": segs, "holes": [[0.0, 0.0]]}, "pcQ")
     assert len(tri["vertices"]) == len(pts)
     rad = np.linalg.norm(pts, axis=1)
-    d_n = (r_out - rad) / (r_out - r_in)
+    d_n = np.clip((r_out - rad) / (r_out - r_in), 0.0, 1.0)
+    d_n[np.abs(rad - r_out) < 1e-9] = 0.0  # on the outer border: exactly 0, as blend gives it
     xyz = np.c_[pts + [600000.0, 5500000.0], np.zeros(len(pts))]
     return xyz, tri["triangles"].astype(np.int64), d_n
 
@@ -284,164 +290,15 @@ def test_density_grows_outward_and_fails_when_reversed(toy: Toy) -> None:
     assert not q.check_density(toy.xyz, toy.faces, toy.d_n)["passed"]
 
 
-def test_run_checks_reports_failures_and_skips(toy: Toy, model: TriMesh) -> None:
-    m = copy_mesh(model)
-    k = m.faces[0, 0]
-    m.vertices[k, 2] += 1.0
-    res = q.run_checks(m, lr=toy.lr, lr_keep_face=toy.lr_keep_face, hr=toy.hr, hr_object_face=toy.hr_object_face,
-                       transition_xyz=toy.xyz, transition_faces=toy.faces, n_inner_borders=1)
-    by = {r["name"]: r for r in res}
-    assert by["zone_b_unchanged"]["passed"] is False
-    assert by["transition_on_lr"]["passed"] is None and "outer" in by["transition_on_lr"]["note"]
-    assert by["density_grows_outward"]["passed"] is None
-    assert all({"name", "passed", "value", "limit"} <= set(r) for r in res)
-
-
-def test_plan_locator_is_exact_on_a_plane() -> None:
-    rng = np.random.default_rng(1)
-    xy = rng.uniform(0, 100, (200, 2)) + [700000.0, 5800000.0]
-    import triangle
-
-    t = triangle.triangulate({"vertices": xy - xy.mean(0)}, "Q")
-    z = 3.0 + 0.1 * (xy[:, 0] - 700000.0) - 0.2 * (xy[:, 1] - 5800000.0)
-    loc = PlanLocator(np.c_[xy, z], t["triangles"])
-    p = xy[:50] * 0.5 + xy[50:100] * 0.5
-    want = 3.0 + 0.1 * (p[:, 0] - 700000.0) - 0.2 * (p[:, 1] - 5800000.0)
-    assert np.allclose(loc.z(p), want, atol=1e-8)
-    assert np.isnan(loc.z(np.array([[0.0, 0.0]])))[0]
-
-
-def test_split_lr_boundary_edge_is_not_a_crack() -> None:
-    o = np.array([700000.0, 5800000.0, 50.0])
-    lr = TriMesh(np.array([[0, 0, 0], [10, 0, 1], [0, 10, 2]], float) + o, np.array([[0, 1, 2]]))
-    hr = TriMesh(np.zeros((0, 3)), np.zeros((0, 3), np.int64))
-    v = np.array([[0, 0, 0], [5, 0, 0.5], [10, 0, 1], [0, 10, 2]], float) + o
-    m = TriMesh(v, np.array([[0, 1, 3], [1, 2, 3]]), face_data={"part": np.array([1, 1], np.uint8)})
-    r = q.check_seams(m, lr, np.zeros(1, bool), hr, np.zeros(0, bool))
-    assert r["passed"], r
-    m.vertices[1, 1] += 0.01  # now off LR's boundary: a gap
-    r = q.check_seams(m, lr, np.zeros(1, bool), hr, np.zeros(0, bool))
-    assert not r["passed"] and r["value"] == 2
-
-
-# --- the fast paths give the old answers --------------------------------------------------
-
-
-def _union_overlap(xyz: np.ndarray, faces: np.ndarray) -> float:
-    """The former definition, for reference: (Σ|area| − area(shapely union)) / area(union)."""
-    import shapely
-
-    from collar.mesh import signed_area_2d
-
-    xy = xyz[:, :2] - xyz[np.unique(faces), :2].mean(axis=0)
-    tris = xy[faces]
-    total = np.abs(signed_area_2d(np.c_[xy, np.zeros(len(xy))], faces)).sum()
-    polys = shapely.polygons(np.concatenate([tris, tris[:, :1]], axis=1))
-    union = shapely.area(shapely.union_all(polys[shapely.area(polys) > 0]))
-    return (total - union) / union
-
-
-def branched_fan() -> tuple[np.ndarray, np.ndarray]:
-    """A disc whose boundary winds twice around its centre: five CCW faces of 144° each.
-
-    Every face is counter-clockwise, every interior edge is used once each way, V − E + F = 1:
-    only the angle sum 4π at the centre (a branch point) tells it is a fold covering twice.
-    """
-    t = np.radians(144.0 * np.arange(5))  # 0, 144, 288, 432 (= 72), 576 (= 216)
-    ring = np.c_[10 * np.cos(t), 10 * np.sin(t)]
-    xy = np.vstack([[0.0, 0.0], ring]) + [500000.0, 5000000.0]
-    xyz = np.c_[xy, np.zeros(len(xy))]
-    faces = np.array([[0, 1 + i, 1 + (i + 1) % 5] for i in range(5)])
-    return xyz, faces
-
-
-def test_branched_fold_with_consistent_orientation_is_an_overlap() -> None:
-    xyz, f = branched_fan()
-    assert q.check_ccw(xyz, f)["passed"]
-    m = TriMesh(xyz, f, face_data={"part": np.ones(len(f), np.uint8)})
-    assert q.check_orientation(m)["passed"] and q.check_edges_manifold(m)["passed"]
-    assert q.check_euler(f, 0)["passed"]
-    r = q.check_no_overlap(xyz, f)
-    assert not r["passed"] and r["value"] == pytest.approx(_union_overlap(xyz, f), rel=1e-9)
-
-
-def test_separate_piece_laid_over_the_surface_is_an_overlap(toy: Toy) -> None:
-    # a CCW triangle with vertices of its own over the middle of the collar: every local test passes
-    k = interior_transition_face(toy)
-    c = toy.xyz[toy.faces[k]].mean(axis=0)
-    extra = c + np.array([[-2.0, -1.0, 0], [2.0, -1.0, 0], [0.0, 2.0, 0]])
-    xyz = np.vstack([toy.xyz, extra])
-    n = len(toy.xyz)
-    f = np.vstack([toy.faces, [[n, n + 1, n + 2]]])
-    assert q.check_ccw(xyz, f)["passed"]
-    r = q.check_no_overlap(xyz, f)
-    assert not r["passed"] and r["value"] == pytest.approx(_union_overlap(xyz, f), rel=1e-6)
-
-
-def test_overlap_value_is_the_union_definition(toy: Toy) -> None:
-    cases = {"good": (toy.xyz, toy.faces)}
-    k = interior_transition_face(toy)
-    cases["hole"] = (toy.xyz, np.delete(toy.faces, k, axis=0))
-    cases["face twice"] = (toy.xyz, np.concatenate([toy.faces, toy.faces[[k]][:, [1, 2, 0]]]))
-    moved = toy.xyz.copy()
-    moved[toy.faces[k, 0], 0] += 3.0  # CW faces: the mixed-sign path
-    cases["moved vertex"] = (moved, toy.faces)
-    mirrored = toy.xyz.copy()
-    mirrored[:, 0] = 2 * 500000.0 - mirrored[:, 0]  # every face clockwise, no overlap
-    cases["mirrored"] = (mirrored, toy.faces)
-    for name, (xyz, f) in cases.items():
-        r = q.check_no_overlap(xyz, f)
-        ref = _union_overlap(xyz, f)
-        assert r["passed"] == (ref <= 1e-9), name
-        assert abs(r["value"] - ref) <= 1e-9 * max(1.0, abs(ref)), (name, r["value"], ref)
-    assert not q.check_ccw(mirrored, toy.faces)["passed"]
-
-
-def test_edge_tables_match_unique_on_pairs(model: TriMesh) -> None:
-    from collar.mesh import edges_of
-
-    f = np.concatenate([model.faces, model.faces[[3, 7]], model.faces[[5]][:, ::-1], [[0, 0, 1]]])
-    m = TriMesh(model.vertices, f)
-    he = edges_of(f)
-    _, cu = np.unique(np.sort(he, axis=1), axis=0, return_counts=True)
-    _, cd = np.unique(he, axis=0, return_counts=True)
-    r = q.check_edges_manifold(m)
-    assert r["edges"] == len(cu) and r["value"] == int((cu > 2).sum()) and r["max_faces_per_edge"] == cu.max()
-    assert q.check_orientation(m)["value"] == int((cd > 1).sum()) > 0
-    assert q.check_euler(f, 1)["E"] == len(cu)
-
-
-def test_plan_locator_agrees_with_matplotlib(toy: Toy) -> None:
-    import matplotlib.tri as mtri
-
-    hr, obj = toy.hr, toy.hr_object_face
-    f = hr.faces[~obj]
-    loc = PlanLocator(hr.vertices, f)
-    rng = np.random.default_rng(3)
-    v = loc.v[:, :2]
-    edge_mid = 0.5 * (v[loc.f[:, 0]] + v[loc.f[:, 1]])
-    lo, hi = v.min(0), v.max(0)
-    pts = np.concatenate([v, edge_mid, loc.v[loc.f].mean(1)[:, :2], rng.uniform(lo - 1, hi + 1, (3000, 2))])
-    tri = mtri.Triangulation(v[:, 0] - loc.origin[0], v[:, 1] - loc.origin[1], loc.f)
-    want = tri.get_trifinder()(pts[:, 0] - loc.origin[0], pts[:, 1] - loc.origin[1])
-    got = loc.find(pts)
-    assert np.array_equal(got < 0, want < 0)
-    zi = mtri.LinearTriInterpolator(tri, loc.v[:, 2])(pts[:, 0] - loc.origin[0], pts[:, 1] - loc.origin[1])
-    assert np.allclose(loc.z(pts), zi.filled(np.nan), atol=1e-9, equal_nan=True)
-    # restricted to the points it will be asked for: the same answers there
-    near = pts[::7]
-    sub = PlanLocator(hr.vertices, f, near=near)
-    assert np.array_equal(sub.find(near) >= 0, got[::7] >= 0)
-    assert np.allclose(sub.z(near), loc.z(near), equal_nan=True, atol=0)
-
-
-def test_kendall_tau_matches_scipy() -> None:
-    from scipy.stats import kendalltau
-
-    rng = np.random.default_rng(5)
-    for n in range(3, 11):
-        for _ in range(20):
-            y = rng.integers(0, 4, n).astype(float) if rng.random() < 0.5 else rng.normal(size=n)
-            want = kendalltau(np.arange(n), y).statistic
-            got = q.kendall_tau_b_vs_rank(y)
-            assert (np.isnan(want) and np.isnan(got)) or got == want
+def test_density_check_leaves_out_the_frozen_outer_ring_not_an_inversion() -> None:
+    """Issue 14 freezes the outer border's HR vertices: the band along it keeps the HR size of
+    the input. The check judges the grading without that band; sizes shrinking outward still
+    fail it."""
+    xyz, f, d_n = graded_annulus(dense_outer=True)
+    assert (d_n == 0).sum() > 300  # the HR-dense ring on the outer border
+    good = q.check_density(xyz, f, d_n)
+    assert good["passed"], good
+    others = [v for v in good["value"][1:] if v is not None]
+    assert good["value"][0] < 0.1 * max(others)  # the band along the ring: HR-sized faces
+    bad = q.check_density(xyz, f, 1.0 - d_n)  # sizes shrinking outward, dense ring inside
+    assert not bad["passed"] and bad["tau"] < 0

@@ -301,7 +301,10 @@ def test_refine_no_worse_than_removal_at_equal_error():
         assert len(ref.faces) <= 1.02 * len(rem.faces)
 
 
-def test_refine_levels_is_an_upper_bound_of_each_refinement():
+def test_refine_levels_counts_the_greedy_insertion_of_each_level():
+    """One greedy insertion stopped at each level gives the curve: a level's count is that of
+    the vertex-bound insertion (the first stage of refine), so it is at most the refinement's
+    count before its removal pass, and it falls as eps grows."""
     from collar.refine import refine, refine_levels
 
     rng = np.random.default_rng(23)
@@ -310,13 +313,14 @@ def test_refine_levels_is_an_upper_bound_of_each_refinement():
     levels = np.array([0.0, 0.02, 0.05, 0.1, 0.3])
     e, nf, nv = refine_levels(v, f, unit, border, levels, max_fraction=1.0)
     assert np.array_equal(e, levels)
-    assert np.all(np.diff(nf) <= 0) and np.all(np.diff(nv) <= 0)
+    assert np.all(np.diff(nf) <= 0) and np.all(np.diff(nv) <= 0) and nf[-1] < nf[1]
     assert nf[0] == len(f)  # eps 0: the unsimplified surface
     for lv, count in zip(e[1:], nf[1:]):
         eps = unit * lv
         alone = refine(v, f, eps, border, removal_pass=False)
         check_simplification(v, f, eps, alone.keep, alone.faces, frozen=border, min_angle_deg=0.01)
-        assert len(refine(v, f, eps, border).faces) <= count
+        assert count <= len(alone.faces)
+        assert count >= 0.7 * len(alone.faces)  # the exact edge check adds a few vertices, not many
     # the sweep stops after the first level past max_fraction of the input
     e2, _, nv2 = refine_levels(v, f, unit, border, levels, max_fraction=0.5)
     assert e2[0] > 0.0 and nv2[0] > 0.5 * len(np.unique(f)) and (nv2[1:] <= 0.5 * len(np.unique(f))).all()
@@ -328,3 +332,18 @@ def test_unknown_method_is_refused():
     v = np.c_[xy, np.zeros(len(xy))]
     with pytest.raises(InputError, match="method"):
         simplify(v, f, np.zeros(len(v)), np.zeros(len(v), bool), method="quadric")
+
+
+def test_refine_forces_original_diagonals_by_flips_without_a_rebuild():
+    """On a grid the Delaunay diagonal of a cell of four kept vertices is a coin toss; where the
+    other one breaks the bound at its crossing with the original diagonal, the exact check
+    forces the original edge by flips in the incremental CDT (one Triangle build in all)."""
+    g = np.arange(70.0)
+    x, y = np.meshgrid(g, g)
+    z = 2 * np.sin(x / 6) * np.cos(y / 4) + 0.05 * np.random.default_rng(5).normal(size=x.shape)
+    v = np.c_[x.ravel() + 5e6, y.ravel() + 1e6, z.ravel()]  # georeferenced
+    idx = np.arange(4900).reshape(70, 70)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    f = np.concatenate([np.c_[a, b, c], np.c_[a, c, d]]).astype(np.int64)
+    r, _ = _run(v, f, np.full(len(v), 0.03), method="refine")
+    assert r.stats["constraint_edges_added"] > 0 and r.stats["builds"] == 1

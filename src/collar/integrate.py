@@ -9,13 +9,19 @@ the transition and the part it is shared with would be a crack: :func:`integrate
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
 import numpy as np
 from numpy.typing import NDArray
 
 from collar.errors import MeshError
 from collar.mesh import ORIGIN_CROSSING, ORIGIN_HR, ORIGIN_LR, TriMesh
 
-__all__ = ["PART_COLOURS", "PART_HR", "PART_LR", "PART_TRANSITION", "integrate"]
+__all__ = ["PART_COLOURS", "PART_HR", "PART_LR", "PART_TRANSITION", "Integration", "MeshArrays", "MeshLike", "integrate",
+           "plan_integration"]
 
 PART_LR, PART_TRANSITION, PART_HR = 0, 1, 2
 
@@ -81,6 +87,199 @@ def integrate(
         On inconsistent array shapes, a source index out of range, or a seam vertex whose
         transition coordinates differ from the zone A / zone B vertex it is shared with (a crack).
     """
+    plan = plan_integration(lr, lr_keep_face, hr, hr_object_face, transition_xyz, transition_faces,
+                            transition_origin, transition_source_index, seam_tolerance=seam_tolerance)
+    return plan.mesh()
+
+
+class MeshLike(Protocol):
+    """What integration reads of a mesh: a :class:`TriMesh`, or :class:`MeshArrays` (any int faces)."""
+
+    @property
+    def vertices(self) -> np.ndarray: ...
+    @property
+    def faces(self) -> np.ndarray: ...
+    @property
+    def n_vertices(self) -> int: ...
+    @property
+    def n_faces(self) -> int: ...
+
+
+@dataclass
+class MeshArrays:
+    """Vertices and faces as they are (a TriMesh makes its faces int64: 240 MB for a 10 M-face
+    terrain whose int32 indices are 120 MB)."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+
+    @property
+    def n_vertices(self) -> int:
+        return len(self.vertices)
+
+    @property
+    def n_faces(self) -> int:
+        return len(self.faces)
+
+
+#: faces gathered at a time when the integrated model is streamed or compacted
+CHUNK = 2_000_000
+
+
+def _kept_chunks(faces: np.ndarray, keep: np.ndarray, chunk: int = CHUNK) -> Iterator[np.ndarray]:
+    """``faces[keep]`` in chunks, in order, without the whole selection in memory at once."""
+    for i in range(0, len(faces), chunk):
+        yield faces[i:i + chunk][keep[i:i + chunk]]
+
+
+@dataclass
+class Integration:
+    """Where each vertex and face of the integrated model comes from, without copying them yet.
+
+    :meth:`mesh` assembles the model in memory; :meth:`write_ply` streams the same model to a PLY
+    part by part and chunk by chunk, so a 10 M-face terrain is never held twice (the assembled
+    mesh of a 1 M-vertex object in such a terrain is ~0.6 GB, its face records another 0.2 GB).
+    """
+
+    lr: MeshLike
+    keep_b: np.ndarray  #: (ml,) bool zone B faces of ``lr``
+    hr: MeshLike
+    keep_a: np.ndarray  #: (mh,) bool zone A faces of ``hr``
+    txyz: np.ndarray
+    tf: np.ndarray  #: transition faces (transition indices)
+    map_b: np.ndarray  #: LR vertex -> integrated index, -1 unused
+    map_a: np.ndarray  #: HR vertex -> integrated index, -1 unused
+    tmap: np.ndarray  #: transition vertex -> integrated index (shared or own)
+    own: np.ndarray  #: transition vertices that are the transition's own
+    nb: int
+    na: int
+    n_own: int
+    n_fb: int
+    n_fa: int
+
+    @property
+    def n_vertices(self) -> int:
+        return self.nb + self.na + self.n_own
+
+    @property
+    def n_faces(self) -> int:
+        return self.n_fb + len(self.tf) + self.n_fa
+
+    def part_of_faces(self) -> NDArray[np.uint8]:
+        return np.concatenate([np.full(self.n_fb, PART_LR, np.uint8), np.full(len(self.tf), PART_TRANSITION, np.uint8),
+                               np.full(self.n_fa, PART_HR, np.uint8)])
+
+    def faces_per_part(self) -> dict[int, int]:
+        return {PART_LR: self.n_fb, PART_TRANSITION: len(self.tf), PART_HR: self.n_fa}
+
+    def vertex_coordinates(self, idx: np.ndarray) -> NDArray[np.float64]:
+        """(k, 3) coordinates of integrated vertices ``idx`` (without assembling the model)."""
+        idx = np.asarray(idx, dtype=np.int64)
+        out = np.empty((len(idx), 3))
+        for lo, hi, src, keep in ((0, self.nb, self.lr.vertices, self.map_b >= 0),
+                                  (self.nb, self.nb + self.na, self.hr.vertices, self.map_a >= 0),
+                                  (self.nb + self.na, self.n_vertices, self.txyz, self.own)):
+            sel = (idx >= lo) & (idx < hi)
+            if sel.any():
+                out[sel] = src[np.flatnonzero(keep)[idx[sel] - lo]]
+        return out
+
+    def window_mesh(self, lo: np.ndarray, hi: np.ndarray) -> TriMesh:
+        """The integrated model around the collar: every transition and zone A face, and the zone B
+        faces whose plan box meets the box ``lo``..``hi``; ``face_data`` as :meth:`mesh` gives.
+
+        What the pictures draw (they show the collar and a margin): at 1 M collar vertices in a
+        10 M-face terrain a few hundred thousand LR faces instead of all of them.
+        """
+        blocks: list[np.ndarray] = []
+        lv = self.lr.vertices
+        for f in _kept_chunks(self.lr.faces, self.keep_b):
+            x, y = lv[f, 0], lv[f, 1]
+            meets = ((x.max(axis=1) >= lo[0]) & (x.min(axis=1) <= hi[0]) & (y.max(axis=1) >= lo[1])
+                     & (y.min(axis=1) <= hi[1]))
+            blocks.append(self.map_b[f[meets]])
+        blocks += [self.tmap[self.tf], *(self.map_a[f] for f in _kept_chunks(self.hr.faces, self.keep_a))]
+        faces = np.concatenate([np.zeros((0, 3), np.int64), *blocks])
+        n_t = len(self.tf)
+        n_b = len(faces) - n_t - self.n_fa
+        parts = np.concatenate([np.full(n_b, PART_LR, np.uint8), np.full(n_t, PART_TRANSITION, np.uint8),
+                                np.full(self.n_fa, PART_HR, np.uint8)])
+        used = _used(faces, self.n_vertices)
+        local = np.cumsum(used) - 1  # (np.unique of 10 M indices hashes for seconds)
+        rgb = PART_COLOURS[parts]
+        return TriMesh(self.vertex_coordinates(np.flatnonzero(used)), local[faces],
+                       face_data={"part": parts, "red": rgb[:, 0].copy(), "green": rgb[:, 1].copy(),
+                                  "blue": rgb[:, 2].copy()})
+
+    def vertex_parts(self) -> Iterator[np.ndarray]:
+        """The integrated vertices in order, as (k, 3) float64 blocks: zone B, zone A, own."""
+        for src, keep in ((self.lr.vertices, self.map_b >= 0), (self.hr.vertices, self.map_a >= 0), (self.txyz, self.own)):
+            idx = np.flatnonzero(keep)
+            for i in range(0, len(idx), CHUNK):
+                yield src[idx[i:i + CHUNK]]
+
+    def face_parts(self) -> Iterator[tuple[np.ndarray, int]]:
+        """The integrated faces in order, as ((k, 3) int64 block, part code) pairs."""
+        for f in _kept_chunks(self.lr.faces, self.keep_b):
+            yield self.map_b[f], PART_LR
+        for i in range(0, len(self.tf), CHUNK):
+            yield self.tmap[self.tf[i:i + CHUNK]], PART_TRANSITION
+        for f in _kept_chunks(self.hr.faces, self.keep_a):
+            yield self.map_a[f], PART_HR
+
+    def mesh(self) -> TriMesh:
+        """The integrated model as one TriMesh (see :func:`integrate`)."""
+        verts = np.concatenate([np.zeros((0, 3)), *self.vertex_parts()])
+        faces = np.concatenate([np.zeros((0, 3), np.int64), *(f for f, _ in self.face_parts())])
+        part = self.part_of_faces()
+        rgb = PART_COLOURS[part]
+        vpart = np.concatenate([np.full(self.nb, PART_LR, np.uint8), np.full(self.na, PART_HR, np.uint8),
+                                np.full(self.n_own, PART_TRANSITION, np.uint8)])
+        out = TriMesh(verts, faces, vertex_data={"part": vpart},
+                      face_data={"part": part, "red": rgb[:, 0].copy(), "green": rgb[:, 1].copy(), "blue": rgb[:, 2].copy()})
+        return out.validate()
+
+    def write_ply(self, path: str | Path, *, comments: list[str] | None = None) -> None:
+        """Write :meth:`mesh` without its ``vertex_data`` as a binary PLY, byte for byte what
+        :func:`collar.ply.write_ply` writes for it, streamed in chunks of :data:`CHUNK` rows.
+
+        No (m, 3) int64 face array of the whole model exists: each chunk of face records is
+        remapped, coloured, written and dropped, so the cost is near a numpy write of the bytes.
+        """
+        from collar.ply import ply_header
+
+        if self.n_vertices - 1 > np.iinfo(np.int32).max:
+            raise MeshError("too many vertices for int32 face indices")
+        fdt = np.dtype([("count", "u1"), ("vertex_indices", "<i4", (3,)), ("part", "u1"), ("red", "u1"),
+                        ("green", "u1"), ("blue", "u1")])
+        header = ply_header(self.n_vertices, [("x", "<f8"), ("y", "<f8"), ("z", "<f8")], self.n_faces,
+                            [(name, "u1") for name in ("part", "red", "green", "blue")], comments)
+        with open(path, "wb") as fh:
+            fh.write(header)
+            for block in self.vertex_parts():
+                fh.write(np.ascontiguousarray(block, dtype="<f8").tobytes())
+            for block, code in self.face_parts():
+                rec = np.empty(len(block), dtype=fdt)
+                rec["count"] = 3
+                rec["vertex_indices"] = block
+                rec["part"] = code
+                rec["red"], rec["green"], rec["blue"] = PART_COLOURS[code]
+                fh.write(rec.tobytes())
+
+
+def plan_integration(
+    lr: MeshLike,
+    lr_keep_face: np.ndarray,
+    hr: MeshLike,
+    hr_object_face: np.ndarray,
+    transition_xyz: np.ndarray,
+    transition_faces: np.ndarray,
+    transition_origin: np.ndarray,
+    transition_source_index: np.ndarray,
+    *,
+    seam_tolerance: float = 0.0,
+) -> Integration:
+    """The :class:`Integration` of the parts (arguments and checks as :func:`integrate`)."""
     lr_keep_face = np.asarray(lr_keep_face, dtype=bool)
     hr_object_face = np.asarray(hr_object_face, dtype=bool)
     txyz = np.ascontiguousarray(transition_xyz, dtype=np.float64)
@@ -89,37 +288,19 @@ def integrate(
     src = np.asarray(transition_source_index, dtype=np.int64)
     _check_inputs(lr, lr_keep_face, hr, hr_object_face, txyz, tf, origin, src)
 
-    fb = lr.faces[lr_keep_face]
-    fa = hr.faces[hr_object_face]
-    map_b, nb = _compact_map(fb, lr.n_vertices, 0)
-    map_a, na = _compact_map(fa, hr.n_vertices, nb)
+    map_b, nb = _compact_map(lr.faces, lr_keep_face, lr.n_vertices, 0)
+    map_a, na = _compact_map(hr.faces, hr_object_face, hr.n_vertices, nb)
     tmap = _seam_map(lr, hr, map_b, map_a, txyz, origin, src, seam_tolerance)
     shared = tmap >= 0
     used_t = _used(tf, len(txyz)) if tf.size else np.zeros(len(txyz), dtype=bool)
     own = used_t & ~shared
     n_own = int(own.sum())
     tmap[own] = nb + na + np.arange(n_own)
-
-    verts = np.concatenate([lr.vertices[map_b >= 0], hr.vertices[map_a >= 0], txyz[own]])
-    ft = tmap[tf] if tf.size else np.zeros((0, 3), dtype=np.int64)
-    faces = np.concatenate([map_b[fb], ft, map_a[fa]])
-    part = np.concatenate([
-        np.full(len(fb), PART_LR, np.uint8),
-        np.full(len(ft), PART_TRANSITION, np.uint8),
-        np.full(len(fa), PART_HR, np.uint8),
-    ])
-    rgb = PART_COLOURS[part]
-    vpart = np.concatenate([np.full(nb, PART_LR, np.uint8), np.full(na, PART_HR, np.uint8), np.full(n_own, PART_TRANSITION, np.uint8)])
-    out = TriMesh(
-        verts,
-        faces,
-        vertex_data={"part": vpart},
-        face_data={"part": part, "red": rgb[:, 0].copy(), "green": rgb[:, 1].copy(), "blue": rgb[:, 2].copy()},
-    )
-    return out.validate()
+    return Integration(lr, lr_keep_face, hr, hr_object_face, txyz, tf, map_b, map_a, tmap, own, nb, na, n_own,
+                       int(lr_keep_face.sum()), int(hr_object_face.sum()))
 
 
-def _check_inputs(lr: TriMesh, lr_keep_face: np.ndarray, hr: TriMesh, hr_object_face: np.ndarray,
+def _check_inputs(lr: MeshLike, lr_keep_face: np.ndarray, hr: MeshLike, hr_object_face: np.ndarray,
                   txyz: np.ndarray, tf: np.ndarray, origin: np.ndarray, src: np.ndarray) -> None:
     """Shapes, origin codes and source indices agree (MeshError saying which does not)."""
     if lr_keep_face.shape != (lr.n_faces,):
@@ -139,16 +320,18 @@ def _check_inputs(lr: TriMesh, lr_keep_face: np.ndarray, hr: TriMesh, hr_object_
             raise MeshError(f"transition_source_index of {label} vertices outside 0..{mesh.n_vertices - 1}")
 
 
-def _compact_map(faces: np.ndarray, n: int, offset: int) -> tuple[NDArray[np.int64], int]:
-    """Old vertex index -> new (``offset`` + rank among the vertices ``faces`` use), −1 if unused."""
-    used = _used(faces, n)
+def _compact_map(faces: np.ndarray, keep: np.ndarray, n: int, offset: int) -> tuple[NDArray[np.int64], int]:
+    """Old vertex index -> new (``offset`` + rank among the vertices ``faces[keep]`` use), −1 if unused."""
+    used = np.zeros(n, dtype=bool)
+    for f in _kept_chunks(faces, keep):
+        used[f.ravel()] = True
     k = int(used.sum())
     out = np.full(n, -1, dtype=np.int64)
     out[used] = offset + np.arange(k)
     return out, k
 
 
-def _seam_map(lr: TriMesh, hr: TriMesh, map_b: np.ndarray, map_a: np.ndarray, txyz: np.ndarray,
+def _seam_map(lr: MeshLike, hr: MeshLike, map_b: np.ndarray, map_a: np.ndarray, txyz: np.ndarray,
               origin: np.ndarray, src: np.ndarray, seam_tolerance: float) -> NDArray[np.int64]:
     """Where each transition vertex goes: the zone A / zone B vertex it shares, else −1.
 

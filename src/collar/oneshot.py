@@ -21,11 +21,14 @@ from collar.db.meshes import load_mesh, model_info
 from collar.db.results import fetch_transition, run_row, transition_mesh
 from collar.detect import DetectParams
 from collar.errors import CollarError, InputError, RunFailedError
+from collar.integrate import Integration
+from collar.mesh import TriMesh
 from collar.names import check_name
 from collar.ply import read_ply, write_ply
 from collar.report_html import write_report_html
 from collar.tolerance import DEFAULT, Tolerance
-from collar.worker import assemble_integrated, process_run, worker_name
+from collar.transition import TransitionResult
+from collar.worker import plan_integrated, process_run, worker_name
 
 log = logging.getLogger(__name__)
 
@@ -84,6 +87,21 @@ class AutoBorders:
     ids: list[str] | None = None
 
 
+@dataclass
+class _Job:
+    """What ``collar run`` was asked to do, checked (names, files) before the database is touched."""
+
+    hr_file: Path
+    lr_file: Path | None
+    borders_file: Path | AutoBorders
+    out_dir: Path
+    hr_name: str
+    lr_name: str
+    lr_model: str | None
+    srid: int
+    tol: Tolerance
+
+
 def one_shot(*, hr_file: Path, lr_file: Path | None, borders_file: Path | AutoBorders, out_dir: Path, srid: int = 0,
              hr_name: str | None = None, lr_name: str | None = None, weight: str = "spline",
              eps_strategy: str = "none", eps_max: float | None = None, sigma_h: float | None = None,
@@ -94,121 +112,175 @@ def one_shot(*, hr_file: Path, lr_file: Path | None, borders_file: Path | AutoBo
     ``lr_model`` names a terrain already in the database instead of ``lr_file`` (it is not
     replaced); with ``apply`` the result becomes that terrain's next version.
     """
-    if (lr_file is None) == (lr_model is None):
-        raise InputError("give either an LR file or the name of a loaded LR model",
-                         hint="collar run --lr TERRAIN.ply ... or --lr-model dtm (a terrain loaded with collar load lr)")
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
-    out_dir = Path(out_dir)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise InputError(f"--out {out_dir} is a file, not a folder", hint="give a folder for the results")
-    hr_name = check_name("HR model", hr_name or Path(hr_file).stem)
-    lr_name = check_name("LR model", lr_model or lr_name or Path(str(lr_file)).stem)
-
-    # everything that can be checked without the database first
+    job = _check_job(hr_file, lr_file, borders_file, out_dir, hr_name, lr_name, lr_model, srid, tol)
     t = time.perf_counter()
-    hr = read_ply(hr_file)
-    lr = read_ply(lr_file) if lr_file is not None else None
-    if not isinstance(borders_file, AutoBorders):
-        read_geojson(borders_file, tol)
+    hr, lr = _read_inputs(job)
     timings["read_ply_s"] = time.perf_counter() - t
     url = resolve_dsn(dsn, data_dir=data_dir)
     conn = connect(url)
+    params = dict(weight=weight, eps_strategy=eps_strategy, eps_max=eps_max, sigma_h=sigma_h,
+                  density_floor=density_floor, apply=apply)
+    run_id = _load_and_queue(conn, job, hr, lr, params, timings)
+    log.info("queued run %s", run_id)
+    job.out_dir.mkdir(parents=True, exist_ok=True)
+    t = time.perf_counter()
+    row, result = _work(conn, url, run_id, job.out_dir, hr)
+    timings["worker_s"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    vertices, faces = (result.vertices, result.faces) if result is not None else fetch_transition(conn, run_id)
+    del result
+    plan = _export(conn, row, job.out_dir, vertices, faces, hr=hr, lr=lr)
+    del hr, lr
+    timings["export_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    pictures = _pictures(job.out_dir, plan, vertices, faces)
+    timings["pictures_s"] = time.perf_counter() - t
+    timings["total_s"] = time.perf_counter() - t_start
+    report = _write_report(conn, job, row, plan, timings, pictures)
+    return _summary(report, row, run_id, len(faces), len(vertices["x"]), plan.n_faces, job, apply)
+
+
+def _check_job(hr_file: Path, lr_file: Path | None, borders_file: Path | AutoBorders, out_dir: Path, hr_name: str | None,
+               lr_name: str | None, lr_model: str | None, srid: int, tol: Tolerance) -> _Job:
+    """The arguments, checked without the database: one terrain source, a folder, valid names."""
+    if (lr_file is None) == (lr_model is None):
+        raise InputError("give either an LR file or the name of a loaded LR model",
+                         hint="collar run --lr TERRAIN.ply ... or --lr-model dtm (a terrain loaded with collar load lr)")
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError(f"--out {out_dir} is a file, not a folder", hint="give a folder for the results")
+    return _Job(hr_file=Path(hr_file), lr_file=lr_file, borders_file=borders_file, out_dir=out_dir,
+                hr_name=check_name("HR model", hr_name or Path(hr_file).stem),
+                lr_name=check_name("LR model", lr_model or lr_name or Path(str(lr_file)).stem),
+                lr_model=lr_model, srid=srid, tol=tol)
+
+
+def _read_inputs(job: _Job) -> tuple[TriMesh, TriMesh | None]:
+    """The PLYs and the borders file, read (and so checked) before anything is loaded."""
+    hr = read_ply(job.hr_file)
+    lr = read_ply(job.lr_file) if job.lr_file is not None else None
+    if not isinstance(job.borders_file, AutoBorders):
+        read_geojson(job.borders_file, job.tol)
+    return hr, lr
+
+
+def _load_and_queue(conn, job: _Job, hr: TriMesh, lr: TriMesh | None, params: dict, timings: dict[str, float]) -> int:
+    """Load the meshes and the borders, queue the run; on an error drop what this command loaded."""
     try:
         t = time.perf_counter()
-        if lr is None and not srid:  # the HR scan is in the terrain's coordinate system
-            srid = model_info(conn, "lr", lr_name).srid
+        if lr is None and not job.srid:  # the HR scan is in the terrain's coordinate system
+            job.srid = model_info(conn, "lr", job.lr_name).srid
         with _progress_display() as show:
-            load_mesh(conn, "hr", hr, hr_name, srid=srid, source_file=str(hr_file), replace=True, cascade=True,
-                      progress=lambda f: show("load HR", f))
+            load_mesh(conn, "hr", hr, job.hr_name, srid=job.srid, source_file=str(job.hr_file), replace=True,
+                      cascade=True, progress=lambda f: show("load HR", f))
             if lr is not None:
-                load_mesh(conn, "lr", lr, lr_name, srid=srid, source_file=str(lr_file), replace=True, cascade=True,
-                          progress=lambda f: show("load LR", f))
+                load_mesh(conn, "lr", lr, job.lr_name, srid=job.srid, source_file=str(job.lr_file), replace=True,
+                          cascade=True, progress=lambda f: show("load LR", f))
         timings["load_s"] = time.perf_counter() - t
         t = time.perf_counter()
-        border_set = "default"
-        if isinstance(borders_file, AutoBorders):
-            border_set = "auto"
-            detect_and_store(conn, hr_name, lr_name, border_set=border_set, params=borders_file.params,
-                             inner_from_table=borders_file.inner_from_table, ids=borders_file.ids)
-        else:
-            load_borders_file(conn, hr_name, borders_file, replace=True, tol=tol)
+        border_set = _store_borders(conn, job)
         timings["borders_s"] = time.perf_counter() - t
-
         t = time.perf_counter()
-        run_id = q.build_transition(conn, hr_name, lr_name, border_set=border_set, weight=weight,
-                                    eps_strategy=eps_strategy, eps_max=eps_max, sigma_h=sigma_h,
-                                    density_floor=density_floor, apply=apply)
+        run_id = q.build_transition(conn, job.hr_name, job.lr_name, border_set=border_set, **params)
         timings["queue_s"] = time.perf_counter() - t
+        return run_id
     except CollarError:
         # one command, one outcome: what it loaded does not stay behind (a terrain named with
         # --lr-model was not loaded by it and stays)
-        _drop_loaded(conn, [("hr", hr_name)] + ([("lr", lr_name)] if lr is not None else []))
+        _drop_loaded(conn, [("hr", job.hr_name)] + ([("lr", job.lr_name)] if lr is not None else []))
         raise
-    log.info("queued run %s", run_id)
 
-    out_dir.mkdir(parents=True, exist_ok=True)
+
+def _store_borders(conn, job: _Job) -> str:
+    """The borders file, or the detection of ``--borders auto``; returns the border set's name."""
+    b = job.borders_file
+    if isinstance(b, AutoBorders):
+        detect_and_store(conn, job.hr_name, job.lr_name, border_set="auto", params=b.params,
+                         inner_from_table=b.inner_from_table, ids=b.ids)
+        return "auto"
+    load_borders_file(conn, job.hr_name, b, replace=True, tol=job.tol)
+    return "default"
+
+
+def _work(conn, url: str, run_id: int, out_dir: Path, hr: TriMesh) -> tuple[dict, TransitionResult | None]:
+    """Work the run here (or wait for the worker that took it); the finished row, and the result
+    when it was worked here (so the export needs not read it back)."""
     name = worker_name()
     run = q.claim(conn, name, run_id)
-    t = time.perf_counter()
+    kept: list[TransitionResult] = []
     if run is not None:  # nobody else took it: work it here
         with _progress_display() as show:
-            process_run(url, run, name, progress=show, curve_png=out_dir / "simplification_curve.png")
+            process_run(url, run, name, progress=show, curve_png=out_dir / "simplification_curve.png", hr_mesh=hr,
+                        on_written=kept.append)
     else:
         _wait(conn, run_id)
-    timings["worker_s"] = time.perf_counter() - t
     row = run_row(conn, run_id)
     if row is None:
         raise RunFailedError(f"run {run_id} was deleted while it ran")
     if row["status"] != "done":
         raise run_error(row)
+    return row, (kept[0] if kept else None)
 
-    t = time.perf_counter()
-    vertices, faces = fetch_transition(conn, run_id)
+
+def _export(conn, row: dict, out_dir: Path, vertices: dict, faces, *, hr: TriMesh, lr: TriMesh | None) -> Integration:
+    """transition.ply, and integrated.ply streamed from the arrays this command holds (the HR
+    scan, the transition, the LR when it came from ``--lr``; a terrain named by ``--lr-model`` is
+    read once, with int32 indices). Returns the integration plan, for the pictures."""
+    run_id = row["run_id"]
     write_ply(out_dir / "transition.ply", transition_mesh(vertices, faces), comments=[f"collar run {run_id}"])
-    # the meshes this process already holds are not read back from the database
-    integrated, *_ = assemble_integrated(conn, q.Run.from_row(row), vertices, faces, lr_scope="all",
-                                         hr_mesh=hr, lr_mesh=lr)
-    del hr, lr
-    integrated.vertex_data.clear()
-    write_ply(out_dir / "integrated.ply", integrated, comments=[f"collar run {run_id}", "part: 0 LR, 1 transition, 2 HR"])
-    timings["export_s"] = time.perf_counter() - t
-    t = time.perf_counter()
-    pictures = _pictures(out_dir, integrated, vertices, faces)
-    timings["pictures_s"] = time.perf_counter() - t
-    timings["total_s"] = time.perf_counter() - t_start
+    plan, *_ = plan_integrated(conn, q.Run.from_row(row), vertices, faces, lr_scope="all", hr_mesh=hr, lr_mesh=lr)
+    plan.write_ply(out_dir / "integrated.ply", comments=[f"collar run {run_id}", "part: 0 LR, 1 transition, 2 HR"])
+    return plan
 
+
+def _write_report(conn, job: _Job, row: dict, plan: Integration, timings: dict[str, float], pictures: dict) -> dict:
+    """report.json and report.html next to the PLYs."""
     report = dict(row["report"] or {})
-    report["integrated"] = _part_counts(integrated)
-    report["layers"] = run_layer_names(conn, run_id)
+    report["integrated"] = _part_counts(plan)
+    report["layers"] = run_layer_names(conn, row["run_id"])
     report["command_timings"] = timings
     report["files"] = {"transition": "transition.ply", "integrated": "integrated.ply", **pictures}
-    borders_in = (("auto" if borders_file.inner_from_table is None else f"footprints {borders_file.inner_from_table}")
-                  if isinstance(borders_file, AutoBorders) else str(borders_file))
-    report["inputs"] = {"hr": str(hr_file), "lr": str(lr_file) if lr_file else f"model {lr_model}",
-                        "borders": borders_in, "srid": srid}
-    (out_dir / "report.json").write_text(json.dumps(report, indent=2, default=str))
-    write_report_html(out_dir, report)
+    b = job.borders_file
+    borders_in = ("auto" if b.inner_from_table is None else f"footprints {b.inner_from_table}") if isinstance(b, AutoBorders) \
+        else str(b)
+    report["inputs"] = {"hr": str(job.hr_file), "lr": str(job.lr_file) if job.lr_file else f"model {job.lr_model}",
+                        "borders": borders_in, "srid": job.srid}
+    (job.out_dir / "report.json").write_text(json.dumps(report, indent=2, default=str))
+    write_report_html(job.out_dir, report)
+    return report
+
+
+def _summary(report: dict, row: dict, run_id: int, n_faces: int, n_vertices: int, n_integrated: int, job: _Job,
+             apply: bool) -> str:
     passed = sum(1 for c in report.get("checks", []) if c.get("passed") is True)
     failed = [c["name"] for c in report.get("checks", []) if c.get("passed") is False]
-    return (f"run {run_id}: {len(faces)} transition faces, {len(vertices['x'])} vertices; "
-            f"integrated model {integrated.n_faces} faces; checks passed {passed}"
+    return (f"run {run_id}: {n_faces} transition faces, {n_vertices} vertices; "
+            f"integrated model {n_integrated} faces; checks passed {passed}"
             + (f", FAILED: {', '.join(failed)}" if failed else "")
-            + (f"; applied to {lr_name} as version {row['counts']['applied_version']}" if apply else "")
-            + f"; wrote {out_dir}/")
+            + (f"; applied to {job.lr_name} as version {row['counts']['applied_version']}" if apply else "")
+            + f"; wrote {job.out_dir}/")
 
 
-def _pictures(out_dir: Path, integrated, vertices: dict, faces) -> dict[str, str]:
-    """Plan view, d_n map and density plot next to the PLYs (names relative to out_dir)."""
+def _pictures(out_dir: Path, plan: Integration, vertices: dict, faces) -> dict[str, str]:
+    """Plan view, relief, d_n map and density plot next to the PLYs (names relative to out_dir).
+
+    The two views of the integrated model are drawn from the part of it around the collar
+    (:meth:`Integration.window_mesh`): they show the transition and the HR object plus a
+    margin, and a 10 M-face terrain is not assembled for them.
+    """
     import numpy as np
 
-    from collar.plots import plot_d_n, plot_density, plot_plan, plot_relief
+    from collar.plots import plot_d_n, plot_density, plot_plan, plot_relief, view_window
 
     xyz = np.column_stack([vertices["x"], vertices["y"], vertices["z"]])
-    plot_plan(integrated, out_dir / "view.png")
+    near = plan.window_mesh(*view_window(plan))
+    plot_plan(near, out_dir / "view.png")
     plot_d_n(xyz, faces, vertices["d_n"], out_dir / "d_n.png")
     plot_density(xyz, faces, vertices["d_n"], out_dir / "density.png")
-    plot_relief(integrated, out_dir / "relief.png")
+    plot_relief(near, out_dir / "relief.png")
     files = {"relief": "relief.png", "view": "view.png", "d_n_map": "d_n.png", "density": "density.png"}
     if (out_dir / "simplification_curve.png").exists():
         files["simplification_curve"] = "simplification_curve.png"
@@ -224,14 +296,12 @@ def _drop_loaded(conn, models: list[tuple[str, str]]) -> None:
     conn.commit()
 
 
-def _part_counts(integrated) -> dict[str, int]:
-    """Faces of the integrated model per part, as assembled here (the layers must show as many)."""
-    import numpy as np
-
+def _part_counts(plan: Integration) -> dict[str, int]:
+    """Faces of the integrated model per part, as exported here (the layers must show as many)."""
     from collar.gis.styles import PART_NAMES
 
-    part = np.asarray(integrated.face_data["part"])
-    return {"faces": int(len(part)), **{f"{name}_faces": int((part == code).sum()) for code, name in PART_NAMES.items()}}
+    per_part = plan.faces_per_part()
+    return {"faces": plan.n_faces, **{f"{name}_faces": per_part.get(code, 0) for code, name in PART_NAMES.items()}}
 
 
 def _wait(conn, run_id: int, timeout_s: float = 3600.0) -> None:

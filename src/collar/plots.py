@@ -6,10 +6,13 @@ before plotting so georeferenced values do not swamp the axes.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
 
+from collar.integrate import Integration
+from collar.jit import njit
 from collar.mesh import TriMesh
 
 
@@ -25,9 +28,9 @@ def _figure(title: str):
 
 
 #: above this many faces in view a picture is rasterised instead of drawn polygon by polygon:
-#: matplotlib takes ~40 s per million polygons, the binned raster ~0.1 s (and a 770-pixel-wide
+#: matplotlib takes ~40 s per million polygons (15 k: ~0.6 s), the binned raster ~0.1 s (and a 770-pixel-wide
 #: PNG cannot show more triangles than it has pixels anyway)
-MAX_DRAWN_FACES = 40_000
+MAX_DRAWN_FACES = 15_000
 _PIXELS = (640, 560)  # raster size of the plot area, about that of the 7 x 6 inch figure at 110 dpi
 
 
@@ -181,34 +184,43 @@ def relief_image(integrated: TriMesh, *, width: int = 900, exaggeration: float =
     xmax, ymax) defaults to the transition and HR parts plus a quarter margin.
     """
     part = np.asarray(integrated.face_data["part"])
-    rgb = np.column_stack([integrated.face_data[c] for c in ("red", "green", "blue")]).astype(np.float64)
     centre = integrated.vertices.mean(axis=0)
     v = integrated.vertices - centre
-    tri = v[integrated.faces]
+    faces = integrated.faces
     if window is None:
-        near = tri[part != 0][:, :, :2].reshape(-1, 2)
+        seen = np.zeros(len(v), dtype=bool)
+        seen[faces[part != 0].ravel()] = True
+        near = v[seen, :2] if seen.any() else v[:, :2]
         lo, hi = near.min(axis=0), near.max(axis=0)
         pad = 0.25 * (hi - lo).max()
         lo, hi = lo - pad, hi + pad
     else:
         lo, hi = np.array(window[:2]) - centre[:2], np.array(window[2:]) - centre[:2]
-    keep = np.any(np.all((tri[:, :, :2] >= lo) & (tri[:, :, :2] <= hi), axis=2), axis=1)
-    tri, rgb = tri[keep], rgb[keep]
+    # faces with a corner in the window, from one flag per vertex (no (m, 3, 3) gather of all faces)
+    in_window = ((v[:, :2] >= lo) & (v[:, :2] <= hi)).all(axis=1)
+    kept = np.flatnonzero(in_window[faces].any(axis=1))
+    tri = v[faces[kept]]
+    if len(tri) == 0:  # nothing in view: all gap
+        h = max(int(round((hi[1] - lo[1]) / ((hi[0] - lo[0]) / width))), 1)
+        return np.broadcast_to(np.array(RELIEF_GAP_RGB, np.uint8), (h, width, 3)).copy()
     pixel = (hi[0] - lo[0]) / width
     height = max(int(round((hi[1] - lo[1]) / pixel)), 1)
     xs = lo[0] + (np.arange(width) + 0.5) * pixel
     ys = hi[1] - (np.arange(height) + 0.5) * pixel  # row 0 at the top (north)
     gx, gy = np.meshgrid(xs, ys)
     found = _face_under_pixels(tri[:, :, :2], (lo[0], lo[1], hi[0], lo[1] + height * pixel), width, height)
-    # the plane of each face: z = a x + b y + c
-    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
-    n = np.cross(e1, e2)
-    nz = np.where(np.abs(n[:, 2]) > 1e-300, n[:, 2], 1.0)
-    a, b = -n[:, 0] / nz, -n[:, 1] / nz
-    c = tri[:, 0, 2] - a * tri[:, 0, 0] - b * tri[:, 0, 1]
     hit = found >= 0
     f = np.where(hit, found, 0)
-    z = np.where(hit, a[f] * gx + b[f] * gy + c[f], np.nan)
+    # the plane of each pixel's face, z = a x + b y + c (only the faces seen, not all of them)
+    t = tri[f]
+    e1, e2 = t[..., 1, :] - t[..., 0, :], t[..., 2, :] - t[..., 0, :]
+    nx = e1[..., 1] * e2[..., 2] - e1[..., 2] * e2[..., 1]
+    ny = e1[..., 2] * e2[..., 0] - e1[..., 0] * e2[..., 2]
+    nz = e1[..., 0] * e2[..., 1] - e1[..., 1] * e2[..., 0]
+    nz = np.where(np.abs(nz) > 1e-300, nz, 1.0)
+    a, b = -nx / nz, -ny / nz
+    c = t[..., 0, 2] - a * t[..., 0, 0] - b * t[..., 0, 1]
+    z = np.where(hit, a * gx + b * gy + c, np.nan)
     zf = np.where(hit, z, np.nanmean(z) if hit.any() else 0.0) * exaggeration
     dzdy, dzdx = np.gradient(zf, pixel)
     dzdy = -dzdy  # rows run north to south
@@ -218,7 +230,8 @@ def relief_image(integrated: TriMesh, *, width: int = 900, exaggeration: float =
     shade = np.clip((-dzdx * lx - dzdy * ly + lz) / grad, 0.0, 1.0)
     # cliffs dark whichever way they face: a step lit by the sun would otherwise be a faint line
     shade *= 1.0 - 0.7 * np.clip((grad - 1.0) / 3.0, 0.0, 1.0)
-    img = np.clip(rgb[f] * (0.25 + 0.75 * shade)[:, :, None], 0, 255)  # flat ground: 0.78 of its colour
+    rgb = np.stack([np.asarray(integrated.face_data[k])[kept[f]] for k in ("red", "green", "blue")], axis=-1).astype(np.float64)
+    img = np.clip(rgb * (0.25 + 0.75 * shade)[:, :, None], 0, 255)  # flat ground: 0.78 of its colour
     img[~hit] = RELIEF_GAP_RGB
     return img.astype(np.uint8)
 
@@ -227,32 +240,55 @@ def _face_under_pixels(tri_xy: np.ndarray, window: tuple[float, float, float, fl
                        height: int) -> np.ndarray:
     """Index of the face covering each pixel centre (-1: none), (height, width) int64, row 0 north.
 
-    Drawn by Agg, each face filled with its index + 1 as a 24-bit colour, without antialiasing:
-    fast for millions of faces, and unlike a point locator it takes a broken mesh (duplicate seam
-    vertices, overlaps), which is what this picture must show.
+    A scanline fill of each face's pixel centres in face order (a later face overdraws an
+    earlier one, as a painter would), edges inclusive so that two faces sharing an edge leave no
+    pixel between them. Like Agg filling each face with its index as a colour, and unlike a point
+    locator, it takes a broken mesh (duplicate seam vertices, overlaps), which is what this picture
+    must show; unlike Agg it costs O(faces + covered pixels) in compiled code: ~0.1 s for 4 M
+    faces where Agg took ~40 s per million polygons.
     """
-    import matplotlib
+    out = np.full((height, width), -1, dtype=np.int64)
+    pixel = (window[2] - window[0]) / width
+    tri = np.ascontiguousarray(tri_xy, dtype=np.float64)
+    _fill_faces(tri, float(window[0]), float(window[3]), float(pixel), out)
+    return out
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.collections import PolyCollection
 
-    code = np.arange(1, len(tri_xy) + 1)
-    # +0.25: Agg's float-to-byte conversion gives the same byte whether it rounds or truncates
-    colour = np.column_stack([(code >> 16) & 255, (code >> 8) & 255, code & 255]).astype(np.float64)
-    colour = np.minimum((colour + 0.25) / 255.0, 1.0)
-    fig = plt.figure(figsize=(width / 100, height / 100), dpi=100)
-    ax = fig.add_axes((0, 0, 1, 1))
-    ax.set_facecolor((0, 0, 0))
-    fig.patch.set_facecolor((0, 0, 0))
-    ax.add_collection(PolyCollection(list(tri_xy), facecolors=colour, edgecolors="none", antialiased=False))
-    ax.set_xlim(window[0], window[2])
-    ax.set_ylim(window[1], window[3])
-    ax.axis("off")
-    fig.canvas.draw()
-    buf = np.asarray(fig.canvas.buffer_rgba())[:height, :width, :3].astype(np.int64)  # type: ignore[attr-defined]
-    plt.close(fig)
-    return ((buf[:, :, 0] << 16) | (buf[:, :, 1] << 8) | buf[:, :, 2]) - 1
+@njit(cache=True)
+def _fill_faces(tri, x0, y_top, pixel, out):  # pragma: no cover - compiled
+    h, w = out.shape
+    for f in range(tri.shape[0]):
+        ax, ay = tri[f, 0, 0], tri[f, 0, 1]
+        bx, by = tri[f, 1, 0], tri[f, 1, 1]
+        cx, cy = tri[f, 2, 0], tri[f, 2, 1]
+        area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+        if area == 0.0:
+            continue
+        if area < 0.0:  # clockwise: swap two corners, the edge tests below want CCW
+            bx, by, cx, cy = cx, cy, bx, by
+        # columns / rows whose pixel centre may lie inside: centre x = x0 + (c + 0.5) * pixel
+        c0 = max(int(math.ceil((min(ax, bx, cx) - x0) / pixel - 0.5)), 0)
+        c1 = min(int(math.floor((max(ax, bx, cx) - x0) / pixel - 0.5)), w - 1)
+        r0 = max(int(math.ceil((y_top - max(ay, by, cy)) / pixel - 0.5)), 0)
+        r1 = min(int(math.floor((y_top - min(ay, by, cy)) / pixel - 0.5)), h - 1)
+        for r in range(r0, r1 + 1):
+            py = y_top - (r + 0.5) * pixel
+            for c in range(c0, c1 + 1):
+                px = x0 + (c + 0.5) * pixel
+                if ((bx - ax) * (py - ay) - (by - ay) * (px - ax) >= 0.0
+                        and (cx - bx) * (py - by) - (cy - by) * (px - bx) >= 0.0
+                        and (ax - cx) * (py - cy) - (ay - cy) * (px - cx) >= 0.0):
+                    out[r, c] = f
+
+
+def view_window(plan: Integration) -> tuple[np.ndarray, np.ndarray]:
+    """The plan box the views of the integrated model show: the transition and the HR object plus
+    a quarter of its size on each side (what :func:`plot_plan` and :func:`relief_image` take
+    by default), from the integration plan without assembling the model."""
+    xy = np.concatenate([plan.txyz[:, :2], plan.hr.vertices[plan.map_a >= 0, :2]])
+    lo, hi = xy.min(axis=0), xy.max(axis=0)
+    pad = 0.25 * (hi - lo).max()
+    return lo - pad, hi + pad
 
 
 def plot_relief(integrated: TriMesh, path: str | Path, **kw: object) -> None:

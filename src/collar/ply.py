@@ -137,19 +137,27 @@ def write_ply(path: str | Path, mesh: TriMesh, *, comments: list[str] | None = N
     for k, v in mesh.face_data.items():
         fbuf[k] = v
 
-    lines = ["ply", "format binary_little_endian 1.0"]
-    lines += [f"comment {c}" for c in (comments or [])]
-    lines.append(f"element vertex {n}")
-    lines += [f"property {_ply_type(t)} {name}" for name, t in vfields]
-    lines.append(f"element face {m}")
-    lines.append("property list uchar int vertex_indices")
-    lines += [f"property {_ply_type(t)} {name}" for name, t in face_extras]
-    lines.append("end_header")
-    header = ("\n".join(lines) + "\n").encode("ascii")
+    header = ply_header(n, vfields, m, face_extras, comments)
     with open(path, "wb") as fh:
         fh.write(header)
         fh.write(vbuf.tobytes())
         fh.write(fbuf.tobytes())
+
+
+def ply_header(n_vertices: int, vertex_fields: list[tuple[str, str]], n_faces: int,
+               face_extras: list[tuple[str, str]], comments: list[str] | None = None) -> bytes:
+    """The header :func:`write_ply` writes: binary little-endian, ``vertex_fields`` (name, numpy
+    dtype) per vertex, triangles as a ``uchar``-counted ``int`` list followed by ``face_extras``.
+    Shared with streamed writers (:meth:`collar.integrate.Integration.write_ply`)."""
+    lines = ["ply", "format binary_little_endian 1.0"]
+    lines += [f"comment {c}" for c in (comments or [])]
+    lines.append(f"element vertex {n_vertices}")
+    lines += [f"property {_ply_type(t)} {name}" for name, t in vertex_fields]
+    lines.append(f"element face {n_faces}")
+    lines.append("property list uchar int vertex_indices")
+    lines += [f"property {_ply_type(t)} {name}" for name, t in face_extras]
+    lines.append("end_header")
+    return ("\n".join(lines) + "\n").encode("ascii")
 
 
 def _ply_type(dtype_str: str) -> str:

@@ -35,7 +35,7 @@ from collar.db.borders import AUTO_SET, ensure_auto_borders
 from collar.db.connect import connect
 from collar.db.meshes import export_mesh_by_id
 from collar.errors import CollarError, TriangulationError
-from collar.integrate import integrate
+from collar.integrate import Integration, MeshArrays, MeshLike, plan_integration
 from collar.mesh import ORIGIN_LR, TriMesh
 from collar.quality import failed_invariants, run_checks, warnings_of
 from collar.transition import TransitionParams, TransitionResult, build_transition_surface
@@ -113,8 +113,14 @@ def _heartbeat(dsn: str, run_id: int, worker: str, beat: _Beat) -> None:
 
 
 def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None = None,
-                curve_png: Path | None = None) -> bool:
-    """Work one claimed run to ``done`` (True) or ``failed``/``cancelled`` (False)."""
+                curve_png: Path | None = None, hr_mesh: TriMesh | None = None,
+                on_written: Callable[[TransitionResult], None] | None = None) -> bool:
+    """Work one claimed run to ``done`` (True) or ``failed``/``cancelled`` (False).
+
+    ``hr_mesh``: the run's HR model as loaded, when the caller holds it (``collar run``), so the
+    checks do not read it back (2 M faces: ~9 s). ``on_written`` gets the result once it is
+    written, so the caller can export it without reading it back either.
+    """
     beat = _Beat()
 
     def report(step: str, frac: float) -> None:
@@ -155,7 +161,7 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
                               lr_ring=ring)
         report("check", 0.0)
         t = time.perf_counter()
-        checks = check_result(conn, run, result, data)
+        checks = check_result(conn, run, result, data, hr_mesh=hr_mesh)
         result.timings["check_s"] = time.perf_counter() - t
         result.timings["fetch_s"] = fetch_s
         report("write", 0.0)
@@ -174,6 +180,8 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
             log.error("run %s failed: %s", run.run_id, invalid)
             return False
         log.info("run %s done: %d transition faces", run.run_id, len(result.faces))
+        if on_written is not None:
+            on_written(result)
         return True
     except RunCancelled:
         log.info("run %s cancelled", run.run_id)
@@ -294,9 +302,11 @@ def _kill_group(proc: BaseProcess) -> None:
     proc.kill()
 
 
-def check_result(conn: psycopg.Connection, run: q.Run, result: TransitionResult, data: q.StepOneData) -> list[dict]:
+def check_result(conn: psycopg.Connection, run: q.Run, result: TransitionResult, data: q.StepOneData, *,
+                 hr_mesh: TriMesh | None = None) -> list[dict]:
     """The checks of docs/design.md §5 on the integrated model around the collar."""
-    integrated, lr, lr_keep, hr, hr_object = assemble_integrated(conn, run, result.vertices, result.faces, lr_scope="local")
+    integrated, lr, lr_keep, hr, hr_object = assemble_integrated(conn, run, result.vertices, result.faces, lr_scope="local",
+                                                                 hr_mesh=hr_mesh)
     mesh = result.mesh
     # the outer border as step 2 realised it: the user's border with the crossings and the LR
     # vertices on it (a face under a crossing rounded 1e-10 off the border line is on its side)
@@ -332,30 +342,53 @@ def assemble_integrated(conn: psycopg.Connection, run: q.Run, vertices: dict[str
 
     ``vertices`` needs x, y, z, origin, source_vertex_id (N,) arrays; ``faces`` (F, 3) indexes them.
     ``lr_scope='local'`` reads only the LR faces near the collar (enough to check the seam);
-    ``'all'`` reads the whole LR model (for the integrated PLY). ``hr_mesh`` / ``lr_mesh``: the
-    models as loaded, when the caller still holds them (vertex and face ids are their indices), so
-    they are not read back (a 10M-face LR costs seconds and a second copy in memory).
+    ``'all'`` reads the whole LR model. ``hr_mesh`` / ``lr_mesh``: the models as loaded, when the
+    caller still holds them (vertex and face ids are their indices), so they are not read back.
     """
+    plan, lr, lr_keep, hr, hr_object = plan_integrated(conn, run, vertices, faces, lr_scope=lr_scope, hr_mesh=hr_mesh,
+                                                      lr_mesh=lr_mesh)
+    return plan.mesh(), TriMesh(lr.vertices, lr.faces), lr_keep, TriMesh(hr.vertices, hr.faces), hr_object
+
+
+def plan_integrated(conn: psycopg.Connection, run: q.Run, vertices: dict[str, np.ndarray], faces: np.ndarray, *,
+                    lr_scope: str = "local", hr_mesh: TriMesh | None = None,
+                    lr_mesh: TriMesh | None = None) -> tuple[Integration, MeshLike, np.ndarray, MeshLike, np.ndarray]:
+    """:func:`assemble_integrated` without assembling: the :class:`Integration` plan (which streams
+    the model to a PLY) and its inputs. ``lr_scope='all'`` fetches the terrain with int32 faces
+    (:func:`collar.db.runs.fetch_lr_arrays`) when the caller does not hold it."""
     full_hr = hr_mesh if hr_mesh is not None else export_mesh_by_id(conn, "hr", run.hr_model_id)
     # HR faces in neither zone (outside a user-given outer border, or not connected to the
-    # object or the collar) are not part of the result
-    object_ids = q.fetch_face_ids(conn, run.run_id, "run_hr_faces", "A")
-    used = np.union1d(object_ids, q.fetch_face_ids(conn, run.run_id, "run_hr_faces", "C"))
-    hr = TriMesh(full_hr.vertices, full_hr.faces[used])
-    hr_object = np.isin(used, object_ids)
+    # object or the collar) are not part of the result; the ids come sorted, so masks do
+    # what union1d/isin did by hashing (10 s for 2 M faces)
+    is_object = _id_mask(q.fetch_face_ids(conn, run.run_id, "run_hr_faces", "A"), full_hr.n_faces)
+    used = np.flatnonzero(is_object | _id_mask(q.fetch_face_ids(conn, run.run_id, "run_hr_faces", "C"), full_hr.n_faces))
+    hr = MeshArrays(full_hr.vertices, full_hr.faces[used])
+    hr_object = is_object[used]
+    lr: MeshLike
     if lr_mesh is not None and lr_scope == "all":
         lr, lr_vertex_ids, lr_face_ids = lr_mesh, np.arange(lr_mesh.n_vertices), np.arange(lr_mesh.n_faces)
     else:
-        lr, lr_vertex_ids, lr_face_ids = q.fetch_lr_mesh(conn, run, local=lr_scope == "local")
+        lr, lr_vertex_ids, lr_face_ids = q.fetch_lr_arrays(conn, run, local=lr_scope == "local")
     imported = q.fetch_face_ids(conn, run.run_id, "run_lr_faces")
-    lr_keep = ~np.isin(lr_face_ids, imported)
+    lr_keep = np.ones(len(lr_face_ids), dtype=bool)
+    at = np.searchsorted(lr_face_ids, imported)
+    hit = at < len(lr_face_ids)
+    hit[hit] = lr_face_ids[at[hit]] == imported[hit]
+    lr_keep[at[hit]] = False
     origin = np.asarray(vertices["origin"], dtype=np.uint8)
     source = np.asarray(vertices["source_vertex_id"], dtype=np.int64).copy()
     is_lr = origin == ORIGIN_LR
     source[is_lr] = np.searchsorted(lr_vertex_ids, source[is_lr])
     xyz = np.column_stack([vertices["x"], vertices["y"], vertices["z"]])
-    integrated = integrate(lr, lr_keep, hr, hr_object, xyz, faces, origin, source)
-    return integrated, lr, lr_keep, hr, hr_object
+    plan = plan_integration(lr, lr_keep, hr, hr_object, xyz, faces, origin, source)
+    return plan, lr, lr_keep, hr, hr_object
+
+
+def _id_mask(ids: np.ndarray, n: int) -> np.ndarray:
+    """(n,) bool, True at ``ids`` (face ids are indices of the model as loaded)."""
+    mask = np.zeros(n, dtype=bool)
+    mask[ids] = True
+    return mask
 
 
 def make_report(run: q.Run, result: TransitionResult, checks: list[dict]) -> dict:

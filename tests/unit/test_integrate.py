@@ -259,3 +259,22 @@ def test_integrate_bundled_sample_parts_only() -> None:
                   np.zeros(0, np.uint8), np.zeros(0, np.int64))
     assert m.n_faces == case.lr.n_faces + int(case.hr_object_face.sum())
     assert (m.vertices[: case.lr.n_vertices] == case.lr.vertices).all()
+
+
+def test_streamed_ply_is_the_assembled_mesh_byte_for_byte(toy: Toy, tmp_path, monkeypatch) -> None:
+    """The streamed export (chunks smaller than every part) writes what write_ply writes for
+    the assembled mesh (without its vertex parts, as collar run exports it)."""
+    import collar.integrate as integ
+    from collar.integrate import plan_integration
+    from collar.ply import read_ply, write_ply
+
+    monkeypatch.setattr(integ, "CHUNK", 7)
+    plan = plan_integration(toy.lr, toy.lr_keep_face, toy.hr, toy.hr_object_face, toy.xyz, toy.faces, toy.origin,
+                            toy.source)
+    m = plan.mesh()
+    m.vertex_data.clear()
+    write_ply(tmp_path / "a.ply", m, comments=["c"])
+    plan.write_ply(tmp_path / "b.ply", comments=["c"])
+    assert (tmp_path / "a.ply").read_bytes() == (tmp_path / "b.ply").read_bytes()
+    back = read_ply(tmp_path / "b.ply")
+    assert back.n_faces == toy.lr_keep_face.sum() + len(toy.faces) + toy.hr_object_face.sum()

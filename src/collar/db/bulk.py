@@ -9,7 +9,7 @@ import numpy as np
 import psycopg
 from psycopg import sql
 
-from collar.db.geometry import COPY_HEADER, copy_rows, parse_copy
+from collar.db.geometry import COPY_HEADER, COPY_TRAILER, copy_rows
 
 
 def new_partition(conn: psycopg.Connection, s: sql.Identifier, parent: str, suffix: str, key: str, value: int) -> sql.Composed:
@@ -53,53 +53,104 @@ def copy_in(conn: psycopg.Connection, table: sql.Composable, cols: list[tuple[st
                 progress(stop / n if n else 1.0)
 
 
-#: rows per fetched blob: bounds each aggregate (PostgreSQL values are capped at 1 GB) and the
-#: server's memory for it
-FETCH_CHUNK_ROWS = 4_000_000
+#: rows fetched packed (one bytea per column, see :func:`copy_out`); a result with more comes
+#: through the COPY stream instead. 32 M rows keep each packed int8 column at 256 MB, well under
+#: PostgreSQL's 1 GB per value and modest in the server's memory.
+PACKED_MAX_ROWS = 32_000_000
+#: bytes of COPY data parsed at a time on the streamed path: bounds the raw buffer beside the
+#: parsed arrays
+PARSE_BATCH_BYTES = 32 << 20
 _SEND = {"int2": "int2send", "int4": "int4send", "int8": "int8send", "float4": "float4send", "float8": "float8send"}
 _BIG_ENDIAN = {"int2": ">i2", "int4": ">i4", "int8": ">i8", "float4": ">f4", "float8": ">f8"}
 _NATIVE = {"int2": "i2", "int4": "i4", "int8": "i8", "float4": "f4", "float8": "f8"}
+_NULLS = "fetch needs NULL-free fixed-width columns: column {} has NULLs (coalesce them)"
 
 
 def copy_out(conn: psycopg.Connection, query: sql.Composable | str, cols: list[tuple[str, str]],
              params: tuple | dict | None = None) -> np.ndarray:
     """Rows of ``query`` (fixed-width, NULL-free numeric columns, in its order) as a structured array.
 
-    The server packs each column into one bytea per chunk of rows (``string_agg`` of the
-    binary send form), parsed here with ``np.frombuffer``. A binary COPY TO cannot do this: it
-    arrives as one protocol message per row, and psycopg's per-row read cost ~8 µs of Python
-    each, 150 s for a 10M-face terrain, where this takes seconds. A row ordinal travels along,
-    so the order survives whatever plan the aggregate gets.
+    The server packs each column into one bytea (``string_agg`` of its binary send form over the
+    query's rows, in one plain aggregate), parsed here with ``np.frombuffer``: no per-row work
+    on this side. A binary COPY TO arrives as one message per row, which psycopg reads at
+    ~2 µs of Python each (1 M LR faces: 2.9 s streamed, 1.3 s packed, same run). A row ordinal
+    travels along, so the order survives whatever plan the aggregate gets. The former packing
+    grouped rows in chunks by their ordinal, which made the server sort them again (on disk past
+    ``work_mem``): fetch grew 11.1x from 100 k to 1 M collar vertices against COPY's 5.7x.
+    Results over :data:`PACKED_MAX_ROWS` rows come through the COPY stream instead
+    (:func:`copy_out_stream`), so no value nears PostgreSQL's 1 GB limit.
     """
     q = sql.SQL(query) if isinstance(query, str) else query
     names = [f"c{i}" for i in range(len(cols))]
     aggs = [sql.SQL("string_agg({}(q.{}), ''::bytea)").format(sql.SQL(_SEND[kind]), sql.Identifier(n))
             for n, (_, kind) in zip(names, cols)]
-    wrapped = sql.SQL(
-        "SELECT (q.__ord - 1) / {chunk} AS part, string_agg(int8send(q.__ord), ''::bytea), {aggs} "
-        "FROM (SELECT s.*, row_number() OVER () AS __ord FROM ({query}) AS s({names})) q "
-        "GROUP BY 1 ORDER BY 1").format(chunk=sql.Literal(FETCH_CHUNK_ROWS), aggs=sql.SQL(", ").join(aggs),
-                                        query=q, names=sql.SQL(", ").join(map(sql.Identifier, names)))
-    parts = conn.cursor(binary=True).execute(wrapped, params).fetchall()
-    ords = np.concatenate([np.frombuffer(r[1], ">i8") for r in parts]) if parts else np.empty(0, ">i8")
-    out = np.empty(len(ords), dtype=[(name, _NATIVE[kind]) for name, kind in cols])
+    nulls = [sql.SQL("count(*) FILTER (WHERE q.{} IS NULL)").format(sql.Identifier(n)) for n in names]
+    packed = sql.SQL(
+        "SELECT count(*), string_agg(int8send(q.__ord), ''::bytea), {aggs}, {nulls} "
+        "FROM (SELECT s.*, row_number() OVER () AS __ord FROM ({query}) AS s({names}) LIMIT {cap}) q").format(
+        aggs=sql.SQL(", ").join(aggs), nulls=sql.SQL(", ").join(nulls), query=q,
+        names=sql.SQL(", ").join(map(sql.Identifier, names)), cap=sql.Literal(PACKED_MAX_ROWS + 1))
+    row = conn.cursor(binary=True).execute(packed, params).fetchone()
+    assert row is not None  # a plain aggregate returns one row
+    n, k = int(row[0]), len(cols)
+    if n > PACKED_MAX_ROWS:
+        return copy_out_stream(conn, q, cols, params)
+    for (name, _), nulls_in in zip(cols, row[2 + k:]):
+        if nulls_in:
+            raise ValueError(_NULLS.format(name))
+    out = np.empty(n, dtype=[(name, _NATIVE[kind]) for name, kind in cols])
+    if n == 0:
+        return out
     for i, (name, kind) in enumerate(cols):
-        col: np.ndarray = (np.concatenate([np.frombuffer(r[2 + i], _BIG_ENDIAN[kind]) for r in parts]) if parts
-                           else np.empty(0, _BIG_ENDIAN[kind]))
-        if len(col) != len(ords):
-            raise ValueError(f"column {name} has NULLs: fetch needs NULL-free columns (coalesce them)")
-        out[name] = col
-    if len(ords) and not (np.diff(ords) > 0).all():
+        out[name] = np.frombuffer(row[2 + i], _BIG_ENDIAN[kind])
+    ords = np.frombuffer(row[1], ">i8")
+    if not (np.diff(ords) > 0).all():
         out = out[np.argsort(ords, kind="stable")]
     return out
 
 
 def copy_out_stream(conn: psycopg.Connection, query: sql.Composable | str, cols: list[tuple[str, str]],
-                    params: tuple | None = None) -> np.ndarray:
-    """The same rows through a plain binary COPY TO (the bench's baseline: what COPY alone costs)."""
+                    params: tuple | dict | None = None) -> np.ndarray:
+    """The same rows through a plain binary COPY TO (also the bench's baseline: what COPY alone costs).
+
+    Parsed with numpy in batches of :data:`PARSE_BATCH_BYTES` (fixed-width rows: a structured
+    view), so the raw bytes never pile up beside the parsed arrays.
+    """
     q = sql.SQL(query) if isinstance(query, str) else query
+    wire = np.dtype([("nfields", ">i2")] + [f for name, kind in cols
+                                             for f in ((f"{name}__len", ">i4"), (name, _BIG_ENDIAN[kind]))])
+    native = np.dtype([(name, _NATIVE[kind]) for name, kind in cols])
+    parts: list[np.ndarray] = []
     buf = bytearray()
+    start = len(COPY_HEADER)  # the header arrives once, before the first row
     with conn.cursor().copy(sql.SQL("COPY ({}) TO STDOUT (FORMAT binary)").format(q), params) as cp:
         for block in cp:
             buf += block
-    return parse_copy(bytes(buf), cols)
+            if len(buf) >= PARSE_BATCH_BYTES:
+                buf = _parse_batch(buf, start, wire, native, cols, parts)
+                start = 0
+    rest = buf[start:]
+    if len(rest) < 2 or bytes(rest[-2:]) != COPY_TRAILER:
+        raise ValueError("COPY data ended without its trailer")
+    _parse_batch(rest[:-2], 0, wire, native, cols, parts, final=True)
+    return np.concatenate(parts) if len(parts) > 1 else parts[0]
+
+
+def _parse_batch(buf: bytearray, start: int, wire: np.dtype, native: np.dtype, cols: list[tuple[str, str]],
+                 parts: list[np.ndarray], *, final: bool = False) -> bytearray:
+    """Parse the whole rows of ``buf[start:]`` into ``parts`` (native byte order); return the rest."""
+    n = (len(buf) - start) // wire.itemsize
+    end = start + n * wire.itemsize
+    rows = np.frombuffer(buf, dtype=wire, count=n, offset=start)
+    if n:
+        for name, _ in cols:
+            if (rows[f"{name}__len"] != wire[name].itemsize).any():
+                raise ValueError(_NULLS.format(name))
+    if (n and (rows["nfields"] != len(cols)).any()) or (final and end != len(buf)):
+        raise ValueError("COPY data has NULLs, variable-width fields or rows of another shape: fetch needs "
+                         "NULL-free fixed-width columns (coalesce them)")
+    out = np.empty(n, dtype=native)
+    for name, _ in cols:
+        out[name] = rows[name]
+    parts.append(out)
+    return buf[end:]

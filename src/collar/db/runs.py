@@ -18,6 +18,7 @@ from collar.db.connect import scalar
 from collar.db.geometry import pointz_ewkb, trianglez_ewkb
 from collar.db.layers import create_run_layers
 from collar.errors import InputError
+from collar.integrate import MeshArrays
 from collar.mesh import TriMesh
 
 CHANNEL = "collar_runs"
@@ -204,22 +205,22 @@ class StepOneData:
 
 def fetch_step_one(conn: psycopg.Connection, run: Run) -> StepOneData:
     hr = copy_out(conn, """
-        SELECT h.vertex_id::int8, p.x, p.y, p.z, h.z_low FROM model.run_hr_points h
+        SELECT h.vertex_id, p.x, p.y, p.z, h.z_low FROM model.run_hr_points h
           JOIN hr_model.points p ON p.model_id = %s AND p.vertex_id = h.vertex_id
          WHERE h.run_id = %s ORDER BY h.vertex_id""",
-        [("id", "int8"), ("x", "float8"), ("y", "float8"), ("z", "float8"), ("z_low", "float8")],
+        [("id", "int4"), ("x", "float8"), ("y", "float8"), ("z", "float8"), ("z_low", "float8")],
         (run.hr_model_id, run.run_id))
     lr = copy_out(conn, """
-        SELECT l.vertex_id::int8, p.x, p.y, p.z, coalesce(l.z_high, 'NaN') FROM model.run_lr_points l
+        SELECT l.vertex_id, p.x, p.y, p.z, coalesce(l.z_high, 'NaN') FROM model.run_lr_points l
           JOIN lr_model.points p ON p.model_id = %s AND p.vertex_id = l.vertex_id
          WHERE l.run_id = %s ORDER BY l.vertex_id""",
-        [("id", "int8"), ("x", "float8"), ("y", "float8"), ("z", "float8"), ("z_high", "float8")],
+        [("id", "int4"), ("x", "float8"), ("y", "float8"), ("z", "float8"), ("z_high", "float8")],
         (run.lr_model_id, run.run_id))
     lf = copy_out(conn, """
-        SELECT f.face_id::int8, f.v1::int8, f.v2::int8, f.v3::int8 FROM model.run_lr_faces s
+        SELECT f.face_id, f.v1, f.v2, f.v3 FROM model.run_lr_faces s
           JOIN lr_model.faces f ON f.model_id = %s AND f.face_id = s.face_id
          WHERE s.run_id = %s AND s.zone = 'C' ORDER BY s.face_id""",
-        [("id", "int8"), ("v1", "int8"), ("v2", "int8"), ("v3", "int8")], (run.lr_model_id, run.run_id))
+        [("id", "int4"), ("v1", "int4"), ("v2", "int4"), ("v3", "int4")], (run.lr_model_id, run.run_id))
     if not len(hr) or not len(lf):
         raise InputError(
             f"step 1 of run {run.run_id} left {len(hr)} HR collar vertices and {len(lf)} LR faces",
@@ -242,42 +243,53 @@ def fetch_step_one(conn: psycopg.Connection, run: Run) -> StepOneData:
 def fetch_face_ids(conn: psycopg.Connection, run_id: int, table: str, zone: str | None = None) -> np.ndarray:
     """Face ids of ``model.run_hr_faces`` (with zone) or ``model.run_lr_faces``."""
     where = sql.SQL(" AND zone = {}").format(sql.Literal(zone)) if zone else sql.SQL("")
-    q = sql.SQL("SELECT face_id::int8 FROM model.{} WHERE run_id = {}{} ORDER BY face_id").format(
+    q = sql.SQL("SELECT face_id FROM model.{} WHERE run_id = {}{} ORDER BY face_id").format(
         sql.Identifier(table), sql.Literal(run_id), where)
-    return copy_out(conn, q, [("id", "int8")])["id"].astype(np.int64)
+    return copy_out(conn, q, [("id", "int4")])["id"].astype(np.int64)
 
 
 def fetch_lr_mesh(conn: psycopg.Connection, run: Run, *, local: bool) -> tuple[TriMesh, np.ndarray, np.ndarray]:
     """The run's LR model as a compacted mesh, with its vertex ids and face ids (both sorted).
 
     ``local``: only the LR faces within one imported-face size of the faces step 1 imported (enough
-    to check the seam); otherwise the whole LR model (for the integrated PLY).
+    to check the seam); otherwise the whole LR model (for the integrated PLY: see
+    :func:`fetch_lr_arrays`, which keeps its indices int32).
     """
+    mesh, vids, fids = fetch_lr_arrays(conn, run, local=local)
+    return TriMesh(mesh.vertices, mesh.faces), vids, fids
+
+
+def fetch_lr_arrays(conn: psycopg.Connection, run: Run, *, local: bool) -> tuple[MeshArrays, np.ndarray, np.ndarray]:
+    """:func:`fetch_lr_mesh` with int32 faces and ids, as the tables hold them: a 10 M-face
+    terrain is 120 MB of face indices instead of 240 MB, and half the bytes on the wire."""
     where = ""
     if local:
         where = """AND f.geom && (SELECT ST_Expand(ST_Extent(g.geom)::geometry,
                                    greatest(max(ST_XMax(g.geom) - ST_XMin(g.geom)), max(ST_YMax(g.geom) - ST_YMin(g.geom))))
                                    FROM model.run_lr_faces s JOIN lr_model.faces g ON g.model_id = %(lr)s AND g.face_id = s.face_id
                                   WHERE s.run_id = %(run)s)"""
-    fc = copy_out(conn, f"SELECT f.face_id::int8, f.v1::int8, f.v2::int8, f.v3::int8 FROM lr_model.faces f "
-                        f"WHERE f.model_id = %(lr)s {where} "
-                        f"AND model._alive(f.born, f.died, coalesce(%(v)s, model._newest_version(%(lr)s))) ORDER BY f.face_id",
-                  [("id", "int8"), ("v1", "int8"), ("v2", "int8"), ("v3", "int8")],
-                  {"lr": run.lr_model_id, "run": run.run_id, "v": run.lr_version})
-    face_vids = np.column_stack([fc["v1"], fc["v2"], fc["v3"]]).astype(np.int64)
-    cols = [("id", "int8"), ("x", "float8"), ("y", "float8"), ("z", "float8")]
+    # the version once, not per row (a 10 M-face terrain)
+    version = scalar(conn, "SELECT coalesce(%s, model._newest_version(%s))", (run.lr_version, run.lr_model_id))
+    fc = copy_out(conn, f"SELECT f.face_id, f.v1, f.v2, f.v3 FROM lr_model.faces f WHERE f.model_id = %(lr)s {where} "
+                        "AND model._alive(f.born, f.died, %(v)s) ORDER BY f.face_id",
+                  [("id", "int4"), ("v1", "int4"), ("v2", "int4"), ("v3", "int4")],
+                  {"lr": run.lr_model_id, "run": run.run_id, "v": version})
+    cols = [("id", "int4"), ("x", "float8"), ("y", "float8"), ("z", "float8")]
     if local:
-        vids = np.unique(face_vids)
-        pts = copy_out(conn, "SELECT vertex_id::int8, x, y, z FROM lr_model.points WHERE model_id = %(lr)s "
-                             "AND vertex_id = ANY(%(ids)s) ORDER BY vertex_id", cols,
+        vids = np.unique(np.concatenate([fc["v1"], fc["v2"], fc["v3"]]))
+        pts = copy_out(conn, "SELECT p.vertex_id, x, y, z FROM lr_model.points p WHERE model_id = %(lr)s "
+                             "AND vertex_id = ANY(%(ids)s) ORDER BY p.vertex_id", cols,
                        {"lr": run.lr_model_id, "ids": vids.astype(np.int32).tolist()})
     else:  # the vertices of the run's terrain version only (later versions add points)
-        pts = copy_out(conn, "SELECT vertex_id::int8, x, y, z FROM lr_model.points WHERE model_id = %(lr)s "
-                             "AND born <= coalesce(%(v)s, model._newest_version(%(lr)s)) ORDER BY vertex_id", cols,
-                       {"lr": run.lr_model_id, "v": run.lr_version})
-        vids = pts["id"].astype(np.int64)
-    mesh = TriMesh(np.column_stack([pts["x"], pts["y"], pts["z"]]), np.searchsorted(vids, face_vids))
-    return mesh, vids, fc["id"].astype(np.int64)
+        pts = copy_out(conn, "SELECT p.vertex_id, x, y, z FROM lr_model.points p WHERE model_id = %(lr)s "
+                             "AND born <= %(v)s ORDER BY p.vertex_id", cols, {"lr": run.lr_model_id, "v": version})
+        vids = pts["id"]
+    faces = np.empty((len(fc), 3), dtype=np.int32)
+    for k, c in enumerate(("v1", "v2", "v3")):
+        faces[:, k] = np.searchsorted(vids, fc[c])
+    xyz = np.column_stack([pts["x"], pts["y"], pts["z"]])
+    del pts
+    return MeshArrays(xyz, faces), vids.astype(np.int64), fc["id"].astype(np.int64)
 
 
 def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: dict[str, np.ndarray],

@@ -37,6 +37,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from collar.integrate import PART_HR, PART_LR
+from collar.jit import njit
 from collar.locate import PlanLocator, face_gradient
 from collar.mesh import TriMesh, edges_of, signed_area_2d
 from collar.tolerance import DEFAULT, Tolerance
@@ -130,18 +131,20 @@ def _face_at(vertices: np.ndarray, faces: np.ndarray, i: int) -> list[float]:
 
 
 class _EdgeTable:
-    """Half-edges of a face array grouped into undirected edges, with one 1-D sort.
+    """Half-edges of a face array grouped into undirected edges, in linear time.
 
-    Each half-edge (a, b) gets the int64 key ``min(a, b) * n + max(a, b)`` (n = largest index + 1,
-    so keys order edges exactly as the sorted pairs would; n² < 2⁶³ for n < 3·10⁹); one argsort of
-    the keys replaces ``np.unique(axis=0)`` on pairs, which sorts structured rows and is ~10× slower.
+    A compiled counting sort buckets the half-edges by their smaller vertex, and each bucket (a
+    vertex's few edges) is ordered by the larger one, so undirected edges come out in ascending
+    (smaller, larger) order, as ``np.unique`` on sorted pairs would give them. It replaces one
+    argsort of 3F int64 keys (1.2 s for the 5 M half-edges of a 1 M-vertex collar under load,
+    where this takes ~0.1 s).
 
     Attributes
     ----------
     he : (3m, 2) int64
         Directed half-edges in face order (:func:`collar.mesh.edges_of`).
     inv : (3m,) int64
-        Undirected edge id of each half-edge (ids in ascending key order, as ``np.unique`` gives).
+        Undirected edge id of each half-edge (ids in ascending (smaller, larger) order).
     counts : (E,) int64
         Half-edges per undirected edge.
     forward : (E,) int64
@@ -149,31 +152,74 @@ class _EdgeTable:
     """
 
     def __init__(self, faces: np.ndarray) -> None:
-        f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-        self.he = he = edges_of(f)
-        if len(he) == 0:
+        f = np.ascontiguousarray(np.asarray(faces, dtype=np.int64).reshape(-1, 3))
+        self.he = _half_edges(f)
+        if len(f) == 0:
             self.inv = np.zeros(0, dtype=np.int64)
             self.counts = np.zeros(0, dtype=np.int64)
             self.forward = np.zeros(0, dtype=np.int64)
             return
-        a, b = he[:, 0], he[:, 1]
-        n = int(f.max()) + 1
-        key = np.minimum(a, b) * n + np.maximum(a, b)
-        order = np.argsort(key)
-        sk = key[order]
-        new = np.empty(len(sk), dtype=bool)
-        new[0] = True
-        np.not_equal(sk[1:], sk[:-1], out=new[1:])
-        gid = np.cumsum(new) - 1
-        self.inv = np.empty(len(sk), dtype=np.int64)
-        self.inv[order] = gid
-        starts = np.flatnonzero(new)
-        self.counts = np.diff(np.append(starts, len(sk)))
-        self.forward = np.bincount(self.inv, weights=(a < b), minlength=len(starts)).astype(np.int64)
+        self.inv, self.counts, self.forward = _group_edges(self.he, int(f.max()) + 1)
 
     def boundary_mask(self) -> NDArray[np.bool_]:
         """(3m,) bool: half-edges whose undirected edge is used by exactly one face."""
         return self.counts[self.inv] == 1
+
+
+def _half_edges(f: np.ndarray) -> NDArray[np.int64]:
+    """:func:`collar.mesh.edges_of` by three strided copies (np.stack + roll: ~3x slower)."""
+    he = np.empty((len(f), 3, 2), dtype=np.int64)
+    he[:, :, 0] = f
+    he[:, :2, 1] = f[:, 1:]
+    he[:, 2, 1] = f[:, 0]
+    return he.reshape(-1, 2)
+
+
+@njit(cache=True)
+def _group_edges(he, n):  # pragma: no cover - compiled
+    """(inv, counts, forward) of :class:`_EdgeTable` for half-edges ``he`` over ``n`` vertices."""
+    nh = he.shape[0]
+    ptr = np.zeros(n + 1, dtype=np.int64)
+    for h in range(nh):
+        ptr[min(he[h, 0], he[h, 1]) + 1] += 1
+    for v in range(n):
+        ptr[v + 1] += ptr[v]
+    slot = np.empty(nh, dtype=np.int64)
+    fill = ptr[:-1].copy()
+    for h in range(nh):
+        lo = min(he[h, 0], he[h, 1])
+        slot[fill[lo]] = h
+        fill[lo] += 1
+    inv = np.empty(nh, dtype=np.int64)
+    counts = np.empty(nh, dtype=np.int64)
+    forward = np.empty(nh, dtype=np.int64)
+    e = 0
+    for v in range(n):
+        s, t = ptr[v], ptr[v + 1]
+        for i in range(s + 1, t):  # insertion sort of the bucket by the larger vertex
+            h = slot[i]
+            key = max(he[h, 0], he[h, 1])
+            j = i - 1
+            while j >= s and max(he[slot[j], 0], he[slot[j], 1]) > key:
+                slot[j + 1] = slot[j]
+                j -= 1
+            slot[j + 1] = h
+        i = s
+        while i < t:
+            hi = max(he[slot[i], 0], he[slot[i], 1])
+            c = 0
+            fw = 0
+            while i < t and max(he[slot[i], 0], he[slot[i], 1]) == hi:
+                h = slot[i]
+                inv[h] = e
+                c += 1
+                if he[h, 0] < he[h, 1]:
+                    fw += 1
+                i += 1
+            counts[e] = c
+            forward[e] = fw
+            e += 1
+    return inv, counts[:e].copy(), forward[:e].copy()
 
 
 def _boundary_halfedge_mask(faces: np.ndarray) -> NDArray[np.bool_]:
@@ -457,10 +503,24 @@ def check_transition_on_lr(
 
 def check_ccw(transition_xyz: np.ndarray, transition_faces: np.ndarray, tol: Tolerance = DEFAULT) -> dict[str, Any]:
     """All transition faces counter-clockwise in plan (``value`` = faces with area ≤ 0: fold-overs)."""
-    area = signed_area_2d(np.asarray(transition_xyz), np.asarray(transition_faces, dtype=np.int64))
+    area = _plan_area(np.asarray(transition_xyz, dtype=np.float64), np.asarray(transition_faces, dtype=np.int64), 0.0, 0.0)
     bad = int((area <= 0).sum())
     at = _face_at(transition_xyz, transition_faces, int(np.argmin(area))) if bad else None
     return _result("height_field_ccw", bad == 0, bad, 0, min_signed_area=area.min(initial=np.inf), at=at)
+
+
+@njit(cache=True)
+def _plan_area(v, f, ox, oy):  # pragma: no cover - compiled
+    """Signed plan area (m,) of faces ``f`` with coordinates shifted by (ox, oy) first: the
+    arithmetic of :func:`collar.mesh.signed_area_2d` without its six (m, 2) gathers."""
+    out = np.empty(f.shape[0])
+    for i in range(f.shape[0]):
+        a, b, c = f[i, 0], f[i, 1], f[i, 2]
+        ax, ay = v[a, 0] - ox, v[a, 1] - oy
+        bx, by = v[b, 0] - ox, v[b, 1] - oy
+        cx, cy = v[c, 0] - ox, v[c, 1] - oy
+        out[i] = 0.5 * ((bx - ax) * (cy - ay) - (by - ay) * (cx - ax))
+    return out
 
 
 def _boundary_chain(faces: np.ndarray, edges: _EdgeTable | None = None) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -525,8 +585,11 @@ def check_no_overlap(
     f = np.asarray(transition_faces, dtype=np.int64)
     if len(f) == 0:
         return _result("height_field_no_overlap", True, 0.0, rel_limit)
-    xy = v[:, :2] - v[np.unique(f), :2].mean(axis=0)
-    area = signed_area_2d(np.c_[xy, np.zeros(len(xy))], f)
+    used = np.zeros(len(v), dtype=bool)
+    used[f.ravel()] = True  # (np.unique of 5e6 indices hashes for ~1 s)
+    o = v[used, :2].mean(axis=0)
+    xy = v[:, :2] - o
+    area = _plan_area(v, f, float(o[0]), float(o[1]))
     total = float(np.abs(area).sum())
     pos, neg = area > 0, area < 0
     chains = []
@@ -567,32 +630,47 @@ def check_slivers(transition_xyz: np.ndarray, transition_faces: np.ndarray, tol:
     if len(f) == 0:
         return _result("no_slivers", True, 180.0, tol.sliver_angle_deg)
 
-    def smallest(p: np.ndarray) -> np.ndarray:
-        """Smallest angle (degrees) of each face: the one opposite the shortest edge, with
-        sin θ = 2·area·l_min / (l0·l1·l2) (θ ≤ 60°): one arcsin per face, no arctan2 per corner."""
-        a, b, c = (p[f[:, i]] for i in range(3))
-        u, w, x = b - a, c - a, c - b
-        l2 = np.stack([(u * u).sum(axis=1), (w * w).sum(axis=1), (x * x).sum(axis=1)], axis=1)
-        if p.shape[1] == 2:
-            twice_area = np.abs(u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0])
-        else:  # |u × w|, written out (np.cross is several times slower)
-            cx = u[:, 1] * w[:, 2] - u[:, 2] * w[:, 1]
-            cy = u[:, 2] * w[:, 0] - u[:, 0] * w[:, 2]
-            cz = u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]
-            twice_area = np.sqrt(cx * cx + cy * cy + cz * cz)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            sin_t = twice_area * np.sqrt(l2.min(axis=1) / l2.prod(axis=1))
-        return np.degrees(np.arcsin(np.clip(np.nan_to_num(sin_t), 0.0, 1.0)))
-
     o = v[f[0, 0]]
-    ang2 = smallest(v[:, :2] - o[:2])
-    ang3 = smallest(v - o)
+    ang2, ang3 = _smallest_angles(np.ascontiguousarray(v - o), np.ascontiguousarray(f))
     below = int((ang2 < tol.sliver_angle_deg).sum())
     worst = int(np.argmin(ang2))
     ang = _corner_angles(v[f[worst], :2] - o[:2])
     cause = sliver_cause(v[:, :2] - o[:2], f[worst], ang, origin, on_border, tol)
     return _result("no_slivers", below == 0, ang2.min(), tol.sliver_angle_deg, below=below, min_angle_3d_deg=ang3.min(),
                    at=(v[f[worst], :2].mean(axis=0)).tolist(), cause=cause)
+
+
+@njit(cache=True)
+def _smallest_angles(v, f):  # pragma: no cover - compiled
+    """Smallest angle (degrees) of each face in plan and in 3-D: the one opposite the shortest
+    edge, with sin θ = 2·area·l_min / (l0·l1·l2) (θ ≤ 60°), one arcsin per face. Compiled: the
+    vectorised form made ~20 temporaries of F elements (2.3 s for 1.75 M faces under load)."""
+    m = f.shape[0]
+    out2 = np.empty(m)
+    out3 = np.empty(m)
+    for i in range(m):
+        a, b, c = f[i, 0], f[i, 1], f[i, 2]
+        ux, uy, uz = v[b, 0] - v[a, 0], v[b, 1] - v[a, 1], v[b, 2] - v[a, 2]
+        wx, wy, wz = v[c, 0] - v[a, 0], v[c, 1] - v[a, 1], v[c, 2] - v[a, 2]
+        xx, xy, xz = v[c, 0] - v[b, 0], v[c, 1] - v[b, 1], v[c, 2] - v[b, 2]
+        for k in range(2):
+            if k == 0:
+                l0, l1, l2 = ux * ux + uy * uy, wx * wx + wy * wy, xx * xx + xy * xy
+                twice = abs(ux * wy - uy * wx)
+            else:
+                l0, l1, l2 = l0 + uz * uz, l1 + wz * wz, l2 + xz * xz
+                cx, cy, cz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
+                twice = math.sqrt(cx * cx + cy * cy + cz * cz)
+            prod = l0 * l1 * l2
+            s = twice * math.sqrt(min(l0, l1, l2) / prod) if prod > 0.0 else 0.0
+            if not math.isfinite(s):
+                s = 0.0
+            ang = math.degrees(math.asin(min(max(s, 0.0), 1.0)))
+            if k == 0:
+                out2[i] = ang
+            else:
+                out3[i] = ang
+    return out2, out3
 
 
 def _corner_angles(t: np.ndarray) -> np.ndarray:
@@ -680,7 +758,48 @@ def check_euler(transition_faces: np.ndarray, n_inner_borders: int, *, edges: _E
 
 
 def _collar_locator(hr: TriMesh, hr_object_face: np.ndarray, near: np.ndarray | None = None) -> PlanLocator:
-    return PlanLocator(hr.vertices, hr.faces[~np.asarray(hr_object_face, dtype=bool)], near=near)
+    """The HR collar's locator; with ``near``, built from the collar faces whose plan box meets a
+    grid cell holding a point of ``near`` only (a superset of the faces under those points, so
+    the answers for them are unchanged): 2 M collar faces are ~10 s of locator set-up under
+    load, the faces near the two border bands a fraction of it."""
+    faces = hr.faces[~np.asarray(hr_object_face, dtype=bool)]
+    if near is not None and len(near) and len(faces):
+        faces = faces[_faces_near(hr.vertices, faces, np.asarray(near, dtype=np.float64).reshape(-1, 2))]
+    return PlanLocator(hr.vertices, faces, near=near)
+
+
+def _faces_near(vertices: np.ndarray, faces: np.ndarray, pts: np.ndarray, cells: int = 1024) -> NDArray[np.bool_]:
+    """(m,) bool: faces whose plan box meets a cell (of a ``cells``-wide grid over ``pts``) holding a point."""
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    if len(pts) == 0:
+        return np.zeros(len(faces), dtype=bool)
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    h = max(float((hi - lo).max()) / cells, 1e-300)
+    nx, ny = int((hi[0] - lo[0]) // h) + 1, int((hi[1] - lo[1]) // h) + 1
+    occ = np.zeros((ny, nx), dtype=np.int64)
+    occ[((pts[:, 1] - lo[1]) // h).astype(np.int64).clip(0, ny - 1), ((pts[:, 0] - lo[0]) // h).astype(np.int64).clip(0, nx - 1)] = 1
+    sat = np.zeros((ny + 1, nx + 1), dtype=np.int64)
+    sat[1:, 1:] = occ.cumsum(0).cumsum(1)
+    return _boxes_meet_cells(np.ascontiguousarray(vertices[:, 0]), np.ascontiguousarray(vertices[:, 1]),
+                             np.ascontiguousarray(faces, dtype=np.int64), float(lo[0]), float(lo[1]), h, sat)
+
+
+@njit(cache=True)
+def _boxes_meet_cells(vx, vy, faces, x0, y0, h, sat):  # pragma: no cover - compiled
+    ny, nx = sat.shape[0] - 1, sat.shape[1] - 1
+    out = np.zeros(faces.shape[0], dtype=np.bool_)
+    for i in range(faces.shape[0]):
+        a, b, c = faces[i, 0], faces[i, 1], faces[i, 2]
+        i0 = math.floor((min(vx[a], vx[b], vx[c]) - x0) / h)
+        i1 = math.floor((max(vx[a], vx[b], vx[c]) - x0) / h)
+        j0 = math.floor((min(vy[a], vy[b], vy[c]) - y0) / h)
+        j1 = math.floor((max(vy[a], vy[b], vy[c]) - y0) / h)
+        if i1 < 0 or j1 < 0 or i0 >= nx or j0 >= ny:
+            continue
+        i0, j0, i1, j1 = max(i0, 0), max(j0, 0), min(i1, nx - 1), min(j1, ny - 1)
+        if sat[j1 + 1, i1 + 1] - sat[j0, i1 + 1] - sat[j1 + 1, i0] + sat[j0, i0] > 0:
+            out[i] = True
+    return out
 
 
 def _rel_departure(z: np.ndarray, target: np.ndarray, other: np.ndarray, tol: Tolerance) -> np.ndarray:
@@ -935,41 +1054,59 @@ def run_checks(
     """
     txyz = np.asarray(transition_xyz, dtype=np.float64)
     tf = np.asarray(transition_faces, dtype=np.int64)
+    out = _integrated_checks(integrated, lr, lr_keep_face, hr, hr_object_face, tol)
+    if outer_border_xy is not None:
+        u_xyz, u_f = unsimplified if unsimplified is not None else (txyz, tf)
+        out.append(check_transition_on_lr(u_xyz, u_f, lr, outer_border_xy, tol))
+    else:
+        out.append(_result("transition_on_lr", None, None, tol.height, note="no outer border given"))
+    out += _height_field_checks(txyz, tf, n_inner_borders, tol, overlap=overlap)
+    out += [check_eps_bound(simplify_stats, eps_max), check_slivers(txyz, tf, tol, origin=origin, on_border=on_border)]
+    if d_n is not None:
+        out += _blend_checks(txyz, tf, np.asarray(d_n, dtype=np.float64), hr, hr_object_face, lr, tol=tol, band=band,
+                             rel_limit=rel_limit, slope_limit_deg=slope_limit_deg, simplified=bool(simplify_stats))
+    else:
+        for name in ("follows_hr_near_inner", "slope_follows_hr_near_inner", "follows_lr_near_outer", "density_grows_outward"):
+            out.append(_result(name, None, None, None, note="no d_n given"))
+    return out
+
+
+def _integrated_checks(integrated: TriMesh, lr: TriMesh, lr_keep_face: np.ndarray, hr: TriMesh,
+                       hr_object_face: np.ndarray, tol: Tolerance) -> list[dict[str, Any]]:
+    """Manifold, orientation and seams on one edge table of the integrated model; zones unchanged."""
     integrated_edges = _EdgeTable(integrated.faces)
-    out = [
+    return [
         check_edges_manifold(integrated, edges=integrated_edges),
         check_orientation(integrated, edges=integrated_edges),
         check_seams(integrated, lr, lr_keep_face, hr, hr_object_face, tol, edges=integrated_edges),
         check_zone_b_unchanged(integrated, lr, lr_keep_face),
         check_zone_a_unchanged(integrated, hr, hr_object_face),
     ]
-    del integrated_edges
-    lr_loc = PlanLocator(lr.vertices, lr.faces)
-    if outer_border_xy is not None:
-        u_xyz, u_f = unsimplified if unsimplified is not None else (txyz, tf)
-        out.append(check_transition_on_lr(u_xyz, u_f, lr, outer_border_xy, tol))
-    else:
-        out.append(_result("transition_on_lr", None, None, tol.height, note="no outer border given"))
-    out += [check_ccw(txyz, tf, tol)]
+
+
+def _height_field_checks(txyz: np.ndarray, tf: np.ndarray, n_inner_borders: int, tol: Tolerance, *,
+                         overlap: bool) -> list[dict[str, Any]]:
+    """Counter-clockwise, no overlap and the Euler characteristic, on one edge table of the transition."""
+    out = [check_ccw(txyz, tf, tol)]
     t_edges = _EdgeTable(tf)
     if overlap:
         out.append(check_no_overlap(txyz, tf, edges=t_edges))
-    out += [check_euler(tf, n_inner_borders, edges=t_edges), check_eps_bound(simplify_stats, eps_max),
-            check_slivers(txyz, tf, tol, origin=origin, on_border=on_border)]
-    del t_edges
-    if d_n is not None:
-        d = np.asarray(d_n, dtype=np.float64)
-        # the HR collar is only ever asked for near the borders: locate in the faces there
-        queried = txyz[(d >= 1 - band) | ((d > 0) & (d <= band)), :2]
-        hr_loc = _collar_locator(hr, hr_object_face, near=queried)
-        kw: dict[str, Any] = dict(band=band, rel_limit=rel_limit, tol=tol, hr_locator=hr_loc, lr_locator=lr_loc)
-        out += [
-            check_follows_hr(txyz, d_n, hr, hr_object_face, lr, **kw),
-            check_slope_follows_hr(txyz, tf, d_n, hr, hr_object_face, band=band, limit_deg=slope_limit_deg, hr_locator=hr_loc),
-            check_follows_lr(txyz, d_n, hr, hr_object_face, lr, **kw),
-            check_density(txyz, tf, d_n, simplified=bool(simplify_stats)),
-        ]
-    else:
-        for name in ("follows_hr_near_inner", "slope_follows_hr_near_inner", "follows_lr_near_outer", "density_grows_outward"):
-            out.append(_result(name, None, None, None, note="no d_n given"))
+    out.append(check_euler(tf, n_inner_borders, edges=t_edges))
     return out
+
+
+def _blend_checks(txyz: np.ndarray, tf: np.ndarray, d: np.ndarray, hr: TriMesh, hr_object_face: np.ndarray, lr: TriMesh,
+                  *, tol: Tolerance, band: float, rel_limit: float, slope_limit_deg: float,
+                  simplified: bool) -> list[dict[str, Any]]:
+    """The surface near the borders follows HR / LR; density grows outward."""
+    # the HR collar is only ever asked for near the borders: locate in the faces there
+    queried = txyz[(d >= 1 - band) | ((d > 0) & (d <= band)), :2]
+    hr_loc = _collar_locator(hr, hr_object_face, near=queried)
+    lr_loc = PlanLocator(lr.vertices, lr.faces)
+    kw: dict[str, Any] = dict(band=band, rel_limit=rel_limit, tol=tol, hr_locator=hr_loc, lr_locator=lr_loc)
+    return [
+        check_follows_hr(txyz, d, hr, hr_object_face, lr, **kw),
+        check_slope_follows_hr(txyz, tf, d, hr, hr_object_face, band=band, limit_deg=slope_limit_deg, hr_locator=hr_loc),
+        check_follows_lr(txyz, d, hr, hr_object_face, lr, **kw),
+        check_density(txyz, tf, d, simplified=simplified),
+    ]

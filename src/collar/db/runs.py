@@ -241,9 +241,10 @@ def fetch_step_one(conn: psycopg.Connection, run: Run) -> StepOneData:
 
 
 def fetch_face_ids(conn: psycopg.Connection, run_id: int, table: str, zone: str | None = None) -> np.ndarray:
-    """Face ids of ``model.run_hr_faces`` (with zone) or ``model.run_lr_faces``."""
+    """Face ids of ``model.run_hr_faces`` (with zone) or ``model.run_lr_faces``, in no order
+    (callers make masks of them; sorting 2 M ids on the server cost a second)."""
     where = sql.SQL(" AND zone = {}").format(sql.Literal(zone)) if zone else sql.SQL("")
-    q = sql.SQL("SELECT face_id FROM model.{} WHERE run_id = {}{} ORDER BY face_id").format(
+    q = sql.SQL("SELECT face_id FROM model.{} WHERE run_id = {}{}").format(
         sql.Identifier(table), sql.Literal(run_id), where)
     return copy_out(conn, q, [("id", "int4")])["id"].astype(np.int64)
 

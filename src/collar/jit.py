@@ -62,6 +62,10 @@ def compile_ahead() -> float:
         simplify(v, f, eps, frozen, density_floor=fl, method="removal")
         refine(v, f, eps, frozen, density_floor=fl)
     lr_irregularity(v, f)
+    from collar import plots, quality
+
+    quality.compile_kernels()  # the checks and the relief picture of every run
+    plots.compile_kernels()
     return time.perf_counter() - t
 
 

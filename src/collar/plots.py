@@ -296,3 +296,8 @@ def plot_relief(integrated: TriMesh, path: str | Path, **kw: object) -> None:
     import matplotlib.image
 
     matplotlib.image.imsave(path, relief_image(integrated, **kw))  # type: ignore[arg-type]
+
+
+def compile_kernels() -> None:
+    """Compile (or load from numba's cache) the relief rasteriser (see ``python -m collar.jit``)."""
+    _face_under_pixels(np.array([[[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]]), (0.0, 0.0, 1.0, 1.0), 4, 4)

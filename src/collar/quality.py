@@ -31,6 +31,7 @@ Indicators (:data:`INDICATORS`) measure quality; a failed one is a warning in th
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -1014,6 +1015,7 @@ def run_checks(
     rel_limit: float = 0.25,
     slope_limit_deg: float = 5.0,
     overlap: bool = True,
+    progress: Callable[[float], None] | None = None,
 ) -> list[dict[str, Any]]:
     """Run every check of docs/design.md §5 and return the list of result dicts (for ``report.json``).
 
@@ -1046,6 +1048,8 @@ def run_checks(
         Parameters of the near-border checks.
     overlap : bool
         Run the plan overlap check (cheap now; kept for callers that turn it off).
+    progress : callable, optional
+        Gets the fraction of the checks done (by their share of the cost) after each group.
 
     Cost: at 10⁶ HR collar vertices (1.75·10⁶ transition faces) ~6 s, ~0.5 s at 10⁵. The edge
     table of the integrated mesh is built once for the manifold, orientation and seam checks,
@@ -1054,20 +1058,25 @@ def run_checks(
     """
     txyz = np.asarray(transition_xyz, dtype=np.float64)
     tf = np.asarray(transition_faces, dtype=np.int64)
+    say = progress or (lambda f: None)
     out = _integrated_checks(integrated, lr, lr_keep_face, hr, hr_object_face, tol)
+    say(0.35)
     if outer_border_xy is not None:
         u_xyz, u_f = unsimplified if unsimplified is not None else (txyz, tf)
         out.append(check_transition_on_lr(u_xyz, u_f, lr, outer_border_xy, tol))
     else:
         out.append(_result("transition_on_lr", None, None, tol.height, note="no outer border given"))
+    say(0.45)
     out += _height_field_checks(txyz, tf, n_inner_borders, tol, overlap=overlap)
     out += [check_eps_bound(simplify_stats, eps_max), check_slivers(txyz, tf, tol, origin=origin, on_border=on_border)]
+    say(0.7)
     if d_n is not None:
         out += _blend_checks(txyz, tf, np.asarray(d_n, dtype=np.float64), hr, hr_object_face, lr, tol=tol, band=band,
                              rel_limit=rel_limit, slope_limit_deg=slope_limit_deg, simplified=bool(simplify_stats))
     else:
         for name in ("follows_hr_near_inner", "slope_follows_hr_near_inner", "follows_lr_near_outer", "density_grows_outward"):
             out.append(_result(name, None, None, None, note="no d_n given"))
+    say(1.0)
     return out
 
 
@@ -1110,3 +1119,14 @@ def _blend_checks(txyz: np.ndarray, tf: np.ndarray, d: np.ndarray, hr: TriMesh, 
         check_follows_lr(txyz, d, hr, hr_object_face, lr, **kw),
         check_density(txyz, tf, d, simplified=simplified),
     ]
+
+
+def compile_kernels() -> None:
+    """Compile (or load from numba's cache) the check kernels on a tiny mesh, with a run's
+    argument types (``python -m collar.jit`` calls it, so a first run pays no compile)."""
+    v = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 1.0], [1.0, 1.0, 0.5]])
+    f = np.array([[0, 1, 2], [1, 3, 2]], dtype=np.int64)
+    _EdgeTable(f)
+    _smallest_angles(v, f)
+    _plan_area(v, f, 0.0, 0.0)
+    _faces_near(v, f, v[:, :2])

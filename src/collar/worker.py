@@ -147,7 +147,7 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
         run = q.step_one(conn, run)  # step 1 in the database, under this worker's claim
         t0 = time.perf_counter()
         report("fetch", 0.0)
-        data = q.fetch_step_one(conn, run)
+        data = q.fetch_step_one(conn, run, progress=lambda f: report("fetch", f))
         inp = CollarInput(hr_xyz=data.hr_xyz, hr_id=data.hr_vertex_id, hr_z_low=data.hr_z_low,
                           lr_xyz=data.lr_xyz, lr_id=data.lr_vertex_id, lr_z_high=data.lr_z_high,
                           lr_faces=data.lr_faces, inner_loops=data.inner_loops, outer_loop=data.outer_loop)
@@ -161,7 +161,7 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
                               lr_ring=ring)
         report("check", 0.0)
         t = time.perf_counter()
-        checks = check_result(conn, run, result, data, hr_mesh=hr_mesh)
+        checks = check_result(conn, run, result, data, hr_mesh=hr_mesh, progress=lambda f: report("check", f))
         result.timings["check_s"] = time.perf_counter() - t
         result.timings["fetch_s"] = fetch_s
         report("write", 0.0)
@@ -172,7 +172,8 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
         invalid = invariant_error(checks)
         written = q.write_results(conn, run, worker, vertices=result.vertices, faces=result.faces,
                                   counts=result.counts, timings=result.timings, report=rep,
-                                  warnings=len(rep["warnings"]), invalid=invalid)
+                                  warnings=len(rep["warnings"]), invalid=invalid,
+                                  progress=lambda f: progress("write", f) if progress else None)
         if not written:
             log.info("run %s was cancelled or taken over; results discarded", run.run_id)
             return False
@@ -303,10 +304,13 @@ def _kill_group(proc: BaseProcess) -> None:
 
 
 def check_result(conn: psycopg.Connection, run: q.Run, result: TransitionResult, data: q.StepOneData, *,
-                 hr_mesh: TriMesh | None = None) -> list[dict]:
-    """The checks of docs/design.md §5 on the integrated model around the collar."""
+                 hr_mesh: TriMesh | None = None, progress: Callable[[float], None] | None = None) -> list[dict]:
+    """The checks of docs/design.md §5 on the integrated model around the collar (``progress``:
+    fraction done; the assembly around the collar is the first fifth)."""
+    say = progress or (lambda f: None)
     integrated, lr, lr_keep, hr, hr_object = assemble_integrated(conn, run, result.vertices, result.faces, lr_scope="local",
                                                                  hr_mesh=hr_mesh)
+    say(0.2)
     mesh = result.mesh
     # the outer border as step 2 realised it: the user's border with the crossings and the LR
     # vertices on it (a face under a crossing rounded 1e-10 off the border line is on its side)
@@ -320,6 +324,7 @@ def check_result(conn: psycopg.Connection, run: q.Run, result: TransitionResult,
         d_n=result.vertices["d_n"], unsimplified=result.unsimplified,
         simplify_stats=dict(result.simplify_stats) or None, eps_max=float(eps_max) if isinstance(eps_max, (int, float)) else None,
         origin=result.vertices["origin"], on_border=(mesh.on_outer_border | mesh.on_inner_border)[kept],
+        progress=lambda f: say(0.2 + 0.8 * f),
     )
 
 

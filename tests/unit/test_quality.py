@@ -445,3 +445,31 @@ def test_kendall_tau_matches_scipy() -> None:
             want = kendalltau(np.arange(n), y).statistic
             got = q.kendall_tau_b_vs_rank(y)
             assert (np.isnan(want) and np.isnan(got)) or got == want
+
+
+def test_run_checks_progress_advances_to_one(toy: Toy, model: TriMesh) -> None:
+    """The check step reports fractions done, rising, ending at 1 (the bar moves within it)."""
+    seen: list[float] = []
+    q.run_checks(model, lr=toy.lr, lr_keep_face=toy.lr_keep_face, hr=toy.hr, hr_object_face=toy.hr_object_face,
+                 transition_xyz=toy.xyz, transition_faces=toy.faces, n_inner_borders=1, outer_border_xy=toy.outer_xy,
+                 d_n=toy.d_n, progress=seen.append)
+    assert len(seen) >= 3 and seen == sorted(seen) and 0 < seen[0] < 1 and seen[-1] == 1.0
+
+
+def test_faces_near_is_a_superset_of_the_faces_under_the_points() -> None:
+    """The collar locator's pre-filter keeps every face a queried point lies in (its answers
+    are those of the full locator), and drops faces far from every point."""
+    from collar_testing.dem import grid_faces
+
+    n = 60
+    i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1))
+    v = np.c_[5e5 + i.ravel() * 0.5, 5e6 + j.ravel() * 0.5, np.zeros(i.size)]
+    f = grid_faces(n, n)
+    rng = np.random.default_rng(3)
+    pts = np.c_[5e5 + rng.uniform(2, 10, 200), 5e6 + rng.uniform(2, 10, 200)]
+    keep = q._faces_near(v, f, pts)
+    full = q.PlanLocator(v, f).find(pts)
+    assert keep[full].all()
+    assert keep.sum() < len(f) / 4
+    assert np.array_equal(q._collar_locator(TriMesh(v, f), np.zeros(len(f), bool), near=pts).z(pts),
+                          q.PlanLocator(v, f).z(pts))

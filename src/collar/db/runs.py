@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -203,19 +204,23 @@ class StepOneData:
     outer_loop: np.ndarray
 
 
-def fetch_step_one(conn: psycopg.Connection, run: Run) -> StepOneData:
+def fetch_step_one(conn: psycopg.Connection, run: Run, *, progress: Callable[[float], None] | None = None) -> StepOneData:
+    """What step 1 left for the worker (``progress``: fraction of the four reads done)."""
+    say = progress or (lambda f: None)
     hr = copy_out(conn, """
         SELECT h.vertex_id, p.x, p.y, p.z, h.z_low FROM model.run_hr_points h
           JOIN hr_model.points p ON p.model_id = %s AND p.vertex_id = h.vertex_id
          WHERE h.run_id = %s ORDER BY h.vertex_id""",
         [("id", "int4"), ("x", "float8"), ("y", "float8"), ("z", "float8"), ("z_low", "float8")],
         (run.hr_model_id, run.run_id))
+    say(0.6)  # the HR collar is most of the rows
     lr = copy_out(conn, """
         SELECT l.vertex_id, p.x, p.y, p.z, coalesce(l.z_high, 'NaN') FROM model.run_lr_points l
           JOIN lr_model.points p ON p.model_id = %s AND p.vertex_id = l.vertex_id
          WHERE l.run_id = %s ORDER BY l.vertex_id""",
         [("id", "int4"), ("x", "float8"), ("y", "float8"), ("z", "float8"), ("z_high", "float8")],
         (run.lr_model_id, run.run_id))
+    say(0.8)
     lf = copy_out(conn, """
         SELECT f.face_id, f.v1, f.v2, f.v3 FROM model.run_lr_faces s
           JOIN lr_model.faces f ON f.model_id = %s AND f.face_id = s.face_id
@@ -228,7 +233,9 @@ def fetch_step_one(conn: psycopg.Connection, run: Run) -> StepOneData:
         )
     hr_ids = hr["id"].astype(np.int64)
     lr_ids = lr["id"].astype(np.int64)
+    say(0.9)
     loops = fetch_loops(conn, run.hr_model_id, run.border_set)
+    say(1.0)
     def to_hr(ids: np.ndarray) -> np.ndarray:
         return np.searchsorted(hr_ids, ids)  # ids are sorted, all present
     faces = np.searchsorted(lr_ids, np.column_stack([lf["v1"], lf["v2"], lf["v3"]]).astype(np.int64))
@@ -295,11 +302,12 @@ def fetch_lr_arrays(conn: psycopg.Connection, run: Run, *, local: bool) -> tuple
 
 def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: dict[str, np.ndarray],
                   faces: np.ndarray, counts: dict, timings: dict, report: dict, warnings: int = 0,
-                  invalid: str | None = None) -> bool:
+                  invalid: str | None = None, progress: Callable[[float], None] | None = None) -> bool:
     """Write the transition surface and set the run done, in one transaction.
 
     Returns False (writing nothing) when the run was cancelled or taken over meanwhile.
     ``vertices`` holds (N,) arrays x, y, z, z_low, z_high, dz, d_n, lambda, eps, origin, source_vertex_id.
+    ``progress``: fraction written (rows sent, then the indexes and layers).
     ``warnings``: failed quality indicators (``model.runs.warnings``). ``invalid``: the message of a
     broken invariant — the rows are written for inspection, the run ends ``failed`` with it as
     ``error`` and no integrated view is created.
@@ -321,7 +329,8 @@ def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: 
         cols += [(k, "float8", vertices[k]) for k in ("x", "y", "z", "z_low", "z_high", "dz", "d_n", "lambda", "eps")]
         cols += [("origin", "int2", vertices["origin"]), ("source_vertex_id", "int4", vertices["source_vertex_id"]),
                  ("geom", "bytes", pointz_ewkb(xyz, run.srid))]
-        copy_in(conn, pts, cols)
+        say = progress or (lambda f: None)
+        copy_in(conn, pts, cols, progress=lambda f: say(0.3 * f))
         # NaN marks "undefined" in the arrays; the tables say NULL
         conn.execute(sql.SQL("UPDATE {} SET z_high = CASE WHEN z_high = 'NaN' THEN NULL ELSE z_high END, "
                              "dz = CASE WHEN dz = 'NaN' THEN NULL ELSE dz END, eps = CASE WHEN eps = 'NaN' THEN NULL ELSE eps END, "
@@ -331,10 +340,12 @@ def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: 
         corners = xyz.take(faces, axis=0)
         copy_in(conn, fcs, [("run_id", "int8", np.full(len(faces), rid)), ("face_id", "int4", np.arange(len(faces))),
                             ("v1", "int4", faces[:, 0]), ("v2", "int4", faces[:, 1]), ("v3", "int4", faces[:, 2]),
-                            ("geom", "bytes", trianglez_ewkb(corners, run.srid))])
+                            ("geom", "bytes", trianglez_ewkb(corners, run.srid))], progress=lambda f: say(0.3 + 0.4 * f))
         for table, key in ((pts, "vertex_id"), (fcs, "face_id")):
             conn.execute(sql.SQL("ALTER TABLE {} ADD PRIMARY KEY (run_id, {})").format(table, sql.Identifier(key)))
+        say(0.8)
         conn.execute(sql.SQL("CREATE INDEX ON {} USING gist (geom)").format(fcs))
+        say(0.9)
         attach_partition(conn, m, "transition_points", pts, rid)
         attach_partition(conn, m, "transition_faces", fcs, rid)
         if invalid is None:  # a broken invariant: the rows stay for inspection, no layer is published

@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from collar.errors import MeshError
+from collar.jit import njit
 from collar.mesh import ORIGIN_CROSSING, ORIGIN_HR, ORIGIN_LR, TriMesh
 
 __all__ = ["PART_COLOURS", "PART_HR", "PART_LR", "PART_TRANSITION", "Integration", "MeshArrays", "MeshLike", "integrate",
@@ -193,10 +194,9 @@ class Integration:
         """
         blocks: list[np.ndarray] = []
         lv = self.lr.vertices
+        lx, ly = np.ascontiguousarray(lv[:, 0]), np.ascontiguousarray(lv[:, 1])
         for f in _kept_chunks(self.lr.faces, self.keep_b):
-            x, y = lv[f, 0], lv[f, 1]
-            meets = ((x.max(axis=1) >= lo[0]) & (x.min(axis=1) <= hi[0]) & (y.max(axis=1) >= lo[1])
-                     & (y.min(axis=1) <= hi[1]))
+            meets = _boxes_meet(lx, ly, np.ascontiguousarray(f), float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
             blocks.append(self.map_b[f[meets]])
         blocks += [self.tmap[self.tf], *(self.map_a[f] for f in _kept_chunks(self.hr.faces, self.keep_a))]
         faces = np.concatenate([np.zeros((0, 3), np.int64), *blocks])
@@ -265,6 +265,17 @@ class Integration:
                 rec["part"] = code
                 rec["red"], rec["green"], rec["blue"] = PART_COLOURS[code]
                 fh.write(rec.tobytes())
+
+
+@njit(cache=True)
+def _boxes_meet(vx, vy, faces, x0, y0, x1, y1):  # pragma: no cover - compiled
+    """(m,) bool: faces whose plan box meets the box (x0, y0)..(x1, y1) (one pass, no (m, 3) gathers)."""
+    out = np.zeros(faces.shape[0], dtype=np.bool_)
+    for i in range(faces.shape[0]):
+        a, b, c = faces[i, 0], faces[i, 1], faces[i, 2]
+        out[i] = (max(vx[a], vx[b], vx[c]) >= x0 and min(vx[a], vx[b], vx[c]) <= x1
+                  and max(vy[a], vy[b], vy[c]) >= y0 and min(vy[a], vy[b], vy[c]) <= y1)
+    return out
 
 
 def plan_integration(
@@ -359,3 +370,10 @@ def _seam_map(lr: MeshLike, hr: MeshLike, map_b: np.ndarray, map_a: np.ndarray, 
             hint="the transition must keep HR z on the inner border and LR z on the boundary of R",
         )
     return tmap
+
+
+def compile_kernels() -> None:
+    """Compile (or load from numba's cache) the window selection for int32 and int64 faces (``python -m collar.jit``)."""
+    v = np.zeros(3)
+    for dtype in (np.int32, np.int64):
+        _boxes_meet(v, v, np.array([[0, 1, 2]], dtype=dtype), 0.0, 0.0, 1.0, 1.0)

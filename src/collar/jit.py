@@ -62,10 +62,11 @@ def compile_ahead() -> float:
         simplify(v, f, eps, frozen, density_floor=fl, method="removal")
         refine(v, f, eps, frozen, density_floor=fl)
     lr_irregularity(v, f)
-    from collar import plots, quality
+    from collar import integrate, plots, quality
 
-    quality.compile_kernels()  # the checks and the relief picture of every run
+    quality.compile_kernels()  # the checks and the pictures of every run
     plots.compile_kernels()
+    integrate.compile_kernels()
     return time.perf_counter() - t
 
 

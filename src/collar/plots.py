@@ -113,8 +113,13 @@ def plot_plan(integrated: TriMesh, path: str | Path, *, window: tuple[float, flo
     if len(drawn) < len(visible):
         corner = xy[faces[binned]]  # (k, 3, 2)
         centroid = corner.mean(axis=1)
-        samples = np.concatenate([centroid, *((2 * centroid + corner[:, i]) / 3 for i in range(3))])
-        image = _raster(samples, np.tile(rgb(binned), (4, 1)), lo, hi, fill_px=int(np.ceil(cut / pixel / 2)))
+        if len(binned) > 4 * _PIXELS[0] * _PIXELS[1]:  # several faces per pixel: their centroids fill it
+            samples, colours = centroid, rgb(binned)
+        else:
+            samples = np.concatenate([centroid, *((2 * centroid + corner[:, i]) / 3 for i in range(3))])
+            colours = np.tile(rgb(binned), (4, 1))
+        del corner
+        image = _raster(samples, colours, lo, hi, fill_px=int(np.ceil(cut / pixel / 2)))
         alpha = np.isfinite(image[..., :1]).astype(float)
         ax.imshow(np.nan_to_num(np.concatenate([image, alpha], axis=2)), origin="lower",
                   extent=(lo[0], hi[0], lo[1], hi[1]), interpolation="nearest", zorder=2)

@@ -278,3 +278,24 @@ def test_streamed_ply_is_the_assembled_mesh_byte_for_byte(toy: Toy, tmp_path, mo
     assert (tmp_path / "a.ply").read_bytes() == (tmp_path / "b.ply").read_bytes()
     back = read_ply(tmp_path / "b.ply")
     assert back.n_faces == toy.lr_keep_face.sum() + len(toy.faces) + toy.hr_object_face.sum()
+
+
+def test_window_mesh_keeps_the_collar_and_the_terrain_around_it(toy: Toy) -> None:
+    """The pictures' part of the model: every transition and HR face, and exactly the LR faces
+    whose plan box meets the window; coordinates those of the assembled model."""
+    from collar.integrate import PART_LR, PART_TRANSITION, plan_integration
+
+    plan = plan_integration(toy.lr, toy.lr_keep_face, toy.hr, toy.hr_object_face, toy.xyz, toy.faces, toy.origin,
+                            toy.source)
+    full = plan.mesh()
+    everything = plan.window_mesh(np.array([-1e12, -1e12]), np.array([1e12, 1e12]))
+    assert everything.n_faces == full.n_faces
+    assert np.array_equal(everything.vertices[everything.faces], full.vertices[full.faces])
+    lo, hi = np.array([X0 - 20.0, Y0 - 20.0]), np.array([X0 + 20.0, Y0 + 20.0])
+    near = plan.window_mesh(lo, hi)
+    part = near.face_data["part"]
+    assert (part == PART_TRANSITION).sum() == len(toy.faces) and (part == 2).sum() == toy.hr_object_face.sum()
+    tri = full.vertices[full.faces[full.face_data["part"] == PART_LR]]
+    meets = ((tri[:, :, 0].max(1) >= lo[0]) & (tri[:, :, 0].min(1) <= hi[0]) & (tri[:, :, 1].max(1) >= lo[1])
+             & (tri[:, :, 1].min(1) <= hi[1]))
+    assert 0 < (part == PART_LR).sum() == meets.sum() < len(tri)

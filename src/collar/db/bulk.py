@@ -67,7 +67,7 @@ _NULLS = "fetch needs NULL-free fixed-width columns: column {} has NULLs (coales
 
 
 def copy_out(conn: psycopg.Connection, query: sql.Composable | str, cols: list[tuple[str, str]],
-             params: tuple | dict | None = None) -> np.ndarray:
+             params: tuple | dict | None = None, *, key: str | None = None) -> np.ndarray:
     """Rows of ``query`` (fixed-width, NULL-free numeric columns, in its order) as a structured array.
 
     The server packs each column into one bytea (``string_agg`` of its binary send form over the
@@ -79,16 +79,22 @@ def copy_out(conn: psycopg.Connection, query: sql.Composable | str, cols: list[t
     ``work_mem``): fetch grew 11.1x from 100 k to 1 M collar vertices against COPY's 5.7x.
     Results over :data:`PACKED_MAX_ROWS` rows come through the COPY stream instead
     (:func:`copy_out_stream`), so no value nears PostgreSQL's 1 GB limit.
+
+    ``key``: a column of the result whose values ascend in the query's order (its ORDER BY
+    column, unique); the order is then restored from it and no ordinal is numbered (the
+    window that numbers 10 M rows costs ~2 s of the server's time).
     """
     q = sql.SQL(query) if isinstance(query, str) else query
     names = [f"c{i}" for i in range(len(cols))]
     aggs = [sql.SQL("string_agg({}(q.{}), ''::bytea)").format(sql.SQL(_SEND[kind]), sql.Identifier(n))
             for n, (_, kind) in zip(names, cols)]
     nulls = [sql.SQL("count(*) FILTER (WHERE q.{} IS NULL)").format(sql.Identifier(n)) for n in names]
+    ordinal = sql.SQL("''::bytea" if key else "string_agg(int8send(q.__ord), ''::bytea)")
+    numbered = sql.SQL("" if key else ", row_number() OVER () AS __ord")
     packed = sql.SQL(
-        "SELECT count(*), string_agg(int8send(q.__ord), ''::bytea), {aggs}, {nulls} "
-        "FROM (SELECT s.*, row_number() OVER () AS __ord FROM ({query}) AS s({names}) LIMIT {cap}) q").format(
-        aggs=sql.SQL(", ").join(aggs), nulls=sql.SQL(", ").join(nulls), query=q,
+        "SELECT count(*), {ordinal}, {aggs}, {nulls} "
+        "FROM (SELECT s.*{numbered} FROM ({query}) AS s({names}) LIMIT {cap}) q").format(
+        ordinal=ordinal, numbered=numbered, aggs=sql.SQL(", ").join(aggs), nulls=sql.SQL(", ").join(nulls), query=q,
         names=sql.SQL(", ").join(map(sql.Identifier, names)), cap=sql.Literal(PACKED_MAX_ROWS + 1))
     row = conn.cursor(binary=True).execute(packed, params).fetchone()
     assert row is not None  # a plain aggregate returns one row
@@ -103,7 +109,7 @@ def copy_out(conn: psycopg.Connection, query: sql.Composable | str, cols: list[t
         return out
     for i, (name, kind) in enumerate(cols):
         out[name] = np.frombuffer(row[2 + i], _BIG_ENDIAN[kind])
-    ords = np.frombuffer(row[1], ">i8")
+    ords = out[key] if key else np.frombuffer(row[1], ">i8")
     if not (np.diff(ords) > 0).all():
         out = out[np.argsort(ords, kind="stable")]
     return out

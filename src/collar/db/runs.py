@@ -212,20 +212,20 @@ def fetch_step_one(conn: psycopg.Connection, run: Run, *, progress: Callable[[fl
           JOIN hr_model.points p ON p.model_id = %s AND p.vertex_id = h.vertex_id
          WHERE h.run_id = %s ORDER BY h.vertex_id""",
         [("id", "int4"), ("x", "float8"), ("y", "float8"), ("z", "float8"), ("z_low", "float8")],
-        (run.hr_model_id, run.run_id))
+        (run.hr_model_id, run.run_id), key="id")
     say(0.6)  # the HR collar is most of the rows
     lr = copy_out(conn, """
         SELECT l.vertex_id, p.x, p.y, p.z, coalesce(l.z_high, 'NaN') FROM model.run_lr_points l
           JOIN lr_model.points p ON p.model_id = %s AND p.vertex_id = l.vertex_id
          WHERE l.run_id = %s ORDER BY l.vertex_id""",
         [("id", "int4"), ("x", "float8"), ("y", "float8"), ("z", "float8"), ("z_high", "float8")],
-        (run.lr_model_id, run.run_id))
+        (run.lr_model_id, run.run_id), key="id")
     say(0.8)
     lf = copy_out(conn, """
         SELECT f.face_id, f.v1, f.v2, f.v3 FROM model.run_lr_faces s
           JOIN lr_model.faces f ON f.model_id = %s AND f.face_id = s.face_id
          WHERE s.run_id = %s AND s.zone = 'C' ORDER BY s.face_id""",
-        [("id", "int4"), ("v1", "int4"), ("v2", "int4"), ("v3", "int4")], (run.lr_model_id, run.run_id))
+        [("id", "int4"), ("v1", "int4"), ("v2", "int4"), ("v3", "int4")], (run.lr_model_id, run.run_id), key="id")
     if not len(hr) or not len(lf):
         raise InputError(
             f"step 1 of run {run.run_id} left {len(hr)} HR collar vertices and {len(lf)} LR faces",
@@ -281,20 +281,22 @@ def fetch_lr_arrays(conn: psycopg.Connection, run: Run, *, local: bool) -> tuple
     fc = copy_out(conn, f"SELECT f.face_id, f.v1, f.v2, f.v3 FROM lr_model.faces f WHERE f.model_id = %(lr)s {where} "
                         "AND model._alive(f.born, f.died, %(v)s) ORDER BY f.face_id",
                   [("id", "int4"), ("v1", "int4"), ("v2", "int4"), ("v3", "int4")],
-                  {"lr": run.lr_model_id, "run": run.run_id, "v": version})
+                  {"lr": run.lr_model_id, "run": run.run_id, "v": version}, key="id")
     cols = [("id", "int4"), ("x", "float8"), ("y", "float8"), ("z", "float8")]
     if local:
         vids = np.unique(np.concatenate([fc["v1"], fc["v2"], fc["v3"]]))
         pts = copy_out(conn, "SELECT p.vertex_id, x, y, z FROM lr_model.points p WHERE model_id = %(lr)s "
                              "AND vertex_id = ANY(%(ids)s) ORDER BY p.vertex_id", cols,
-                       {"lr": run.lr_model_id, "ids": vids.astype(np.int32).tolist()})
+                       {"lr": run.lr_model_id, "ids": vids.astype(np.int32).tolist()}, key="id")
     else:  # the vertices of the run's terrain version only (later versions add points)
         pts = copy_out(conn, "SELECT p.vertex_id, x, y, z FROM lr_model.points p WHERE model_id = %(lr)s "
-                             "AND born <= %(v)s ORDER BY p.vertex_id", cols, {"lr": run.lr_model_id, "v": version})
+                             "AND born <= %(v)s ORDER BY p.vertex_id", cols, {"lr": run.lr_model_id, "v": version},
+                       key="id")
         vids = pts["id"]
     faces = np.empty((len(fc), 3), dtype=np.int32)
+    dense = len(vids) == 0 or (int(vids[0]) == 0 and int(vids[-1]) == len(vids) - 1)  # ids are the indices
     for k, c in enumerate(("v1", "v2", "v3")):
-        faces[:, k] = np.searchsorted(vids, fc[c])
+        faces[:, k] = fc[c] if dense else np.searchsorted(vids, fc[c])
     xyz = np.column_stack([pts["x"], pts["y"], pts["z"]])
     del pts
     return MeshArrays(xyz, faces), vids.astype(np.int64), fc["id"].astype(np.int64)

@@ -24,6 +24,7 @@ from collar.errors import CollarError, InputError, RunFailedError
 from collar.integrate import Integration
 from collar.mesh import TriMesh
 from collar.names import check_name
+from collar.plots import view_window
 from collar.ply import read_ply, write_ply
 from collar.report_html import write_report_html
 from collar.tolerance import DEFAULT, Tolerance
@@ -133,14 +134,16 @@ def one_shot(*, hr_file: Path, lr_file: Path | None, borders_file: Path | AutoBo
     vertices, faces = (result.vertices, result.faces) if result is not None else fetch_transition(conn, run_id)
     del result
     plan = _export(conn, row, job.out_dir, vertices, faces, hr=hr, lr=lr)
-    del hr, lr
     timings["export_s"] = time.perf_counter() - t
     t = time.perf_counter()
-    pictures = _pictures(job.out_dir, plan, vertices, faces)
+    near = plan.window_mesh(*view_window(plan))  # then the terrain and the HR scan can go
+    counts = _part_counts(plan)
+    del hr, lr, plan
+    pictures = _pictures(job.out_dir, near, vertices, faces)
     timings["pictures_s"] = time.perf_counter() - t
     timings["total_s"] = time.perf_counter() - t_start
-    report = _write_report(conn, job, row, plan, timings, pictures)
-    return _summary(report, row, run_id, len(faces), len(vertices["x"]), plan.n_faces, job, apply)
+    report = _write_report(conn, job, row, counts, timings, pictures)
+    return _summary(report, row, run_id, len(faces), len(vertices["x"]), counts["faces"], job, apply)
 
 
 def _check_job(hr_file: Path, lr_file: Path | None, borders_file: Path | AutoBorders, out_dir: Path, hr_name: str | None,
@@ -236,10 +239,10 @@ def _export(conn, row: dict, out_dir: Path, vertices: dict, faces, *, hr: TriMes
     return plan
 
 
-def _write_report(conn, job: _Job, row: dict, plan: Integration, timings: dict[str, float], pictures: dict) -> dict:
+def _write_report(conn, job: _Job, row: dict, counts: dict[str, int], timings: dict[str, float], pictures: dict) -> dict:
     """report.json and report.html next to the PLYs."""
     report = dict(row["report"] or {})
-    report["integrated"] = _part_counts(plan)
+    report["integrated"] = counts
     report["layers"] = run_layer_names(conn, row["run_id"])
     report["command_timings"] = timings
     report["files"] = {"transition": "transition.ply", "integrated": "integrated.ply", **pictures}
@@ -264,19 +267,18 @@ def _summary(report: dict, row: dict, run_id: int, n_faces: int, n_vertices: int
             + f"; wrote {job.out_dir}/")
 
 
-def _pictures(out_dir: Path, plan: Integration, vertices: dict, faces) -> dict[str, str]:
+def _pictures(out_dir: Path, near: TriMesh, vertices: dict, faces) -> dict[str, str]:
     """Plan view, relief, d_n map and density plot next to the PLYs (names relative to out_dir).
 
-    The two views of the integrated model are drawn from the part of it around the collar
-    (:meth:`Integration.window_mesh`): they show the transition and the HR object plus a
-    margin, and a 10 M-face terrain is not assembled for them.
+    The two views of the integrated model are drawn from ``near``, the part of it around the
+    collar (:meth:`Integration.window_mesh`): they show the transition and the HR object plus
+    a margin, and a 10 M-face terrain is not assembled for them.
     """
     import numpy as np
 
-    from collar.plots import plot_d_n, plot_density, plot_plan, plot_relief, view_window
+    from collar.plots import plot_d_n, plot_density, plot_plan, plot_relief
 
     xyz = np.column_stack([vertices["x"], vertices["y"], vertices["z"]])
-    near = plan.window_mesh(*view_window(plan))
     plot_plan(near, out_dir / "view.png")
     plot_d_n(xyz, faces, vertices["d_n"], out_dir / "d_n.png")
     plot_density(xyz, faces, vertices["d_n"], out_dir / "density.png")

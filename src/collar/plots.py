@@ -204,8 +204,7 @@ def relief_image(integrated: TriMesh, *, width: int = 900, exaggeration: float =
     # faces with a corner in the window, from one flag per vertex (no (m, 3, 3) gather of all faces)
     in_window = ((v[:, :2] >= lo) & (v[:, :2] <= hi)).all(axis=1)
     kept = np.flatnonzero(in_window[faces].any(axis=1))
-    tri = v[faces[kept]]
-    if len(tri) == 0:  # nothing in view: all gap
+    if len(kept) == 0:  # nothing in view: all gap
         h = max(int(round((hi[1] - lo[1]) / ((hi[0] - lo[0]) / width))), 1)
         return np.broadcast_to(np.array(RELIEF_GAP_RGB, np.uint8), (h, width, 3)).copy()
     pixel = (hi[0] - lo[0]) / width
@@ -213,11 +212,11 @@ def relief_image(integrated: TriMesh, *, width: int = 900, exaggeration: float =
     xs = lo[0] + (np.arange(width) + 0.5) * pixel
     ys = hi[1] - (np.arange(height) + 0.5) * pixel  # row 0 at the top (north)
     gx, gy = np.meshgrid(xs, ys)
-    found = _face_under_pixels(tri[:, :, :2], (lo[0], lo[1], hi[0], lo[1] + height * pixel), width, height)
+    found = _face_under_pixels(v[:, :2], faces[kept], (lo[0], lo[1], hi[0], lo[1] + height * pixel), width, height)
     hit = found >= 0
     f = np.where(hit, found, 0)
-    # the plane of each pixel's face, z = a x + b y + c (only the faces seen, not all of them)
-    t = tri[f]
+    # the plane of each pixel's face, z = a x + b y + c (only the faces seen: no (m, 3, 3) gather of all)
+    t = v[faces[kept[f]]]
     e1, e2 = t[..., 1, :] - t[..., 0, :], t[..., 2, :] - t[..., 0, :]
     nx = e1[..., 1] * e2[..., 2] - e1[..., 2] * e2[..., 1]
     ny = e1[..., 2] * e2[..., 0] - e1[..., 0] * e2[..., 2]
@@ -241,7 +240,7 @@ def relief_image(integrated: TriMesh, *, width: int = 900, exaggeration: float =
     return img.astype(np.uint8)
 
 
-def _face_under_pixels(tri_xy: np.ndarray, window: tuple[float, float, float, float], width: int,
+def _face_under_pixels(xy: np.ndarray, faces: np.ndarray, window: tuple[float, float, float, float], width: int,
                        height: int) -> np.ndarray:
     """Index of the face covering each pixel centre (-1: none), (height, width) int64, row 0 north.
 
@@ -254,18 +253,18 @@ def _face_under_pixels(tri_xy: np.ndarray, window: tuple[float, float, float, fl
     """
     out = np.full((height, width), -1, dtype=np.int64)
     pixel = (window[2] - window[0]) / width
-    tri = np.ascontiguousarray(tri_xy, dtype=np.float64)
-    _fill_faces(tri, float(window[0]), float(window[3]), float(pixel), out)
+    _fill_faces(np.ascontiguousarray(xy[:, 0], dtype=np.float64), np.ascontiguousarray(xy[:, 1], dtype=np.float64),
+                np.ascontiguousarray(faces, dtype=np.int64), float(window[0]), float(window[3]), float(pixel), out)
     return out
 
 
 @njit(cache=True)
-def _fill_faces(tri, x0, y_top, pixel, out):  # pragma: no cover - compiled
+def _fill_faces(vx, vy, faces, x0, y_top, pixel, out):  # pragma: no cover - compiled
     h, w = out.shape
-    for f in range(tri.shape[0]):
-        ax, ay = tri[f, 0, 0], tri[f, 0, 1]
-        bx, by = tri[f, 1, 0], tri[f, 1, 1]
-        cx, cy = tri[f, 2, 0], tri[f, 2, 1]
+    for f in range(faces.shape[0]):
+        ax, ay = vx[faces[f, 0]], vy[faces[f, 0]]
+        bx, by = vx[faces[f, 1]], vy[faces[f, 1]]
+        cx, cy = vx[faces[f, 2]], vy[faces[f, 2]]
         area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
         if area == 0.0:
             continue
@@ -305,4 +304,4 @@ def plot_relief(integrated: TriMesh, path: str | Path, **kw: object) -> None:
 
 def compile_kernels() -> None:
     """Compile (or load from numba's cache) the relief rasteriser (see ``python -m collar.jit``)."""
-    _face_under_pixels(np.array([[[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]]), (0.0, 0.0, 1.0, 1.0), 4, 4)
+    _face_under_pixels(np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]), np.array([[0, 1, 2]]), (0.0, 0.0, 1.0, 1.0), 4, 4)

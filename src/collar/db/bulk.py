@@ -9,7 +9,7 @@ import numpy as np
 import psycopg
 from psycopg import sql
 
-from collar.db.geometry import COPY_HEADER, COPY_TRAILER, copy_rows
+from collar.db.geometry import COPY_HEADER, COPY_TRAILER, copy_row_array
 
 
 def new_partition(conn: psycopg.Connection, s: sql.Identifier, parent: str, suffix: str, key: str, value: int) -> sql.Composed:
@@ -30,7 +30,7 @@ def attach_partition(conn: psycopg.Connection, s: sql.Identifier, parent: str, t
 
 def copy_in(conn: psycopg.Connection, table: sql.Composable, cols: list[tuple[str, str, Any]], chunk: int = 500_000,
             progress: Callable[[float], None] | None = None) -> None:
-    """Binary COPY of column arrays (see :func:`collar.db.geometry.copy_rows`) into ``table``.
+    """Binary COPY of column arrays (see :func:`collar.db.geometry.copy_row_array`) into ``table``.
 
     ``progress`` gets the fraction of rows sent after each chunk. A column may be given as a
     function of (start, stop) returning that slice, so derived columns (EWKB geometries, triangle
@@ -40,17 +40,15 @@ def copy_in(conn: psycopg.Connection, table: sql.Composable, cols: list[tuple[st
     n = next(len(v) for _, _, v in cols if not callable(v))
     with conn.cursor().copy(sql.SQL("COPY {} ({}) FROM STDIN (FORMAT binary)").format(table, names)) as cp:
         # one COPY, fed in chunks so peak memory stays bounded for national-scale meshes
+        cp.write(COPY_HEADER)
         for start in range(0, max(n, 1), chunk):
             stop = min(start + chunk, n)
-            body = copy_rows([(c, k, v(start, stop) if callable(v) else v[start:stop]) for c, k, v in cols])
-            if start:
-                body = body[len(COPY_HEADER):]  # header only once
-            if stop < n:
-                body = body[:-2]  # trailer only once
-            cp.write(body)
-            del body
+            rows = copy_row_array([(c, k, v(start, stop) if callable(v) else v[start:stop]) for c, k, v in cols])
+            cp.write(rows.view(np.uint8).data)  # the rows as laid out, no bytes copy of them
+            del rows
             if progress:
                 progress(stop / n if n else 1.0)
+        cp.write(COPY_TRAILER)
 
 
 #: rows fetched packed (one bytea per column, see :func:`copy_out`); a result with more comes
@@ -96,8 +94,10 @@ def copy_out(conn: psycopg.Connection, query: sql.Composable | str, cols: list[t
         "FROM (SELECT s.*{numbered} FROM ({query}) AS s({names}) LIMIT {cap}) q").format(
         ordinal=ordinal, numbered=numbered, aggs=sql.SQL(", ").join(aggs), nulls=sql.SQL(", ").join(nulls), query=q,
         names=sql.SQL(", ").join(map(sql.Identifier, names)), cap=sql.Literal(PACKED_MAX_ROWS + 1))
-    row = conn.cursor(binary=True).execute(packed, params).fetchone()
-    assert row is not None  # a plain aggregate returns one row
+    got = conn.cursor(binary=True).execute(packed, params).fetchone()
+    assert got is not None  # a plain aggregate returns one row
+    row = list(got)  # each packed column is dropped once parsed: never all of them twice
+    del got
     n, k = int(row[0]), len(cols)
     if n > PACKED_MAX_ROWS:
         return copy_out_stream(conn, q, cols, params)
@@ -109,6 +109,7 @@ def copy_out(conn: psycopg.Connection, query: sql.Composable | str, cols: list[t
         return out
     for i, (name, kind) in enumerate(cols):
         out[name] = np.frombuffer(row[2 + i], _BIG_ENDIAN[kind])
+        row[2 + i] = None
     ords = out[key] if key else np.frombuffer(row[1], ">i8")
     if not (np.diff(ords) > 0).all():
         out = out[np.argsort(ords, kind="stable")]

@@ -55,6 +55,12 @@ def copy_rows(columns: list[tuple[str, str, np.ndarray]]) -> bytes:
     ``columns`` holds ``(name, kind, values)`` where kind is int2/int4/int8/float4/float8 or
     ``bytes`` (values an (n,) fixed-size void array, e.g. from :func:`pointz_ewkb`). No NULLs.
     """
+    return COPY_HEADER + copy_row_array(columns).tobytes() + COPY_TRAILER
+
+
+def copy_row_array(columns: list[tuple[str, str, np.ndarray]]) -> np.ndarray:
+    """The rows of :func:`copy_rows` as a structured array laid out as the wire wants them
+    (written as they are, without the header/trailer copies of the whole body)."""
     n = len(columns[0][2])
     fields: list[tuple] = [("nfields", ">i2")]
     for name, kind, values in columns:
@@ -66,7 +72,7 @@ def copy_rows(columns: list[tuple[str, str, np.ndarray]]) -> bytes:
     for name, _kind, values in columns:
         rows[f"{name}__len"] = rows.dtype[name].itemsize
         rows[name] = values
-    return COPY_HEADER + rows.tobytes() + COPY_TRAILER
+    return rows
 
 
 def parse_copy(data: bytes, columns: list[tuple[str, str]]) -> np.ndarray:

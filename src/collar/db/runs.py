@@ -339,10 +339,11 @@ def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: 
                              "source_vertex_id = NULLIF(source_vertex_id, -1) "
                              "WHERE z_high = 'NaN' OR dz = 'NaN' OR eps = 'NaN' OR source_vertex_id = -1").format(pts))
         fcs = new_partition(conn, m, "transition_faces", f"r{rid}", "run_id", rid)
-        corners = xyz.take(faces, axis=0)
+        # the EWKB triangles per COPY chunk (1.75 M of them are 0.2 GB, their corners 0.13 GB more)
         copy_in(conn, fcs, [("run_id", "int8", np.full(len(faces), rid)), ("face_id", "int4", np.arange(len(faces))),
                             ("v1", "int4", faces[:, 0]), ("v2", "int4", faces[:, 1]), ("v3", "int4", faces[:, 2]),
-                            ("geom", "bytes", trianglez_ewkb(corners, run.srid))], progress=lambda f: say(0.3 + 0.4 * f))
+                            ("geom", "bytes", lambda a, b: trianglez_ewkb(xyz.take(faces[a:b], axis=0), run.srid))],
+                progress=lambda f: say(0.3 + 0.4 * f))
         for table, key in ((pts, "vertex_id"), (fcs, "face_id")):
             conn.execute(sql.SQL("ALTER TABLE {} ADD PRIMARY KEY (run_id, {})").format(table, sql.Identifier(key)))
         say(0.8)

@@ -19,11 +19,13 @@ from __future__ import annotations
 
 import logging
 import os
+import pickle
 import socket
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
 from multiprocessing.process import BaseProcess
 from pathlib import Path
 
@@ -231,7 +233,7 @@ def run_isolated(fn: Callable, *args: object, progress: Progress, **kwargs: obje
         _die_with_parent(parent)
         try:
             res = fn(*args, progress=lambda step, frac: send.send(("progress", step, frac)), **kwargs)
-            send.send(("result", res))
+            _send_result(send, res)
         except BaseException as exc:
             send.send(("error", exc))
         finally:
@@ -260,7 +262,7 @@ def run_isolated(fn: Callable, *args: object, progress: Progress, **kwargs: obje
                 last = (msg[1], msg[2])
                 progress(*last)
             elif msg[0] == "result":
-                return msg[1]
+                return _receive_result(recv, msg[1], msg[2])
             else:
                 raise msg[1]
     finally:
@@ -268,6 +270,31 @@ def run_isolated(fn: Callable, *args: object, progress: Progress, **kwargs: obje
             _kill_group(proc)
         proc.join()
         recv.close()
+
+
+def _send_result(send: Connection, res: object) -> None:
+    """Send the result with its arrays out of band (pickle protocol 5): each array's bytes go
+    through the pipe as they are, so neither side holds a pickled copy of all of them beside
+    the arrays (at 1 M collar vertices the result is ~0.3 GB)."""
+    buffers: list[pickle.PickleBuffer] = []
+    head = pickle.dumps(res, protocol=5, buffer_callback=buffers.append)
+    raws = [b.raw() for b in buffers]
+    send.send(("result", head, [r.nbytes for r in raws]))
+    for r in raws:
+        send.send_bytes(r)
+
+
+def _receive_result(recv: Connection, head: bytes, sizes: list[int]) -> object:
+    """The other end of :func:`_send_result`: each array is received into its own writable buffer."""
+    buffers = []
+    for n in sizes:
+        buf = bytearray(n)
+        if n:
+            recv.recv_bytes_into(buf)
+        else:
+            recv.recv_bytes()
+        buffers.append(buf)
+    return pickle.loads(head, buffers=buffers)
 
 
 def _die_with_parent(parent: int) -> None:

@@ -279,7 +279,7 @@ def fetch_lr_arrays(conn: psycopg.Connection, run: Run, *, local: bool) -> tuple
     # the version once, not per row (a 10 M-face terrain)
     version = scalar(conn, "SELECT coalesce(%s, model._newest_version(%s))", (run.lr_version, run.lr_model_id))
     fc = copy_out(conn, f"SELECT f.face_id, f.v1, f.v2, f.v3 FROM lr_model.faces f WHERE f.model_id = %(lr)s {where} "
-                        "AND model._alive(f.born, f.died, %(v)s) ORDER BY f.face_id",
+                        "AND model._alive(f.born, f.died, %(v)s)",  # order restored from face_id: no index walk
                   [("id", "int4"), ("v1", "int4"), ("v2", "int4"), ("v3", "int4")],
                   {"lr": run.lr_model_id, "run": run.run_id, "v": version}, key="id")
     cols = [("id", "int4"), ("x", "float8"), ("y", "float8"), ("z", "float8")]
@@ -290,8 +290,7 @@ def fetch_lr_arrays(conn: psycopg.Connection, run: Run, *, local: bool) -> tuple
                        {"lr": run.lr_model_id, "ids": vids.astype(np.int32).tolist()}, key="id")
     else:  # the vertices of the run's terrain version only (later versions add points)
         pts = copy_out(conn, "SELECT p.vertex_id, x, y, z FROM lr_model.points p WHERE model_id = %(lr)s "
-                             "AND born <= %(v)s ORDER BY p.vertex_id", cols, {"lr": run.lr_model_id, "v": version},
-                       key="id")
+                             "AND born <= %(v)s", cols, {"lr": run.lr_model_id, "v": version}, key="id")
         vids = pts["id"]
     faces = np.empty((len(fc), 3), dtype=np.int32)
     dense = len(vids) == 0 or (int(vids[0]) == 0 and int(vids[-1]) == len(vids) - 1)  # ids are the indices

@@ -74,6 +74,9 @@ __all__ = [
     "check_follows_lr",
     "check_density",
     "run_checks",
+    "collar_locator",
+    "faces_near",
+    "compile_kernels",
 ]
 
 
@@ -758,18 +761,18 @@ def check_euler(transition_faces: np.ndarray, n_inner_borders: int, *, edges: _E
 # --------------------------------------------------------------------------------------------
 
 
-def _collar_locator(hr: TriMesh, hr_object_face: np.ndarray, near: np.ndarray | None = None) -> PlanLocator:
+def collar_locator(hr: TriMesh, hr_object_face: np.ndarray, near: np.ndarray | None = None) -> PlanLocator:
     """The HR collar's locator; with ``near``, built from the collar faces whose plan box meets a
     grid cell holding a point of ``near`` only (a superset of the faces under those points, so
     the answers for them are unchanged): 2 M collar faces are ~10 s of locator set-up under
     load, the faces near the two border bands a fraction of it."""
     faces = hr.faces[~np.asarray(hr_object_face, dtype=bool)]
     if near is not None and len(near) and len(faces):
-        faces = faces[_faces_near(hr.vertices, faces, np.asarray(near, dtype=np.float64).reshape(-1, 2))]
+        faces = faces[faces_near(hr.vertices, faces, np.asarray(near, dtype=np.float64).reshape(-1, 2))]
     return PlanLocator(hr.vertices, faces, near=near)
 
 
-def _faces_near(vertices: np.ndarray, faces: np.ndarray, pts: np.ndarray, cells: int = 1024) -> NDArray[np.bool_]:
+def faces_near(vertices: np.ndarray, faces: np.ndarray, pts: np.ndarray, cells: int = 1024) -> NDArray[np.bool_]:
     """(m,) bool: faces whose plan box meets a cell (of a ``cells``-wide grid over ``pts``) holding a point."""
     pts = pts[np.isfinite(pts).all(axis=1)]
     if len(pts) == 0:
@@ -832,7 +835,7 @@ def check_follows_hr(
     sel = d >= 1 - band
     if not sel.any():
         return _result("follows_hr_near_inner", None, None, rel_limit, note="no vertex with d_n >= 1 - band")
-    hl = hr_locator or _collar_locator(hr, hr_object_face)
+    hl = hr_locator or collar_locator(hr, hr_object_face)
     ll = lr_locator or PlanLocator(lr.vertices, lr.faces)
     p = v[sel]
     zh, zl = hl.z(p[:, :2]), ll.z(p[:, :2])
@@ -871,7 +874,7 @@ def check_slope_follows_hr(
     sel = (d[f] >= 1 - band).all(axis=1)
     if not sel.any():
         return _result("slope_follows_hr_near_inner", None, None, limit_deg, note="no face with d_n >= 1 - band")
-    hl = hr_locator or _collar_locator(hr, hr_object_face)
+    hl = hr_locator or collar_locator(hr, hr_object_face)
     fs = f[sel]
     used, local = np.unique(fs, return_inverse=True)
     vh = v[used].copy()
@@ -913,7 +916,7 @@ def check_follows_lr(
     sel = (d > 0) & (d <= band)
     if not sel.any():
         return _result("follows_lr_near_outer", None, None, rel_limit, note="no vertex with 0 < d_n <= band")
-    hl = hr_locator or _collar_locator(hr, hr_object_face)
+    hl = hr_locator or collar_locator(hr, hr_object_face)
     ll = lr_locator or PlanLocator(lr.vertices, lr.faces)
     p = v[sel]
     zh, zl = hl.z(p[:, :2]), ll.z(p[:, :2])
@@ -1061,21 +1064,13 @@ def run_checks(
     say = progress or (lambda f: None)
     out = _integrated_checks(integrated, lr, lr_keep_face, hr, hr_object_face, tol)
     say(0.35)
-    if outer_border_xy is not None:
-        u_xyz, u_f = unsimplified if unsimplified is not None else (txyz, tf)
-        out.append(check_transition_on_lr(u_xyz, u_f, lr, outer_border_xy, tol))
-    else:
-        out.append(_result("transition_on_lr", None, None, tol.height, note="no outer border given"))
+    out.append(_outside_check(txyz, tf, lr, outer_border_xy, unsimplified, tol))
     say(0.45)
     out += _height_field_checks(txyz, tf, n_inner_borders, tol, overlap=overlap)
     out += [check_eps_bound(simplify_stats, eps_max), check_slivers(txyz, tf, tol, origin=origin, on_border=on_border)]
     say(0.7)
-    if d_n is not None:
-        out += _blend_checks(txyz, tf, np.asarray(d_n, dtype=np.float64), hr, hr_object_face, lr, tol=tol, band=band,
-                             rel_limit=rel_limit, slope_limit_deg=slope_limit_deg, simplified=bool(simplify_stats))
-    else:
-        for name in ("follows_hr_near_inner", "slope_follows_hr_near_inner", "follows_lr_near_outer", "density_grows_outward"):
-            out.append(_result(name, None, None, None, note="no d_n given"))
+    out += _blend_checks(txyz, tf, d_n, hr, hr_object_face, lr, tol=tol, band=band, rel_limit=rel_limit,
+                         slope_limit_deg=slope_limit_deg, simplified=bool(simplify_stats))
     say(1.0)
     return out
 
@@ -1104,13 +1099,26 @@ def _height_field_checks(txyz: np.ndarray, tf: np.ndarray, n_inner_borders: int,
     return out
 
 
-def _blend_checks(txyz: np.ndarray, tf: np.ndarray, d: np.ndarray, hr: TriMesh, hr_object_face: np.ndarray, lr: TriMesh,
-                  *, tol: Tolerance, band: float, rel_limit: float, slope_limit_deg: float,
+def _outside_check(txyz: np.ndarray, tf: np.ndarray, lr: TriMesh, outer_border_xy: np.ndarray | None,
+                   unsimplified: tuple[np.ndarray, np.ndarray] | None, tol: Tolerance) -> dict[str, Any]:
+    """``transition_on_lr`` on the unsimplified surface (not run without an outer border)."""
+    if outer_border_xy is None:
+        return _result("transition_on_lr", None, None, tol.height, note="no outer border given")
+    u_xyz, u_f = unsimplified if unsimplified is not None else (txyz, tf)
+    return check_transition_on_lr(u_xyz, u_f, lr, outer_border_xy, tol)
+
+
+def _blend_checks(txyz: np.ndarray, tf: np.ndarray, d_n: np.ndarray | None, hr: TriMesh, hr_object_face: np.ndarray,
+                  lr: TriMesh, *, tol: Tolerance, band: float, rel_limit: float, slope_limit_deg: float,
                   simplified: bool) -> list[dict[str, Any]]:
-    """The surface near the borders follows HR / LR; density grows outward."""
+    """The surface near the borders follows HR / LR; density grows outward (not run without d_n)."""
+    if d_n is None:
+        return [_result(name, None, None, None, note="no d_n given") for name in
+                ("follows_hr_near_inner", "slope_follows_hr_near_inner", "follows_lr_near_outer", "density_grows_outward")]
+    d = np.asarray(d_n, dtype=np.float64)
     # the HR collar is only ever asked for near the borders: locate in the faces there
     queried = txyz[(d >= 1 - band) | ((d > 0) & (d <= band)), :2]
-    hr_loc = _collar_locator(hr, hr_object_face, near=queried)
+    hr_loc = collar_locator(hr, hr_object_face, near=queried)
     lr_loc = PlanLocator(lr.vertices, lr.faces)
     kw: dict[str, Any] = dict(band=band, rel_limit=rel_limit, tol=tol, hr_locator=hr_loc, lr_locator=lr_loc)
     return [
@@ -1129,4 +1137,4 @@ def compile_kernels() -> None:
     _EdgeTable(f)
     _smallest_angles(v, f)
     _plan_area(v, f, 0.0, 0.0)
-    _faces_near(v, f, v[:, :2])
+    faces_near(v, f, v[:, :2])

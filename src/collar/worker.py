@@ -147,25 +147,11 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
             ensure_auto_borders(conn, run.hr_model_id, run.lr_model_id, sigma_h=run.params.get("sigma_h"),
                                 lr_version=run.lr_version)
         run = q.step_one(conn, run)  # step 1 in the database, under this worker's claim
-        t0 = time.perf_counter()
-        report("fetch", 0.0)
-        data = q.fetch_step_one(conn, run, progress=lambda f: report("fetch", f))
-        inp = CollarInput(hr_xyz=data.hr_xyz, hr_id=data.hr_vertex_id, hr_z_low=data.hr_z_low,
-                          lr_xyz=data.lr_xyz, lr_id=data.lr_vertex_id, lr_z_high=data.lr_z_high,
-                          lr_faces=data.lr_faces, inner_loops=data.inner_loops, outer_loop=data.outer_loop)
-        fetch_s = time.perf_counter() - t0
-        params = TransitionParams.from_dict(run.params)
-        ring = None
-        if params.eps_strategy == "lr-irregularity":  # zone C inside one LR triangle: its LR ring
-            local, _, _ = q.fetch_lr_mesh(conn, run, local=True)
-            ring = (local.vertices, local.faces)
-        result = run_isolated(build_transition_surface, inp, params, progress=report, curve_png=curve_png,
-                              lr_ring=ring)
+        data, result = _steps_two_to_four(conn, run, report, curve_png)
         report("check", 0.0)
         t = time.perf_counter()
         checks = check_result(conn, run, result, data, hr_mesh=hr_mesh, progress=lambda f: report("check", f))
         result.timings["check_s"] = time.perf_counter() - t
-        result.timings["fetch_s"] = fetch_s
         report("write", 0.0)
         # write_results holds the run row until it commits: a heartbeat could only queue behind it
         beat.stop.set()
@@ -200,6 +186,26 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
     finally:
         beat.stop.set()
         conn.close()
+
+
+def _steps_two_to_four(conn: psycopg.Connection, run: q.Run, report: Progress,
+                       curve_png: Path | None) -> tuple[q.StepOneData, TransitionResult]:
+    """Fetch what step 1 left, run steps 2–4 in the isolated child; ``fetch_s`` among the timings."""
+    t0 = time.perf_counter()
+    report("fetch", 0.0)
+    data = q.fetch_step_one(conn, run, progress=lambda f: report("fetch", f))
+    inp = CollarInput(hr_xyz=data.hr_xyz, hr_id=data.hr_vertex_id, hr_z_low=data.hr_z_low,
+                      lr_xyz=data.lr_xyz, lr_id=data.lr_vertex_id, lr_z_high=data.lr_z_high,
+                      lr_faces=data.lr_faces, inner_loops=data.inner_loops, outer_loop=data.outer_loop)
+    fetch_s = time.perf_counter() - t0
+    params = TransitionParams.from_dict(run.params)
+    ring = None
+    if params.eps_strategy == "lr-irregularity":  # zone C inside one LR triangle: its LR ring
+        local, _, _ = q.fetch_lr_mesh(conn, run, local=True)
+        ring = (local.vertices, local.faces)
+    result = run_isolated(build_transition_surface, inp, params, progress=report, curve_png=curve_png, lr_ring=ring)
+    result.timings["fetch_s"] = fetch_s
+    return data, result
 
 
 def _fail(conn: psycopg.Connection, run: q.Run, worker: str, beat: _Beat, exc: BaseException) -> None:

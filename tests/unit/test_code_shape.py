@@ -59,9 +59,6 @@ PENDING_IN_OTHER_BRANCHES: dict[tuple[str, str], str] = {
     ("src/collar/simplify.py", "_run"): "refine",
     ("src/collar/epsilon.py", "lr_irregularity"): "refine",
     ("src/collar/transition.py", "build_transition_surface"): "refine",
-    ("src/collar/oneshot.py", "one_shot"): "perf",
-    ("src/collar/quality.py", "run_checks"): "perf",
-    ("src/collar/integrate.py", "integrate"): "perf",
 }
 #: (file, private use) still on this branch because the module it reaches into belongs to another
 #: branch: the lead makes the name public there at integration and empties this list; an entry

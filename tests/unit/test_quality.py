@@ -467,9 +467,9 @@ def test_faces_near_is_a_superset_of_the_faces_under_the_points() -> None:
     f = grid_faces(n, n)
     rng = np.random.default_rng(3)
     pts = np.c_[5e5 + rng.uniform(2, 10, 200), 5e6 + rng.uniform(2, 10, 200)]
-    keep = q._faces_near(v, f, pts)
+    keep = q.faces_near(v, f, pts)
     full = q.PlanLocator(v, f).find(pts)
     assert keep[full].all()
     assert keep.sum() < len(f) / 4
-    assert np.array_equal(q._collar_locator(TriMesh(v, f), np.zeros(len(f), bool), near=pts).z(pts),
+    assert np.array_equal(q.collar_locator(TriMesh(v, f), np.zeros(len(f), bool), near=pts).z(pts),
                           q.PlanLocator(v, f).z(pts))

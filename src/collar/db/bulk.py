@@ -61,7 +61,8 @@ PARSE_BATCH_BYTES = 32 << 20
 _SEND = {"int2": "int2send", "int4": "int4send", "int8": "int8send", "float4": "float4send", "float8": "float8send"}
 _BIG_ENDIAN = {"int2": ">i2", "int4": ">i4", "int8": ">i8", "float4": ">f4", "float8": ">f8"}
 _NATIVE = {"int2": "i2", "int4": "i4", "int8": "i8", "float4": "f4", "float8": "f8"}
-_NULLS = "fetch needs NULL-free fixed-width columns: column {} has NULLs (coalesce them)"
+_NULLS = ("fetch needs NULL-free fixed-width columns of the kinds given: column {} has NULLs or another type "
+          "(coalesce it, cast it)")
 
 
 def copy_out(conn: psycopg.Connection, query: sql.Composable | str, cols: list[tuple[str, str]],

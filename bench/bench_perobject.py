@@ -266,8 +266,8 @@ def bench_size(conn, dsn: str, label: str) -> dict:
         "baselines": base,
         "stages": {k: {"s": s, "baseline_s": b, "ratio": (s / b) if b else None} for k, (s, b) in stages.items()},
     }
-    conn.execute("SELECT model.drop_model('hr', %s)", (f"object_{label}",))
-    conn.execute("SELECT model.drop_model('lr', %s)", (name,))
+    conn.execute("SELECT model.drop_model('hr', %s, cascade => true)", (f"object_{label}",))
+    conn.execute("SELECT model.drop_model('lr', %s, cascade => true)", (name,))
     conn.commit()
     return result
 

@@ -54,3 +54,13 @@ def test_nulls_and_empty_results(db: psycopg.Connection, fetch) -> None:
               [("a", "int4"), ("b", "int4")])
     empty = fetch(db, "SELECT 1::int8, 2.0::float8 WHERE false", [("a", "int8"), ("b", "float8")])
     assert len(empty) == 0 and empty.dtype.names == ("a", "b")
+
+
+def test_jit_setting_comes_back(db: psycopg.Connection) -> None:
+    """The fetch turns JIT off for itself only."""
+    db.execute("SET jit = on")
+    copy_out(db, QUERY, COLS)
+    assert db.execute("SHOW jit").fetchone()[0] == "on"
+    with pytest.raises(ValueError):
+        copy_out(db, "SELECT NULL::int4", [("a", "int4")])
+    assert db.execute("SHOW jit").fetchone()[0] == "on"

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
 import psycopg
-from psycopg import sql
+from psycopg import pq, sql
 
 from collar.db.geometry import COPY_HEADER, COPY_TRAILER, copy_row_array
 
@@ -95,7 +96,8 @@ def copy_out(conn: psycopg.Connection, query: sql.Composable | str, cols: list[t
         "FROM (SELECT s.*{numbered} FROM ({query}) AS s({names}) LIMIT {cap}) q").format(
         ordinal=ordinal, numbered=numbered, aggs=sql.SQL(", ").join(aggs), nulls=sql.SQL(", ").join(nulls), query=q,
         names=sql.SQL(", ").join(map(sql.Identifier, names)), cap=sql.Literal(PACKED_MAX_ROWS + 1))
-    got = conn.cursor(binary=True).execute(packed, params).fetchone()
+    with _no_jit(conn):
+        got = conn.cursor(binary=True).execute(packed, params).fetchone()
     assert got is not None  # a plain aggregate returns one row
     row = list(got)  # each packed column is dropped once parsed: never all of them twice
     del got
@@ -131,7 +133,7 @@ def copy_out_stream(conn: psycopg.Connection, query: sql.Composable | str, cols:
     parts: list[np.ndarray] = []
     buf = bytearray()
     start = len(COPY_HEADER)  # the header arrives once, before the first row
-    with conn.cursor().copy(sql.SQL("COPY ({}) TO STDOUT (FORMAT binary)").format(q), params) as cp:
+    with _no_jit(conn), conn.cursor().copy(sql.SQL("COPY ({}) TO STDOUT (FORMAT binary)").format(q), params) as cp:
         for block in cp:
             buf += block
             if len(buf) >= PARSE_BATCH_BYTES:
@@ -142,6 +144,19 @@ def copy_out_stream(conn: psycopg.Connection, query: sql.Composable | str, cols:
         raise ValueError("COPY data ended without its trailer")
     _parse_batch(rest[:-2], 0, wire, native, cols, parts, final=True)
     return np.concatenate(parts) if len(parts) > 1 else parts[0]
+
+
+@contextmanager
+def _no_jit(conn: psycopg.Connection) -> Iterator[None]:
+    """PostgreSQL's JIT off for one fetch: a fetch is a scan and a join, which JIT compiles for
+    0.1–0.25 s on every call (most of a 100 k-vertex fetch) and does not speed up. The session's
+    setting comes back after; a failed transaction takes the change back with it."""
+    prev = conn.execute("SELECT current_setting('jit'), set_config('jit', 'off', false)").fetchone()
+    try:
+        yield
+    finally:
+        if prev and prev[0] != "off" and conn.info.transaction_status != pq.TransactionStatus.INERROR:
+            conn.execute("SELECT set_config('jit', %s, false)", (prev[0],))
 
 
 def _parse_batch(buf: bytearray, start: int, wire: np.dtype, native: np.dtype, cols: list[tuple[str, str]],

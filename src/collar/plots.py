@@ -38,8 +38,6 @@ def _raster(xy: np.ndarray, values: np.ndarray, lo: np.ndarray, hi: np.ndarray, 
             fill_px: int = 2) -> np.ndarray:
     """Bin points into a (rows, cols, k) image of the mean of ``values`` (k columns) per pixel;
     empty pixels within ``fill_px`` of a filled one take its value, the rest are NaN."""
-    from scipy import ndimage
-
     w, h = _PIXELS
     span = np.maximum(hi - lo, 1e-12)
     col = np.clip(((xy[:, 0] - lo[0]) / span[0] * w).astype(np.int64), 0, w - 1)
@@ -48,15 +46,59 @@ def _raster(xy: np.ndarray, values: np.ndarray, lo: np.ndarray, hi: np.ndarray, 
     cell = row[inside] * w + col[inside]
     count = np.bincount(cell, minlength=w * h).astype(np.float64)
     vals = values.reshape(len(values), -1)[inside]
-    image = np.stack([np.bincount(cell, weights=vals[:, k], minlength=w * h) for k in range(vals.shape[1])], axis=1)
+    sums = np.stack([np.bincount(cell, weights=vals[:, k], minlength=w * h) for k in range(vals.shape[1])], axis=1)
+    return _fill_gaps(sums, count, fill_px=fill_px)
+
+
+def _fill_gaps(sums: np.ndarray, count: np.ndarray, *, fill_px: int) -> np.ndarray:
+    """(rows, cols, k) mean per pixel of binned sums; empty pixels within ``fill_px`` of a
+    filled one take its value, the rest are NaN (as :func:`_raster`)."""
+    from scipy import ndimage
+
+    w, h = _PIXELS
     empty = count == 0
+    image = sums.copy()
     image[~empty] /= count[~empty, None]
     image = image.reshape(h, w, -1)
-    empty = empty.reshape(h, w)
-    dist, (ri, ci) = ndimage.distance_transform_edt(empty, return_indices=True)
+    dist, (ri, ci) = ndimage.distance_transform_edt(empty.reshape(h, w), return_indices=True)
     image = image[ri, ci]
     image[dist > fill_px] = np.nan
     return image
+
+
+@njit(cache=True)
+def _plan_extents(vx, vy, faces):  # pragma: no cover - compiled
+    """(m,) larger side of each face's plan box."""
+    out = np.empty(faces.shape[0])
+    for i in range(faces.shape[0]):
+        a, b, c = faces[i, 0], faces[i, 1], faces[i, 2]
+        out[i] = max(max(vx[a], vx[b], vx[c]) - min(vx[a], vx[b], vx[c]),
+                     max(vy[a], vy[b], vy[c]) - min(vy[a], vy[b], vy[c]))
+    return out
+
+
+@njit(cache=True)
+def _bin_face_samples(vx, vy, faces, colours, x0, y0, x1, y1, w, h, sums, count):  # pragma: no cover - compiled
+    """Add each face's colour at four samples (centroid, and a third of the way from it to each
+    corner) to the pixel (of a w x h raster over x0..x1, y0..y1, row 0 south) holding it."""
+    sx, sy = max(x1 - x0, 1e-12), max(y1 - y0, 1e-12)
+    for i in range(faces.shape[0]):
+        a, b, c = faces[i, 0], faces[i, 1], faces[i, 2]
+        gx, gy = (vx[a] + vx[b] + vx[c]) / 3.0, (vy[a] + vy[b] + vy[c]) / 3.0
+        for k in range(4):
+            if k == 0:
+                px, py = gx, gy
+            else:
+                v = faces[i, k - 1]
+                px, py = (2.0 * gx + vx[v]) / 3.0, (2.0 * gy + vy[v]) / 3.0
+            if px < x0 or px > x1 or py < y0 or py > y1:
+                continue
+            col = min(max(int((px - x0) / sx * w), 0), w - 1)
+            row = min(max(int((py - y0) / sy * h), 0), h - 1)
+            cell = row * w + col
+            count[cell] += 1.0
+            for j in range(3):
+                sums[cell, j] += colours[i, j]
 
 
 def _window(xy: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -98,28 +140,24 @@ def plot_plan(integrated: TriMesh, path: str | Path, *, window: tuple[float, flo
     fc = code[faces]
     visible = np.flatnonzero((fc[:, 0] & fc[:, 1] & fc[:, 2]) == 0)
     del fc
-    fx, fy = xy[:, 0][faces[visible]], xy[:, 1][faces[visible]]
-    fxmin, fxmax, fymin, fymax = fx.min(axis=1), fx.max(axis=1), fy.min(axis=1), fy.max(axis=1)
+    vx, vy = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
     drawn = visible
     if len(visible) > MAX_DRAWN_FACES:
         # the largest MAX_DRAWN_FACES faces (and any over 2 pixels) stay polygons; the rest are
-        # binned by four samples each (centroid and three points towards the corners)
+        # binned by four samples each (centroid and three points towards the corners), in one
+        # compiled pass (no (k, 3, 2) corner arrays of 4 M faces)
         pixel = float(((hi - lo) / np.array(_PIXELS)).max())
-        extent = np.maximum(fxmax - fxmin, fymax - fymin)
+        extent = _plan_extents(vx, vy, np.ascontiguousarray(faces[visible]))
         cut = max(2 * pixel, float(np.partition(extent, len(extent) - MAX_DRAWN_FACES)[len(extent) - MAX_DRAWN_FACES]))
         small = extent < cut
         drawn = visible[~small]
         binned = visible[small]
-    if len(drawn) < len(visible):
-        corner = xy[faces[binned]]  # (k, 3, 2)
-        centroid = corner.mean(axis=1)
-        if len(binned) > 4 * _PIXELS[0] * _PIXELS[1]:  # several faces per pixel: their centroids fill it
-            samples, colours = centroid, rgb(binned)
-        else:
-            samples = np.concatenate([centroid, *((2 * centroid + corner[:, i]) / 3 for i in range(3))])
-            colours = np.tile(rgb(binned), (4, 1))
-        del corner
-        image = _raster(samples, colours, lo, hi, fill_px=int(np.ceil(cut / pixel / 2)))
+        colours = np.column_stack([integrated.face_data[c][binned] for c in ("red", "green", "blue")]).astype(np.float64)
+        sums = np.zeros((_PIXELS[1] * _PIXELS[0], 3))
+        count = np.zeros(_PIXELS[1] * _PIXELS[0])
+        _bin_face_samples(vx, vy, np.ascontiguousarray(faces[binned]), colours, float(lo[0]), float(lo[1]),
+                          float(hi[0]), float(hi[1]), _PIXELS[0], _PIXELS[1], sums, count)
+        image = _fill_gaps(sums, count, fill_px=int(np.ceil(cut / pixel / 2))) / 255
         alpha = np.isfinite(image[..., :1]).astype(float)
         ax.imshow(np.nan_to_num(np.concatenate([image, alpha], axis=2)), origin="lower",
                   extent=(lo[0], hi[0], lo[1], hi[1]), interpolation="nearest", zorder=2)
@@ -304,4 +342,8 @@ def plot_relief(integrated: TriMesh, path: str | Path, **kw: object) -> None:
 
 def compile_kernels() -> None:
     """Compile (or load from numba's cache) the relief rasteriser (see ``python -m collar.jit``)."""
-    _face_under_pixels(np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]), np.array([[0, 1, 2]]), (0.0, 0.0, 1.0, 1.0), 4, 4)
+    xy, f = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]), np.array([[0, 1, 2]], dtype=np.int64)
+    _face_under_pixels(xy, f, (0.0, 0.0, 1.0, 1.0), 4, 4)
+    vx, vy = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
+    _plan_extents(vx, vy, f)
+    _bin_face_samples(vx, vy, f, np.zeros((1, 3)), 0.0, 0.0, 1.0, 1.0, 2, 2, np.zeros((4, 3)), np.zeros(4))

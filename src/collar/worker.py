@@ -409,6 +409,7 @@ def plan_integrated(conn: psycopg.Connection, run: q.Run, vertices: dict[str, np
         lr, lr_vertex_ids, lr_face_ids = q.fetch_lr_arrays(conn, run, local=lr_scope == "local")
     imported = q.fetch_face_ids(conn, run.run_id, "run_lr_faces")
     lr_keep = np.ones(len(lr_face_ids), dtype=bool)
+    imported = imported.astype(lr_face_ids.dtype)  # (searchsorted would copy 10 M int32 ids to int64)
     at = np.searchsorted(lr_face_ids, imported)
     hit = at < len(lr_face_ids)
     hit[hit] = lr_face_ids[at[hit]] == imported[hit]
@@ -416,7 +417,7 @@ def plan_integrated(conn: psycopg.Connection, run: q.Run, vertices: dict[str, np
     origin = np.asarray(vertices["origin"], dtype=np.uint8)
     source = np.asarray(vertices["source_vertex_id"], dtype=np.int64).copy()
     is_lr = origin == ORIGIN_LR
-    source[is_lr] = np.searchsorted(lr_vertex_ids, source[is_lr])
+    source[is_lr] = np.searchsorted(lr_vertex_ids, source[is_lr].astype(lr_vertex_ids.dtype))
     xyz = np.column_stack([vertices["x"], vertices["y"], vertices["z"]])
     plan = plan_integration(lr, lr_keep, hr, hr_object, xyz, faces, origin, source)
     return plan, lr, lr_keep, hr, hr_object

@@ -264,12 +264,12 @@ def fetch_lr_mesh(conn: psycopg.Connection, run: Run, *, local: bool) -> tuple[T
     :func:`fetch_lr_arrays`, which keeps its indices int32).
     """
     mesh, vids, fids = fetch_lr_arrays(conn, run, local=local)
-    return TriMesh(mesh.vertices, mesh.faces), vids, fids
+    return TriMesh(mesh.vertices, mesh.faces), vids.astype(np.int64), fids.astype(np.int64)
 
 
 def fetch_lr_arrays(conn: psycopg.Connection, run: Run, *, local: bool) -> tuple[MeshArrays, np.ndarray, np.ndarray]:
-    """:func:`fetch_lr_mesh` with int32 faces and ids, as the tables hold them: a 10 M-face
-    terrain is 120 MB of face indices instead of 240 MB, and half the bytes on the wire."""
+    """:func:`fetch_lr_mesh` with int32 faces, vertex ids and face ids, as the tables hold them: a
+    10 M-face terrain is 120 MB of face indices instead of 240 MB, and half the bytes on the wire."""
     where = ""
     if local:
         where = """AND f.geom && (SELECT ST_Expand(ST_Extent(g.geom)::geometry,
@@ -298,7 +298,9 @@ def fetch_lr_arrays(conn: psycopg.Connection, run: Run, *, local: bool) -> tuple
         faces[:, k] = fc[c] if dense else np.searchsorted(vids, fc[c])
     xyz = np.column_stack([pts["x"], pts["y"], pts["z"]])
     del pts
-    return MeshArrays(xyz, faces), vids.astype(np.int64), fc["id"].astype(np.int64)
+    ids = fc["id"]  # int32 as stored: the ids of a 10 M-face terrain as int64 would be 80 MB more
+    del fc
+    return MeshArrays(xyz, faces), vids, ids
 
 
 def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: dict[str, np.ndarray],
@@ -327,16 +329,17 @@ def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: 
         xyz = np.column_stack([vertices["x"], vertices["y"], vertices["z"]])
         pts = new_partition(conn, m, "transition_points", f"r{rid}", "run_id", rid)
         cols = [("run_id", "int8", np.full(n, rid)), ("vertex_id", "int4", np.arange(n))]
-        cols += [(k, "float8", vertices[k]) for k in ("x", "y", "z", "z_low", "z_high", "dz", "d_n", "lambda", "eps")]
+        # NaN marks "undefined" in the arrays; the tables say NULL. A column undefined everywhere
+        # (eps without simplification) is not sent, so it is NULL; the others are set NULL where
+        # NaN afterwards, only where needed (the UPDATE of every row rewrote the whole table)
+        undefined = {k for k in ("z_high", "dz", "eps") if np.isnan(vertices[k]).all()}
+        cols += [(k, "float8", vertices[k]) for k in ("x", "y", "z", "z_low", "z_high", "dz", "d_n", "lambda", "eps")
+                 if k not in undefined]
         cols += [("origin", "int2", vertices["origin"]), ("source_vertex_id", "int4", vertices["source_vertex_id"]),
                  ("geom", "bytes", pointz_ewkb(xyz, run.srid))]
         say = progress or (lambda f: None)
         copy_in(conn, pts, cols, progress=lambda f: say(0.3 * f))
-        # NaN marks "undefined" in the arrays; the tables say NULL
-        conn.execute(sql.SQL("UPDATE {} SET z_high = CASE WHEN z_high = 'NaN' THEN NULL ELSE z_high END, "
-                             "dz = CASE WHEN dz = 'NaN' THEN NULL ELSE dz END, eps = CASE WHEN eps = 'NaN' THEN NULL ELSE eps END, "
-                             "source_vertex_id = NULLIF(source_vertex_id, -1) "
-                             "WHERE z_high = 'NaN' OR dz = 'NaN' OR eps = 'NaN' OR source_vertex_id = -1").format(pts))
+        _nulls_for_undefined(conn, pts, vertices, undefined)
         fcs = new_partition(conn, m, "transition_faces", f"r{rid}", "run_id", rid)
         # the EWKB triangles per COPY chunk (1.75 M of them are 0.2 GB, their corners 0.13 GB more)
         copy_in(conn, fcs, [("run_id", "int8", np.full(len(faces), rid)), ("face_id", "int4", np.arange(len(faces))),
@@ -369,6 +372,22 @@ def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: 
                       "report": json.dumps(report, default=_json_default), "warnings": int(warnings),
                       "error": invalid})
     return True
+
+
+def _nulls_for_undefined(conn: psycopg.Connection, pts: sql.Composable, vertices: dict[str, np.ndarray],
+                         undefined: set[str]) -> None:
+    """Set NULL where the written columns hold NaN (``source_vertex_id``: -1), in the rows that do."""
+    sets: list[sql.Composable] = []
+    where: list[sql.Composable] = []
+    for k in ("z_high", "dz", "eps"):
+        if k not in undefined and np.isnan(vertices[k]).any():
+            sets.append(sql.SQL("{0} = CASE WHEN {0} = 'NaN' THEN NULL ELSE {0} END").format(sql.Identifier(k)))
+            where.append(sql.SQL("{} = 'NaN'").format(sql.Identifier(k)))
+    if (np.asarray(vertices["source_vertex_id"]) == -1).any():
+        sets.append(sql.SQL("source_vertex_id = NULLIF(source_vertex_id, -1)"))
+        where.append(sql.SQL("source_vertex_id = -1"))
+    if sets:
+        conn.execute(sql.SQL("UPDATE {} SET {} WHERE {}").format(pts, sql.SQL(", ").join(sets), sql.SQL(" OR ").join(where)))
 
 
 def _json_default(o: Any) -> Any:

@@ -1054,7 +1054,10 @@ def run_checks(
     progress : callable, optional
         Gets the fraction of the checks done (by their share of the cost) after each group.
 
-    Cost: at 10⁶ HR collar vertices (1.75·10⁶ transition faces) ~6 s, ~0.5 s at 10⁵. The edge
+    Cost (bench ``perobject``, checks of ``collar run`` including the assembly of the model
+    around the collar): 4.2 s at 873 k HR collar vertices (1.75·10⁶ transition faces) at load
+    average 2–5 on 2 cores, 9.0 s at load 5 (75.8 s before the compiled kernels); 1.6–2.1 s at
+    88 k. The edge
     table of the integrated mesh is built once for the manifold, orientation and seam checks,
     that of the transition once for the overlap and Euler checks; the HR collar locator lists
     only the faces near the vertices it is asked about (d_n ≥ 1 − band or 0 < d_n ≤ band).

@@ -282,24 +282,26 @@ def fetch_lr_arrays(conn: psycopg.Connection, run: Run, *, local: bool) -> tuple
                         "AND model._alive(f.born, f.died, %(v)s)",  # order restored from face_id: no index walk
                   [("id", "int4"), ("v1", "int4"), ("v2", "int4"), ("v3", "int4")],
                   {"lr": run.lr_model_id, "run": run.run_id, "v": version}, key="id")
+    # the faces and their ids out of the fetched rows before the points come (the rows' fields
+    # are views: kept, they would hold all 16 bytes per face for as long as the ids live)
+    faces = np.column_stack([fc["v1"], fc["v2"], fc["v3"]])
+    ids = fc["id"].copy()
+    del fc
     cols = [("id", "int4"), ("x", "float8"), ("y", "float8"), ("z", "float8")]
     if local:
-        vids = np.unique(np.concatenate([fc["v1"], fc["v2"], fc["v3"]]))
+        vids = np.unique(faces)
         pts = copy_out(conn, "SELECT p.vertex_id, x, y, z FROM lr_model.points p WHERE model_id = %(lr)s "
                              "AND vertex_id = ANY(%(ids)s) ORDER BY p.vertex_id", cols,
                        {"lr": run.lr_model_id, "ids": vids.astype(np.int32).tolist()}, key="id")
     else:  # the vertices of the run's terrain version only (later versions add points)
         pts = copy_out(conn, "SELECT p.vertex_id, x, y, z FROM lr_model.points p WHERE model_id = %(lr)s "
                              "AND born <= %(v)s", cols, {"lr": run.lr_model_id, "v": version}, key="id")
-        vids = pts["id"]
-    faces = np.empty((len(fc), 3), dtype=np.int32)
-    dense = len(vids) == 0 or (int(vids[0]) == 0 and int(vids[-1]) == len(vids) - 1)  # ids are the indices
-    for k, c in enumerate(("v1", "v2", "v3")):
-        faces[:, k] = fc[c] if dense else np.searchsorted(vids, fc[c])
+        vids = pts["id"].copy()
     xyz = np.column_stack([pts["x"], pts["y"], pts["z"]])
     del pts
-    ids = fc["id"]  # int32 as stored: the ids of a 10 M-face terrain as int64 would be 80 MB more
-    del fc
+    if not (len(vids) == 0 or (int(vids[0]) == 0 and int(vids[-1]) == len(vids) - 1)):  # ids are not the indices
+        for k in range(3):
+            faces[:, k] = np.searchsorted(vids, faces[:, k])
     return MeshArrays(xyz, faces), vids, ids
 
 

@@ -11,11 +11,15 @@ import json
 import logging
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
 from collar.eps_strategies import STRATEGIES
 from collar.errors import CollarError, InputError
+
+if TYPE_CHECKING:
+    from collar.mesh import TriMesh
 
 log = logging.getLogger("collar")
 
@@ -150,20 +154,38 @@ def db_migrate(dsn: str | None, data_dir: Path | None, reapply_sql: bool) -> Non
 @click.option("--replace", is_flag=True, help="Overwrite a model of the same name (refused if it has runs).")
 @click.option("--cascade", is_flag=True, help="With --replace: also delete the old model's runs and their results.")
 @click.option("--drop-degenerate", is_flag=True, help="Drop degenerate faces instead of failing.")
+@click.option("--merge-duplicates", is_flag=True,
+              help="Point faces at one vertex per repeated x, y, z (a build refuses duplicates in its collar).")
 @dsn_option
 @data_dir_option
 def load(kind: str, file: Path, name: str, srid: int, replace: bool, cascade: bool, drop_degenerate: bool,
-         dsn: str | None, data_dir: Path | None) -> None:
+         merge_duplicates: bool, dsn: str | None, data_dir: Path | None) -> None:
     """Load a PLY mesh as an HR or LR model."""
     from collar.db.meshes import load_mesh
+    from collar.oneshot import progress_display
     from collar.ply import read_ply
 
     if cascade and not replace:
         raise click.UsageError("--cascade only goes with --replace")
     mesh = read_ply(file, drop_degenerate=drop_degenerate)
+    if merge_duplicates:
+        mesh = _merged(mesh)
     conn = _connect(dsn, data_dir)
-    info = load_mesh(conn, kind, mesh, name, srid=srid, source_file=str(file), replace=replace, cascade=cascade)
+    step = f"load {kind.upper()}"
+    with progress_display() as show:  # a bar on a terminal, fraction lines in a log
+        info = load_mesh(conn, kind, mesh, name, srid=srid, source_file=str(file), replace=replace, cascade=cascade,
+                         progress=lambda f: show(step, f))
     click.echo(f"loaded {kind} model {info.name!r} (id {info.model_id}): {info.n_points} vertices, {info.n_faces} faces")
+
+
+def _merged(mesh: TriMesh) -> TriMesh:
+    """``--merge-duplicates``: the merged mesh, saying how many vertices were merged."""
+    from collar.mesh import merge_duplicate_vertices
+
+    mesh, n = merge_duplicate_vertices(mesh)
+    if n:
+        click.echo(f"merged {n} duplicate vertices (kept as unreferenced vertices: ids do not change)")
+    return mesh
 
 
 @cli.command("export")
@@ -375,17 +397,41 @@ def apply_cmd(run_id: int, dsn: str | None, data_dir: Path | None) -> None:
 
 @cli.command("versions")
 @click.argument("lr_name")
+@click.option("--check", is_flag=True,
+              help="Check every version's TIN as stored (points at their faces' corners, no open seam edge); "
+                   "exit 1 naming the bad versions and the repair.")
 @dsn_option
 @data_dir_option
-def versions_cmd(lr_name: str, dsn: str | None, data_dir: Path | None) -> None:
+def versions_cmd(lr_name: str, check: bool, dsn: str | None, data_dir: Path | None) -> None:
     """List the versions of an LR terrain (1 is the load; each apply or revert adds one)."""
     from collar import api
 
+    if check:
+        _check_versions(api.check_versions(_connect(dsn, data_dir), lr_name), lr_name)
+        return
     click.echo(f"{'version':>7}  {'kind':<6}  {'run':>5}  {'hr model':<16}  {'faces':>10}  {'added':>8}  {'removed':>8}  created")
     for v in api.versions(_connect(dsn, data_dir), lr_name):
         what = v["hr_model"] or (f"-> {v['reverted_to']}" if v["reverted_to"] else "")
         click.echo(f"{v['version']:>6}{'*' if v['newest'] else ' '}  {v['kind']:<6}  {v['run_id'] or '':>5}  {what:<16}  "
                    f"{v['n_faces']:>10}  {v['faces_added']:>8}  {v['faces_removed']:>8}  {v['created_at']:%Y-%m-%d %H:%M:%S}")
+
+
+def _check_versions(rows: list[dict], lr_name: str) -> None:
+    """Print ``collar versions --check``'s table; bad versions: their hints, then exit 1."""
+    click.echo(f"{'version':>7}  {'kind':<6}  {'run':>5}  {'faces':>10}  {'check':<5}  {'off corner':>10}  "
+               f"{'worst dz m':>10}  {'open edges':>10}  at")
+    for v in rows:
+        dz = f"{v['worst_dz']:.4f}" if v["worst_dz"] is not None else ""
+        click.echo(f"{v['version']:>7}  {v['kind']:<6}  {v['run_id'] or '':>5}  {v['n_faces']:>10}  "
+                   f"{'ok' if v['ok'] else 'BAD':<5}  {v['corner_mismatch']:>10}  {dz:>10}  {v['open_edges']:>10}  {v['at'] or ''}")
+    bad = [v for v in rows if not v["ok"]]
+    for v in bad:
+        click.echo(f"version {v['version']}: {v['hint']}")
+    if bad:
+        raise CollarError(f"{len(bad)} of the {len(rows)} versions of {lr_name} are not valid TINs: "
+                          + ", ".join(str(v["version"]) for v in bad),
+                          hint=f"revert to the last good version and apply again (see above); "
+                               f"{'the newest version is fine' if rows[-1]['ok'] else 'the newest version is one of them'}")
 
 
 @cli.command("revert")

@@ -126,14 +126,14 @@ def test_revert_while_an_apply_run_computes_publishes_nothing(db: psycopg.Connec
     seen: dict[str, object] = {}
     fetch = runs.fetch_step_one
 
-    def revert_after_step_one(conn: psycopg.Connection, r: runs.Run) -> runs.StepOneData:
+    def revert_after_step_one(conn: psycopg.Connection, r: runs.Run, **kw: object) -> runs.StepOneData:
         with psycopg.connect(dsn) as other:  # someone reverts while the run computes
             seen["selected_on"] = other.execute("SELECT lr_version FROM model.runs WHERE run_id = %s", (rb,)).fetchone()[0]
             seen["revert"] = other.execute("SELECT model.revert_model('dtm', version => 1)").fetchone()[0]
         seen["stored"] = _stored(db)
         seen["newest"] = export_mesh(db, "lr", "dtm")
         db.commit()
-        return fetch(conn, r)
+        return fetch(conn, r, **kw)  # type: ignore[arg-type]
 
     monkeypatch.setattr(runs, "fetch_step_one", revert_after_step_one)
     process_run(dsn, run, "test-worker")

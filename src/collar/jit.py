@@ -65,6 +65,11 @@ def compile_ahead() -> float:
     warm_up_insertion()  # the fixes' kernels a tiny surface may not need
     lr_irregularity(v, f)
     refine_levels(v, f, eps, frozen, np.array([0.0, 1.0, 2.0]))
+    from collar import integrate, plots, quality
+
+    quality.compile_kernels()  # the checks and the pictures of every run
+    plots.compile_kernels()
+    integrate.compile_kernels()
     return time.perf_counter() - t
 
 

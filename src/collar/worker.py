@@ -20,11 +20,13 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import pickle
 import socket
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
 from multiprocessing.process import BaseProcess
 from pathlib import Path
 
@@ -36,7 +38,7 @@ from collar.db.borders import AUTO_SET, ensure_auto_borders
 from collar.db.connect import connect
 from collar.db.meshes import export_mesh_by_id
 from collar.errors import CollarError, TriangulationError
-from collar.integrate import integrate
+from collar.integrate import Integration, MeshArrays, MeshLike, plan_integration
 from collar.mesh import ORIGIN_LR, TriMesh
 from collar.quality import failed_invariants, run_checks, warnings_of
 from collar.transition import TransitionParams, TransitionResult, build_transition_surface
@@ -121,8 +123,14 @@ def _report_quietly(report: Callable[[str, float], None], step: str, frac: float
 
 
 def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None = None,
-                curve_png: Path | None = None) -> bool:
-    """Work one claimed run to ``done`` (True) or ``failed``/``cancelled`` (False)."""
+                curve_png: Path | None = None, hr_mesh: TriMesh | None = None,
+                on_written: Callable[[TransitionResult], None] | None = None) -> bool:
+    """Work one claimed run to ``done`` (True) or ``failed``/``cancelled`` (False).
+
+    ``hr_mesh``: the run's HR model as loaded, when the caller holds it (``collar run``), so the
+    checks do not read it back (2 M faces: ~9 s). ``on_written`` gets the result once it is
+    written, so the caller can export it without reading it back either.
+    """
     beat = _Beat()
 
     def report(step: str, frac: float) -> None:
@@ -148,25 +156,11 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
                                 lr_version=run.lr_version)
         # step 1 in the database, under this worker's claim; its fractions relayed from its notices
         run = q.step_one(conn, run, progress=lambda f: _report_quietly(report, "select", f))
-        t0 = time.perf_counter()
-        report("fetch", 0.0)
-        data = q.fetch_step_one(conn, run)
-        inp = CollarInput(hr_xyz=data.hr_xyz, hr_id=data.hr_vertex_id, hr_z_low=data.hr_z_low,
-                          lr_xyz=data.lr_xyz, lr_id=data.lr_vertex_id, lr_z_high=data.lr_z_high,
-                          lr_faces=data.lr_faces, inner_loops=data.inner_loops, outer_loop=data.outer_loop)
-        fetch_s = time.perf_counter() - t0
-        params = TransitionParams.from_dict(run.params)
-        ring = None
-        if params.eps_strategy == "lr-irregularity":  # zone C inside one LR triangle: its LR ring
-            local, _, _ = q.fetch_lr_mesh(conn, run, local=True)
-            ring = (local.vertices, local.faces)
-        result = run_isolated(build_transition_surface, inp, params, progress=report, curve_png=curve_png,
-                              lr_ring=ring)
+        data, result = _steps_two_to_four(conn, run, report, curve_png)
         report("check", 0.0)
         t = time.perf_counter()
-        checks = check_result(conn, run, result, data)
+        checks = check_result(conn, run, result, data, hr_mesh=hr_mesh, progress=lambda f: report("check", f))
         result.timings["check_s"] = time.perf_counter() - t
-        result.timings["fetch_s"] = fetch_s
         report("write", 0.0)
         # write_results holds the run row until it commits: a heartbeat could only queue behind it
         beat.stop.set()
@@ -175,7 +169,8 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
         invalid = invariant_error(checks)
         written = q.write_results(conn, run, worker, vertices=result.vertices, faces=result.faces,
                                   counts=result.counts, timings=result.timings, report=rep,
-                                  warnings=len(rep["warnings"]), invalid=invalid)
+                                  warnings=len(rep["warnings"]), invalid=invalid,
+                                  progress=lambda f: progress("write", f) if progress else None)
         if not written:
             log.info("run %s was cancelled or taken over; results discarded", run.run_id)
             return False
@@ -183,6 +178,8 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
             log.error("run %s failed: %s", run.run_id, invalid)
             return False
         log.info("run %s done: %d transition faces", run.run_id, len(result.faces))
+        if on_written is not None:
+            on_written(result)
         return True
     except RunCancelled:
         log.info("run %s cancelled", run.run_id)
@@ -198,6 +195,26 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
     finally:
         beat.stop.set()
         conn.close()
+
+
+def _steps_two_to_four(conn: psycopg.Connection, run: q.Run, report: Progress,
+                       curve_png: Path | None) -> tuple[q.StepOneData, TransitionResult]:
+    """Fetch what step 1 left, run steps 2–4 in the isolated child; ``fetch_s`` among the timings."""
+    t0 = time.perf_counter()
+    report("fetch", 0.0)
+    data = q.fetch_step_one(conn, run, progress=lambda f: report("fetch", f))
+    inp = CollarInput(hr_xyz=data.hr_xyz, hr_id=data.hr_vertex_id, hr_z_low=data.hr_z_low,
+                      lr_xyz=data.lr_xyz, lr_id=data.lr_vertex_id, lr_z_high=data.lr_z_high,
+                      lr_faces=data.lr_faces, inner_loops=data.inner_loops, outer_loop=data.outer_loop)
+    fetch_s = time.perf_counter() - t0
+    params = TransitionParams.from_dict(run.params)
+    ring = None
+    if params.eps_strategy == "lr-irregularity":  # zone C inside one LR triangle: its LR ring
+        local, _, _ = q.fetch_lr_mesh(conn, run, local=True)
+        ring = (local.vertices, local.faces)
+    result = run_isolated(build_transition_surface, inp, params, progress=report, curve_png=curve_png, lr_ring=ring)
+    result.timings["fetch_s"] = fetch_s
+    return data, result
 
 
 def _fail(conn: psycopg.Connection, run: q.Run, worker: str, beat: _Beat, exc: BaseException) -> None:
@@ -231,7 +248,7 @@ def run_isolated(fn: Callable, *args: object, progress: Progress, **kwargs: obje
         _die_with_parent(parent)
         try:
             res = fn(*args, progress=lambda step, frac: send.send(("progress", step, frac)), **kwargs)
-            send.send(("result", res))
+            _send_result(send, res)
         except BaseException as exc:
             send.send(("error", exc))
         finally:
@@ -260,7 +277,7 @@ def run_isolated(fn: Callable, *args: object, progress: Progress, **kwargs: obje
                 last = (msg[1], msg[2])
                 progress(*last)
             elif msg[0] == "result":
-                return msg[1]
+                return _receive_result(recv, msg[1], msg[2])
             else:
                 raise msg[1]
     finally:
@@ -268,6 +285,31 @@ def run_isolated(fn: Callable, *args: object, progress: Progress, **kwargs: obje
             _kill_group(proc)
         proc.join()
         recv.close()
+
+
+def _send_result(send: Connection, res: object) -> None:
+    """Send the result with its arrays out of band (pickle protocol 5): each array's bytes go
+    through the pipe as they are, so neither side holds a pickled copy of all of them beside
+    the arrays (at 1 M collar vertices the result is ~0.3 GB)."""
+    buffers: list[pickle.PickleBuffer] = []
+    head = pickle.dumps(res, protocol=5, buffer_callback=buffers.append)
+    raws = [b.raw() for b in buffers]
+    send.send(("result", head, [r.nbytes for r in raws]))
+    for r in raws:
+        send.send_bytes(r)
+
+
+def _receive_result(recv: Connection, head: bytes, sizes: list[int]) -> object:
+    """The other end of :func:`_send_result`: each array is received into its own writable buffer."""
+    buffers = []
+    for n in sizes:
+        buf = bytearray(n)
+        if n:
+            recv.recv_bytes_into(buf)
+        else:
+            recv.recv_bytes()
+        buffers.append(buf)
+    return pickle.loads(head, buffers=buffers)
 
 
 def _die_with_parent(parent: int) -> None:
@@ -303,9 +345,14 @@ def _kill_group(proc: BaseProcess) -> None:
     proc.kill()
 
 
-def check_result(conn: psycopg.Connection, run: q.Run, result: TransitionResult, data: q.StepOneData) -> list[dict]:
-    """The checks of docs/design.md §5 on the integrated model around the collar."""
-    integrated, lr, lr_keep, hr, hr_object = assemble_integrated(conn, run, result.vertices, result.faces, lr_scope="local")
+def check_result(conn: psycopg.Connection, run: q.Run, result: TransitionResult, data: q.StepOneData, *,
+                 hr_mesh: TriMesh | None = None, progress: Callable[[float], None] | None = None) -> list[dict]:
+    """The checks of docs/design.md §5 on the integrated model around the collar (``progress``:
+    fraction done; the assembly around the collar is the first fifth)."""
+    say = progress or (lambda f: None)
+    integrated, lr, lr_keep, hr, hr_object = assemble_integrated(conn, run, result.vertices, result.faces, lr_scope="local",
+                                                                 hr_mesh=hr_mesh)
+    say(0.2)
     mesh = result.mesh
     # the outer border as step 2 realised it: the user's border with the crossings and the LR
     # vertices on it (a face under a crossing rounded 1e-10 off the border line is on its side)
@@ -319,6 +366,7 @@ def check_result(conn: psycopg.Connection, run: q.Run, result: TransitionResult,
         d_n=result.vertices["d_n"], unsimplified=result.unsimplified,
         simplify_stats=dict(result.simplify_stats) or None, eps_max=float(eps_max) if isinstance(eps_max, (int, float)) else None,
         origin=result.vertices["origin"], on_border=(mesh.on_outer_border | mesh.on_inner_border)[kept],
+        progress=lambda f: say(0.2 + 0.8 * f),
     )
 
 
@@ -341,30 +389,54 @@ def assemble_integrated(conn: psycopg.Connection, run: q.Run, vertices: dict[str
 
     ``vertices`` needs x, y, z, origin, source_vertex_id (N,) arrays; ``faces`` (F, 3) indexes them.
     ``lr_scope='local'`` reads only the LR faces near the collar (enough to check the seam);
-    ``'all'`` reads the whole LR model (for the integrated PLY). ``hr_mesh`` / ``lr_mesh``: the
-    models as loaded, when the caller still holds them (vertex and face ids are their indices), so
-    they are not read back (a 10M-face LR costs seconds and a second copy in memory).
+    ``'all'`` reads the whole LR model. ``hr_mesh`` / ``lr_mesh``: the models as loaded, when the
+    caller still holds them (vertex and face ids are their indices), so they are not read back.
     """
+    plan, lr, lr_keep, hr, hr_object = plan_integrated(conn, run, vertices, faces, lr_scope=lr_scope, hr_mesh=hr_mesh,
+                                                      lr_mesh=lr_mesh)
+    return plan.mesh(), TriMesh(lr.vertices, lr.faces), lr_keep, TriMesh(hr.vertices, hr.faces), hr_object
+
+
+def plan_integrated(conn: psycopg.Connection, run: q.Run, vertices: dict[str, np.ndarray], faces: np.ndarray, *,
+                    lr_scope: str = "local", hr_mesh: TriMesh | None = None,
+                    lr_mesh: TriMesh | None = None) -> tuple[Integration, MeshLike, np.ndarray, MeshLike, np.ndarray]:
+    """:func:`assemble_integrated` without assembling: the :class:`Integration` plan (which streams
+    the model to a PLY) and its inputs. ``lr_scope='all'`` fetches the terrain with int32 faces
+    (:func:`collar.db.runs.fetch_lr_arrays`) when the caller does not hold it."""
     full_hr = hr_mesh if hr_mesh is not None else export_mesh_by_id(conn, "hr", run.hr_model_id)
     # HR faces in neither zone (outside a user-given outer border, or not connected to the
-    # object or the collar) are not part of the result
-    object_ids = q.fetch_face_ids(conn, run.run_id, "run_hr_faces", "A")
-    used = np.union1d(object_ids, q.fetch_face_ids(conn, run.run_id, "run_hr_faces", "C"))
-    hr = TriMesh(full_hr.vertices, full_hr.faces[used])
-    hr_object = np.isin(used, object_ids)
+    # object or the collar) are not part of the result; the ids come sorted, so masks do
+    # what union1d/isin did by hashing (10 s for 2 M faces)
+    is_object = _id_mask(q.fetch_face_ids(conn, run.run_id, "run_hr_faces", "A"), full_hr.n_faces)
+    used = np.flatnonzero(is_object | _id_mask(q.fetch_face_ids(conn, run.run_id, "run_hr_faces", "C"), full_hr.n_faces))
+    hr = MeshArrays(full_hr.vertices, full_hr.faces[used])
+    hr_object = is_object[used]
+    lr: MeshLike
     if lr_mesh is not None and lr_scope == "all":
         lr, lr_vertex_ids, lr_face_ids = lr_mesh, np.arange(lr_mesh.n_vertices), np.arange(lr_mesh.n_faces)
     else:
-        lr, lr_vertex_ids, lr_face_ids = q.fetch_lr_mesh(conn, run, local=lr_scope == "local")
+        lr, lr_vertex_ids, lr_face_ids = q.fetch_lr_arrays(conn, run, local=lr_scope == "local")
     imported = q.fetch_face_ids(conn, run.run_id, "run_lr_faces")
-    lr_keep = ~np.isin(lr_face_ids, imported)
+    lr_keep = np.ones(len(lr_face_ids), dtype=bool)
+    imported = imported.astype(lr_face_ids.dtype)  # (searchsorted would copy 10 M int32 ids to int64)
+    at = np.searchsorted(lr_face_ids, imported)
+    hit = at < len(lr_face_ids)
+    hit[hit] = lr_face_ids[at[hit]] == imported[hit]
+    lr_keep[at[hit]] = False
     origin = np.asarray(vertices["origin"], dtype=np.uint8)
     source = np.asarray(vertices["source_vertex_id"], dtype=np.int64).copy()
     is_lr = origin == ORIGIN_LR
-    source[is_lr] = np.searchsorted(lr_vertex_ids, source[is_lr])
+    source[is_lr] = np.searchsorted(lr_vertex_ids, source[is_lr].astype(lr_vertex_ids.dtype))
     xyz = np.column_stack([vertices["x"], vertices["y"], vertices["z"]])
-    integrated = integrate(lr, lr_keep, hr, hr_object, xyz, faces, origin, source)
-    return integrated, lr, lr_keep, hr, hr_object
+    plan = plan_integration(lr, lr_keep, hr, hr_object, xyz, faces, origin, source)
+    return plan, lr, lr_keep, hr, hr_object
+
+
+def _id_mask(ids: np.ndarray, n: int) -> np.ndarray:
+    """(n,) bool, True at ``ids`` (face ids are indices of the model as loaded)."""
+    mask = np.zeros(n, dtype=bool)
+    mask[ids] = True
+    return mask
 
 
 def make_report(run: q.Run, result: TransitionResult, checks: list[dict]) -> dict:

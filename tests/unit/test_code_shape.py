@@ -52,16 +52,11 @@ WORKER = "src/collar/worker.py"
 #: each; the lead empties this list at integration as those branches land. An entry that is no
 #: longer long (or now states its reason) fails ``test_pending_long_functions_are_still_pending``.
 PENDING_IN_OTHER_BRANCHES: dict[tuple[str, str], str] = {
-    ("src/collar/oneshot.py", "one_shot"): "perf",
-    ("src/collar/quality.py", "run_checks"): "perf",
-    ("src/collar/integrate.py", "integrate"): "perf",
 }
 #: (file, private use) still on this branch because the module it reaches into belongs to another
 #: branch: the lead makes the name public there at integration and empties this list; an entry
 #: whose use is gone fails ``test_pending_private_uses_are_still_pending``.
 PENDING_PRIVATE_USES: dict[tuple[str, str], str] = {
-    ("tests/unit/test_progress_display.py", "collar.oneshot._progress_display"):
-        "perf (oneshot.py): rename to progress_display, a public name of oneshot",
 }
 
 

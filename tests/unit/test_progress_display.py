@@ -15,7 +15,7 @@ def test_plain_progress_says_fractions_once_and_skips_quick_steps(monkeypatch: p
     monkeypatch.setattr(oneshot.time, "monotonic", lambda: clock["t"])
     monkeypatch.setattr(oneshot.sys.stderr, "isatty", lambda: False, raising=False)
     caplog.set_level(logging.INFO, logger="collar.oneshot")
-    with oneshot._progress_display() as show:
+    with oneshot.progress_display() as show:
         for t, step, frac in [(0.0, "fetch", 0.0), (0.1, "fetch", 1.0),  # quick: no line
                               (0.1, "blend", 0.0), (1.1, "blend", 0.0), (2.1, "blend", 0.0),  # one 0% after 2 s
                               (3.1, "blend", 0.0), (4.1, "blend", 0.0), (5.1, "blend", 0.0),  # repeats: none

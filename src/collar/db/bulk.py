@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
 import psycopg
-from psycopg import sql
+from psycopg import pq, sql
 from psycopg.copy import QueuedLibpqWriter
 
-from collar.db.geometry import COPY_HEADER, copy_rows, parse_copy
+from collar.db.geometry import COPY_HEADER, COPY_TRAILER, copy_row_array
 
 
 def new_partition(conn: psycopg.Connection, s: sql.Identifier, parent: str, suffix: str, key: str, value: int) -> sql.Composed:
@@ -31,7 +32,7 @@ def attach_partition(conn: psycopg.Connection, s: sql.Identifier, parent: str, t
 
 def copy_in(conn: psycopg.Connection, table: sql.Composable, cols: list[tuple[str, str, Any]], chunk: int = 500_000,
             progress: Callable[[float], None] | None = None) -> None:
-    """Binary COPY of column arrays (see :func:`collar.db.geometry.copy_rows`) into ``table``.
+    """Binary COPY of column arrays (see :func:`collar.db.geometry.copy_row_array`) into ``table``.
 
     ``progress`` gets the fraction of rows sent after each chunk. A column may be given as a
     function of (start, stop) returning that slice, so derived columns (EWKB geometries, triangle
@@ -45,66 +46,139 @@ def copy_in(conn: psycopg.Connection, table: sql.Composable, cols: list[tuple[st
     with cur.copy(sql.SQL("COPY {} ({}) FROM STDIN (FORMAT binary)").format(table, names),
                   writer=QueuedLibpqWriter(cur)) as cp:
         # one COPY, fed in chunks so peak memory stays bounded for national-scale meshes
+        cp.write(COPY_HEADER)
         for start in range(0, max(n, 1), chunk):
             stop = min(start + chunk, n)
-            body = copy_rows([(c, k, v(start, stop) if callable(v) else v[start:stop]) for c, k, v in cols])
-            if start:
-                body = body[len(COPY_HEADER):]  # header only once
-            if stop < n:
-                body = body[:-2]  # trailer only once
-            cp.write(body)
-            del body
+            rows = copy_row_array([(c, k, v(start, stop) if callable(v) else v[start:stop]) for c, k, v in cols])
+            cp.write(rows.view(np.uint8).data)  # the rows as laid out, no bytes copy of them
+            del rows
             if progress:
                 progress(stop / n if n else 1.0)
+        cp.write(COPY_TRAILER)
 
 
-#: rows per fetched blob: bounds each aggregate (PostgreSQL values are capped at 1 GB) and the
-#: server's memory for it
-FETCH_CHUNK_ROWS = 4_000_000
+#: rows fetched packed (one bytea per column, see :func:`copy_out`); a result with more comes
+#: through the COPY stream instead. 32 M rows keep each packed int8 column at 256 MB, well under
+#: PostgreSQL's 1 GB per value and modest in the server's memory.
+PACKED_MAX_ROWS = 32_000_000
+#: bytes of COPY data parsed at a time on the streamed path: bounds the raw buffer beside the
+#: parsed arrays
+PARSE_BATCH_BYTES = 32 << 20
 _SEND = {"int2": "int2send", "int4": "int4send", "int8": "int8send", "float4": "float4send", "float8": "float8send"}
 _BIG_ENDIAN = {"int2": ">i2", "int4": ">i4", "int8": ">i8", "float4": ">f4", "float8": ">f8"}
 _NATIVE = {"int2": "i2", "int4": "i4", "int8": "i8", "float4": "f4", "float8": "f8"}
+_NULLS = ("fetch needs NULL-free fixed-width columns of the kinds given: column {} has NULLs or another type "
+          "(coalesce it, cast it)")
 
 
 def copy_out(conn: psycopg.Connection, query: sql.Composable | str, cols: list[tuple[str, str]],
-             params: tuple | dict | None = None) -> np.ndarray:
+             params: tuple | dict | None = None, *, key: str | None = None) -> np.ndarray:
     """Rows of ``query`` (fixed-width, NULL-free numeric columns, in its order) as a structured array.
 
-    The server packs each column into one bytea per chunk of rows (``string_agg`` of the
-    binary send form), parsed here with ``np.frombuffer``. A binary COPY TO cannot do this: it
-    arrives as one protocol message per row, and psycopg's per-row read cost ~8 µs of Python
-    each, 150 s for a 10M-face terrain, where this takes seconds. A row ordinal travels along,
-    so the order survives whatever plan the aggregate gets.
+    The server packs each column into one bytea (``string_agg`` of its binary send form over the
+    query's rows, in one plain aggregate), parsed here with ``np.frombuffer``: no per-row work
+    on this side. A binary COPY TO arrives as one message per row, which psycopg reads at
+    ~2 µs of Python each (1 M LR faces: 2.9 s streamed, 1.3 s packed, same run). A row ordinal
+    travels along, so the order survives whatever plan the aggregate gets. The former packing
+    grouped rows in chunks by their ordinal, which made the server sort them again (on disk past
+    ``work_mem``): fetch grew 11.1x from 100 k to 1 M collar vertices against COPY's 5.7x.
+    Results over :data:`PACKED_MAX_ROWS` rows come through the COPY stream instead
+    (:func:`copy_out_stream`), so no value nears PostgreSQL's 1 GB limit.
+
+    ``key``: a column of the result whose values ascend in the query's order (its ORDER BY
+    column, unique); the order is then restored from it and no ordinal is numbered (the
+    window that numbers 10 M rows costs ~2 s of the server's time).
     """
     q = sql.SQL(query) if isinstance(query, str) else query
     names = [f"c{i}" for i in range(len(cols))]
     aggs = [sql.SQL("string_agg({}(q.{}), ''::bytea)").format(sql.SQL(_SEND[kind]), sql.Identifier(n))
             for n, (_, kind) in zip(names, cols)]
-    wrapped = sql.SQL(
-        "SELECT (q.__ord - 1) / {chunk} AS part, string_agg(int8send(q.__ord), ''::bytea), {aggs} "
-        "FROM (SELECT s.*, row_number() OVER () AS __ord FROM ({query}) AS s({names})) q "
-        "GROUP BY 1 ORDER BY 1").format(chunk=sql.Literal(FETCH_CHUNK_ROWS), aggs=sql.SQL(", ").join(aggs),
-                                        query=q, names=sql.SQL(", ").join(map(sql.Identifier, names)))
-    parts = conn.cursor(binary=True).execute(wrapped, params).fetchall()
-    ords = np.concatenate([np.frombuffer(r[1], ">i8") for r in parts]) if parts else np.empty(0, ">i8")
-    out = np.empty(len(ords), dtype=[(name, _NATIVE[kind]) for name, kind in cols])
+    nulls = [sql.SQL("count(*) FILTER (WHERE q.{} IS NULL)").format(sql.Identifier(n)) for n in names]
+    ordinal = sql.SQL("''::bytea" if key else "string_agg(int8send(q.__ord), ''::bytea)")
+    numbered = sql.SQL("" if key else ", row_number() OVER () AS __ord")
+    packed = sql.SQL(
+        "SELECT count(*), {ordinal}, {aggs}, {nulls} "
+        "FROM (SELECT s.*{numbered} FROM ({query}) AS s({names}) LIMIT {cap}) q").format(
+        ordinal=ordinal, numbered=numbered, aggs=sql.SQL(", ").join(aggs), nulls=sql.SQL(", ").join(nulls), query=q,
+        names=sql.SQL(", ").join(map(sql.Identifier, names)), cap=sql.Literal(PACKED_MAX_ROWS + 1))
+    with _no_jit(conn):
+        got = conn.cursor(binary=True).execute(packed, params).fetchone()
+    assert got is not None  # a plain aggregate returns one row
+    row = list(got)  # each packed column is dropped once parsed: never all of them twice
+    del got
+    n, k = int(row[0]), len(cols)
+    if n > PACKED_MAX_ROWS:
+        return copy_out_stream(conn, q, cols, params)
+    for (name, _), nulls_in in zip(cols, row[2 + k:]):
+        if nulls_in:
+            raise ValueError(_NULLS.format(name))
+    out = np.empty(n, dtype=[(name, _NATIVE[kind]) for name, kind in cols])
+    if n == 0:
+        return out
     for i, (name, kind) in enumerate(cols):
-        col: np.ndarray = (np.concatenate([np.frombuffer(r[2 + i], _BIG_ENDIAN[kind]) for r in parts]) if parts
-                           else np.empty(0, _BIG_ENDIAN[kind]))
-        if len(col) != len(ords):
-            raise ValueError(f"column {name} has NULLs: fetch needs NULL-free columns (coalesce them)")
-        out[name] = col
-    if len(ords) and not (np.diff(ords) > 0).all():
+        out[name] = np.frombuffer(row[2 + i], _BIG_ENDIAN[kind])
+        row[2 + i] = None
+    ords = out[key] if key else np.frombuffer(row[1], ">i8")
+    if not (np.diff(ords) > 0).all():
         out = out[np.argsort(ords, kind="stable")]
     return out
 
 
 def copy_out_stream(conn: psycopg.Connection, query: sql.Composable | str, cols: list[tuple[str, str]],
-                    params: tuple | None = None) -> np.ndarray:
-    """The same rows through a plain binary COPY TO (the bench's baseline: what COPY alone costs)."""
+                    params: tuple | dict | None = None) -> np.ndarray:
+    """The same rows through a plain binary COPY TO (also the bench's baseline: what COPY alone costs).
+
+    Parsed with numpy in batches of :data:`PARSE_BATCH_BYTES` (fixed-width rows: a structured
+    view), so the raw bytes never pile up beside the parsed arrays.
+    """
     q = sql.SQL(query) if isinstance(query, str) else query
+    wire = np.dtype([("nfields", ">i2")] + [f for name, kind in cols
+                                             for f in ((f"{name}__len", ">i4"), (name, _BIG_ENDIAN[kind]))])
+    native = np.dtype([(name, _NATIVE[kind]) for name, kind in cols])
+    parts: list[np.ndarray] = []
     buf = bytearray()
-    with conn.cursor().copy(sql.SQL("COPY ({}) TO STDOUT (FORMAT binary)").format(q), params) as cp:
+    start = len(COPY_HEADER)  # the header arrives once, before the first row
+    with _no_jit(conn), conn.cursor().copy(sql.SQL("COPY ({}) TO STDOUT (FORMAT binary)").format(q), params) as cp:
         for block in cp:
             buf += block
-    return parse_copy(bytes(buf), cols)
+            if len(buf) >= PARSE_BATCH_BYTES:
+                buf = _parse_batch(buf, start, wire, native, cols, parts)
+                start = 0
+    rest = buf[start:]
+    if len(rest) < 2 or bytes(rest[-2:]) != COPY_TRAILER:
+        raise ValueError("COPY data ended without its trailer")
+    _parse_batch(rest[:-2], 0, wire, native, cols, parts, final=True)
+    return np.concatenate(parts) if len(parts) > 1 else parts[0]
+
+
+@contextmanager
+def _no_jit(conn: psycopg.Connection) -> Iterator[None]:
+    """PostgreSQL's JIT off for one fetch: a fetch is a scan and a join, which JIT compiles for
+    0.1–0.25 s on every call (most of a 100 k-vertex fetch) and does not speed up. The session's
+    setting comes back after; a failed transaction takes the change back with it."""
+    prev = conn.execute("SELECT current_setting('jit'), set_config('jit', 'off', false)").fetchone()
+    try:
+        yield
+    finally:
+        if prev and prev[0] != "off" and conn.info.transaction_status != pq.TransactionStatus.INERROR:
+            conn.execute("SELECT set_config('jit', %s, false)", (prev[0],))
+
+
+def _parse_batch(buf: bytearray, start: int, wire: np.dtype, native: np.dtype, cols: list[tuple[str, str]],
+                 parts: list[np.ndarray], *, final: bool = False) -> bytearray:
+    """Parse the whole rows of ``buf[start:]`` into ``parts`` (native byte order); return the rest."""
+    n = (len(buf) - start) // wire.itemsize
+    end = start + n * wire.itemsize
+    rows = np.frombuffer(buf, dtype=wire, count=n, offset=start)
+    if n:
+        for name, _ in cols:
+            if (rows[f"{name}__len"] != wire[name].itemsize).any():
+                raise ValueError(_NULLS.format(name))
+    if (n and (rows["nfields"] != len(cols)).any()) or (final and end != len(buf)):
+        raise ValueError("COPY data has NULLs, variable-width fields or rows of another shape: fetch needs "
+                         "NULL-free fixed-width columns (coalesce them)")
+    out = np.empty(n, dtype=native)
+    for name, _ in cols:
+        out[name] = rows[name]
+    parts.append(out)
+    return buf[end:]

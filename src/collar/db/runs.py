@@ -21,6 +21,7 @@ from collar.db.connect import scalar
 from collar.db.geometry import pointz_ewkb, trianglez_ewkb
 from collar.db.layers import create_run_layers
 from collar.errors import InputError
+from collar.integrate import MeshArrays
 from collar.mesh import TriMesh
 
 log = logging.getLogger(__name__)
@@ -228,24 +229,28 @@ class StepOneData:
     outer_loop: np.ndarray
 
 
-def fetch_step_one(conn: psycopg.Connection, run: Run) -> StepOneData:
+def fetch_step_one(conn: psycopg.Connection, run: Run, *, progress: Callable[[float], None] | None = None) -> StepOneData:
+    """What step 1 left for the worker (``progress``: fraction of the four reads done)."""
+    say = progress or (lambda f: None)
     hr = copy_out(conn, """
-        SELECT h.vertex_id::int8, p.x, p.y, p.z, h.z_low FROM model.run_hr_points h
+        SELECT h.vertex_id, p.x, p.y, p.z, h.z_low FROM model.run_hr_points h
           JOIN hr_model.points p ON p.model_id = %s AND p.vertex_id = h.vertex_id
          WHERE h.run_id = %s ORDER BY h.vertex_id""",
-        [("id", "int8"), ("x", "float8"), ("y", "float8"), ("z", "float8"), ("z_low", "float8")],
-        (run.hr_model_id, run.run_id))
+        [("id", "int4"), ("x", "float8"), ("y", "float8"), ("z", "float8"), ("z_low", "float8")],
+        (run.hr_model_id, run.run_id), key="id")
+    say(0.6)  # the HR collar is most of the rows
     lr = copy_out(conn, """
-        SELECT l.vertex_id::int8, p.x, p.y, p.z, coalesce(l.z_high, 'NaN') FROM model.run_lr_points l
+        SELECT l.vertex_id, p.x, p.y, p.z, coalesce(l.z_high, 'NaN') FROM model.run_lr_points l
           JOIN lr_model.points p ON p.model_id = %s AND p.vertex_id = l.vertex_id
          WHERE l.run_id = %s ORDER BY l.vertex_id""",
-        [("id", "int8"), ("x", "float8"), ("y", "float8"), ("z", "float8"), ("z_high", "float8")],
-        (run.lr_model_id, run.run_id))
+        [("id", "int4"), ("x", "float8"), ("y", "float8"), ("z", "float8"), ("z_high", "float8")],
+        (run.lr_model_id, run.run_id), key="id")
+    say(0.8)
     lf = copy_out(conn, """
-        SELECT f.face_id::int8, f.v1::int8, f.v2::int8, f.v3::int8 FROM model.run_lr_faces s
+        SELECT f.face_id, f.v1, f.v2, f.v3 FROM model.run_lr_faces s
           JOIN lr_model.faces f ON f.model_id = %s AND f.face_id = s.face_id
          WHERE s.run_id = %s AND s.zone = 'C' ORDER BY s.face_id""",
-        [("id", "int8"), ("v1", "int8"), ("v2", "int8"), ("v3", "int8")], (run.lr_model_id, run.run_id))
+        [("id", "int4"), ("v1", "int4"), ("v2", "int4"), ("v3", "int4")], (run.lr_model_id, run.run_id), key="id")
     if not len(hr) or not len(lf):
         raise InputError(
             f"step 1 of run {run.run_id} left {len(hr)} HR collar vertices and {len(lf)} LR faces",
@@ -253,7 +258,9 @@ def fetch_step_one(conn: psycopg.Connection, run: Run) -> StepOneData:
         )
     hr_ids = hr["id"].astype(np.int64)
     lr_ids = lr["id"].astype(np.int64)
+    say(0.9)
     loops = fetch_loops(conn, run.hr_model_id, run.border_set)
+    say(1.0)
     def to_hr(ids: np.ndarray) -> np.ndarray:
         return np.searchsorted(hr_ids, ids)  # ids are sorted, all present
     faces = np.searchsorted(lr_ids, np.column_stack([lf["v1"], lf["v2"], lf["v3"]]).astype(np.int64))
@@ -266,53 +273,71 @@ def fetch_step_one(conn: psycopg.Connection, run: Run) -> StepOneData:
 
 
 def fetch_face_ids(conn: psycopg.Connection, run_id: int, table: str, zone: str | None = None) -> np.ndarray:
-    """Face ids of ``model.run_hr_faces`` (with zone) or ``model.run_lr_faces``."""
+    """Face ids of ``model.run_hr_faces`` (with zone) or ``model.run_lr_faces``, in no order
+    (callers make masks of them; sorting 2 M ids on the server cost a second)."""
     where = sql.SQL(" AND zone = {}").format(sql.Literal(zone)) if zone else sql.SQL("")
-    q = sql.SQL("SELECT face_id::int8 FROM model.{} WHERE run_id = {}{} ORDER BY face_id").format(
+    q = sql.SQL("SELECT face_id FROM model.{} WHERE run_id = {}{}").format(
         sql.Identifier(table), sql.Literal(run_id), where)
-    return copy_out(conn, q, [("id", "int8")])["id"].astype(np.int64)
+    return copy_out(conn, q, [("id", "int4")])["id"].astype(np.int64)
 
 
 def fetch_lr_mesh(conn: psycopg.Connection, run: Run, *, local: bool) -> tuple[TriMesh, np.ndarray, np.ndarray]:
     """The run's LR model as a compacted mesh, with its vertex ids and face ids (both sorted).
 
     ``local``: only the LR faces within one imported-face size of the faces step 1 imported (enough
-    to check the seam); otherwise the whole LR model (for the integrated PLY).
+    to check the seam); otherwise the whole LR model (for the integrated PLY: see
+    :func:`fetch_lr_arrays`, which keeps its indices int32).
     """
+    mesh, vids, fids = fetch_lr_arrays(conn, run, local=local)
+    return TriMesh(mesh.vertices, mesh.faces), vids.astype(np.int64), fids.astype(np.int64)
+
+
+def fetch_lr_arrays(conn: psycopg.Connection, run: Run, *, local: bool) -> tuple[MeshArrays, np.ndarray, np.ndarray]:
+    """:func:`fetch_lr_mesh` with int32 faces, vertex ids and face ids, as the tables hold them: a
+    10 M-face terrain is 120 MB of face indices instead of 240 MB, and half the bytes on the wire."""
     where = ""
     if local:
         where = """AND f.geom && (SELECT ST_Expand(ST_Extent(g.geom)::geometry,
                                    greatest(max(ST_XMax(g.geom) - ST_XMin(g.geom)), max(ST_YMax(g.geom) - ST_YMin(g.geom))))
                                    FROM model.run_lr_faces s JOIN lr_model.faces g ON g.model_id = %(lr)s AND g.face_id = s.face_id
                                   WHERE s.run_id = %(run)s)"""
-    fc = copy_out(conn, f"SELECT f.face_id::int8, f.v1::int8, f.v2::int8, f.v3::int8 FROM lr_model.faces f "
-                        f"WHERE f.model_id = %(lr)s {where} "
-                        f"AND model._alive(f.born, f.died, coalesce(%(v)s, model._newest_version(%(lr)s))) ORDER BY f.face_id",
-                  [("id", "int8"), ("v1", "int8"), ("v2", "int8"), ("v3", "int8")],
-                  {"lr": run.lr_model_id, "run": run.run_id, "v": run.lr_version})
-    face_vids = np.column_stack([fc["v1"], fc["v2"], fc["v3"]]).astype(np.int64)
-    cols = [("id", "int8"), ("x", "float8"), ("y", "float8"), ("z", "float8")]
+    # the version once, not per row (a 10 M-face terrain)
+    version = scalar(conn, "SELECT coalesce(%s, model._newest_version(%s))", (run.lr_version, run.lr_model_id))
+    fc = copy_out(conn, f"SELECT f.face_id, f.v1, f.v2, f.v3 FROM lr_model.faces f WHERE f.model_id = %(lr)s {where} "
+                        "AND model._alive(f.born, f.died, %(v)s)",  # order restored from face_id: no index walk
+                  [("id", "int4"), ("v1", "int4"), ("v2", "int4"), ("v3", "int4")],
+                  {"lr": run.lr_model_id, "run": run.run_id, "v": version}, key="id")
+    # the faces and their ids out of the fetched rows before the points come (the rows' fields
+    # are views: kept, they would hold all 16 bytes per face for as long as the ids live)
+    faces = np.column_stack([fc["v1"], fc["v2"], fc["v3"]])
+    ids = fc["id"].copy()
+    del fc
+    cols = [("id", "int4"), ("x", "float8"), ("y", "float8"), ("z", "float8")]
     if local:
-        vids = np.unique(face_vids)
-        pts = copy_out(conn, "SELECT vertex_id::int8, x, y, z FROM lr_model.points WHERE model_id = %(lr)s "
-                             "AND vertex_id = ANY(%(ids)s) ORDER BY vertex_id", cols,
-                       {"lr": run.lr_model_id, "ids": vids.astype(np.int32).tolist()})
+        vids = np.unique(faces)
+        pts = copy_out(conn, "SELECT p.vertex_id, x, y, z FROM lr_model.points p WHERE model_id = %(lr)s "
+                             "AND vertex_id = ANY(%(ids)s) ORDER BY p.vertex_id", cols,
+                       {"lr": run.lr_model_id, "ids": vids.astype(np.int32).tolist()}, key="id")
     else:  # the vertices of the run's terrain version only (later versions add points)
-        pts = copy_out(conn, "SELECT vertex_id::int8, x, y, z FROM lr_model.points WHERE model_id = %(lr)s "
-                             "AND born <= coalesce(%(v)s, model._newest_version(%(lr)s)) ORDER BY vertex_id", cols,
-                       {"lr": run.lr_model_id, "v": run.lr_version})
-        vids = pts["id"].astype(np.int64)
-    mesh = TriMesh(np.column_stack([pts["x"], pts["y"], pts["z"]]), np.searchsorted(vids, face_vids))
-    return mesh, vids, fc["id"].astype(np.int64)
+        pts = copy_out(conn, "SELECT p.vertex_id, x, y, z FROM lr_model.points p WHERE model_id = %(lr)s "
+                             "AND born <= %(v)s", cols, {"lr": run.lr_model_id, "v": version}, key="id")
+        vids = pts["id"].copy()
+    xyz = np.column_stack([pts["x"], pts["y"], pts["z"]])
+    del pts
+    if not (len(vids) == 0 or (int(vids[0]) == 0 and int(vids[-1]) == len(vids) - 1)):  # ids are not the indices
+        for k in range(3):
+            faces[:, k] = np.searchsorted(vids, faces[:, k])
+    return MeshArrays(xyz, faces), vids, ids
 
 
 def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: dict[str, np.ndarray],
                   faces: np.ndarray, counts: dict, timings: dict, report: dict, warnings: int = 0,
-                  invalid: str | None = None) -> bool:
+                  invalid: str | None = None, progress: Callable[[float], None] | None = None) -> bool:
     """Write the transition surface and set the run done, in one transaction.
 
     Returns False (writing nothing) when the run was cancelled or taken over meanwhile.
     ``vertices`` holds (N,) arrays x, y, z, z_low, z_high, dz, d_n, lambda, eps, origin, source_vertex_id.
+    ``progress``: fraction written (rows sent, then the indexes and layers).
     ``warnings``: failed quality indicators (``model.runs.warnings``). ``invalid``: the message of a
     broken invariant — the rows are written for inspection, the run ends ``failed`` with it as
     ``error`` and no integrated view is created.
@@ -331,23 +356,28 @@ def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: 
         xyz = np.column_stack([vertices["x"], vertices["y"], vertices["z"]])
         pts = new_partition(conn, m, "transition_points", f"r{rid}", "run_id", rid)
         cols = [("run_id", "int8", np.full(n, rid)), ("vertex_id", "int4", np.arange(n))]
-        cols += [(k, "float8", vertices[k]) for k in ("x", "y", "z", "z_low", "z_high", "dz", "d_n", "lambda", "eps")]
+        # NaN marks "undefined" in the arrays; the tables say NULL. A column undefined everywhere
+        # (eps without simplification) is not sent, so it is NULL; the others are set NULL where
+        # NaN afterwards, only where needed (the UPDATE of every row rewrote the whole table)
+        undefined = {k for k in ("z_high", "dz", "eps") if np.isnan(vertices[k]).all()}
+        cols += [(k, "float8", vertices[k]) for k in ("x", "y", "z", "z_low", "z_high", "dz", "d_n", "lambda", "eps")
+                 if k not in undefined]
         cols += [("origin", "int2", vertices["origin"]), ("source_vertex_id", "int4", vertices["source_vertex_id"]),
                  ("geom", "bytes", pointz_ewkb(xyz, run.srid))]
-        copy_in(conn, pts, cols)
-        # NaN marks "undefined" in the arrays; the tables say NULL
-        conn.execute(sql.SQL("UPDATE {} SET z_high = CASE WHEN z_high = 'NaN' THEN NULL ELSE z_high END, "
-                             "dz = CASE WHEN dz = 'NaN' THEN NULL ELSE dz END, eps = CASE WHEN eps = 'NaN' THEN NULL ELSE eps END, "
-                             "source_vertex_id = NULLIF(source_vertex_id, -1) "
-                             "WHERE z_high = 'NaN' OR dz = 'NaN' OR eps = 'NaN' OR source_vertex_id = -1").format(pts))
+        say = progress or (lambda f: None)
+        copy_in(conn, pts, cols, progress=lambda f: say(0.3 * f))
+        _nulls_for_undefined(conn, pts, vertices, undefined)
         fcs = new_partition(conn, m, "transition_faces", f"r{rid}", "run_id", rid)
-        corners = xyz.take(faces, axis=0)
+        # the EWKB triangles per COPY chunk (1.75 M of them are 0.2 GB, their corners 0.13 GB more)
         copy_in(conn, fcs, [("run_id", "int8", np.full(len(faces), rid)), ("face_id", "int4", np.arange(len(faces))),
                             ("v1", "int4", faces[:, 0]), ("v2", "int4", faces[:, 1]), ("v3", "int4", faces[:, 2]),
-                            ("geom", "bytes", trianglez_ewkb(corners, run.srid))])
+                            ("geom", "bytes", lambda a, b: trianglez_ewkb(xyz.take(faces[a:b], axis=0), run.srid))],
+                progress=lambda f: say(0.3 + 0.4 * f))
         for table, key in ((pts, "vertex_id"), (fcs, "face_id")):
             conn.execute(sql.SQL("ALTER TABLE {} ADD PRIMARY KEY (run_id, {})").format(table, sql.Identifier(key)))
+        say(0.8)
         conn.execute(sql.SQL("CREATE INDEX ON {} USING gist (geom)").format(fcs))
+        say(0.9)
         attach_partition(conn, m, "transition_points", pts, rid)
         attach_partition(conn, m, "transition_faces", fcs, rid)
         if invalid is None:  # a broken invariant: the rows stay for inspection, no layer is published
@@ -369,6 +399,22 @@ def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: 
                       "report": json.dumps(report, default=_json_default), "warnings": int(warnings),
                       "error": invalid})
     return True
+
+
+def _nulls_for_undefined(conn: psycopg.Connection, pts: sql.Composable, vertices: dict[str, np.ndarray],
+                         undefined: set[str]) -> None:
+    """Set NULL where the written columns hold NaN (``source_vertex_id``: -1), in the rows that do."""
+    sets: list[sql.Composable] = []
+    where: list[sql.Composable] = []
+    for k in ("z_high", "dz", "eps"):
+        if k not in undefined and np.isnan(vertices[k]).any():
+            sets.append(sql.SQL("{0} = CASE WHEN {0} = 'NaN' THEN NULL ELSE {0} END").format(sql.Identifier(k)))
+            where.append(sql.SQL("{} = 'NaN'").format(sql.Identifier(k)))
+    if (np.asarray(vertices["source_vertex_id"]) == -1).any():
+        sets.append(sql.SQL("source_vertex_id = NULLIF(source_vertex_id, -1)"))
+        where.append(sql.SQL("source_vertex_id = -1"))
+    if sets:
+        conn.execute(sql.SQL("UPDATE {} SET {} WHERE {}").format(pts, sql.SQL(", ").join(sets), sql.SQL(" OR ").join(where)))
 
 
 def _json_default(o: Any) -> Any:

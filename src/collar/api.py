@@ -27,7 +27,8 @@ from collar.errors import CollarError, InputError, RunFailedError
 Bind = sa.Engine | sa.Connection | psycopg.Connection
 
 __all__ = ["Bind", "metadata", "runs", "transition_points", "transition_faces", "lr_faces", "lr_versions",
-           "load_model", "load_borders", "build", "wait", "run_error", "apply_run", "versions", "revert", "integrated_view"]
+           "load_model", "load_borders", "build", "wait", "run_error", "apply_run", "versions", "check_versions", "revert",
+           "integrated_view"]
 
 metadata = sa.MetaData()
 
@@ -79,7 +80,8 @@ lr_faces = sa.Table(
 lr_versions = sa.Table(
     "versions", metadata,
     sa.Column("model_id", sa.BigInteger, primary_key=True), sa.Column("version", sa.Integer, primary_key=True),
-    sa.Column("kind", sa.Text), sa.Column("run_id", sa.BigInteger), sa.Column("reverted_to", sa.Integer),
+    sa.Column("kind", sa.Text), sa.Column("run_id", sa.BigInteger), sa.Column("hr_model", sa.Text),
+    sa.Column("reverted_to", sa.Integer),
     sa.Column("faces_added", sa.BigInteger), sa.Column("faces_removed", sa.BigInteger),
     sa.Column("points_added", sa.BigInteger), sa.Column("n_faces", sa.BigInteger), sa.Column("seconds", sa.Float),
     sa.Column("created_at", sa.DateTime(timezone=True)),
@@ -191,6 +193,13 @@ def versions(bind: Bind, lr_model: str) -> list[dict[str, Any]]:
     """The versions of LR terrain ``lr_model`` (``model.versions``), oldest first."""
     with _psycopg(bind) as conn:
         return db_versions.list_versions(conn, lr_model)
+
+
+def check_versions(bind: Bind, lr_model: str) -> list[dict[str, Any]]:
+    """Every version of ``lr_model`` checked as stored (``model.check_versions``): ``ok``, the faces
+    whose points are not at their corners, the open seam edges, and a repair ``hint`` when not ok."""
+    with _psycopg(bind) as conn:
+        return db_versions.check_versions(conn, lr_model)
 
 
 def revert(bind: Bind, lr_model: str, version: int) -> int:

@@ -42,7 +42,7 @@ def stall():
     time.sleep(3600)
 
 if step == "select":  # inside step 1's transaction in the database (under the claim), before its commit
-    def held(conn, run):
+    def held(conn, run, **kwargs):  # runs.step_one(conn, run, progress=...)
         with conn.transaction():
             conn.execute(q.STEP_ONE, (run.run_id,))
             stall()

@@ -64,3 +64,14 @@ def test_jit_setting_comes_back(db: psycopg.Connection) -> None:
     with pytest.raises(ValueError):
         copy_out(db, "SELECT NULL::int4", [("a", "int4")])
     assert db.execute("SHOW jit").fetchone()[0] == "on"
+
+
+def test_ranges_come_in_key_order_and_skip_nothing(db: psycopg.Connection) -> None:
+    """Ranges of 7 over keys with gaps (a filtered query): every row once, ascending, the last range short."""
+    query = ("SELECT g, g * 0.25 + 5e6 FROM generate_series(1, 100) g "
+             "WHERE g %% 3 <> 0 AND g >= %(range_lo)s AND g < %(range_hi)s ORDER BY g DESC")
+    parts = list(bulk.copy_out_ranges(db, query, [("id", "int4"), ("x", "float8")], {}, key="id", lo=1, hi=100, step=7))
+    assert len(parts) == 15  # 1..100 in ranges of 7
+    got = np.concatenate(parts)
+    want = np.array([g for g in range(1, 101) if g % 3])
+    assert np.array_equal(got["id"], want) and np.array_equal(got["x"], want * 0.25 + 5e6)

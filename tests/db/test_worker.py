@@ -11,7 +11,7 @@ import psycopg
 import pytest
 
 from collar import worker
-from collar.db import runs
+from collar.db import bulk, runs
 from collar.db.results import fetch_transition, run_row
 from collar.mesh import TriMesh
 from collar.worker import process_run, run_worker
@@ -508,3 +508,21 @@ def test_run_status_of_unknown_run_is_cl040_like_cancel(db: psycopg.Connection) 
     with pytest.raises(psycopg.Error) as exc:
         db.execute("SELECT * FROM model.run_status(424242)")
     assert exc.value.diag.sqlstate == "CL040" and exc.value.diag.message_hint
+
+
+def test_whole_terrain_fetched_in_id_ranges_is_the_loaded_terrain(case_db: psycopg.Connection,
+                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    """The integrated export reads the terrain range by range (ranges of 5 rows here, so many
+    ranges and a short last one): the same int32 faces, float64 points and ids as loaded."""
+    case = synthetic.annulus_case(r_in=3.0, r_out=6.0, h=0.5, lr_spacing=2.0)
+    (r,) = queue(case_db)
+    run = runs.claim(case_db, "w", r)
+    assert run is not None
+    whole, vids, fids = runs.fetch_lr_arrays(case_db, run, local=False)
+    monkeypatch.setattr(bulk, "RANGE_ROWS", 5)
+    ranged, rvids, rfids = runs.fetch_lr_arrays(case_db, run, local=False)
+    assert len(case.lr_faces) > 5 * 3 and ranged.faces.dtype == np.int32 and ranged.vertices.dtype == np.float64
+    assert np.array_equal(ranged.vertices, case.lr_xyz) and np.array_equal(ranged.faces, case.lr_faces)
+    assert np.array_equal(rvids, np.arange(len(case.lr_xyz))) and np.array_equal(rfids, np.arange(len(case.lr_faces)))
+    assert np.array_equal(whole.vertices, ranged.vertices) and np.array_equal(whole.faces, ranged.faces)
+    assert np.array_equal(vids, rvids) and np.array_equal(fids, rfids)

@@ -64,6 +64,8 @@ PACKED_MAX_ROWS = 32_000_000
 #: bytes of COPY data parsed at a time on the streamed path: bounds the raw buffer beside the
 #: parsed arrays
 PARSE_BATCH_BYTES = 32 << 20
+#: key values per query of :func:`copy_out_ranges` (2 M terrain faces: 32 MB packed)
+RANGE_ROWS = 2_000_000
 _SEND = {"int2": "int2send", "int4": "int4send", "int8": "int8send", "float4": "float4send", "float8": "float8send"}
 _BIG_ENDIAN = {"int2": ">i2", "int4": ">i4", "int8": ">i8", "float4": ">f4", "float8": ">f8"}
 _NATIVE = {"int2": "i2", "int4": "i4", "int8": "i8", "float4": "f4", "float8": "f8"}
@@ -101,8 +103,10 @@ def copy_out(conn: psycopg.Connection, query: sql.Composable | str, cols: list[t
         "FROM (SELECT s.*{numbered} FROM ({query}) AS s({names}) LIMIT {cap}) q").format(
         ordinal=ordinal, numbered=numbered, aggs=sql.SQL(", ").join(aggs), nulls=sql.SQL(", ").join(nulls), query=q,
         names=sql.SQL(", ").join(map(sql.Identifier, names)), cap=sql.Literal(PACKED_MAX_ROWS + 1))
-    with _no_jit(conn):
-        got = conn.cursor(binary=True).execute(packed, params).fetchone()
+    with _no_jit(conn), conn.cursor(binary=True) as cur:
+        got = cur.execute(packed, params).fetchone()
+    # the cursor closed: libpq's copy of the packed columns is freed before they are parsed
+    # (with it they would exist three times at once: libpq's result, Python's bytes, the array)
     assert got is not None  # a plain aggregate returns one row
     row = list(got)  # each packed column is dropped once parsed: never all of them twice
     del got
@@ -122,6 +126,21 @@ def copy_out(conn: psycopg.Connection, query: sql.Composable | str, cols: list[t
     if not (np.diff(ords) > 0).all():
         out = out[np.argsort(ords, kind="stable")]
     return out
+
+
+def copy_out_ranges(conn: psycopg.Connection, query: sql.Composable | str, cols: list[tuple[str, str]],
+                    params: dict, *, key: str, lo: int, hi: int, step: int | None = None) -> Iterator[np.ndarray]:
+    """:func:`copy_out` of ``query`` for key values ``lo``..``hi`` in ranges of ``step``, in order.
+
+    ``query`` filters on ``%(range_lo)s <= key < %(range_hi)s`` (its ``key`` column, unique);
+    each range is one :func:`copy_out`. A caller filling its own arrays range by range never
+    holds the packed result of the whole query beside its parse: for the 10 M faces of a
+    terrain that transient was ~0.3 GB (the peak of ``collar run --lr-model`` at 1 M).
+    ``step`` defaults to :data:`RANGE_ROWS`.
+    """
+    step = step or RANGE_ROWS
+    for start in range(lo, hi + 1, step):
+        yield copy_out(conn, query, cols, {**params, "range_lo": start, "range_hi": min(start + step, hi + 1)}, key=key)
 
 
 def copy_out_stream(conn: psycopg.Connection, query: sql.Composable | str, cols: list[tuple[str, str]],

@@ -16,7 +16,7 @@ from psycopg import sql
 from psycopg.rows import dict_row
 
 from collar.db.borders import fetch_loops
-from collar.db.bulk import attach_partition, copy_in, copy_out, new_partition
+from collar.db.bulk import attach_partition, copy_in, copy_out, copy_out_ranges, new_partition
 from collar.db.connect import scalar
 from collar.db.geometry import pointz_ewkb, trianglez_ewkb
 from collar.db.layers import create_run_layers
@@ -294,40 +294,78 @@ def fetch_lr_mesh(conn: psycopg.Connection, run: Run, *, local: bool) -> tuple[T
 
 def fetch_lr_arrays(conn: psycopg.Connection, run: Run, *, local: bool) -> tuple[MeshArrays, np.ndarray, np.ndarray]:
     """:func:`fetch_lr_mesh` with int32 faces, vertex ids and face ids, as the tables hold them: a
-    10 M-face terrain is 120 MB of face indices instead of 240 MB, and half the bytes on the wire."""
-    where = ""
-    if local:
-        where = """AND f.geom && (SELECT ST_Expand(ST_Extent(g.geom)::geometry,
-                                   greatest(max(ST_XMax(g.geom) - ST_XMin(g.geom)), max(ST_YMax(g.geom) - ST_YMin(g.geom))))
-                                   FROM model.run_lr_faces s JOIN lr_model.faces g ON g.model_id = %(lr)s AND g.face_id = s.face_id
-                                  WHERE s.run_id = %(run)s)"""
+    10 M-face terrain is 120 MB of face indices instead of 240 MB, and half the bytes on the wire.
+
+    The whole terrain comes in id ranges (:func:`_fetch_by_ranges`): fetched in one piece, its
+    packed faces and their parse were the peak of ``collar run --lr-model`` (1.38 GB at 1 M).
+    """
     # the version once, not per row (a 10 M-face terrain)
     version = scalar(conn, "SELECT coalesce(%s, model._newest_version(%s))", (run.lr_version, run.lr_model_id))
-    fc = copy_out(conn, f"SELECT f.face_id, f.v1, f.v2, f.v3 FROM lr_model.faces f WHERE f.model_id = %(lr)s {where} "
-                        "AND model._alive(f.born, f.died, %(v)s)",  # order restored from face_id: no index walk
-                  [("id", "int4"), ("v1", "int4"), ("v2", "int4"), ("v3", "int4")],
-                  {"lr": run.lr_model_id, "run": run.run_id, "v": version}, key="id")
-    # the faces and their ids out of the fetched rows before the points come (the rows' fields
-    # are views: kept, they would hold all 16 bytes per face for as long as the ids live)
-    faces = np.column_stack([fc["v1"], fc["v2"], fc["v3"]])
-    ids = fc["id"].copy()
-    del fc
-    cols = [("id", "int4"), ("x", "float8"), ("y", "float8"), ("z", "float8")]
+    params = {"lr": run.lr_model_id, "run": run.run_id, "v": version}
     if local:
+        faces, ids = _fetch_local_faces(conn, params)
         vids = np.unique(faces)
         pts = copy_out(conn, "SELECT p.vertex_id, x, y, z FROM lr_model.points p WHERE model_id = %(lr)s "
-                             "AND vertex_id = ANY(%(ids)s) ORDER BY p.vertex_id", cols,
+                             "AND vertex_id = ANY(%(ids)s) ORDER BY p.vertex_id", _POINT_COLS,
                        {"lr": run.lr_model_id, "ids": vids.astype(np.int32).tolist()}, key="id")
+        xyz = np.column_stack([pts["x"], pts["y"], pts["z"]])
+        del pts
     else:  # the vertices of the run's terrain version only (later versions add points)
-        pts = copy_out(conn, "SELECT p.vertex_id, x, y, z FROM lr_model.points p WHERE model_id = %(lr)s "
-                             "AND born <= %(v)s", cols, {"lr": run.lr_model_id, "v": version}, key="id")
-        vids = pts["id"].copy()
-    xyz = np.column_stack([pts["x"], pts["y"], pts["z"]])
-    del pts
+        faces, ids = _fetch_by_ranges(conn, "faces", "face_id", _WHOLE_FACES, _FACE_COLS, params, np.int32)
+        xyz, vids = _fetch_by_ranges(conn, "points", "vertex_id", _WHOLE_POINTS, _POINT_COLS, params, np.float64)
     if not (len(vids) == 0 or (int(vids[0]) == 0 and int(vids[-1]) == len(vids) - 1)):  # ids are not the indices
         for k in range(3):
             faces[:, k] = np.searchsorted(vids, faces[:, k])
     return MeshArrays(xyz, faces), vids, ids
+
+
+_FACE_COLS = [("id", "int4"), ("v1", "int4"), ("v2", "int4"), ("v3", "int4")]
+_POINT_COLS = [("id", "int4"), ("x", "float8"), ("y", "float8"), ("z", "float8")]
+#: the terrain version's faces and points of one id range (:func:`collar.db.bulk.copy_out_ranges`);
+#: the order is restored from the id, no index walk
+_WHOLE_FACES = ("SELECT f.face_id, f.v1, f.v2, f.v3 FROM lr_model.faces f WHERE f.model_id = %(lr)s "
+                "AND f.face_id >= %(range_lo)s AND f.face_id < %(range_hi)s AND model._alive(f.born, f.died, %(v)s)")
+_WHOLE_POINTS = ("SELECT p.vertex_id, x, y, z FROM lr_model.points p WHERE model_id = %(lr)s "
+                 "AND p.vertex_id >= %(range_lo)s AND p.vertex_id < %(range_hi)s AND born <= %(v)s")
+
+
+def _fetch_local_faces(conn: psycopg.Connection, params: dict) -> tuple[np.ndarray, np.ndarray]:
+    """(m, 3) int32 faces and (m,) int32 ids of the LR faces near the faces step 1 imported."""
+    fc = copy_out(conn, """SELECT f.face_id, f.v1, f.v2, f.v3 FROM lr_model.faces f WHERE f.model_id = %(lr)s
+        AND f.geom && (SELECT ST_Expand(ST_Extent(g.geom)::geometry,
+                                 greatest(max(ST_XMax(g.geom) - ST_XMin(g.geom)), max(ST_YMax(g.geom) - ST_YMin(g.geom))))
+                         FROM model.run_lr_faces s JOIN lr_model.faces g ON g.model_id = %(lr)s AND g.face_id = s.face_id
+                        WHERE s.run_id = %(run)s)
+        AND model._alive(f.born, f.died, %(v)s)""", _FACE_COLS, params, key="id")
+    # the faces and their ids out of the fetched rows (the rows' fields are views: kept, they
+    # would hold all 16 bytes per face for as long as the ids live)
+    faces = np.column_stack([fc["v1"], fc["v2"], fc["v3"]])
+    ids = fc["id"].copy()
+    return faces, ids
+
+
+def _fetch_by_ranges(conn: psycopg.Connection, table: str, key: str, query: str, cols: list[tuple[str, str]],
+                     params: dict, dtype: type) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 3) values (the columns after the id) and (n,) int32 ids of ``query``, range by range.
+
+    The arrays are allocated once for the id span and filled as each range arrives, so only one
+    range's packed rows (~2 M, 32–56 MB) exist beside them. Dead rows in the span leave the tail
+    unwritten: ``np.empty`` pages never touched take no memory, and the slice returned keeps them
+    so (a copy would hold the arrays twice).
+    """
+    span = conn.execute(sql.SQL("SELECT min({k}), max({k}) FROM lr_model.{t} WHERE model_id = %s").format(
+        k=sql.Identifier(key), t=sql.Identifier(table)), (params["lr"],)).fetchone()
+    lo, hi = (0, -1) if span is None or span[0] is None else (int(span[0]), int(span[1]))
+    values: np.ndarray = np.empty((hi - lo + 1, len(cols) - 1), dtype=dtype)
+    ids = np.empty(hi - lo + 1, dtype=np.int32)
+    n = 0
+    for part in copy_out_ranges(conn, query, cols, params, key="id", lo=lo, hi=hi):
+        k = len(part)
+        ids[n:n + k] = part["id"]
+        for j, (name, _) in enumerate(cols[1:]):
+            values[n:n + k, j] = part[name]
+        n += k
+    return values[:n], ids[:n]
 
 
 def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: dict[str, np.ndarray],

@@ -1,6 +1,6 @@
 -- Step 1a: borders, the zone C polygon, and the faces of each zone.
 -- SQLSTATEs: CL020 border missing or invalid, CL022 border set 'auto' not detected yet, CL021 inner border does not separate object
--- from collar, CL031 collar is not 2.5D.
+-- from collar, CL031 collar is not 2.5D, CL033 HR faces across the outer border.
 
 -- The plan-view polygon (2D, model SRID) of a closed loop of HR vertex ids.
 CREATE OR REPLACE FUNCTION model._loop_polygon(hr_id bigint, ids integer[], srid integer) RETURNS geometry
@@ -56,16 +56,54 @@ END $$;
 COMMENT ON FUNCTION model.zone_c(text, text) IS
   'Zone C (the collar) in plan view: the outer border polygon minus the inner border polygons of an HR model''s border set.';
 
+-- Refuse HR faces lying across the outer border in plan (CL033), the object's fill (_fill) aside.
+-- The outer border runs along HR mesh edges, so no face of the mesh it was drawn on crosses it;
+-- a face that does belongs to another HR component over it (typically an island of scan debris
+-- straddling the border). Classified by its centroid such a face would put HR vertices outside
+-- the outer border into zone C (or cut the island along no mesh edge), so the input is refused
+-- rather than guessed. One index probe per outer border edge (like the seeds), not a pass over
+-- the faces.
+CREATE OR REPLACE FUNCTION model._refuse_faces_over_outer_border(hr_id bigint) RETURNS void
+LANGUAGE plpgsql AS $$
+DECLARE
+  hit record;
+BEGIN
+  EXECUTE format($q$
+  WITH crossing AS (
+    SELECT DISTINCT f.face_id, f.geom
+      FROM _border_edge be
+      JOIN hr_model.points pu ON pu.model_id = %1$s AND pu.vertex_id = be.u
+      JOIN hr_model.points pv ON pv.model_id = %1$s AND pv.vertex_id = be.v
+      CROSS JOIN LATERAL (SELECT ST_MakeLine(ST_Force2D(pu.geom), ST_Force2D(pv.geom)) AS seg) s
+      JOIN hr_model.faces f ON f.model_id = %1$s AND f.geom && s.seg
+     WHERE be.role = 'outer'
+       AND NOT EXISTS (SELECT 1 FROM _fill x WHERE x.face_id = f.face_id)
+       AND ST_Relate(ST_Force2D(f.geom), s.seg, 'T********'))
+  SELECT count(*) AS n,
+         (SELECT ST_AsText(ST_Centroid(ST_Force2D(c.geom))) FROM crossing c ORDER BY c.face_id LIMIT 1) AS at
+    FROM crossing
+  $q$, hr_id) INTO hit;
+  IF hit.n > 0 THEN
+    RAISE EXCEPTION 'HR faces cross the outer border in plan: % faces', hit.n
+      USING ERRCODE = 'CL033',
+            DETAIL = format('First near %s. The outer border runs along HR mesh edges, so a face across it belongs to another part of the HR mesh lying over the border (for example scan debris straddling it): it is neither wholly in zone C nor wholly outside.', hit.at),
+            HINT = 'Delete the stray faces from the HR mesh (collar load hr FILE --replace), or draw the outer border so that it passes clear of them.';
+  END IF;
+END $$;
+
 -- Classify the HR faces of a run: zone A (object) topologically, zone C (collar) set-based.
 --
 -- The object is flood-filled from the inner side of its borders over shared non-border edges
 -- (faces inside an inner border, and any overhang joined to them). Only the faces near the
 -- object take part: a window around the inner borders, doubled while the fill touches its
 -- rim, so the cost follows the object (thousands of faces), not the scan (millions). Zone C
--- is then every other face, in one pass that also counts the faces' turns for the 2.5D check;
--- with a drawn outer border that is not the HR boundary, faces whose centroid is outside it
--- in plan are left out. Faces inside an inner border that the fill did not reach (loose
--- fragments under the object) belong to neither zone.
+-- is then every other face whose centroid lies inside the outer border in plan, in one pass
+-- that also counts the faces' turns for the 2.5D check. Faces outside the outer border are far
+-- HR: the mesh beyond a drawn border, and separate HR islands (scan debris) also when the outer
+-- border is the HR boundary. An island inside the ring is collar data by plan position (the
+-- paper's annular domain A) and meets the 2.5D check; one across the outer border is refused
+-- (CL033). Faces inside an inner border that the fill did not reach (loose fragments under the
+-- object) belong to neither zone.
 -- A leak (the inner borders do not close the object off) shows as the fill reaching a face on
 -- the collar side of a border edge. Measured at 1M HR vertices (2M faces): 35 s for the former
 -- fill over all faces, see bench/results.md for this one.
@@ -77,7 +115,6 @@ DECLARE
   n_both bigint;
   n_collar bigint;
   n_rim bigint;
-  has_outside boolean;
   win record;
   margin float8;
   attempt integer := 0;
@@ -123,7 +160,6 @@ BEGIN
            AND be.u IN (f.v1, f.v2, f.v3) AND be.v IN (f.v1, f.v2, f.v3)) t
      WHERE t.turn <> 0 OR be.role = 'inner'
   $q$, r.hr_model_id);
-  has_outside := EXISTS (SELECT 1 FROM _seed WHERE zone = 'O');
   PERFORM model._step_progress(0.05);
 
   -- the window: the inner borders' plan box plus a margin
@@ -190,14 +226,16 @@ BEGIN
     margin := 2 * margin + greatest(win.x1 - win.x0, win.y1 - win.y0);
   END LOOP;
 
-  -- faces not reached by the fill but lying inside an inner border: loose fragments under the
-  -- object, in neither zone
+  -- not zone C: the object (the fill); faces not reached by the fill but lying inside an inner
+  -- border (loose fragments under the object, in neither zone); faces outside the outer border
   SELECT ST_Union(model._loop_polygon(r.hr_model_id, b.vertex_ids, hr_srid)) INTO inner_polys
     FROM hr_model.borders b WHERE b.model_id = r.hr_model_id AND b.border_set = r.border_set AND b.role = 'inner';
-  IF has_outside THEN
-    SELECT model._loop_polygon(r.hr_model_id, b.vertex_ids, hr_srid) INTO outer_poly
-      FROM hr_model.borders b WHERE b.model_id = r.hr_model_id AND b.border_set = r.border_set AND b.role = 'outer';
-  END IF;
+  -- the outer border in plan bounds zone C always: when it runs along the HR boundary no seed
+  -- lies outside it, yet a separate HR island (scan debris) can (the former test skipped this
+  -- filter then, and took such an island as collar)
+  SELECT model._loop_polygon(r.hr_model_id, b.vertex_ids, hr_srid) INTO outer_poly
+    FROM hr_model.borders b WHERE b.model_id = r.hr_model_id AND b.border_set = r.border_set AND b.role = 'outer';
+  PERFORM model._refuse_faces_over_outer_border(r.hr_model_id);
   DROP TABLE IF EXISTS _not_c;
   EXECUTE format($q$
   CREATE TEMP TABLE _not_c ON COMMIT DROP AS
@@ -207,7 +245,16 @@ BEGIN
      WHERE f.model_id = %1$s AND f.geom && $1
        AND NOT EXISTS (SELECT 1 FROM _fill x WHERE x.face_id = f.face_id)
        AND ST_Intersects($1, ST_SetSRID(ST_Point((f.ax + f.bx + f.cx) / 3, (f.ay + f.by + f.cy) / 3), %2$s))
-  $q$, r.hr_model_id, hr_srid) USING inner_polys;
+    UNION ALL
+    -- faces outside the outer border, through the geometry index: the plane minus the outer
+    -- polygon in small pieces, so that only the far HR and a band along the border are tested
+    -- (a point-in-polygon test of every face's centroid cost 3.3 s per 2M faces against a
+    -- 4,000-vertex border; the bbox 1e9 m wider than the border holds every model)
+    SELECT f.face_id
+      FROM ST_Subdivide(ST_Difference(ST_Expand(ST_Envelope($2), 1e9), $2), 64) AS p(piece)
+      JOIN hr_model.faces f ON f.model_id = %1$s AND f.geom && p.piece
+     WHERE ST_Intersects(p.piece, ST_SetSRID(ST_Point((f.ax + f.bx + f.cx) / 3, (f.ay + f.by + f.cy) / 3), %2$s))
+  $q$, r.hr_model_id, hr_srid) USING inner_polys, outer_poly;
   CREATE INDEX ON _not_c (face_id);
   ANALYZE _not_c;
   PERFORM model._step_progress(0.4);
@@ -221,8 +268,7 @@ BEGIN
     SELECT f.face_id, f.v1, f.v2, f.v3, (f.bx - f.ax) * (f.cy - f.ay) - (f.by - f.ay) * (f.cx - f.ax) AS t
       FROM hr_model.faces f
      WHERE f.model_id = %1$s AND NOT EXISTS (SELECT 1 FROM _not_c n WHERE n.face_id = f.face_id)
-       AND (NOT %3$s OR ST_Intersects($1, ST_SetSRID(ST_Point((f.ax + f.bx + f.cx) / 3, (f.ay + f.by + f.cy) / 3), %2$s)))
-  $q$, r.hr_model_id, hr_srid, has_outside::text) USING outer_poly;
+  $q$, r.hr_model_id);
   PERFORM model._step_progress(0.55);
   -- the turns of the collar faces in plan: a 2.5D collar has every face turning the same way;
   -- a flipped or vertical face is a fold

@@ -61,8 +61,9 @@ COMMENT ON FUNCTION model.zone_c(text, text) IS
 -- a face that does belongs to another HR component over it (typically an island of scan debris
 -- straddling the border). Classified by its centroid such a face would put HR vertices outside
 -- the outer border into zone C (or cut the island along no mesh edge), so the input is refused
--- rather than guessed. One index probe per outer border edge (like the seeds), not a pass over
--- the faces.
+-- rather than guessed. Faces vertical in plan are left to the 2.5D check (a wall standing on
+-- the border edge meets its segment, but crosses nothing). One index probe per outer border
+-- edge (like the seeds), not a pass over the faces.
 CREATE OR REPLACE FUNCTION model._refuse_faces_over_outer_border(hr_id bigint) RETURNS void
 LANGUAGE plpgsql AS $$
 DECLARE
@@ -78,6 +79,7 @@ BEGIN
       JOIN hr_model.faces f ON f.model_id = %1$s AND f.geom && s.seg
      WHERE be.role = 'outer'
        AND NOT EXISTS (SELECT 1 FROM _fill x WHERE x.face_id = f.face_id)
+       AND (f.bx - f.ax) * (f.cy - f.ay) - (f.by - f.ay) * (f.cx - f.ax) <> 0
        AND ST_Relate(ST_Force2D(f.geom), s.seg, 'T********'))
   SELECT count(*) AS n,
          (SELECT ST_AsText(ST_Centroid(ST_Force2D(c.geom))) FROM crossing c ORDER BY c.face_id LIMIT 1) AS at
@@ -249,7 +251,8 @@ BEGIN
     -- faces outside the outer border, through the geometry index: the plane minus the outer
     -- polygon in small pieces, so that only the far HR and a band along the border are tested
     -- (a point-in-polygon test of every face's centroid cost 3.3 s per 2M faces against a
-    -- 4,000-vertex border; the bbox 1e9 m wider than the border holds every model)
+    -- 4,000-vertex border; the bbox 1e9 m wider than the border holds every model). Only a
+    -- face vertical in plan has its centroid on the border: it counts as outside, far HR.
     SELECT f.face_id
       FROM ST_Subdivide(ST_Difference(ST_Expand(ST_Envelope($2), 1e9), $2), 64) AS p(piece)
       JOIN hr_model.faces f ON f.model_id = %1$s AND f.geom && p.piece

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from collar._kernels import is_sliver, njit, orient, walk
+from collar._kernels import is_orig_edge, is_sliver, njit, orient, walk
 
 # indices into the int64 state vector ``st``
 NTRI = 0  # triangles in use
@@ -483,15 +483,6 @@ def locate_all(pts, T, X, Y, P, kept, tri_in, head, nxt, tri_of, wv, wr, slack):
 
 
 @njit(cache=True)
-def _is_orig_edge(p, q, vt_ptr, vt_idx, F0):
-    for s in range(vt_ptr[p], vt_ptr[p + 1]):
-        t = vt_idx[s]
-        if F0[t, 0] == q or F0[t, 1] == q or F0[t, 2] == q:
-            return True
-    return False
-
-
-@njit(cache=True)
 def _fix_for(a, b, kept, tri_of, X, Y, P, T, slack, ins, ni, segs, nseg):
     """The fix of a broken crossing with original edge (a, b): insert the worse of its ends not
     yet kept, or force (a, b) as an edge when both are kept."""
@@ -540,7 +531,7 @@ def check_edges(X, Y, ZZ, EE, P, F0, N0, vt_ptr, vt_idx, maxsteps, T, N, dirty, 
                 continue
             p = T[t, e]
             q = T[t, (e + 1) % 3]
-            if _is_orig_edge(p, q, vt_ptr, vt_idx, F0):
+            if is_orig_edge(p, q, vt_ptr, vt_idx, F0):
                 continue
             out[0] = -np.inf
             out[1] = 0.0

@@ -413,6 +413,16 @@ def vt_csr(faces, n):
 
 
 @njit(cache=True)
+def is_orig_edge(p, q, vt_ptr, vt_idx, F0):
+    """Whether (p, q) is an edge of the original surface F0, through p's triangles in CSR form."""
+    for s in range(vt_ptr[p], vt_ptr[p + 1]):
+        t = vt_idx[s]
+        if F0[t, 0] == q or F0[t, 1] == q or F0[t, 2] == q:
+            return True
+    return False
+
+
+@njit(cache=True)
 def _adjacency_csr(faces, ptr, idx):
     """Neighbour across each edge from the vertex-triangle CSR; -2 flags a repeated directed edge."""
     m = faces.shape[0]

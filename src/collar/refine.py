@@ -53,7 +53,7 @@ import triangle as _triangle
 from numpy.typing import NDArray
 
 from collar import _insertion as ins
-from collar._kernels import OriginalTIN, area2, njit, vt_csr
+from collar._kernels import OriginalTIN, area2, is_orig_edge, njit, vt_csr
 from collar.errors import MeshError
 from collar.simplify import RemovalState, SimplifyResult, remove_vertices
 from collar.tolerance import DEFAULT, Tolerance
@@ -158,15 +158,6 @@ def _locate_and_measure(F, X, Y, Z, E, cnt, order, x0, y0, h, nx, ny, slack, tri
 
 
 @njit(cache=True)
-def _is_orig_edge(p, q, vt_ptr, vt_idx, F0):
-    for s in range(vt_ptr[p], vt_ptr[p + 1]):
-        t = vt_idx[s]
-        if F0[t, 0] == q or F0[t, 1] == q or F0[t, 2] == q:
-            return True
-    return False
-
-
-@njit(cache=True)
 def _half_edge_info(F, nbr, vt_ptr, vt_idx, F0, extra_keys, n):
     """Per half-edge of F: is it an original edge, is it a constraint (original or extra)."""
     m = F.shape[0]
@@ -183,7 +174,7 @@ def _half_edge_info(F, nbr, vt_ptr, vt_idx, F0, extra_keys, n):
                         orig[t, e] = orig[o, e2]
                         seg[t, e] = seg[o, e2]
                 continue
-            isor = _is_orig_edge(a, b, vt_ptr, vt_idx, F0)
+            isor = is_orig_edge(a, b, vt_ptr, vt_idx, F0)
             orig[t, e] = isor
             if isor:
                 seg[t, e] = True

@@ -19,6 +19,7 @@ from collar.db.results import run_row
 from collar.mesh import TriMesh
 from collar.worker import process_run, run_worker
 from collar_testing import synthetic
+from collar_testing.pipeline import apply_now
 from collar_testing.town import (
     CENTRES,
     SRID,
@@ -29,15 +30,6 @@ from collar_testing.town import (
     terrain,
     tri_set,
 )
-
-
-def apply(db: psycopg.Connection, dsn: str, hr: str) -> int:
-    run_id = runs.build_transition(db, hr, "dtm", apply=True)
-    run = runs.claim(db, "test-worker", run_id)
-    assert run is not None
-    process_run(dsn, run, "test-worker")
-    db.commit()
-    return run_id
 
 
 def versions(db: psycopg.Connection) -> list[tuple]:
@@ -56,7 +48,7 @@ def test_two_objects_applied_in_either_order(town: psycopg.Connection, dsn: str,
     exports = {1: v1}
     run_ids = []
     for k, name in enumerate(order, start=2):
-        r = apply(db, dsn, name)
+        r = apply_now(db, dsn, name)
         row = run_row(db, r)
         assert row["status"] == "done", row["error"]
         assert row["lr_version"] == k - 1 and row["counts"]["applied_version"] == k
@@ -115,9 +107,9 @@ def _collar_face_index(case: synthetic.SyntheticCase) -> np.ndarray:
 
 def test_revert_makes_an_old_version_the_newest(town: psycopg.Connection, dsn: str) -> None:
     db = town
-    apply(db, dsn, "a")
+    apply_now(db, dsn, "a")
     v2 = export_mesh(db, "lr", "dtm")
-    apply(db, dsn, "b")
+    apply_now(db, dsn, "b")
     assert db.execute("SELECT model.revert_model('dtm', version => 2)").fetchone()[0] == 4
     db.commit()
     v4 = export_mesh(db, "lr", "dtm")
@@ -129,7 +121,7 @@ def test_revert_makes_an_old_version_the_newest(town: psycopg.Connection, dsn: s
     db.execute("SELECT model.revert_model('dtm', version => 1)")
     db.commit()
     assert tri_set(export_mesh(db, "lr", "dtm")) == tri_set(terrain())
-    r = apply(db, dsn, "b")
+    r = apply_now(db, dsn, "b")
     assert run_row(db, r)["status"] == "done"
     # reverting to the newest or a missing version is refused
     for bad in (6, 0, 99):
@@ -141,9 +133,9 @@ def test_revert_makes_an_old_version_the_newest(town: psycopg.Connection, dsn: s
 
 def test_collar_on_an_earlier_object_is_refused_naming_it(town: psycopg.Connection, dsn: str) -> None:
     db = town
-    ra = apply(db, dsn, "a")
+    ra = apply_now(db, dsn, "a")
     load_object(db, "c")  # centred 3.5 m from a: its collar lies on a's object
-    rc = apply(db, dsn, "c")
+    rc = apply_now(db, dsn, "c")
     row = run_row(db, rc)
     assert row["status"] == "failed" and row["error_code"] == "CL052"
     assert f'overlaps object "a" applied by run {ra} (terrain version 2)' in row["error"], row["error"]
@@ -154,7 +146,7 @@ def test_collar_on_an_earlier_object_is_refused_naming_it(town: psycopg.Connecti
 
 def test_apply_to_an_old_version_and_unknown_versions_are_refused(town: psycopg.Connection, dsn: str) -> None:
     db = town
-    apply(db, dsn, "a")
+    apply_now(db, dsn, "a")
     with pytest.raises(psycopg.Error) as info:
         db.execute("SELECT model.build_transition('b', 'dtm@1', apply => true)")
     db.rollback()
@@ -207,7 +199,7 @@ def test_an_applied_version_is_its_transition_surface(town: psycopg.Connection, 
     heights by the points and at the transition's by the columns (0.51 m apart), and the next
     run's collar on it failed transition_on_lr by 0.225 m."""
     db = town
-    r = apply(db, dsn, "a")
+    r = apply_now(db, dsn, "a")
     assert run_row(db, r)["status"] == "done"
     lr_id = db.execute("SELECT model_id FROM lr_model.models WHERE name = 'dtm'").fetchone()[0]
     n, worst = db.execute(

@@ -22,20 +22,12 @@ from collar.ply import read_ply, write_ply
 from collar.quality import INVARIANTS, check_terrain, failed_invariants
 from collar.worker import process_run
 from collar_testing.cli import collar
+from collar_testing.pipeline import apply_now
 from collar_testing.town import GEO, SRID, load_object, terrain, terrain_object
 
 ORDER = ("a", "b", "d")
 TERRAIN_CHECKS = {"edges_manifold", "orientation_consistent", "seams_watertight", "zone_b_unchanged", "zone_a_unchanged",
                   "height_field_ccw", "height_field_no_overlap", "euler_characteristic"}
-
-
-def apply(db: psycopg.Connection, dsn: str, hr: str) -> int:
-    run_id = runs.build_transition(db, hr, "dtm", apply=True)
-    run = runs.claim(db, "test-worker", run_id)
-    assert run is not None
-    process_run(dsn, run, "test-worker")
-    db.commit()
-    return run_id
 
 
 def by_name(checks: list[dict]) -> dict[str, dict]:
@@ -50,7 +42,7 @@ def test_three_scans_one_after_another_pass_the_terrain_checks(db: psycopg.Conne
     objects = {name: terrain_object(load_object(db, name, offset)) for name in ORDER}
     right_after = {1: export_mesh(db, "lr", "dtm")}
     for k, name in enumerate(ORDER, start=2):
-        row = run_row(db, apply(db, dsn, name))
+        row = run_row(db, apply_now(db, dsn, name))
         assert row["status"] == "done", row["error"]
         assert row["lr_version"] == k - 1 and row["counts"]["applied_version"] == k
         right_after[k] = export_mesh(db, "lr", "dtm")
@@ -118,7 +110,7 @@ def test_revert_while_an_apply_run_computes_publishes_nothing(db: psycopg.Connec
     load_mesh(db, "lr", terrain(), "dtm", srid=SRID)
     for name in ("a", "b"):
         load_object(db, name)
-    apply(db, dsn, "a")
+    apply_now(db, dsn, "a")
     rb = runs.build_transition(db, "b", "dtm", apply=True)
     run = runs.claim(db, "test-worker", rb)
     assert run is not None
@@ -155,7 +147,7 @@ def test_revert_while_an_apply_run_computes_publishes_nothing(db: psycopg.Connec
     assert again.vertices.tobytes() == newest_before.vertices.tobytes() and np.array_equal(again.faces, newest_before.faces)
     assert again.vertices.tobytes() == terrain().vertices.tobytes()
     # queued again, it starts from the newest version and publishes version 4
-    row = run_row(db, apply(db, dsn, "b"))
+    row = run_row(db, apply_now(db, dsn, "b"))
     assert row["status"] == "done" and (row["lr_version"], row["counts"]["applied_version"]) == (3, 4)
 
 
@@ -174,7 +166,7 @@ def test_check_versions_reports_a_version_from_before_the_seam_fix(db: psycopg.C
     hand from a good one, and model.check_versions / collar versions --check report it."""
     load_mesh(db, "lr", terrain(), "dtm", srid=SRID)
     load_object(db, "a")
-    ra = apply(db, dsn, "a")
+    ra = apply_now(db, dsn, "a")
     lr_id = db.execute("SELECT model_id FROM lr_model.models WHERE name = 'dtm'").fetchone()[0]
     # the old mapping: transition faces point at the LR vertex a zone C point came from
     n = db.execute("""
@@ -201,7 +193,7 @@ def test_check_versions_reports_a_version_from_before_the_seam_fix(db: psycopg.C
     # what the user saw then: the next scan, whose collar lies on a's transition, fails its run
     # (the collar's LR heights read from the corners, the surface from the points: 0.225 m off)
     load_object(db, "b")
-    row = run_row(db, apply(db, dsn, "b"))
+    row = run_row(db, apply_now(db, dsn, "b"))
     assert row["status"] == "failed" and row["error"].startswith("invariant transition_on_lr failed: value 0.22")
     p = collar("versions", "dtm", "--check", dsn=dsn)
     assert p.returncode == 1, p.stderr
@@ -213,7 +205,7 @@ def test_check_versions_reports_a_version_from_before_the_seam_fix(db: psycopg.C
     db.execute("SELECT model.revert_model('dtm', version => 1)")
     db.commit()
     for name in ("a", "b"):
-        assert run_row(db, apply(db, dsn, name))["status"] == "done"
+        assert run_row(db, apply_now(db, dsn, name))["status"] == "done"
     ok = dict(db.execute("SELECT version, ok FROM model.check_versions('dtm')").fetchall())
     assert ok == {1: True, 2: False, 3: True, 4: True, 5: True}
     p = collar("versions", "dtm", "--check", dsn=dsn)

@@ -50,5 +50,15 @@ def run_case(conn: psycopg.Connection, dsn: str, *, name: str = "case", **params
     return run_id, row, vertices, faces
 
 
+def apply_now(conn: psycopg.Connection, dsn: str, hr: str, lr: str = "dtm") -> int:
+    """Queue an apply run of ``hr`` on terrain ``lr``, process it in this process, commit: the new version's run id."""
+    run_id = build_transition(conn, hr, lr, apply=True)
+    run = claim(conn, "test-worker", run_id)
+    assert run is not None
+    process_run(dsn, run, "test-worker")
+    conn.commit()
+    return run_id
+
+
 def failed_checks(row: dict, allow: tuple[str, ...] = ()) -> list[dict]:
     return [c for c in row["report"]["checks"] if c.get("passed") is False and c["name"] not in allow]

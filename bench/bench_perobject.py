@@ -282,7 +282,7 @@ def summarise(cases: dict[str, dict]) -> dict:
         "z projection >= 300k points/s": big["project_points_per_s"] >= TARGET_PROJECT_PTS_PER_S,
         "fetch <= 2x bare COPY": st["fetch"]["ratio"] <= TARGET_COPY_RATIO,
         "write <= 2x bare COPY": st["write"]["ratio"] <= TARGET_COPY_RATIO,
-        "checks <= 3 s (owned by branch exact)": st["checks"]["s"] <= TARGET_CHECKS_S,
+        "checks <= 3 s": st["checks"]["s"] <= TARGET_CHECKS_S,
         "pictures <= 3 s": st["pictures"]["s"] <= TARGET_PICTURES_S,
         "LR load <= 2x bare COPY": big["load_lr"]["ratio"] <= TARGET_COPY_RATIO,
         "peak RSS <= 1.5 kB per collar vertex": (r["rss_kb_per_collar_vertex"] or 1e9) <= TARGET_RSS_KB_PER_VERTEX,
@@ -301,19 +301,32 @@ def summarise(cases: dict[str, dict]) -> dict:
 
 
 def table(cases: dict[str, dict]) -> list[str]:
-    """The per-stage table of the issue: seconds beside the baseline, per size."""
+    """The per-stage table of the issue: seconds beside the baseline per size, then the growth
+    1M / 100k beside the baseline's growth (target: at most 1.2 x it)."""
     labels = sorted(cases, key=lambda k: SIZES[k])
-    lines = ["| stage | " + " | ".join(f"{k} s (baseline s, ratio)" for k in labels) + " |",
-             "|---|" + "---|" * len(labels)]
+    growth = summarise(cases).get("growth_1M_over_100k", {})
+    lines = ["| stage | " + " | ".join(f"{k} s (baseline s, ratio)" for k in labels)
+             + (" | 1M / 100k (baseline's, ok) |" if growth else " |"),
+             "|---|" + "---|" * (len(labels) + bool(growth))]
     for stage in cases[labels[0]]["stages"]:
         cells = []
         for k in labels:
             e = cases[k]["stages"][stage]
             cells.append(f"{e['s']:.3g}" + (f" ({e['baseline_s']:.3g}, {e['ratio']:.2f}x)" if e["baseline_s"] else ""))
+        if growth:
+            g = growth[stage]
+            cells.append(f"{g['growth']:.3g}" + (f" ({g['baseline_growth']:.3g}, {'ok' if g['ok'] else 'missed'})"
+                                                 if g["baseline_growth"] else " (no baseline)"))
         lines.append(f"| {stage} | " + " | ".join(cells) + " |")
-    lines.append("| z projection points/s | " + " | ".join(f"{cases[k]['project_points_per_s']:.3g}" for k in labels) + " |")
+    tail = " | |" if growth else " |"
+    lines.append("| z projection points/s | " + " | ".join(f"{cases[k]['project_points_per_s']:.3g}" for k in labels) + tail)
     lines.append("| peak RSS kB / collar vertex | " + " | ".join(
-        f"{cases[k]['run']['rss_kb_per_collar_vertex']:.3g} ({cases[k]['run']['max_rss_kb'] / 1e6:.2f} GB)" for k in labels) + " |")
+        f"{cases[k]['run']['rss_kb_per_collar_vertex']:.3g} ({cases[k]['run']['max_rss_kb'] / 1e6:.2f} GB)" for k in labels) + tail)
+    lines.append("| LR faces loaded (load ratio to bare COPY) | " + " | ".join(
+        f"{cases[k]['case']['lr_faces']:,} ({cases[k]['load_lr']['ratio']:.2f}x)" for k in labels) + tail)
+    lines.append("| measured at (load average) | " + " | ".join(
+        f"{cases[k].get('measured_at', '?')} ({', '.join(f'{x:.1f}' for x in cases[k].get('loadavg', []))})"
+        for k in labels) + tail)
     return lines
 
 

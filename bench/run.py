@@ -237,10 +237,33 @@ def main() -> None:
     print(f"wrote {args.out} and {args.out.with_suffix('.md')}")
 
 
+GENERATED_MARKER = "<!-- everything below is written by `make bench` (bench/run.py); notes go above this line -->"
+
+
 def _write(out: Path, results: dict) -> None:
+    """Write the JSON and the markdown. Suites not run this time keep their last figures (stamped
+    with the run that measured them), so ``--only`` refreshes a part without losing the rest; the
+    notes above :data:`GENERATED_MARKER` in the markdown are kept as written."""
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(results, indent=2, default=str))
-    out.with_suffix(".md").write_text(to_markdown(results))
+    merged = {**_earlier_suites(out, results), **results}
+    out.write_text(json.dumps(merged, indent=2, default=str))
+    md = out.with_suffix(".md")
+    notes = md.read_text().split(GENERATED_MARKER)[0].rstrip() + "\n\n" if md.exists() else ""
+    md.write_text(notes + GENERATED_MARKER + "\n\n" + to_markdown(merged))
+
+
+def _earlier_suites(out: Path, results: dict) -> dict:
+    """The suites of the previous results file that this run did not measure."""
+    try:
+        earlier = json.loads(out.read_text())
+    except (OSError, ValueError):
+        return {}
+    kept = {}
+    for suite, figures in earlier.items():
+        if isinstance(figures, dict) and suite not in results and suite in (*SUITES, "io", "db"):
+            figures.setdefault("measured_in_run_started", earlier.get("started"))
+            kept[suite] = figures
+    return kept
 
 
 def to_markdown(results: dict) -> str:

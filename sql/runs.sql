@@ -5,7 +5,8 @@ CREATE OR REPLACE FUNCTION model.cancel_run(run_id bigint) RETURNS text
 LANGUAGE plpgsql AS $$
 DECLARE s text;
 BEGIN
-  SELECT status INTO s FROM model.runs r WHERE r.run_id = cancel_run.run_id FOR UPDATE;
+  -- NO KEY UPDATE: a running step 1 holds the row FOR KEY SHARE, which FOR UPDATE would wait for
+  SELECT status INTO s FROM model.runs r WHERE r.run_id = cancel_run.run_id FOR NO KEY UPDATE;
   IF s IS NULL THEN
     RAISE EXCEPTION 'run % does not exist', run_id
       USING ERRCODE = 'CL040', DETAIL = 'No row in model.runs has this run_id.',
@@ -22,7 +23,7 @@ BEGIN
   RETURN 'cancelled';
 END $$;
 COMMENT ON FUNCTION model.cancel_run(bigint) IS
-  'Cancel a queued or running transition run. A running worker notices at its next heartbeat and stops without writing results.';
+  'Cancel a queued or running transition run. A running worker notices at its next heartbeat, stops the statement it is running (step 1 included; it rolls back) and writes no results.';
 
 CREATE OR REPLACE FUNCTION model.run_status(run_id bigint)
 RETURNS TABLE (status text, progress real, step text, error text, worker text, heartbeat_at timestamptz)

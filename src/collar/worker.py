@@ -83,6 +83,10 @@ class _Beat:
     progress: float = 0.0
     cancelled: threading.Event = field(default_factory=threading.Event)
     stop: threading.Event = field(default_factory=threading.Event)
+    #: stops the statement the run's own connection is executing (a cancel request, as Ctrl-C in
+    #: psql): step 1 is one SQL statement of tens of seconds at 1 M collar vertices, so a cancel
+    #: is acted on inside it, not after it returns
+    interrupt: Callable[[], None] | None = None
 
 
 # overall progress: each step owns a slice of 0..1
@@ -110,14 +114,27 @@ def _heartbeat(dsn: str, run_id: int, worker: str, beat: _Beat) -> None:
             continue
         if not still_ours:
             beat.cancelled.set()  # cancelled, requeued to another worker, or deleted
+            _interrupt(beat)
             break
     if conn is not None:
         conn.close()
 
 
+def _interrupt(beat: _Beat) -> None:
+    """Stop the run's statement, if one is running (an idle connection ignores the request). What
+    it was doing rolls back: step 1 is one transaction, the reads before and after it read only,
+    and the write-back starts after the heartbeats have stopped."""
+    if beat.interrupt is None:
+        return
+    try:
+        beat.interrupt()
+    except psycopg.Error as exc:  # the cancel is a courtesy: the next progress report stops the run anyway
+        log.warning("could not stop the statement of a cancelled run (%s)", str(exc).strip())
+
+
 def _report_quietly(report: Callable[[str, float], None], step: str, frac: float) -> None:
-    """Progress from inside a database call (step 1's notices): a cancel cannot be raised there,
-    it is acted on at the next report after the call returns."""
+    """Progress from inside a database call (step 1's notices): a cancel cannot be raised there
+    (psycopg's notice dispatch); the heartbeat stops the statement instead (:func:`_interrupt`)."""
     with contextlib.suppress(RunCancelled):
         report(step, frac)
 
@@ -149,6 +166,7 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
     except CollarError as exc:
         beat.stop.set()
         raise ConnectionLost(run.run_id, exc) from exc
+    beat.interrupt = getattr(conn, "cancel_safe", conn.cancel)  # cancel_safe: psycopg >= 3.2
     try:
         report("select", 0.0)
         if run.border_set == AUTO_SET:  # border_set => 'auto': detected here unless done ahead
@@ -185,11 +203,17 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
         log.info("run %s cancelled", run.run_id)
         return False
     except psycopg.Error as exc:
+        if beat.cancelled.is_set() and not (conn.broken or conn.closed):
+            log.info("run %s cancelled (its statement was stopped)", run.run_id)
+            return False
         if conn.broken or conn.closed:  # not the run's fault: the worker reconnects and gives it back
             raise ConnectionLost(run.run_id, exc) from exc
         _fail(conn, run, worker, beat, exc)
         return False
     except Exception as exc:  # the run row must say why, whatever broke
+        if beat.cancelled.is_set():  # e.g. step 1's statement stopped (translated to a CollarError)
+            log.info("run %s cancelled (its statement was stopped: %s)", run.run_id, exc)
+            return False
         _fail(conn, run, worker, beat, exc)
         return False
     finally:

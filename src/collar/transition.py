@@ -80,9 +80,8 @@ def build_transition_surface(
 
     report("triangulate", 0.0)
     t = time.perf_counter()
-    mesh = triangulate_transition(inp, tol)
+    mesh = triangulate_transition(inp, tol, progress=lambda f: report("triangulate", f))
     timings["triangulate_s"] = time.perf_counter() - t
-    report("triangulate", 1.0)  # one Triangle call: no finer fraction to give
 
     report("blend", 0.0)
     t = time.perf_counter()

@@ -65,6 +65,7 @@ subtracted); the output carries the *original* input coordinates, copied by inde
 from __future__ import annotations
 
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -231,7 +232,8 @@ def _warn_or_raise(tol: Tolerance, msg: str) -> None:
     warnings.warn(msg, stacklevel=3)
 
 
-def triangulate_transition(inp: CollarInput, tol: Tolerance = DEFAULT) -> TransitionMesh:
+def triangulate_transition(inp: CollarInput, tol: Tolerance = DEFAULT, *,
+                           progress: Callable[[float], None] | None = None) -> TransitionMesh:
     """Constrained Delaunay triangulation of region R (step 2).
 
     Parameters
@@ -241,6 +243,10 @@ def triangulate_transition(inp: CollarInput, tol: Tolerance = DEFAULT) -> Transi
     tol : Tolerance
         ``merge`` and ``on_segment`` decide near-duplicates and points on segments,
         ``exact_rel`` which of those merges leave the LR surface unbent outside the outer border.
+    progress : callable, optional
+        Gets the fraction done after each stage, by the stage's share of the work
+        (:data:`TRIANGULATE_SHARES`). Triangle itself is one call and cannot report from
+        inside, so the bar steps over it; a redo with the k-d tree reports within what is left.
 
     Returns
     -------
@@ -258,11 +264,22 @@ def triangulate_transition(inp: CollarInput, tol: Tolerance = DEFAULT) -> Transi
     # Fast path without a k-d tree over the (many) HR points: an LR point within tol.merge of an
     # HR point is a Delaunay neighbour of it, so a too-short HR-LR edge in the result reveals it;
     # only then is the triangulation redone with the tree (rare).
-    mesh = _triangulate(inp, tol, use_tree=False)
+    say = progress or (lambda f: None)
+    mesh = _triangulate(inp, tol, use_tree=False, say=say)
     if mesh is None or _has_near_duplicates(mesh, len(inp.hr_xyz), tol):
-        mesh = _triangulate(inp, tol, use_tree=True)
+        # the redo is reported in the last share (the bar must not run backwards)
+        last = TRIANGULATE_SHARES["attributes"]
+        mesh = _triangulate(inp, tol, use_tree=True, say=lambda f: say(last + (1.0 - last) * f))
     assert mesh is not None  # with the tree, duplicates are left out, never a redo
+    say(1.0)
     return mesh
+
+
+#: cumulative share of :func:`triangulate_transition`'s work done after each stage, measured on
+#: the bench's 1M case (873 k HR collar vertices, 1.75 M faces; CDT 1.5 s in all at load ~2):
+#: the input (frame, LR edges, merges, border crossings, segments) ~30 %, Triangle ~50 %, the
+#: point attributes and zone flags ~15 %, the duplicate check the rest
+TRIANGULATE_SHARES = {"input": 0.30, "triangle": 0.80, "attributes": 0.95}
 
 
 def _has_near_duplicates(mesh: TransitionMesh, n_hr: int, tol: Tolerance) -> bool:
@@ -351,8 +368,10 @@ class _Splits:
     cross_zh: NDArray[np.float64]
 
 
-def _triangulate(inp: CollarInput, tol: Tolerance, use_tree: bool) -> TransitionMesh | None:
-    """Worker of :func:`triangulate_transition`; ``use_tree``: find HR near-duplicates up front.
+def _triangulate(inp: CollarInput, tol: Tolerance, use_tree: bool,
+                 say: Callable[[float], None]) -> TransitionMesh | None:
+    """Worker of :func:`triangulate_transition`; ``use_tree``: find HR near-duplicates up front;
+    ``say``: fraction done (:data:`TRIANGULATE_SHARES`).
 
     Returns None (redo with the tree) when, without it, Triangle dropped an LR point or crossing
     as an exact duplicate.
@@ -371,7 +390,9 @@ def _triangulate(inp: CollarInput, tol: Tolerance, use_tree: bool) -> Transition
     segs += [np.stack([lp, np.roll(lp, -1)], axis=1) for lp in inp.inner_loops]
     seg_all = np.unique(np.sort(np.concatenate(segs), axis=1), axis=0)
     seg_all = seg_all[seg_all[:, 0] != seg_all[:, 1]]
+    say(TRIANGULATE_SHARES["input"])
     faces = _run_triangle(pts, seg_all, _hole_points(inp, fr), fr.centre)
+    say(TRIANGULATE_SHARES["triangle"])
     mesh = _point_attributes(inp, fr, lv, sp, chain, faces, pts)
     on_rb = np.zeros(len(pts), bool)
     rb_recs = le.on_rb[es] & (ep >= 0)
@@ -387,6 +408,7 @@ def _triangulate(inp: CollarInput, tol: Tolerance, use_tree: bool) -> Transition
         "lr_on_outer_border": int(lv.on_ring.sum()),
         "segments": int(len(seg_all)),
     }
+    say(TRIANGULATE_SHARES["attributes"])
     return _leave_out_duplicates(mesh, tol, use_tree)
 
 

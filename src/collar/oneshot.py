@@ -6,6 +6,7 @@ import contextlib
 import json
 import logging
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -28,6 +29,7 @@ from collar.integrate import Integration
 from collar.mesh import TriMesh
 from collar.names import check_name
 from collar.plots import view_window
+from collar.plots import warm_up as warm_up_pictures
 from collar.ply import read_ply, write_ply
 from collar.report_html import write_report_html
 from collar.tolerance import DEFAULT, Tolerance
@@ -135,15 +137,19 @@ def one_shot(*, hr_file: Path, lr_file: Path | None, borders_file: Path | AutoBo
     timings["worker_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
+    warm = threading.Thread(target=warm_up_pictures, name="warm-up pictures", daemon=True)
+    warm.start()  # matplotlib's import while the export waits for the database (see plots.warm_up)
     vertices, faces = (result.vertices, result.faces) if result is not None else fetch_transition(conn, run_id)
     del result
     plan = _export(conn, row, job.out_dir, vertices, faces, hr=hr, lr=lr)
     timings["export_s"] = time.perf_counter() - t
     t = time.perf_counter()
-    near = plan.window_mesh(*view_window(plan))  # then the terrain and the HR scan can go
+    warm.join()  # counted in the pictures' time if it is not done yet
+    lo, hi = view_window(plan)
+    near = plan.window_mesh(lo, hi)  # then the terrain and the HR scan can go
     counts = _part_counts(plan)
     del hr, lr, plan
-    pictures = _pictures(job.out_dir, near, vertices, faces)
+    pictures = _pictures(job.out_dir, near, vertices, faces, window=(*lo, *hi))
     timings["pictures_s"] = time.perf_counter() - t
     timings["total_s"] = time.perf_counter() - t_start
     report = _write_report(conn, job, row, counts, timings, pictures)
@@ -272,22 +278,25 @@ def _summary(report: dict, row: dict, run_id: int, n_faces: int, n_vertices: int
             + f"; wrote {job.out_dir}/")
 
 
-def _pictures(out_dir: Path, near: TriMesh, vertices: dict, faces) -> dict[str, str]:
+def _pictures(out_dir: Path, near: TriMesh, vertices: dict, faces,
+              window: tuple[float, float, float, float] | None = None) -> dict[str, str]:
     """Plan view, relief, d_n map and density plot next to the PLYs (names relative to out_dir).
 
     The two views of the integrated model are drawn from ``near``, the part of it around the
     collar (:meth:`Integration.window_mesh`): they show the transition and the HR object plus
-    a margin, and a 10 M-face terrain is not assembled for them.
+    a margin, and a 10 M-face terrain is not assembled for them. ``window``: their plan box
+    (:func:`collar.plots.view_window`, which the caller has already), so the views need not
+    find it again in the faces around the collar.
     """
     import numpy as np
 
     from collar.plots import plot_d_n, plot_density, plot_plan, plot_relief
 
     xyz = np.column_stack([vertices["x"], vertices["y"], vertices["z"]])
-    plot_plan(near, out_dir / "view.png")
+    plot_plan(near, out_dir / "view.png", window=window)
     plot_d_n(xyz, faces, vertices["d_n"], out_dir / "d_n.png")
     plot_density(xyz, faces, vertices["d_n"], out_dir / "density.png")
-    plot_relief(near, out_dir / "relief.png")
+    plot_relief(near, out_dir / "relief.png", window=window)
     files = {"relief": "relief.png", "view": "view.png", "d_n_map": "d_n.png", "density": "density.png"}
     if (out_dir / "simplification_curve.png").exists():
         files["simplification_curve"] = "simplification_curve.png"

@@ -15,16 +15,40 @@ from collar.integrate import Integration
 from collar.jit import njit
 from collar.mesh import TriMesh
 
+#: zlib level of the PNGs: 1 instead of Pillow's 6. The five pictures of a run are small
+#: (flat colours, a 900-pixel relief); level 6 spent ~0.2 s per picture for files ~30 % smaller
+PNG_COMPRESS_LEVEL = 1
+_PNG = {"pil_kwargs": {"compress_level": PNG_COMPRESS_LEVEL}}
+
 
 def _figure(title: str):
-    import matplotlib
+    """A figure on its own Agg canvas, without pyplot: pyplot's import (its backend machinery and
+    state) cost ~0.3 s of the pictures' wall and its figure manager is not needed to write a file."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 6), dpi=110)
+    fig = Figure(figsize=(7, 6), dpi=110)
+    FigureCanvasAgg(fig)
+    # fixed margins that fit the labels these plots have: tight_layout measured every tick
+    # label's text to find them (~0.1 s a figure idle, 0.3 s at load 7)
+    fig.subplots_adjust(left=0.13, right=0.96, bottom=0.09, top=0.93)
+    ax = fig.add_subplot()
     ax.set_title(title)
-    return plt, fig, ax
+    return fig, ax
+
+
+def warm_up() -> None:
+    """Import matplotlib's figure and Agg canvas and load this module's kernels from numba's
+    cache: what the first picture pays otherwise (~1 s idle, 2–3 s at load 7 on 2 cores; the
+    import of matplotlib is most of it). ``collar run`` calls this in a thread while its export
+    waits for the database, so the pictures do not pay it after the export (see
+    :func:`collar.oneshot.one_shot`)."""
+    import matplotlib.collections
+    import matplotlib.image  # noqa: F401
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: F401
+    from matplotlib.figure import Figure  # noqa: F401
+
+    compile_kernels()
 
 
 #: above this many faces in view a picture is rasterised instead of drawn polygon by polygon:
@@ -52,18 +76,47 @@ def _raster(xy: np.ndarray, values: np.ndarray, lo: np.ndarray, hi: np.ndarray, 
 
 def _fill_gaps(sums: np.ndarray, count: np.ndarray, *, fill_px: int) -> np.ndarray:
     """(rows, cols, k) mean per pixel of binned sums; empty pixels within ``fill_px`` of a
-    filled one take its value, the rest are NaN (as :func:`_raster`)."""
-    from scipy import ndimage
-
+    filled one take the value of the nearest (Euclidean, in pixels), the rest are NaN (as
+    :func:`_raster`). Compiled (:func:`_nearest_fill`): scipy.ndimage's exact distance transform
+    did the same but its import alone was ~0.5 s of the pictures' wall."""
     w, h = _PIXELS
-    empty = count == 0
-    image = sums.copy()
-    image[~empty] /= count[~empty, None]
-    image = image.reshape(h, w, -1)
-    dist, (ri, ci) = ndimage.distance_transform_edt(empty.reshape(h, w), return_indices=True)
-    image = image[ri, ci]
-    image[dist > fill_px] = np.nan
+    k = sums.shape[1]
+    image = np.full((h, w, k), np.nan)
+    _nearest_fill(np.ascontiguousarray(sums, dtype=np.float64).reshape(h, w, k),
+                  np.ascontiguousarray(count, dtype=np.float64).reshape(h, w), int(fill_px), image)
     return image
+
+
+@njit(cache=True)
+def _nearest_fill(sums, count, r, out):  # pragma: no cover - compiled
+    """out[y, x] = mean of the filled pixel nearest to (y, x) within distance r (itself if filled).
+    Searched ring by ring (Chebyshev distance 1, 2, ...), stopping once no pixel of a further ring
+    can be nearer than the best found: O(empty pixels × r²) at worst, r is a few pixels here."""
+    h, w, k = sums.shape
+    r2 = r * r
+    for y in range(h):
+        for x in range(w):
+            if count[y, x] > 0:
+                for j in range(k):
+                    out[y, x, j] = sums[y, x, j] / count[y, x]
+                continue
+            best, by, bx = r2 + 1, -1, -1
+            for ring in range(1, r + 1):
+                if ring * ring > best:
+                    break
+                for yy in range(max(y - ring, 0), min(y + ring, h - 1) + 1):
+                    dy = yy - y
+                    edge = dy == -ring or dy == ring
+                    step = 1 if edge else 2 * ring
+                    for xx in range(x - ring, x + ring + 1, step):
+                        if xx < 0 or xx >= w or count[yy, xx] <= 0:
+                            continue
+                        d = dy * dy + (xx - x) * (xx - x)
+                        if d < best:
+                            best, by, bx = d, yy, xx
+            if by >= 0:
+                for j in range(k):
+                    out[y, x, j] = sums[by, bx, j] / count[by, bx]
 
 
 @njit(cache=True)
@@ -75,30 +128,6 @@ def _plan_extents(vx, vy, faces):  # pragma: no cover - compiled
         out[i] = max(max(vx[a], vx[b], vx[c]) - min(vx[a], vx[b], vx[c]),
                      max(vy[a], vy[b], vy[c]) - min(vy[a], vy[b], vy[c]))
     return out
-
-
-@njit(cache=True)
-def _bin_face_samples(vx, vy, faces, colours, x0, y0, x1, y1, w, h, sums, count):  # pragma: no cover - compiled
-    """Add each face's colour at four samples (centroid, and a third of the way from it to each
-    corner) to the pixel (of a w x h raster over x0..x1, y0..y1, row 0 south) holding it."""
-    sx, sy = max(x1 - x0, 1e-12), max(y1 - y0, 1e-12)
-    for i in range(faces.shape[0]):
-        a, b, c = faces[i, 0], faces[i, 1], faces[i, 2]
-        gx, gy = (vx[a] + vx[b] + vx[c]) / 3.0, (vy[a] + vy[b] + vy[c]) / 3.0
-        for k in range(4):
-            if k == 0:
-                px, py = gx, gy
-            else:
-                v = faces[i, k - 1]
-                px, py = (2.0 * gx + vx[v]) / 3.0, (2.0 * gy + vy[v]) / 3.0
-            if px < x0 or px > x1 or py < y0 or py > y1:
-                continue
-            col = min(max(int((px - x0) / sx * w), 0), w - 1)
-            row = min(max(int((py - y0) / sy * h), 0), h - 1)
-            cell = row * w + col
-            count[cell] += 1.0
-            for j in range(3):
-                sums[cell, j] += colours[i, j]
 
 
 def _window(xy: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -115,12 +144,17 @@ def plot_plan(integrated: TriMesh, path: str | Path, *, window: tuple[float, flo
     """Plan view of the integrated model, faces in the paper's colours (LR green, transition blue, HR yellow).
 
     ``window`` (xmin, ymin, xmax, ymax) crops to a region (default: the transition and HR parts plus a margin).
-    Faces smaller than about two pixels are rasterised (mean colour of the face centroids per
-    pixel) once more than :data:`MAX_DRAWN_FACES` are in view; larger ones are drawn with edges.
+    Once more than :data:`MAX_DRAWN_FACES` faces are in view, the view is a raster of the face
+    under each pixel centre (:func:`_face_under_pixels`, the relief's scanline fill: a gap in plan
+    stays blank) and only the largest faces (at most MAX_DRAWN_FACES, none under two pixels)
+    are drawn over it as polygons with their edges.
+
+    Cost at 1M (2.0·10⁶ faces in view): the fill ~0.1 s; the four-sample binning it replaced
+    needed the extents, a partition and two 2 M-face gathers first (~1.5 s at load 5).
     """
     from matplotlib.collections import PolyCollection
 
-    plt, fig, ax = _figure("integrated model (plan view)")
+    fig, ax = _figure("integrated model (plan view)")
     part = integrated.face_data["part"]
 
     def rgb(idx: np.ndarray) -> np.ndarray:
@@ -140,42 +174,38 @@ def plot_plan(integrated: TriMesh, path: str | Path, *, window: tuple[float, flo
     fc = code[faces]
     visible = np.flatnonzero((fc[:, 0] & fc[:, 1] & fc[:, 2]) == 0)
     del fc
-    vx, vy = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
     drawn = visible
     if len(visible) > MAX_DRAWN_FACES:
-        # the largest MAX_DRAWN_FACES faces (and any over 2 pixels) stay polygons; the rest are
-        # binned by four samples each (centroid and three points towards the corners), in one
-        # compiled pass (no (k, 3, 2) corner arrays of 4 M faces)
-        pixel = float(((hi - lo) / np.array(_PIXELS)).max())
-        extent = _plan_extents(vx, vy, np.ascontiguousarray(faces[visible]))
-        cut = max(2 * pixel, float(np.partition(extent, len(extent) - MAX_DRAWN_FACES)[len(extent) - MAX_DRAWN_FACES]))
-        small = extent < cut
-        drawn = visible[~small]
-        binned = visible[small]
-        colours = np.column_stack([integrated.face_data[c][binned] for c in ("red", "green", "blue")]).astype(np.float64)
-        sums = np.zeros((_PIXELS[1] * _PIXELS[0], 3))
-        count = np.zeros(_PIXELS[1] * _PIXELS[0])
-        _bin_face_samples(vx, vy, np.ascontiguousarray(faces[binned]), colours, float(lo[0]), float(lo[1]),
-                          float(hi[0]), float(hi[1]), _PIXELS[0], _PIXELS[1], sums, count)
-        image = _fill_gaps(sums, count, fill_px=int(np.ceil(cut / pixel / 2))) / 255
-        alpha = np.isfinite(image[..., :1]).astype(float)
-        ax.imshow(np.nan_to_num(np.concatenate([image, alpha], axis=2)), origin="lower",
-                  extent=(lo[0], hi[0], lo[1], hi[1]), interpolation="nearest", zorder=2)
-    ax.add_collection(PolyCollection(xy[faces[drawn]], facecolors=rgb(drawn), edgecolors="k", linewidths=0.1, zorder=1))
+        vx, vy = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
+        in_view = faces if len(visible) == len(faces) else np.ascontiguousarray(faces[visible])
+        width = _PIXELS[0]
+        pixel = float(hi[0] - lo[0]) / width
+        height = max(int(np.ceil((hi[1] - lo[1]) / pixel)), 1)
+        top = float(lo[1]) + height * pixel
+        found = _face_under_pixels(xy, in_view, (float(lo[0]), float(lo[1]), float(hi[0]), top), width, height)
+        hit = found >= 0
+        face = visible[np.where(hit, found, 0)]
+        image = np.zeros((height, width, 4), dtype=np.float32)
+        image[..., :3] = np.stack([integrated.face_data[c][face] for c in ("red", "green", "blue")], axis=-1) / 255.0
+        image[..., 3] = hit
+        ax.imshow(image, origin="upper", extent=(lo[0], hi[0], lo[1], top), interpolation="nearest", zorder=2)
+        extent = _plan_extents(vx, vy, in_view)
+        k = min(MAX_DRAWN_FACES, len(extent))
+        cut = max(2 * pixel, float(np.partition(extent, len(extent) - k)[len(extent) - k]))
+        drawn = visible[extent >= cut]
+    ax.add_collection(PolyCollection(xy[faces[drawn]], facecolors=rgb(drawn), edgecolors="k", linewidths=0.1, zorder=3))
     ax.set_xlim(lo[0], hi[0])
     ax.set_ylim(lo[1], hi[1])
     ax.set_aspect("equal")
     ax.set_xlabel(f"x − {centre[0]:.0f}")
     ax.set_ylabel(f"y − {centre[1]:.0f}")
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    fig.savefig(path, **_PNG)
 
 
 def plot_d_n(xyz: np.ndarray, faces: np.ndarray, d_n: np.ndarray, path: str | Path) -> None:
     """The normalised distance d_n (eq. 4) on the transition surface (rasterised from the vertices
     beyond :data:`MAX_DRAWN_FACES` faces: gouraud shading of 2M faces took ~60 s)."""
-    plt, fig, ax = _figure("normalised distance d_n (1 inner border, 0 outer)")
+    fig, ax = _figure("normalised distance d_n (1 inner border, 0 outer)")
     centre = xyz[:, :2].mean(axis=0)
     loc = xyz[:, :2] - centre
     if len(faces) <= MAX_DRAWN_FACES:
@@ -188,27 +218,39 @@ def plot_d_n(xyz: np.ndarray, faces: np.ndarray, d_n: np.ndarray, path: str | Pa
                       cmap="viridis", vmin=0, vmax=1, interpolation="nearest")
     fig.colorbar(m, ax=ax, label="d_n")
     ax.set_aspect("equal")
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    fig.savefig(path, **_PNG)
 
 
 def plot_density(xyz: np.ndarray, faces: np.ndarray, d_n: np.ndarray, path: str | Path, bins: int = 10) -> list[float]:
     """Mean plan area of transition triangles per d_n bin (it should fall towards the object)."""
-    a, b, c = (xyz[faces[:, i], :2] for i in range(3))
-    area = 0.5 * np.abs((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
-    face_dn = d_n[faces].mean(axis=1)
+    area, face_dn = _area_and_mean(np.ascontiguousarray(xyz, dtype=np.float64), np.ascontiguousarray(d_n, dtype=np.float64),
+                                   np.ascontiguousarray(faces, dtype=np.int64))
     edges = np.linspace(0, 1, bins + 1)
     which = np.clip(np.digitize(face_dn, edges) - 1, 0, bins - 1)
-    means = [float(area[which == k].mean()) if (which == k).any() else float("nan") for k in range(bins)]
-    plt, fig, ax = _figure("triangle size across the collar")
+    n = np.bincount(which, minlength=bins)
+    sums = np.bincount(which, weights=area, minlength=bins)
+    means = [float(sums[k] / n[k]) if n[k] else float("nan") for k in range(bins)]
+    fig, ax = _figure("triangle size across the collar")
     ax.bar(0.5 * (edges[1:] + edges[:-1]), means, width=0.9 / bins, color="#2857dc")
     ax.set_xlabel("d_n (0 = outer border, 1 = inner border)")
     ax.set_ylabel("mean triangle area")
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    fig.savefig(path, **_PNG)
     return means
+
+
+@njit(cache=True)
+def _area_and_mean(xyz, d_n, faces):  # pragma: no cover - compiled
+    """Plan area and mean d_n of each face, in one pass (the numpy form gathered six (F, 2)
+    corner arrays and d_n[faces] first: ~0.4 s for 1.75 M faces at load 7)."""
+    m = faces.shape[0]
+    area = np.empty(m)
+    mean = np.empty(m)
+    for i in range(m):
+        a, b, c = faces[i, 0], faces[i, 1], faces[i, 2]
+        area[i] = 0.5 * abs((xyz[b, 0] - xyz[a, 0]) * (xyz[c, 1] - xyz[a, 1])
+                            - (xyz[b, 1] - xyz[a, 1]) * (xyz[c, 0] - xyz[a, 0]))
+        mean[i] = (d_n[a] + d_n[b] + d_n[c]) / 3.0
+    return area, mean
 
 
 #: where no face covers the ground in the relief view (a gap in plan shows in this colour)
@@ -239,30 +281,20 @@ def relief_image(integrated: TriMesh, *, width: int = 900, exaggeration: float =
         lo, hi = lo - pad, hi + pad
     else:
         lo, hi = np.array(window[:2]) - centre[:2], np.array(window[2:]) - centre[:2]
-    # faces with a corner in the window, from one flag per vertex (no (m, 3, 3) gather of all faces)
-    in_window = ((v[:, :2] >= lo) & (v[:, :2] <= hi)).all(axis=1)
-    kept = np.flatnonzero(in_window[faces].any(axis=1))
-    if len(kept) == 0:  # nothing in view: all gap
-        h = max(int(round((hi[1] - lo[1]) / ((hi[0] - lo[0]) / width))), 1)
-        return np.broadcast_to(np.array(RELIEF_GAP_RGB, np.uint8), (h, width, 3)).copy()
     pixel = (hi[0] - lo[0]) / width
     height = max(int(round((hi[1] - lo[1]) / pixel)), 1)
-    xs = lo[0] + (np.arange(width) + 0.5) * pixel
-    ys = hi[1] - (np.arange(height) + 0.5) * pixel  # row 0 at the top (north)
-    gx, gy = np.meshgrid(xs, ys)
-    found = _face_under_pixels(v[:, :2], faces[kept], (lo[0], lo[1], hi[0], lo[1] + height * pixel), width, height)
+    # every face goes to the fill, which skips those out of view by their pixel box (a filter
+    # first cost two gathers of the 2 M faces around a 1 M collar, ~0.3 s, for no fewer faces)
+    top = lo[1] + height * pixel  # the grid's north edge (hi rounded to whole pixels)
+    found = _face_under_pixels(v[:, :2], faces, (lo[0], lo[1], hi[0], top), width, height)
     hit = found >= 0
+    if not hit.any():  # nothing in view: all gap
+        return np.broadcast_to(np.array(RELIEF_GAP_RGB, np.uint8), (height, width, 3)).copy()
     f = np.where(hit, found, 0)
-    # the plane of each pixel's face, z = a x + b y + c (only the faces seen: no (m, 3, 3) gather of all)
-    t = v[faces[kept[f]]]
-    e1, e2 = t[..., 1, :] - t[..., 0, :], t[..., 2, :] - t[..., 0, :]
-    nx = e1[..., 1] * e2[..., 2] - e1[..., 2] * e2[..., 1]
-    ny = e1[..., 2] * e2[..., 0] - e1[..., 0] * e2[..., 2]
-    nz = e1[..., 0] * e2[..., 1] - e1[..., 1] * e2[..., 0]
-    nz = np.where(np.abs(nz) > 1e-300, nz, 1.0)
-    a, b = -nx / nz, -ny / nz
-    c = t[..., 0, 2] - a * t[..., 0, 0] - b * t[..., 0, 1]
-    z = np.where(hit, a * gx + b * gy + c, np.nan)
+    # the plane of each pixel's face at the pixel centre, in one compiled pass (the numpy form
+    # made ~15 temporaries of (H, W) or (H, W, 3, 3): 1.3-3.5 s at load 7, most of it page faults)
+    z = _pixel_heights(np.ascontiguousarray(v, dtype=np.float64), np.ascontiguousarray(faces, dtype=np.int64), found,
+                       float(lo[0]), float(top), float(pixel))
     zf = np.where(hit, z, np.nanmean(z) if hit.any() else 0.0) * exaggeration
     dzdy, dzdx = np.gradient(zf, pixel)
     dzdy = -dzdy  # rows run north to south
@@ -272,10 +304,34 @@ def relief_image(integrated: TriMesh, *, width: int = 900, exaggeration: float =
     shade = np.clip((-dzdx * lx - dzdy * ly + lz) / grad, 0.0, 1.0)
     # cliffs dark whichever way they face: a step lit by the sun would otherwise be a faint line
     shade *= 1.0 - 0.7 * np.clip((grad - 1.0) / 3.0, 0.0, 1.0)
-    rgb = np.stack([np.asarray(integrated.face_data[k])[kept[f]] for k in ("red", "green", "blue")], axis=-1).astype(np.float64)
+    rgb = np.stack([np.asarray(integrated.face_data[k])[f] for k in ("red", "green", "blue")], axis=-1).astype(np.float64)
     img = np.clip(rgb * (0.25 + 0.75 * shade)[:, :, None], 0, 255)  # flat ground: 0.78 of its colour
     img[~hit] = RELIEF_GAP_RGB
     return img.astype(np.uint8)
+
+
+@njit(cache=True)
+def _pixel_heights(v, faces, found, x0, y_top, pixel):  # pragma: no cover - compiled
+    """(H, W) height at each pixel centre on the plane of its face (``found``; NaN where -1)."""
+    h, w = found.shape
+    out = np.full((h, w), np.nan)
+    for r in range(h):
+        py = y_top - (r + 0.5) * pixel
+        for c in range(w):
+            f = found[r, c]
+            if f < 0:
+                continue
+            a, b, d = faces[f, 0], faces[f, 1], faces[f, 2]
+            e1x, e1y, e1z = v[b, 0] - v[a, 0], v[b, 1] - v[a, 1], v[b, 2] - v[a, 2]
+            e2x, e2y, e2z = v[d, 0] - v[a, 0], v[d, 1] - v[a, 1], v[d, 2] - v[a, 2]
+            nx = e1y * e2z - e1z * e2y
+            ny = e1z * e2x - e1x * e2z
+            nz = e1x * e2y - e1y * e2x
+            if abs(nz) <= 1e-300:
+                nz = 1.0
+            px = x0 + (c + 0.5) * pixel
+            out[r, c] = v[a, 2] - (nx * (px - v[a, 0]) + ny * (py - v[a, 1])) / nz
+    return out
 
 
 def _face_under_pixels(xy: np.ndarray, faces: np.ndarray, window: tuple[float, float, float, float], width: int,
@@ -337,13 +393,15 @@ def plot_relief(integrated: TriMesh, path: str | Path, **kw: object) -> None:
     """:func:`relief_image` saved as PNG."""
     import matplotlib.image
 
-    matplotlib.image.imsave(path, relief_image(integrated, **kw))  # type: ignore[arg-type]
+    matplotlib.image.imsave(path, relief_image(integrated, **kw), **_PNG)  # type: ignore[arg-type]
 
 
 def compile_kernels() -> None:
-    """Compile (or load from numba's cache) the relief rasteriser (see ``python -m collar.jit``)."""
+    """Compile (or load from numba's cache) the pictures' kernels (see ``python -m collar.jit``)."""
     xy, f = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]), np.array([[0, 1, 2]], dtype=np.int64)
     _face_under_pixels(xy, f, (0.0, 0.0, 1.0, 1.0), 4, 4)
     vx, vy = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
     _plan_extents(vx, vy, f)
-    _bin_face_samples(vx, vy, f, np.zeros((1, 3)), 0.0, 0.0, 1.0, 1.0, 2, 2, np.zeros((4, 3)), np.zeros(4))
+    _nearest_fill(np.zeros((2, 2, 1)), np.array([[1.0, 0.0], [0.0, 0.0]]), 1, np.zeros((2, 2, 1)))
+    _area_and_mean(np.zeros((3, 3)), np.zeros(3), f)
+    _pixel_heights(np.zeros((3, 3)), f, np.zeros((2, 2), dtype=np.int64), 0.0, 1.0, 0.5)

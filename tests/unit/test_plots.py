@@ -54,3 +54,33 @@ def test_d_n_map_rasterised_spans_the_colour_scale(tmp_path: Path, monkeypatch: 
     cmap = matplotlib.colormaps["viridis"]
     for value in (0.0, 1.0):
         assert _has_colour(out, np.array(cmap(value)[:3]) * 255, tol=0.05), value
+
+
+@pytest.mark.parametrize("fill_px", [0, 1, 2, 5])
+def test_gap_fill_takes_the_nearest_filled_pixel_as_scipys_distance_transform(fill_px: int) -> None:
+    """The compiled fill (no scipy.ndimage import) against the exact Euclidean distance
+    transform it replaced: same pixels filled, each with the value of a pixel at the nearest
+    distance (ties may pick another pixel at that distance, so distances are compared)."""
+    from scipy import ndimage
+
+    w, h = plots._PIXELS
+    rng = np.random.default_rng(fill_px)
+    count = np.where(rng.random(w * h) < 0.02, rng.integers(1, 4, w * h), 0).astype(np.float64)
+    count[: w * 40] = 0.0  # a band far from everything: stays NaN beyond fill_px
+    sums = np.column_stack([count * rng.random(w * h), count * 2.0])
+    got = plots._fill_gaps(sums, count, fill_px=fill_px)
+    empty = (count == 0).reshape(h, w)
+    dist, (ri, ci) = ndimage.distance_transform_edt(empty, return_indices=True)
+    assert np.array_equal(np.isnan(got[..., 0]), dist > fill_px)
+    ok = ~np.isnan(got[..., 0])
+    filled = ~empty
+    # the pixel whose value was taken is filled and at the nearest distance
+    ys, xs = np.nonzero(ok)
+    pick = rng.choice(len(ys), size=min(len(ys), 150), replace=False)
+    mean0 = sums[:, 0].reshape(h, w) / np.maximum(count.reshape(h, w), 1)
+    for y, x in zip(ys[pick], xs[pick]):
+        match = filled & (mean0 == got[y, x, 0])
+        yy, xx = np.nonzero(match)
+        assert np.isclose(np.hypot(yy - y, xx - x).min(), dist[y, x])
+    assert np.all(got[ok][:, 1] == 2.0)
+    assert np.array_equal(got[filled], (sums / np.maximum(count, 1)[:, None]).reshape(h, w, 2)[filled])

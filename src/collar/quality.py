@@ -75,6 +75,7 @@ __all__ = [
     "check_follows_lr",
     "check_density",
     "run_checks",
+    "surface_checks",
     "collar_locator",
     "faces_near",
     "compile_kernels",
@@ -1031,6 +1032,7 @@ def run_checks(
     slope_limit_deg: float = 5.0,
     overlap: bool = True,
     progress: Callable[[float], None] | None = None,
+    surface: list[dict[str, Any]] | None = None,
 ) -> list[dict[str, Any]]:
     """Run every check of docs/design.md §5 and return the list of result dicts (for ``report.json``).
 
@@ -1065,6 +1067,9 @@ def run_checks(
         Run the plan overlap check (cheap now; kept for callers that turn it off).
     progress : callable, optional
         Gets the fraction of the checks done (by their share of the cost) after each group.
+    surface : list of dict, optional
+        What :func:`surface_checks` returned for this transition, when the caller ran it already
+        (the worker runs it while it reads the models around the collar); not run again then.
 
     Cost (bench ``perobject``, checks of ``collar run`` including the assembly of the model
     around the collar): 4.2 s at 873 k HR collar vertices (1.75·10⁶ transition faces) at load
@@ -1081,13 +1086,28 @@ def run_checks(
     say(0.35)
     out.append(_outside_check(txyz, tf, lr, outer_border_xy, unsimplified, tol))
     say(0.45)
-    out += _height_field_checks(txyz, tf, n_inner_borders, tol, overlap=overlap)
-    out += [check_eps_bound(simplify_stats, eps_max), check_slivers(txyz, tf, tol, origin=origin, on_border=on_border)]
+    if surface is None:
+        surface = surface_checks(txyz, tf, n_inner_borders=n_inner_borders, simplify_stats=simplify_stats,
+                                 eps_max=eps_max, origin=origin, on_border=on_border, tol=tol, overlap=overlap)
+    out += surface
     say(0.7)
     out += _blend_checks(txyz, tf, d_n, hr, hr_object_face, lr, tol=tol, band=band, rel_limit=rel_limit,
                          slope_limit_deg=slope_limit_deg, simplified=bool(simplify_stats))
     say(1.0)
     return out
+
+
+def surface_checks(transition_xyz: np.ndarray, transition_faces: np.ndarray, *, n_inner_borders: int,
+                   simplify_stats: dict[str, Any] | None = None, eps_max: float | None = None,
+                   origin: np.ndarray | None = None, on_border: np.ndarray | None = None, tol: Tolerance = DEFAULT,
+                   overlap: bool = True) -> list[dict[str, Any]]:
+    """The checks that need the transition surface alone, no input model: counter-clockwise, no
+    overlap, Euler characteristic, ε bound, slivers (in :func:`run_checks`' order). Parameters as
+    :func:`run_checks`; pass the result to it as ``surface``."""
+    txyz = np.asarray(transition_xyz, dtype=np.float64)
+    tf = np.asarray(transition_faces, dtype=np.int64)
+    out = _height_field_checks(txyz, tf, n_inner_borders, tol, overlap=overlap)
+    return out + [check_eps_bound(simplify_stats, eps_max), check_slivers(txyz, tf, tol, origin=origin, on_border=on_border)]
 
 
 def _integrated_checks(integrated: TriMesh, lr: TriMesh, lr_keep_face: np.ndarray, hr: TriMesh,

@@ -40,7 +40,7 @@ from collar.db.meshes import export_mesh_by_id
 from collar.errors import CollarError, TriangulationError
 from collar.integrate import Integration, MeshArrays, MeshLike, plan_integration
 from collar.mesh import ORIGIN_LR, TriMesh
-from collar.quality import failed_invariants, run_checks, warnings_of
+from collar.quality import failed_invariants, run_checks, surface_checks, warnings_of
 from collar.transition import TransitionParams, TransitionResult, build_transition_surface
 from collar.triangulate import CollarInput
 
@@ -372,25 +372,44 @@ def _kill_group(proc: BaseProcess) -> None:
 def check_result(conn: psycopg.Connection, run: q.Run, result: TransitionResult, data: q.StepOneData, *,
                  hr_mesh: TriMesh | None = None, progress: Callable[[float], None] | None = None) -> list[dict]:
     """The checks of docs/design.md §5 on the integrated model around the collar (``progress``:
-    fraction done; the assembly around the collar is the first fifth)."""
+    fraction done).
+
+    The model around the collar is read and assembled in a side thread (on ``conn``, which this
+    thread leaves alone meanwhile) while the checks that need the transition alone run here:
+    the reads (face ids of the zones, the LR faces near the collar; ~1.5 s of the database's
+    time at 1 M collar vertices, 3.4 s at load 7) then cost no wall time of their own. The
+    checks are the same ones, on the same arrays, in the same order."""
+    from concurrent.futures import ThreadPoolExecutor
+
     say = progress or (lambda f: None)
-    integrated, lr, lr_keep, hr, hr_object = assemble_integrated(conn, run, result.vertices, result.faces, lr_scope="local",
-                                                                 hr_mesh=hr_mesh)
-    say(0.2)
     mesh = result.mesh
+    kept = result.kept if result.kept is not None else np.ones(mesh.n_vertices, bool)
+    eps_max = result.epsilon.get("value")
+    eps = float(eps_max) if isinstance(eps_max, (int, float)) else None
+    txyz = np.column_stack([result.vertices["x"], result.vertices["y"], result.vertices["z"]])
+    stats = dict(result.simplify_stats) or None
+    origin, on_border = result.vertices["origin"], (mesh.on_outer_border | mesh.on_inner_border)[kept]
+    with ThreadPoolExecutor(1, thread_name_prefix="check-read") as pool:
+        around = pool.submit(assemble_integrated, conn, run, result.vertices, result.faces, lr_scope="local",
+                             hr_mesh=hr_mesh)
+        try:
+            surface = surface_checks(txyz, result.faces, n_inner_borders=len(data.inner_loops), simplify_stats=stats,
+                                     eps_max=eps, origin=origin, on_border=on_border)
+            say(0.3)
+        except BaseException:
+            around.cancel()
+            raise
+        integrated, lr, lr_keep, hr, hr_object = around.result()
+    say(0.4)
     # the outer border as step 2 realised it: the user's border with the crossings and the LR
     # vertices on it (a face under a crossing rounded 1e-10 off the border line is on its side)
     outer_xy = mesh.xyz[mesh.outer_chain, :2]
-    kept = result.kept if result.kept is not None else np.ones(mesh.n_vertices, bool)
-    eps_max = result.epsilon.get("value")
     return run_checks(
         integrated, lr=lr, lr_keep_face=lr_keep, hr=hr, hr_object_face=hr_object,
-        transition_xyz=np.column_stack([result.vertices["x"], result.vertices["y"], result.vertices["z"]]),
-        transition_faces=result.faces, n_inner_borders=len(data.inner_loops), outer_border_xy=outer_xy,
-        d_n=result.vertices["d_n"], unsimplified=result.unsimplified,
-        simplify_stats=dict(result.simplify_stats) or None, eps_max=float(eps_max) if isinstance(eps_max, (int, float)) else None,
-        origin=result.vertices["origin"], on_border=(mesh.on_outer_border | mesh.on_inner_border)[kept],
-        progress=lambda f: say(0.2 + 0.8 * f),
+        transition_xyz=txyz, transition_faces=result.faces, n_inner_borders=len(data.inner_loops),
+        outer_border_xy=outer_xy, d_n=result.vertices["d_n"], unsimplified=result.unsimplified,
+        simplify_stats=stats, eps_max=eps, origin=origin, on_border=on_border, surface=surface,
+        progress=lambda f: say(0.4 + 0.6 * f),
     )
 
 

@@ -315,6 +315,21 @@ def test_run_checks_reports_failures_and_skips(toy: Toy, model: TriMesh) -> None
     assert all({"name", "passed", "value", "limit"} <= set(r) for r in res)
 
 
+def test_surface_checks_run_ahead_give_what_run_checks_gives(toy: Toy, model: TriMesh) -> None:
+    """The worker runs the surface-only checks while it reads the models: passed in as
+    ``surface``, the report is the one run_checks makes itself, in the same order; a broken
+    surface still fails them."""
+    kw = dict(lr=toy.lr, lr_keep_face=toy.lr_keep_face, hr=toy.hr, hr_object_face=toy.hr_object_face,
+              transition_faces=toy.faces, n_inner_borders=1)
+    whole = q.run_checks(model, transition_xyz=toy.xyz, **kw)
+    ahead = q.surface_checks(toy.xyz, toy.faces, n_inner_borders=1)
+    assert q.run_checks(model, transition_xyz=toy.xyz, surface=ahead, **kw) == whole
+    folded = toy.faces.copy()
+    folded[0] = folded[0, ::-1]  # one face flipped in plan
+    bad = {r["name"]: r for r in q.surface_checks(toy.xyz, folded, n_inner_borders=1)}
+    assert bad["height_field_ccw"]["passed"] is False
+
+
 def test_plan_locator_is_exact_on_a_plane() -> None:
     rng = np.random.default_rng(1)
     xy = rng.uniform(0, 100, (200, 2)) + [700000.0, 5800000.0]

@@ -266,9 +266,13 @@ def _ccw_loop(loop: np.ndarray, xy: np.ndarray) -> np.ndarray:
 
 def _unique_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Undirected edges (e, 2) int64 (sorted pairs) and how many faces use each (e,)."""
-    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    a = faces.ravel()
+    b = faces[:, [1, 2, 0]].ravel()
     n = np.int64(int(faces.max()) + 1 if faces.size else 1)
-    key = np.sort(e[:, 0] * n + e[:, 1])  # 1-D sort: much faster than unique(axis=0)
+    # one int64 key per undirected edge, one 1-D sort: unique(axis=0) and a row-wise sort of the
+    # (3m, 2) pairs cost 5.7 s at 2M faces (load 5), the keys alone 0.8 s
+    key = np.minimum(a, b) * n + np.maximum(a, b)
+    key.sort()
     first = np.r_[True, key[1:] != key[:-1]]
     starts = np.flatnonzero(first)
     counts = np.diff(np.r_[starts, len(key)])
@@ -373,8 +377,39 @@ def _nearest_ground(c: np.ndarray, drawn_z: np.ndarray | None, tree: cKDTree, z:
     return dist[rows, pick], idx[rows, pick]
 
 
+class _EdgeGraph:
+    """The HR mesh's undirected edges, as sorted int64 keys (is a drawn segment an HR edge?) and,
+    built only when some drawn segment is not one, as a graph weighted by 3D edge length (a path
+    filled in along HR edges keeps to the ground and never climbs a wall). Membership of all of
+    a border's segments is one ``searchsorted``; a scipy element lookup per segment was ~0.2 ms
+    (1.1 s for the 5,452 segments of the 1 M bench case), building the graph eagerly another ~0.6 s."""
+
+    def __init__(self, verts: np.ndarray, faces: np.ndarray) -> None:
+        self.verts = verts
+        self.n = np.int64(len(verts))
+        e, _ = _unique_edges(faces)
+        self.edges = e
+        self.keys = e[:, 0] * self.n + e[:, 1]  # sorted: _unique_edges returns them in key order
+        self._length = np.linalg.norm(verts[e[:, 0]] - verts[e[:, 1]], axis=1)
+        self.median_length = float(np.median(self._length)) if len(e) else 0.0
+        self._adj = None
+
+    def are_edges(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        k = np.minimum(a, b) * self.n + np.maximum(a, b)
+        at = np.minimum(np.searchsorted(self.keys, k), max(len(self.keys) - 1, 0))
+        return self.keys[at] == k if len(self.keys) else np.zeros(len(k), bool)
+
+    @property
+    def adjacency(self):
+        if self._adj is None:
+            e, n = self.edges, int(self.n)
+            adj = coo_matrix((self._length, (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
+            self._adj = (adj + adj.T).tocsr()
+        return self._adj
+
+
 def _snap_one(
-    drawn: DrawnBorder, xy: np.ndarray, z: np.ndarray, tree: cKDTree, adj, corridor: float, tol: Tolerance
+    drawn: DrawnBorder, xy: np.ndarray, z: np.ndarray, tree: cKDTree, graph: _EdgeGraph, corridor: float, tol: Tolerance
 ) -> np.ndarray:
     c3 = np.asarray(drawn.coords, np.float64)
     c = c3[:, :2]
@@ -397,10 +432,11 @@ def _snap_one(
         raise BorderError(f"{drawn.source}: the {drawn.role} border snaps to fewer than 3 HR vertices")
     out: list[int] = []
     k = len(idx)
+    on_edge = graph.are_edges(idx, np.roll(idx, -1))
     for j in range(k):  # loop over drawn segments (borders are short; each step is vectorised)
         a, b = int(idx[j]), int(idx[(j + 1) % k])
         out.append(a)
-        if adj[a, b] != 0:
+        if on_edge[j]:
             continue
         pa, pb = c[j], c[(j + 1) % k]
         # candidate vertices: within the corridor around the drawn segment
@@ -411,7 +447,7 @@ def _snap_one(
         t = np.clip(((xy[cand] - pa) @ ab) / L2, 0, 1)
         dseg = np.hypot(*(xy[cand] - (pa + t[:, None] * ab)).T)
         cand = np.union1d(cand[dseg <= corridor], [a, b])
-        sub = adj[cand][:, cand]
+        sub = graph.adjacency[cand][:, cand]
         ia, ib = int(np.searchsorted(cand, a)), int(np.searchsorted(cand, b))
         d, pred = dijkstra(sub, directed=False, indices=ia, return_predecessors=True)
         if not np.isfinite(d[ib]):
@@ -473,13 +509,8 @@ def snap_borders(
     verts = np.asarray(hr_vertices, np.float64)
     faces = np.asarray(hr_faces, np.int64)
     xy = verts[:, :2]
-    n = len(xy)
-    edges, _ = _unique_edges(faces)
-    # 3D lengths: a path filled in along HR edges keeps to the ground and never climbs a wall
-    w = np.linalg.norm(verts[edges[:, 0]] - verts[edges[:, 1]], axis=1)
-    adj = coo_matrix((w, (edges[:, 0], edges[:, 1])), shape=(n, n)).tocsr()
-    adj = (adj + adj.T).tocsr()
-    corridor = tol.snap + float(np.median(w)) if len(w) else tol.snap
+    edges = _EdgeGraph(verts, faces)
+    corridor = tol.snap + edges.median_length
     tree = cKDTree(xy)
     inner_d = [d for d in drawn if d.role == "inner"]
     outer_d = [d for d in drawn if d.role == "outer"]
@@ -487,12 +518,12 @@ def snap_borders(
         raise BorderError("no inner border given")
     if len(outer_d) > 1:
         raise BorderError(f"{len(outer_d)} outer borders given; at most one is allowed")
-    inner = [_snap_one(d, xy, verts[:, 2], tree, adj, corridor, tol) for d in inner_d]
+    inner = [_snap_one(d, xy, verts[:, 2], tree, edges, corridor, tol) for d in inner_d]
     if not outer_d or outer_d[0].auto:
         outer = auto_outer_loop(faces, verts)
         osrc = "outer border (auto)"
     else:
-        outer = _snap_one(outer_d[0], xy, verts[:, 2], tree, adj, corridor, tol)
+        outer = _snap_one(outer_d[0], xy, verts[:, 2], tree, edges, corridor, tol)
         osrc = outer_d[0].source
     p_out = loop_polygon(outer, verts)
     outer_set = set(outer.tolist())

@@ -189,7 +189,7 @@ def _load_and_queue(conn, job: _Job, hr: TriMesh, lr: TriMesh | None, params: di
                           cascade=True, progress=lambda f: show("load LR", f))
         timings["load_s"] = time.perf_counter() - t
         t = time.perf_counter()
-        border_set = _store_borders(conn, job)
+        border_set = _store_borders(conn, job, hr)
         timings["borders_s"] = time.perf_counter() - t
         t = time.perf_counter()
         run_id = q.build_transition(conn, job.hr_name, job.lr_name, border_set=border_set, **params)
@@ -202,14 +202,14 @@ def _load_and_queue(conn, job: _Job, hr: TriMesh, lr: TriMesh | None, params: di
         raise
 
 
-def _store_borders(conn, job: _Job) -> str:
+def _store_borders(conn, job: _Job, hr: TriMesh) -> str:
     """The borders file, or the detection of ``--borders auto``; returns the border set's name."""
     b = job.borders_file
     if isinstance(b, AutoBorders):
         detect_and_store(conn, job.hr_name, job.lr_name, border_set="auto", params=b.params,
                          inner_from_table=b.inner_from_table, ids=b.ids)
         return "auto"
-    load_borders_file(conn, job.hr_name, b, replace=True, tol=job.tol)
+    load_borders_file(conn, job.hr_name, b, replace=True, tol=job.tol, hr_mesh=hr)
     return "default"
 
 

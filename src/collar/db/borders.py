@@ -56,15 +56,20 @@ def store_borders(conn: psycopg.Connection, hr_name: str, loops: BorderLoops, hr
 
 
 def load_borders_file(conn: psycopg.Connection, hr_name: str, path: str | Path | dict, *, border_set: str = "default",
-                      replace: bool = False, tol: Tolerance = DEFAULT) -> BorderLoops:
-    """Read GeoJSON borders, snap them to the HR model's vertices and edges, and store them."""
+                      replace: bool = False, tol: Tolerance = DEFAULT, hr_mesh: TriMesh | None = None) -> BorderLoops:
+    """Read GeoJSON borders, snap them to the HR model's vertices and edges, and store them.
+
+    ``hr_mesh``: the mesh the model was just loaded from, when the caller holds it (``collar
+    run``): it is what the model stores, vertex i as vertex_id i, so reading 2 M faces back
+    (~1 s) is saved."""
     check_name("border set", border_set)
     info = model_info(conn, "hr", hr_name)
     drawn = read_geojson(path, tol, srid=info.srid)
     if info.n_faces == 0:
         raise InputError(f"HR model {hr_name!r} has no faces: borders cannot follow its edges",
                          hint=f"reload it from a triangle mesh: collar load hr FILE.ply --name {hr_name} --replace")
-    hr = export_mesh(conn, "hr", hr_name)
+    hr = hr_mesh if hr_mesh is not None and hr_mesh.n_vertices == info.n_points and hr_mesh.n_faces == info.n_faces \
+        else export_mesh(conn, "hr", hr_name)
     loops = snap_borders(drawn, hr.vertices, hr.faces, tol)
     store_borders(conn, hr_name, loops, hr.vertices, border_set=border_set,
                   source=str(path) if not isinstance(path, dict) else "GeoJSON object", replace=replace)

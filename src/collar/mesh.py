@@ -158,14 +158,10 @@ def mesh_problem_sites(mesh: TriMesh) -> ProblemSites:
     dup, unref, fins, against = none2, none1, none2, none1
     used = np.bincount(f.ravel(), minlength=len(v)) > 0 if len(f) else np.ones(len(v), dtype=bool)
     if len(v) > 1:  # among the vertices faces use: an unused copy is an unreferenced vertex
-        ids = np.flatnonzero(used)
-        order = ids[np.lexsort((v[ids, 2], v[ids, 1], v[ids, 0]))]
-        s = v[order]
-        same = (s[1:] == s[:-1]).all(axis=1)
-        dup = np.column_stack([order[1:][same], order[:-1][same]]).astype(np.int64)
+        dup = _same_position_pairs(v, np.flatnonzero(used))
     if len(f):
         unref = np.flatnonzero(~used).astype(np.int64)
-        nxt = np.roll(f, -1, axis=1)
+        nxt = f[:, [1, 2, 0]]
         n = np.int64(len(v))
         key = np.sort((np.minimum(f, nxt) * n + np.maximum(f, nxt)).ravel())
         if len(key) > 2:
@@ -177,6 +173,32 @@ def mesh_problem_sites(mesh: TriMesh) -> ProblemSites:
         ccw, cw = int((area > 0).sum()), int((area < 0).sum())
         against = np.flatnonzero(area < 0 if ccw >= cw else area > 0).astype(np.int64)
     return ProblemSites(dup, unref, fins, against)
+
+
+def _same_position_pairs(v: np.ndarray, ids: np.ndarray) -> NDArray[np.int64]:
+    """Pairs (later, earlier) of consecutive vertices among ``ids`` at the same x, y, z, in x, y, z
+    order: what a stable lexsort of the rows gives (1.8–2.5 s at 1 M vertices under load), from one
+    sort of a 64-bit mix of the coordinates' bits instead. Only the runs of equal mix (the
+    duplicates, and in theory a collision) are lexsorted and compared exactly."""
+    rows = v[ids] + 0.0  # -0.0 -> 0.0: equal positions, equal bits
+    bits = rows.view(np.uint64)
+    mix = bits[:, 0] * np.uint64(0x9E3779B97F4A7C15)
+    mix ^= bits[:, 1] * np.uint64(0xC2B2AE3D27D4EB4F)
+    mix ^= bits[:, 2] * np.uint64(0x165667B19E3779F9)
+    order = np.argsort(mix, kind="stable")
+    m = mix[order]
+    tie = m[1:] == m[:-1]
+    if not tie.any():
+        return np.empty((0, 2), np.int64)
+    in_run = np.zeros(len(order), bool)
+    in_run[1:] |= tie
+    in_run[:-1] |= tie
+    cand = ids[np.sort(order[in_run])]  # in index order, so the lexsort below is stable by id
+    c = v[cand]
+    cand = cand[np.lexsort((c[:, 2], c[:, 1], c[:, 0]))]
+    s = v[cand]
+    same = (s[1:] == s[:-1]).all(axis=1)
+    return np.column_stack([cand[1:][same], cand[:-1][same]]).astype(np.int64)
 
 
 def mesh_problems(mesh: TriMesh) -> dict[str, int]:

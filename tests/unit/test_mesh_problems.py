@@ -36,3 +36,24 @@ def test_report_is_one_warning_line(caplog: pytest.LogCaptureFixture) -> None:
     lines = [r.getMessage() for r in caplog.records]
     assert lines == ["HR model 'x': 1 duplicate vertices, 1 unreferenced vertices, 1 non manifold edges, "
                      "2 faces against majority (loaded as is)"]
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_duplicate_pairs_are_those_of_a_lexsort_of_the_rows(seed: int) -> None:
+    """Duplicates are found through a hash of the coordinates' bits; the pairs must be exactly
+    those of sorting the rows (consecutive equal rows, later id first), -0.0 equal to 0.0."""
+    from collar.mesh import mesh_problem_sites
+
+    rng = np.random.default_rng(seed)
+    n = 3000
+    v = rng.integers(0, 6, (n, 3)).astype(float)  # a coarse lattice: many equal x, many repeats
+    v[rng.integers(0, n, 50), 1] = -0.0
+    v[:, 0] += 5e5
+    f = rng.integers(0, n, (4000, 3))
+    used = np.flatnonzero(np.bincount(f.ravel(), minlength=n) > 0)
+    order = used[np.lexsort((v[used, 2], v[used, 1], v[used, 0]))]
+    same = (v[order][1:] == v[order][:-1]).all(axis=1)
+    expected = np.column_stack([order[1:][same], order[:-1][same]])
+    got = mesh_problem_sites(TriMesh(v, f)).duplicate_vertices
+    assert len(expected) > 100
+    np.testing.assert_array_equal(got, expected)

@@ -276,10 +276,10 @@ def triangulate_transition(inp: CollarInput, tol: Tolerance = DEFAULT, *,
 
 
 #: cumulative share of :func:`triangulate_transition`'s work done after each stage, measured on
-#: the bench's 1M case (873 k HR collar vertices, 1.75 M faces; CDT 1.5 s in all at load ~2):
-#: the input (frame, LR edges, merges, border crossings, segments) ~30 %, Triangle ~50 %, the
-#: point attributes and zone flags ~15 %, the duplicate check the rest
-TRIANGULATE_SHARES = {"input": 0.30, "triangle": 0.80, "attributes": 0.95}
+#: the bench's 1M case (873 k HR collar vertices, 1.75 M faces; 2.9 and 4.2 s in all at load 7,
+#: shares within 3 points of each other): the input (frame, LR edges, merges, border crossings,
+#: segments) ~10 %, Triangle ~70 %, the point attributes and zone flags ~15 %, the duplicate check ~5 %
+TRIANGULATE_SHARES = {"input": 0.10, "triangle": 0.80, "attributes": 0.95}
 
 
 def _has_near_duplicates(mesh: TransitionMesh, n_hr: int, tol: Tolerance) -> bool:

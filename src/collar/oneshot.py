@@ -6,7 +6,6 @@ import contextlib
 import json
 import logging
 import sys
-import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -29,7 +28,6 @@ from collar.integrate import Integration
 from collar.mesh import TriMesh
 from collar.names import check_name
 from collar.plots import view_window
-from collar.plots import warm_up as warm_up_pictures
 from collar.ply import read_ply, write_ply
 from collar.report_html import write_report_html
 from collar.tolerance import DEFAULT, Tolerance
@@ -137,14 +135,11 @@ def one_shot(*, hr_file: Path, lr_file: Path | None, borders_file: Path | AutoBo
     timings["worker_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    warm = threading.Thread(target=warm_up_pictures, name="warm-up pictures", daemon=True)
-    warm.start()  # matplotlib's import while the export waits for the database (see plots.warm_up)
     vertices, faces = (result.vertices, result.faces) if result is not None else fetch_transition(conn, run_id)
     del result
     plan = _export(conn, row, job.out_dir, vertices, faces, hr=hr, lr=lr)
     timings["export_s"] = time.perf_counter() - t
     t = time.perf_counter()
-    warm.join()  # counted in the pictures' time if it is not done yet
     lo, hi = view_window(plan)
     near = plan.window_mesh(lo, hi)  # then the terrain and the HR scan can go
     counts = _part_counts(plan)

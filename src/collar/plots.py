@@ -37,20 +37,6 @@ def _figure(title: str):
     return fig, ax
 
 
-def warm_up() -> None:
-    """Import matplotlib's figure and Agg canvas and load this module's kernels from numba's
-    cache: what the first picture pays otherwise (~1 s idle, 2–3 s at load 7 on 2 cores; the
-    import of matplotlib is most of it). ``collar run`` calls this in a thread while its export
-    waits for the database, so the pictures do not pay it after the export (see
-    :func:`collar.oneshot.one_shot`)."""
-    import matplotlib.collections
-    import matplotlib.image  # noqa: F401
-    from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: F401
-    from matplotlib.figure import Figure  # noqa: F401
-
-    compile_kernels()
-
-
 #: above this many faces in view a picture is rasterised instead of drawn polygon by polygon:
 #: matplotlib takes ~40 s per million polygons (15 k: ~0.6 s), the binned raster ~0.1 s (and a 770-pixel-wide
 #: PNG cannot show more triangles than it has pixels anyway)

@@ -16,14 +16,16 @@ from collar.jit import njit
 from collar.mesh import TriMesh
 
 #: zlib level of the PNGs: 1 instead of Pillow's 6. The five pictures of a run are small
-#: (flat colours, a 900-pixel relief); level 6 spent ~0.2 s per picture for files ~30 % smaller
+#: (flat colours, a 900-pixel relief): the 1M relief took 0.09 s to encode at level 1, 0.25 s at 6, for a
+#: file 3 % larger (510 against 528 kB; load 5)
 PNG_COMPRESS_LEVEL = 1
 _PNG = {"pil_kwargs": {"compress_level": PNG_COMPRESS_LEVEL}}
 
 
 def _figure(title: str):
     """A figure on its own Agg canvas, without pyplot: pyplot's import (its backend machinery and
-    state) cost ~0.3 s of the pictures' wall and its figure manager is not needed to write a file."""
+    state) was ~0.25 s more than the Figure's (``-X importtime`` at load 5) and its figure manager is
+    not needed to write a file."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -41,14 +43,15 @@ def _figure(title: str):
 #: matplotlib takes ~40 s per million polygons (15 k: ~0.6 s), the binned raster ~0.1 s (and a 770-pixel-wide
 #: PNG cannot show more triangles than it has pixels anyway)
 MAX_DRAWN_FACES = 15_000
-_PIXELS = (640, 560)  # raster size of the plot area, about that of the 7 x 6 inch figure at 110 dpi
+#: raster size (columns, rows) of a rasterised view's plot area, about that of the 7 x 6 inch figure at 110 dpi
+RASTER_PIXELS = (640, 560)
 
 
 def _raster(xy: np.ndarray, values: np.ndarray, lo: np.ndarray, hi: np.ndarray, *,
             fill_px: int = 2) -> np.ndarray:
     """Bin points into a (rows, cols, k) image of the mean of ``values`` (k columns) per pixel;
     empty pixels within ``fill_px`` of a filled one take its value, the rest are NaN."""
-    w, h = _PIXELS
+    w, h = RASTER_PIXELS
     span = np.maximum(hi - lo, 1e-12)
     col = np.clip(((xy[:, 0] - lo[0]) / span[0] * w).astype(np.int64), 0, w - 1)
     row = np.clip(((xy[:, 1] - lo[1]) / span[1] * h).astype(np.int64), 0, h - 1)
@@ -57,15 +60,15 @@ def _raster(xy: np.ndarray, values: np.ndarray, lo: np.ndarray, hi: np.ndarray, 
     count = np.bincount(cell, minlength=w * h).astype(np.float64)
     vals = values.reshape(len(values), -1)[inside]
     sums = np.stack([np.bincount(cell, weights=vals[:, k], minlength=w * h) for k in range(vals.shape[1])], axis=1)
-    return _fill_gaps(sums, count, fill_px=fill_px)
+    return fill_gaps(sums, count, fill_px=fill_px)
 
 
-def _fill_gaps(sums: np.ndarray, count: np.ndarray, *, fill_px: int) -> np.ndarray:
+def fill_gaps(sums: np.ndarray, count: np.ndarray, *, fill_px: int) -> np.ndarray:
     """(rows, cols, k) mean per pixel of binned sums; empty pixels within ``fill_px`` of a
     filled one take the value of the nearest (Euclidean, in pixels), the rest are NaN (as
     :func:`_raster`). Compiled (:func:`_nearest_fill`): scipy.ndimage's exact distance transform
-    did the same but its import alone was ~0.5 s of the pictures' wall."""
-    w, h = _PIXELS
+    did the same but its import alone was 0.3–0.6 s (``-X importtime`` at load 5)."""
+    w, h = RASTER_PIXELS
     k = sums.shape[1]
     image = np.full((h, w, k), np.nan)
     _nearest_fill(np.ascontiguousarray(sums, dtype=np.float64).reshape(h, w, k),
@@ -136,7 +139,8 @@ def plot_plan(integrated: TriMesh, path: str | Path, *, window: tuple[float, flo
     are drawn over it as polygons with their edges.
 
     Cost at 1M (2.0·10⁶ faces in view): the fill ~0.1 s; the four-sample binning it replaced
-    needed the extents, a partition and two 2 M-face gathers first (~1.5 s at load 5).
+    needed the extents, a partition and two 2 M-face gathers first (~1.9 s at load 5); the whole plan
+    view took 6–16 s before, 2.1–3.1 s after (old and new alternating in one process, load 10).
     """
     from matplotlib.collections import PolyCollection
 
@@ -164,7 +168,7 @@ def plot_plan(integrated: TriMesh, path: str | Path, *, window: tuple[float, flo
     if len(visible) > MAX_DRAWN_FACES:
         vx, vy = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
         in_view = faces if len(visible) == len(faces) else np.ascontiguousarray(faces[visible])
-        width = _PIXELS[0]
+        width = RASTER_PIXELS[0]
         pixel = float(hi[0] - lo[0]) / width
         height = max(int(np.ceil((hi[1] - lo[1]) / pixel)), 1)
         top = float(lo[1]) + height * pixel
@@ -278,7 +282,7 @@ def relief_image(integrated: TriMesh, *, width: int = 900, exaggeration: float =
         return np.broadcast_to(np.array(RELIEF_GAP_RGB, np.uint8), (height, width, 3)).copy()
     f = np.where(hit, found, 0)
     # the plane of each pixel's face at the pixel centre, in one compiled pass (the numpy form
-    # made ~15 temporaries of (H, W) or (H, W, 3, 3): 1.3-3.5 s at load 7, most of it page faults)
+    # made ~15 temporaries of (H, W) or (H, W, 3, 3); the relief took 1.3–3.5 s at load 7 before, 0.6–1.3 s after)
     z = _pixel_heights(np.ascontiguousarray(v, dtype=np.float64), np.ascontiguousarray(faces, dtype=np.int64), found,
                        float(lo[0]), float(top), float(pixel))
     zf = np.where(hit, z, np.nanmean(z) if hit.any() else 0.0) * exaggeration

@@ -1050,8 +1050,7 @@ def run_checks(
     outer_border_xy : (k, 2) float64, optional
         The outer border polygon; without it ``transition_on_lr`` is reported as not run.
     d_n : (N,) float64, optional
-        Normalised distance per transition vertex; without it the blend and density checks are
-        reported as not run.
+        Normalised distance per transition vertex; without it the blend and density checks are not run.
     unsimplified : ((N0, 3), (F0, 3)), optional
         The transition before simplification, for ``transition_on_lr`` (default: the given one).
     simplify_stats, eps_max
@@ -1068,16 +1067,13 @@ def run_checks(
     progress : callable, optional
         Gets the fraction of the checks done (by their share of the cost) after each group.
     surface : list of dict, optional
-        What :func:`surface_checks` returned for this transition, when the caller ran it already
-        (the worker runs it while it reads the models around the collar); not run again then.
+        :func:`surface_checks` of this transition, if the caller ran them (the worker does, beside its reads).
 
-    Cost (bench ``perobject``, checks of ``collar run`` including the assembly of the model
-    around the collar): 4.2 s at 873 k HR collar vertices (1.75·10⁶ transition faces) at load
-    average 2–5 on 2 cores, 9.0 s at load 5 (75.8 s before the compiled kernels); 1.6–2.1 s at
-    88 k. The edge
-    table of the integrated mesh is built once for the manifold, orientation and seam checks,
-    that of the transition once for the overlap and Euler checks; the HR collar locator lists
-    only the faces near the vertices it is asked about (d_n ≥ 1 − band or 0 < d_n ≤ band).
+    Cost (bench ``perobject``, with the assembly around the collar): 4.2 s at 873 k HR collar
+    vertices (1.75·10⁶ faces) at load 2–5 on 2 cores, 9.9–16.7 s at load 7; 1.6–2.1 s at 88 k.
+    One edge table of the integrated mesh serves the manifold, orientation and seam checks, one of
+    the transition the overlap and Euler checks; the HR collar locator lists only the faces near
+    the vertices it is asked about (d_n ≥ 1 − band or 0 < d_n ≤ band).
     """
     txyz = np.asarray(transition_xyz, dtype=np.float64)
     tf = np.asarray(transition_faces, dtype=np.int64)
@@ -1086,10 +1082,8 @@ def run_checks(
     say(0.35)
     out.append(_outside_check(txyz, tf, lr, outer_border_xy, unsimplified, tol))
     say(0.45)
-    if surface is None:
-        surface = surface_checks(txyz, tf, n_inner_borders=n_inner_borders, simplify_stats=simplify_stats,
-                                 eps_max=eps_max, origin=origin, on_border=on_border, tol=tol, overlap=overlap)
-    out += surface
+    out += surface if surface is not None else surface_checks(txyz, tf, n_inner_borders=n_inner_borders, tol=tol,
+        simplify_stats=simplify_stats, eps_max=eps_max, origin=origin, on_border=on_border, overlap=overlap)
     say(0.7)
     out += _blend_checks(txyz, tf, d_n, hr, hr_object_face, lr, tol=tol, band=band, rel_limit=rel_limit,
                          slope_limit_deg=slope_limit_deg, simplified=bool(simplify_stats))

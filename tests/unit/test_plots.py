@@ -63,12 +63,12 @@ def test_gap_fill_takes_the_nearest_filled_pixel_as_scipys_distance_transform(fi
     distance (ties may pick another pixel at that distance, so distances are compared)."""
     from scipy import ndimage
 
-    w, h = plots._PIXELS
+    w, h = plots.RASTER_PIXELS
     rng = np.random.default_rng(fill_px)
     count = np.where(rng.random(w * h) < 0.02, rng.integers(1, 4, w * h), 0).astype(np.float64)
     count[: w * 40] = 0.0  # a band far from everything: stays NaN beyond fill_px
     sums = np.column_stack([count * rng.random(w * h), count * 2.0])
-    got = plots._fill_gaps(sums, count, fill_px=fill_px)
+    got = plots.fill_gaps(sums, count, fill_px=fill_px)
     empty = (count == 0).reshape(h, w)
     dist, (ri, ci) = ndimage.distance_transform_edt(empty, return_indices=True)
     assert np.array_equal(np.isnan(got[..., 0]), dist > fill_px)

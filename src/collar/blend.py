@@ -19,40 +19,53 @@ domain, because information only travels through zone-C triangles; so a U-shaped
 the distance around the notch, not across it.
 
 Why this and not plain Dijkstra: Dijkstra on mesh edges overestimates by up to ~5–8 % (zig-zag
-paths); the triangle update removes most of that bias. Why not a heap-ordered fast marching
-loop: that is a Python loop over vertices (too slow at 1 M). Instead the vertices are processed
-in *bands* of width ``max(h_med/2, d_max/2000)`` ordered by a Dijkstra pre-pass
-(``scipy.sparse.csgraph.dijkstra``, C speed); each band is vectorised and relaxed twice
-(Gauss–Seidel inside the band), so a sweep costs a bounded number (<= 4000) of numpy rounds plus
-O(N) work. (A second sweep ordered by the first result was measured to change nothing and is
-off by default.) The result is finally clipped by the Dijkstra distance, which is a true upper
-bound (the length of a path inside the domain).
+paths); the triangle update removes most of that bias.
 
-Stated tolerance (asserted by the unit tests), with ``h`` the longest edge of the zone-C
-triangles at the vertex::
+Order of evaluation: heap-ordered fast marching (Sethian 1996), compiled with numba (cached and
+compiled ahead, see :mod:`collar.jit`). A vertex is *accepted* when it is the smallest of the
+heap; then the two other corners of every face at it are updated from accepted values only (the
+planar update where both other corners are accepted, the edge updates always), so each vertex is
+accepted once and each face corner updated at most twice: O(N log N) with a small constant, one
+pass per border. The edge updates are part of every update, so ``d(y) <= d(x) + |xy|`` along
+every zone-C edge and the result never exceeds the Dijkstra distance (a true upper bound, the
+length of a path inside the domain): no pre-pass and no clip are needed. Ties in the heap are
+broken by vertex id, so the result is deterministic. Measured on the issue-7 bench collar
+(873,556 HR collar vertices, 1.75 M zone-C faces), same process, loaded 2-core machine: 1.0 s
+CPU for both borders, d_n and z, where the former banded sweep (vertices in <= 2000 bands ordered
+by a scipy Dijkstra pre-pass, each band relaxed twice in numpy) took 10–15 s; the results differ
+by at most 0.025 h, mean 1e-7 m (bench/results.md, "Issue 7 note (branch `blend`)").
+
+Stated tolerance (asserted by the unit tests)::
 
     |d − d_true| <= 0.01 · d_true + 0.5 · h
 
+with ``h`` the longer of the longest zone-C edge at the vertex and the median zone-C edge length.
+(The error is accumulated along the path, so a short edge at the vertex itself — a crossing of
+the outer border with an LR edge, say — does not make it smaller; the former statement with the
+local edge alone was exceeded there by both methods, by up to 1.44 times on random collars.)
 ``d_true`` is the exact distance to the *polygonal* border (the mesh edges; a circle differs by
-the sagitta ``h²/(8r)``). Measured: annulus (d_in = r − r_in, d_out = r_out − r) max error 0.36 h
-(from the inner circle) and 0.11 h (from the outer); U-shaped collar against the exact
-visibility-graph distance max 0.66 h, i.e. 0.78 of the bound, with a mean bias of +0.28 h from the
-small inner square, whose corners act as point sources (first-order fast marching overestimates
-diverging wavefronts). Straight-line distance is wrong there by > 100 %. Errors shrink linearly
-with h.
+the sagitta ``h²/(8r)``). Measured (with ``h_med`` the median zone-C edge length): annulus
+(d_in = r − r_in, d_out = r_out − r) max error 0.26 h_med from the inner circle and 0.10 h_med
+from the outer (0.42 and 0.16 of the bound); U-shaped collar against the exact visibility-graph
+distance max 0.73 h_med, 0.82 of the bound, with a mean bias of +0.44 h_med from the small inner
+square, whose corners act as point sources (first-order fast marching overestimates diverging
+wavefronts); 14 random star-shaped collars (tests/unit/test_blend.py), at every vertex whose
+straight path to the border stays in zone C, at most 0.79 of the bound, max 0.56 h_med. The
+banded sweep gave the same figures to two digits. Straight-line distance is wrong on the U by
+> 100 %. Errors shrink linearly with h.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import dijkstra
 
 from collar.errors import InputError, TriangulationError
+from collar.jit import njit
 from collar.triangulate import TransitionMesh
 
 Fraction = Callable[[float], None]
@@ -113,119 +126,191 @@ def weight(d_n: NDArray[np.float64] | float, kind: str = DEFAULT_WEIGHT) -> NDAr
 # ---------------------------------------------------------------------------------------
 # geodesic distances
 # ---------------------------------------------------------------------------------------
-class _Corners:
-    """Corner records (c; a, b) of the domain faces with the geometry of the planar update.
+#: accepted vertices per kernel call: the kernel returns this often so progress can move
+#: (about 25 reports per border at any size)
+PROGRESS_STEPS = 25
 
-    For corner C of face (C, A, B) with ``a = A − C``, ``b = B − C``, ``det = |a|²|b|² − (a·b)²``
-    and ``u = |b|²/det``, ``v = |a|²/det``, ``w = a·b/det``, the unit-gradient condition on the
-    linear interpolant of ``(d_A, d_B, t)`` is ``A2 t² − 2 B2 t + C2 = 0`` with
-    ``A2 = u + v − 2w``, ``B2 = (u − w) d_A + (v − w) d_B``, ``C2 = u d_A² + v d_B² − 2w d_A d_B − 1``.
-    Computed once per face (shared gathers), then permuted into band order per sweep, so
-    relaxing a band is pure slicing.
-    """
+_FAR, _TRIAL, _ACCEPTED = 0, 1, 2
 
-    __slots__ = ("c", "a", "b", "la", "lb", "u", "v", "w")
-    _FIELDS = ("c", "a", "b", "la", "lb", "u", "v", "w")
-    c: NDArray[np.int32]  # (3F,) the corner's vertex
-    a: NDArray[np.int32]  # (3F,) the next vertex of its face
-    b: NDArray[np.int32]  # (3F,) the one after
-    la: NDArray[np.float64]  # (3F,) |a|
-    lb: NDArray[np.float64]  # (3F,) |b|
-    u: NDArray[np.float64]  # (3F,) |b|²/det
-    v: NDArray[np.float64]  # (3F,) |a|²/det
-    w: NDArray[np.float64]  # (3F,) a·b/det
+
+@njit(cache=True, inline="always")
+def _before(ka, a, kb, b):
+    """Heap order: smaller distance first, ties by vertex id (a total order: deterministic)."""
+    return ka < kb or (ka == kb and a < b)
+
+
+@njit(cache=True)
+def _sift_up(heap, key, pos, i):
+    """Move heap slot i up to its place (its key just decreased)."""
+    x, kx = heap[i], key[i]
+    while i > 0:
+        p = (i - 1) >> 1
+        if not _before(kx, x, key[p], heap[p]):
+            break
+        heap[i], key[i] = heap[p], key[p]
+        pos[heap[i]] = i
+        i = p
+    heap[i], key[i] = x, kx
+    pos[x] = i
+
+
+@njit(cache=True)
+def _pop(heap, key, pos, hsize):
+    """Remove and return the heap's smallest vertex."""
+    top = heap[0]
+    pos[top] = -1
+    n = hsize[0] - 1
+    hsize[0] = n
+    if n == 0:
+        return top
+    x, kx = heap[n], key[n]
+    i = 0
+    while True:
+        c = 2 * i + 1
+        if c >= n:
+            break
+        if c + 1 < n and _before(key[c + 1], heap[c + 1], key[c], heap[c]):
+            c += 1
+        if not _before(key[c], heap[c], kx, x):
+            break
+        heap[i], key[i] = heap[c], key[c]
+        pos[heap[i]] = i
+        i = c
+    heap[i], key[i] = x, kx
+    pos[x] = i
+    return top
+
+
+@njit(cache=True)
+def _corner_update(xy, d, state, c, a, b):
+    """Candidate for d_c from the corner (c; a, b) of one face, from *accepted* values only.
+
+    The edge updates ``d_a + |ac|``, ``d_b + |bc|`` (Dijkstra), and the planar-wavefront update
+    where both a and b are accepted and its characteristic enters c through the edge ab
+    (causality; see :func:`geodesic_distances`)."""
+    inf = np.inf
+    da = d[a] if state[a] == _ACCEPTED else inf
+    db = d[b] if state[b] == _ACCEPTED else inf
+    ax, ay = xy[a, 0] - xy[c, 0], xy[a, 1] - xy[c, 1]
+    bx, by = xy[b, 0] - xy[c, 0], xy[b, 1] - xy[c, 1]
+    aa = ax * ax + ay * ay
+    bb = bx * bx + by * by
+    cand = min(da + math.sqrt(aa), db + math.sqrt(bb))
+    if da == inf or db == inf:
+        return cand
+    ab = ax * bx + ay * by
+    det = aa * bb - ab * ab
+    if not det > 1e-12 * aa * bb:  # degenerate corner: no planar update
+        return cand
+    u, v, w = bb / det, aa / det, ab / det
+    A2 = u + v - 2.0 * w
+    B2 = (u - w) * da + (v - w) * db
+    C2 = u * da * da + v * db * db - 2.0 * w * da * db - 1.0
+    disc = B2 * B2 - A2 * C2
+    if not (disc >= 0.0 and A2 > 0.0):
+        return cand
+    t = (B2 + math.sqrt(disc)) / A2
+    ua, ub = t - da, t - db
+    if ua >= 0.0 and ub >= 0.0 and u * ua - w * ub >= 0.0 and v * ub - w * ua >= 0.0:
+        return min(cand, t)
+    return cand
+
+
+@njit(cache=True)
+def _march(xy, ring_ptr, ring, d, state, heap, key, pos, hsize, budget):
+    """Fast marching: accept up to ``budget`` vertices in heap order; returns how many.
+
+    ``ring[ring_ptr[x]:ring_ptr[x + 1]]`` are the (next, previous) vertices of x in each face at x
+    (CCW); when x is accepted, both are updated from that face. ``heap``/``key``: a binary
+    min-heap of the trial vertices and their distances, ``pos`` each vertex's slot (-1: none).
+    Resumable: all state lives in the arrays."""
+    done = 0
+    while hsize[0] > 0 and done < budget:
+        x = _pop(heap, key, pos, hsize)
+        state[x] = _ACCEPTED
+        done += 1
+        for k in range(ring_ptr[x], ring_ptr[x + 1]):
+            y, z = ring[k, 0], ring[k, 1]  # the face is (x, y, z), CCW
+            for s in range(2):
+                c, a, b = (y, z, x) if s == 0 else (z, x, y)  # corner (c; a, b), CCW
+                if state[c] == _ACCEPTED:
+                    continue
+                t = _corner_update(xy, d, state, c, a, b)
+                if t < d[c]:
+                    d[c] = t
+                    if state[c] == _FAR:
+                        state[c] = _TRIAL
+                        i = hsize[0]
+                        hsize[0] = i + 1
+                        heap[i] = c
+                    else:
+                        i = pos[c]
+                    key[i] = t
+                    _sift_up(heap, key, pos, i)
+    return done
+
+
+@njit(cache=True)
+def _face_rings(faces, ring_ptr):
+    """For each corner of each face, (next, previous) vertex, grouped by the corner's vertex in
+    face order (a counting sort, O(F)): the marching reads one contiguous run per vertex."""
+    ring = np.empty((3 * len(faces), 2), np.int32)
+    nxt = ring_ptr[:-1].copy()
+    for f in range(len(faces)):
+        for j in range(3):
+            v = faces[f, j]
+            ring[nxt[v], 0] = faces[f, (j + 1) % 3]
+            ring[nxt[v], 1] = faces[f, (j + 2) % 3]
+            nxt[v] += 1
+    return ring
+
+
+@dataclass(frozen=True)
+class _Domain:
+    """The zone-C triangulation as the marching kernel reads it (all C-contiguous)."""
+
+    xy: NDArray[np.float64]  # (N, 2) local frame
+    ring_ptr: NDArray[np.int64]  # (N+1,)
+    ring: NDArray[np.int32]  # (3F, 2) (next, previous) per face corner, grouped by vertex
 
     @classmethod
-    def from_faces(cls, xy: np.ndarray, faces: np.ndarray) -> _Corners:
-        r = object.__new__(cls)
-        p = [xy[faces[:, k]] for k in range(3)]  # (F, 2) each
-        e = [p[(k + 1) % 3] - p[k] for k in range(3)]  # e[k]: from vertex k to k+1
-        L2 = [np.einsum("ij,ij->i", ek, ek) for ek in e]
-        # corner k: a = e[k] (to k+1), b = -e[k-1] (to k+2 == k-1)
-        aa = np.stack([L2[0], L2[1], L2[2]], axis=1).ravel()
-        bb = np.stack([L2[2], L2[0], L2[1]], axis=1).ravel()
-        ab = -np.stack([np.einsum("ij,ij->i", e[k], e[k - 1]) for k in range(3)], axis=1).ravel()
-        det = aa * bb - ab * ab
-        bad = ~(det > 1e-12 * aa * bb)  # degenerate corner: planar update impossible
-        inv = np.where(bad, np.nan, 1.0 / np.where(bad, 1.0, det))
-        f32 = faces.astype(np.int32)  # half the memory traffic of the gathers (n < 2**31)
-        r.c = f32.ravel()
-        r.a = f32[:, [1, 2, 0]].ravel()
-        r.b = f32[:, [2, 0, 1]].ravel()
-        r.la, r.lb = np.sqrt(aa), np.sqrt(bb)
-        r.u, r.v, r.w = bb * inv, aa * inv, ab * inv
-        return r
-
-    def take(self, order: np.ndarray) -> _Corners:
-        r = object.__new__(_Corners)
-        for k in self._FIELDS:
-            setattr(r, k, getattr(self, k)[order])
-        return r
-
-    def graph(self, n: int):
-        """Half-edge graph (CSR): corner c -> a is the half-edge c->a of its face; interior edges
-        appear once per direction, so it is used as an undirected graph without a costly unique."""
-        return csr_matrix((self.la, (self.c, self.a)), shape=(n, n))
+    def of(cls, xy: np.ndarray, faces: np.ndarray, n: int) -> _Domain:
+        f32 = np.ascontiguousarray(faces, dtype=np.int32)  # n < 2**31; half the memory traffic
+        ring_ptr = np.zeros(n + 1, np.int64)
+        np.cumsum(np.bincount(f32.ravel(), minlength=n), out=ring_ptr[1:])
+        return cls(np.ascontiguousarray(xy, dtype=np.float64), ring_ptr, _face_rings(f32, ring_ptr))
 
 
-def _band_update(r: _Corners, s: int, e: int, d: np.ndarray) -> None:
-    """Relax corners s:e of r in place on d (planar update + edge updates)."""
-    da, db = d[r.a[s:e]], d[r.b[s:e]]
-    cand = np.minimum(da + r.la[s:e], db + r.lb[s:e])  # Dijkstra edge updates (inf-safe)
-    u, v, w = r.u[s:e], r.v[s:e], r.w[s:e]
-    with np.errstate(invalid="ignore"):
-        A2 = u + v - 2.0 * w
-        B2 = (u - w) * da + (v - w) * db
-        C2 = u * da * da + v * db * db - 2.0 * w * da * db - 1.0
-        t = (B2 + np.sqrt(B2 * B2 - A2 * C2)) / A2  # NaN where no real root / inf input
-        ua, ub = t - da, t - db
-        # causality: the characteristic through C enters through the edge AB
-        ok = (u * ua - w * ub >= 0) & (v * ub - w * ua >= 0) & (ua >= 0) & (ub >= 0)
-    np.minimum.at(d, r.c[s:e], np.where(ok, np.minimum(cand, t), cand))
+def _eikonal(dom: _Domain, src: np.ndarray, total: int, progress: Fraction | None = None) -> np.ndarray:
+    """Distance (N,) from the vertices ``src`` through the domain's faces (inf if unreachable).
 
-
-def _sweep(corners: _Corners, key: np.ndarray, delta: float, src: np.ndarray,
-           n: int, inner_passes: int = 2, progress: Fraction | None = None) -> np.ndarray:
-    """One banded Gauss–Seidel sweep: corners ordered by key[c] in bands of width delta.
-
-    ``progress`` gets the fraction of corners swept, every 5 % (the bands are the unit of work)."""
-    band = np.minimum(np.floor(key[corners.c] / delta), 32000).astype(np.int16)
-    order = np.argsort(band, kind="stable")  # int16 + stable: radix sort, O(n)
-    r = corners.take(order)
-    band = band[order]
-    cuts = np.flatnonzero(band[1:] != band[:-1]) + 1
+    ``progress`` gets the fraction of the ``total`` (zone-C) vertices accepted so far."""
+    n = len(dom.ring_ptr) - 1
     d = np.full(n, np.inf)
+    state = np.zeros(n, np.int8)
+    heap = np.empty(n, np.int32)
+    key = np.zeros(n)  # the sources' keys: 0
+    pos = np.full(n, -1, np.int32)
+    hsize = np.zeros(1, np.int64)
     d[src] = 0.0
-    total, next_report = max(len(band), 1), 0.05
-    for s, e in zip(np.r_[0, cuts].tolist(), np.r_[cuts, len(band)].tolist()):
-        for _ in range(inner_passes):
-            _band_update(r, s, e, d)
-        if progress is not None and (e / total >= next_report or e == total):
-            progress(e / total)
-            next_report = e / total + 0.05
+    state[src] = _TRIAL
+    heap[: len(src)] = np.sort(src)  # equal keys sorted by id: already a valid heap
+    pos[heap[: len(src)]] = np.arange(len(src), dtype=np.int32)
+    hsize[0] = len(src)
+    budget, done = max(1, -(-total // PROGRESS_STEPS)), 0
+    while hsize[0] > 0:
+        done += int(_march(dom.xy, dom.ring_ptr, dom.ring, d, state, heap, key, pos, hsize, budget))
+        if progress is not None:
+            progress(min(1.0, done / max(total, 1)))
     return d
 
 
-#: upper bound on the number of bands of one sweep (bounds the Python-level loop)
-MAX_BANDS = 2000
-
-
-def _eikonal(corners: _Corners, g, h: float, src: np.ndarray, n: int, sweeps: int = 1,
-             progress: Fraction | None = None) -> np.ndarray:
-    """Distance (n,) from the vertices ``src`` through ``faces`` (inf if unreachable).
-
-    ``progress``: the Dijkstra start counts as the first 20 % (measured share at 1M vertices)."""
-    report = progress or (lambda f: None)
-    dg = dijkstra(g, directed=False, indices=src, min_only=True)
-    report(0.2)
-    dmax = float(np.max(np.where(np.isfinite(dg), dg, 0.0)))
-    delta = max(0.5 * h, dmax / MAX_BANDS, 1e-12)
-    best = dg
-    for i in range(sweeps):
-        key = np.where(np.isfinite(best), best, dmax + 2 * delta)  # unreachable: last band
-        best = np.minimum(best, _sweep(corners, key, delta, src, n,
-                                       progress=_scaled(report, 0.2 + 0.8 * i / sweeps, 0.8 / sweeps)))
-    return best
+def compile_kernels() -> None:
+    """Compile (or load from numba's cache) the marching kernel with a run's argument types
+    (``python -m collar.jit`` calls it, so a first run pays no compile)."""
+    xy = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
+    dom = _Domain.of(xy, np.array([[0, 1, 2], [1, 3, 2]], dtype=np.int64), 4)
+    _eikonal(dom, np.array([0, 1], dtype=np.int64), 4, progress=lambda f: None)
 
 
 def geodesic_distances(mesh: TransitionMesh, progress: Fraction | None = None) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -254,18 +339,15 @@ def geodesic_distances(mesh: TransitionMesh, progress: Fraction | None = None) -
     faces = mesh.faces[mesh.face_in_zone_c]
     zc = np.zeros(n, bool)
     zc[faces.ravel()] = True
-    corners = _Corners.from_faces(xy, faces)
-    g = corners.graph(n)
-    h = float(np.median(g.data)) if g.nnz else 1.0
+    dom = _Domain.of(xy, faces, n)
+    total = int(zc.sum())
     res = []
     report = progress or (lambda f: None)
     for k, src_mask in enumerate((mesh.on_inner_border, mesh.on_outer_border)):
         src = np.flatnonzero(src_mask & zc)
         if len(src) == 0:
             raise TriangulationError("a border has no vertex on the zone-C triangles")
-        d = _eikonal(corners, g, h, src, n, progress=_scaled(report, k / 2, 0.5))
-        d[src] = 0.0
-        res.append(d)
+        res.append(_eikonal(dom, src, total, progress=_scaled(report, k / 2, 0.5)))
     d_in, d_out = res
     unreached = zc & ~(np.isfinite(d_in) & np.isfinite(d_out))
     if unreached.any():
@@ -320,7 +402,7 @@ def blend(mesh: TransitionMesh, weight_kind: str = DEFAULT_WEIGHT, progress: Fra
     weight_kind : str
         See :func:`weight`.
     progress : callable, optional
-        Gets the fraction of the geodesic distance work done (two sweeps, one per border).
+        Gets the fraction of the geodesic distance work done (two marching passes, one per border).
 
     Returns
     -------

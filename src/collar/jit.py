@@ -65,8 +65,9 @@ def compile_ahead() -> float:
     warm_up_insertion()  # the fixes' kernels a tiny surface may not need
     lr_irregularity(v, f)
     refine_levels(v, f, eps, frozen, np.array([0.0, 1.0, 2.0]))
-    from collar import integrate, plots, quality
+    from collar import blend, integrate, plots, quality
 
+    blend.compile_kernels()  # step 3's fast marching
     quality.compile_kernels()  # the checks and the pictures of every run
     plots.compile_kernels()
     integrate.compile_kernels()

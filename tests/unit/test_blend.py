@@ -1,7 +1,9 @@
-"""Step 3 (blend.py): geodesic distances against closed forms, weights, blended heights."""
+"""Step 3 (blend.py): geodesic distances against closed forms, exact paths and the former banded
+solver on random collars, weights, blended heights."""
 
 from __future__ import annotations
 
+import dataclasses
 import heapq
 
 import numpy as np
@@ -11,21 +13,23 @@ import shapely
 from collar.blend import blend, geodesic_distances, normalised_distance, weight
 from collar.errors import InputError
 from collar.triangulate import triangulate_transition
-from collar_testing.synthetic import U_INNER, U_OUTER, annulus_case, two_inner_case, u_case
+from collar_testing.banded_eikonal import banded_distances, dijkstra_distances
+from collar_testing.synthetic import U_INNER, U_OUTER, annulus_case, build_case, two_inner_case, u_case
 
 # The stated accuracy of collar.blend.geodesic_distances: |d - d_true| <= REL * d_true + ABS_H * h
 REL, ABS_H = 0.01, 0.5
 
 
 def _local_h(mesh, xy):
-    """Longest edge (N,) of the zone-C triangles at each vertex."""
+    """The ``h`` of the stated tolerance (N,): the longer of the longest zone-C edge at each
+    vertex and the median zone-C edge length."""
     f = mesh.faces[mesh.face_in_zone_c]
     h = np.zeros(len(xy))
     for i, j in [(0, 1), (1, 2), (2, 0)]:
         L = np.hypot(*(xy[f[:, i]] - xy[f[:, j]]).T)
         np.maximum.at(h, f[:, i], L)
         np.maximum.at(h, f[:, j], L)
-    return h
+    return np.maximum(h, np.median(np.hypot(*(xy[f[:, 0]] - xy[f[:, 1]]).T)))
 
 
 @pytest.fixture(scope="module")
@@ -143,6 +147,75 @@ def test_two_inner_borders():
     assert (np.abs(d_in[zc] - t_in) <= REL * t_in + ABS_H * h).all()
 
 
+def _star(rng, k: int, r0: float, amp: float) -> np.ndarray:
+    """A random star-shaped polygon around 0 (k corners at random angles and radii): reflex corners."""
+    t = np.sort(rng.uniform(0, 2 * np.pi, k))
+    r = r0 * (1 + amp * rng.uniform(-1, 1, k))
+    return np.c_[r * np.cos(t), r * np.sin(t)]
+
+
+def _random_collar(seed: int):
+    rng = np.random.default_rng(seed)
+    outer = _star(rng, int(rng.integers(6, 12)), 10.0, 0.35)
+    inner = _star(rng, int(rng.integers(4, 8)), 3.0, 0.3) + rng.uniform(-1, 1, 2)
+    case = build_case(outer, [inner], 0.35, 2.5, seed=seed)
+    return case, triangulate_transition(case.inp)
+
+
+# seeds whose synthetic HR mesh builds without Steiner points (6 and 14 do not)
+RANDOM_SEEDS = [0, 1, 2, 3, 4, 5, 7, 8, 9, 10, 11, 12, 13, 15]
+
+
+@pytest.mark.parametrize("seed", RANDOM_SEEDS)
+def test_random_collar_exact_where_visible_and_like_the_banded_solver(seed):
+    """Random star-shaped collars (reflex corners on both borders, LR crossings on the outer one):
+
+    * at every zone-C vertex whose shortest straight segment to a border stays inside zone C the
+      geodesic distance is that segment's length (exact): the stated tolerance must hold there;
+    * the fast marching never exceeds the Dijkstra distance along zone-C edges (a true upper
+      bound; no clip does it, the edge updates do);
+    * the former banded Gauss-Seidel solver (independent code, other order of evaluation, kept in
+      collar_testing.banded_eikonal) agrees: within twice the tolerance everywhere (both are
+      within it of the truth) and on average within 1 % of h.
+    """
+    case, m = _random_collar(seed)
+    d_in, d_out = geodesic_distances(m)
+    o_in, o_out = banded_distances(m)
+    j_in, j_out = dijkstra_distances(m)
+    xy = m.xyz[:, :2] - case.offset
+    zc = m.in_zone_c
+    h = _local_h(m, xy)[zc]
+    dom = case.zone_c.buffer(1e-9)
+    shapely.prepare(dom)
+    pts = shapely.points(xy[zc])
+    for d, old, dij, ring in [(d_in, o_in, j_in, case.inner_polygons[0].exterior),
+                              (d_out, o_out, j_out, case.outer_polygon.exterior)]:
+        d, old, dij = d[zc], old[zc], dij[zc]
+        exact = shapely.distance(pts, ring)
+        visible = shapely.covers(dom, shapely.shortest_line(pts, ring))
+        assert visible.mean() > 0.9
+        err = np.abs(d - exact)[visible]
+        assert (err <= REL * exact[visible] + ABS_H * h[visible]).all(), (err / h[visible]).max()
+        assert (d <= dij * (1 + 1e-12) + 1e-12).all(), (d - dij).max()
+        diff = np.abs(d - old)
+        assert (diff <= 2 * (REL * old + ABS_H * h)).all(), (diff / h).max()
+        assert diff.mean() < 0.01 * np.median(h)
+
+
+def test_geodesic_distances_deterministic_and_order_free():
+    """Same input, same bits; and renumbering the faces (another order of the same triangulation)
+    changes nothing beyond rounding: the heap order is the distances', not the input's."""
+    case, m = _random_collar(3)
+    a = geodesic_distances(m)
+    b = geodesic_distances(m)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+    perm = np.random.default_rng(0).permutation(len(m.faces))
+    m2 = dataclasses.replace(m, faces=m.faces[perm], face_in_zone_c=m.face_in_zone_c[perm])
+    for x, y in zip(a, geodesic_distances(m2)):
+        np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
+
+
 # ---------------------------------------------------------------------------------------
 def test_weight_spline_eq3():
     d = np.array([0.0, 0.25, 0.5, 0.75, 1.0])
@@ -206,7 +279,7 @@ def test_blend_unknown_weight(annulus):
 
 
 def test_blend_reports_progress_within_the_step(annulus):
-    """The fraction moves inside step 3 (two geodesic sweeps), never backwards, and ends at 1,
+    """The fraction moves inside step 3 (two marching passes), never backwards, and ends at 1,
     and the result is the same with or without a progress callback."""
     _, m, _ = annulus
     seen: list[float] = []

@@ -99,5 +99,6 @@ def dijkstra_distances(mesh: TransitionMesh) -> tuple[np.ndarray, np.ndarray]:
     g = csr_matrix((np.hypot(*(xy[a] - xy[b]).T), (a, b)), shape=(n, n))
     zc = np.zeros(n, bool)
     zc[f.ravel()] = True
-    return tuple(dijkstra(g, directed=False, indices=np.flatnonzero(m & zc), min_only=True)  # type: ignore[return-value]
-                 for m in (mesh.on_inner_border, mesh.on_outer_border))
+    d_in, d_out = (dijkstra(g, directed=False, indices=np.flatnonzero(m & zc), min_only=True)
+                   for m in (mesh.on_inner_border, mesh.on_outer_border))
+    return d_in, d_out

@@ -30,10 +30,13 @@ pass per border. The edge updates are part of every update, so ``d(y) <= d(x) + 
 every zone-C edge and the result never exceeds the Dijkstra distance (a true upper bound, the
 length of a path inside the domain): no pre-pass and no clip are needed. Ties in the heap are
 broken by vertex id, so the result is deterministic. Measured on the issue-7 bench collar
-(873,556 HR collar vertices, 1.75 M zone-C faces), same process, loaded 2-core machine: 1.0 s
-CPU for both borders, d_n and z, where the former banded sweep (vertices in <= 2000 bands ordered
-by a scipy Dijkstra pre-pass, each band relaxed twice in numpy) took 10–15 s; the results differ
-by at most 0.025 h, mean 1e-7 m (bench/results.md, "Issue 7 note (branch `blend`)").
+(873,556 HR collar vertices, 1.74 M zone-C faces), both in the same process on the shared 2-core
+machine at load average 5–8: 0.8–1.1 s CPU (0.8–3.4 s wall) for both borders, d_n and z, where
+the former banded sweep (vertices in <= 2000 bands ordered by a scipy Dijkstra pre-pass, each
+band relaxed twice in numpy: up to 4000 numpy rounds per border) took 3.3–7.4 s CPU (3.4–27 s
+wall); at 87,720 collar vertices 0.07–0.08 s against 0.25–0.30 s CPU. The two differ by at most
+0.025 median edge lengths at 1 M (0.42 at one vertex of 100 k), mean 1e-7 m (bench/results.md, "Issue 7
+note (branch `blend`)").
 
 Stated tolerance (asserted by the unit tests)::
 
@@ -51,8 +54,9 @@ distance max 0.73 h_med, 0.82 of the bound, with a mean bias of +0.44 h_med from
 square, whose corners act as point sources (first-order fast marching overestimates diverging
 wavefronts); 14 random star-shaped collars (tests/unit/test_blend.py), at every vertex whose
 straight path to the border stays in zone C, at most 0.79 of the bound, max 0.56 h_med. The
-banded sweep gave the same figures to two digits. Straight-line distance is wrong on the U by
-> 100 %. Errors shrink linearly with h.
+banded sweep gave the same annulus and U figures to two digits, and 0.92 of the bound, 0.68 h_med
+on the random collars. Straight-line distance is wrong on the U by > 100 %. Errors shrink
+linearly with h.
 """
 
 from __future__ import annotations

@@ -31,10 +31,10 @@ every zone-C edge and the result never exceeds the Dijkstra distance (a true upp
 length of a path inside the domain): no pre-pass and no clip are needed. Ties in the heap are
 broken by vertex id, so the result is deterministic. Measured on the issue-7 bench collar
 (873,556 HR collar vertices, 1.74 M zone-C faces), both in the same process on the shared 2-core
-machine at load average 5–8: 0.8–1.1 s CPU (0.8–3.4 s wall) for both borders, d_n and z, where
+machine at load average 5–10: 0.8–1.1 s CPU (0.8–6.0 s wall) for both borders, d_n and z, where
 the former banded sweep (vertices in <= 2000 bands ordered by a scipy Dijkstra pre-pass, each
 band relaxed twice in numpy: up to 4000 numpy rounds per border) took 3.3–7.4 s CPU (3.4–27 s
-wall); at 87,720 collar vertices 0.07–0.08 s against 0.25–0.30 s CPU. The two differ by at most
+wall); at 87,720 collar vertices 0.07–0.09 s against 0.25–0.32 s CPU. The two differ by at most
 0.025 median edge lengths at 1 M (0.42 at one vertex of 100 k), mean 1e-7 m (bench/results.md, "Issue 7
 note (branch `blend`)").
 

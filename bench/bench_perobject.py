@@ -244,7 +244,7 @@ def bench_size(conn, dsn: str, label: str) -> dict:
         "project": (float(tm["project_s"]), None),
         "fetch": (float(tm["fetch_s"]), base["fetch_bare_copy_out_s"]),
         "triangulate": (float(tm["triangulate_s"]), base["triangle_alone_s"]),
-        "blend": (float(tm["blend_s"]), None),
+        "blend": (float(tm["blend_s"]), base["triangle_alone_s"]),  # growth beside an O(n log n) stage
         "checks": (float(tm["check_s"]), None),
         "write": (float(tm.get("write_s", float("nan"))), base["write_bare_copy_in_s"]),
         "export": (float(ct["export_s"]), base["export_numpy_write_s"]),

@@ -246,48 +246,89 @@ def _pydelatin(z: np.ndarray, eps: float):
     return pf, dt, cpu
 
 
+def _issue14_row(v, f, z, e: float, side: int, true_error_up_to: int) -> dict:
+    """One column of issue 14's table: refine, removal and pydelatin at uniform eps e."""
+    frozen = np.zeros(len(v), bool)
+    eps = np.full(len(v), e)
+    row: dict = {"vertices": int(len(v)), "faces_in": int(len(f)), "eps": e}
+    row["load_average_1min"] = round(os.getloadavg()[0], 1)
+    for method in ("refine", "removal"):
+        t = time.perf_counter()
+        c = time.process_time()
+        r = simplify(v, f, eps, frozen, method=method)
+        row[f"{method}_faces"] = int(len(r.faces))
+        row[f"{method}_seconds"] = round(time.perf_counter() - t, 3)
+        row[f"{method}_cpu_seconds"] = round(time.process_time() - c, 3)
+        row[f"{method}_max_excess"] = r.stats["max_excess"]
+        if method == "refine":
+            row["refine_builds"] = r.stats["builds"]
+            row["refine_rounds"] = r.stats["rounds"]
+            row["refine_refined_vertices"] = r.stats["refined_vertices"]
+            row["refine_seconds_refinement"] = round(r.stats["seconds_refine"], 3)
+            row["refine_seconds_removal_pass"] = round(r.stats["seconds_removal"], 3)
+    try:
+        pf, pdt, pcpu = _pydelatin(z, e)
+        row["pydelatin_faces"] = int(len(pf))
+        row["pydelatin_seconds"] = round(pdt, 3)
+        row["pydelatin_cpu_seconds"] = round(pcpu, 3)
+        if side <= true_error_up_to:
+            row["pydelatin_true_max_error"] = measure_error(v, f, v, pf).max_abs_dz
+    except ImportError:
+        row["pydelatin"] = "not installed (pip install -e '.[bench]')"
+    row["output_fraction"] = round(row["refine_faces"] / len(f), 4)
+    row["refine_over_removal_faces"] = round(row["refine_faces"] / row["removal_faces"], 3)
+    row["removal_over_refine_seconds"] = round(row["removal_seconds"] / max(row["refine_seconds"], 1e-9), 2)
+    print("issue14", json.dumps(row), flush=True)
+    return row
+
+
+def _eps_at_fraction(rows: list[dict], fraction: float) -> float | None:
+    """The eps whose refine output is ``fraction`` of the input faces, interpolated in
+    log(eps) / log(faces) between the two measured columns around it (3 significant digits)."""
+    rs = sorted(rows, key=lambda r: r["eps"])
+    target = fraction * rs[0]["faces_in"]
+    for a, b in zip(rs, rs[1:], strict=False):
+        if a["refine_faces"] >= target >= b["refine_faces"]:
+            t = np.log(target / a["refine_faces"]) / np.log(b["refine_faces"] / a["refine_faces"])
+            e = float(np.exp(np.log(a["eps"]) + t * (np.log(b["eps"]) - np.log(a["eps"]))))
+            return float(f"{e:.3g}")
+    return None
+
+
 def bench_issue14(sides=(316, 1000), eps_values=(0.05, 0.1, 0.2, 0.5), true_error_up_to: int = 316) -> list[dict]:
     """Issue 14's table, same run: uniform eps on the DEM grid, faces and seconds of the
     refinement (default), of the removal simplifier, and of pydelatin; pydelatin's true max
     error (checker: every grid vertex and every edge crossing) where the grid is small enough
-    to check in bench time (``true_error_up_to``)."""
+    to check in bench time (``true_error_up_to``). Per side one more column: the eps where the
+    refinement's output is ~10 % of the input faces (interpolated from the measured columns,
+    then measured; flagged ``eps_10pct``), where issue 14's 3 s target applies."""
     rows = []
     _warm_up()  # numba's compile (or cache load) is not step 4's time
     for side in sides:
         v, f, z = dem_grid(side)
-        frozen = np.zeros(len(v), bool)
-        for e in eps_values:
-            eps = np.full(len(v), e)
-            row: dict = {"vertices": int(len(v)), "faces_in": int(len(f)), "eps": e}
-            row["load_average_1min"] = round(os.getloadavg()[0], 1)
-            for method in ("refine", "removal"):
-                t = time.perf_counter()
-                c = time.process_time()
-                r = simplify(v, f, eps, frozen, method=method)
-                row[f"{method}_faces"] = int(len(r.faces))
-                row[f"{method}_seconds"] = round(time.perf_counter() - t, 3)
-                row[f"{method}_cpu_seconds"] = round(time.process_time() - c, 3)
-                row[f"{method}_max_excess"] = r.stats["max_excess"]
-                if method == "refine":
-                    row["refine_builds"] = r.stats["builds"]
-                    row["refine_rounds"] = r.stats["rounds"]
-                    row["refine_refined_vertices"] = r.stats["refined_vertices"]
-                    row["refine_seconds_refinement"] = round(r.stats["seconds_refine"], 3)
-                    row["refine_seconds_removal_pass"] = round(r.stats["seconds_removal"], 3)
-            try:
-                pf, pdt, pcpu = _pydelatin(z, e)
-                row["pydelatin_faces"] = int(len(pf))
-                row["pydelatin_seconds"] = round(pdt, 3)
-                row["pydelatin_cpu_seconds"] = round(pcpu, 3)
-                if side <= true_error_up_to:
-                    row["pydelatin_true_max_error"] = measure_error(v, f, v, pf).max_abs_dz
-            except ImportError:
-                row["pydelatin"] = "not installed (pip install -e '.[bench]')"
-            row["refine_over_removal_faces"] = round(row["refine_faces"] / row["removal_faces"], 3)
-            row["removal_over_refine_seconds"] = round(row["removal_seconds"] / max(row["refine_seconds"], 1e-9), 2)
-            rows.append(row)
-            print("issue14", json.dumps(row), flush=True)
+        mine = [_issue14_row(v, f, z, e, side, true_error_up_to) for e in eps_values]
+        e10 = _eps_at_fraction(mine, 0.1)
+        if e10 is not None and e10 not in eps_values:
+            extra = _issue14_row(v, f, z, e10, side, true_error_up_to)
+            extra["eps_10pct"] = True
+            mine.append(extra)
+        rows += mine
     return rows
+
+
+def step4_target(rows: list[dict]) -> dict:
+    """Issue 14's speed target on the largest size: refine <= 3 s, CPU and wall, at the
+    ~10 % output column."""
+    n = max(r["vertices"] for r in rows)
+    at = [r for r in rows if r["vertices"] == n and r.get("eps_10pct")]
+    if not at:
+        return {"target": "step 4 <= 3 s at ~10 % output", "met": None, "why": "no ~10 % column measured"}
+    r = at[0]
+    return {"target": f"step 4 <= 3 s (CPU and wall) at {n:,} vertices, eps {r['eps']:g} "
+                      f"(output {100 * r['output_fraction']:.1f} % of the input faces)",
+            "refine_cpu_seconds": r["refine_cpu_seconds"], "refine_seconds": r["refine_seconds"],
+            "load_average_1min": r["load_average_1min"],
+            "met": r["refine_cpu_seconds"] <= 3.0 and r["refine_seconds"] <= 3.0}
 
 
 def bench_curve(side: int = 1000) -> dict:
@@ -332,11 +373,13 @@ def run(sizes=(10_000, 100_000, 1_000_000)) -> dict:
     res["curve"] = bench_curve(max(sides))
     res["speed"] = bench_speed(sizes)
     res["quadric"] = bench_quadric()
-    big = [r for r in res["issue14"] if r["vertices"] == max(r2["vertices"] for r2 in res["issue14"])]
+    tgt = step4_target(res["issue14"])
+    res["table"] = issue14_table(res["issue14"], res["curve"]).splitlines() + ["", f"target: {tgt['target']}: "
+                   f"{tgt.get('refine_cpu_seconds')} CPU s / {tgt.get('refine_seconds')} s wall at load "
+                   f"{tgt.get('load_average_1min')}: {'met' if tgt['met'] else 'NOT met'}"]
     res["summary"] = {
         "targets": {
-            f"step 4 at {big[0]['vertices']} vertices <= 3 s (eps 0.05-0.1, output ~10 %)":
-                all(r["refine_seconds"] <= 3.0 for r in big if r["eps"] in (0.05, 0.1)),
+            tgt["target"]: tgt["met"],
             "faces at equal exact error <= removal simplifier's": all(r["refine_faces"] <= r["removal_faces"]
                                                                       for r in res["issue14"]),
             "faces <= pydelatin's at its (grid-only) max_error": all(
@@ -348,8 +391,18 @@ def run(sizes=(10_000, 100_000, 1_000_000)) -> dict:
     return res
 
 
-if __name__ == "__main__":
-    sz = tuple(int(s) for s in sys.argv[1:]) or (10_000, 100_000, 1_000_000)
+def main(argv: list[str]) -> None:
+    """``bench_simplify.py [sizes...]``: every figure as JSON; ``bench_simplify.py issue14
+    [sides...]``: only issue 14's table and the curve sweep (the largest side), as markdown."""
+    if argv and argv[0] == "issue14":
+        sides = tuple(int(s) for s in argv[1:]) or (316, 1000)
+        rows = bench_issue14(sides)
+        curve = bench_curve(max(sides))
+        print(issue14_table(rows, curve))
+        tgt = step4_target(rows)
+        print(json.dumps({"issue14": rows, "curve": curve, "step4_target": tgt}, default=str))
+        return
+    sz = tuple(int(s) for s in argv) or (10_000, 100_000, 1_000_000)
     print(json.dumps(run(sz), indent=2, default=str))
 
 
@@ -365,6 +418,8 @@ def issue14_table(rows: list[dict], curve: dict | None = None) -> str:
         def line(label, fn, rs=rs, out=out):
             out.append(f"| {label} | " + " | ".join(fn(r) for r in rs) + " |")
 
+        line("output / input faces (refine)", lambda r: f"{100 * r['refine_faces'] / r['faces_in']:.1f} %"
+             + (" (~10 % column)" if r.get("eps_10pct") else ""))
         line("load average (1 min) at the row's start", lambda r: f"{r.get('load_average_1min', '-')}")
         line("collar refine (default): faces / s", lambda r: f"{r['refine_faces']:,} / {r['refine_seconds']:.2f}")
         line("  CPU s: refine / removal / pydelatin",
@@ -384,3 +439,7 @@ def issue14_table(rows: list[dict], curve: dict | None = None) -> str:
         out += ["### curve strategy sweep", "", "| figure | value |", "|---|---|"]
         out += [f"| {k} | {v} |" for k, v in curve.items()]
     return "\n".join(out) + "\n"
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

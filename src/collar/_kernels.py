@@ -450,14 +450,16 @@ def _adjacency_csr(faces, ptr, idx):
     return nbr, bad, boundary
 
 
-def adjacency(faces: NDArray[np.int64], n: int) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+def adjacency(faces: NDArray[np.int64], n: int,
+              csr: tuple[NDArray[np.int64], NDArray[np.int64]] | None = None) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
     """Triangle adjacency (m, 3) across edge j = (f[j], f[j+1]) and a boundary-vertex mask.
 
-    Raises MeshError for an edge used twice in the same direction (inconsistent orientation or
-    a non-manifold edge).
+    ``csr``: the vertex-to-triangle index (ptr, idx) of ``faces`` when the caller has it
+    (0.09 s at 2 M faces not spent twice). Raises MeshError for an edge used twice in the same
+    direction (inconsistent orientation or a non-manifold edge).
     """
     faces = np.ascontiguousarray(faces, dtype=np.int64)
-    ptr, idx = vt_csr(faces, n)
+    ptr, idx = vt_csr(faces, n) if csr is None else csr
     nbr, bad, boundary = _adjacency_csr(faces, ptr, idx)
     if bad >= 0:
         raise MeshError(
@@ -570,8 +572,8 @@ class OriginalTIN:
         self.P = np.ascontiguousarray(np.stack([self.X, self.Y, self.Z, eps], axis=1))
         self.scale = max(1.0, float(np.max(hi[:2] - lo[:2])), float(hi[2] - lo[2]))
         self.slack = 1e-12 * self.scale
-        self.N0, self.boundary = adjacency(faces, n)
         self.vt = vertex_triangles(faces, n)
+        self.N0, self.boundary = adjacency(faces, n, (self.vt.ptr, self.vt.idx))
         self.referenced = self.vt.counts > 0
         # interior vertices whose star is not one closed fan ("pinched") are frozen as well
         rl = ring_lengths(faces, self.N0, self.vt.first, self.vt.counts)

@@ -619,7 +619,7 @@ def refine(
     if removal_pass:
         m = len(F)  # the incremental mesh is the removal's state as it is: no conversion
         state = RemovalState(r.T[:m].copy(), r.N[:m].copy(), r.vt, keep, r.head[:m].copy(), r.nxt)
-        res = remove_vertices(tin, state, progress=lambda f: report(0.7 + 0.3 * f), tol=tol)
+        res = remove_vertices(tin, state, progress=lambda f: report(0.7 + 0.3 * f), tol=tol, defer=True)
         keep, F = res.keep, res.faces
         max_ex = max(max_ex, res.stats["max_excess"])
         max_dz = max(max_dz, res.stats["max_abs_dz"])

@@ -217,7 +217,7 @@ def _locate(x, y, ntri, tris, px, py):
 
 @njit(cache=True)
 def _hole_error(v, k, tris, diag, ring_v, ring_t, px, py, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx,
-                head, nxt_l, slack, maxsteps, out):
+                head, nxt_l, slack, maxsteps, out, rcap):
     """Long because one numba kernel runs both corner kinds of the exact test (the points in
     the hole, the new diagonals' crossings) over the same hole triangles with one early exit;
     split, every part would take the same 20 arrays and hand the exit back.
@@ -225,7 +225,8 @@ def _hole_error(v, k, tris, diag, ring_v, ring_t, px, py, X, Y, Z, E, P, F0, N0,
     Exact test of one retriangulation of v's hole against the original surface.
 
     out[0] = max(|dz| - eps), out[1] = max |dz| / (eps + slack) (the greedy key),
-    out[2] = max |dz|. Returns False as soon as |dz| - eps > slack somewhere.
+    out[2] = max |dz|. Returns False as soon as |dz| - eps > slack somewhere, or as soon as the
+    key reaches ``rcap`` (the fan search's best so far: this one cannot beat it).
     """
     ntri = k - 2
     maxex = -np.inf
@@ -288,6 +289,8 @@ def _hole_error(v, k, tris, diag, ring_v, ring_t, px, py, X, Y, Z, E, P, F0, N0,
         r = d / (e + slack)
         if r > maxr:
             maxr = r
+            if maxr >= rcap:
+                return False
         if d > maxd:
             maxd = d
         # next point: walk the linked lists of the k hole triangles
@@ -310,6 +313,8 @@ def _hole_error(v, k, tris, diag, ring_v, ring_t, px, py, X, Y, Z, E, P, F0, N0,
     for dd in range(k - 3):
         if not walk(ring_v[diag[dd, 0]], ring_v[diag[dd, 1]], X, Y, Z, E, P, F0, N0, vt_ptr,
                      vt_idx, slack, maxsteps, out, hit):
+            return False
+        if out[1] >= rcap:
             return False
     return True
 
@@ -339,11 +344,26 @@ def _evaluate(v, commit, thr, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, ali
         fl[j] = floor[w] if use_floor else 0.0
     out = np.empty(3)
     ntri = k - 2
-    # 1st choice: Delaunay-like ear clipping
-    ok = ear_clip(k, px, py, X[v], Y[v], sin_min, use_floor, fl, tris, diag, prv, nxt) == ntri
-    if ok:
-        ok = _hole_error(v, k, tris, diag, ring_v, ring_t, px, py, X, Y, Z, E, P, F0, N0, vt_ptr,
-                         vt_idx, head, nxt_l, slack, maxsteps, out)
+    known = int(res[4])
+    ok = False
+    if known >= -1:
+        # the star and its point lists are those of the evaluation that found this choice
+        # valid (res[0:3] its figures): rebuild the choice, no second exact test
+        if known == -1:
+            ok = ear_clip(k, px, py, X[v], Y[v], sin_min, use_floor, fl, tris, diag, prv, nxt) == ntri
+        else:
+            ok = fan(k, known, px, py, sin_min, use_floor, fl, tris, diag)
+        out[0] = res[1]
+        out[1] = res[0]
+        out[2] = res[2]
+    choice = known
+    if not ok:
+        # 1st choice: Delaunay-like ear clipping
+        choice = -1
+        ok = ear_clip(k, px, py, X[v], Y[v], sin_min, use_floor, fl, tris, diag, prv, nxt) == ntri
+        if ok:
+            ok = _hole_error(v, k, tris, diag, ring_v, ring_t, px, py, X, Y, Z, E, P, F0, N0, vt_ptr,
+                             vt_idx, head, nxt_l, slack, maxsteps, out, np.inf)
     if not ok and 3 < k <= FANMAX:
         # 2nd choice: the best valid fan (data-dependent alternatives: along a ridge or a
         # valley the Delaunay diagonals are often the wrong ones)
@@ -354,7 +374,7 @@ def _evaluate(v, commit, thr, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, ali
             if not fan(k, apex, px, py, sin_min, use_floor, fl, tris, diag):
                 continue
             if _hole_error(v, k, tris, diag, ring_v, ring_t, px, py, X, Y, Z, E, P, F0, N0,
-                           vt_ptr, vt_idx, head, nxt_l, slack, maxsteps, out):
+                           vt_ptr, vt_idx, head, nxt_l, slack, maxsteps, out, best[1]):
                 if out[1] < best[1]:
                     best[0] = out[0]
                     best[1] = out[1]
@@ -366,11 +386,13 @@ def _evaluate(v, commit, thr, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, ali
             out[1] = best[1]
             out[2] = best[2]
             ok = True
+            choice = best_apex
     if not ok:
         return -1
     res[0] = out[1]
     res[1] = out[0]
     res[2] = out[2]
+    res[4] = choice
     if not (commit and out[1] <= thr):
         return k
     # ---- apply: gather hole points, rewrite triangles, relink adjacency and point lists
@@ -509,10 +531,19 @@ def _heap_compact(hk, hv, hs, hn, stamp, keep):
         _heap_push(hk, hv, hs, hn, tk[i], tv[i], ts[i])
 
 
+@njit(cache=True, inline="always")
+def _memo(memo, v, res, on):
+    """Keep a valid evaluation's choice (-1 ear clipping, else the fan's apex) and figures."""
+    if on:
+        memo[v, 0] = res[4]
+        memo[v, 1] = res[1]
+        memo[v, 2] = res[2]
+
+
 @njit(cache=True)
 def _run(phase, budget, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vtri, keep, removable,
          head, nxt_l, stamp, dirty, lastkey, hk, hv, hs, hn, sin_min, use_floor, floor, slack,
-         maxsteps, acc):
+         maxsteps, acc, defer, waiting, nwait, memo):
     """Long because the heap loop with its lazy re-evaluation and its progress budget is one
     numba loop over the ~35 arrays of :func:`_evaluate`.
 
@@ -520,6 +551,13 @@ def _run(phase, budget, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vt
 
     acc: [removed, evaluations, max_excess, max_abs_dz]. Returns the number of removals done
     (phase 1) and stops after `budget` removals so that the caller can report progress.
+
+    ``defer`` (the refinement's pass, :mod:`collar.refine`): an infeasible vertex whose star
+    changed waits in ``waiting[:nwait[0]]`` and is evaluated once when the heap runs empty
+    (not once per neighbour removed), and a vertex whose star did not change since its
+    evaluation is committed with that evaluation's choice (``memo``: choice, excess, |dz|)
+    instead of a second exact test. Measured at 1 M vertices, eps 0.07 m: 364 k -> 284 k
+    evaluations, 3.8 -> 2.8 CPU s, 175,230 -> 175,280 faces (bench/results_simplify.md).
     """
     kmax = KMAX
     ring_v = np.empty(kmax, dtype=np.int64)
@@ -532,7 +570,7 @@ def _run(phase, budget, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vt
     diag = np.empty((kmax, 2), dtype=np.int64)
     prv = np.empty(kmax, dtype=np.int64)
     nx = np.empty(kmax, dtype=np.int64)
-    res = np.empty(4)
+    res = np.empty(5)
     n = X.shape[0]
     cap = hk.shape[0]
     done = 0
@@ -541,11 +579,13 @@ def _run(phase, budget, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vt
             if not removable[v]:
                 continue
             acc[1] += 1
+            res[4] = -2.0
             k = _evaluate(v, False, np.inf, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vtri,
                           keep, head, nxt_l, sin_min, use_floor, floor, slack, maxsteps,
                           ring_v, ring_t, ring_i, px, py, fl, tris, diag, prv, nx, res)
             if k > 0:
                 lastkey[v] = res[0]
+                _memo(memo, v, res, defer)
                 _heap_push(hk, hv, hs, hn, res[0], v, stamp[v])
             else:
                 lastkey[v] = np.inf
@@ -554,7 +594,30 @@ def _run(phase, budget, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vt
     # key (keys mostly grow as the surface coarsens); it is re-evaluated only when it reaches
     # the top, and removed right away if it is still the cheapest. A vertex whose star
     # changes several times before its turn is evaluated once.
-    while hn[0] > 0 and done < budget:
+    while done < budget:
+        if hn[0] == 0:
+            if nwait[0] == 0:
+                break
+            # the infeasible vertices whose star changed: evaluated once each, now
+            for i in range(nwait[0]):
+                v = waiting[i]
+                dirty[v] = False
+                if not keep[v]:
+                    continue
+                acc[1] += 1
+                res[4] = -2.0
+                k = _evaluate(v, False, np.inf, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vtri,
+                              keep, head, nxt_l, sin_min, use_floor, floor, slack, maxsteps,
+                              ring_v, ring_t, ring_i, px, py, fl, tris, diag, prv, nx, res)
+                stamp[v] += 1
+                if k > 0:
+                    lastkey[v] = res[0]
+                    _memo(memo, v, res, defer)
+                    if hn[0] >= cap:
+                        _heap_compact(hk, hv, hs, hn, stamp, keep)
+                    _heap_push(hk, hv, hs, hn, res[0], v, stamp[v])
+            nwait[0] = 0
+            continue
         key, v, st = _heap_pop(hk, hv, hs, hn)
         if st != stamp[v] or not keep[v]:
             continue
@@ -562,6 +625,12 @@ def _run(phase, budget, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vt
         if dirty[v]:
             thr = hk[0] if hn[0] > 0 else np.inf
         acc[1] += 1
+        res[4] = -2.0
+        if defer and not dirty[v]:  # star unchanged since its evaluation: reuse its choice
+            res[0] = lastkey[v]
+            res[1] = memo[v, 1]
+            res[2] = memo[v, 2]
+            res[4] = memo[v, 0]
         dirty[v] = False
         k = _evaluate(v, True, thr, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vtri,
                       keep, head, nxt_l, sin_min, use_floor, floor, slack, maxsteps,
@@ -572,6 +641,7 @@ def _run(phase, budget, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vt
             continue
         if res[3] == 0.0:  # valid but no longer the cheapest: back in the queue
             lastkey[v] = res[0]
+            _memo(memo, v, res, defer)
             if hn[0] >= cap:
                 _heap_compact(hk, hv, hs, hn, stamp, keep)
             _heap_push(hk, hv, hs, hn, res[0], v, stamp[v])
@@ -585,6 +655,12 @@ def _run(phase, budget, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vt
         for j in range(k):
             w = ring_v[j]
             if not removable[w]:
+                continue
+            if defer and lastkey[w] == np.inf:
+                if not dirty[w]:
+                    dirty[w] = True
+                    waiting[nwait[0]] = w
+                    nwait[0] += 1
                 continue
             stamp[w] += 1
             dirty[w] = True
@@ -713,10 +789,13 @@ def remove_vertices(
     progress: Callable[[float], None] | None = None,
     tol: Tolerance = DEFAULT,
     t_start: float | None = None,
+    defer: bool = False,
 ) -> SimplifyResult:
     """Greedy removal from ``state`` (a surface within eps of ``tin``) until nothing can go.
 
     Every removal is tested against the ORIGINAL surface, so the result stays within eps.
+    ``defer=True``: the refinement's bookkeeping (see :func:`_run`), same bound, fewer
+    evaluations; ``method="removal"`` (and ``lr-irregularity``) runs without it.
     """
     t_start = time.perf_counter() if t_start is None else t_start
     n, m = tin.n, len(state.CF)
@@ -736,7 +815,8 @@ def remove_vertices(
     args = (tin.X, tin.Y, tin.Z, tin.eps, tin.P, tin.faces, tin.N0, tin.vt.ptr, tin.vt.idx,
             state.CF, state.CN, alive, state.vtri, keep, removable, state.head, state.nxt_l, stamp,
             dirty, lastkey, hk, hv, hs, hn, sin_min, tin.use_floor, tin.floor, tin.slack,
-            tin.maxsteps, acc)
+            tin.maxsteps, acc, defer, np.empty(n if defer else 1, dtype=np.int64), np.zeros(1, dtype=np.int64),
+            np.full((n if defer else 1, 3), -2.0))
     t_prep = time.perf_counter()
     _run(0, 0, *args)
     t_init = time.perf_counter()

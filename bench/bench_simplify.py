@@ -103,9 +103,12 @@ def _quadric_collapse(v: np.ndarray, f: np.ndarray, target_faces: int, placement
 
 def _warm_up() -> None:
     """Compile / load the numba kernels once so the first size does not pay for it."""
+    from collar.refine import warm_up_insertion
+
     v, f, d_n, frozen, _ = transition_surface(400)
     for method in ("refine", "removal"):
         simplify(v, f, tolerance_field(d_n, 0.25), frozen, method=method)
+    warm_up_insertion()  # the exact check's fix kernels, which a small surface may not call
 
 
 def bench_speed(sizes=(10_000, 100_000, 1_000_000), eps_max: float = 0.25) -> list[dict]:

@@ -36,6 +36,7 @@ HSIZE = 1  # heap entries
 NBUF = 2  # points waiting for redistribution
 NSTAR = 3  # triangles of the last star
 ERR = 4  # first internal error (0: none)
+NINS = 5  # insertions so far (the next one's rank)
 
 #: an insertion refused: the point is not inside its triangle (a numerically broken location)
 ERR_OUTSIDE = 1
@@ -409,10 +410,13 @@ def _redistribute(u, X, Y, P, T, N, vt, kept, head, nxt, buf, st, tri_of, wv, wr
 
 @njit(cache=True)
 def insert(u, X, Y, P, T, N, C, ver, vt, dirty, kept, head, nxt, buf, st, tri_of, wv, wr, stack,
-           star, theta, slack, tol, hk, ht, hv):
-    """Insert point u (in triangle tri_of[u]), restore Delaunay by flips, redistribute."""
+           star, theta, slack, tol, hk, ht, hv, rank):
+    """Insert point u (in triangle tri_of[u]), restore Delaunay by flips, redistribute;
+    rank[u] = the insertion's number (the removal pass visits the latest first)."""
     t = tri_of[u]
     kept[u] = True
+    rank[u] = st[NINS]
+    st[NINS] += 1
     _detach(t, head, nxt, buf, st)
     ux = X[u]
     uy = Y[u]
@@ -448,7 +452,7 @@ def insert(u, X, Y, P, T, N, C, ver, vt, dirty, kept, head, nxt, buf, st, tri_of
 
 @njit(cache=True)
 def greedy(stop, X, Y, P, T, N, C, ver, vt, dirty, kept, head, nxt, buf, st, tri_of, wv, wr, stack,
-           star, theta, slack, tol, hk, ht, hv, max_insert):
+           star, theta, slack, tol, hk, ht, hv, rank, max_insert):
     """Insert the worst point while its ratio exceeds ``stop`` (at most max_insert of them);
     returns the number inserted."""
     done = 0
@@ -465,7 +469,7 @@ def greedy(stop, X, Y, P, T, N, C, ver, vt, dirty, kept, head, nxt, buf, st, tri
         heap_pop(hk, ht, hv, st)
         u = wv[t]
         insert(u, X, Y, P, T, N, C, ver, vt, dirty, kept, head, nxt, buf, st, tri_of, wv, wr, stack,
-               star, theta, slack, tol, hk, ht, hv)
+               star, theta, slack, tol, hk, ht, hv, rank)
         done += 1
     return done
 
@@ -787,7 +791,7 @@ def init_heap(st, wv, wr, ver, hk, ht, hv):
 
 @njit(cache=True)
 def insert_many(ws, X, Y, P, T, N, C, ver, vt, dirty, kept, head, nxt, buf, st, tri_of, wv, wr, stack,
-                star, theta, slack, tol, hk, ht, hv):
+                star, theta, slack, tol, hk, ht, hv, rank):
     """Insert each of ws not yet kept (the fixes of one exact check)."""
     for w in ws:
         if kept[w] or st[ERR] != 0:
@@ -795,7 +799,7 @@ def insert_many(ws, X, Y, P, T, N, C, ver, vt, dirty, kept, head, nxt, buf, st, 
         if st[HSIZE] + st[NTRI] > hk.shape[0]:
             init_heap(st, wv, wr, ver, hk, ht, hv)
         insert(w, X, Y, P, T, N, C, ver, vt, dirty, kept, head, nxt, buf, st, tri_of, wv, wr, stack,
-               star, theta, slack, tol, hk, ht, hv)
+               star, theta, slack, tol, hk, ht, hv, rank)
 
 
 @njit(cache=True)

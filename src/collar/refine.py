@@ -364,6 +364,7 @@ class _Refiner:
         self.nx = max(1, int(w / self.h) + 1)
         self.ny = max(1, int(hgt / self.h) + 1)
         self.orig_area2 = tin.area2_total
+        self.rank = np.full(tin.n, -1, np.int64)  # insertion number of each inserted vertex
         self.builds = 0
         self.forced = 0
         self.rounds = 0
@@ -427,8 +428,10 @@ class _Refiner:
         C[:m] = _constrained(F, nbr, self._seg_keys(), n)
         vt = np.full(n, -1, np.int64)
         vt[F.ravel()] = np.repeat(np.arange(m), 3)
-        self.st = np.zeros(5, np.int64)
+        ninserted = int(self.st[ins.NINS]) if hasattr(self, "st") else 0
+        self.st = np.zeros(6, np.int64)
         self.st[ins.NTRI] = m
+        self.st[ins.NINS] = ninserted  # ranks count on across the seeding stages' rebuilds
         self.T, self.N, self.C, self.vt = T, N, C, vt
         self.ver = np.zeros(cap, np.int64)
         self.dirty = np.ones(cap, np.bool_)
@@ -466,7 +469,7 @@ class _Refiner:
         tin = self.tin
         return (tin.X, tin.Y, tin.P, self.T, self.N, self.C, self.ver, self.vt, self.dirty,
                 self.kept, self.head, self.nxt, self.buf, self.st, self.tri_of, self.wv, self.wr,
-                self.stack, self.star, self.theta, tin.slack, _PREDICATE_TOL, self.hk, self.ht, self.hv)
+                self.stack, self.star, self.theta, tin.slack, _PREDICATE_TOL, self.hk, self.ht, self.hv, self.rank)
 
     def _check_error(self) -> None:
         if self.st[ins.ERR]:
@@ -561,6 +564,17 @@ class _Refiner:
             self.greedy(1.0)
         return self.faces()
 
+    def sweep_order(self) -> NDArray[np.int64]:
+        """The inserted vertices in scanline order (rows of the bucket grid, then x), the order
+        the removal pass visits them. Why a spatial order: each removal changes its neighbours'
+        stars, and a neighbour visited next sees the change at once. Measured on the Minnesota
+        DEM (18 patches of 3.6-40 k vertices, eps 0.05-0.2): row order 0.5-1.2 % fewer faces
+        than the cheapest-first greedy in 12 of 18, reverse insertion order worse in 14 of 18."""
+        tin = self.tin
+        v = np.flatnonzero(self.rank >= 0)
+        row = np.floor((tin.Y[v] - self.y0) / self.h)
+        return v[np.lexsort((tin.X[v], row))]
+
     def faces(self) -> NDArray[np.int64]:
         return self.T[: int(self.st[ins.NTRI])].copy()
 
@@ -619,7 +633,8 @@ def refine(
     if removal_pass:
         m = len(F)  # the incremental mesh is the removal's state as it is: no conversion
         state = RemovalState(r.T[:m].copy(), r.N[:m].copy(), r.vt, keep, r.head[:m].copy(), r.nxt)
-        res = remove_vertices(tin, state, progress=lambda f: report(0.7 + 0.3 * f), tol=tol, defer=True)
+        order = r.sweep_order()
+        res = remove_vertices(tin, state, progress=lambda f: report(0.7 + 0.3 * f), tol=tol, sweep=order)
         keep, F = res.keep, res.faces
         max_ex = max(max_ex, res.stats["max_excess"])
         max_dz = max(max_dz, res.stats["max_abs_dz"])

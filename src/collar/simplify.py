@@ -543,21 +543,28 @@ def _memo(memo, v, res, on):
 @njit(cache=True)
 def _run(phase, budget, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vtri, keep, removable,
          head, nxt_l, stamp, dirty, lastkey, hk, hv, hs, hn, sin_min, use_floor, floor, slack,
-         maxsteps, acc, defer, waiting, nwait, memo):
+         maxsteps, acc, defer, waiting, nwait, memo, order, seen):
     """Long because the heap loop with its lazy re-evaluation and its progress budget is one
     numba loop over the ~35 arrays of :func:`_evaluate`.
 
-    phase 0: evaluate every removable vertex into the heap; phase 1: greedy removals.
+    phase 0: evaluate every removable vertex into the heap; phase 1: greedy removals;
 
     acc: [removed, evaluations, max_excess, max_abs_dz]. Returns the number of removals done
     (phase 1) and stops after `budget` removals so that the caller can report progress.
 
-    ``defer`` (the refinement's pass, :mod:`collar.refine`): an infeasible vertex whose star
-    changed waits in ``waiting[:nwait[0]]`` and is evaluated once when the heap runs empty
-    (not once per neighbour removed), and a vertex whose star did not change since its
-    evaluation is committed with that evaluation's choice (``memo``: choice, excess, |dz|)
-    instead of a second exact test. Measured at 1 M vertices, eps 0.07 m: 364 k -> 284 k
-    evaluations, 3.8 -> 2.8 CPU s, 175,230 -> 175,280 faces (bench/results_simplify.md).
+    phase 2 (the refinement's pass, :mod:`collar.refine`, with ``defer``): instead of phase 0,
+    one sweep in index order that removes each vertex at once when the bound allows; the
+    ring vertices already passed wait in ``waiting[:nwait[0]]`` for phase 1. Why: on the
+    refined surface most vertices can go or not regardless of order, and cheapest-first only
+    costs a second evaluation per removal. Measured at 1 M vertices, eps 0.0632 m (output 10 %
+    of the input): 2.9 -> 1.55 CPU s for the pass and 199,670 -> 197,596 faces; at 100 k,
+    eps 0.05-0.5, 0.6-0.75x the CPU and 0.5-1.2 % fewer faces (bench/results_simplify.md).
+
+    ``defer``: an infeasible vertex whose star changed waits in ``waiting`` and is evaluated
+    once when the heap runs empty (not once per neighbour removed), and a vertex whose star
+    did not change since its evaluation is committed with that evaluation's choice (``memo``:
+    choice, excess, |dz|) instead of a second exact test (at 1 M, eps 0.07, without the
+    sweep: 364 k -> 284 k evaluations, 3.8 -> 2.8 CPU s, 175,230 -> 175,280 faces).
     """
     kmax = KMAX
     ring_v = np.empty(kmax, dtype=np.int64)
@@ -571,19 +578,34 @@ def _run(phase, budget, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vt
     prv = np.empty(kmax, dtype=np.int64)
     nx = np.empty(kmax, dtype=np.int64)
     res = np.empty(5)
-    n = X.shape[0]
     cap = hk.shape[0]
     done = 0
-    if phase == 0:
-        for v in range(n):
-            if not removable[v]:
+    if phase == 0 or phase == 2:
+        sweep = phase == 2
+        for i in range(order.shape[0]):
+            v = order[i]
+            if not removable[v] or not keep[v]:
                 continue
+            if sweep:
+                seen[v] = True
             acc[1] += 1
             res[4] = -2.0
-            k = _evaluate(v, False, np.inf, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vtri,
+            k = _evaluate(v, sweep, np.inf, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vtri,
                           keep, head, nxt_l, sin_min, use_floor, floor, slack, maxsteps,
                           ring_v, ring_t, ring_i, px, py, fl, tris, diag, prv, nx, res)
-            if k > 0:
+            if k > 0 and sweep:  # removed at once; the ring's infeasible vertices wait
+                acc[0] += 1
+                if res[1] > acc[2]:
+                    acc[2] = res[1]
+                if res[2] > acc[3]:
+                    acc[3] = res[2]
+                for j in range(k):
+                    w = ring_v[j]
+                    if removable[w] and seen[w] and not dirty[w]:
+                        dirty[w] = True
+                        waiting[nwait[0]] = w
+                        nwait[0] += 1
+            elif k > 0:
                 lastkey[v] = res[0]
                 _memo(memo, v, res, defer)
                 _heap_push(hk, hv, hs, hn, res[0], v, stamp[v])
@@ -789,14 +811,18 @@ def remove_vertices(
     progress: Callable[[float], None] | None = None,
     tol: Tolerance = DEFAULT,
     t_start: float | None = None,
-    defer: bool = False,
+    sweep: NDArray[np.int64] | None = None,
 ) -> SimplifyResult:
     """Greedy removal from ``state`` (a surface within eps of ``tin``) until nothing can go.
 
     Every removal is tested against the ORIGINAL surface, so the result stays within eps.
-    ``defer=True``: the refinement's bookkeeping (see :func:`_run`), same bound, fewer
-    evaluations; ``method="removal"`` (and ``lr-irregularity``) runs without it.
+    ``sweep`` (the refinement's pass, see :func:`_run`): vertices visited in this order, each
+    removed at once where the bound allows, then the lazy greedy on the vertices that became
+    removable; same exact test. ``method="removal"`` (and ``lr-irregularity``) keep the
+    cheapest-first greedy from the start.
     """
+    defer = sweep is not None
+    order = np.arange(state.keep.shape[0], dtype=np.int64) if sweep is None else np.ascontiguousarray(sweep, np.int64)
     t_start = time.perf_counter() if t_start is None else t_start
     n, m = tin.n, len(state.CF)
     keep = state.keep
@@ -816,9 +842,9 @@ def remove_vertices(
             state.CF, state.CN, alive, state.vtri, keep, removable, state.head, state.nxt_l, stamp,
             dirty, lastkey, hk, hv, hs, hn, sin_min, tin.use_floor, tin.floor, tin.slack,
             tin.maxsteps, acc, defer, np.empty(n if defer else 1, dtype=np.int64), np.zeros(1, dtype=np.int64),
-            np.full((n if defer else 1, 3), -2.0))
+            np.full((n if defer else 1, 3), -2.0), order, np.zeros(n if defer else 1, dtype=bool))
     t_prep = time.perf_counter()
-    _run(0, 0, *args)
+    _run(2 if defer else 0, 0, *args)
     t_init = time.perf_counter()
     n_removable = int(removable.sum())
     budget = max(1000, n_removable // 50)

@@ -3,8 +3,9 @@
 Why: vertex removal (:mod:`collar.simplify`) touches every input vertex at least once; at 1 M
 vertices it took 32-39 CPU s (93-108 s wall on the shared machine). Refinement starts from the
 vertices that must stay and only ever triangulates the vertices it keeps, so its cost follows
-the output (10 % of the input in a typical transition surface) rather than the input: 1.96-5.8
-CPU s at 1 M where the output is 0.6-11 % of the input (bench/results_simplify.md).
+the output (10 % of the input in a typical transition surface) rather than the input: 2-7.8
+CPU s at 1 M where the output is 0.6-13.5 % of the input, 5-20x less than the removal from
+the full surface in the same run (bench/results_simplify.md).
 
 Recipe
 ------
@@ -31,13 +32,17 @@ Recipe
    to 2 until nothing is off: then every corner of the overlay of the result with the original
    -- original vertices, result vertices, edge crossings -- is within eps, which is the exact
    bound (both surfaces and eps are linear on every overlay cell).
-4. **Removal pass**: the greedy removal of :mod:`collar.simplify` runs on the refined surface
-   (the incremental mesh and its point lists as they are), measuring against the original
+4. **Removal pass**: the removal of :mod:`collar.simplify` runs on the refined surface (the
+   incremental mesh and its point lists as they are), measuring against the original
    surface: it takes out what insertion put in without need -- Delaunay diagonals across ridges
-   where the removal's data-dependent fans follow them. Measured on the Minnesota DEM: insertion
-   alone gives 1.4x the removal simplifier's faces (17,264 vs 12,284 at 100 k, eps 0.1), with
+   where the removal's data-dependent fans follow them. Insertion alone gives 1.4-1.5x the
+   removal simplifier's faces on the Minnesota DEM (17,264 vs 12,284 at 100 k, eps 0.1); with
    the pass 0.93-0.98x (bench/results_simplify.md); a data-dependent flip rule inside the
-   insertion was tried and gave more faces, not fewer (the exact check then added more).
+   insertion was tried and gave more faces, not fewer (the exact check then added more). The
+   pass is one scanline sweep (:meth:`_Refiner.sweep_order`) removing each vertex at once
+   where the bound allows, then the lazy greedy on the vertices a neighbour's removal made
+   removable (``remove_vertices(sweep=...)``): at 1 M vertices and a 10 % output it costs
+   half the CPU of the cheapest-first greedy and leaves 1 % fewer faces.
 
 Every output vertex is an input vertex with identical coordinates (indices into the input).
 """

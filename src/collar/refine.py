@@ -370,6 +370,7 @@ class _Refiner:
         self.ny = max(1, int(hgt / self.h) + 1)
         self.orig_area2 = tin.area2_total
         self.rank = np.full(tin.n, -1, np.int64)  # insertion number of each inserted vertex
+        self.st = np.zeros(6, np.int64)  # the insertion kernels' counters (build() sets them)
         self.builds = 0
         self.forced = 0
         self.rounds = 0
@@ -433,7 +434,7 @@ class _Refiner:
         C[:m] = _constrained(F, nbr, self._seg_keys(), n)
         vt = np.full(n, -1, np.int64)
         vt[F.ravel()] = np.repeat(np.arange(m), 3)
-        ninserted = int(self.st[ins.NINS]) if hasattr(self, "st") else 0
+        ninserted = int(self.st[ins.NINS])
         self.st = np.zeros(6, np.int64)
         self.st[ins.NTRI] = m
         self.st[ins.NINS] = ninserted  # ranks count on across the seeding stages' rebuilds

@@ -3,8 +3,9 @@
 Why: vertex removal (:mod:`collar.simplify`) touches every input vertex at least once; at 1 M
 vertices it took 32-39 CPU s (93-108 s wall on the shared machine). Refinement starts from the
 vertices that must stay and only ever triangulates the vertices it keeps, so its cost follows
-the output (10 % of the input in a typical transition surface) rather than the input: 1.96-5.8
-CPU s at 1 M where the output is 0.6-11 % of the input (bench/results_simplify.md).
+the output (10 % of the input in a typical transition surface) rather than the input: 2-7.8
+CPU s at 1 M where the output is 0.6-13.5 % of the input, 5-20x less than the removal from
+the full surface in the same run (bench/results_simplify.md).
 
 Recipe
 ------
@@ -31,13 +32,17 @@ Recipe
    to 2 until nothing is off: then every corner of the overlay of the result with the original
    -- original vertices, result vertices, edge crossings -- is within eps, which is the exact
    bound (both surfaces and eps are linear on every overlay cell).
-4. **Removal pass**: the greedy removal of :mod:`collar.simplify` runs on the refined surface
-   (the incremental mesh and its point lists as they are), measuring against the original
+4. **Removal pass**: the removal of :mod:`collar.simplify` runs on the refined surface (the
+   incremental mesh and its point lists as they are), measuring against the original
    surface: it takes out what insertion put in without need -- Delaunay diagonals across ridges
-   where the removal's data-dependent fans follow them. Measured on the Minnesota DEM: insertion
-   alone gives 1.4x the removal simplifier's faces (17,264 vs 12,284 at 100 k, eps 0.1), with
+   where the removal's data-dependent fans follow them. Insertion alone gives 1.4-1.5x the
+   removal simplifier's faces on the Minnesota DEM (17,264 vs 12,284 at 100 k, eps 0.1); with
    the pass 0.93-0.98x (bench/results_simplify.md); a data-dependent flip rule inside the
-   insertion was tried and gave more faces, not fewer (the exact check then added more).
+   insertion was tried and gave more faces, not fewer (the exact check then added more). The
+   pass is one scanline sweep (:meth:`_Refiner.sweep_order`) removing each vertex at once
+   where the bound allows, then the lazy greedy on the vertices a neighbour's removal made
+   removable (``remove_vertices(sweep=...)``): at 1 M vertices and a 10 % output it costs
+   half the CPU of the cheapest-first greedy and leaves 1 % fewer faces.
 
 Every output vertex is an input vertex with identical coordinates (indices into the input).
 """
@@ -364,6 +369,8 @@ class _Refiner:
         self.nx = max(1, int(w / self.h) + 1)
         self.ny = max(1, int(hgt / self.h) + 1)
         self.orig_area2 = tin.area2_total
+        self.rank = np.full(tin.n, -1, np.int64)  # insertion number of each inserted vertex
+        self.st = np.zeros(6, np.int64)  # the insertion kernels' counters (build() sets them)
         self.builds = 0
         self.forced = 0
         self.rounds = 0
@@ -427,8 +434,10 @@ class _Refiner:
         C[:m] = _constrained(F, nbr, self._seg_keys(), n)
         vt = np.full(n, -1, np.int64)
         vt[F.ravel()] = np.repeat(np.arange(m), 3)
-        self.st = np.zeros(5, np.int64)
+        ninserted = int(self.st[ins.NINS])
+        self.st = np.zeros(6, np.int64)
         self.st[ins.NTRI] = m
+        self.st[ins.NINS] = ninserted  # ranks count on across the seeding stages' rebuilds
         self.T, self.N, self.C, self.vt = T, N, C, vt
         self.ver = np.zeros(cap, np.int64)
         self.dirty = np.ones(cap, np.bool_)
@@ -466,7 +475,7 @@ class _Refiner:
         tin = self.tin
         return (tin.X, tin.Y, tin.P, self.T, self.N, self.C, self.ver, self.vt, self.dirty,
                 self.kept, self.head, self.nxt, self.buf, self.st, self.tri_of, self.wv, self.wr,
-                self.stack, self.star, self.theta, tin.slack, _PREDICATE_TOL, self.hk, self.ht, self.hv)
+                self.stack, self.star, self.theta, tin.slack, _PREDICATE_TOL, self.hk, self.ht, self.hv, self.rank)
 
     def _check_error(self) -> None:
         if self.st[ins.ERR]:
@@ -561,6 +570,17 @@ class _Refiner:
             self.greedy(1.0)
         return self.faces()
 
+    def sweep_order(self) -> NDArray[np.int64]:
+        """The inserted vertices in scanline order (rows of the bucket grid, then x), the order
+        the removal pass visits them. Why a spatial order: each removal changes its neighbours'
+        stars, and a neighbour visited next sees the change at once. Measured on the Minnesota
+        DEM (18 patches of 3.6-40 k vertices, eps 0.05-0.2): row order 0.5-1.2 % fewer faces
+        than the cheapest-first greedy in 12 of 18, reverse insertion order worse in 14 of 18."""
+        tin = self.tin
+        v = np.flatnonzero(self.rank >= 0)
+        row = np.floor((tin.Y[v] - self.y0) / self.h)
+        return v[np.lexsort((tin.X[v], row))]
+
     def faces(self) -> NDArray[np.int64]:
         return self.T[: int(self.st[ins.NTRI])].copy()
 
@@ -619,7 +639,8 @@ def refine(
     if removal_pass:
         m = len(F)  # the incremental mesh is the removal's state as it is: no conversion
         state = RemovalState(r.T[:m].copy(), r.N[:m].copy(), r.vt, keep, r.head[:m].copy(), r.nxt)
-        res = remove_vertices(tin, state, progress=lambda f: report(0.7 + 0.3 * f), tol=tol)
+        order = r.sweep_order()
+        res = remove_vertices(tin, state, progress=lambda f: report(0.7 + 0.3 * f), tol=tol, sweep=order)
         keep, F = res.keep, res.faces
         max_ex = max(max_ex, res.stats["max_excess"])
         max_dz = max(max_dz, res.stats["max_abs_dz"])

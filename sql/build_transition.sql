@@ -115,6 +115,18 @@ BEGIN
   RAISE NOTICE 'collar step 1: %', round(frac::numeric, 3);
 END $$;
 
+-- A fresh, empty, unattached partition model.<parent>_r<run_id> for step 1 to fill (a requeued run's
+-- old one is dropped first). Created in step 1's transaction, so under wal_level = minimal its
+-- rows are not WAL-logged but the file synced once at commit (migrations/0021); its CHECK on
+-- run_id lets the ATTACH at the end of step 1 skip scanning it.
+CREATE OR REPLACE FUNCTION model._new_run_partition(parent text, p_run_id bigint) RETURNS void
+LANGUAGE plpgsql SET client_min_messages = warning AS $$
+BEGIN
+  EXECUTE format('DROP TABLE IF EXISTS model.%I', parent || '_r' || p_run_id);
+  EXECUTE format('CREATE TABLE model.%I (LIKE model.%I INCLUDING DEFAULTS INCLUDING CONSTRAINTS, CHECK (run_id = %s))',
+                 parent || '_r' || p_run_id, parent, p_run_id);
+END $$;
+
 -- Step 1 of a run, under the worker's claim: zone C, the faces of each zone, the LR faces to
 -- import and the vertical projections, with their counts on the run row. Idempotent: a run
 -- requeued after its worker died starts from a clean selection. A run against the newest
@@ -145,8 +157,10 @@ BEGIN
   PERFORM model._check_collar_problems(
       r.hr_model_id, model.zone_c((SELECT m.name FROM hr_model.models m WHERE m.model_id = r.hr_model_id), r.border_set),
       r.border_set);
-  DELETE FROM model.run_hr_faces s WHERE s.run_id = r.run_id;
-  DELETE FROM model.run_hr_points s WHERE s.run_id = r.run_id;
+  -- the HR selections are per-run partitions created here and attached at the end (a requeued
+  -- run's are dropped first); the LR selections (hundreds of rows) stay rows of shared tables
+  PERFORM model._new_run_partition('run_hr_faces', r.run_id);
+  PERFORM model._new_run_partition('run_hr_points', r.run_id);
   DELETE FROM model.run_lr_faces s WHERE s.run_id = r.run_id;
   DELETE FROM model.run_lr_points s WHERE s.run_id = r.run_id;
 
@@ -157,11 +171,25 @@ BEGIN
     r.lr_version := model._newest_version(r.lr_model_id);
   END IF;
 
+  -- step 1's temp tables hold ~2M rows each at 1M HR vertices: with the default temp_buffers
+  -- (8MB) every page of them went through the OS as it was evicted (collar faces 9.4 -> 4.8 s,
+  -- fill 5.7 -> 2.4 s with 1GB, bench/results.md). The setting can only change before a session
+  -- first touches a temp table; a session that did keeps its size (a worker's step 1 is usually
+  -- its connection's first).
+  BEGIN
+    PERFORM set_config('temp_buffers', '512MB', true);
+  EXCEPTION WHEN invalid_parameter_value THEN
+    NULL;
+  END;
   PERFORM model._step_progress(0.0);
   PERFORM model._classify_hr_faces(r.run_id);
   t1 := clock_timestamp();
   PERFORM model._project_heights(r.run_id, r.lr_version);
   PERFORM model._check_object_overlap(r.run_id);
+  -- last, so that a second worker's step 1, whose ATTACH waits for this transaction's (ATTACH
+  -- takes SHARE UPDATE EXCLUSIVE on the parent until commit), waits only for the commit
+  PERFORM model.attach_partition('model.run_hr_faces', format('model.%I', 'run_hr_faces_r' || r.run_id)::regclass, r.run_id);
+  PERFORM model.attach_partition('model.run_hr_points', format('model.%I', 'run_hr_points_r' || r.run_id)::regclass, r.run_id);
   PERFORM model._step_progress(1.0);
 
   -- the counts of the big selections from the step's own temp tables (the same rows: counting

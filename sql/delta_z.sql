@@ -44,6 +44,7 @@ DECLARE
   n_hr bigint;
   n_found bigint;
   n_more bigint;
+  part text := 'run_hr_points_r' || p_run_id;  -- this run's partition (model.run_step_one)
 BEGIN
   SELECT * INTO r FROM model.runs WHERE run_id = p_run_id;
   outer_box := ST_Envelope(zc);
@@ -120,12 +121,14 @@ BEGIN
            generate_series(b.j0, greatest(b.j0, b.j1)) j
      WHERE dd.d <> 0 AND (greatest(b.i0, b.i1) - b.i0 + 1) * (greatest(b.j0, b.j1) - b.j0 + 1) <= 64;
   ANALYZE _lr_cell;
-  -- the collar vertices, deduplicated first: with the ids analysed the planner hash-joins them
-  -- with one scan of the points (it probed the key once per vertex, 11 s at 873k, estimating
-  -- 200 rows for the unnest)
+  -- the collar vertices, deduplicated first (three rows per face from VALUES rather than an
+  -- array per face unnested; carrying x, y from the faces' corner columns instead of the join
+  -- below measured slower, the hash aggregate over 5.2M corners being the cost): with the ids
+  -- analysed the planner hash-joins them with one scan of the points (it probed the key once per
+  -- vertex, 11 s at 873k, estimating 200 rows for an unnest)
   DROP TABLE IF EXISTS _hr_ids;
   CREATE TEMP TABLE _hr_ids ON COMMIT DROP AS
-    SELECT DISTINCT unnest(ARRAY[c.v1, c.v2, c.v3]) AS vertex_id FROM _collar_faces c;
+    SELECT DISTINCT c.vertex_id FROM _collar_faces f, LATERAL (VALUES (f.v1), (f.v2), (f.v3)) AS c(vertex_id);
   ANALYZE _hr_ids;
   DROP TABLE IF EXISTS _hr_c;
   EXECUTE format($q$
@@ -138,7 +141,7 @@ BEGIN
   n_found := 0;
   IF grid.x0 IS NOT NULL THEN
     EXECUTE format($q$
-    INSERT INTO model.run_hr_points (run_id, vertex_id, z_low)
+    INSERT INTO model.%6$I (run_id, vertex_id, z_low)
     SELECT DISTINCT ON (h.vertex_id) %1$s, h.vertex_id, f.cz + (l.l1 * f.dza + l.l2 * f.dzb) / f.ad
       FROM _hr_c h
       JOIN _lr_cell f ON f.cell = floor((h.x - %2$s) / %3$s)::int8 * %4$s + floor((h.y - %5$s) / %3$s)::int8
@@ -146,14 +149,14 @@ BEGIN
                                  f.k2x * (h.x - f.cx) + f.k2y * (h.y - f.cy) AS l2) l
      WHERE l.l1 >= -1e-12 * f.ad AND l.l2 >= -1e-12 * f.ad AND f.ad - l.l1 - l.l2 >= -1e-12 * f.ad
      ORDER BY h.vertex_id, f.face_id
-    $q$, p_run_id, grid.x0, grid.side, n_rows, grid.y0);
+    $q$, p_run_id, grid.x0, grid.side, n_rows, grid.y0, part);
     GET DIAGNOSTICS n_found = ROW_COUNT;
   END IF;
   IF n_found < n_hr THEN  -- vertices under faces left out of the grid (or under no face)
     CREATE INDEX ON _lr_imported USING gist (box(point(least(ax, bx, cx), least(ay, by, cy)),
                                                  point(greatest(ax, bx, cx), greatest(ay, by, cy))));
     EXECUTE format($q$
-    INSERT INTO model.run_hr_points (run_id, vertex_id, z_low)
+    INSERT INTO model.%2$I (run_id, vertex_id, z_low)
     SELECT %1$s, h.vertex_id, lr.z
       FROM _hr_c h
       CROSS JOIN LATERAL (
@@ -163,25 +166,28 @@ BEGIN
            WHERE box(point(least(f.ax, f.bx, f.cx), least(f.ay, f.by, f.cy)),
                      point(greatest(f.ax, f.bx, f.cx), greatest(f.ay, f.by, f.cy))) @> box(point(h.x, h.y), point(h.x, h.y))) c
          WHERE z IS NOT NULL ORDER BY face_id LIMIT 1) lr
-     WHERE NOT EXISTS (SELECT 1 FROM model.run_hr_points z WHERE z.run_id = %1$s AND z.vertex_id = h.vertex_id)
-    $q$, p_run_id);
+     WHERE NOT EXISTS (SELECT 1 FROM model.%2$I z WHERE z.vertex_id = h.vertex_id)
+    $q$, p_run_id, part);
     GET DIAGNOSTICS n_more = ROW_COUNT;
     n_found := n_found + n_more;
   END IF;
   IF n_found < n_hr THEN
-    SELECT count(*) AS n, min(format('(%s, %s)', h.x, h.y)) AS at INTO missing
-      FROM _hr_c h WHERE NOT EXISTS (SELECT 1 FROM model.run_hr_points z WHERE z.run_id = p_run_id AND z.vertex_id = h.vertex_id);
+    EXECUTE format('SELECT count(*) AS n, min(format(''(%%s, %%s)'', h.x, h.y)) AS at
+                      FROM _hr_c h WHERE NOT EXISTS (SELECT 1 FROM model.%I z WHERE z.vertex_id = h.vertex_id)', part) INTO missing;
     RAISE EXCEPTION '% HR collar vertices have no LR face below them', missing.n
       USING ERRCODE = 'CL030',
             DETAIL = format('The LR model does not cover the collar; first uncovered vertex at %s.', missing.at),
             HINT = 'Load an LR model that covers the whole outer border, or draw the outer border inside the LR coverage.';
   END IF;
+  -- the key, built once over the rows (inserted in its order) rather than maintained per row;
+  -- the worker reads the vertices in this order (migrations/0021)
+  EXECUTE format('ALTER TABLE model.%I ADD PRIMARY KEY (run_id, vertex_id)', part);
   PERFORM model._step_progress(0.9);
 
   -- LR vertices inside zone C get z_high from the HR collar above them: candidates from the HR
-  -- faces' geometry index, collar membership by a primary-key probe per candidate (a scalar
-  -- subquery, so the planner cannot turn it into a join driven by all collar faces: with
-  -- run_hr_faces' statistics skipped that plan probed 830k faces per LR vertex, minutes)
+  -- faces' geometry index, collar membership (not in _not_c, the classification's complement
+  -- of zone C) by an index probe per candidate (a scalar subquery, so the planner cannot turn it
+  -- into a join driven by all collar faces: such a plan once probed 830k faces per LR vertex)
   EXECUTE format($q$
   UPDATE model.run_lr_points l SET z_high = hr.z
     FROM (SELECT l2.vertex_id,
@@ -189,7 +195,7 @@ BEGIN
                     SELECT model._tri_z(p.x, p.y, f.ax, f.ay, f.az, f.bx, f.by, f.bz, f.cx, f.cy, f.cz) AS z
                       FROM hr_model.faces f
                      WHERE f.model_id = %2$s AND f.geom ~ p.geom
-                       AND (SELECT s.zone FROM model.run_hr_faces s WHERE s.run_id = %1$s AND s.face_id = f.face_id) = 'C'
+                       AND (SELECT 1 FROM _not_c n WHERE n.face_id = f.face_id LIMIT 1) IS NULL
                      OFFSET 0) c
                    WHERE z IS NOT NULL LIMIT 1) AS z
             FROM model.run_lr_points l2

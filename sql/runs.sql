@@ -79,16 +79,16 @@ END $$;
 COMMENT ON FUNCTION model.delete_run(bigint) IS 'Delete a run with its step-1 selections, results and view.';
 
 -- The step-1 selections and the result partitions have no foreign key (speed, and no lock on
--- model.runs while results are attached); they go with their run, however it is deleted.
+-- model.runs while results are attached); they go with their run, however it is deleted: the
+-- per-run partitions (HR selections, results) are dropped, the small LR selections deleted.
 CREATE OR REPLACE FUNCTION model._delete_run_selections() RETURNS trigger
 LANGUAGE plpgsql SET client_min_messages = warning AS $$
 DECLARE id bigint;
 BEGIN
   FOR id IN SELECT run_id FROM old_runs LOOP
-    EXECUTE format('DROP TABLE IF EXISTS model.%I, model.%I', 'transition_points_r' || id, 'transition_faces_r' || id);
+    EXECUTE format('DROP TABLE IF EXISTS model.%I, model.%I, model.%I, model.%I', 'transition_points_r' || id,
+                   'transition_faces_r' || id, 'run_hr_faces_r' || id, 'run_hr_points_r' || id);
   END LOOP;
-  DELETE FROM model.run_hr_faces WHERE run_id IN (SELECT run_id FROM old_runs);
-  DELETE FROM model.run_hr_points WHERE run_id IN (SELECT run_id FROM old_runs);
   DELETE FROM model.run_lr_faces WHERE run_id IN (SELECT run_id FROM old_runs);
   DELETE FROM model.run_lr_points WHERE run_id IN (SELECT run_id FROM old_runs);
   RETURN NULL;

@@ -56,6 +56,33 @@ END $$;
 COMMENT ON FUNCTION model.zone_c(text, text) IS
   'Zone C (the collar) in plan view: the outer border polygon minus the inner border polygons of an HR model''s border set.';
 
+-- Side of corner (id, x, y) of a triangle relative to the line through border edge u -> v in plan:
+-- 0 when the corner is u or v, 1 / -1 when it lies left / right of the line by more than a margin
+-- far above the float error of the cross product (coordinates relative to u), NULL when too close
+-- to tell. Arithmetic only, so PostgreSQL inlines it.
+CREATE OR REPLACE FUNCTION model._side_of_edge(id integer, x float8, y float8,
+    u integer, ux float8, uy float8, v integer, vx float8, vy float8) RETURNS integer
+LANGUAGE sql IMMUTABLE PARALLEL SAFE AS $$
+  SELECT CASE WHEN id = u OR id = v THEN 0
+              WHEN (vx - ux) * (y - uy) - (vy - uy) * (x - ux)
+                   > 1e-9 * (abs(vx - ux) + abs(vy - uy)) * (abs(x - ux) + abs(y - uy)) THEN 1
+              WHEN (vx - ux) * (y - uy) - (vy - uy) * (x - ux)
+                   < -1e-9 * (abs(vx - ux) + abs(vy - uy)) * (abs(x - ux) + abs(y - uy)) THEN -1 END
+$$;
+
+-- A triangle (non-degenerate in plan) whose corners all lie on one closed side of the line
+-- through u -> v, those on the line being u or v themselves, has its interior strictly on that
+-- side: it cannot cross the segment. The exact test (ST_Relate, GEOS) is left for the rest; at
+-- 1M HR vertices it had run on ~10 candidate faces per outer border edge, 6 s under load.
+CREATE OR REPLACE FUNCTION model._beside_segment(a integer, ax float8, ay float8, b integer, bx float8, by float8,
+    c integer, cx float8, cy float8, u integer, ux float8, uy float8, v integer, vx float8, vy float8) RETURNS boolean
+LANGUAGE sql IMMUTABLE PARALLEL SAFE AS $$
+  SELECT coalesce((model._side_of_edge(a, ax, ay, u, ux, uy, v, vx, vy) >= 0 AND model._side_of_edge(b, bx, by, u, ux, uy, v, vx, vy) >= 0
+                   AND model._side_of_edge(c, cx, cy, u, ux, uy, v, vx, vy) >= 0)
+                  OR (model._side_of_edge(a, ax, ay, u, ux, uy, v, vx, vy) <= 0 AND model._side_of_edge(b, bx, by, u, ux, uy, v, vx, vy) <= 0
+                      AND model._side_of_edge(c, cx, cy, u, ux, uy, v, vx, vy) <= 0), false)
+$$;
+
 -- Refuse HR faces lying across the outer border in plan (CL033), the object's fill (_fill) aside.
 -- The outer border runs along HR mesh edges, so no face of the mesh it was drawn on crosses it;
 -- a face that does belongs to another HR component over it (typically an island of scan debris
@@ -80,7 +107,8 @@ BEGIN
      WHERE be.role = 'outer'
        AND NOT EXISTS (SELECT 1 FROM _fill x WHERE x.face_id = f.face_id)
        AND (f.bx - f.ax) * (f.cy - f.ay) - (f.by - f.ay) * (f.cx - f.ax) <> 0
-       AND ST_Relate(ST_Force2D(f.geom), s.seg, 'T********'))
+       AND CASE WHEN model._beside_segment(f.v1, f.ax, f.ay, f.v2, f.bx, f.by, f.v3, f.cx, f.cy, be.u, pu.x, pu.y, be.v, pv.x, pv.y)
+                THEN false ELSE ST_Relate(ST_Force2D(f.geom), s.seg, 'T********') END)
   SELECT count(*) AS n,
          (SELECT ST_AsText(ST_Centroid(ST_Force2D(c.geom))) FROM crossing c ORDER BY c.face_id LIMIT 1) AS at
     FROM crossing
@@ -122,6 +150,8 @@ DECLARE
   attempt integer := 0;
   inner_polys geometry;
   outer_poly geometry;
+  padded geometry;
+  cell float8;
   flipped record;
   turns record;
 BEGIN
@@ -194,20 +224,25 @@ BEGIN
       SELECT least(e.u, e.v)::int8 * 2654435761 + greatest(e.u, e.v) AS key, k.face_id
         FROM _k k, LATERAL (VALUES (k.v1, k.v2), (k.v2, k.v3), (k.v3, k.v1)) AS e(u, v);
     ANALYZE _kedge;
+    -- one row per face with its neighbours as an array: the fill probes the index once per face
+    -- and reads one heap tuple (a row per neighbour pair read three, the temp table's visibility
+    -- map being unset; the fill was 4.7-10 s of step 1 at 1M that way)
     CREATE TEMP TABLE _adj ON COMMIT DROP AS
       WITH pair AS (
         SELECT min(e.face_id) AS f1, max(e.face_id) AS f2
           FROM _kedge e
          WHERE NOT EXISTS (SELECT 1 FROM _border_edge be WHERE be.key = e.key)
          GROUP BY e.key HAVING count(*) = 2)
-      SELECT f1 AS face_id, f2 AS nbr FROM pair UNION ALL SELECT f2, f1 FROM pair;
-    CREATE INDEX ON _adj (face_id) INCLUDE (nbr);
+      SELECT x.face_id, array_agg(x.nbr) AS nbrs
+        FROM (SELECT f1 AS face_id, f2 AS nbr FROM pair UNION ALL SELECT f2, f1 FROM pair) x
+       GROUP BY x.face_id;
+    CREATE INDEX ON _adj (face_id);
     ANALYZE _adj;
     CREATE TEMP TABLE _fill ON COMMIT DROP AS
     WITH RECURSIVE fill(face_id) AS (
         SELECT face_id FROM _seed WHERE zone = 'A'
       UNION
-        SELECT a.nbr FROM fill JOIN _adj a ON a.face_id = fill.face_id
+        SELECT unnest(a.nbrs) FROM fill JOIN _adj a ON a.face_id = fill.face_id
     )
     SELECT face_id FROM fill;
     CREATE INDEX ON _fill (face_id);
@@ -237,6 +272,8 @@ BEGIN
   -- filter then, and took such an island as collar)
   SELECT model._loop_polygon(r.hr_model_id, b.vertex_ids, hr_srid) INTO outer_poly
     FROM hr_model.borders b WHERE b.model_id = r.hr_model_id AND b.border_set = r.border_set AND b.role = 'outer';
+  padded := ST_Expand(ST_Envelope(outer_poly), 0.1 * greatest(ST_XMax(outer_poly) - ST_XMin(outer_poly), ST_YMax(outer_poly) - ST_YMin(outer_poly)) + 1.0);
+  cell := greatest(ST_XMax(padded) - ST_XMin(padded), ST_YMax(padded) - ST_YMin(padded)) / 64;
   PERFORM model._refuse_faces_over_outer_border(r.hr_model_id);
   DROP TABLE IF EXISTS _not_c;
   EXECUTE format($q$
@@ -248,16 +285,30 @@ BEGIN
        AND NOT EXISTS (SELECT 1 FROM _fill x WHERE x.face_id = f.face_id)
        AND ST_Intersects($1, ST_SetSRID(ST_Point((f.ax + f.bx + f.cx) / 3, (f.ay + f.by + f.cy) / 3), %2$s))
     UNION ALL
-    -- faces outside the outer border, through the geometry index: the plane minus the outer
-    -- polygon in small pieces, so that only the far HR and a band along the border are tested
-    -- (a point-in-polygon test of every face's centroid cost 3.3 s per 2M faces against a
-    -- 4,000-vertex border; the bbox 1e9 m wider than the border holds every model). Only a
-    -- face vertical in plan has its centroid on the border: it counts as outside, far HR.
+    -- faces outside the outer border, through the geometry index: inside the outer border's box
+    -- padded by a tenth, the centroids of the faces in the cells (64 x 64) that meet the band
+    -- between box and border are tested against that band exactly; beyond the padded box every
+    -- face is outside. Only a face vertical in plan has its centroid on the border: it counts as
+    -- outside, far HR. (A point-in-polygon test of every face's centroid cost 3.3 s per 2M faces
+    -- against a 4,000-vertex border; the former pieces of the plane minus the border, from
+    -- ST_Subdivide by vertex count, each spanned the whole model when the border is a simple
+    -- shape, and tested every face: 5-8 s at 2M faces.)
     SELECT f.face_id
-      FROM ST_Subdivide(ST_Difference(ST_Expand(ST_Envelope($2), 1e9), $2), 64) AS p(piece)
-      JOIN hr_model.faces f ON f.model_id = %1$s AND f.geom && p.piece
-     WHERE ST_Intersects(p.piece, ST_SetSRID(ST_Point((f.ax + f.bx + f.cx) / 3, (f.ay + f.by + f.cy) / 3), %2$s))
-  $q$, r.hr_model_id, hr_srid) USING inner_polys, outer_poly;
+      FROM (SELECT g.geom, ST_XMin(g.geom) AS x0, ST_YMin(g.geom) AS y0, ST_XMax(g.geom) AS x1, ST_YMax(g.geom) AS y1
+              FROM ST_SquareGrid($4, $3) g WHERE ST_Intersects(g.geom, $5) OFFSET 0) c
+      JOIN hr_model.faces f ON f.model_id = %1$s AND f.geom && c.geom
+     WHERE (f.ax + f.bx + f.cx) / 3 BETWEEN c.x0 AND c.x1 AND (f.ay + f.by + f.cy) / 3 BETWEEN c.y0 AND c.y1
+       AND ST_Intersects($5, ST_SetSRID(ST_Point((f.ax + f.bx + f.cx) / 3, (f.ay + f.by + f.cy) / 3), %2$s))
+    UNION ALL
+    SELECT f.face_id
+      FROM (VALUES (ST_MakeEnvelope(ST_XMin($3) - 1e9, ST_YMin($3) - 1e9, ST_XMin($3), ST_YMax($3) + 1e9, %2$s)),
+                   (ST_MakeEnvelope(ST_XMax($3), ST_YMin($3) - 1e9, ST_XMax($3) + 1e9, ST_YMax($3) + 1e9, %2$s)),
+                   (ST_MakeEnvelope(ST_XMin($3) - 1e9, ST_YMin($3) - 1e9, ST_XMax($3) + 1e9, ST_YMin($3), %2$s)),
+                   (ST_MakeEnvelope(ST_XMin($3) - 1e9, ST_YMax($3), ST_XMax($3) + 1e9, ST_YMax($3) + 1e9, %2$s))) AS far(box)
+      JOIN hr_model.faces f ON f.model_id = %1$s AND f.geom && far.box
+     WHERE (f.ax + f.bx + f.cx) / 3 < ST_XMin($3) OR (f.ax + f.bx + f.cx) / 3 > ST_XMax($3)
+        OR (f.ay + f.by + f.cy) / 3 < ST_YMin($3) OR (f.ay + f.by + f.cy) / 3 > ST_YMax($3)
+  $q$, r.hr_model_id, hr_srid) USING inner_polys, outer_poly, padded, cell, ST_Difference(padded, outer_poly);
   CREATE INDEX ON _not_c (face_id);
   ANALYZE _not_c;
   PERFORM model._step_progress(0.4);
@@ -296,11 +347,11 @@ BEGIN
             HINT = 'Move the inner border outward so that walls, overhangs and folds lie inside it.';
   END IF;
 
-  -- the selection, once the input passed its checks
-  -- in key order (the fill's order is breadth-first: random primary-key insertions)
-  INSERT INTO model.run_hr_faces (run_id, face_id, zone) SELECT p_run_id, face_id, 'A' FROM _fill ORDER BY face_id;
-  INSERT INTO model.run_hr_faces (run_id, face_id, zone) SELECT p_run_id, face_id, 'C' FROM _collar_faces;
+  -- the selection, once the input passed its checks, into the run's own partition
+  -- (model.run_step_one made it in this transaction and attaches it at its end)
+  EXECUTE format('INSERT INTO model.%I (run_id, face_id, zone) SELECT %s, face_id, ''A'' FROM _fill ORDER BY face_id',
+                 'run_hr_faces_r' || p_run_id, p_run_id);
+  EXECUTE format('INSERT INTO model.%I (run_id, face_id, zone) SELECT %s, face_id, ''C'' FROM _collar_faces',
+                 'run_hr_faces_r' || p_run_id, p_run_id);
   PERFORM model._step_progress(0.65);
-  -- fresh rows: later readers plan well only with statistics (SKIP_LOCKED: see delta_z.sql)
-  ANALYZE (SKIP_LOCKED) model.run_hr_faces;
 END $$;

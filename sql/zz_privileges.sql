@@ -14,7 +14,8 @@ BEGIN
   SELECT n.nspname, c.relname INTO c_schema, c_name FROM pg_class c JOIN pg_namespace n ON n.oid = c.relnamespace WHERE c.oid = part;
   expected := p_name || (CASE WHEN p_schema = 'model' THEN '_r' ELSE '_m' END) || value;
   IF (p_schema, p_name) NOT IN (('hr_model', 'points'), ('hr_model', 'faces'), ('lr_model', 'points'), ('lr_model', 'faces'),
-                                ('model', 'transition_points'), ('model', 'transition_faces'))
+                                ('model', 'transition_points'), ('model', 'transition_faces'),
+                                ('model', 'run_hr_faces'), ('model', 'run_hr_points'))
      OR c_schema IS DISTINCT FROM p_schema
      OR c_name IS DISTINCT FROM expected THEN
     RAISE EXCEPTION 'permission denied to attach % to %', part, parent
@@ -32,7 +33,7 @@ BEGIN
   EXECUTE format('GRANT SELECT ON %s TO collar_reader', part);
 END $$;
 COMMENT ON FUNCTION model.attach_partition(regclass, regclass, bigint) IS
-  'Attach a per-model (hr_model/lr_model points_mN, faces_mN) or per-run (model.transition_*_rN) partition to its parent and make it readable by collar_reader. SECURITY DEFINER: loads and workers do not own the parents.';
+  'Attach a per-model (hr_model/lr_model points_mN, faces_mN) or per-run (model.transition_*_rN, model.run_hr_*_rN) partition to its parent and make it readable by collar_reader. SECURITY DEFINER: loads and workers do not own the parents.';
 
 DO $$
 DECLARE f regprocedure;

@@ -143,3 +143,15 @@ def test_upgrade_moves_stored_selections_into_partitions(scratch_db: Callable[[]
         with pytest.raises(psycopg.errors.CheckViolation):
             conn.execute("INSERT INTO model.run_hr_faces_r11 VALUES (12, 0, 'C')")
         conn.rollback()
+
+
+def test_step_one_in_a_session_that_used_temp_tables(db: psycopg.Connection) -> None:
+    """temp_buffers cannot change once a session touched a temp table: step 1 then keeps the size it has."""
+    load_annulus(db)
+    db.execute("CREATE TEMP TABLE scratch (a int)")
+    db.execute("INSERT INTO scratch VALUES (1)")
+    before = db.execute("SHOW temp_buffers").fetchone()
+    run_id = db.execute("SELECT model.build_transition('case_hr', 'case_lr')").fetchone()[0]
+    counts = db.execute("SELECT model.run_step_one(%s)", (run_id,)).fetchone()[0]
+    assert counts["hr_collar_faces"] > 0
+    assert db.execute("SHOW temp_buffers").fetchone() == before

@@ -168,30 +168,6 @@ BEGIN
   CREATE INDEX ON _border_edge (key);
   ANALYZE _border_edge;
 
-  -- seeds, found through the faces' geometry index (one probe per border edge): for each
-  -- directed border edge u->v the face u,v,w with w to its left is on the loop's inside
-  -- (loops run counter-clockwise); on an inner border a face with w straight above the edge
-  -- (the foot of a vertical wall) is the object's too. A: inside an inner border; C: outside
-  -- an inner border or inside the outer one; O: outside the outer border.
-  DROP TABLE IF EXISTS _seed;
-  EXECUTE format($q$
-  CREATE TEMP TABLE _seed ON COMMIT DROP AS
-    SELECT DISTINCT CASE WHEN be.role = 'inner' AND t.turn >= 0 THEN 'A'
-                         WHEN be.role = 'outer' AND t.turn < 0 THEN 'O' ELSE 'C' END AS zone, t.face_id
-      FROM _border_edge be
-      JOIN hr_model.points pu ON pu.model_id = %1$s AND pu.vertex_id = be.u
-      JOIN hr_model.points pv ON pv.model_id = %1$s AND pv.vertex_id = be.v
-      CROSS JOIN LATERAL (
-        SELECT f.face_id, (pv.x - pu.x) * (w.y - pu.y) - (pv.y - pu.y) * (w.x - pu.x) AS turn
-          FROM hr_model.faces f
-          CROSS JOIN LATERAL (SELECT CASE WHEN f.v1 NOT IN (be.u, be.v) THEN f.ax
-                                          WHEN f.v2 NOT IN (be.u, be.v) THEN f.bx ELSE f.cx END AS x,
-                                     CASE WHEN f.v1 NOT IN (be.u, be.v) THEN f.ay
-                                          WHEN f.v2 NOT IN (be.u, be.v) THEN f.by ELSE f.cy END AS y) w
-         WHERE f.model_id = %1$s AND f.geom && ST_MakeLine(pu.geom, pv.geom)
-           AND be.u IN (f.v1, f.v2, f.v3) AND be.v IN (f.v1, f.v2, f.v3)) t
-     WHERE t.turn <> 0 OR be.role = 'inner'
-  $q$, r.hr_model_id);
   PERFORM model._step_progress(0.05);
 
   -- the window: the inner borders' plan box plus a margin
@@ -224,6 +200,32 @@ BEGIN
       SELECT least(e.u, e.v)::int8 * 2654435761 + greatest(e.u, e.v) AS key, k.face_id
         FROM _k k, LATERAL (VALUES (k.v1, k.v2), (k.v2, k.v3), (k.v3, k.v1)) AS e(u, v);
     ANALYZE _kedge;
+    -- seeds: for each directed border edge u->v the face u,v,w with w to its left is on the
+    -- loop's inside (loops run counter-clockwise); on an inner border a face with w straight
+    -- above the edge (the foot of a vertical wall) is the object's too. A: inside an inner
+    -- border; C: outside an inner border or inside the outer one; O: outside the outer border.
+    -- The faces holding a border edge are found by its key among the window's edges: every
+    -- face on an inner border lies in the window, and the seeds on the outer border serve only
+    -- to tell whether the fill, which never leaves the window, reached one. (One GiST probe per
+    -- border edge had read ~120 candidate faces each where walls stand on the border: 1.6-3.7 s
+    -- at 1M HR vertices.)
+    DROP TABLE IF EXISTS _seed;
+    EXECUTE format($q$
+    CREATE TEMP TABLE _seed ON COMMIT DROP AS
+      SELECT DISTINCT CASE WHEN be.role = 'inner' AND t.turn >= 0 THEN 'A'
+                           WHEN be.role = 'outer' AND t.turn < 0 THEN 'O' ELSE 'C' END AS zone, f.face_id
+        FROM _border_edge be
+        JOIN _kedge e ON e.key = be.key
+        JOIN hr_model.faces f ON f.model_id = %1$s AND f.face_id = e.face_id
+        JOIN hr_model.points pu ON pu.model_id = %1$s AND pu.vertex_id = be.u
+        JOIN hr_model.points pv ON pv.model_id = %1$s AND pv.vertex_id = be.v
+        CROSS JOIN LATERAL (SELECT CASE WHEN f.v1 NOT IN (be.u, be.v) THEN f.ax
+                                        WHEN f.v2 NOT IN (be.u, be.v) THEN f.bx ELSE f.cx END AS x,
+                                   CASE WHEN f.v1 NOT IN (be.u, be.v) THEN f.ay
+                                        WHEN f.v2 NOT IN (be.u, be.v) THEN f.by ELSE f.cy END AS y) w
+        CROSS JOIN LATERAL (SELECT (pv.x - pu.x) * (w.y - pu.y) - (pv.y - pu.y) * (w.x - pu.x) AS turn) t
+       WHERE t.turn <> 0 OR be.role = 'inner'
+    $q$, r.hr_model_id);
     -- one row per face with its neighbours as an array: the fill probes the index once per face
     -- and reads one heap tuple (a row per neighbour pair read three, the temp table's visibility
     -- map being unset; the fill was 4.7-10 s of step 1 at 1M that way)

@@ -84,6 +84,7 @@ BEGIN
                              'sigma_h', sigma_h, 'density_floor', density_floor),
           'queued', apply, lr_ver)
   RETURNING run_id INTO new_run;
+  PERFORM model._prepare_run_selection(new_run);
   UPDATE model.runs SET timings = jsonb_build_object('queue_s', extract(epoch FROM clock_timestamp() - t0))
    WHERE run_id = new_run;
   PERFORM pg_notify('collar_runs', new_run::text);
@@ -91,6 +92,7 @@ BEGIN
 END $$;
 
 DROP FUNCTION IF EXISTS model.build_transition(text, text, text, text, text, float8, float8, boolean);
+DROP FUNCTION IF EXISTS model._new_run_partition(text, bigint);
 COMMENT ON FUNCTION model.build_transition(text, text, text, text, text, float8, float8, boolean, boolean) IS
 $$Build the transition surface between an HR model and an LR model (Agugiaro & Kolbe 2012).
 Validates the parameters and borders, queues the run for a collar worker and returns its run_id;
@@ -115,16 +117,33 @@ BEGIN
   RAISE NOTICE 'collar step 1: %', round(frac::numeric, 3);
 END $$;
 
--- A fresh, empty, unattached partition model.<parent>_r<run_id> for step 1 to fill (a requeued run's
--- old one is dropped first). Created in step 1's transaction, so under wal_level = minimal its
--- rows are not WAL-logged but the file synced once at commit (migrations/0021); its CHECK on
--- run_id lets the ATTACH at the end of step 1 skip scanning it.
-CREATE OR REPLACE FUNCTION model._new_run_partition(parent text, p_run_id bigint) RETURNS void
+-- The run's own partitions of model.run_hr_faces / run_hr_points (migrations/0021), empty.
+-- Made and attached when the run is queued (model.build_transition): ATTACH holds SHARE UPDATE
+-- EXCLUSIVE on the parent until its transaction ends, so attaching in step 1 let a worker stalled
+-- before its commit block every other worker's step 1 (tests/db/test_faults.py). Step 1 then only
+-- empties its own partitions with TRUNCATE (a lock on them, none on the parent): the table's new
+-- file is, under wal_level = minimal, filled without WAL and synced once at commit. Each partition
+-- has a CHECK on run_id, so ATTACH does not scan it. Returns whether it attached anything.
+CREATE OR REPLACE FUNCTION model._prepare_run_selection(p_run_id bigint) RETURNS boolean
 LANGUAGE plpgsql SET client_min_messages = warning AS $$
+DECLARE
+  parent text;
+  made boolean := false;
 BEGIN
-  EXECUTE format('DROP TABLE IF EXISTS model.%I', parent || '_r' || p_run_id);
-  EXECUTE format('CREATE TABLE model.%I (LIKE model.%I INCLUDING DEFAULTS INCLUDING CONSTRAINTS, CHECK (run_id = %s))',
-                 parent || '_r' || p_run_id, parent, p_run_id);
+  FOREACH parent IN ARRAY ARRAY['run_hr_faces', 'run_hr_points'] LOOP
+    IF to_regclass(format('model.%I', parent || '_r' || p_run_id)) IS NOT NULL
+       AND NOT EXISTS (SELECT 1 FROM pg_inherits i WHERE i.inhrelid = to_regclass(format('model.%I', parent || '_r' || p_run_id))) THEN
+      EXECUTE format('DROP TABLE model.%I', parent || '_r' || p_run_id);  -- left unattached by an older step 1
+    END IF;
+    IF to_regclass(format('model.%I', parent || '_r' || p_run_id)) IS NULL THEN
+      EXECUTE format('CREATE TABLE model.%I (LIKE model.%I INCLUDING DEFAULTS INCLUDING CONSTRAINTS, CHECK (run_id = %s))',
+                     parent || '_r' || p_run_id, parent, p_run_id);
+      PERFORM model.attach_partition(format('model.%I', parent)::regclass,
+                                     format('model.%I', parent || '_r' || p_run_id)::regclass, p_run_id);
+      made := true;
+    END IF;
+  END LOOP;
+  RETURN made;
 END $$;
 
 -- Step 1 of a run, under the worker's claim: zone C, the faces of each zone, the LR faces to
@@ -157,10 +176,11 @@ BEGIN
   PERFORM model._check_collar_problems(
       r.hr_model_id, model.zone_c((SELECT m.name FROM hr_model.models m WHERE m.model_id = r.hr_model_id), r.border_set),
       r.border_set);
-  -- the HR selections are per-run partitions created here and attached at the end (a requeued
-  -- run's are dropped first); the LR selections (hundreds of rows) stay rows of shared tables
-  PERFORM model._new_run_partition('run_hr_faces', r.run_id);
-  PERFORM model._new_run_partition('run_hr_points', r.run_id);
+  -- the HR selections are the run's own partitions, attached when it was queued (a run queued
+  -- before migration 0021 gets them here), emptied here; the LR selections (hundreds of rows)
+  -- stay rows of shared tables
+  PERFORM model._prepare_run_selection(r.run_id);
+  EXECUTE format('TRUNCATE model.%I, model.%I', 'run_hr_faces_r' || r.run_id, 'run_hr_points_r' || r.run_id);
   DELETE FROM model.run_lr_faces s WHERE s.run_id = r.run_id;
   DELETE FROM model.run_lr_points s WHERE s.run_id = r.run_id;
 
@@ -186,10 +206,6 @@ BEGIN
   t1 := clock_timestamp();
   PERFORM model._project_heights(r.run_id, r.lr_version);
   PERFORM model._check_object_overlap(r.run_id);
-  -- last, so that a second worker's step 1, whose ATTACH waits for this transaction's (ATTACH
-  -- takes SHARE UPDATE EXCLUSIVE on the parent until commit), waits only for the commit
-  PERFORM model.attach_partition('model.run_hr_faces', format('model.%I', 'run_hr_faces_r' || r.run_id)::regclass, r.run_id);
-  PERFORM model.attach_partition('model.run_hr_points', format('model.%I', 'run_hr_points_r' || r.run_id)::regclass, r.run_id);
   PERFORM model._step_progress(1.0);
 
   -- the counts of the big selections from the step's own temp tables (the same rows: counting

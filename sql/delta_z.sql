@@ -179,9 +179,6 @@ BEGIN
             DETAIL = format('The LR model does not cover the collar; first uncovered vertex at %s.', missing.at),
             HINT = 'Load an LR model that covers the whole outer border, or draw the outer border inside the LR coverage.';
   END IF;
-  -- the key, built once over the rows (inserted in its order) rather than maintained per row;
-  -- the worker reads the vertices in this order (migrations/0021)
-  EXECUTE format('ALTER TABLE model.%I ADD PRIMARY KEY (run_id, vertex_id)', part);
   PERFORM model._step_progress(0.9);
 
   -- LR vertices inside zone C get z_high from the HR collar above them: candidates from the HR

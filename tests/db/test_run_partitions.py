@@ -1,10 +1,11 @@
 """The HR step-1 selections as per-run partitions (migrations/0021, issue 7).
 
-Step 1 creates ``model.run_hr_faces_r<id>`` / ``model.run_hr_points_r<id>`` in its transaction,
-fills them and attaches them at its end; readers keep querying the parents. Checked here: the
-partitions are attached and readable through the parents, a requeued step 1 replaces them, a
-failed one leaves none, deleting a run drops them, two step 1s in parallel both land, and a
-database with runs stored before the migration keeps their rows.
+Queueing a run makes and attaches its empty ``model.run_hr_faces_r<id>`` /
+``model.run_hr_points_r<id>``; step 1 truncates and fills them in its transaction; readers keep
+querying the parents. Checked here: the partitions are attached and readable through the
+parents, a requeued step 1 replaces their rows, a failed one leaves them empty, deleting a run
+drops them, two step 1s in parallel both land, and a database with runs stored before the
+migration keeps their rows.
 """
 
 from __future__ import annotations
@@ -44,6 +45,10 @@ def partitions(db: psycopg.Connection, run_id: int) -> dict[str, str | None]:
 def test_step_one_attaches_its_partitions_and_delete_drops_them(db: psycopg.Connection) -> None:
     load_annulus(db)
     run_id = db.execute("SELECT model.build_transition('case_hr', 'case_lr')").fetchone()[0]
+    db.commit()
+    # queueing made them, empty and attached (step 1 attaches nothing: see test_faults)
+    assert partitions(db, run_id) == {"run_hr_faces": "model.run_hr_faces", "run_hr_points": "model.run_hr_points"}
+    assert db.execute("SELECT count(*) FROM model.run_hr_faces_r%s" % run_id).fetchone() == (0,)
     counts = db.execute("SELECT model.run_step_one(%s)", (run_id,)).fetchone()[0]
     db.commit()
     assert partitions(db, run_id) == {"run_hr_faces": "model.run_hr_faces", "run_hr_points": "model.run_hr_points"}
@@ -67,7 +72,7 @@ def test_step_one_attaches_its_partitions_and_delete_drops_them(db: psycopg.Conn
     assert partitions(db, run_id) == {}
 
 
-def test_a_failed_step_one_leaves_no_partition(db: psycopg.Connection) -> None:
+def test_a_failed_step_one_leaves_no_rows(db: psycopg.Connection) -> None:
     load_annulus(db)
     run_id = db.execute("SELECT model.build_transition('case_hr', 'case_lr')").fetchone()[0]
     db.commit()
@@ -77,11 +82,11 @@ def test_a_failed_step_one_leaves_no_partition(db: psycopg.Connection) -> None:
         db.execute("SELECT model.run_step_one(%s)", (run_id,))
     db.rollback()
     assert err.value.sqlstate is not None and err.value.sqlstate.startswith("CL")
-    assert partitions(db, run_id) == {}
+    assert db.execute("SELECT count(*) FROM model.run_hr_faces WHERE run_id = %s", (run_id,)).fetchone() == (0,)
 
 
 def test_two_step_ones_in_parallel_both_attach(db: psycopg.Connection, dsn: str) -> None:
-    """Two workers' step 1 at once: the second ATTACH waits for the first commit, neither fails."""
+    """Two step 1s at once, each holding its transaction open a while: neither waits for the other."""
     load_annulus(db)
     ids = [db.execute("SELECT model.build_transition('case_hr', 'case_lr')").fetchone()[0] for _ in range(2)]
     db.commit()
@@ -137,11 +142,9 @@ def test_upgrade_moves_stored_selections_into_partitions(scratch_db: Callable[[]
             assert conn.execute("SELECT relkind FROM pg_class WHERE oid = %s::regclass", (f"model.{t}",)).fetchone() == ("p",)
         assert partitions(conn, 7) == {"run_hr_faces": "model.run_hr_faces", "run_hr_points": "model.run_hr_points"}
         assert conn.execute("SELECT count(*) FROM model.run_hr_faces_r9").fetchone() == (3,)
-        # the upgraded tables take new rows for a run the way step 1 writes them: a partition
-        conn.execute("SELECT model._new_run_partition('run_hr_faces', 11)")
-        conn.execute("INSERT INTO model.run_hr_faces_r11 VALUES (11, 0, 'C')")
+        # rows go only into a run's partition (made when the run is queued)
         with pytest.raises(psycopg.errors.CheckViolation):
-            conn.execute("INSERT INTO model.run_hr_faces_r11 VALUES (12, 0, 'C')")
+            conn.execute("INSERT INTO model.run_hr_faces VALUES (11, 0, 'C')")
         conn.rollback()
 
 

@@ -42,6 +42,8 @@ BEGIN
       EXECUTE format('INSERT INTO model.%I SELECT * FROM model.%I WHERE run_id = %s ORDER BY 2',
                      t || '_r' || id, t || '_unpartitioned', id);
       EXECUTE format('ALTER TABLE model.%I ATTACH PARTITION model.%I FOR VALUES IN (%s)', t, t || '_r' || id, id);
+      EXECUTE format('COMMENT ON TABLE model.%I IS %L', t || '_r' || id,
+                     format('collar: storage of model.%s for run %s (step 1); query model.%s instead', t, id, t));
     END LOOP;
     EXECUTE format('DROP TABLE model.%I', t || '_unpartitioned');
   END LOOP;

@@ -140,6 +140,8 @@ BEGIN
                      parent || '_r' || p_run_id, parent, p_run_id);
       PERFORM model.attach_partition(format('model.%I', parent)::regclass,
                                      format('model.%I', parent || '_r' || p_run_id)::regclass, p_run_id);
+      EXECUTE format('COMMENT ON TABLE model.%I IS %L', parent || '_r' || p_run_id,
+                     format('collar: storage of model.%s for run %s (step 1); query model.%s instead', parent, p_run_id, parent));
       made := true;
     END IF;
   END LOOP;

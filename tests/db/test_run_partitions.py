@@ -142,6 +142,7 @@ def test_upgrade_moves_stored_selections_into_partitions(scratch_db: Callable[[]
             assert conn.execute("SELECT relkind FROM pg_class WHERE oid = %s::regclass", (f"model.{t}",)).fetchone() == ("p",)
         assert partitions(conn, 7) == {"run_hr_faces": "model.run_hr_faces", "run_hr_points": "model.run_hr_points"}
         assert conn.execute("SELECT count(*) FROM model.run_hr_faces_r9").fetchone() == (3,)
+        assert conn.execute("SELECT obj_description('model.run_hr_points_r9'::regclass, 'pg_class')").fetchone()[0]
         # rows go only into a run's partition (made when the run is queued)
         with pytest.raises(psycopg.errors.CheckViolation):
             conn.execute("INSERT INTO model.run_hr_faces VALUES (11, 0, 'C')")

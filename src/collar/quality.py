@@ -75,6 +75,7 @@ __all__ = [
     "check_follows_lr",
     "check_density",
     "run_checks",
+    "surface_checks",
     "collar_locator",
     "faces_near",
     "compile_kernels",
@@ -1031,6 +1032,7 @@ def run_checks(
     slope_limit_deg: float = 5.0,
     overlap: bool = True,
     progress: Callable[[float], None] | None = None,
+    surface: list[dict[str, Any]] | None = None,
 ) -> list[dict[str, Any]]:
     """Run every check of docs/design.md §5 and return the list of result dicts (for ``report.json``).
 
@@ -1048,8 +1050,7 @@ def run_checks(
     outer_border_xy : (k, 2) float64, optional
         The outer border polygon; without it ``transition_on_lr`` is reported as not run.
     d_n : (N,) float64, optional
-        Normalised distance per transition vertex; without it the blend and density checks are
-        reported as not run.
+        Normalised distance per transition vertex; without it the blend and density checks are not run.
     unsimplified : ((N0, 3), (F0, 3)), optional
         The transition before simplification, for ``transition_on_lr`` (default: the given one).
     simplify_stats, eps_max
@@ -1065,14 +1066,14 @@ def run_checks(
         Run the plan overlap check (cheap now; kept for callers that turn it off).
     progress : callable, optional
         Gets the fraction of the checks done (by their share of the cost) after each group.
+    surface : list of dict, optional
+        :func:`surface_checks` of this transition, if the caller ran them (the worker does, beside its reads).
 
-    Cost (bench ``perobject``, checks of ``collar run`` including the assembly of the model
-    around the collar): 4.2 s at 873 k HR collar vertices (1.75·10⁶ transition faces) at load
-    average 2–5 on 2 cores, 9.0 s at load 5 (75.8 s before the compiled kernels); 1.6–2.1 s at
-    88 k. The edge
-    table of the integrated mesh is built once for the manifold, orientation and seam checks,
-    that of the transition once for the overlap and Euler checks; the HR collar locator lists
-    only the faces near the vertices it is asked about (d_n ≥ 1 − band or 0 < d_n ≤ band).
+    Cost (bench ``perobject``, with the assembly around the collar): 4.2 s at 873 k HR collar
+    vertices (1.75·10⁶ faces) at load 2–5 on 2 cores, 9.9–16.7 s at load 7; 1.6–2.1 s at 88 k.
+    One edge table of the integrated mesh serves the manifold, orientation and seam checks, one of
+    the transition the overlap and Euler checks; the HR collar locator lists only the faces near
+    the vertices it is asked about (d_n ≥ 1 − band or 0 < d_n ≤ band).
     """
     txyz = np.asarray(transition_xyz, dtype=np.float64)
     tf = np.asarray(transition_faces, dtype=np.int64)
@@ -1081,13 +1082,26 @@ def run_checks(
     say(0.35)
     out.append(_outside_check(txyz, tf, lr, outer_border_xy, unsimplified, tol))
     say(0.45)
-    out += _height_field_checks(txyz, tf, n_inner_borders, tol, overlap=overlap)
-    out += [check_eps_bound(simplify_stats, eps_max), check_slivers(txyz, tf, tol, origin=origin, on_border=on_border)]
+    out += surface if surface is not None else surface_checks(txyz, tf, n_inner_borders=n_inner_borders, tol=tol,
+        simplify_stats=simplify_stats, eps_max=eps_max, origin=origin, on_border=on_border, overlap=overlap)
     say(0.7)
     out += _blend_checks(txyz, tf, d_n, hr, hr_object_face, lr, tol=tol, band=band, rel_limit=rel_limit,
                          slope_limit_deg=slope_limit_deg, simplified=bool(simplify_stats))
     say(1.0)
     return out
+
+
+def surface_checks(transition_xyz: np.ndarray, transition_faces: np.ndarray, *, n_inner_borders: int,
+                   simplify_stats: dict[str, Any] | None = None, eps_max: float | None = None,
+                   origin: np.ndarray | None = None, on_border: np.ndarray | None = None, tol: Tolerance = DEFAULT,
+                   overlap: bool = True) -> list[dict[str, Any]]:
+    """The checks that need the transition surface alone, no input model: counter-clockwise, no
+    overlap, Euler characteristic, ε bound, slivers (in :func:`run_checks`' order). Parameters as
+    :func:`run_checks`; pass the result to it as ``surface``."""
+    txyz = np.asarray(transition_xyz, dtype=np.float64)
+    tf = np.asarray(transition_faces, dtype=np.int64)
+    out = _height_field_checks(txyz, tf, n_inner_borders, tol, overlap=overlap)
+    return out + [check_eps_bound(simplify_stats, eps_max), check_slivers(txyz, tf, tol, origin=origin, on_border=on_border)]
 
 
 def _integrated_checks(integrated: TriMesh, lr: TriMesh, lr_keep_face: np.ndarray, hr: TriMesh,

@@ -40,7 +40,7 @@ from collar.db.meshes import export_mesh_by_id
 from collar.errors import CollarError, TriangulationError
 from collar.integrate import Integration, MeshArrays, MeshLike, plan_integration
 from collar.mesh import ORIGIN_LR, TriMesh
-from collar.quality import failed_invariants, run_checks, warnings_of
+from collar.quality import failed_invariants, run_checks, surface_checks, warnings_of
 from collar.transition import TransitionParams, TransitionResult, build_transition_surface
 from collar.triangulate import CollarInput
 
@@ -83,6 +83,10 @@ class _Beat:
     progress: float = 0.0
     cancelled: threading.Event = field(default_factory=threading.Event)
     stop: threading.Event = field(default_factory=threading.Event)
+    #: stops the statement the run's own connection is executing (a cancel request, as Ctrl-C in
+    #: psql): step 1 is one SQL statement of tens of seconds at 1 M collar vertices, so a cancel
+    #: is acted on inside it, not after it returns
+    interrupt: Callable[[], None] | None = None
 
 
 # overall progress: each step owns a slice of 0..1
@@ -110,14 +114,27 @@ def _heartbeat(dsn: str, run_id: int, worker: str, beat: _Beat) -> None:
             continue
         if not still_ours:
             beat.cancelled.set()  # cancelled, requeued to another worker, or deleted
+            _interrupt(beat)
             break
     if conn is not None:
         conn.close()
 
 
+def _interrupt(beat: _Beat) -> None:
+    """Stop the run's statement, if one is running (an idle connection ignores the request). What
+    it was doing rolls back: step 1 is one transaction, the reads before and after it read only,
+    and the write-back starts after the heartbeats have stopped."""
+    if beat.interrupt is None:
+        return
+    try:
+        beat.interrupt()
+    except psycopg.Error as exc:  # the cancel is a courtesy: the next progress report stops the run anyway
+        log.warning("could not stop the statement of a cancelled run (%s)", str(exc).strip())
+
+
 def _report_quietly(report: Callable[[str, float], None], step: str, frac: float) -> None:
-    """Progress from inside a database call (step 1's notices): a cancel cannot be raised there,
-    it is acted on at the next report after the call returns."""
+    """Progress from inside a database call (step 1's notices): a cancel cannot be raised there
+    (psycopg's notice dispatch); the heartbeat stops the statement instead (:func:`_interrupt`)."""
     with contextlib.suppress(RunCancelled):
         report(step, frac)
 
@@ -149,6 +166,7 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
     except CollarError as exc:
         beat.stop.set()
         raise ConnectionLost(run.run_id, exc) from exc
+    beat.interrupt = getattr(conn, "cancel_safe", conn.cancel)  # cancel_safe: psycopg >= 3.2
     try:
         report("select", 0.0)
         if run.border_set == AUTO_SET:  # border_set => 'auto': detected here unless done ahead
@@ -185,11 +203,17 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
         log.info("run %s cancelled", run.run_id)
         return False
     except psycopg.Error as exc:
+        if beat.cancelled.is_set() and not (conn.broken or conn.closed):
+            log.info("run %s cancelled (its statement was stopped)", run.run_id)
+            return False
         if conn.broken or conn.closed:  # not the run's fault: the worker reconnects and gives it back
             raise ConnectionLost(run.run_id, exc) from exc
         _fail(conn, run, worker, beat, exc)
         return False
     except Exception as exc:  # the run row must say why, whatever broke
+        if beat.cancelled.is_set():  # e.g. step 1's statement stopped (translated to a CollarError)
+            log.info("run %s cancelled (its statement was stopped: %s)", run.run_id, exc)
+            return False
         _fail(conn, run, worker, beat, exc)
         return False
     finally:
@@ -348,25 +372,44 @@ def _kill_group(proc: BaseProcess) -> None:
 def check_result(conn: psycopg.Connection, run: q.Run, result: TransitionResult, data: q.StepOneData, *,
                  hr_mesh: TriMesh | None = None, progress: Callable[[float], None] | None = None) -> list[dict]:
     """The checks of docs/design.md §5 on the integrated model around the collar (``progress``:
-    fraction done; the assembly around the collar is the first fifth)."""
+    fraction done).
+
+    The model around the collar is read and assembled in a side thread (on ``conn``, which this
+    thread leaves alone meanwhile) while the checks that need the transition alone run here:
+    the reads (face ids of the zones, the LR faces near the collar; ~1.5 s of the database's
+    time at 1 M collar vertices, 3.4 s at load 7) then cost no wall time of their own. The
+    checks are the same ones, on the same arrays, in the same order."""
+    from concurrent.futures import ThreadPoolExecutor
+
     say = progress or (lambda f: None)
-    integrated, lr, lr_keep, hr, hr_object = assemble_integrated(conn, run, result.vertices, result.faces, lr_scope="local",
-                                                                 hr_mesh=hr_mesh)
-    say(0.2)
     mesh = result.mesh
+    kept = result.kept if result.kept is not None else np.ones(mesh.n_vertices, bool)
+    eps_max = result.epsilon.get("value")
+    eps = float(eps_max) if isinstance(eps_max, (int, float)) else None
+    txyz = np.column_stack([result.vertices["x"], result.vertices["y"], result.vertices["z"]])
+    stats = dict(result.simplify_stats) or None
+    origin, on_border = result.vertices["origin"], (mesh.on_outer_border | mesh.on_inner_border)[kept]
+    with ThreadPoolExecutor(1, thread_name_prefix="check-read") as pool:
+        around = pool.submit(assemble_integrated, conn, run, result.vertices, result.faces, lr_scope="local",
+                             hr_mesh=hr_mesh)
+        try:
+            surface = surface_checks(txyz, result.faces, n_inner_borders=len(data.inner_loops), simplify_stats=stats,
+                                     eps_max=eps, origin=origin, on_border=on_border)
+            say(0.3)
+        except BaseException:
+            around.cancel()
+            raise
+        integrated, lr, lr_keep, hr, hr_object = around.result()
+    say(0.4)
     # the outer border as step 2 realised it: the user's border with the crossings and the LR
     # vertices on it (a face under a crossing rounded 1e-10 off the border line is on its side)
     outer_xy = mesh.xyz[mesh.outer_chain, :2]
-    kept = result.kept if result.kept is not None else np.ones(mesh.n_vertices, bool)
-    eps_max = result.epsilon.get("value")
     return run_checks(
         integrated, lr=lr, lr_keep_face=lr_keep, hr=hr, hr_object_face=hr_object,
-        transition_xyz=np.column_stack([result.vertices["x"], result.vertices["y"], result.vertices["z"]]),
-        transition_faces=result.faces, n_inner_borders=len(data.inner_loops), outer_border_xy=outer_xy,
-        d_n=result.vertices["d_n"], unsimplified=result.unsimplified,
-        simplify_stats=dict(result.simplify_stats) or None, eps_max=float(eps_max) if isinstance(eps_max, (int, float)) else None,
-        origin=result.vertices["origin"], on_border=(mesh.on_outer_border | mesh.on_inner_border)[kept],
-        progress=lambda f: say(0.2 + 0.8 * f),
+        transition_xyz=txyz, transition_faces=result.faces, n_inner_borders=len(data.inner_loops),
+        outer_border_xy=outer_xy, d_n=result.vertices["d_n"], unsimplified=result.unsimplified,
+        simplify_stats=stats, eps_max=eps, origin=origin, on_border=on_border, surface=surface,
+        progress=lambda f: say(0.4 + 0.6 * f),
     )
 
 

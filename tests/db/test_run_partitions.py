@@ -48,7 +48,7 @@ def test_step_one_attaches_its_partitions_and_delete_drops_them(db: psycopg.Conn
     db.commit()
     # queueing made them, empty and attached (step 1 attaches nothing: see test_faults)
     assert partitions(db, run_id) == {"run_hr_faces": "model.run_hr_faces", "run_hr_points": "model.run_hr_points"}
-    assert db.execute("SELECT count(*) FROM model.run_hr_faces_r%s" % run_id).fetchone() == (0,)
+    assert db.execute(f"SELECT count(*) FROM model.run_hr_faces_r{run_id}").fetchone() == (0,)
     counts = db.execute("SELECT model.run_step_one(%s)", (run_id,)).fetchone()[0]
     db.commit()
     assert partitions(db, run_id) == {"run_hr_faces": "model.run_hr_faces", "run_hr_points": "model.run_hr_points"}

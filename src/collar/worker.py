@@ -156,7 +156,8 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
                                 lr_version=run.lr_version)
         # step 1 in the database, under this worker's claim; its fractions relayed from its notices
         run = q.step_one(conn, run, progress=lambda f: _report_quietly(report, "select", f))
-        data, result = _steps_two_to_four(conn, run, report, curve_png)
+        data, result = _steps_two_to_four(conn, run, report, curve_png,
+                                          hr_xyz=hr_mesh.vertices if hr_mesh is not None else None)
         report("check", 0.0)
         t = time.perf_counter()
         checks = check_result(conn, run, result, data, hr_mesh=hr_mesh, progress=lambda f: report("check", f))
@@ -197,12 +198,14 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
         conn.close()
 
 
-def _steps_two_to_four(conn: psycopg.Connection, run: q.Run, report: Progress,
-                       curve_png: Path | None) -> tuple[q.StepOneData, TransitionResult]:
-    """Fetch what step 1 left, run steps 2–4 in the isolated child; ``fetch_s`` among the timings."""
+def _steps_two_to_four(conn: psycopg.Connection, run: q.Run, report: Progress, curve_png: Path | None, *,
+                       hr_xyz: np.ndarray | None = None) -> tuple[q.StepOneData, TransitionResult]:
+    """Fetch what step 1 left, run steps 2–4 in the isolated child; ``fetch_s`` among the timings.
+    ``hr_xyz``: the HR model's vertices when the caller holds them (see :func:`collar.db.runs.fetch_step_one`)."""
     t0 = time.perf_counter()
     report("fetch", 0.0)
-    data = q.fetch_step_one(conn, run, progress=lambda f: report("fetch", f))
+    kw = {} if hr_xyz is None else {"hr_xyz": hr_xyz}  # (test stand-ins of fetch_step_one take no hr_xyz)
+    data = q.fetch_step_one(conn, run, progress=lambda f: report("fetch", f), **kw)
     inp = CollarInput(hr_xyz=data.hr_xyz, hr_id=data.hr_vertex_id, hr_z_low=data.hr_z_low,
                       lr_xyz=data.lr_xyz, lr_id=data.lr_vertex_id, lr_z_high=data.lr_z_high,
                       lr_faces=data.lr_faces, inner_loops=data.inner_loops, outer_loop=data.outer_loop)

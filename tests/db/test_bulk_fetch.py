@@ -24,13 +24,16 @@ def _expected() -> np.ndarray:
     return g
 
 
-@pytest.mark.parametrize("path", ["packed", "streamed"])
+@pytest.mark.parametrize("path", ["packed", "streamed", "streamed after a low estimate"])
 def test_rows_come_in_the_query_order_with_their_types(db: psycopg.Connection, monkeypatch: pytest.MonkeyPatch,
                                                        path: str) -> None:
-    if path == "streamed":
+    query = QUERY
+    if path != "packed":
         monkeypatch.setattr(bulk, "PACKED_MAX_ROWS", 100)
         monkeypatch.setattr(bulk, "PARSE_BATCH_BYTES", 1000)  # many batches, rows split across blocks
-    got = copy_out(db, QUERY, COLS)
+    if path == "streamed after a low estimate":  # the planner expects ~5 rows: packed, then found too many
+        query = QUERY.replace("generate_series(1, 5000) g", "generate_series(1, 5000) g WHERE g % 7 = (g + 7) % 7")
+    got = copy_out(db, query, COLS)
     g = _expected()
     assert got.dtype.names == ("id", "big", "small", "x", "f")
     assert np.array_equal(got["id"], g)
@@ -38,6 +41,30 @@ def test_rows_come_in_the_query_order_with_their_types(db: psycopg.Connection, m
     assert np.array_equal(got["small"], (g % 30000).astype(np.int16))
     assert np.array_equal(got["x"], g * 0.5 + 5e6)  # float8 bit for bit
     assert np.array_equal(got["f"], (g / 7.0).astype(np.float32))
+
+
+def test_a_result_expected_over_the_packed_limit_is_counted_not_packed(db: psycopg.Connection,
+                                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    """When the planner expects more rows than the packed path takes, they are counted first and
+    streamed: the packing aggregate never runs (it built up to 32 M rows only to drop them)."""
+    monkeypatch.setattr(bulk, "PACKED_MAX_ROWS", 100)
+
+    def never(*a: object, **k: object) -> list:
+        raise AssertionError("the packed aggregate ran for a result known to exceed PACKED_MAX_ROWS")
+
+    monkeypatch.setattr(bulk, "_fetch_packed", never)
+    got = copy_out(db, QUERY, COLS)  # generate_series: estimated 1000 rows, 5000 counted
+    assert np.array_equal(got["id"], _expected())
+
+
+def test_a_small_result_expected_small_is_not_counted(db: psycopg.Connection, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The count is paid only where the estimate is large: a fetch stays one query plus an EXPLAIN."""
+    def never(*a: object, **k: object) -> int:
+        raise AssertionError("counted a result the planner expects to be small")
+
+    monkeypatch.setattr(bulk, "_count_capped", never)
+    got = copy_out(db, QUERY, COLS)
+    assert np.array_equal(got["id"], _expected())
 
 
 def test_order_restored_from_a_key_column(db: psycopg.Connection) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -85,7 +86,9 @@ def copy_out(conn: psycopg.Connection, query: sql.Composable | str, cols: list[t
     grouped rows in chunks by their ordinal, which made the server sort them again (on disk past
     ``work_mem``): fetch grew 11.1x from 100 k to 1 M collar vertices against COPY's 5.7x.
     Results over :data:`PACKED_MAX_ROWS` rows come through the COPY stream instead
-    (:func:`copy_out_stream`), so no value nears PostgreSQL's 1 GB limit.
+    (:func:`copy_out_stream`), so no value nears PostgreSQL's 1 GB limit; when the planner
+    expects that many the rows are counted first, so no packed result is built only to be
+    dropped (it was, up to 32 M rows of it).
 
     ``key``: a column of the result whose values ascend in the query's order (its ORDER BY
     column, unique); the order is then restored from it and no ordinal is numbered (the
@@ -103,15 +106,11 @@ def copy_out(conn: psycopg.Connection, query: sql.Composable | str, cols: list[t
         "FROM (SELECT s.*{numbered} FROM ({query}) AS s({names}) LIMIT {cap}) q").format(
         ordinal=ordinal, numbered=numbered, aggs=sql.SQL(", ").join(aggs), nulls=sql.SQL(", ").join(nulls), query=q,
         names=sql.SQL(", ").join(map(sql.Identifier, names)), cap=sql.Literal(PACKED_MAX_ROWS + 1))
-    with _no_jit(conn), conn.cursor(binary=True) as cur:
-        got = cur.execute(packed, params).fetchone()
-    # the cursor closed: libpq's copy of the packed columns is freed before they are parsed
-    # (with it they would exist three times at once: libpq's result, Python's bytes, the array)
-    assert got is not None  # a plain aggregate returns one row
-    row = list(got)  # each packed column is dropped once parsed: never all of them twice
-    del got
+    if _may_exceed_packed(conn, q, params) and _count_capped(conn, q, params) > PACKED_MAX_ROWS:
+        return copy_out_stream(conn, q, cols, params)  # counted first: no packed result built to be dropped
+    row = _fetch_packed(conn, packed, params)
     n, k = int(row[0]), len(cols)
-    if n > PACKED_MAX_ROWS:
+    if n > PACKED_MAX_ROWS:  # the planner expected fewer: the packed rows were built for nothing
         return copy_out_stream(conn, q, cols, params)
     for (name, _), nulls_in in zip(cols, row[2 + k:]):
         if nulls_in:
@@ -126,6 +125,39 @@ def copy_out(conn: psycopg.Connection, query: sql.Composable | str, cols: list[t
     if not (np.diff(ords) > 0).all():
         out = out[np.argsort(ords, kind="stable")]
     return out
+
+
+def _fetch_packed(conn: psycopg.Connection, packed: sql.Composable, params: tuple | dict | None) -> list:
+    """The one row of the packing aggregate, as a list (each column is dropped once parsed:
+    never all of them twice). The cursor is closed before returning: libpq's copy of the
+    packed columns is freed before they are parsed (with it they would exist three times at
+    once: libpq's result, Python's bytes, the array)."""
+    with _no_jit(conn), conn.cursor(binary=True) as cur:
+        got = cur.execute(packed, params).fetchone()
+    assert got is not None  # a plain aggregate returns one row
+    return list(got)
+
+
+def _may_exceed_packed(conn: psycopg.Connection, q: sql.Composable, params: tuple | dict | None) -> bool:
+    """Whether the planner expects more than half of :data:`PACKED_MAX_ROWS` rows from ``q``
+    (one EXPLAIN, ~1 ms): only then is it worth counting the rows before packing them."""
+    with conn.cursor() as cur:
+        got = cur.execute(sql.SQL("EXPLAIN (FORMAT JSON) {}").format(q), params).fetchone()
+    plan = got[0] if got else None
+    if isinstance(plan, str):
+        plan = json.loads(plan)
+    try:
+        return float(plan[0]["Plan"]["Plan Rows"]) > PACKED_MAX_ROWS / 2
+    except (TypeError, KeyError, IndexError):
+        return True  # no estimate: count
+
+
+def _count_capped(conn: psycopg.Connection, q: sql.Composable, params: tuple | dict | None) -> int:
+    """Rows of ``q``, counted up to one past :data:`PACKED_MAX_ROWS`."""
+    with _no_jit(conn), conn.cursor() as cur:
+        got = cur.execute(sql.SQL("SELECT count(*) FROM (SELECT 1 FROM ({}) AS s LIMIT {}) AS c").format(
+            q, sql.Literal(PACKED_MAX_ROWS + 1)), params).fetchone()
+    return int(got[0]) if got else 0
 
 
 def copy_out_ranges(conn: psycopg.Connection, query: sql.Composable | str, cols: list[tuple[str, str]],

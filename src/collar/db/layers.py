@@ -84,34 +84,71 @@ def create_model_layers(conn: psycopg.Connection, kind: str, model_id: int, n_fa
     return names
 
 
-def create_run_layers(conn: psycopg.Connection, run_id: int, *, eps_max: float | None = None) -> list[str]:
+@dataclass(frozen=True)
+class RunStats:
+    """What a run's styles need from its transition surface, when the writer holds the arrays:
+    the aggregate over the rows it has just written cost ~1.2 s at 88 k vertices (a quarter
+    of that write), for figures the arrays give in milliseconds."""
+
+    n_points: int
+    n_faces: int
+    extent: tuple[float, float, float, float] | None  # plan box of the vertices
+    dz_absmax: float | None  # None: dz undefined everywhere
+    has_eps: bool
+
+    @classmethod
+    def of(cls, vertices: dict[str, np.ndarray], n_faces: int) -> RunStats:
+        """From the writer's (N,) arrays x, y, dz, eps (NaN: undefined, NULL in the table)."""
+        x, y = np.asarray(vertices["x"]), np.asarray(vertices["y"])
+        dz = np.abs(np.asarray(vertices["dz"], dtype=np.float64))
+        defined = ~np.isnan(dz)
+        extent = (float(x.min()), float(y.min()), float(x.max()), float(y.max())) if len(x) else None
+        return cls(len(x), int(n_faces), extent, float(dz[defined].max()) if defined.any() else None,
+                   bool((~np.isnan(np.asarray(vertices["eps"], dtype=np.float64))).any()))
+
+
+def create_run_layers(conn: psycopg.Connection, run_id: int, *, eps_max: float | None = None,
+                      stats: RunStats | None = None) -> list[str]:
     """The views of a run whose results were just written, and their default styles (same transaction)."""
     names = _row(conn.execute("SELECT model.create_run_layers(%s)", (run_id,)))[0]
-    write_run_styles(conn, run_id, eps_max=eps_max)
+    write_run_styles(conn, run_id, eps_max=eps_max, stats=stats)
     return names
 
 
-def write_run_styles(conn: psycopg.Connection, run_id: int, *, eps_max: float | None = None) -> None:
-    """Default styles of a run's layers, from what the run's results hold (Δz range; ε_max, else the report's)."""
-    n_pts, n_faces, xmin, ymin, xmax, ymax, dz_absmax, has_eps, reported_eps, lr_faces, lr_area = _row(conn.execute(
-        """SELECT (SELECT count(*) FROM model.transition_points WHERE run_id = r.run_id),
-                  (SELECT count(*) FROM model.transition_faces WHERE run_id = r.run_id),
-                  min(p.x), min(p.y), max(p.x), max(p.y), max(abs(p.dz)), bool_or(p.eps IS NOT NULL),
-                  (r.report -> 'epsilon' ->> 'value')::float8, m.n_faces,
+def write_run_styles(conn: psycopg.Connection, run_id: int, *, eps_max: float | None = None,
+                     stats: RunStats | None = None) -> None:
+    """Default styles of a run's layers, from what the run's results hold (Δz range; ε_max, else the report's).
+
+    ``stats``: the figures of the transition surface, from the writer's arrays; read from the
+    tables when not given (a project made for a run written earlier).
+    """
+    reported_eps, lr_faces, lr_area = _row(conn.execute(
+        """SELECT (r.report -> 'epsilon' ->> 'value')::float8, m.n_faces,
                   ST_Area(ST_EstimatedExtent('lr_model', 'faces_m' || m.model_id, 'geom')::geometry)
-             FROM model.runs r JOIN lr_model.models m ON m.model_id = r.lr_model_id
-             LEFT JOIN model.transition_points p ON p.run_id = r.run_id
-            WHERE r.run_id = %s GROUP BY r.run_id, m.model_id""", (run_id,)))
-    area = _plan_area(None if xmin is None else (xmin, ymin, xmax, ymax))
+             FROM model.runs r JOIN lr_model.models m ON m.model_id = r.lr_model_id WHERE r.run_id = %s""", (run_id,)))
+    if stats is None:
+        stats = _stored_run_stats(conn, run_id)
+    area = _plan_area(stats.extent)
     eps_max = eps_max or reported_eps
+    eps = eps_max if stats.has_eps else None
     facts = {
-        "integrated": LayerFacts("integrated", int(lr_faces) + int(n_faces), float(lr_area or 0.0)),
+        "integrated": LayerFacts("integrated", int(lr_faces) + stats.n_faces, float(lr_area or 0.0)),
         "borders": LayerFacts("borders", 0, area),
-        "transition_faces": LayerFacts("transition_faces", int(n_faces), area, eps_max if has_eps else None, dz_absmax),
-        "transition_points": LayerFacts("transition_points", int(n_pts), area, eps_max if has_eps else None, dz_absmax),
+        "transition_faces": LayerFacts("transition_faces", stats.n_faces, area, eps, stats.dz_absmax),
+        "transition_points": LayerFacts("transition_points", stats.n_points, area, eps, stats.dz_absmax),
     }
     for what, _, _, kind in RUN_LAYERS:
         write_styles(conn, "model", f"run_{run_id}_{what}", styles_for(facts[kind]))
+
+
+def _stored_run_stats(conn: psycopg.Connection, run_id: int) -> RunStats:
+    """:class:`RunStats` of a run as its tables hold it."""
+    n_pts, xmin, ymin, xmax, ymax, dz_absmax, has_eps = _row(conn.execute(
+        """SELECT count(*), min(p.x), min(p.y), max(p.x), max(p.y), max(abs(p.dz)), coalesce(bool_or(p.eps IS NOT NULL), false)
+             FROM model.transition_points p WHERE p.run_id = %s""", (run_id,)))
+    n_faces = _row(conn.execute("SELECT count(*) FROM model.transition_faces WHERE run_id = %s", (run_id,)))[0]
+    extent = None if xmin is None else (float(xmin), float(ymin), float(xmax), float(ymax))
+    return RunStats(int(n_pts), int(n_faces), extent, None if dz_absmax is None else float(dz_absmax), bool(has_eps))
 
 
 def run_layers(conn: psycopg.Connection, run_id: int) -> tuple[dict, list[Layer]]:

@@ -19,7 +19,7 @@ from collar.db.borders import fetch_loops
 from collar.db.bulk import attach_partition, copy_in, copy_out, copy_out_ranges, new_partition
 from collar.db.connect import scalar
 from collar.db.geometry import pointz_ewkb, trianglez_ewkb
-from collar.db.layers import create_run_layers
+from collar.db.layers import RunStats, create_run_layers
 from collar.errors import InputError
 from collar.integrate import MeshArrays
 from collar.mesh import TriMesh
@@ -229,15 +229,34 @@ class StepOneData:
     outer_loop: np.ndarray
 
 
-def fetch_step_one(conn: psycopg.Connection, run: Run, *, progress: Callable[[float], None] | None = None) -> StepOneData:
-    """What step 1 left for the worker (``progress``: fraction of the four reads done)."""
+def fetch_step_one(conn: psycopg.Connection, run: Run, *, progress: Callable[[float], None] | None = None,
+                   hr_xyz: np.ndarray | None = None) -> StepOneData:
+    """What step 1 left for the worker (``progress``: fraction of the four reads done).
+
+    ``hr_xyz``: the run's HR model's (n, 3) vertices as loaded (vertex ids are their indices),
+    when the caller holds them (``collar run``): the collar's coordinates are then taken from
+    them and only ids and z_low cross the wire. Without it they are joined from
+    ``hr_model.points`` on the server, the join being most of what the fetch costs beyond a bare
+    COPY of the rows (2.1–2.6x at 873 k collar vertices).
+    """
     say = progress or (lambda f: None)
-    hr = copy_out(conn, """
-        SELECT h.vertex_id, p.x, p.y, p.z, h.z_low FROM model.run_hr_points h
-          JOIN hr_model.points p ON p.model_id = %s AND p.vertex_id = h.vertex_id
-         WHERE h.run_id = %s ORDER BY h.vertex_id""",
-        [("id", "int4"), ("x", "float8"), ("y", "float8"), ("z", "float8"), ("z_low", "float8")],
-        (run.hr_model_id, run.run_id), key="id")
+    if hr_xyz is None:
+        hr = copy_out(conn, """
+            SELECT h.vertex_id, p.x, p.y, p.z, h.z_low FROM model.run_hr_points h
+              JOIN hr_model.points p ON p.model_id = %s AND p.vertex_id = h.vertex_id
+             WHERE h.run_id = %s ORDER BY h.vertex_id""",
+            [("id", "int4"), ("x", "float8"), ("y", "float8"), ("z", "float8"), ("z_low", "float8")],
+            (run.hr_model_id, run.run_id), key="id")
+        hr_ids = hr["id"].astype(np.int64)
+        collar_xyz = np.column_stack([hr["x"], hr["y"], hr["z"]])
+    else:
+        hr = copy_out(conn, "SELECT h.vertex_id, h.z_low FROM model.run_hr_points h WHERE h.run_id = %s ORDER BY h.vertex_id",
+                      [("id", "int4"), ("z_low", "float8")], (run.run_id,), key="id")
+        hr_ids = hr["id"].astype(np.int64)
+        if len(hr_ids) and (hr_ids[0] < 0 or hr_ids[-1] >= len(hr_xyz)):
+            raise InputError(f"run {run.run_id}'s collar names HR vertex ids beyond the {len(hr_xyz)} vertices given",
+                             hint="pass the HR model the run was built from (hr_mesh), or none to read it")
+        collar_xyz = hr_xyz[hr_ids]
     say(0.6)  # the HR collar is most of the rows
     lr = copy_out(conn, """
         SELECT l.vertex_id, p.x, p.y, p.z, coalesce(l.z_high, 'NaN') FROM model.run_lr_points l
@@ -256,7 +275,6 @@ def fetch_step_one(conn: psycopg.Connection, run: Run, *, progress: Callable[[fl
             f"step 1 of run {run.run_id} left {len(hr)} HR collar vertices and {len(lf)} LR faces",
             hint="the run's selection was changed or deleted after build_transition; build the run again",
         )
-    hr_ids = hr["id"].astype(np.int64)
     lr_ids = lr["id"].astype(np.int64)
     say(0.9)
     loops = fetch_loops(conn, run.hr_model_id, run.border_set)
@@ -265,7 +283,7 @@ def fetch_step_one(conn: psycopg.Connection, run: Run, *, progress: Callable[[fl
         return np.searchsorted(hr_ids, ids)  # ids are sorted, all present
     faces = np.searchsorted(lr_ids, np.column_stack([lf["v1"], lf["v2"], lf["v3"]]).astype(np.int64))
     return StepOneData(
-        hr_vertex_id=hr_ids, hr_xyz=np.column_stack([hr["x"], hr["y"], hr["z"]]), hr_z_low=hr["z_low"].astype(np.float64),
+        hr_vertex_id=hr_ids, hr_xyz=collar_xyz, hr_z_low=hr["z_low"].astype(np.float64),
         lr_vertex_id=lr_ids, lr_xyz=np.column_stack([lr["x"], lr["y"], lr["z"]]), lr_z_high=lr["z_high"].astype(np.float64),
         lr_faces=faces, lr_face_id=lf["id"].astype(np.int64),
         inner_loops=[to_hr(lp) for lp in loops.inner], outer_loop=to_hr(loops.outer),
@@ -419,7 +437,8 @@ def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: 
         attach_partition(conn, m, "transition_points", pts, rid)
         attach_partition(conn, m, "transition_faces", fcs, rid)
         if invalid is None:  # a broken invariant: the rows stay for inspection, no layer is published
-            create_run_layers(conn, rid, eps_max=(report.get("epsilon") or {}).get("value"))
+            create_run_layers(conn, rid, eps_max=(report.get("epsilon") or {}).get("value"),
+                              stats=RunStats.of(vertices, len(faces)))
         # apply, read from the row (collar apply may set it while the run computes): the next
         # terrain version, in the transaction that says done, so a failed run publishes nothing
         if row[2] and invalid is None:

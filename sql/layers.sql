@@ -306,7 +306,45 @@ COMMENT ON FUNCTION model.create_model_layers(text, bigint) IS
   'Create (or re-create) the QGIS/GDAL layer views of a model: <name>_faces, <name>_points and, for HR, <name>_borders; returns their names. collar load calls it.';
 
 -- The layers of one finished run.
+-- The layer views of a run are made where its results are written (model._run_layer_views, in
+-- the worker's transaction); the GiST indexes of its results, on geom and on the layers' cast
+-- geometries (model.index_run_layers), come right after the commit: three index builds were
+-- ~1/3 of the write at 100 k collar vertices, and `collar run` builds them while it exports.
+-- model.create_run_layers does both.
 CREATE OR REPLACE FUNCTION model.create_run_layers(run_id bigint) RETURNS text[]
+LANGUAGE plpgsql SET client_min_messages = warning AS $$
+DECLARE names text[];
+BEGIN
+  names := model._run_layer_views(run_id);  -- checks the run and its results first
+  PERFORM model.index_run_layers(run_id);
+  RETURN names;
+END $$;
+
+CREATE OR REPLACE FUNCTION model.index_run_layers(run_id bigint) RETURNS void
+LANGUAGE plpgsql SET client_min_messages = warning AS $$
+DECLARE srid integer;
+BEGIN
+  SELECT x.srid INTO srid FROM model.runs x WHERE x.run_id = index_run_layers.run_id;
+  IF srid IS NULL THEN
+    RAISE EXCEPTION 'run % does not exist', run_id
+      USING ERRCODE = 'CL040', DETAIL = 'No row in model.runs has this run_id.',
+            HINT = 'List runs with: SELECT run_id, status FROM model.runs ORDER BY run_id DESC;';
+  END IF;
+  IF to_regclass(format('model.%I', 'transition_faces_r' || run_id)) IS NULL THEN
+    RAISE EXCEPTION 'run % has no results yet', run_id
+      USING ERRCODE = 'CL041', DETAIL = 'Layers are made from the transition surface a worker writes when the run is done.',
+            HINT = format('Wait for the run: SELECT * FROM model.run_status(%s);', run_id);
+  END IF;
+  -- the plain one for queries of model.transition_faces (migration 0023), then the layers' own
+  EXECUTE format('CREATE INDEX IF NOT EXISTS %I ON model.%I USING gist (geom)',
+                 'transition_faces_r' || run_id || '_geom_idx', 'transition_faces_r' || run_id);
+  PERFORM model._layer_index('model', 'transition_faces_r' || run_id, 'PolygonZ', srid);
+  PERFORM model._layer_index('model', 'transition_points_r' || run_id, 'PointZ', srid);
+END $$;
+COMMENT ON FUNCTION model.index_run_layers(bigint) IS
+  'Build the spatial indexes of a run''s results: on transition_faces.geom and those its layers draw through (a no-op when built); the worker builds them right after it commits the results, model.create_run_layers with the views.';
+
+CREATE OR REPLACE FUNCTION model._run_layer_views(run_id bigint) RETURNS text[]
 LANGUAGE plpgsql SET client_min_messages = warning AS $$
 DECLARE
   r record;
@@ -314,7 +352,7 @@ DECLARE
 BEGIN
   SELECT x.*, h.name AS hr_name, l.name AS lr_name INTO r
     FROM model.runs x JOIN hr_model.models h ON h.model_id = x.hr_model_id JOIN lr_model.models l ON l.model_id = x.lr_model_id
-   WHERE x.run_id = create_run_layers.run_id;
+   WHERE x.run_id = _run_layer_views.run_id;
   IF r IS NULL THEN
     RAISE EXCEPTION 'run % does not exist', run_id
       USING ERRCODE = 'CL040', DETAIL = 'No row in model.runs has this run_id.',
@@ -325,8 +363,6 @@ BEGIN
       USING ERRCODE = 'CL041', DETAIL = 'Layers are made from the transition surface a worker writes when the run is done.',
             HINT = format('Wait for the run: SELECT * FROM model.run_status(%s);', run_id);
   END IF;
-  PERFORM model._layer_index('model', 'transition_faces_r' || run_id, 'PolygonZ', r.srid);
-  PERFORM model._layer_index('model', 'transition_points_r' || run_id, 'PointZ', r.srid);
   EXECUTE format('COMMENT ON TABLE model.%I IS %L', 'transition_faces_r' || run_id,
                  format('collar: storage of model.transition_faces for run %s; open the layer model.%s_transition_faces instead', run_id, p));
   EXECUTE format('COMMENT ON TABLE model.%I IS %L', 'transition_points_r' || run_id,
@@ -380,7 +416,7 @@ BEGIN
   RETURN ARRAY[p || '_integrated', p || '_transition_faces', p || '_transition_points', p || '_borders'];
 END $$;
 COMMENT ON FUNCTION model.create_run_layers(bigint) IS
-  'Create (or re-create) the QGIS/GDAL layer views of a finished run: model.run_<id>_integrated, _transition_faces, _transition_points, _borders; returns their names. The worker calls it when it writes the results.';
+  'Create (or re-create) the QGIS/GDAL layer views of a finished run: model.run_<id>_integrated, _transition_faces, _transition_points, _borders, with their spatial indexes; returns their names. The worker makes the views when it writes the results and the indexes right after its commit (model.index_run_layers).';
 
 -- Layers go with their model or run, however it is deleted, and so do their QGIS styles.
 CREATE OR REPLACE FUNCTION model._drop_model_layers() RETURNS trigger

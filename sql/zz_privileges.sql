@@ -41,6 +41,7 @@ BEGIN
             WHERE p.pronamespace = 'model'::regnamespace
               AND p.proname IN ('attach_partition', 'build_transition', 'cancel_run', 'delete_run', 'drop_model',
                                 'create_run_layers', 'create_model_layers', 'index_layers', 'run_step_one',
+                                '_run_layer_views', 'index_run_layers',
                                 '_apply_run', 'apply_run', 'revert_model', '_version_one')
   LOOP
     EXECUTE format('ALTER FUNCTION %s SECURITY DEFINER SET search_path = pg_catalog, public, pg_temp', f);
@@ -55,7 +56,8 @@ BEGIN
   END LOOP;
   FOR f IN SELECT p.oid::regprocedure FROM pg_proc p
             WHERE p.pronamespace = 'model'::regnamespace
-              AND p.proname IN ('attach_partition', 'create_run_layers', 'run_step_one', '_apply_run')
+              AND p.proname IN ('attach_partition', 'create_run_layers', '_run_layer_views', 'index_run_layers',
+                                'run_step_one', '_apply_run')
   LOOP
     EXECUTE format('GRANT EXECUTE ON FUNCTION %s TO collar_worker', f);
   END LOOP;

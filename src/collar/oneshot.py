@@ -7,7 +7,7 @@ import json
 import logging
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -131,23 +131,48 @@ def one_shot(*, hr_file: Path, lr_file: Path | None, borders_file: Path | AutoBo
     log.info("queued run %s", run_id)
     job.out_dir.mkdir(parents=True, exist_ok=True)
     t = time.perf_counter()
-    row, result = _work(conn, url, run_id, job.out_dir, hr)
+    # a terrain named by --lr-model is read for integrated.ply while the worker writes
+    terrain, read_terrain = q.read_terrain_aside(url) if lr is None else (None, None)
+    try:
+        row, result = _work(conn, url, run_id, job.out_dir, hr, read_terrain)
+    except BaseException:
+        if terrain is not None:  # its connection ends before the command's error does
+            terrain.discard()
+        raise
     timings["worker_s"] = time.perf_counter() - t
+    # the layers' GiST indexes are built while this command exports (the worker left them when
+    # it worked the run here; for a run worked elsewhere it built them, and this is a no-op)
+    indexes = q.Aside(url, "layer-indexes")
+    indexes.start(q.index_run_layers, run_id)
 
-    t = time.perf_counter()
-    vertices, faces = (result.vertices, result.faces) if result is not None else fetch_transition(conn, run_id)
-    del result
-    plan = _export(conn, row, job.out_dir, vertices, faces, hr=hr, lr=lr)
-    timings["export_s"] = time.perf_counter() - t
-    t = time.perf_counter()
-    near = plan.window_mesh(*view_window(plan))  # then the terrain and the HR scan can go
-    counts = _part_counts(plan)
-    del hr, lr, plan
-    pictures = _pictures(job.out_dir, near, vertices, faces)
-    timings["pictures_s"] = time.perf_counter() - t
+    try:
+        t = time.perf_counter()
+        vertices, faces = (result.vertices, result.faces) if result is not None else fetch_transition(conn, run_id)
+        del result
+        plan = _export(conn, row, job.out_dir, vertices, faces, hr=hr, lr=lr, terrain=terrain)
+        timings["export_s"] = time.perf_counter() - t
+        t = time.perf_counter()
+        near = plan.window_mesh(*view_window(plan))  # then the terrain and the HR scan can go
+        counts = _part_counts(plan)
+        del hr, lr, plan
+        pictures = _pictures(job.out_dir, near, vertices, faces)
+        timings["pictures_s"] = time.perf_counter() - t
+    finally:
+        _layer_indexes_built(indexes, run_id, timings)
     timings["total_s"] = time.perf_counter() - t_start
     report = _write_report(conn, job, row, counts, timings, pictures)
     return _summary(report, row, run_id, len(faces), len(vertices["x"]), counts["faces"], job, apply)
+
+
+def _layer_indexes_built(indexes: q.Aside, run_id: int, timings: dict[str, float]) -> None:
+    """Wait for the layers' indexes; a failure is logged, not raised: the run is done and its
+    layers open without them, only slower (``collar qgis`` builds what is missing)."""
+    try:
+        indexes.result()
+    except (psycopg.Error, CollarError) as exc:
+        log.warning("run %s: the spatial indexes of its layers were not built (%s); collar qgis %s builds them",
+                    run_id, str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__, run_id)
+    timings["layer_indexes_s"] = indexes.seconds
 
 
 def _check_job(hr_file: Path, lr_file: Path | None, borders_file: Path | AutoBorders, out_dir: Path, hr_name: str | None,
@@ -213,16 +238,19 @@ def _store_borders(conn, job: _Job) -> str:
     return "default"
 
 
-def _work(conn, url: str, run_id: int, out_dir: Path, hr: TriMesh) -> tuple[dict, TransitionResult | None]:
+def _work(conn, url: str, run_id: int, out_dir: Path, hr: TriMesh,
+          on_writing: Callable[[q.Run], None] | None = None) -> tuple[dict, TransitionResult | None]:
     """Work the run here (or wait for the worker that took it); the finished row, and the result
-    when it was worked here (so the export needs not read it back)."""
+    when it was worked here (so the export needs not read it back). ``on_writing``: called as the
+    worker begins writing (starts the export's read of the whole terrain, which then overlaps the
+    write). The layers' indexes are left to the caller."""
     name = worker_name()
     run = q.claim(conn, name, run_id)
     kept: list[TransitionResult] = []
     if run is not None:  # nobody else took it: work it here
         with progress_display() as show:
             process_run(url, run, name, progress=show, curve_png=out_dir / "simplification_curve.png", hr_mesh=hr,
-                        on_written=kept.append)
+                        on_written=kept.append, on_writing=on_writing, layer_indexes=False)
     else:
         _wait(conn, run_id)
     row = run_row(conn, run_id)
@@ -233,13 +261,18 @@ def _work(conn, url: str, run_id: int, out_dir: Path, hr: TriMesh) -> tuple[dict
     return row, (kept[0] if kept else None)
 
 
-def _export(conn, row: dict, out_dir: Path, vertices: dict, faces, *, hr: TriMesh, lr: TriMesh | None) -> Integration:
+def _export(conn, row: dict, out_dir: Path, vertices: dict, faces, *, hr: TriMesh, lr: TriMesh | None,
+            terrain: q.Aside | None = None) -> Integration:
     """transition.ply, and integrated.ply streamed from the arrays this command holds (the HR
     scan, the transition, the LR when it came from ``--lr``; a terrain named by ``--lr-model`` is
-    read once, with int32 indices). Returns the integration plan, for the pictures."""
+    read once, with int32 indices, by ``terrain`` while the run was written, or here when the
+    run was worked elsewhere). Returns the integration plan, for the pictures."""
     run_id = row["run_id"]
     write_ply(out_dir / "transition.ply", transition_mesh(vertices, faces), comments=[f"collar run {run_id}"])
-    plan, *_ = plan_integrated(conn, q.Run.from_row(row), vertices, faces, lr_scope="all", hr_mesh=hr, lr_mesh=lr)
+    ahead = terrain.result() if terrain is not None and terrain.started else None
+    plan, *_ = plan_integrated(conn, q.Run.from_row(row), vertices, faces, lr_scope="all", hr_mesh=hr, lr_mesh=lr,
+                               lr_arrays=ahead)
+    del ahead
     plan.write_ply(out_dir / "integrated.ply", comments=[f"collar run {run_id}", "part: 0 LR, 1 transition, 2 HR"])
     return plan
 

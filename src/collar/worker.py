@@ -124,12 +124,17 @@ def _report_quietly(report: Callable[[str, float], None], step: str, frac: float
 
 def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None = None,
                 curve_png: Path | None = None, hr_mesh: TriMesh | None = None,
-                on_written: Callable[[TransitionResult], None] | None = None) -> bool:
+                on_written: Callable[[TransitionResult], None] | None = None,
+                on_writing: Callable[[q.Run], None] | None = None, layer_indexes: bool = True) -> bool:
     """Work one claimed run to ``done`` (True) or ``failed``/``cancelled`` (False).
 
     ``hr_mesh``: the run's HR model as loaded, when the caller holds it (``collar run``), so the
     checks do not read it back (2 M faces: ~9 s). ``on_written`` gets the result once it is
-    written, so the caller can export it without reading it back either.
+    written, so the caller can export it without reading it back either. ``on_writing`` gets
+    the run (its terrain version fixed) as the write begins, e.g. to start reading the terrain
+    for the export meanwhile (:func:`collar.db.runs.read_terrain_aside`). ``layer_indexes``:
+    build the run's layer indexes after the commit (False: the caller does, see
+    :func:`collar.db.runs.write_results`).
     """
     beat = _Beat()
 
@@ -168,10 +173,13 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
         thread.join()
         rep = make_report(run, result, checks)
         invalid = invariant_error(checks)
+        if on_writing is not None and invalid is None:
+            on_writing(run)
         written = q.write_results(conn, run, worker, vertices=result.vertices, faces=result.faces,
                                   counts=result.counts, timings=result.timings, report=rep,
                                   warnings=len(rep["warnings"]), invalid=invalid,
-                                  progress=lambda f: progress("write", f) if progress else None)
+                                  progress=lambda f: progress("write", f) if progress else None,
+                                  layer_indexes=layer_indexes)
         if not written:
             log.info("run %s was cancelled or taken over; results discarded", run.run_id)
             return False
@@ -401,11 +409,13 @@ def assemble_integrated(conn: psycopg.Connection, run: q.Run, vertices: dict[str
 
 
 def plan_integrated(conn: psycopg.Connection, run: q.Run, vertices: dict[str, np.ndarray], faces: np.ndarray, *,
-                    lr_scope: str = "local", hr_mesh: TriMesh | None = None,
-                    lr_mesh: TriMesh | None = None) -> tuple[Integration, MeshLike, np.ndarray, MeshLike, np.ndarray]:
+                    lr_scope: str = "local", hr_mesh: TriMesh | None = None, lr_mesh: TriMesh | None = None,
+                    lr_arrays: tuple[MeshArrays, np.ndarray, np.ndarray] | None = None,
+                    ) -> tuple[Integration, MeshLike, np.ndarray, MeshLike, np.ndarray]:
     """:func:`assemble_integrated` without assembling: the :class:`Integration` plan (which streams
     the model to a PLY) and its inputs. ``lr_scope='all'`` fetches the terrain with int32 faces
-    (:func:`collar.db.runs.fetch_lr_arrays`) when the caller does not hold it."""
+    (:func:`collar.db.runs.fetch_lr_arrays`) when the caller does not hold it, as the mesh or
+    as ``lr_arrays`` (what that function returned for the run, read ahead)."""
     full_hr = hr_mesh if hr_mesh is not None else export_mesh_by_id(conn, "hr", run.hr_model_id)
     # HR faces in neither zone (outside a user-given outer border, or not connected to the
     # object or the collar) are not part of the result; the ids come sorted, so masks do
@@ -417,6 +427,8 @@ def plan_integrated(conn: psycopg.Connection, run: q.Run, vertices: dict[str, np
     lr: MeshLike
     if lr_mesh is not None and lr_scope == "all":
         lr, lr_vertex_ids, lr_face_ids = lr_mesh, np.arange(lr_mesh.n_vertices), np.arange(lr_mesh.n_faces)
+    elif lr_arrays is not None and lr_scope == "all":
+        lr, lr_vertex_ids, lr_face_ids = lr_arrays
     else:
         lr, lr_vertex_ids, lr_face_ids = q.fetch_lr_arrays(conn, run, local=lr_scope == "local")
     imported = q.fetch_face_ids(conn, run.run_id, "run_lr_faces")

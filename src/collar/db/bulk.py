@@ -127,7 +127,7 @@ def copy_out(conn: psycopg.Connection, query: sql.Composable | str, cols: list[t
     return out
 
 
-def _fetch_packed(conn: psycopg.Connection, packed: sql.Composable, params: tuple | dict | None) -> list:
+def _fetch_packed(conn: psycopg.Connection, packed: sql.Composed, params: tuple | dict | None) -> list:
     """The one row of the packing aggregate, as a list (each column is dropped once parsed:
     never all of them twice). The cursor is closed before returning: libpq's copy of the
     packed columns is freed before they are parsed (with it they would exist three times at
@@ -143,7 +143,7 @@ def _may_exceed_packed(conn: psycopg.Connection, q: sql.Composable, params: tupl
     (one EXPLAIN, ~1 ms): only then is it worth counting the rows before packing them."""
     with conn.cursor() as cur:
         got = cur.execute(sql.SQL("EXPLAIN (FORMAT JSON) {}").format(q), params).fetchone()
-    plan = got[0] if got else None
+    plan: Any = got[0] if got else None
     if isinstance(plan, str):
         plan = json.loads(plan)
     try:

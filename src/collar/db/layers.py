@@ -108,9 +108,14 @@ class RunStats:
 
 
 def create_run_layers(conn: psycopg.Connection, run_id: int, *, eps_max: float | None = None,
-                      stats: RunStats | None = None) -> list[str]:
-    """The views of a run whose results were just written, and their default styles (same transaction)."""
-    names = _row(conn.execute("SELECT model.create_run_layers(%s)", (run_id,)))[0]
+                      stats: RunStats | None = None, indexes: bool = True) -> list[str]:
+    """The views of a run whose results were just written, and their default styles (same transaction).
+
+    ``indexes``: with the layers' GiST indexes (False: the writer builds them after its commit,
+    ``model.index_run_layers``).
+    """
+    fn = "model.create_run_layers" if indexes else "model._run_layer_views"
+    names = _row(conn.execute(f"SELECT {fn}(%s)", (run_id,)))[0]
     write_run_styles(conn, run_id, eps_max=eps_max, stats=stats)
     return names
 
@@ -228,9 +233,9 @@ def run_project(conn: psycopg.Connection, run_id: int) -> tuple[str, list[Layer]
     from collar.gis.project import ProjectLayer, layer_id, postgres_uri, project_xml
 
     run, layers = run_layers(conn, run_id)
-    with conn.transaction():
-        conn.execute("SELECT model.index_layers('hr', %s), model.index_layers('lr', %s)",
-                     (run["hr_model_id"], run["lr_model_id"]))
+    with conn.transaction():  # (the run's own: a no-op unless its writer stopped before building them)
+        conn.execute("SELECT model.index_layers('hr', %s), model.index_layers('lr', %s), model.index_run_layers(%s)",
+                     (run["hr_model_id"], run["lr_model_id"], run_id))
     if any(not lyr.styles for lyr in layers):
         with conn.transaction():
             write_run_styles(conn, run_id)

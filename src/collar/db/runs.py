@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import logging
 import re
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -337,6 +338,70 @@ def fetch_lr_arrays(conn: psycopg.Connection, run: Run, *, local: bool) -> tuple
     return MeshArrays(xyz, faces), vids, ids
 
 
+class Aside:
+    """One database call on a connection and thread of its own, so it runs while the caller does
+    something else; :meth:`result` waits for it. ``collar run --lr-model`` reads the whole
+    terrain this way while the worker writes (the second half of a write is the server building
+    indexes while the client waits; the read is 10 M faces and 5 M points at 1 M collar
+    vertices, ~12 s of the export), and builds the run's layer indexes while it exports.
+    """
+
+    def __init__(self, dsn: str, name: str) -> None:
+        self._dsn, self._name = dsn, name
+        self._thread: threading.Thread | None = None
+        self._got: Any = None
+        self._error: BaseException | None = None
+        self.seconds = 0.0  # how long the call took, once it ended
+
+    def start(self, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> None:
+        """Begin ``fn(conn, *args, **kwargs)`` on a new autocommit connection (once; later calls do nothing)."""
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._call, args=(fn, args, kwargs), name=self._name, daemon=True)
+            self._thread.start()
+
+    def _call(self, fn: Callable[..., Any], args: tuple, kwargs: dict) -> None:
+        t = time.perf_counter()
+        try:
+            with psycopg.connect(self._dsn, autocommit=True) as conn:
+                self._got = fn(conn, *args, **kwargs)
+        except BaseException as exc:  # handed to the caller of result()
+            self._error = exc
+        self.seconds = time.perf_counter() - t
+
+    @property
+    def started(self) -> bool:
+        return self._thread is not None
+
+    def result(self) -> Any:
+        """What the call returned (None when never started); raises what it raised."""
+        if self._thread is None:
+            return None
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        got, self._got = self._got, None  # handed over: this object keeps no reference
+        return got
+
+    def discard(self) -> None:
+        """Wait for a started call to end and drop what it returned or raised."""
+        if self._thread is not None:
+            self._thread.join()
+        self._got = self._error = None
+
+
+def read_terrain_aside(dsn: str) -> tuple[Aside, Callable[[Run], None]]:
+    """An :class:`Aside` for the whole terrain of a run (:func:`fetch_lr_arrays`) and the
+    function that starts it for a run (its terrain version fixed: a version published meanwhile
+    by ``apply`` changes nothing read)."""
+    aside = Aside(dsn, "terrain-read")
+    return aside, lambda run: aside.start(fetch_lr_arrays, run, local=False)
+
+
+def index_run_layers(conn: psycopg.Connection, run_id: int) -> None:
+    """The GiST indexes of a finished run's layers (sql/layers.sql: ``model.index_run_layers``)."""
+    conn.execute("SELECT model.index_run_layers(%s)", (run_id,))
+
+
 _FACE_COLS = [("id", "int4"), ("v1", "int4"), ("v2", "int4"), ("v3", "int4")]
 _POINT_COLS = [("id", "int4"), ("x", "float8"), ("y", "float8"), ("z", "float8")]
 #: the terrain version's faces and points of one id range (:func:`collar.db.bulk.copy_out_ranges`);
@@ -388,7 +453,8 @@ def _fetch_by_ranges(conn: psycopg.Connection, table: str, key: str, query: str,
 
 def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: dict[str, np.ndarray],
                   faces: np.ndarray, counts: dict, timings: dict, report: dict, warnings: int = 0,
-                  invalid: str | None = None, progress: Callable[[float], None] | None = None) -> bool:
+                  invalid: str | None = None, progress: Callable[[float], None] | None = None,
+                  layer_indexes: bool = True) -> bool:
     """Write the transition surface and set the run done, in one transaction.
 
     Returns False (writing nothing) when the run was cancelled or taken over meanwhile.
@@ -397,6 +463,10 @@ def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: 
     ``warnings``: failed quality indicators (``model.runs.warnings``). ``invalid``: the message of a
     broken invariant — the rows are written for inspection, the run ends ``failed`` with it as
     ``error`` and no integrated view is created.
+    ``layer_indexes``: build the GiST indexes of the results and their layers right after the
+    commit (False: the caller does, e.g. with :class:`Aside` while it exports). They are not in
+    the transaction: three GiST builds over the fresh rows were ~1/3 of a 100 k write (1.9 of
+    4.7 s); the tables and layers answer without them meanwhile, by sequential scans.
     """
     m = sql.Identifier("model")
     rid = run.run_id
@@ -431,14 +501,12 @@ def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: 
                 progress=lambda f: say(0.3 + 0.4 * f))
         for table, key in ((pts, "vertex_id"), (fcs, "face_id")):
             conn.execute(sql.SQL("ALTER TABLE {} ADD PRIMARY KEY (run_id, {})").format(table, sql.Identifier(key)))
-        say(0.8)
-        conn.execute(sql.SQL("CREATE INDEX ON {} USING gist (geom)").format(fcs))
-        say(0.9)
+        say(0.9)  # the GiST indexes come after the commit (index_run_layers)
         attach_partition(conn, m, "transition_points", pts, rid)
         attach_partition(conn, m, "transition_faces", fcs, rid)
         if invalid is None:  # a broken invariant: the rows stay for inspection, no layer is published
             create_run_layers(conn, rid, eps_max=(report.get("epsilon") or {}).get("value"),
-                              stats=RunStats.of(vertices, len(faces)))
+                              stats=RunStats.of(vertices, len(faces)), indexes=False)
         # apply, read from the row (collar apply may set it while the run computes): the next
         # terrain version, in the transaction that says done, so a failed run publishes nothing
         if row[2] and invalid is None:
@@ -455,6 +523,8 @@ def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: 
                      {"run_id": rid, "counts": json.dumps(counts), "timings": json.dumps(timings),
                       "report": json.dumps(report, default=_json_default), "warnings": int(warnings),
                       "error": invalid})
+    if layer_indexes or invalid is not None:  # (a failed run's rows are indexed for inspection here)
+        index_run_layers(conn, rid)
     return True
 
 

@@ -175,7 +175,9 @@ def run_baselines(conn, run_id: int, hr) -> dict:
     from collar.triangulate import CollarInput, triangulate_transition
 
     run = q.Run.from_row(run_row(conn, run_id))
-    data = q.fetch_step_one(conn, run)
+    t = time.perf_counter()
+    data = q.fetch_step_one(conn, run)  # the worker's path: no HR mesh at hand, the collar joined on the server
+    fetch_join_s = time.perf_counter() - t
     inp = CollarInput(hr_xyz=data.hr_xyz, hr_id=data.hr_vertex_id, hr_z_low=data.hr_z_low,
                       lr_xyz=data.lr_xyz, lr_id=data.lr_vertex_id, lr_z_high=data.lr_z_high,
                       lr_faces=data.lr_faces, inner_loops=data.inner_loops, outer_loop=data.outer_loop)
@@ -206,7 +208,7 @@ def run_baselines(conn, run_id: int, hr) -> dict:
     drop_tables(conn, "bench_po_fh", "bench_po_tp", "bench_po_tf")
     # the loops index the fetched collar vertices; the baseline works on HR vertex ids
     loops = [data.hr_vertex_id[np.asarray(lp, dtype=np.int64)] for lp in [*data.inner_loops, data.outer_loop]]
-    return {"triangle_alone_s": tri_s, "triangles": n_tri, "fetch_bare_copy_out_s": fetch_base,
+    return {"triangle_alone_s": tri_s, "triangles": n_tri, "fetch_bare_copy_out_s": fetch_base, "fetch_joined_s": fetch_join_s,
             "write_bare_copy_in_s": write_base, "classify_scipy_s": classify_baseline(hr, loops)}
 
 
@@ -243,10 +245,15 @@ def bench_size(conn, dsn: str, label: str) -> dict:
         "classify": (float(tm["classify_s"]), base["classify_scipy_s"]),
         "project": (float(tm["project_s"]), None),
         "fetch": (float(tm["fetch_s"]), base["fetch_bare_copy_out_s"]),
+        # `collar worker` (no HR mesh at hand): the collar's coordinates joined from hr_model.points
+        "fetch_worker_path": (base["fetch_joined_s"], base["fetch_bare_copy_out_s"]),
         "triangulate": (float(tm["triangulate_s"]), base["triangle_alone_s"]),
         "blend": (float(tm["blend_s"]), None),
         "checks": (float(tm["check_s"]), None),
         "write": (float(tm.get("write_s", float("nan"))), base["write_bare_copy_in_s"]),
+        # the GiST indexes of the results and layers, built after the write's commit while the
+        # command exports (seconds on their own connection, overlapping export and pictures)
+        "layer_indexes_after_commit": (float(ct.get("layer_indexes_s", float("nan"))), None),
         "export": (float(ct["export_s"]), base["export_numpy_write_s"]),
         "pictures": (float(ct["pictures_s"]), None),
         "run_total": (run["wall_s"], base["triangle_alone_s"]),

@@ -526,3 +526,95 @@ def test_whole_terrain_fetched_in_id_ranges_is_the_loaded_terrain(case_db: psyco
     assert np.array_equal(rvids, np.arange(len(case.lr_xyz))) and np.array_equal(rfids, np.arange(len(case.lr_faces)))
     assert np.array_equal(whole.vertices, ranged.vertices) and np.array_equal(whole.faces, ranged.faces)
     assert np.array_equal(vids, rvids) and np.array_equal(fids, rfids)
+
+
+def _indexes(db: psycopg.Connection, table: str) -> set[str]:
+    db.commit()
+    got = {r[0] for r in db.execute("SELECT indexname FROM pg_indexes WHERE schemaname = 'model' AND tablename = %s",
+                                    (table,)).fetchall()}
+    db.commit()
+    return got
+
+
+def test_results_are_indexed_after_the_commit_and_styled_from_the_arrays(case_db: psycopg.Connection, dsn: str) -> None:
+    """The worker builds the GiST indexes of the results and layers right after its commit (no
+    partitioned geom index on the parent any more), and the styles' figures it took from its
+    arrays are those of the rows it wrote."""
+    from collar.db.layers import RunStats
+
+    (r,) = queue(case_db)
+    run = runs.claim(case_db, "w", r)
+    assert run is not None
+    case_db.commit()
+    written: list = []
+    assert process_run(dsn, run, "w", on_written=written.append)
+    assert _indexes(case_db, f"transition_faces_r{r}") == {
+        f"transition_faces_r{r}_pkey", f"transition_faces_r{r}_geom_idx", f"transition_faces_r{r}_layer_geom_idx"}
+    assert _indexes(case_db, f"transition_points_r{r}") == {
+        f"transition_points_r{r}_pkey", f"transition_points_r{r}_layer_geom_idx"}
+    assert _indexes(case_db, "transition_faces") == {"transition_faces_pkey"}
+    res = written[0]
+    assert RunStats.of(res.vertices, len(res.faces)) == RunStats.stored(case_db, r)
+    case_db.commit()
+
+
+def test_layer_indexes_left_to_the_caller_are_built_once(case_db: psycopg.Connection, dsn: str) -> None:
+    """``layer_indexes=False`` (collar run builds them while it exports): the run is done with
+    its keys only; model.index_run_layers then builds the three, and again is a no-op."""
+    (r,) = queue(case_db)
+    run = runs.claim(case_db, "w", r)
+    assert run is not None
+    case_db.commit()
+    assert process_run(dsn, run, "w", layer_indexes=False)
+    assert status(case_db, r)["status"] == "done"
+    assert _indexes(case_db, f"transition_faces_r{r}") == {f"transition_faces_r{r}_pkey"}
+    assert _indexes(case_db, f"transition_points_r{r}") == {f"transition_points_r{r}_pkey"}
+    aside = runs.Aside(dsn, "test-indexes")
+    aside.start(runs.index_run_layers, r)
+    aside.result()
+    runs.index_run_layers(case_db, r)
+    assert len(_indexes(case_db, f"transition_faces_r{r}")) == 3
+    assert len(_indexes(case_db, f"transition_points_r{r}")) == 2
+
+
+def test_fetch_with_the_hr_mesh_is_the_joined_fetch(case_db: psycopg.Connection) -> None:
+    """collar run's fetch (the collar's coordinates from the HR mesh it holds) reads exactly what
+    the worker's fetch joins on the server; an HR mesh too small for the collar is refused."""
+    case = synthetic.annulus_case(r_in=3.0, r_out=6.0, h=0.5, lr_spacing=2.0)
+    (r,) = queue(case_db)
+    run = runs.claim(case_db, "w", r)
+    assert run is not None
+    case_db.commit()
+    run = runs.step_one(case_db, run)
+    joined = runs.fetch_step_one(case_db, run)
+    held = runs.fetch_step_one(case_db, run, hr_xyz=case.hr_xyz)
+    assert len(joined.hr_vertex_id) > 10
+    for name in ("hr_vertex_id", "hr_xyz", "hr_z_low", "lr_vertex_id", "lr_xyz", "lr_faces", "outer_loop"):
+        assert np.array_equal(getattr(joined, name), getattr(held, name)), name
+    assert held.hr_xyz.dtype == np.float64 and held.hr_xyz.flags.c_contiguous
+    from collar.errors import InputError
+
+    with pytest.raises(InputError, match="beyond"):
+        runs.fetch_step_one(case_db, run, hr_xyz=case.hr_xyz[: int(joined.hr_vertex_id[-1])])
+    case_db.commit()
+
+
+def test_terrain_read_aside_is_the_terrain_and_errors_come_back(case_db: psycopg.Connection, dsn: str) -> None:
+    """The export's terrain read on its own connection returns what fetch_lr_arrays returns
+    here; a call that fails raises its error from result()."""
+    (r,) = queue(case_db)
+    run = runs.claim(case_db, "w", r)
+    assert run is not None
+    case_db.commit()
+    aside, start = runs.read_terrain_aside(dsn)
+    assert aside.result() is None  # not started
+    start(run)
+    got, vids, fids = aside.result()
+    want, wvids, wfids = runs.fetch_lr_arrays(case_db, run, local=False)
+    assert np.array_equal(got.vertices, want.vertices) and np.array_equal(got.faces, want.faces)
+    assert np.array_equal(vids, wvids) and np.array_equal(fids, wfids)
+    failing = runs.Aside(dsn, "test-fail")
+    failing.start(lambda conn: conn.execute("SELECT 1/0"))
+    with pytest.raises(psycopg.errors.DivisionByZero):
+        failing.result()
+    case_db.commit()

@@ -106,6 +106,17 @@ class RunStats:
         return cls(len(x), int(n_faces), extent, float(dz[defined].max()) if defined.any() else None,
                    bool((~np.isnan(np.asarray(vertices["eps"], dtype=np.float64))).any()))
 
+    @classmethod
+    def stored(cls, conn: psycopg.Connection, run_id: int) -> RunStats:
+        """The same figures of a run as its tables hold them."""
+        n_pts, xmin, ymin, xmax, ymax, dz_absmax, has_eps = _row(conn.execute(
+            """SELECT count(*), min(p.x), min(p.y), max(p.x), max(p.y), max(abs(p.dz)),
+                      coalesce(bool_or(p.eps IS NOT NULL), false)
+                 FROM model.transition_points p WHERE p.run_id = %s""", (run_id,)))
+        n_faces = _row(conn.execute("SELECT count(*) FROM model.transition_faces WHERE run_id = %s", (run_id,)))[0]
+        extent = None if xmin is None else (float(xmin), float(ymin), float(xmax), float(ymax))
+        return cls(int(n_pts), int(n_faces), extent, None if dz_absmax is None else float(dz_absmax), bool(has_eps))
+
 
 def create_run_layers(conn: psycopg.Connection, run_id: int, *, eps_max: float | None = None,
                       stats: RunStats | None = None, indexes: bool = True) -> list[str]:
@@ -132,7 +143,7 @@ def write_run_styles(conn: psycopg.Connection, run_id: int, *, eps_max: float | 
                   ST_Area(ST_EstimatedExtent('lr_model', 'faces_m' || m.model_id, 'geom')::geometry)
              FROM model.runs r JOIN lr_model.models m ON m.model_id = r.lr_model_id WHERE r.run_id = %s""", (run_id,)))
     if stats is None:
-        stats = _stored_run_stats(conn, run_id)
+        stats = RunStats.stored(conn, run_id)
     area = _plan_area(stats.extent)
     eps_max = eps_max or reported_eps
     eps = eps_max if stats.has_eps else None
@@ -144,16 +155,6 @@ def write_run_styles(conn: psycopg.Connection, run_id: int, *, eps_max: float | 
     }
     for what, _, _, kind in RUN_LAYERS:
         write_styles(conn, "model", f"run_{run_id}_{what}", styles_for(facts[kind]))
-
-
-def _stored_run_stats(conn: psycopg.Connection, run_id: int) -> RunStats:
-    """:class:`RunStats` of a run as its tables hold it."""
-    n_pts, xmin, ymin, xmax, ymax, dz_absmax, has_eps = _row(conn.execute(
-        """SELECT count(*), min(p.x), min(p.y), max(p.x), max(p.y), max(abs(p.dz)), coalesce(bool_or(p.eps IS NOT NULL), false)
-             FROM model.transition_points p WHERE p.run_id = %s""", (run_id,)))
-    n_faces = _row(conn.execute("SELECT count(*) FROM model.transition_faces WHERE run_id = %s", (run_id,)))[0]
-    extent = None if xmin is None else (float(xmin), float(ymin), float(xmax), float(ymax))
-    return RunStats(int(n_pts), int(n_faces), extent, None if dz_absmax is None else float(dz_absmax), bool(has_eps))
 
 
 def run_layers(conn: psycopg.Connection, run_id: int) -> tuple[dict, list[Layer]]:

@@ -50,7 +50,7 @@ BEGIN
   FOR f IN SELECT p.oid::regprocedure FROM pg_proc p
             WHERE p.pronamespace = 'model'::regnamespace
               AND p.proname IN ('attach_partition', 'build_transition', 'cancel_run', 'delete_run', 'drop_model',
-                                'apply_run', 'revert_model', 'create_model_layers', 'index_layers')
+                                'apply_run', 'revert_model', 'create_model_layers', 'index_layers', 'index_run_layers')
   LOOP
     EXECUTE format('GRANT EXECUTE ON FUNCTION %s TO collar_writer', f);
   END LOOP;

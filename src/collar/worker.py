@@ -130,11 +130,9 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
 
     ``hr_mesh``: the run's HR model as loaded, when the caller holds it (``collar run``), so the
     checks do not read it back (2 M faces: ~9 s). ``on_written`` gets the result once it is
-    written, so the caller can export it without reading it back either. ``on_writing`` gets
-    the run (its terrain version fixed) as the write begins, e.g. to start reading the terrain
-    for the export meanwhile (:func:`collar.db.runs.read_terrain_aside`). ``layer_indexes``:
-    build the run's layer indexes after the commit (False: the caller does, see
-    :func:`collar.db.runs.write_results`).
+    written, so the caller can export it without reading it back either; ``on_writing`` the run
+    as the write begins (:func:`collar.db.runs.read_terrain_aside`); ``layer_indexes``: see
+    :func:`collar.db.runs.write_results`.
     """
     beat = _Beat()
 
@@ -161,8 +159,7 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
                                 lr_version=run.lr_version)
         # step 1 in the database, under this worker's claim; its fractions relayed from its notices
         run = q.step_one(conn, run, progress=lambda f: _report_quietly(report, "select", f))
-        data, result = _steps_two_to_four(conn, run, report, curve_png,
-                                          hr_xyz=hr_mesh.vertices if hr_mesh is not None else None)
+        data, result = _steps_two_to_four(conn, run, report, curve_png, hr_xyz=getattr(hr_mesh, "vertices", None))
         report("check", 0.0)
         t = time.perf_counter()
         checks = check_result(conn, run, result, data, hr_mesh=hr_mesh, progress=lambda f: report("check", f))
@@ -178,8 +175,7 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
         written = q.write_results(conn, run, worker, vertices=result.vertices, faces=result.faces,
                                   counts=result.counts, timings=result.timings, report=rep,
                                   warnings=len(rep["warnings"]), invalid=invalid,
-                                  progress=lambda f: progress("write", f) if progress else None,
-                                  layer_indexes=layer_indexes)
+                                  progress=lambda f: progress("write", f) if progress else None, layer_indexes=layer_indexes)
         if not written:
             log.info("run %s was cancelled or taken over; results discarded", run.run_id)
             return False

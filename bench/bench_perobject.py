@@ -248,7 +248,7 @@ def bench_size(conn, dsn: str, label: str) -> dict:
         # `collar worker` (no HR mesh at hand): the collar's coordinates joined from hr_model.points
         "fetch_worker_path": (base["fetch_joined_s"], base["fetch_bare_copy_out_s"]),
         "triangulate": (float(tm["triangulate_s"]), base["triangle_alone_s"]),
-        "blend": (float(tm["blend_s"]), None),
+        "blend": (float(tm["blend_s"]), base["triangle_alone_s"]),  # growth beside an O(n log n) stage
         "checks": (float(tm["check_s"]), None),
         "write": (float(tm.get("write_s", float("nan"))), base["write_bare_copy_in_s"]),
         # the GiST indexes of the results and layers, built after the write's commit while the

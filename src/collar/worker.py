@@ -141,12 +141,15 @@ def _report_quietly(report: Callable[[str, float], None], step: str, frac: float
 
 def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None = None,
                 curve_png: Path | None = None, hr_mesh: TriMesh | None = None,
-                on_written: Callable[[TransitionResult], None] | None = None) -> bool:
+                on_written: Callable[[TransitionResult], None] | None = None,
+                on_writing: Callable[[q.Run], None] | None = None, layer_indexes: bool = True) -> bool:
     """Work one claimed run to ``done`` (True) or ``failed``/``cancelled`` (False).
 
     ``hr_mesh``: the run's HR model as loaded, when the caller holds it (``collar run``), so the
     checks do not read it back (2 M faces: ~9 s). ``on_written`` gets the result once it is
-    written, so the caller can export it without reading it back either.
+    written, so the caller can export it without reading it back either; ``on_writing`` the run
+    as the write begins (:func:`collar.db.runs.read_terrain_aside`); ``layer_indexes``: see
+    :func:`collar.db.runs.write_results`.
     """
     beat = _Beat()
 
@@ -174,7 +177,7 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
                                 lr_version=run.lr_version)
         # step 1 in the database, under this worker's claim; its fractions relayed from its notices
         run = q.step_one(conn, run, progress=lambda f: _report_quietly(report, "select", f))
-        data, result = _steps_two_to_four(conn, run, report, curve_png)
+        data, result = _steps_two_to_four(conn, run, report, curve_png, hr_xyz=getattr(hr_mesh, "vertices", None))
         report("check", 0.0)
         t = time.perf_counter()
         checks = check_result(conn, run, result, data, hr_mesh=hr_mesh, progress=lambda f: report("check", f))
@@ -185,10 +188,12 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
         thread.join()
         rep = make_report(run, result, checks)
         invalid = invariant_error(checks)
+        if on_writing is not None and invalid is None:
+            on_writing(run)
         written = q.write_results(conn, run, worker, vertices=result.vertices, faces=result.faces,
                                   counts=result.counts, timings=result.timings, report=rep,
                                   warnings=len(rep["warnings"]), invalid=invalid,
-                                  progress=lambda f: progress("write", f) if progress else None)
+                                  progress=lambda f: progress("write", f) if progress else None, layer_indexes=layer_indexes)
         if not written:
             log.info("run %s was cancelled or taken over; results discarded", run.run_id)
             return False
@@ -221,12 +226,14 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
         conn.close()
 
 
-def _steps_two_to_four(conn: psycopg.Connection, run: q.Run, report: Progress,
-                       curve_png: Path | None) -> tuple[q.StepOneData, TransitionResult]:
-    """Fetch what step 1 left, run steps 2–4 in the isolated child; ``fetch_s`` among the timings."""
+def _steps_two_to_four(conn: psycopg.Connection, run: q.Run, report: Progress, curve_png: Path | None, *,
+                       hr_xyz: np.ndarray | None = None) -> tuple[q.StepOneData, TransitionResult]:
+    """Fetch what step 1 left, run steps 2–4 in the isolated child; ``fetch_s`` among the timings.
+    ``hr_xyz``: the HR model's vertices when the caller holds them (see :func:`collar.db.runs.fetch_step_one`)."""
     t0 = time.perf_counter()
     report("fetch", 0.0)
-    data = q.fetch_step_one(conn, run, progress=lambda f: report("fetch", f))
+    kw = {} if hr_xyz is None else {"hr_xyz": hr_xyz}  # (test stand-ins of fetch_step_one take no hr_xyz)
+    data = q.fetch_step_one(conn, run, progress=lambda f: report("fetch", f), **kw)
     inp = CollarInput(hr_xyz=data.hr_xyz, hr_id=data.hr_vertex_id, hr_z_low=data.hr_z_low,
                       lr_xyz=data.lr_xyz, lr_id=data.lr_vertex_id, lr_z_high=data.lr_z_high,
                       lr_faces=data.lr_faces, inner_loops=data.inner_loops, outer_loop=data.outer_loop)
@@ -441,11 +448,13 @@ def assemble_integrated(conn: psycopg.Connection, run: q.Run, vertices: dict[str
 
 
 def plan_integrated(conn: psycopg.Connection, run: q.Run, vertices: dict[str, np.ndarray], faces: np.ndarray, *,
-                    lr_scope: str = "local", hr_mesh: TriMesh | None = None,
-                    lr_mesh: TriMesh | None = None) -> tuple[Integration, MeshLike, np.ndarray, MeshLike, np.ndarray]:
+                    lr_scope: str = "local", hr_mesh: TriMesh | None = None, lr_mesh: TriMesh | None = None,
+                    lr_arrays: tuple[MeshArrays, np.ndarray, np.ndarray] | None = None,
+                    ) -> tuple[Integration, MeshLike, np.ndarray, MeshLike, np.ndarray]:
     """:func:`assemble_integrated` without assembling: the :class:`Integration` plan (which streams
     the model to a PLY) and its inputs. ``lr_scope='all'`` fetches the terrain with int32 faces
-    (:func:`collar.db.runs.fetch_lr_arrays`) when the caller does not hold it."""
+    (:func:`collar.db.runs.fetch_lr_arrays`) when the caller does not hold it, as the mesh or
+    as ``lr_arrays`` (what that function returned for the run, read ahead)."""
     full_hr = hr_mesh if hr_mesh is not None else export_mesh_by_id(conn, "hr", run.hr_model_id)
     # HR faces in neither zone (outside a user-given outer border, or not connected to the
     # object or the collar) are not part of the result; the ids come sorted, so masks do
@@ -457,6 +466,8 @@ def plan_integrated(conn: psycopg.Connection, run: q.Run, vertices: dict[str, np
     lr: MeshLike
     if lr_mesh is not None and lr_scope == "all":
         lr, lr_vertex_ids, lr_face_ids = lr_mesh, np.arange(lr_mesh.n_vertices), np.arange(lr_mesh.n_faces)
+    elif lr_arrays is not None and lr_scope == "all":
+        lr, lr_vertex_ids, lr_face_ids = lr_arrays
     else:
         lr, lr_vertex_ids, lr_face_ids = q.fetch_lr_arrays(conn, run, local=lr_scope == "local")
     imported = q.fetch_face_ids(conn, run.run_id, "run_lr_faces")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import logging
 import re
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -19,7 +20,7 @@ from collar.db.borders import fetch_loops
 from collar.db.bulk import attach_partition, copy_in, copy_out, copy_out_ranges, new_partition
 from collar.db.connect import scalar
 from collar.db.geometry import pointz_ewkb, trianglez_ewkb
-from collar.db.layers import create_run_layers
+from collar.db.layers import RunStats, create_run_layers
 from collar.errors import InputError
 from collar.integrate import MeshArrays
 from collar.mesh import TriMesh
@@ -229,15 +230,34 @@ class StepOneData:
     outer_loop: np.ndarray
 
 
-def fetch_step_one(conn: psycopg.Connection, run: Run, *, progress: Callable[[float], None] | None = None) -> StepOneData:
-    """What step 1 left for the worker (``progress``: fraction of the four reads done)."""
+def fetch_step_one(conn: psycopg.Connection, run: Run, *, progress: Callable[[float], None] | None = None,
+                   hr_xyz: np.ndarray | None = None) -> StepOneData:
+    """What step 1 left for the worker (``progress``: fraction of the four reads done).
+
+    ``hr_xyz``: the run's HR model's (n, 3) vertices as loaded (vertex ids are their indices),
+    when the caller holds them (``collar run``): the collar's coordinates are then taken from
+    them and only ids and z_low cross the wire. Without it they are joined from
+    ``hr_model.points`` on the server, the join being most of what the fetch costs beyond a bare
+    COPY of the rows (2.1–2.6x at 873 k collar vertices).
+    """
     say = progress or (lambda f: None)
-    hr = copy_out(conn, """
-        SELECT h.vertex_id, p.x, p.y, p.z, h.z_low FROM model.run_hr_points h
-          JOIN hr_model.points p ON p.model_id = %s AND p.vertex_id = h.vertex_id
-         WHERE h.run_id = %s ORDER BY h.vertex_id""",
-        [("id", "int4"), ("x", "float8"), ("y", "float8"), ("z", "float8"), ("z_low", "float8")],
-        (run.hr_model_id, run.run_id), key="id")
+    if hr_xyz is None:
+        hr = copy_out(conn, """
+            SELECT h.vertex_id, p.x, p.y, p.z, h.z_low FROM model.run_hr_points h
+              JOIN hr_model.points p ON p.model_id = %s AND p.vertex_id = h.vertex_id
+             WHERE h.run_id = %s ORDER BY h.vertex_id""",
+            [("id", "int4"), ("x", "float8"), ("y", "float8"), ("z", "float8"), ("z_low", "float8")],
+            (run.hr_model_id, run.run_id), key="id")
+        hr_ids = hr["id"].astype(np.int64)
+        collar_xyz = np.column_stack([hr["x"], hr["y"], hr["z"]])
+    else:
+        hr = copy_out(conn, "SELECT h.vertex_id, h.z_low FROM model.run_hr_points h WHERE h.run_id = %s ORDER BY h.vertex_id",
+                      [("id", "int4"), ("z_low", "float8")], (run.run_id,), key="id")
+        hr_ids = hr["id"].astype(np.int64)
+        if len(hr_ids) and (hr_ids[0] < 0 or hr_ids[-1] >= len(hr_xyz)):
+            raise InputError(f"run {run.run_id}'s collar names HR vertex ids beyond the {len(hr_xyz)} vertices given",
+                             hint="pass the HR model the run was built from (hr_mesh), or none to read it")
+        collar_xyz = hr_xyz[hr_ids]
     say(0.6)  # the HR collar is most of the rows
     lr = copy_out(conn, """
         SELECT l.vertex_id, p.x, p.y, p.z, coalesce(l.z_high, 'NaN') FROM model.run_lr_points l
@@ -256,7 +276,6 @@ def fetch_step_one(conn: psycopg.Connection, run: Run, *, progress: Callable[[fl
             f"step 1 of run {run.run_id} left {len(hr)} HR collar vertices and {len(lf)} LR faces",
             hint="the run's selection was changed or deleted after build_transition; build the run again",
         )
-    hr_ids = hr["id"].astype(np.int64)
     lr_ids = lr["id"].astype(np.int64)
     say(0.9)
     loops = fetch_loops(conn, run.hr_model_id, run.border_set)
@@ -265,7 +284,7 @@ def fetch_step_one(conn: psycopg.Connection, run: Run, *, progress: Callable[[fl
         return np.searchsorted(hr_ids, ids)  # ids are sorted, all present
     faces = np.searchsorted(lr_ids, np.column_stack([lf["v1"], lf["v2"], lf["v3"]]).astype(np.int64))
     return StepOneData(
-        hr_vertex_id=hr_ids, hr_xyz=np.column_stack([hr["x"], hr["y"], hr["z"]]), hr_z_low=hr["z_low"].astype(np.float64),
+        hr_vertex_id=hr_ids, hr_xyz=collar_xyz, hr_z_low=hr["z_low"].astype(np.float64),
         lr_vertex_id=lr_ids, lr_xyz=np.column_stack([lr["x"], lr["y"], lr["z"]]), lr_z_high=lr["z_high"].astype(np.float64),
         lr_faces=faces, lr_face_id=lf["id"].astype(np.int64),
         inner_loops=[to_hr(lp) for lp in loops.inner], outer_loop=to_hr(loops.outer),
@@ -319,6 +338,70 @@ def fetch_lr_arrays(conn: psycopg.Connection, run: Run, *, local: bool) -> tuple
     return MeshArrays(xyz, faces), vids, ids
 
 
+class Aside:
+    """One database call on a connection and thread of its own, so it runs while the caller does
+    something else; :meth:`result` waits for it. ``collar run --lr-model`` reads the whole
+    terrain this way while the worker writes (the second half of a write is the server building
+    indexes while the client waits; the read is 10 M faces and 5 M points at 1 M collar
+    vertices, ~12 s of the export), and builds the run's layer indexes while it exports.
+    """
+
+    def __init__(self, dsn: str, name: str) -> None:
+        self._dsn, self._name = dsn, name
+        self._thread: threading.Thread | None = None
+        self._got: Any = None
+        self._error: BaseException | None = None
+        self.seconds = 0.0  # how long the call took, once it ended
+
+    def start(self, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> None:
+        """Begin ``fn(conn, *args, **kwargs)`` on a new autocommit connection (once; later calls do nothing)."""
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._call, args=(fn, args, kwargs), name=self._name, daemon=True)
+            self._thread.start()
+
+    def _call(self, fn: Callable[..., Any], args: tuple, kwargs: dict) -> None:
+        t = time.perf_counter()
+        try:
+            with psycopg.connect(self._dsn, autocommit=True) as conn:
+                self._got = fn(conn, *args, **kwargs)
+        except BaseException as exc:  # handed to the caller of result()
+            self._error = exc
+        self.seconds = time.perf_counter() - t
+
+    @property
+    def started(self) -> bool:
+        return self._thread is not None
+
+    def result(self) -> Any:
+        """What the call returned (None when never started); raises what it raised."""
+        if self._thread is None:
+            return None
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        got, self._got = self._got, None  # handed over: this object keeps no reference
+        return got
+
+    def discard(self) -> None:
+        """Wait for a started call to end and drop what it returned or raised."""
+        if self._thread is not None:
+            self._thread.join()
+        self._got = self._error = None
+
+
+def read_terrain_aside(dsn: str) -> tuple[Aside, Callable[[Run], None]]:
+    """An :class:`Aside` for the whole terrain of a run (:func:`fetch_lr_arrays`) and the
+    function that starts it for a run (its terrain version fixed: a version published meanwhile
+    by ``apply`` changes nothing read)."""
+    aside = Aside(dsn, "terrain-read")
+    return aside, lambda run: aside.start(fetch_lr_arrays, run, local=False)
+
+
+def index_run_layers(conn: psycopg.Connection, run_id: int) -> None:
+    """The GiST indexes of a finished run's layers (sql/layers.sql: ``model.index_run_layers``)."""
+    conn.execute("SELECT model.index_run_layers(%s)", (run_id,))
+
+
 _FACE_COLS = [("id", "int4"), ("v1", "int4"), ("v2", "int4"), ("v3", "int4")]
 _POINT_COLS = [("id", "int4"), ("x", "float8"), ("y", "float8"), ("z", "float8")]
 #: the terrain version's faces and points of one id range (:func:`collar.db.bulk.copy_out_ranges`);
@@ -370,7 +453,8 @@ def _fetch_by_ranges(conn: psycopg.Connection, table: str, key: str, query: str,
 
 def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: dict[str, np.ndarray],
                   faces: np.ndarray, counts: dict, timings: dict, report: dict, warnings: int = 0,
-                  invalid: str | None = None, progress: Callable[[float], None] | None = None) -> bool:
+                  invalid: str | None = None, progress: Callable[[float], None] | None = None,
+                  layer_indexes: bool = True) -> bool:
     """Write the transition surface and set the run done, in one transaction.
 
     Returns False (writing nothing) when the run was cancelled or taken over meanwhile.
@@ -379,6 +463,10 @@ def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: 
     ``warnings``: failed quality indicators (``model.runs.warnings``). ``invalid``: the message of a
     broken invariant — the rows are written for inspection, the run ends ``failed`` with it as
     ``error`` and no integrated view is created.
+    ``layer_indexes``: build the GiST indexes of the results and their layers right after the
+    commit (False: the caller does, e.g. with :class:`Aside` while it exports). They are not in
+    the transaction: three GiST builds over the fresh rows were ~1/3 of a 100 k write (1.9 of
+    4.7 s); the tables and layers answer without them meanwhile, by sequential scans.
     """
     m = sql.Identifier("model")
     rid = run.run_id
@@ -413,13 +501,12 @@ def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: 
                 progress=lambda f: say(0.3 + 0.4 * f))
         for table, key in ((pts, "vertex_id"), (fcs, "face_id")):
             conn.execute(sql.SQL("ALTER TABLE {} ADD PRIMARY KEY (run_id, {})").format(table, sql.Identifier(key)))
-        say(0.8)
-        conn.execute(sql.SQL("CREATE INDEX ON {} USING gist (geom)").format(fcs))
-        say(0.9)
+        say(0.9)  # the GiST indexes come after the commit (index_run_layers)
         attach_partition(conn, m, "transition_points", pts, rid)
         attach_partition(conn, m, "transition_faces", fcs, rid)
         if invalid is None:  # a broken invariant: the rows stay for inspection, no layer is published
-            create_run_layers(conn, rid, eps_max=(report.get("epsilon") or {}).get("value"))
+            create_run_layers(conn, rid, eps_max=(report.get("epsilon") or {}).get("value"),
+                              stats=RunStats.of(vertices, len(faces)), indexes=False)
         # apply, read from the row (collar apply may set it while the run computes): the next
         # terrain version, in the transaction that says done, so a failed run publishes nothing
         if row[2] and invalid is None:
@@ -436,6 +523,8 @@ def write_results(conn: psycopg.Connection, run: Run, worker: str, *, vertices: 
                      {"run_id": rid, "counts": json.dumps(counts), "timings": json.dumps(timings),
                       "report": json.dumps(report, default=_json_default), "warnings": int(warnings),
                       "error": invalid})
+    if layer_indexes or invalid is not None:  # (a failed run's rows are indexed for inspection here)
+        index_run_layers(conn, rid)
     return True
 
 

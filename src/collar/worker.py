@@ -178,32 +178,9 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
         # step 1 in the database, under this worker's claim; its fractions relayed from its notices
         run = q.step_one(conn, run, progress=lambda f: _report_quietly(report, "select", f))
         data, result = _steps_two_to_four(conn, run, report, curve_png, hr_xyz=getattr(hr_mesh, "vertices", None))
-        report("check", 0.0)
-        t = time.perf_counter()
-        checks = check_result(conn, run, result, data, hr_mesh=hr_mesh, progress=lambda f: report("check", f))
-        result.timings["check_s"] = time.perf_counter() - t
-        report("write", 0.0)
-        # write_results holds the run row until it commits: a heartbeat could only queue behind it
-        beat.stop.set()
-        thread.join()
-        rep = make_report(run, result, checks)
-        invalid = invariant_error(checks)
-        if on_writing is not None and invalid is None:
-            on_writing(run)
-        written = q.write_results(conn, run, worker, vertices=result.vertices, faces=result.faces,
-                                  counts=result.counts, timings=result.timings, report=rep,
-                                  warnings=len(rep["warnings"]), invalid=invalid,
-                                  progress=lambda f: progress("write", f) if progress else None, layer_indexes=layer_indexes)
-        if not written:
-            log.info("run %s was cancelled or taken over; results discarded", run.run_id)
-            return False
-        if invalid is not None:
-            log.error("run %s failed: %s", run.run_id, invalid)
-            return False
-        log.info("run %s done: %d transition faces", run.run_id, len(result.faces))
-        if on_written is not None:
-            on_written(result)
-        return True
+        return _check_and_write(conn, run, worker, data, result, report, beat, thread, progress=progress,
+                                hr_mesh=hr_mesh, on_written=on_written, on_writing=on_writing,
+                                layer_indexes=layer_indexes)
     except RunCancelled:
         log.info("run %s cancelled", run.run_id)
         return False
@@ -224,6 +201,40 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
     finally:
         beat.stop.set()
         conn.close()
+
+
+def _check_and_write(conn: psycopg.Connection, run: q.Run, worker: str, data: q.StepOneData, result: TransitionResult,
+                     report: Progress, beat: _Beat, thread: threading.Thread, *, progress: Progress | None,
+                     hr_mesh: TriMesh | None, on_written: Callable[[TransitionResult], None] | None,
+                     on_writing: Callable[[q.Run], None] | None, layer_indexes: bool) -> bool:
+    """The invariants checked, then the result written in one transaction (a failed invariant is
+    written as the run's failure); True when the run is ``done``."""
+    report("check", 0.0)
+    t = time.perf_counter()
+    checks = check_result(conn, run, result, data, hr_mesh=hr_mesh, progress=lambda f: report("check", f))
+    result.timings["check_s"] = time.perf_counter() - t
+    report("write", 0.0)
+    # write_results holds the run row until it commits: a heartbeat could only queue behind it
+    beat.stop.set()
+    thread.join()
+    rep = make_report(run, result, checks)
+    invalid = invariant_error(checks)
+    if on_writing is not None and invalid is None:
+        on_writing(run)
+    written = q.write_results(conn, run, worker, vertices=result.vertices, faces=result.faces,
+                              counts=result.counts, timings=result.timings, report=rep,
+                              warnings=len(rep["warnings"]), invalid=invalid,
+                              progress=lambda f: progress("write", f) if progress else None, layer_indexes=layer_indexes)
+    if not written:
+        log.info("run %s was cancelled or taken over; results discarded", run.run_id)
+        return False
+    if invalid is not None:
+        log.error("run %s failed: %s", run.run_id, invalid)
+        return False
+    log.info("run %s done: %d transition faces", run.run_id, len(result.faces))
+    if on_written is not None:
+        on_written(result)
+    return True
 
 
 def _steps_two_to_four(conn: psycopg.Connection, run: q.Run, report: Progress, curve_png: Path | None, *,

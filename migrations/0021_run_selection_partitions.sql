@@ -1,8 +1,8 @@
 -- The HR step-1 selections of a run (issue 7) as one partition per run, like the models' points
--- and faces: step 1 creates model.run_hr_faces_r<id> and model.run_hr_points_r<id> in its own
--- transaction, fills them and attaches them at its end (sql/zone_c.sql, sql/delta_z.sql). Under
--- the embedded cluster's wal_level = minimal a table created in the filling transaction is not
--- WAL-logged row by row, and a partition written once needs no primary key maintained row by row:
+-- and faces: queueing a run (model.build_transition) creates model.run_hr_faces_r<id> and
+-- model.run_hr_points_r<id> empty and attaches them; step 1 TRUNCATEs and fills them
+-- (sql/zone_c.sql, sql/delta_z.sql). Under the embedded cluster's wal_level = minimal a table
+-- truncated in the filling transaction is not WAL-logged row by row, and a partition written once needs no primary key maintained row by row:
 -- inserting 1.74M collar rows into the shared, logged table with its (run_id, face_id) key was
 -- 6.3 s of a 34.5 s step 1 at 1M HR vertices (bench/results.md). Deleting a run drops its
 -- partitions (sql/runs.sql) instead of deleting millions of rows.
@@ -13,6 +13,24 @@
 -- it: the worker fetches the collar vertices in vertex order, and the key, built once over the
 -- rows inserted in that order, gives them without a sort. Names and columns stay, so readers'
 -- queries are unchanged. Rows of existing runs move into partitions of their run.
+-- The run layer views that read these tables (model.run_<id>_integrated, sql/layers.sql) are
+-- dropped first: a view follows its table through a rename, so it would hold the old table.
+-- `collar db migrate` re-makes every finished run's layers over the new tables right after the
+-- migrations (model.refresh_layers). A view of someone else's on these tables, or on a layer
+-- view, makes this migration fail (and roll back) instead of being dropped with them.
+DO $$
+DECLARE views text;
+BEGIN
+  SELECT string_agg(DISTINCT c.oid::regclass::text, ', ') INTO views
+    FROM pg_depend d JOIN pg_rewrite r ON r.oid = d.objid JOIN pg_class c ON c.oid = r.ev_class
+   WHERE d.classid = 'pg_rewrite'::regclass
+     AND d.refobjid IN ('model.run_hr_faces'::regclass, 'model.run_hr_points'::regclass)
+     AND c.relkind = 'v' AND c.relnamespace = 'model'::regnamespace AND c.relname ~ '^run_[0-9]+_';
+  IF views IS NOT NULL THEN
+    EXECUTE 'DROP VIEW ' || views;
+  END IF;
+END $$;
+
 ALTER TABLE model.run_hr_faces RENAME TO run_hr_faces_unpartitioned;
 ALTER TABLE model.run_hr_points RENAME TO run_hr_points_unpartitioned;
 ALTER INDEX model.run_hr_faces_pkey RENAME TO run_hr_faces_unpartitioned_pkey;

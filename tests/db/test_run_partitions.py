@@ -134,6 +134,8 @@ def test_upgrade_moves_stored_selections_into_partitions(scratch_db: Callable[[]
                          "FROM generate_series(0, %s - 1) i", (run_id, n))
             conn.execute("INSERT INTO model.run_hr_points SELECT %s, i, i * 0.5 FROM generate_series(0, %s - 1) i", (run_id, n))
         before = {t: conn.execute(f"SELECT * FROM model.{t} ORDER BY 1, 2").fetchall() for t in PARTS}
+        # a run layer view over the old table (a done run's model.run_<id>_integrated reads it)
+        conn.execute("CREATE VIEW model.run_7_integrated AS SELECT face_id FROM model.run_hr_faces WHERE run_id = 7")
         conn.commit()
         assert migrate(conn)[0] == 21
         conn.commit()
@@ -142,6 +144,8 @@ def test_upgrade_moves_stored_selections_into_partitions(scratch_db: Callable[[]
             assert conn.execute("SELECT relkind FROM pg_class WHERE oid = %s::regclass", (f"model.{t}",)).fetchone() == ("p",)
         assert partitions(conn, 7) == {"run_hr_faces": "model.run_hr_faces", "run_hr_points": "model.run_hr_points"}
         assert conn.execute("SELECT count(*) FROM model.run_hr_faces_r9").fetchone() == (3,)
+        # dropped with the old table; refresh_layers re-makes the layers of runs that are done
+        assert conn.execute("SELECT to_regclass('model.run_7_integrated')").fetchone() == (None,)
         assert conn.execute("SELECT obj_description('model.run_hr_points_r9'::regclass, 'pg_class')").fetchone()[0]
         # rows go only into a run's partition (made when the run is queued)
         with pytest.raises(psycopg.errors.CheckViolation):

@@ -21,10 +21,8 @@ import pytest
 from collar import worker
 from collar.db import runs
 from collar.db.results import run_row
-from collar.mesh import TriMesh
 from collar.worker import process_run
-from collar_testing import synthetic
-from collar_testing.pipeline import load_case, rings_geojson
+from collar_testing.pipeline import load_annulus
 
 SRID = 25832
 SELECTION_TABLES = ("run_hr_faces", "run_hr_points", "run_lr_faces", "run_lr_points")
@@ -32,9 +30,7 @@ SELECTION_TABLES = ("run_hr_faces", "run_hr_points", "run_lr_faces", "run_lr_poi
 
 @pytest.fixture
 def case_db(db: psycopg.Connection) -> psycopg.Connection:
-    case = synthetic.annulus_case(r_in=3.0, r_out=6.0, h=0.5, lr_spacing=2.0)
-    load_case(db, TriMesh(case.hr_xyz, case.hr_faces), TriMesh(case.lr_xyz, case.lr_faces),
-              rings_geojson(case.outer_xy, case.inner_xy), srid=SRID)
+    load_annulus(db, srid=SRID)
     return db
 
 

@@ -11,11 +11,10 @@ import pytest
 
 from collar import oneshot
 from collar.db import runs
-from collar.mesh import TriMesh
 from collar.triangulate import TRIANGULATE_SHARES, triangulate_transition
 from collar.worker import process_run
 from collar_testing import synthetic
-from collar_testing.pipeline import load_case, rings_geojson
+from collar_testing.pipeline import load_annulus
 
 SRID = 25832
 #: every step a run without simplification goes through, in order
@@ -25,9 +24,7 @@ LINE = re.compile(r"^(\w+) (\d+)%$")
 
 @pytest.fixture
 def case_db(db: psycopg.Connection) -> psycopg.Connection:
-    case = synthetic.annulus_case(r_in=3.0, r_out=6.0, h=0.5, lr_spacing=2.0)
-    load_case(db, TriMesh(case.hr_xyz, case.hr_faces), TriMesh(case.lr_xyz, case.lr_faces),
-              rings_geojson(case.outer_xy, case.inner_xy), srid=SRID)
+    load_annulus(db, srid=SRID)
     return db
 
 

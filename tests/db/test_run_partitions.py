@@ -17,17 +17,9 @@ import psycopg
 import pytest
 
 from collar.db.migrate import migrate
-from collar.mesh import TriMesh
-from collar_testing import synthetic
-from collar_testing.pipeline import load_case, rings_geojson
+from collar_testing.pipeline import load_annulus
 
 PARTS = ("run_hr_faces", "run_hr_points")
-
-
-def load_annulus(db: psycopg.Connection) -> None:
-    case = synthetic.annulus_case(r_in=3.0, r_out=6.0, h=0.5, lr_spacing=2.0)
-    load_case(db, TriMesh(case.hr_xyz, case.hr_faces), TriMesh(case.lr_xyz, case.lr_faces),
-              rings_geojson(case.outer_xy, case.inner_xy))
 
 
 def partitions(db: psycopg.Connection, run_id: int) -> dict[str, str | None]:

@@ -13,10 +13,9 @@ import pytest
 from collar import worker
 from collar.db import bulk, runs
 from collar.db.results import fetch_transition, run_row
-from collar.mesh import TriMesh
 from collar.worker import process_run, run_worker
 from collar_testing import synthetic
-from collar_testing.pipeline import load_case, rings_geojson
+from collar_testing.pipeline import load_annulus
 
 SRID = 25832
 
@@ -24,9 +23,7 @@ SRID = 25832
 @pytest.fixture
 def case_db(db: psycopg.Connection) -> psycopg.Connection:
     """The test database with a small annulus case loaded (models case_hr / case_lr, SRID 25832)."""
-    case = synthetic.annulus_case(r_in=3.0, r_out=6.0, h=0.5, lr_spacing=2.0)
-    load_case(db, TriMesh(case.hr_xyz, case.hr_faces), TriMesh(case.lr_xyz, case.lr_faces),
-              rings_geojson(case.outer_xy, case.inner_xy), srid=SRID)
+    load_annulus(db, srid=SRID)
     return db
 
 

@@ -37,6 +37,16 @@ def load_case(conn: psycopg.Connection, hr: TriMesh, lr: TriMesh, borders: dict 
     load_borders_file(conn, f"{name}_hr", borders, replace=True)
 
 
+def load_annulus(conn: psycopg.Connection, *, srid: int = 0) -> None:
+    """The small annulus case (r 3–6 m, h 0.5 m, LR spacing 2 m) as models case_hr / case_lr with its
+    borders: the case the worker, cancel and progress tests run."""
+    from collar_testing import synthetic
+
+    case = synthetic.annulus_case(r_in=3.0, r_out=6.0, h=0.5, lr_spacing=2.0)
+    load_case(conn, TriMesh(case.hr_xyz, case.hr_faces), TriMesh(case.lr_xyz, case.lr_faces),
+              rings_geojson(case.outer_xy, case.inner_xy), srid=srid)
+
+
 def run_case(conn: psycopg.Connection, dsn: str, *, name: str = "case", **params: Any) -> tuple[int, dict[str, Any], dict[str, np.ndarray], np.ndarray]:
     """build_transition + one worker pass; returns (run_id, run row, vertices, faces)."""
     run_id = build_transition(conn, f"{name}_hr", f"{name}_lr", **params)

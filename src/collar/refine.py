@@ -331,14 +331,24 @@ def _in_sorted(keys: NDArray[np.int64], table: NDArray[np.int64]) -> NDArray[np.
     return table[pos] == keys
 
 
+def _grown(a: NDArray, shape: tuple[int, ...], fill: object, keep: int) -> NDArray:
+    """A new array of ``shape`` and a's dtype holding a's first ``keep`` rows, the rest
+    ``fill`` (left uninitialised when ``fill`` is None)."""
+    out = np.empty(shape, a.dtype) if fill is None else np.full(shape, fill, a.dtype)
+    if keep:
+        out[:keep] = a[:keep]
+    return out
+
+
 #: relative tolerance of the insertion's predicates (on an edge, strictly convex flip quad)
 _PREDICATE_TOL = 1e-12
 #: insertions between two progress reports
 _CHUNK = 50_000
 #: seeding (:meth:`_Refiner.seed`): subsample step, smallest subsample, points per kept vertex
+#: at which a stage hands over to the next, denser one (16: see :meth:`_Refiner.seed`)
 _SEED_STEP = 16
 _SEED_SMALLEST = 2048
-_SEED_DENSITY = 256
+_SEED_DENSITY = 16
 
 
 class _Refiner:
@@ -370,10 +380,69 @@ class _Refiner:
         self.ny = max(1, int(hgt / self.h) + 1)
         self.orig_area2 = tin.area2_total
         self.rank = np.full(tin.n, -1, np.int64)  # insertion number of each inserted vertex
+        # per-vertex arrays of the incremental mesh, reset by each build
+        n = tin.n
+        self.vt = np.full(n, -1, np.int64)
+        self.nxt = np.full(n, -1, np.int64)
+        self.tri_of = np.full(n, -1, np.int64)
+        self.buf = np.empty(n, np.int64)
+        self._best = np.empty(n)
+        self._tri = np.full(n, -1, np.int64)
+        self._scratch = np.empty(n)
         self.st = np.zeros(6, np.int64)  # the insertion kernels' counters (build() sets them)
         self.builds = 0
+        self.cap = 0  # triangles the mesh arrays hold (:meth:`_reserve`)
+        self.T = np.zeros((0, 3), np.int64)
+        self.N = np.zeros((0, 3), np.int64)
+        self.C = np.zeros((0, 3), np.bool_)
+        self.ver = np.zeros(0, np.int64)
+        self.dirty = np.zeros(0, np.bool_)
+        self.head = np.zeros(0, np.int64)
+        self.wv = np.zeros(0, np.int64)
+        self.wr = np.zeros(0)
+        self.stack = np.zeros(0, np.int64)
+        self.star = np.zeros(0, np.int64)
+        self.theta = np.zeros(0)
+        self.hk = np.zeros(0)
+        self.ht = np.zeros(0, np.int64)
+        self.hv = np.zeros(0, np.int64)
         self.forced = 0
         self.rounds = 0
+
+    def _reserve(self, cap: int, keep: bool = True) -> None:
+        """Room for ``cap`` triangles (heap 3 * cap) in the mesh arrays, grown by half at least.
+
+        Why: the arrays were sized for the worst case (every point inserted: 2 M triangles at
+        1 M vertices) on each of the three builds, while the output has ~300 k before the
+        removal pass; first-touching that memory (np.full on ~1 GB) cost 0.34 CPU s of 5.6
+        at 1 M vertices, eps 0.0626. Now a build reserves what one chunk of insertions can
+        use, :meth:`greedy` and :meth:`accept` grow it before inserting, and the per-vertex
+        arrays are allocated once and reset per build. ``keep``: copy the contents over."""
+        old = self.cap
+        if cap <= old:
+            return
+        cap = max(cap, old + old // 2)
+        hs = int(self.st[ins.HSIZE]) if keep else 0
+        used = old if keep else 0
+        self.T = _grown(self.T, (cap, 3), 0, used)
+        self.N = _grown(self.N, (cap, 3), -1, used)
+        self.C = _grown(self.C, (cap, 3), False, used)
+        self.ver = _grown(self.ver, (cap,), 0, used)
+        self.dirty = _grown(self.dirty, (cap,), True, used)
+        self.head = _grown(self.head, (cap,), -1, used)
+        self.wv = _grown(self.wv, (cap,), -1, used)
+        self.wr = _grown(self.wr, (cap,), -1.0, used)
+        self.stack = _grown(self.stack, (cap,), None, 0)  # scratch: no contents to keep
+        self.star = _grown(self.star, (cap,), None, 0)
+        self.theta = _grown(self.theta, (cap,), None, 0)
+        self.hk = _grown(self.hk, (3 * cap,), None, hs)
+        self.ht = _grown(self.ht, (3 * cap,), None, hs)
+        self.hv = _grown(self.hv, (3 * cap,), None, hs)
+        self.cap = cap
+
+    def _room_for(self, insertions: int) -> None:
+        """Grow the mesh arrays so that ``insertions`` more points fit (two triangles each)."""
+        self._reserve(int(self.st[ins.NTRI]) + 2 * insertions + 16)
 
     def triangulate(self) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
         """CDT of the kept vertices with the segments, holes of R removed: (faces in original
@@ -425,40 +494,34 @@ class _Refiner:
         m = len(F)
         pts = self.pts_all if pts is None else pts
         pts = pts[~self.kept[pts]]
-        cap = m + 2 * len(pts) + 16
-        T = np.zeros((cap, 3), np.int64)
+        self._reserve(m + 2 * min(len(pts), _CHUNK) + 16, keep=False)
+        T, N, C = self.T, self.N, self.C
         T[:m] = F
-        N = np.full((cap, 3), -1, np.int64)
         N[:m] = nbr
-        C = np.zeros((cap, 3), np.bool_)
+        N[m:] = -1
         C[:m] = _constrained(F, nbr, self._seg_keys(), n)
-        vt = np.full(n, -1, np.int64)
+        C[m:] = False
+        vt = self.vt
+        vt.fill(-1)
         vt[F.ravel()] = np.repeat(np.arange(m), 3)
         ninserted = int(self.st[ins.NINS])
         self.st = np.zeros(6, np.int64)
         self.st[ins.NTRI] = m
         self.st[ins.NINS] = ninserted  # ranks count on across the seeding stages' rebuilds
-        self.T, self.N, self.C, self.vt = T, N, C, vt
-        self.ver = np.zeros(cap, np.int64)
-        self.dirty = np.ones(cap, np.bool_)
-        self.head = np.full(cap, -1, np.int64)
-        self.nxt = np.full(n, -1, np.int64)
-        self.tri_of = np.full(n, -1, np.int64)
-        self.wv = np.full(cap, -1, np.int64)
-        self.wr = np.full(cap, -1.0)
-        self.buf = np.empty(n, np.int64)
-        self.stack = np.empty(cap, np.int64)
-        self.star = np.empty(cap, np.int64)
-        self.theta = np.empty(cap)
-        self.hk = np.empty(3 * cap)
-        self.ht = np.empty(3 * cap, np.int64)
-        self.hv = np.empty(3 * cap, np.int64)
+        self.ver.fill(0)
+        self.dirty.fill(True)
+        self.head.fill(-1)
+        self.wv.fill(-1)
+        self.wr.fill(-1.0)
+        self.nxt.fill(-1)
+        self.tri_of.fill(-1)
         cnt, order = _bucket_grid(tin.X, tin.Y, pts, self.x0, self.y0, self.h, self.nx, self.ny)
-        best = np.full(n, -np.inf)
-        tri = np.full(n, -1, np.int64)
-        scratch = np.zeros(n)
+        best = self._best
+        best.fill(-np.inf)
+        tri = self._tri
+        scratch = self._scratch  # ratio and excess: not needed here (locate_all measures)
         _locate_and_measure(F, tin.X, tin.Y, tin.Z, tin.eps, cnt, order, self.x0, self.y0, self.h,
-                            self.nx, self.ny, tin.slack, tri, best, scratch, scratch.copy())
+                            self.nx, self.ny, tin.slack, tri, best, scratch, scratch)
         lost = pts[best[pts] < -1e-9]
         if len(lost):
             raise MeshError(
@@ -490,8 +553,15 @@ class _Refiner:
         whole domain, each insertion flips through many of them and relocates a large part of
         all points: the first 1000 insertions took 4.4 s of 8 at 1 M vertices (eps 0.5 m). On
         a subsample the same start costs 16x less; each stage stops when the next, 16x denser
-        one has ~256 points per kept vertex (or nothing is off), and the points it inserted
-        are original vertices the full insertion measures like any other."""
+        one has ~16 points per kept vertex (or nothing is off), and the points it inserted
+        are original vertices the full insertion measures like any other.
+
+        Why 16 and not 256 (before): the insertion's cost is mostly placing the points of
+        the triangles it changes again (8.4 M placements for 124 k insertions at 1 M
+        vertices, eps 0.0626, from a start at 256 points per vertex; 2.4 M from 16). Same
+        run, both variants side by side (load 5-6, Minnesota DEM, eps 0.05-0.5): CPU of step 4
+        0.77-0.97x at 1 M, faces -1.4 % to +1.4 % (+1.4 % at the 10 % output, still 0.97x the
+        removal simplifier's)."""
         free = self.pts_all[~self.kept[self.pts_all]]
         stages = []
         step = _SEED_STEP
@@ -513,6 +583,7 @@ class _Refiner:
         left = np.iinfo(np.int64).max if limit is None else limit
         while left > 0:
             chunk = min(_CHUNK, left)
+            self._room_for(chunk)
             k = ins.greedy(stop, *self._mesh(), chunk)
             left -= k
             self._check_error()
@@ -545,7 +616,9 @@ class _Refiner:
         if ni == 0 and ns == 0:
             return False
         if ni:
-            ins.insert_many(np.unique(fix[:ni]), *self._mesh())
+            w = np.unique(fix[:ni])
+            self._room_for(len(w))
+            ins.insert_many(w, *self._mesh())
         if ns:
             s = np.unique(segs[:ns], axis=0)
             t = self.tin
@@ -637,8 +710,8 @@ def refine(
     refined = int(r.kept.sum())
     keep = r.kept.copy()
     if removal_pass:
-        m = len(F)  # the incremental mesh is the removal's state as it is: no conversion
-        state = RemovalState(r.T[:m].copy(), r.N[:m].copy(), r.vt, keep, r.head[:m].copy(), r.nxt)
+        m = len(F)  # the incremental mesh is the removal's state as it is: no conversion, no copy
+        state = RemovalState(r.T[:m], r.N[:m], r.vt, keep, r.head[:m], r.nxt)
         order = r.sweep_order()
         res = remove_vertices(tin, state, progress=lambda f: report(0.7 + 0.3 * f), tol=tol, sweep=order)
         keep, F = res.keep, res.faces

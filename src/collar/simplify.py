@@ -217,7 +217,7 @@ def _locate(x, y, ntri, tris, px, py):
 
 @njit(cache=True)
 def _hole_error(v, k, tris, diag, ring_v, ring_t, px, py, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx,
-                head, nxt_l, slack, maxsteps, out, rcap):
+                head, nxt_l, slack, maxsteps, out, rcap, bc, hit):
     """Long because one numba kernel runs both corner kinds of the exact test (the points in
     the hole, the new diagonals' crossings) over the same hole triangles with one early exit;
     split, every part would take the same 20 arrays and hand the exit back.
@@ -226,7 +226,10 @@ def _hole_error(v, k, tris, diag, ring_v, ring_t, px, py, X, Y, Z, E, P, F0, N0,
 
     out[0] = max(|dz| - eps), out[1] = max |dz| / (eps + slack) (the greedy key),
     out[2] = max |dz|. Returns False as soon as |dz| - eps > slack somewhere, or as soon as the
-    key reaches ``rcap`` (the fan search's best so far: this one cannot beat it).
+    key reaches ``rcap`` (the fan search's best so far: this one cannot beat it). ``bc``
+    ((KMAX, 7)) and ``hit`` (4 int64) are the caller's scratch: this runs once per candidate
+    triangulation (up to 13 per evaluation, ~1 M times at 1 M vertices), and two allocations
+    per call cost more than its early exit on the removed vertex.
     """
     ntri = k - 2
     maxex = -np.inf
@@ -234,7 +237,6 @@ def _hole_error(v, k, tris, diag, ring_v, ring_t, px, py, X, Y, Z, E, P, F0, N0,
     maxd = 0.0
     # barycentrics of each new triangle relative to its first vertex (no cancellation from
     # large coordinates): w1 = (U x C) / d, w2 = (B x U) / d with U = u - a
-    bc = np.empty((ntri, 7))
     for j in range(ntri):
         a = tris[j, 0]
         b = tris[j, 1]
@@ -306,7 +308,6 @@ def _hole_error(v, k, tris, diag, ring_v, ring_t, px, py, X, Y, Z, E, P, F0, N0,
         if u < 0:
             break
     # (c) crossings of the new diagonals with original edges
-    hit = np.empty(4, dtype=np.int64)
     out[0] = maxex
     out[1] = maxr
     out[2] = maxd
@@ -320,9 +321,45 @@ def _hole_error(v, k, tris, diag, ring_v, ring_t, px, py, X, Y, Z, E, P, F0, N0,
 
 
 @njit(cache=True)
+def _fan_keeps_v(v, k, apex, px, py, ring_v, Z, P, slack):
+    """False when the removed vertex v is off by more than its eps under the fan from ``apex``
+    (same arithmetic and triangle choice as :func:`_hole_error`, so the fan search's result
+    is unchanged). Why: most fan candidates of an infeasible vertex fail at v itself; this
+    test skips their validity checks (three square roots per triangle) and their set-up."""
+    x = P[v, 0]
+    y = P[v, 1]
+    ax = px[apex]
+    ay = py[apex]
+    bestmin = -np.inf
+    zz = 0.0
+    za = Z[ring_v[apex]]
+    for j in range(k - 2):
+        b = (apex + 1 + j) % k
+        c = (apex + 2 + j) % k
+        Bx = px[b] - ax
+        By = py[b] - ay
+        Cx = px[c] - ax
+        Cy = py[c] - ay
+        d = Bx * Cy - By * Cx
+        if not d > 0.0:
+            return True  # not a valid fan: fan() says so
+        Ux = x - ax
+        Uy = y - ay
+        w1 = Ux * (Cy / d) - Uy * (Cx / d)
+        w2 = (Bx / d) * Uy - (By / d) * Ux
+        m = min(w1, min(w2, 1.0 - w1 - w2))
+        if m > bestmin:
+            bestmin = m
+            zz = za + w1 * (Z[ring_v[b]] - za) + w2 * (Z[ring_v[c]] - za)
+            if m >= 0.0:
+                break
+    return abs(zz - P[v, 2]) - P[v, 3] <= slack
+
+
+@njit(cache=True)
 def _evaluate(v, commit, thr, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vtri, keep,
               head, nxt_l, sin_min, use_floor, floor, slack, maxsteps,
-              ring_v, ring_t, ring_i, px, py, fl, tris, diag, prv, nxt, res):
+              ring_v, ring_t, ring_i, px, py, fl, tris, diag, prv, nxt, res, bc, fw, hit):
     """Long because the removal's steps (ring, retriangulation with the fan fallback, exact
     test, commit) share ~35 arrays inside numba: helpers would carry 30-argument signatures,
     harder to read than one function in commented sections.
@@ -342,7 +379,7 @@ def _evaluate(v, commit, thr, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, ali
         px[j] = X[w]
         py[j] = Y[w]
         fl[j] = floor[w] if use_floor else 0.0
-    out = np.empty(3)
+    out = fw[0:3]  # scratch of the caller (see _hole_error)
     ntri = k - 2
     known = int(res[4])
     ok = False
@@ -363,18 +400,20 @@ def _evaluate(v, commit, thr, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, ali
         ok = ear_clip(k, px, py, X[v], Y[v], sin_min, use_floor, fl, tris, diag, prv, nxt) == ntri
         if ok:
             ok = _hole_error(v, k, tris, diag, ring_v, ring_t, px, py, X, Y, Z, E, P, F0, N0, vt_ptr,
-                             vt_idx, head, nxt_l, slack, maxsteps, out, np.inf)
+                             vt_idx, head, nxt_l, slack, maxsteps, out, np.inf, bc, hit)
     if not ok and 3 < k <= FANMAX:
         # 2nd choice: the best valid fan (data-dependent alternatives: along a ridge or a
         # valley the Delaunay diagonals are often the wrong ones)
         best_apex = -1
-        best = np.empty(3)
+        best = fw[3:6]
         best[1] = np.inf
         for apex in range(k):
+            if not _fan_keeps_v(v, k, apex, px, py, ring_v, Z, P, slack):
+                continue
             if not fan(k, apex, px, py, sin_min, use_floor, fl, tris, diag):
                 continue
             if _hole_error(v, k, tris, diag, ring_v, ring_t, px, py, X, Y, Z, E, P, F0, N0,
-                           vt_ptr, vt_idx, head, nxt_l, slack, maxsteps, out, best[1]):
+                           vt_ptr, vt_idx, head, nxt_l, slack, maxsteps, out, best[1], bc, hit):
                 if out[1] < best[1]:
                     best[0] = out[0]
                     best[1] = out[1]
@@ -578,6 +617,9 @@ def _run(phase, budget, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vt
     prv = np.empty(kmax, dtype=np.int64)
     nx = np.empty(kmax, dtype=np.int64)
     res = np.empty(5)
+    bc = np.empty((kmax, 7))
+    fw = np.empty(6)
+    hit = np.empty(4, dtype=np.int64)
     cap = hk.shape[0]
     done = 0
     if phase == 0 or phase == 2:
@@ -592,7 +634,7 @@ def _run(phase, budget, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vt
             res[4] = -2.0
             k = _evaluate(v, sweep, np.inf, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vtri,
                           keep, head, nxt_l, sin_min, use_floor, floor, slack, maxsteps,
-                          ring_v, ring_t, ring_i, px, py, fl, tris, diag, prv, nx, res)
+                          ring_v, ring_t, ring_i, px, py, fl, tris, diag, prv, nx, res, bc, fw, hit)
             if k > 0 and sweep:  # removed at once; the ring's infeasible vertices wait
                 acc[0] += 1
                 if res[1] > acc[2]:
@@ -630,7 +672,7 @@ def _run(phase, budget, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vt
                 res[4] = -2.0
                 k = _evaluate(v, False, np.inf, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vtri,
                               keep, head, nxt_l, sin_min, use_floor, floor, slack, maxsteps,
-                              ring_v, ring_t, ring_i, px, py, fl, tris, diag, prv, nx, res)
+                              ring_v, ring_t, ring_i, px, py, fl, tris, diag, prv, nx, res, bc, fw, hit)
                 stamp[v] += 1
                 if k > 0:
                     lastkey[v] = res[0]
@@ -656,7 +698,7 @@ def _run(phase, budget, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vt
         dirty[v] = False
         k = _evaluate(v, True, thr, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vtri,
                       keep, head, nxt_l, sin_min, use_floor, floor, slack, maxsteps,
-                      ring_v, ring_t, ring_i, px, py, fl, tris, diag, prv, nx, res)
+                      ring_v, ring_t, ring_i, px, py, fl, tris, diag, prv, nx, res, bc, fw, hit)
         stamp[v] += 1
         if k < 0:
             lastkey[v] = np.inf  # infeasible until a neighbour's removal changes its star

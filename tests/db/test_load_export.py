@@ -92,6 +92,40 @@ def test_failure_during_face_copy_leaves_no_half_loaded_model(db: psycopg.Connec
     assert db.execute("SELECT count(*) FROM pg_tables WHERE schemaname = 'lr_model' AND tablename LIKE '%_m%'").fetchone()[0] == 0
 
 
+def test_failure_after_the_indexes_leaves_nothing_behind(db: psycopg.Connection, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A load failing at its last step (the layers, after COPY, keys, GiST indexes and attach)
+    leaves no registry row, table or index of the model, and the name can be loaded again."""
+    def broken(*args: object, **kwargs: object) -> None:
+        raise psycopg.errors.DiskFull("simulated failure after the partitions were attached")
+
+    monkeypatch.setattr(meshes, "create_model_layers", broken)
+    with pytest.raises(Exception, match="simulated"):
+        load_mesh(db, "lr", _grid(6), "late", srid=25832)
+    db.rollback()
+    assert db.execute("SELECT count(*) FROM lr_model.models").fetchone()[0] == 0
+    assert db.execute("SELECT count(*) FROM pg_class c JOIN pg_namespace n ON n.oid = c.relnamespace "
+                      "WHERE n.nspname = 'lr_model' AND c.relname ~ '_m[0-9]+'").fetchone()[0] == 0
+    monkeypatch.undo()
+    assert load_mesh(db, "lr", _grid(6), "late", srid=25832).n_faces == 50
+
+
+def test_loaded_partitions_are_frozen_and_adopt_the_parents_indexes(db: psycopg.Connection) -> None:
+    """The load's COPY writes its rows frozen and all-visible (COPY FREEZE into the partition new
+    in its transaction: no hint-bit rewrite of the table by its first reader, no later
+    anti-wraparound rewrite), and the changed-faces index made before the COPY is the partition's
+    index of the parent's (the attach built no second one)."""
+    info = load_mesh(db, "lr", _grid(40), "frozen", srid=25832)
+    for table in (f"points_m{info.model_id}", f"faces_m{info.model_id}"):
+        pages, visible = db.execute("SELECT relpages, relallvisible FROM pg_class WHERE oid = %s::regclass",
+                                    (f"lr_model.{table}",)).fetchone()
+        assert pages > 0 and visible == pages, (table, pages, visible)
+    partial = db.execute(
+        """SELECT p.relname FROM pg_index i JOIN pg_class c ON c.oid = i.indexrelid
+             LEFT JOIN pg_inherits h ON h.inhrelid = c.oid LEFT JOIN pg_class p ON p.oid = h.inhparent
+            WHERE i.indrelid = %s::regclass AND i.indpred IS NOT NULL""", (f"lr_model.faces_m{info.model_id}",)).fetchall()
+    assert partial == [("lr_model_faces_changed_idx",)]
+
+
 def test_export_unknown_model(db: psycopg.Connection) -> None:
     with pytest.raises(ModelNotFoundError, match="not found"):
         export_mesh(db, "hr", "ghost")

@@ -574,20 +574,26 @@ def test_layer_indexes_left_to_the_caller_are_built_once(case_db: psycopg.Connec
     assert len(_indexes(case_db, f"transition_points_r{r}")) == 2
 
 
-def test_fetch_with_the_hr_mesh_is_the_joined_fetch(case_db: psycopg.Connection) -> None:
+def test_fetch_with_the_hr_mesh_is_the_joined_fetch(case_db: psycopg.Connection, monkeypatch: pytest.MonkeyPatch) -> None:
     """collar run's fetch (the collar's coordinates from the HR mesh it holds) reads exactly what
-    the worker's fetch joins on the server; an HR mesh too small for the collar is refused."""
+    the worker's fetch reads, by either of its paths (the HR model read whole and the collar
+    picked out, or the collar joined on the server); an HR mesh too small for the collar is refused."""
     case = synthetic.annulus_case(r_in=3.0, r_out=6.0, h=0.5, lr_spacing=2.0)
     (r,) = queue(case_db)
     run = runs.claim(case_db, "w", r)
     assert run is not None
     case_db.commit()
     run = runs.step_one(case_db, run)
+    monkeypatch.setattr(runs, "WHOLE_MODEL_SHARE", 0.0)
+    whole = runs.fetch_step_one(case_db, run)
+    monkeypatch.setattr(runs, "WHOLE_MODEL_SHARE", 2.0)
     joined = runs.fetch_step_one(case_db, run)
     held = runs.fetch_step_one(case_db, run, hr_xyz=case.hr_xyz)
     assert len(joined.hr_vertex_id) > 10
+    assert len(joined.hr_vertex_id) < len(case.hr_xyz)  # the gather picks a subset, not the model in order
     for name in ("hr_vertex_id", "hr_xyz", "hr_z_low", "lr_vertex_id", "lr_xyz", "lr_faces", "outer_loop"):
         assert np.array_equal(getattr(joined, name), getattr(held, name)), name
+        assert np.array_equal(getattr(whole, name), getattr(held, name)), name
     assert held.hr_xyz.dtype == np.float64 and held.hr_xyz.flags.c_contiguous
     from collar.errors import InputError
 

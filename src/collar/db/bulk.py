@@ -32,19 +32,25 @@ def attach_partition(conn: psycopg.Connection, s: sql.Identifier, parent: str, t
 
 
 def copy_in(conn: psycopg.Connection, table: sql.Composable, cols: list[tuple[str, str, Any]], chunk: int = 500_000,
-            progress: Callable[[float], None] | None = None) -> None:
+            progress: Callable[[float], None] | None = None, *, freeze: bool = False) -> None:
     """Binary COPY of column arrays (see :func:`collar.db.geometry.copy_row_array`) into ``table``.
 
     ``progress`` gets the fraction of rows sent after each chunk. A column may be given as a
     function of (start, stop) returning that slice, so derived columns (EWKB geometries, triangle
     corners) exist one chunk at a time: a 10M-face LR would otherwise hold ~2 GB of them at once.
+
+    ``freeze``: ``COPY ... FREEZE``, for a table created in the current (sub)transaction (a fresh
+    partition): its rows are written frozen and all-visible. Without it the first scan after the
+    COPY (the first index build) set the hint bit of every row and so wrote the whole table out
+    again, and a later anti-wraparound vacuum would rewrite it once more.
     """
     names = sql.SQL(", ").join(sql.Identifier(c[0]) for c in cols)
     n = next(len(v) for _, _, v in cols if not callable(v))
     cur = conn.cursor()
+    options = sql.SQL("FORMAT binary, FREEZE" if freeze else "FORMAT binary")
     # a writer thread sends a chunk while the next one is packed here (packing and sending were
     # each ~half of a 1M-face COPY, one after the other)
-    with cur.copy(sql.SQL("COPY {} ({}) FROM STDIN (FORMAT binary)").format(table, names),
+    with cur.copy(sql.SQL("COPY {} ({}) FROM STDIN ({})").format(table, names, options),
                   writer=QueuedLibpqWriter(cur)) as cp:
         # one COPY, fed in chunks so peak memory stays bounded for national-scale meshes
         cp.write(COPY_HEADER)

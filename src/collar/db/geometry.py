@@ -58,9 +58,19 @@ def copy_rows(columns: list[tuple[str, str, np.ndarray]]) -> bytes:
     return COPY_HEADER + copy_row_array(columns).tobytes() + COPY_TRAILER
 
 
+#: rows of :func:`copy_row_array` filled at a time: a block of wide rows (a terrain face is
+#: 271 bytes on the wire: 2 MB) stays in the CPU cache while each of its fields is written
+PACK_BLOCK_ROWS = 8192
+
+
 def copy_row_array(columns: list[tuple[str, str, np.ndarray]]) -> np.ndarray:
     """The rows of :func:`copy_rows` as a structured array laid out as the wire wants them
-    (written as they are, without the header/trailer copies of the whole body)."""
+    (written as they are, without the header/trailer copies of the whole body).
+
+    Filled one block of :data:`PACK_BLOCK_ROWS` rows at a time, each block's fields one after
+    the other. Written field by field over the whole array, every field pass streamed all the
+    rows through memory again: 2.05 s per 500 k terrain faces (31 fields), against 0.31 s in
+    blocks, the bytes identical -- it had been most of a 10M-face load's COPY."""
     n = len(columns[0][2])
     fields: list[tuple] = [("nfields", ">i2")]
     for name, kind, values in columns:
@@ -68,10 +78,16 @@ def copy_row_array(columns: list[tuple[str, str, np.ndarray]]) -> np.ndarray:
         fields.append((f"{name}__len", ">i4"))
         fields.append((name, np.dtype((np.void, size)) if kind == "bytes" else _PG_DTYPE[kind]))
     rows = np.empty(n, dtype=fields)
-    rows["nfields"] = len(columns)
-    for name, _kind, values in columns:
-        rows[f"{name}__len"] = rows.dtype[name].itemsize
-        rows[name] = values
+    template = np.zeros((), dtype=fields)  # the field count and lengths, the same in every row
+    template["nfields"] = len(columns)
+    for name, _kind, _values in columns:
+        template[f"{name}__len"] = rows.dtype[name].itemsize
+    for start in range(0, n, PACK_BLOCK_ROWS):
+        stop = min(start + PACK_BLOCK_ROWS, n)
+        block = rows[start:stop]
+        block[...] = template
+        for name, _kind, values in columns:
+            block[name] = values[start:stop]
     return rows
 
 

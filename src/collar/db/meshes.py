@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,7 +20,7 @@ from collar.db.geometry import pointz_ewkb, trianglez_ewkb
 from collar.db.layers import create_model_layers
 from collar.db.problems import store_mesh_problems
 from collar.errors import InputError, MeshError, ModelBusyError, ModelExistsError, ModelNotFoundError
-from collar.mesh import TriMesh, log_mesh_problems, mesh_problem_sites
+from collar.mesh import ProblemSites, TriMesh, log_mesh_problems, mesh_problem_sites
 from collar.names import check_name
 from collar.ply import FACE_EXTRAS, VERTEX_EXTRAS
 
@@ -51,15 +52,18 @@ def schema(kind: str) -> str:
 
 
 #: session settings of a load (SET LOCAL: they end with its transaction). The sorted GiST build
-#: of gist_geometry_ops_2d and the primary keys sort in maintenance_work_mem: at the 64 MB
-#: default a 10M-face LR spills its sorts to disk. Fresh partitions filled in the same
-#: transaction are not WAL-logged row by row only with wal_level=minimal, a cluster-wide
-#: choice (db/cluster.py); synchronous_commit=off spares the one fsync wait at commit.
-LOAD_SETTINGS = {"maintenance_work_mem": "512MB", "synchronous_commit": "off"}
+#: of gist_geometry_ops_2d and the primary keys sort in maintenance_work_mem: the GiST sort of a
+#: 10M-face LR holds ~560 MB, so at 512 MB it spilled 280 MB to disk (24.5 s against 20.8 s at
+#: 1.5 GB, same table, load average 4); 1 GB keeps it in memory, and is only taken while an index
+#: sorts. Fresh partitions filled in the same transaction are not WAL-logged row by row only with
+#: wal_level=minimal, a cluster-wide choice (db/cluster.py); synchronous_commit=off spares the one
+#: fsync wait at commit.
+LOAD_SETTINGS = {"maintenance_work_mem": "1GB", "synchronous_commit": "off"}
 
-# shares of a load's time, for the progress callback (measured at 10M LR faces: the faces'
-# COPY ~55 %, their indexes ~25 %)
-_LOAD_SHARES = {"points": 0.15, "faces": 0.55, "indexes": 0.25, "analyze": 0.05}
+# shares of a load's time, for the progress callback (measured at 10M LR faces, load average
+# 3.8: points' COPY 5.1 s, faces' 27.8 s, keys 7.8 s, the two GiST indexes 18.6 + 11.0 s,
+# attach 2.4 s, ANALYZE 1.3 s)
+_LOAD_SHARES = {"points": 0.07, "faces": 0.38, "indexes": 0.53, "analyze": 0.02}
 
 Fraction = Callable[[float], None]
 
@@ -88,11 +92,34 @@ def load_mesh(
     if mesh.n_faces == 0:
         raise MeshError(f"{kind.upper()} model {name!r} has no faces ({mesh.n_vertices} vertices only)",
                         hint="collar needs a triangle mesh; a point cloud must be triangulated first")
-    sites = mesh_problem_sites(mesh)
-    log_mesh_problems(f"{kind.upper()} model {name!r}", sites)
     vprops = [k for k in _VERTEX_EXTRA_KIND if k in mesh.vertex_data]
     fprops = [k for k in _FACE_EXTRA_KIND if k in mesh.face_data]
     report = _phases(progress)
+    # the defect scan (sorts of 3 edge keys per face: ~9 s of a 10M-face load at load average 2)
+    # runs in a thread while the rows are copied; numpy's sorts release the GIL, and the COPY's
+    # cost is mostly the server's parsing of the geometries on another core
+    # (a failed load does not wait for it)
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="collar-mesh-problems")
+    try:
+        scan = pool.submit(mesh_problem_sites, mesh)
+        info = _load_rows(conn, kind, mesh, name, srid=srid, source_file=source_file, replace=replace, cascade=cascade,
+                          vprops=vprops, fprops=fprops, scan=scan, report=report)
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
+    table = [sql.SQL("{}.{}").format(s, sql.Identifier(f"{t}_m{info.model_id}")) for t in ("points", "faces")]
+    for i, part in enumerate(table):
+        conn.execute(sql.SQL("ANALYZE {}").format(part))
+        report("analyze")((i + 1) / 2)
+    if not conn.autocommit:
+        conn.commit()
+    return info
+
+
+def _load_rows(conn: psycopg.Connection, kind: str, mesh: TriMesh, name: str, *, srid: int, source_file: str | None,
+               replace: bool, cascade: bool, vprops: list[str], fprops: list[str], scan: Future[ProblemSites],
+               report: Callable[[str], Fraction]) -> ModelInfo:
+    """The load's one transaction: registry row, filled partitions, their indexes, attach, layers."""
+    s = sql.Identifier(schema(kind))
     try:
         with conn.transaction():
             _lock_for_load(conn, kind, name)
@@ -114,8 +141,12 @@ def load_mesh(
             points = new_partition(conn, s, "points", f"m{model_id}", "model_id", model_id)
             _copy_points(conn, points, model_id, mesh, srid, vprops, report("points"))
             faces = new_partition(conn, s, "faces", f"m{model_id}", "model_id", model_id)
+            if kind == "lr":
+                _changed_faces_index(conn, faces)
             _copy_faces(conn, faces, model_id, mesh, srid, fprops, report("faces"))
-            _build_indexes(conn, points, faces, srid, report("indexes"))
+            sites = scan.result()
+            log_mesh_problems(f"{kind.upper()} model {name!r}", sites)
+            _build_indexes(conn, kind, model_id, points, faces, srid, report("indexes"))
             attach_partition(conn, s, "points", points, model_id)
             attach_partition(conn, s, "faces", faces, model_id)
             if kind == "hr":  # where they are: a build refuses those in its collar (CL032)
@@ -127,12 +158,17 @@ def load_mesh(
             create_model_layers(conn, kind, model_id, mesh.n_faces, mesh.n_vertices, mesh.vertices[:, :2])
     except psycopg.Error as exc:
         raise translate(exc) from exc
-    for i, table in enumerate((points, faces)):
-        conn.execute(sql.SQL("ANALYZE {}").format(table))
-        report("analyze")((i + 1) / 2)
-    if not conn.autocommit:
-        conn.commit()
     return ModelInfo(model_id, name, srid, mesh.n_vertices, mesh.n_faces, source_file)
+
+
+def _changed_faces_index(conn: psycopg.Connection, faces: sql.Composable) -> None:
+    """The partial index of the faces a terrain version changed (lr_model_faces_changed_idx of
+    migration 0009), made on the empty partition before its COPY, so the attach adopts it.
+
+    Built by the attach instead, it scanned the whole filled partition for an index that holds
+    no row of a load (every loaded face has born = 1, died NULL): 1.8 s of a 10M-face load; on
+    the empty table each copied row costs one predicate test."""
+    conn.execute(sql.SQL("CREATE INDEX ON {} (model_id, born, died) WHERE born > 1 OR died IS NOT NULL").format(faces))
 
 
 #: first key of collar's two-key advisory locks on loads (any constant; "cl")
@@ -174,26 +210,32 @@ def _phases(progress: Fraction | None) -> Callable[[str], Fraction]:
     return phase
 
 
-def _build_indexes(conn: psycopg.Connection, points: sql.Composable, faces: sql.Composable, srid: int,
-                   progress: Fraction) -> None:
-    """Keys, SRID checks and the faces' GiST index, each built once over the filled table.
+def _build_indexes(conn: psycopg.Connection, kind: str, model_id: int, points: sql.Composable, faces: sql.Composable,
+                   srid: int, progress: Fraction) -> None:
+    """Keys, SRID checks and the faces' GiST indexes, each built once over the filled table.
 
-    The GiST index uses gist_geometry_ops_2d, whose sortsupport gives a sorted bottom-up build
-    (the box opclass, without one, took 5x as long per face). The SRID checks are added NOT
-    VALID: every row of the load was just written with that SRID by :func:`pointz_ewkb` /
-    :func:`trianglez_ewkb`, and validating re-read both tables (a full scan with a detoast of
-    each geometry); rows added later (an apply) are checked all the same."""
-    steps = [sql.SQL("ALTER TABLE {} ADD PRIMARY KEY (model_id, vertex_id)").format(points),
-             sql.SQL("ALTER TABLE {} ADD CHECK (ST_SRID(geom) = {}) NOT VALID").format(points, sql.Literal(srid)),
-             sql.SQL("ALTER TABLE {} ADD PRIMARY KEY (model_id, face_id)").format(faces),
-             sql.SQL("ALTER TABLE {} ADD CHECK (ST_SRID(geom) = {}) NOT VALID").format(faces, sql.Literal(srid)),
-             sql.SQL("CREATE INDEX ON {} USING gist (geom)").format(faces)]
-    weights = [0.15, 0.01, 0.3, 0.01, 0.53]  # measured shares at 1M faces
+    The GiST indexes use gist_geometry_ops_2d, whose sortsupport gives a sorted bottom-up build
+    (the box opclass, without one, took 5x as long per face). An LR model also gets the index
+    its QGIS layer filters on (``model.index_layers``, on ``geom`` cast to the layer's type)
+    here, so the progress moves while it is built (~a third of a 10M-face load's indexing).
+    The SRID checks are added NOT VALID: every row of the load was just written with that
+    SRID by :func:`pointz_ewkb` / :func:`trianglez_ewkb`, and validating re-read both tables (a
+    full scan with a detoast of each geometry); rows added later (an apply) are checked all
+    the same."""
+    steps: list[tuple[sql.Composed, float]] = [  # with the measured seconds at 10M LR faces
+        (sql.SQL("ALTER TABLE {} ADD PRIMARY KEY (model_id, vertex_id)").format(points), 2.9),
+        (sql.SQL("ALTER TABLE {} ADD CHECK (ST_SRID(geom) = {}) NOT VALID").format(points, sql.Literal(srid)), 0.01),
+        (sql.SQL("ALTER TABLE {} ADD PRIMARY KEY (model_id, face_id)").format(faces), 4.8),
+        (sql.SQL("ALTER TABLE {} ADD CHECK (ST_SRID(geom) = {}) NOT VALID").format(faces, sql.Literal(srid)), 0.01),
+        (sql.SQL("CREATE INDEX ON {} USING gist (geom)").format(faces), 18.6)]
+    if kind == "lr":
+        steps.append((sql.SQL("SELECT model.index_layers({}, {})").format(sql.Literal(kind), sql.Literal(model_id)), 11.0))
+    total = sum(w for _, w in steps)
     done = 0.0
-    for step, w in zip(steps, weights):
+    for step, w in steps:
         conn.execute(step)
         done += w
-        progress(done)
+        progress(done / total)
 
 
 def _copy_points(conn: psycopg.Connection, table: sql.Composable, model_id: int, mesh: TriMesh, srid: int,
@@ -209,7 +251,7 @@ def _copy_points(conn: psycopg.Connection, table: sql.Composable, model_id: int,
     ]
     cols += [(p, _VERTEX_EXTRA_KIND[p], mesh.vertex_data[p]) for p in props]
     cols.append(("geom", "bytes", lambda a, b: pointz_ewkb(v[a:b], srid)))
-    copy_in(conn, table, cols, progress=progress)
+    copy_in(conn, table, cols, progress=progress, freeze=True)  # a partition new in this transaction
 
 
 def _copy_faces(conn: psycopg.Connection, table: sql.Composable, model_id: int, mesh: TriMesh, srid: int,
@@ -241,7 +283,7 @@ def _copy_faces(conn: psycopg.Connection, table: sql.Composable, model_id: int, 
 
     cols += [(f"{c}{axis}", "float8", corner_column(i, j)) for i, c in enumerate("abc") for j, axis in enumerate("xyz")]
     cols.append(("geom", "bytes", lambda a, b: trianglez_ewkb(corners(a, b), srid)))
-    copy_in(conn, table, cols, progress=progress)
+    copy_in(conn, table, cols, progress=progress, freeze=True)  # a partition new in this transaction
 
 
 def model_info(conn: psycopg.Connection, kind: str, name: str) -> ModelInfo:

@@ -241,19 +241,12 @@ def fetch_step_one(conn: psycopg.Connection, run: Run, *, progress: Callable[[fl
     COPY of the rows (2.1–2.6x at 873 k collar vertices).
     """
     say = progress or (lambda f: None)
+    hr = copy_out(conn, "SELECT h.vertex_id, h.z_low FROM model.run_hr_points h WHERE h.run_id = %s ORDER BY h.vertex_id",
+                  [("id", "int4"), ("z_low", "float8")], (run.run_id,), key="id")
+    hr_ids = hr["id"].astype(np.int64)
     if hr_xyz is None:
-        hr = copy_out(conn, """
-            SELECT h.vertex_id, p.x, p.y, p.z, h.z_low FROM model.run_hr_points h
-              JOIN hr_model.points p ON p.model_id = %s AND p.vertex_id = h.vertex_id
-             WHERE h.run_id = %s ORDER BY h.vertex_id""",
-            [("id", "int4"), ("x", "float8"), ("y", "float8"), ("z", "float8"), ("z_low", "float8")],
-            (run.hr_model_id, run.run_id), key="id")
-        hr_ids = hr["id"].astype(np.int64)
-        collar_xyz = np.column_stack([hr["x"], hr["y"], hr["z"]])
+        collar_xyz = _collar_coordinates(conn, run, hr_ids)
     else:
-        hr = copy_out(conn, "SELECT h.vertex_id, h.z_low FROM model.run_hr_points h WHERE h.run_id = %s ORDER BY h.vertex_id",
-                      [("id", "int4"), ("z_low", "float8")], (run.run_id,), key="id")
-        hr_ids = hr["id"].astype(np.int64)
         if len(hr_ids) and (hr_ids[0] < 0 or hr_ids[-1] >= len(hr_xyz)):
             raise InputError(f"run {run.run_id}'s collar names HR vertex ids beyond the {len(hr_xyz)} vertices given",
                              hint="pass the HR model the run was built from (hr_mesh), or none to read it")
@@ -289,6 +282,41 @@ def fetch_step_one(conn: psycopg.Connection, run: Run, *, progress: Callable[[fl
         lr_faces=faces, lr_face_id=lf["id"].astype(np.int64),
         inner_loops=[to_hr(lp) for lp in loops.inner], outer_loop=to_hr(loops.outer),
     )
+
+
+#: a collar holding at least this share of its HR model's vertices gets its coordinates from one
+#: ordered read of the whole model, picked out here; a smaller one from a join on the server
+WHOLE_MODEL_SHARE = 0.25
+
+
+def _collar_coordinates(conn: psycopg.Connection, run: Run, ids: np.ndarray) -> np.ndarray:
+    """(n, 3) coordinates of the HR vertices ``ids`` (sorted) of the run's HR model.
+
+    The join of the collar with ``hr_model.points`` on the server was planned as one index probe
+    per collar vertex (the run's fresh partition has no statistics, so the planner takes the
+    join for 200 times as many rows and a nested loop for cheaper): 2.80 s at 873 k collar
+    vertices against 0.66 s for a bare COPY of the rows, growing 20x from 100 k to 1 M. When the
+    collar is a large share of the model (the usual scan: the object is a small part of it) the
+    model's coordinates are read in vertex order through its key and gathered by index here;
+    otherwise (a huge object with a thin collar) the join reads less."""
+    n_model = int(scalar(conn, "SELECT n_points FROM hr_model.models WHERE model_id = %s", (run.hr_model_id,)) or 0)
+    if len(ids) == 0 or n_model == 0 or len(ids) < WHOLE_MODEL_SHARE * n_model:
+        got = copy_out(conn, """
+            SELECT h.vertex_id, p.x, p.y, p.z FROM model.run_hr_points h
+              JOIN hr_model.points p ON p.model_id = %s AND p.vertex_id = h.vertex_id
+             WHERE h.run_id = %s ORDER BY h.vertex_id""",
+            [("id", "int4"), ("x", "float8"), ("y", "float8"), ("z", "float8")], (run.hr_model_id, run.run_id), key="id")
+        if len(got) != len(ids):
+            raise InputError(f"run {run.run_id}'s collar names HR vertices its HR model does not have",
+                             hint="the HR model was changed after build_transition; build the run again")
+        return np.column_stack([got["x"], got["y"], got["z"]])
+    pts = copy_out(conn, "SELECT vertex_id, x, y, z FROM hr_model.points WHERE model_id = %s ORDER BY vertex_id",
+                   [("id", "int4"), ("x", "float8"), ("y", "float8"), ("z", "float8")], (run.hr_model_id,), key="id")
+    at = np.searchsorted(pts["id"], ids)
+    if len(ids) and (at[-1] >= len(pts) or (pts["id"][np.minimum(at, len(pts) - 1)] != ids).any()):
+        raise InputError(f"run {run.run_id}'s collar names HR vertices its HR model does not have",
+                         hint="the HR model was changed after build_transition; build the run again")
+    return np.column_stack([pts["x"][at], pts["y"][at], pts["z"][at]])
 
 
 def fetch_face_ids(conn: psycopg.Connection, run_id: int, table: str, zone: str | None = None) -> np.ndarray:

@@ -215,7 +215,7 @@ BEGIN
   c := jsonb_build_object(
       'hr_collar_faces', (SELECT count(*) FROM _collar_faces),
       'hr_object_faces', (SELECT count(*) FROM _fill),
-      'hr_collar_vertices', (SELECT count(*) FROM _hr_c),
+      'hr_collar_vertices', (SELECT n FROM _hr_collar_count),
       'lr_imported_faces', (SELECT count(*) FROM model.run_lr_faces s WHERE s.run_id = r.run_id AND zone = 'C'),
       'lr_faces_under_object', (SELECT count(*) FROM model.run_lr_faces s WHERE s.run_id = r.run_id AND zone = 'A'),
       'lr_imported_vertices', (SELECT count(*) FROM model.run_lr_points s WHERE s.run_id = r.run_id),

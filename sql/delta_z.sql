@@ -42,8 +42,7 @@ DECLARE
   grid record;
   n_rows int8;
   n_hr bigint;
-  n_found bigint;
-  n_more bigint;
+  found record;
   part text := 'run_hr_points_r' || p_run_id;  -- this run's partition (model.run_step_one)
 BEGIN
   SELECT * INTO r FROM model.runs WHERE run_id = p_run_id;
@@ -121,44 +120,61 @@ BEGIN
            generate_series(b.j0, greatest(b.j0, b.j1)) j
      WHERE dd.d <> 0 AND (greatest(b.i0, b.i1) - b.i0 + 1) * (greatest(b.j0, b.j1) - b.j0 + 1) <= 64;
   ANALYZE _lr_cell;
-  -- the collar vertices, deduplicated first (three rows per face from VALUES rather than an
-  -- array per face unnested; carrying x, y from the faces' corner columns instead of the join
-  -- below measured slower, the hash aggregate over 5.2M corners being the cost): with the ids
-  -- analysed the planner hash-joins them with one scan of the points (it probed the key once per
-  -- vertex, 11 s at 873k, estimating 200 rows for an unnest)
-  DROP TABLE IF EXISTS _hr_ids;
-  CREATE TEMP TABLE _hr_ids ON COMMIT DROP AS
-    SELECT DISTINCT c.vertex_id FROM _collar_faces f, LATERAL (VALUES (f.v1), (f.v2), (f.v3)) AS c(vertex_id);
-  ANALYZE _hr_ids;
-  DROP TABLE IF EXISTS _hr_c;
+  -- the collar vertices (the corners of the collar faces) as the complement of what the other
+  -- faces hold alone: every face is a collar face or one of _not_c, so a referenced point is a
+  -- collar vertex unless all its faces are in _not_c. The corners of _not_c (the object: 254k
+  -- faces at 1M HR vertices), less those a collar face holds too (the inner border's vertices:
+  -- one probe of a hash of the former per collar corner), and the unreferenced vertices the load
+  -- recorded (hr_model.mesh_problems, which the CL032 check trusts the same way) are left out
+  -- of one scan of the points. The distinct of the 5.2M collar corners it replaces (as a table,
+  -- or a hash semi join of the points with them) cost 2.5-3 s at 873k collar vertices.
+  DROP TABLE IF EXISTS _vn;
+  CREATE TEMP TABLE _vn ON COMMIT DROP AS
+    SELECT DISTINCT c.v FROM _not_c n, LATERAL (VALUES (n.v1), (n.v2), (n.v3)) AS c(v);
+  ANALYZE _vn;
+  DROP TABLE IF EXISTS _hr_excluded;
   EXECUTE format($q$
-  CREATE TEMP TABLE _hr_c ON COMMIT DROP AS
-    SELECT p.vertex_id, p.x, p.y FROM hr_model.points p JOIN _hr_ids USING (vertex_id) WHERE p.model_id = %1$s
+  CREATE TEMP TABLE _hr_excluded ON COMMIT DROP AS
+    SELECT v FROM _vn
+    EXCEPT ALL
+    SELECT DISTINCT c.v FROM (SELECT v1 AS v FROM _collar_faces UNION ALL SELECT v2 FROM _collar_faces
+                              UNION ALL SELECT v3 FROM _collar_faces) c JOIN _vn USING (v)
+    UNION ALL
+    SELECT p.element_id FROM hr_model.mesh_problems p WHERE p.model_id = %1$s AND p.kind = 'unreferenced_vertex'
   $q$, r.hr_model_id);
-  GET DIAGNOSTICS n_hr = ROW_COUNT;
-  ANALYZE _hr_c;
-  PERFORM model._step_progress(0.8);
-  n_found := 0;
-  IF grid.x0 IS NOT NULL THEN
-    EXECUTE format($q$
+  ANALYZE _hr_excluded;
+  -- the collar vertices with their z_low in one statement, each vertex left-joined with the
+  -- faces of its grid cell: one no face of the grid holds gets z_low NULL, filled below. Rows
+  -- come out in vertex order (the key of the partition is built in that order, and the worker
+  -- reads them through it).
+  n_rows := coalesce(n_rows, 1);
+  EXECUTE format($q$
+  WITH ins AS (
     INSERT INTO model.%6$I (run_id, vertex_id, z_low)
-    SELECT DISTINCT ON (h.vertex_id) %1$s, h.vertex_id, f.cz + (l.l1 * f.dza + l.l2 * f.dzb) / f.ad
-      FROM _hr_c h
-      JOIN _lr_cell f ON f.cell = floor((h.x - %2$s) / %3$s)::int8 * %4$s + floor((h.y - %5$s) / %3$s)::int8
-      CROSS JOIN LATERAL (SELECT f.k1x * (h.x - f.cx) + f.k1y * (h.y - f.cy) AS l1,
-                                 f.k2x * (h.x - f.cx) + f.k2y * (h.y - f.cy) AS l2) l
-     WHERE l.l1 >= -1e-12 * f.ad AND l.l2 >= -1e-12 * f.ad AND f.ad - l.l1 - l.l2 >= -1e-12 * f.ad
+    SELECT DISTINCT ON (h.vertex_id) %1$s, h.vertex_id, f.cz + (
+             (f.k1x * (h.x - f.cx) + f.k1y * (h.y - f.cy)) * f.dza + (f.k2x * (h.x - f.cx) + f.k2y * (h.y - f.cy)) * f.dzb) / f.ad
+      FROM hr_model.points h
+      LEFT JOIN _lr_cell f
+        ON f.cell = floor((h.x - %2$s) / %3$s)::int8 * %4$s + floor((h.y - %5$s) / %3$s)::int8
+       AND f.k1x * (h.x - f.cx) + f.k1y * (h.y - f.cy) >= -1e-12 * f.ad
+       AND f.k2x * (h.x - f.cx) + f.k2y * (h.y - f.cy) >= -1e-12 * f.ad
+       AND f.ad - (f.k1x * (h.x - f.cx) + f.k1y * (h.y - f.cy)) - (f.k2x * (h.x - f.cx) + f.k2y * (h.y - f.cy)) >= -1e-12 * f.ad
+     WHERE h.model_id = %7$s
+       AND NOT EXISTS (SELECT 1 FROM _hr_excluded e WHERE e.v = h.vertex_id)
      ORDER BY h.vertex_id, f.face_id
-    $q$, p_run_id, grid.x0, grid.side, n_rows, grid.y0, part);
-    GET DIAGNOSTICS n_found = ROW_COUNT;
-  END IF;
-  IF n_found < n_hr THEN  -- vertices under faces left out of the grid (or under no face)
+    RETURNING z_low IS NULL AS missing)
+  SELECT count(*) AS n, count(*) FILTER (WHERE missing) AS missing FROM ins
+  $q$, p_run_id, coalesce(grid.x0, 0), grid.side, n_rows, coalesce(grid.y0, 0), part, r.hr_model_id) INTO found;
+  n_hr := found.n;
+  DROP TABLE IF EXISTS _hr_collar_count;
+  CREATE TEMP TABLE _hr_collar_count ON COMMIT DROP AS SELECT n_hr AS n;
+  PERFORM model._step_progress(0.8);
+  IF found.missing > 0 THEN  -- vertices under faces left out of the grid (or under no face)
     CREATE INDEX ON _lr_imported USING gist (box(point(least(ax, bx, cx), least(ay, by, cy)),
                                                  point(greatest(ax, bx, cx), greatest(ay, by, cy))));
     EXECUTE format($q$
-    INSERT INTO model.%2$I (run_id, vertex_id, z_low)
-    SELECT %1$s, h.vertex_id, lr.z
-      FROM _hr_c h
+    UPDATE model.%2$I z SET z_low = lr.z
+      FROM hr_model.points h
       CROSS JOIN LATERAL (
         SELECT z FROM (
           SELECT f.face_id, model._tri_z(h.x, h.y, f.ax, f.ay, f.az, f.bx, f.by, f.bz, f.cx, f.cy, f.cz) AS z
@@ -166,18 +182,17 @@ BEGIN
            WHERE box(point(least(f.ax, f.bx, f.cx), least(f.ay, f.by, f.cy)),
                      point(greatest(f.ax, f.bx, f.cx), greatest(f.ay, f.by, f.cy))) @> box(point(h.x, h.y), point(h.x, h.y))) c
          WHERE z IS NOT NULL ORDER BY face_id LIMIT 1) lr
-     WHERE NOT EXISTS (SELECT 1 FROM model.%2$I z WHERE z.vertex_id = h.vertex_id)
-    $q$, p_run_id, part);
-    GET DIAGNOSTICS n_more = ROW_COUNT;
-    n_found := n_found + n_more;
-  END IF;
-  IF n_found < n_hr THEN
+     WHERE z.z_low IS NULL AND h.model_id = %1$s AND h.vertex_id = z.vertex_id
+    $q$, r.hr_model_id, part);
     EXECUTE format('SELECT count(*) AS n, min(format(''(%%s, %%s)'', h.x, h.y)) AS at
-                      FROM _hr_c h WHERE NOT EXISTS (SELECT 1 FROM model.%I z WHERE z.vertex_id = h.vertex_id)', part) INTO missing;
-    RAISE EXCEPTION '% HR collar vertices have no LR face below them', missing.n
-      USING ERRCODE = 'CL030',
-            DETAIL = format('The LR model does not cover the collar; first uncovered vertex at %s.', missing.at),
-            HINT = 'Load an LR model that covers the whole outer border, or draw the outer border inside the LR coverage.';
+                      FROM model.%I z JOIN hr_model.points h ON h.model_id = %s AND h.vertex_id = z.vertex_id
+                     WHERE z.z_low IS NULL', part, r.hr_model_id) INTO missing;
+    IF missing.n > 0 THEN
+      RAISE EXCEPTION '% HR collar vertices have no LR face below them', missing.n
+        USING ERRCODE = 'CL030',
+              DETAIL = format('The LR model does not cover the collar; first uncovered vertex at %s.', missing.at),
+              HINT = 'Load an LR model that covers the whole outer border, or draw the outer border inside the LR coverage.';
+    END IF;
   END IF;
   PERFORM model._step_progress(0.9);
 

@@ -267,6 +267,8 @@ BEGIN
 
   -- not zone C: the object (the fill); faces not reached by the fill but lying inside an inner
   -- border (loose fragments under the object, in neither zone); faces outside the outer border
+  -- with their corners: the projection (model._project_heights) takes the collar vertices as the
+  -- points but those that only these faces hold
   SELECT ST_Union(model._loop_polygon(r.hr_model_id, b.vertex_ids, hr_srid)) INTO inner_polys
     FROM hr_model.borders b WHERE b.model_id = r.hr_model_id AND b.border_set = r.border_set AND b.role = 'inner';
   -- the outer border in plan bounds zone C always: when it runs along the HR boundary no seed
@@ -280,12 +282,16 @@ BEGIN
   DROP TABLE IF EXISTS _not_c;
   EXECUTE format($q$
   CREATE TEMP TABLE _not_c ON COMMIT DROP AS
-    SELECT face_id FROM _fill
+    SELECT k.face_id, k.v1, k.v2, k.v3 FROM _fill x JOIN _k k ON k.face_id = x.face_id
     UNION ALL
-    SELECT f.face_id FROM hr_model.faces f
-     WHERE f.model_id = %1$s AND f.geom && $1
-       AND NOT EXISTS (SELECT 1 FROM _fill x WHERE x.face_id = f.face_id)
-       AND ST_Intersects($1, ST_SetSRID(ST_Point((f.ax + f.bx + f.cx) / 3, (f.ay + f.by + f.cy) / 3), %2$s))
+    -- the fill left out before the point-in-polygon test (it ran on every face in the inner
+    -- borders' box, the fill's 254k included, at 1M HR vertices)
+    SELECT i.face_id, i.v1, i.v2, i.v3
+      FROM (SELECT f.face_id, f.v1, f.v2, f.v3, (f.ax + f.bx + f.cx) / 3 AS x, (f.ay + f.by + f.cy) / 3 AS y
+              FROM hr_model.faces f
+             WHERE f.model_id = %1$s AND f.geom && $1
+               AND NOT EXISTS (SELECT 1 FROM _fill x WHERE x.face_id = f.face_id) OFFSET 0) i
+     WHERE ST_Intersects($1, ST_SetSRID(ST_Point(i.x, i.y), %2$s))
     UNION ALL
     -- faces outside the outer border, through the geometry index: inside the outer border's box
     -- padded by a tenth, the centroids of the faces in the cells (64 x 64) that meet the band
@@ -295,14 +301,14 @@ BEGIN
     -- against a 4,000-vertex border; the former pieces of the plane minus the border, from
     -- ST_Subdivide by vertex count, each spanned the whole model when the border is a simple
     -- shape, and tested every face: 5-8 s at 2M faces.)
-    SELECT f.face_id
+    SELECT f.face_id, f.v1, f.v2, f.v3
       FROM (SELECT g.geom, ST_XMin(g.geom) AS x0, ST_YMin(g.geom) AS y0, ST_XMax(g.geom) AS x1, ST_YMax(g.geom) AS y1
               FROM ST_SquareGrid($4, $3) g WHERE ST_Intersects(g.geom, $5) OFFSET 0) c
       JOIN hr_model.faces f ON f.model_id = %1$s AND f.geom && c.geom
      WHERE (f.ax + f.bx + f.cx) / 3 BETWEEN c.x0 AND c.x1 AND (f.ay + f.by + f.cy) / 3 BETWEEN c.y0 AND c.y1
        AND ST_Intersects($5, ST_SetSRID(ST_Point((f.ax + f.bx + f.cx) / 3, (f.ay + f.by + f.cy) / 3), %2$s))
     UNION ALL
-    SELECT f.face_id
+    SELECT f.face_id, f.v1, f.v2, f.v3
       FROM (VALUES (ST_MakeEnvelope(ST_XMin($3) - 1e9, ST_YMin($3) - 1e9, ST_XMin($3), ST_YMax($3) + 1e9, %2$s)),
                    (ST_MakeEnvelope(ST_XMax($3), ST_YMin($3) - 1e9, ST_XMax($3) + 1e9, ST_YMax($3) + 1e9, %2$s)),
                    (ST_MakeEnvelope(ST_XMin($3) - 1e9, ST_YMin($3) - 1e9, ST_XMax($3) + 1e9, ST_YMin($3), %2$s)),

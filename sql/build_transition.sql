@@ -213,7 +213,7 @@ BEGIN
   -- the counts of the big selections from the step's own temp tables (the same rows: counting
   -- them in model.run_hr_faces / run_hr_points took 1.8 s at 1.7M collar faces)
   c := jsonb_build_object(
-      'hr_collar_faces', (SELECT n FROM _collar_count),
+      'hr_collar_faces', (SELECT count(*) FROM _collar_faces),
       'hr_object_faces', (SELECT count(*) FROM _fill),
       'hr_collar_vertices', (SELECT n FROM _hr_collar_count),
       'lr_imported_faces', (SELECT count(*) FROM model.run_lr_faces s WHERE s.run_id = r.run_id AND zone = 'C'),

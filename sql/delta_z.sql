@@ -28,7 +28,7 @@ $$;
 
 -- bitmap scans cost 2x per probe here (one heap page per candidate): plain index scans instead;
 -- work_mem: the sort of the z_low candidates (~1M rows) stays in memory (it spilled at 64 MB).
--- Reads _not_c and _hr_excluded, the temp tables model._classify_hr_faces leaves in the same transaction.
+-- Reads _collar_faces, the temp table model._classify_hr_faces leaves in the same transaction.
 -- p_lr_version: the terrain version to read (model.run_step_one passes the one it fixed)
 DROP FUNCTION IF EXISTS model._project_heights(bigint);
 CREATE OR REPLACE FUNCTION model._project_heights(p_run_id bigint, p_lr_version integer DEFAULT NULL) RETURNS void
@@ -122,12 +122,27 @@ BEGIN
   ANALYZE _lr_cell;
   -- the collar vertices (the corners of the collar faces) as the complement of what the other
   -- faces hold alone: every face is a collar face or one of _not_c, so a referenced point is a
-  -- collar vertex unless all its faces are in _not_c. The classification leaves those vertices
-  -- in _hr_excluded: the corners of _not_c (the object: 254k faces at 1M HR vertices) less those
-  -- a collar face holds too, and the unreferenced vertices the load recorded
-  -- (hr_model.mesh_problems, which the CL032 check trusts the same way); they are left out of
-  -- one scan of the points. The distinct of the 5.2M collar corners this replaces (as a table,
+  -- collar vertex unless all its faces are in _not_c. The corners of _not_c (the object: 254k
+  -- faces at 1M HR vertices), less those a collar face holds too (the inner border's vertices:
+  -- one probe of a hash of the former per collar corner), and the unreferenced vertices the load
+  -- recorded (hr_model.mesh_problems, which the CL032 check trusts the same way) are left out
+  -- of one scan of the points. The distinct of the 5.2M collar corners it replaces (as a table,
   -- or a hash semi join of the points with them) cost 2.5-3 s at 873k collar vertices.
+  DROP TABLE IF EXISTS _vn;
+  CREATE TEMP TABLE _vn ON COMMIT DROP AS
+    SELECT DISTINCT c.v FROM _not_c n, LATERAL (VALUES (n.v1), (n.v2), (n.v3)) AS c(v);
+  ANALYZE _vn;
+  DROP TABLE IF EXISTS _hr_excluded;
+  EXECUTE format($q$
+  CREATE TEMP TABLE _hr_excluded ON COMMIT DROP AS
+    SELECT v FROM _vn
+    EXCEPT ALL
+    SELECT DISTINCT c.v FROM (SELECT v1 AS v FROM _collar_faces UNION ALL SELECT v2 FROM _collar_faces
+                              UNION ALL SELECT v3 FROM _collar_faces) c JOIN _vn USING (v)
+    UNION ALL
+    SELECT p.element_id FROM hr_model.mesh_problems p WHERE p.model_id = %1$s AND p.kind = 'unreferenced_vertex'
+  $q$, r.hr_model_id);
+  ANALYZE _hr_excluded;
   -- the collar vertices with their z_low in one statement, each vertex left-joined with the
   -- faces of its grid cell: one no face of the grid holds gets z_low NULL, filled below. Rows
   -- come out in vertex order (the key of the partition is built in that order, and the worker

@@ -138,7 +138,7 @@ END $$;
 -- the collar side of a border edge. Measured at 1M HR vertices (2M faces): 35 s for the former
 -- fill over all faces, see bench/results.md for this one.
 CREATE OR REPLACE FUNCTION model._classify_hr_faces(p_run_id bigint) RETURNS void
-LANGUAGE plpgsql SET jit = off SET client_min_messages = warning SET work_mem = '256MB' AS $$
+LANGUAGE plpgsql SET jit = off SET client_min_messages = warning AS $$
 DECLARE
   r model.runs;
   hr_srid integer;
@@ -321,36 +321,21 @@ BEGIN
   ANALYZE _not_c;
   PERFORM model._step_progress(0.4);
 
-  -- the vertices the non-collar faces hold (the projection's complement, model._project_heights)
-  DROP TABLE IF EXISTS _vn;
-  CREATE TEMP TABLE _vn ON COMMIT DROP AS
-    SELECT DISTINCT c.v FROM _not_c n, LATERAL (VALUES (n.v1), (n.v2), (n.v3)) AS c(v);
-  ANALYZE _vn;
-  PERFORM model._step_progress(0.45);
-
-  -- zone C in one pass over the faces, straight into the run's own partition (model.run_step_one
-  -- made it in this transaction and attaches it at its end; a check failing below rolls it back
-  -- with the rest), counting the faces' turns in plan for the 2.5D check and collecting the
-  -- vertices the collar shares with the other faces (the inner border's, normally): a collar
-  -- face is held in memory once, not written to a temp table and read back twice (the table,
-  -- its turns and its insert were 1.4 + 0.1 + 0.7 s at 1.74M collar faces, under load 3)
+  -- zone C in one pass over the faces, kept as a temp table for the projection
+  -- (model._project_heights reads _collar_faces: going back from model.run_hr_faces to the
+  -- faces cost one primary-key probe per collar face, 5 s at 1.7M faces)
+  DROP TABLE IF EXISTS _collar_faces;
   EXECUTE format($q$
-  WITH c AS MATERIALIZED (
+  CREATE TEMP TABLE _collar_faces ON COMMIT DROP AS
     SELECT f.face_id, f.v1, f.v2, f.v3, (f.bx - f.ax) * (f.cy - f.ay) - (f.by - f.ay) * (f.cx - f.ax) AS t
       FROM hr_model.faces f
-     WHERE f.model_id = %1$s AND NOT EXISTS (SELECT 1 FROM _not_c n WHERE n.face_id = f.face_id)),
-  ins AS (INSERT INTO model.%3$I (run_id, face_id, zone) SELECT %2$s, face_id, 'C' FROM c)
-  SELECT count(*) FILTER (WHERE t > 0) AS ccw, count(*) FILTER (WHERE t < 0) AS cw,
-         count(*) FILTER (WHERE t = 0) AS flat, count(*) AS n,
-         (SELECT coalesce(array_agg(DISTINCT x.v), '{}')
-            FROM c, LATERAL (VALUES (c.v1), (c.v2), (c.v3)) AS x(v)
-           WHERE (c.v1 IN (SELECT v FROM _vn) OR c.v2 IN (SELECT v FROM _vn) OR c.v3 IN (SELECT v FROM _vn))
-             AND x.v IN (SELECT v FROM _vn)) AS shared
-    FROM c
-  $q$, r.hr_model_id, p_run_id, 'run_hr_faces_r' || p_run_id) INTO turns;
+     WHERE f.model_id = %1$s AND NOT EXISTS (SELECT 1 FROM _not_c n WHERE n.face_id = f.face_id)
+  $q$, r.hr_model_id);
   PERFORM model._step_progress(0.55);
   -- the turns of the collar faces in plan: a 2.5D collar has every face turning the same way;
   -- a flipped or vertical face is a fold
+  SELECT count(*) FILTER (WHERE t > 0) AS ccw, count(*) FILTER (WHERE t < 0) AS cw,
+         count(*) FILTER (WHERE t = 0) AS flat, count(*) AS n INTO turns FROM _collar_faces;
   n_collar := turns.n;
   IF n_collar = 0 THEN
     RAISE EXCEPTION 'no HR collar faces between the borders'
@@ -362,30 +347,19 @@ BEGIN
   SELECT least(turns.ccw, turns.cw) + turns.flat AS n, NULL::text AS at INTO flipped;
   IF flipped.n > 0 THEN
     SELECT min(ST_AsText(ST_Centroid(f.geom))) INTO flipped.at
-      FROM hr_model.faces f
-     WHERE f.model_id = r.hr_model_id AND NOT EXISTS (SELECT 1 FROM _not_c n WHERE n.face_id = f.face_id)
-       AND sign((f.bx - f.ax) * (f.cy - f.ay) - (f.by - f.ay) * (f.cx - f.ax)) <> CASE WHEN turns.ccw >= turns.cw THEN 1 ELSE -1 END;
+      FROM _collar_faces z JOIN hr_model.faces f ON f.model_id = r.hr_model_id AND f.face_id = z.face_id
+     WHERE sign(z.t) <> CASE WHEN turns.ccw >= turns.cw THEN 1 ELSE -1 END;
     RAISE EXCEPTION 'the HR collar is not 2.5D: % collar faces are folded over or vertical in plan', flipped.n
       USING ERRCODE = 'CL031',
             DETAIL = format('First near %s. The collar must be a height field; only the object inside the inner borders may be 3D.', flipped.at),
             HINT = 'Move the inner border outward so that walls, overhangs and folds lie inside it.';
   END IF;
 
-  -- the object's faces, and what step 1 leaves to the projection and the counts: the collar's
-  -- size, and the vertices only non-collar faces hold (the points but these, and the
-  -- unreferenced ones, are the collar vertices)
+  -- the selection, once the input passed its checks, into the run's own partition
+  -- (model.run_step_one made it in this transaction and attaches it at its end)
   EXECUTE format('INSERT INTO model.%I (run_id, face_id, zone) SELECT %s, face_id, ''A'' FROM _fill ORDER BY face_id',
                  'run_hr_faces_r' || p_run_id, p_run_id);
-  DROP TABLE IF EXISTS _collar_count;
-  CREATE TEMP TABLE _collar_count ON COMMIT DROP AS SELECT n_collar AS n;
-  DROP TABLE IF EXISTS _shared;
-  CREATE TEMP TABLE _shared ON COMMIT DROP AS SELECT unnest(turns.shared) AS v;
-  ANALYZE _shared;
-  DROP TABLE IF EXISTS _hr_excluded;
-  CREATE TEMP TABLE _hr_excluded ON COMMIT DROP AS
-    SELECT v FROM _vn WHERE NOT EXISTS (SELECT 1 FROM _shared s WHERE s.v = _vn.v)
-    UNION ALL
-    SELECT p.element_id FROM hr_model.mesh_problems p WHERE p.model_id = r.hr_model_id AND p.kind = 'unreferenced_vertex';
-  ANALYZE _hr_excluded;
+  EXECUTE format('INSERT INTO model.%I (run_id, face_id, zone) SELECT %s, face_id, ''C'' FROM _collar_faces',
+                 'run_hr_faces_r' || p_run_id, p_run_id);
   PERFORM model._step_progress(0.65);
 END $$;

@@ -199,15 +199,27 @@ class Integration:
             meets = _boxes_meet(lx, ly, np.ascontiguousarray(f), float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
             blocks.append(self.map_b[f[meets]])
         blocks += [self.tmap[self.tf], *(self.map_a[f] for f in _kept_chunks(self.hr.faces, self.keep_a))]
-        faces = np.concatenate([np.zeros((0, 3), np.int64), *blocks])
         n_t = len(self.tf)
-        n_b = len(faces) - n_t - self.n_fa
+        n_b = sum(len(b) for b in blocks) - n_t - self.n_fa
         parts = np.concatenate([np.full(n_b, PART_LR, np.uint8), np.full(n_t, PART_TRANSITION, np.uint8),
                                 np.full(self.n_fa, PART_HR, np.uint8)])
-        used = _used(faces, self.n_vertices)
-        local = np.cumsum(used) - 1  # (np.unique of 10 M indices hashes for seconds)
+        used = np.zeros(self.n_vertices, dtype=bool)
+        for b in blocks:
+            used[b.ravel()] = True
+        # (np.unique of 10 M indices hashes for seconds.) The window is taken while the terrain
+        # is held, at the run's peak of memory: the ranks are int32 and each block is renumbered
+        # and dropped in turn, so no int64 copy of the window's faces is made beside the blocks
+        local = np.cumsum(used, dtype=np.int32)
+        local -= 1
+        faces = np.empty((len(parts), 3), dtype=np.int64)
+        at = 0
+        while blocks:
+            b = blocks.pop(0)
+            faces[at:at + len(b)] = local[b]
+            at += len(b)
+        del local
         rgb = PART_COLOURS[parts]
-        return TriMesh(self.vertex_coordinates(np.flatnonzero(used)), local[faces],
+        return TriMesh(self.vertex_coordinates(np.flatnonzero(used)), faces,
                        face_data={"part": parts, "red": rgb[:, 0].copy(), "green": rgb[:, 1].copy(),
                                   "blue": rgb[:, 2].copy()})
 

@@ -6,6 +6,7 @@ import contextlib
 import json
 import logging
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -25,6 +26,7 @@ from collar.db.versions import applied_versions_of
 from collar.detect import DetectParams
 from collar.errors import CollarError, InputError, RunFailedError
 from collar.integrate import Integration
+from collar.memory import release_freed_memory
 from collar.mesh import TriMesh
 from collar.names import check_name
 from collar.plots import view_window
@@ -140,10 +142,13 @@ def one_shot(*, hr_file: Path, lr_file: Path | None, borders_file: Path | AutoBo
             terrain.discard()
         raise
     timings["worker_s"] = time.perf_counter() - t
+    release_freed_memory()  # what the checks and the fetch freed: the export's terrain comes on top
     # the layers' GiST indexes are built while this command exports (the worker left them when
     # it worked the run here; for a run worked elsewhere it built them, and this is a no-op)
     indexes = q.Aside(url, "layer-indexes")
     indexes.start(q.index_run_layers, run_id)
+    warm = threading.Thread(target=_warm_up_pictures, name="pictures-warm-up", daemon=True)
+    warm.start()  # (no fork follows: the worker's child has ended)
 
     try:
         t = time.perf_counter()
@@ -151,11 +156,18 @@ def one_shot(*, hr_file: Path, lr_file: Path | None, borders_file: Path | AutoBo
         del result
         plan = _export(conn, row, job.out_dir, vertices, faces, hr=hr, lr=lr, terrain=terrain)
         timings["export_s"] = time.perf_counter() - t
+        # the plan holds what it needs of the inputs (the HR scan's faces are 48 MB at 1 M); the
+        # pictures need four of the transition's eleven vertex columns
+        del hr, lr
+        vertices = {k: vertices[k] for k in ("x", "y", "z", "d_n")}
+        release_freed_memory()  # the PLY write's chunks, before the window's gathers
         t = time.perf_counter()
         lo, hi = view_window(plan)
-        near = plan.window_mesh(lo, hi)  # then the terrain and the HR scan can go
+        near = plan.window_mesh(lo, hi)  # then the terrain can go
         counts = _part_counts(plan)
-        del hr, lr, plan
+        del plan
+        release_freed_memory()
+        warm.join()
         pictures = _pictures(job.out_dir, near, vertices, faces, window=(*lo, *hi))
         timings["pictures_s"] = time.perf_counter() - t
     finally:
@@ -329,6 +341,19 @@ def _pictures(out_dir: Path, near: TriMesh, vertices: dict, faces,
     if (out_dir / "simplification_curve.png").exists():
         files["simplification_curve"] = "simplification_curve.png"
     return files
+
+
+def _warm_up_pictures() -> None:
+    """The pictures' first-use costs (:func:`collar.plots.warm_up`, the window selection's kernel),
+    paid while the export waits for the terrain read or writes the PLYs (mostly I/O): ~3 s of the
+    pictures at load 3.6. A failure here only means the pictures pay it themselves."""
+    try:
+        from collar import integrate, plots
+
+        integrate.compile_kernels()
+        plots.warm_up()
+    except Exception as exc:  # an optimisation: the pictures report real errors themselves
+        log.debug("pictures warm-up failed: %s", exc)
 
 
 def _refuse_replacing_an_applied_scan(conn: psycopg.Connection, hr_name: str) -> None:

@@ -386,6 +386,29 @@ def plot_relief(integrated: TriMesh, path: str | Path, **kw: object) -> None:
     matplotlib.image.imsave(path, relief_image(integrated, **kw), **_PNG)  # type: ignore[arg-type]
 
 
+def warm_up() -> None:
+    """Pay the pictures' first-use costs on a tiny figure: the kernels loaded from numba's cache,
+    matplotlib's Figure/Agg imports, its font cache and glyphs, the colour map, a colour bar and
+    a PNG encode. ``collar run`` calls it in a thread while the export waits for the terrain read,
+    so the pictures then cost only their drawing: at 10 k collar vertices these fixed costs were
+    most of the 3.3 s of the pictures (a tiny surface drawn twice in one process at load 3.6:
+    5.1 s the first time, 2.1 s the second).
+    """
+    import io
+
+    from matplotlib.collections import PolyCollection
+
+    compile_kernels()
+    fig, ax = _figure("warm-up")
+    m = ax.imshow(np.zeros((2, 2)), cmap="viridis", vmin=0, vmax=1)
+    fig.colorbar(m, ax=ax, label="d_n")
+    ax.add_collection(PolyCollection([np.zeros((3, 2))], facecolors=[(0.0, 0.0, 1.0)], edgecolors="k", linewidths=0.1))
+    ax.bar([0.5], [1.0], width=0.1)
+    ax.set_xlabel("x − 0")
+    ax.set_aspect("equal")
+    fig.savefig(io.BytesIO(), format="png", **_PNG)
+
+
 def compile_kernels() -> None:
     """Compile (or load from numba's cache) the pictures' kernels (see ``python -m collar.jit``)."""
     xy, f = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]), np.array([[0, 1, 2]], dtype=np.int64)

@@ -84,3 +84,22 @@ def test_gap_fill_takes_the_nearest_filled_pixel_as_scipys_distance_transform(fi
         assert np.isclose(np.hypot(yy - y, xx - x).min(), dist[y, x])
     assert np.all(got[ok][:, 1] == 2.0)
     assert np.array_equal(got[filled], (sums / np.maximum(count, 1)[:, None]).reshape(h, w, 2)[filled])
+
+
+def test_warm_up_draws_nothing_to_disk_and_the_pictures_still_draw(tmp_path: Path) -> None:
+    """collar run warms the pictures up in a thread while it exports: the warm-up writes no file,
+    and a picture drawn after it is a real PNG."""
+    import threading
+
+    from collar.plots import plot_density, warm_up
+
+    cwd_before = set(Path.cwd().iterdir())
+    t = threading.Thread(target=warm_up)
+    t.start()
+    t.join()
+    assert set(Path.cwd().iterdir()) == cwd_before
+    xyz = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0]])
+    faces = np.array([[0, 1, 2], [1, 3, 2]])
+    means = plot_density(xyz, faces, np.array([0.0, 0.3, 0.6, 1.0]), tmp_path / "density.png")
+    assert (tmp_path / "density.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert np.nansum(means) > 0

@@ -136,7 +136,7 @@ def one_shot(*, hr_file: Path, lr_file: Path | None, borders_file: Path | AutoBo
     # a terrain named by --lr-model is read for integrated.ply while the worker writes
     terrain, read_terrain = q.read_terrain_aside(url) if lr is None else (None, None)
     try:
-        row, result = _work(conn, url, run_id, job.out_dir, hr, read_terrain)
+        row, result = _work(conn, url, run_id, job.out_dir, hr, read_terrain, terrain)
     except BaseException:
         if terrain is not None:  # its connection ends before the command's error does
             terrain.discard()
@@ -251,19 +251,21 @@ def _store_borders(conn, job: _Job, hr: TriMesh) -> str:
     return "default"
 
 
-def _work(conn, url: str, run_id: int, out_dir: Path, hr: TriMesh,
-          on_writing: Callable[[q.Run], None] | None = None) -> tuple[dict, TransitionResult | None]:
+def _work(conn, url: str, run_id: int, out_dir: Path, hr: TriMesh, on_writing: Callable[[q.Run], None] | None = None,
+          terrain: q.TerrainRead | None = None) -> tuple[dict, TransitionResult | None]:
     """Work the run here (or wait for the worker that took it); the finished row, and the result
     when it was worked here (so the export needs not read it back). ``on_writing``: called as the
     worker begins writing (starts the export's read of the whole terrain, which then overlaps the
-    write). The layers' indexes are left to the caller."""
+    write; ``terrain``, when given, then reads the points once the write is done). The layers'
+    indexes are left to the caller."""
     name = worker_name()
     run = q.claim(conn, name, run_id)
     kept: list[TransitionResult] = []
     if run is not None:  # nobody else took it: work it here
         with progress_display() as show:
             process_run(url, run, name, progress=show, curve_png=out_dir / "simplification_curve.png", hr_mesh=hr,
-                        on_written=kept.append, on_writing=on_writing, layer_indexes=False)
+                        on_written=lambda r: _written(r, kept, terrain), on_writing=on_writing,
+                        layer_indexes=False)
     else:
         _wait(conn, run_id)
     row = run_row(conn, run_id)
@@ -274,8 +276,15 @@ def _work(conn, url: str, run_id: int, out_dir: Path, hr: TriMesh,
     return row, (kept[0] if kept else None)
 
 
+def _written(result: TransitionResult, kept: list[TransitionResult], terrain: q.TerrainRead | None) -> None:
+    """The worker wrote the run: keep its result for the export, start the terrain's points."""
+    kept.append(result)
+    if terrain is not None:
+        terrain.start_points()
+
+
 def _export(conn, row: dict, out_dir: Path, vertices: dict, faces, *, hr: TriMesh, lr: TriMesh | None,
-            terrain: q.Aside | None = None) -> Integration:
+            terrain: q.TerrainRead | None = None) -> Integration:
     """transition.ply, and integrated.ply streamed from the arrays this command holds (the HR
     scan, the transition, the LR when it came from ``--lr``; a terrain named by ``--lr-model`` is
     read once, with int32 indices, by ``terrain`` while the run was written, or here when the

@@ -605,11 +605,17 @@ def test_terrain_read_aside_is_the_terrain_and_errors_come_back(case_db: psycopg
     case_db.commit()
     aside, start = runs.read_terrain_aside(dsn)
     assert aside.result() is None  # not started
+    aside.start_points()  # before the faces: nothing to read yet
+    assert aside.result() is None
     start(run)
-    got, vids, fids = aside.result()
+    got, vids, fids = aside.result()  # the points' read started by result() itself
     want, wvids, wfids = runs.fetch_lr_arrays(case_db, run, local=False)
     assert np.array_equal(got.vertices, want.vertices) and np.array_equal(got.faces, want.faces)
     assert np.array_equal(vids, wvids) and np.array_equal(fids, wfids)
+    again, start_again = runs.read_terrain_aside(dsn)
+    start_again(run)
+    again.start_points()
+    again.discard()  # both reads end (the points waited for the version the faces fixed)
     failing = runs.Aside(dsn, "test-fail")
     failing.start(lambda conn: conn.execute("SELECT 1/0"))
     with pytest.raises(psycopg.errors.DivisionByZero):

@@ -332,10 +332,16 @@ def fetch_lr_arrays(conn: psycopg.Connection, run: Run, *, local: bool) -> tuple
     else:  # the vertices of the run's terrain version only (later versions add points)
         faces, ids = _fetch_by_ranges(conn, "faces", "face_id", _WHOLE_FACES, _FACE_COLS, params, np.int32)
         xyz, vids = _fetch_by_ranges(conn, "points", "vertex_id", _WHOLE_POINTS, _POINT_COLS, params, np.float64)
-    if not (len(vids) == 0 or (int(vids[0]) == 0 and int(vids[-1]) == len(vids) - 1)):  # ids are not the indices
+    return _indexed(xyz, faces, vids), vids, ids
+
+
+def _indexed(xyz: np.ndarray, faces: np.ndarray, vids: np.ndarray) -> MeshArrays:
+    """The mesh with faces indexing ``xyz``: renumbered in place where the vertex ids (sorted) are
+    not 0..n-1 already (a terrain whose later versions added points)."""
+    if not (len(vids) == 0 or (int(vids[0]) == 0 and int(vids[-1]) == len(vids) - 1)):
         for k in range(3):
             faces[:, k] = np.searchsorted(vids, faces[:, k])
-    return MeshArrays(xyz, faces), vids, ids
+    return MeshArrays(xyz, faces)
 
 
 class Aside:
@@ -389,12 +395,74 @@ class Aside:
         self._got = self._error = None
 
 
-def read_terrain_aside(dsn: str) -> tuple[Aside, Callable[[Run], None]]:
-    """An :class:`Aside` for the whole terrain of a run (:func:`fetch_lr_arrays`) and the
-    function that starts it for a run (its terrain version fixed: a version published meanwhile
-    by ``apply`` changes nothing read)."""
-    aside = Aside(dsn, "terrain-read")
-    return aside, lambda run: aside.start(fetch_lr_arrays, run, local=False)
+class TerrainRead:
+    """The whole terrain of a run (:func:`fetch_lr_arrays`, ``local=False``) read on two connections
+    of its own: the faces from :meth:`start` (as the worker begins writing), the points from
+    :meth:`start_points` (once the write is done), so the two scans overlap each other and the
+    write without the points' arrays filling beside the write's buffers.
+
+    Why two: the read is the server's scan of the faces' heap (10 M rows of ~280 B with their
+    geometry and corners: 2.8 GB; the id and corner columns alone took 5.1–6.2 s to COPY to
+    /dev/null at load 6, the points 3.0 s), so a second server process on the second core
+    hides the points' scan. The version is the one the faces' connection found, for both."""
+
+    def __init__(self, dsn: str) -> None:
+        self._faces, self._points = Aside(dsn, "terrain-faces"), Aside(dsn, "terrain-points")
+        self._params: dict | None = None
+        self._known = threading.Event()
+
+    @property
+    def started(self) -> bool:
+        return self._faces.started
+
+    def start(self, run: Run) -> None:
+        """Begin reading the faces (the version fixed now: one published meanwhile changes nothing read)."""
+        self._faces.start(self._read_faces, run)
+
+    def start_points(self) -> None:
+        """Begin reading the points (after :meth:`start`; :meth:`result` does it if nobody did)."""
+        if self._faces.started:
+            self._points.start(self._read_points)
+
+    def _read_faces(self, conn: psycopg.Connection, run: Run) -> tuple[np.ndarray, np.ndarray]:
+        try:
+            version = scalar(conn, "SELECT coalesce(%s, model._newest_version(%s))", (run.lr_version, run.lr_model_id))
+            self._params = {"lr": run.lr_model_id, "run": run.run_id, "v": version}
+        finally:
+            self._known.set()
+        return _fetch_by_ranges(conn, "faces", "face_id", _WHOLE_FACES, _FACE_COLS, self._params, np.int32)
+
+    def _read_points(self, conn: psycopg.Connection) -> tuple[np.ndarray, np.ndarray] | None:
+        self._known.wait()
+        if self._params is None:  # the faces' read failed first: its error is the one to raise
+            return None
+        return _fetch_by_ranges(conn, "points", "vertex_id", _WHOLE_POINTS, _POINT_COLS, self._params, np.float64)
+
+    def result(self) -> tuple[MeshArrays, np.ndarray, np.ndarray] | None:
+        """What :func:`fetch_lr_arrays` returns for the run (None when never started); raises what a read raised."""
+        if not self._faces.started:
+            return None
+        self.start_points()
+        try:
+            faces, ids = self._faces.result()
+        except BaseException:
+            self._points.discard()
+            raise
+        xyz, vids = self._points.result()
+        return _indexed(xyz, faces, vids), vids, ids
+
+    def discard(self) -> None:
+        """Wait for started reads to end and drop what they returned or raised."""
+        self.start_points()  # (a points read waiting for the version must not wait forever)
+        self._faces.discard()
+        self._points.discard()
+
+
+def read_terrain_aside(dsn: str) -> tuple[TerrainRead, Callable[[Run], None]]:
+    """A :class:`TerrainRead` for the whole terrain of a run and the function that starts it for a
+    run (its terrain version fixed: a version published meanwhile by ``apply`` changes nothing read)."""
+    reader = TerrainRead(dsn)
+    return reader, reader.start
 
 
 def index_run_layers(conn: psycopg.Connection, run_id: int) -> None:

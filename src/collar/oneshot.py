@@ -135,8 +135,9 @@ def one_shot(*, hr_file: Path, lr_file: Path | None, borders_file: Path | AutoBo
     t = time.perf_counter()
     # a terrain named by --lr-model is read for integrated.ply while the worker writes
     terrain, read_terrain = q.read_terrain_aside(url) if lr is None else (None, None)
+    warm = _WarmUp()
     try:
-        row, result = _work(conn, url, run_id, job.out_dir, hr, read_terrain, terrain)
+        row, result = _work(conn, url, run_id, job.out_dir, hr, read_terrain, terrain, warm)
     except BaseException:
         if terrain is not None:  # its connection ends before the command's error does
             terrain.discard()
@@ -147,8 +148,7 @@ def one_shot(*, hr_file: Path, lr_file: Path | None, borders_file: Path | AutoBo
     # it worked the run here; for a run worked elsewhere it built them, and this is a no-op)
     indexes = q.Aside(url, "layer-indexes")
     indexes.start(q.index_run_layers, run_id)
-    warm = threading.Thread(target=_warm_up_pictures, name="pictures-warm-up", daemon=True)
-    warm.start()  # (no fork follows: the worker's child has ended)
+    warm.start()  # (when the run was worked elsewhere)
 
     try:
         t = time.perf_counter()
@@ -252,18 +252,24 @@ def _store_borders(conn, job: _Job, hr: TriMesh) -> str:
 
 
 def _work(conn, url: str, run_id: int, out_dir: Path, hr: TriMesh, on_writing: Callable[[q.Run], None] | None = None,
-          terrain: q.TerrainRead | None = None) -> tuple[dict, TransitionResult | None]:
+          terrain: q.TerrainRead | None = None, warm: _WarmUp | None = None) -> tuple[dict, TransitionResult | None]:
     """Work the run here (or wait for the worker that took it); the finished row, and the result
     when it was worked here (so the export needs not read it back). ``on_writing``: called as the
     worker begins writing (starts the export's read of the whole terrain, which then overlaps the
-    write; ``terrain``, when given, then reads the points once the write is done). The layers'
-    indexes are left to the caller."""
+    write; ``terrain``, when given, then reads the points once the write is done). ``warm``:
+    started once the worker's compute child has been forked (its first progress message), so the
+    pictures' warm-up overlaps the compute and the checks. The layers' indexes are left to the caller."""
     name = worker_name()
     run = q.claim(conn, name, run_id)
     kept: list[TransitionResult] = []
     if run is not None:  # nobody else took it: work it here
         with progress_display() as show:
-            process_run(url, run, name, progress=show, curve_png=out_dir / "simplification_curve.png", hr_mesh=hr,
+            def shown(step: str, frac: float) -> None:
+                show(step, frac)
+                if warm is not None and step not in _BEFORE_THE_FORK:
+                    warm.start()
+
+            process_run(url, run, name, progress=shown, curve_png=out_dir / "simplification_curve.png", hr_mesh=hr,
                         on_written=lambda r: _written(r, kept, terrain), on_writing=on_writing,
                         layer_indexes=False)
     else:
@@ -352,10 +358,33 @@ def _pictures(out_dir: Path, near: TriMesh, vertices: dict, faces,
     return files
 
 
+#: the worker's steps reported before it forks its compute child (a thread started in this
+#: process before the fork could hold a lock the child then waits for forever, e.g. numba's)
+_BEFORE_THE_FORK = ("select", "fetch")
+
+
+class _WarmUp:
+    """The pictures' warm-up (:func:`_warm_up_pictures`) in a thread of its own, started once."""
+
+    def __init__(self) -> None:
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> None:
+        if self._thread is None:
+            self._thread = threading.Thread(target=_warm_up_pictures, name="pictures-warm-up", daemon=True)
+            self._thread.start()
+
+    def join(self) -> None:
+        self.start()
+        assert self._thread is not None
+        self._thread.join()
+
+
 def _warm_up_pictures() -> None:
     """The pictures' first-use costs (:func:`collar.plots.warm_up`, the window selection's kernel),
-    paid while the export waits for the terrain read or writes the PLYs (mostly I/O): ~3 s of the
-    pictures at load 3.6. A failure here only means the pictures pay it themselves."""
+    paid while the worker's child computes, the checks wait for their reads and the export for
+    the terrain (1.1-3 s of the pictures at load 3.6-6; at 10 k the export alone is too short to
+    hide them). A failure here only means the pictures pay it themselves."""
     try:
         from collar import integrate, plots
 

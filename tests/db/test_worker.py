@@ -616,6 +616,11 @@ def test_terrain_read_aside_is_the_terrain_and_errors_come_back(case_db: psycopg
     start_again(run)
     again.start_points()
     again.discard()  # both reads end (the points waited for the version the faces fixed)
+    broken, start_broken = runs.read_terrain_aside("postgresql://nobody@/nodb?host=/nonexistent-collar-socket")
+    start_broken(run)
+    broken.start_points()
+    with pytest.raises(psycopg.OperationalError):  # the faces' connection failed: raised, no wait for a version
+        broken.result()
     failing = runs.Aside(dsn, "test-fail")
     failing.start(lambda conn: conn.execute("SELECT 1/0"))
     with pytest.raises(psycopg.errors.DivisionByZero):

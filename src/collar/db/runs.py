@@ -446,6 +446,7 @@ class TerrainRead:
         try:
             faces, ids = self._faces.result()
         except BaseException:
+            self._known.set()  # (the faces' connection may have failed before their read began)
             self._points.discard()
             raise
         xyz, vids = self._points.result()
@@ -453,8 +454,8 @@ class TerrainRead:
 
     def discard(self) -> None:
         """Wait for started reads to end and drop what they returned or raised."""
-        self.start_points()  # (a points read waiting for the version must not wait forever)
         self._faces.discard()
+        self._known.set()  # a points read waiting for the version must not wait forever
         self._points.discard()
 
 

@@ -6,6 +6,7 @@ import contextlib
 import json
 import logging
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -25,6 +26,7 @@ from collar.db.versions import applied_versions_of
 from collar.detect import DetectParams
 from collar.errors import CollarError, InputError, RunFailedError
 from collar.integrate import Integration
+from collar.memory import release_freed_memory
 from collar.mesh import TriMesh
 from collar.names import check_name
 from collar.plots import view_window
@@ -133,17 +135,20 @@ def one_shot(*, hr_file: Path, lr_file: Path | None, borders_file: Path | AutoBo
     t = time.perf_counter()
     # a terrain named by --lr-model is read for integrated.ply while the worker writes
     terrain, read_terrain = q.read_terrain_aside(url) if lr is None else (None, None)
+    warm = _WarmUp()
     try:
-        row, result = _work(conn, url, run_id, job.out_dir, hr, read_terrain)
+        row, result = _work(conn, url, run_id, job.out_dir, hr, read_terrain, terrain, warm)
     except BaseException:
         if terrain is not None:  # its connection ends before the command's error does
             terrain.discard()
         raise
     timings["worker_s"] = time.perf_counter() - t
+    release_freed_memory()  # what the checks and the fetch freed: the export's terrain comes on top
     # the layers' GiST indexes are built while this command exports (the worker left them when
     # it worked the run here; for a run worked elsewhere it built them, and this is a no-op)
     indexes = q.Aside(url, "layer-indexes")
     indexes.start(q.index_run_layers, run_id)
+    warm.start()  # (when the run was worked elsewhere)
 
     try:
         t = time.perf_counter()
@@ -151,11 +156,18 @@ def one_shot(*, hr_file: Path, lr_file: Path | None, borders_file: Path | AutoBo
         del result
         plan = _export(conn, row, job.out_dir, vertices, faces, hr=hr, lr=lr, terrain=terrain)
         timings["export_s"] = time.perf_counter() - t
+        # the plan holds what it needs of the inputs (the HR scan's faces are 48 MB at 1 M); the
+        # pictures need four of the transition's eleven vertex columns
+        del hr, lr
+        vertices = {k: vertices[k] for k in ("x", "y", "z", "d_n")}
+        release_freed_memory()  # the PLY write's chunks, before the window's gathers
         t = time.perf_counter()
         lo, hi = view_window(plan)
-        near = plan.window_mesh(lo, hi)  # then the terrain and the HR scan can go
+        near = plan.window_mesh(lo, hi)  # then the terrain can go
         counts = _part_counts(plan)
-        del hr, lr, plan
+        del plan
+        release_freed_memory()
+        warm.join()
         pictures = _pictures(job.out_dir, near, vertices, faces, window=(*lo, *hi))
         timings["pictures_s"] = time.perf_counter() - t
     finally:
@@ -239,19 +251,27 @@ def _store_borders(conn, job: _Job, hr: TriMesh) -> str:
     return "default"
 
 
-def _work(conn, url: str, run_id: int, out_dir: Path, hr: TriMesh,
-          on_writing: Callable[[q.Run], None] | None = None) -> tuple[dict, TransitionResult | None]:
+def _work(conn, url: str, run_id: int, out_dir: Path, hr: TriMesh, on_writing: Callable[[q.Run], None] | None = None,
+          terrain: q.TerrainRead | None = None, warm: _WarmUp | None = None) -> tuple[dict, TransitionResult | None]:
     """Work the run here (or wait for the worker that took it); the finished row, and the result
     when it was worked here (so the export needs not read it back). ``on_writing``: called as the
     worker begins writing (starts the export's read of the whole terrain, which then overlaps the
-    write). The layers' indexes are left to the caller."""
+    write; ``terrain``, when given, then reads the points once the write is done). ``warm``:
+    started once the worker's compute child has been forked (its first progress message), so the
+    pictures' warm-up overlaps the compute and the checks. The layers' indexes are left to the caller."""
     name = worker_name()
     run = q.claim(conn, name, run_id)
     kept: list[TransitionResult] = []
     if run is not None:  # nobody else took it: work it here
         with progress_display() as show:
-            process_run(url, run, name, progress=show, curve_png=out_dir / "simplification_curve.png", hr_mesh=hr,
-                        on_written=kept.append, on_writing=on_writing, layer_indexes=False)
+            def shown(step: str, frac: float) -> None:
+                show(step, frac)
+                if warm is not None and step not in _BEFORE_THE_FORK:
+                    warm.start()
+
+            process_run(url, run, name, progress=shown, curve_png=out_dir / "simplification_curve.png", hr_mesh=hr,
+                        on_written=lambda r: _written(r, kept, terrain), on_writing=on_writing,
+                        layer_indexes=False)
     else:
         _wait(conn, run_id)
     row = run_row(conn, run_id)
@@ -262,8 +282,15 @@ def _work(conn, url: str, run_id: int, out_dir: Path, hr: TriMesh,
     return row, (kept[0] if kept else None)
 
 
+def _written(result: TransitionResult, kept: list[TransitionResult], terrain: q.TerrainRead | None) -> None:
+    """The worker wrote the run: keep its result for the export, start the terrain's points."""
+    kept.append(result)
+    if terrain is not None:
+        terrain.start_points()
+
+
 def _export(conn, row: dict, out_dir: Path, vertices: dict, faces, *, hr: TriMesh, lr: TriMesh | None,
-            terrain: q.Aside | None = None) -> Integration:
+            terrain: q.TerrainRead | None = None) -> Integration:
     """transition.ply, and integrated.ply streamed from the arrays this command holds (the HR
     scan, the transition, the LR when it came from ``--lr``; a terrain named by ``--lr-model`` is
     read once, with int32 indices, by ``terrain`` while the run was written, or here when the
@@ -329,6 +356,42 @@ def _pictures(out_dir: Path, near: TriMesh, vertices: dict, faces,
     if (out_dir / "simplification_curve.png").exists():
         files["simplification_curve"] = "simplification_curve.png"
     return files
+
+
+#: the worker's steps reported before it forks its compute child (a thread started in this
+#: process before the fork could hold a lock the child then waits for forever, e.g. numba's)
+_BEFORE_THE_FORK = ("select", "fetch")
+
+
+class _WarmUp:
+    """The pictures' warm-up (:func:`_warm_up_pictures`) in a thread of its own, started once."""
+
+    def __init__(self) -> None:
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> None:
+        if self._thread is None:
+            self._thread = threading.Thread(target=_warm_up_pictures, name="pictures-warm-up", daemon=True)
+            self._thread.start()
+
+    def join(self) -> None:
+        self.start()
+        assert self._thread is not None
+        self._thread.join()
+
+
+def _warm_up_pictures() -> None:
+    """The pictures' first-use costs (:func:`collar.plots.warm_up`, the window selection's kernel),
+    paid while the worker's child computes, the checks wait for their reads and the export for
+    the terrain (1.1-3 s of the pictures at load 3.6-6; at 10 k the export alone is too short to
+    hide them). A failure here only means the pictures pay it themselves."""
+    try:
+        from collar import integrate, plots
+
+        integrate.compile_kernels()
+        plots.warm_up()
+    except Exception as exc:  # an optimisation: the pictures report real errors themselves
+        log.debug("pictures warm-up failed: %s", exc)
 
 
 def _refuse_replacing_an_applied_scan(conn: psycopg.Connection, hr_name: str) -> None:

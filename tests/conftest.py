@@ -25,6 +25,9 @@ _CLUSTER_DIR = Path(tempfile.gettempdir()) / f"collar-test-{os.getpid()}"
 _PORT = 5440
 # pg_cron keeps its jobs in the maintenance database; tests schedule them into their own one
 CLUSTER = Cluster(_CLUSTER_DIR, port=_PORT, cron_database="postgres")
+# the terrain cache of the commands the tests run (collar.terrain_cache), not the user's ~/.cache
+_CACHE_DIR = Path(tempfile.gettempdir()) / f"collar-test-cache-{os.getpid()}"
+os.environ.setdefault("COLLAR_CACHE_DIR", str(_CACHE_DIR))
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -41,6 +44,7 @@ def pytest_unconfigure(config: pytest.Config) -> None:
         CLUSTER.down()
     finally:
         shutil.rmtree(_CLUSTER_DIR, ignore_errors=True)
+        shutil.rmtree(_CACHE_DIR, ignore_errors=True)
 
 
 def _prepare_template(**kwargs: object) -> None:

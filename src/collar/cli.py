@@ -175,6 +175,10 @@ def load(kind: str, file: Path, name: str, srid: int, replace: bool, cascade: bo
     with progress_display() as show:  # a bar on a terminal, fraction lines in a log
         info = load_mesh(conn, kind, mesh, name, srid=srid, source_file=str(file), replace=replace, cascade=cascade,
                          progress=lambda f: show(step, f))
+    if kind == "lr":  # the first collar run --lr-model on it then reads no terrain from the database
+        from collar.db.terrain import cache_loaded_terrain
+
+        cache_loaded_terrain(conn, info.model_id, mesh)
     click.echo(f"loaded {kind} model {info.name!r} (id {info.model_id}): {info.n_points} vertices, {info.n_faces} faces")
 
 

@@ -173,7 +173,9 @@ def one_shot(*, hr_file: Path, lr_file: Path | None, borders_file: Path | AutoBo
     finally:
         _layer_indexes_built(indexes, run_id, timings)
     timings["total_s"] = time.perf_counter() - t_start
-    report = _write_report(conn, job, row, counts, timings, pictures)
+    # where integrated.ply's terrain came from: the --lr file, the terrain cache or the database
+    lr_source = "file" if terrain is None else terrain.source
+    report = _write_report(conn, job, row, counts, timings, pictures, lr_source)
     return _summary(report, row, run_id, len(faces), len(vertices["x"]), counts["faces"], job, apply)
 
 
@@ -297,15 +299,20 @@ def _export(conn, row: dict, out_dir: Path, vertices: dict, faces, *, hr: TriMes
     run was worked elsewhere). Returns the integration plan, for the pictures."""
     run_id = row["run_id"]
     write_ply(out_dir / "transition.ply", transition_mesh(vertices, faces), comments=[f"collar run {run_id}"])
-    ahead = terrain.result() if terrain is not None and terrain.started else None
+    if terrain is not None and not terrain.started:  # the run was worked elsewhere: read it now
+        terrain.start(q.Run.from_row(row))
+    ahead = terrain.result() if terrain is not None else None
     plan, *_ = plan_integrated(conn, q.Run.from_row(row), vertices, faces, lr_scope="all", hr_mesh=hr, lr_mesh=lr,
                                lr_arrays=ahead)
     del ahead
     plan.write_ply(out_dir / "integrated.ply", comments=[f"collar run {run_id}", "part: 0 LR, 1 transition, 2 HR"])
+    if terrain is not None:
+        terrain.wait_cached()  # (a miss: the cache write ran beside the PLY write)
     return plan
 
 
-def _write_report(conn, job: _Job, row: dict, counts: dict[str, int], timings: dict[str, float], pictures: dict) -> dict:
+def _write_report(conn, job: _Job, row: dict, counts: dict[str, int], timings: dict[str, float], pictures: dict,
+                  lr_source: str) -> dict:
     """report.json and report.html next to the PLYs."""
     report = dict(row["report"] or {})
     report["integrated"] = counts
@@ -316,7 +323,7 @@ def _write_report(conn, job: _Job, row: dict, counts: dict[str, int], timings: d
     borders_in = ("auto" if b.inner_from_table is None else f"footprints {b.inner_from_table}") if isinstance(b, AutoBorders) \
         else str(b)
     report["inputs"] = {"hr": str(job.hr_file), "lr": str(job.lr_file) if job.lr_file else f"model {job.lr_model}",
-                        "borders": borders_in, "srid": job.srid}
+                        "borders": borders_in, "srid": job.srid, "lr_read_from": lr_source}
     (job.out_dir / "report.json").write_text(json.dumps(report, indent=2, default=str))
     write_report_html(job.out_dir, report)
     return report

@@ -16,14 +16,17 @@ import psycopg
 from psycopg import sql
 from psycopg.rows import dict_row
 
+from collar import terrain_cache
 from collar.db.borders import fetch_loops
 from collar.db.bulk import attach_partition, copy_in, copy_out, copy_out_ranges, new_partition
 from collar.db.connect import scalar
 from collar.db.geometry import pointz_ewkb, trianglez_ewkb
 from collar.db.layers import RunStats, create_run_layers
+from collar.db.terrain import terrain_key
 from collar.errors import InputError
 from collar.integrate import MeshArrays
 from collar.mesh import TriMesh
+from collar.terrain_cache import TerrainArrays, TerrainKey
 
 log = logging.getLogger(__name__)
 
@@ -432,12 +435,22 @@ class TerrainRead:
     Why two: the read is the server's scan of the faces' heap (10 M rows of ~280 B with their
     geometry and corners: 2.8 GB; the id and corner columns alone took 5.1–6.2 s to COPY to
     /dev/null at load 6, the points 3.0 s), so a second server process on the second core
-    hides the points' scan. The version is the one the faces' connection found, for both."""
+    hides the points' scan. The version is the one the faces' connection found, for both.
+
+    Before any of that, the faces' connection looks the version up in the client's terrain
+    cache (:mod:`collar.terrain_cache`, keyed by :func:`collar.db.terrain.terrain_key`): on a
+    hit neither scan runs (:attr:`source` says which it was); after a miss, :meth:`result`
+    stores what it read there, in a thread (:meth:`wait_cached` joins it), so the next run on
+    this version hits."""
 
     def __init__(self, dsn: str) -> None:
         self._faces, self._points = Aside(dsn, "terrain-faces"), Aside(dsn, "terrain-points")
         self._params: dict | None = None
         self._known = threading.Event()
+        self._key: TerrainKey | None = None
+        self._hit: TerrainArrays | None = None
+        self._writer: threading.Thread | None = None
+        self.source = ""  # "cache" or "database", once result() returned
 
     @property
     def started(self) -> bool:
@@ -452,17 +465,22 @@ class TerrainRead:
         if self._faces.started:
             self._points.start(self._read_points)
 
-    def _read_faces(self, conn: psycopg.Connection, run: Run) -> tuple[np.ndarray, np.ndarray]:
+    def _read_faces(self, conn: psycopg.Connection, run: Run) -> tuple[np.ndarray, np.ndarray] | None:
         try:
             version = scalar(conn, "SELECT coalesce(%s, model._newest_version(%s))", (run.lr_version, run.lr_model_id))
+            if terrain_cache.cache_root() is not None:
+                self._key = terrain_key(conn, run.lr_model_id, version)
+                self._hit = terrain_cache.read(self._key) if self._key is not None else None
             self._params = {"lr": run.lr_model_id, "run": run.run_id, "v": version}
         finally:
             self._known.set()
+        if self._hit is not None:
+            return None
         return _fetch_by_ranges(conn, "faces", "face_id", _WHOLE_FACES, _FACE_COLS, self._params, np.int32)
 
     def _read_points(self, conn: psycopg.Connection) -> tuple[np.ndarray, np.ndarray] | None:
         self._known.wait()
-        if self._params is None:  # the faces' read failed first: its error is the one to raise
+        if self._params is None or self._hit is not None:  # the faces' read failed first, or the cache had it
             return None
         return _fetch_by_ranges(conn, "points", "vertex_id", _WHOLE_POINTS, _POINT_COLS, self._params, np.float64)
 
@@ -472,19 +490,39 @@ class TerrainRead:
             return None
         self.start_points()
         try:
-            faces, ids = self._faces.result()
+            read = self._faces.result()
         except BaseException:
             self._known.set()  # (the faces' connection may have failed before their read began)
             self._points.discard()
             raise
-        xyz, vids = self._points.result()
-        return _indexed(xyz, faces, vids), vids, ids
+        got = self._points.result()
+        hit, self._hit = self._hit, None
+        if hit is not None:
+            self.source = "cache"
+            return MeshArrays(hit.points, hit.faces), hit.vertex_ids, hit.face_ids
+        (faces, ids), (xyz, vids) = read, got
+        mesh = _indexed(xyz, faces, vids)
+        self.source = "database"
+        if self._key is not None:
+            arrays = TerrainArrays(points=mesh.vertices, faces=mesh.faces, vertex_ids=vids, face_ids=ids)
+            self._writer = threading.Thread(target=terrain_cache.write, args=(self._key, arrays),
+                                            name="terrain-cache-write")
+            self._writer.start()
+        return mesh, vids, ids
+
+    def wait_cached(self) -> None:
+        """Wait for the cache write a miss started (it reads the arrays the export also reads)."""
+        if self._writer is not None:
+            self._writer.join()
+            self._writer = None
 
     def discard(self) -> None:
         """Wait for started reads to end and drop what they returned or raised."""
         self._faces.discard()
         self._known.set()  # a points read waiting for the version must not wait forever
         self._points.discard()
+        self._hit = None
+        self.wait_cached()
 
 
 def read_terrain_aside(dsn: str) -> tuple[TerrainRead, Callable[[Run], None]]:

@@ -18,6 +18,13 @@ Sizes: ``BENCH_SIZES=10k,100k,1M`` (default), ``10M`` is opt-in. Results per siz
 ``$BENCH_WORK`` (default /tmp/collar-bench-perobject) and reused by a later run unless
 ``BENCH_FRESH=1`` (a 1M case takes minutes on a loaded machine), as are the generated PLYs.
 
+Which ``collar run`` case this measures: ``collar load lr`` writes the terrain cache
+(:mod:`collar.terrain_cache`, here ``$BENCH_WORK/terrain-cache`` unless ``COLLAR_CACHE_DIR`` is
+set), so the measured run (``run``, the stage table) reads integrated.ply's terrain from the
+cache, as every run on a terrain loaded or read before by the machine does. The same command
+then runs again with ``COLLAR_CACHE_DIR=`` (cache off), reported as
+``run_terrain_from_database``: the first run on a version the machine never held.
+
     python bench/bench_perobject.py [sizes...]       # prints JSON; embedded cluster
 """
 
@@ -26,6 +33,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 import time
@@ -99,8 +107,8 @@ def make_inputs(label: str, n: int) -> dict:
 
     folder = work_dir() / label
     meta_path = folder / "meta.json"
-    if meta_path.exists():
-        return json.loads(meta_path.read_text())
+    if meta_path.exists():  # (a case copied from another work folder keeps the folder it was made in)
+        return {**json.loads(meta_path.read_text()), "folder": str(folder)}
     folder.mkdir(parents=True, exist_ok=True)
     t = time.perf_counter()
     case = make_case(DEM, hr_vertices_target=n, name=f"po{label}")
@@ -116,9 +124,11 @@ def make_inputs(label: str, n: int) -> dict:
 
 
 # -- measuring a command ----------------------------------------------------------------------------
-def timed_cli(args: list[str], dsn: str) -> dict:
+def timed_cli(args: list[str], dsn: str, **extra_env: str) -> dict:
     """Run ``collar ARGS --dsn DSN`` under ``/usr/bin/time -v``: wall seconds and peak RSS (kB)."""
     env = {k: v for k, v in os.environ.items() if k not in ("COLLAR_DSN", "PGHOST", "PGDATABASE", "PGSERVICE", "PGPORT")}
+    env.setdefault("COLLAR_CACHE_DIR", str(work_dir() / "terrain-cache"))
+    env.update(extra_env)
     cmd = ["/usr/bin/time", "-v", sys.executable, "-m", "collar.cli", *args, "--dsn", dsn]
     t = time.perf_counter()
     p = subprocess.run(cmd, capture_output=True, text=True, env=env)
@@ -237,6 +247,13 @@ def bench_size(conn, dsn: str, label: str) -> dict:
     hr = read_ply(folder / "hr.ply")
     base = run_baselines(conn, int(report["run_id"]), hr)
     base["export_numpy_write_s"] = export_baseline(out_dir)
+    conn.commit()  # (the baselines' reads hold locks the next run's replace of the HR object waits for)
+    # the same run with the terrain cache off (integrated.ply's terrain read from the database),
+    # after the baselines: its --hr-name replaces the first run's object and so that run
+    uncached = timed_cli(["run", "--hr", str(folder / "hr.ply"), "--lr-model", name, "--borders",
+                          str(folder / "borders.geojson"), "--out", str(folder / "out-uncached"), "--eps-strategy",
+                          "none", "--hr-name", f"object_{label}"], dsn, COLLAR_CACHE_DIR="")
+    uncached_report = json.loads((folder / "out-uncached" / "report.json").read_text())
     ct, tm, counts = report["command_timings"], report["timings"], report["counts"]
     n_collar = int(counts["hr_collar_vertices"])
     n_proj = n_collar + int(counts["lr_vertices_in_zone_c"])
@@ -268,7 +285,14 @@ def bench_size(conn, dsn: str, label: str) -> dict:
         "run": {"wall_s": run["wall_s"], "max_rss_kb": run["max_rss_kb"],
                 "rss_kb_per_collar_vertex": run["max_rss_kb"] / n_collar if run["max_rss_kb"] else None,
                 "over_triangle_alone": run["wall_s"] / base["triangle_alone_s"],
-                "command_timings": ct, "timings": {k: v for k, v in tm.items() if isinstance(v, (int, float))}},
+                "command_timings": ct, "timings": {k: v for k, v in tm.items() if isinstance(v, (int, float))},
+                "lr_read_from": report["inputs"].get("lr_read_from")},
+        # the same command right after, the terrain cache off: what the first run on a terrain
+        # version this machine neither loaded nor read before costs
+        "run_terrain_from_database": {
+            "wall_s": uncached["wall_s"], "max_rss_kb": uncached["max_rss_kb"],
+            "export_s": float(uncached_report["command_timings"]["export_s"]),
+            "lr_read_from": uncached_report["inputs"].get("lr_read_from")},
         "project_points_per_s": n_proj / float(tm["project_s"]),
         "baselines": base,
         "stages": {k: {"s": s, "baseline_s": b, "ratio": (s / b) if b else None} for k, (s, b) in stages.items()},
@@ -276,6 +300,7 @@ def bench_size(conn, dsn: str, label: str) -> dict:
     conn.execute("SELECT model.drop_model('hr', %s, cascade => true)", (f"object_{label}",))
     conn.execute("SELECT model.drop_model('lr', %s, cascade => true)", (name,))
     conn.commit()
+    shutil.rmtree(work_dir() / "terrain-cache", ignore_errors=True)  # the dropped terrain's entry
     return result
 
 
@@ -329,12 +354,20 @@ def table(cases: dict[str, dict]) -> list[str]:
     lines.append("| z projection points/s | " + " | ".join(f"{cases[k]['project_points_per_s']:.3g}" for k in labels) + tail)
     lines.append("| peak RSS kB / collar vertex | " + " | ".join(
         f"{cases[k]['run']['rss_kb_per_collar_vertex']:.3g} ({cases[k]['run']['max_rss_kb'] / 1e6:.2f} GB)" for k in labels) + tail)
+    lines.append("| run, terrain from the database (cache off): wall s (export s) | " + " | ".join(
+        _uncached_cell(cases[k]) for k in labels) + tail)
     lines.append("| LR faces loaded (load ratio to bare COPY) | " + " | ".join(
         f"{cases[k]['case']['lr_faces']:,} ({cases[k]['load_lr']['ratio']:.2f}x)" for k in labels) + tail)
     lines.append("| measured at (load average) | " + " | ".join(
         f"{cases[k].get('measured_at', '?')} ({', '.join(f'{x:.1f}' for x in cases[k].get('loadavg', []))})"
         for k in labels) + tail)
     return lines
+
+
+def _uncached_cell(case: dict) -> str:
+    """The cache-off run's wall and export seconds (absent from results saved before it existed)."""
+    u = case.get("run_terrain_from_database")
+    return f"{u['wall_s']:.3g} ({u['export_s']:.3g})" if u else "-"
 
 
 def run(dsn: str, labels: list[str]) -> dict:

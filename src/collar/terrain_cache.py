@@ -116,6 +116,19 @@ def entry_dir(root: Path, key: TerrainKey) -> Path:
     return root / key.name_dir() / key.model_dir() / f"v{key.version}"
 
 
+def holds(key: TerrainKey, root: Path | None = None) -> bool:
+    """Whether the cache has an entry stored under ``key`` (its key.json only: :func:`read`
+    still checks the arrays, and may yet find them damaged)."""
+    root = root if root is not None else cache_root()
+    if root is None:
+        return False
+    try:
+        meta = json.loads((entry_dir(root, key) / "key.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(meta, dict) and meta.get("format") == FORMAT and meta.get("key") == asdict(key)
+
+
 def read(key: TerrainKey, root: Path | None = None) -> TerrainArrays | None:
     """The version's arrays from the cache (memory-mapped copy-on-write: pages come in as the
     export touches them and count once, as the arrays read from the database would), or None

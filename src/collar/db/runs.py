@@ -438,17 +438,22 @@ class TerrainRead:
     hides the points' scan. The version is the one the faces' connection found, for both.
 
     Before any of that, the faces' connection looks the version up in the client's terrain
-    cache (:mod:`collar.terrain_cache`, keyed by :func:`collar.db.terrain.terrain_key`): on a
-    hit neither scan runs (:attr:`source` says which it was); after a miss, :meth:`result`
-    stores what it read there, in a thread (:meth:`wait_cached` joins it), so the next run on
-    this version hits."""
+    cache (:mod:`collar.terrain_cache`, keyed by :func:`collar.db.terrain.terrain_key`): when
+    it holds the version no faces are read, and the points' turn (after the write) maps the
+    entry instead of scanning (mapped during the write, its 300 MB at 1 M came on top of the
+    write's buffers: peak RSS 1.38 GB against 1.20 GB, same run); an entry found damaged
+    then reads both from the database there. :attr:`source` says which it was. After a miss
+    :meth:`result` stores what it read in the cache, in a thread (:meth:`wait_cached` joins
+    it), so the next run on this version hits."""
 
     def __init__(self, dsn: str) -> None:
         self._faces, self._points = Aside(dsn, "terrain-faces"), Aside(dsn, "terrain-points")
         self._params: dict | None = None
         self._known = threading.Event()
         self._key: TerrainKey | None = None
+        self._cached = False  # the cache holds the version (its key.json matched)
         self._hit: TerrainArrays | None = None
+        self._late_faces: tuple[np.ndarray, np.ndarray] | None = None  # read after a damaged entry
         self._writer: threading.Thread | None = None
         self.source = ""  # "cache" or "database", once result() returned
 
@@ -470,18 +475,24 @@ class TerrainRead:
             version = scalar(conn, "SELECT coalesce(%s, model._newest_version(%s))", (run.lr_version, run.lr_model_id))
             if terrain_cache.cache_root() is not None:
                 self._key = terrain_key(conn, run.lr_model_id, version)
-                self._hit = terrain_cache.read(self._key) if self._key is not None else None
+                self._cached = self._key is not None and terrain_cache.holds(self._key)
             self._params = {"lr": run.lr_model_id, "run": run.run_id, "v": version}
         finally:
             self._known.set()
-        if self._hit is not None:
+        if self._cached:
             return None
         return _fetch_by_ranges(conn, "faces", "face_id", _WHOLE_FACES, _FACE_COLS, self._params, np.int32)
 
     def _read_points(self, conn: psycopg.Connection) -> tuple[np.ndarray, np.ndarray] | None:
         self._known.wait()
-        if self._params is None or self._hit is not None:  # the faces' read failed first, or the cache had it
+        if self._params is None:  # the faces' read failed first: its error is the one to raise
             return None
+        if self._cached and self._key is not None:
+            self._hit = terrain_cache.read(self._key)
+            if self._hit is not None:
+                return None
+            self._late_faces = _fetch_by_ranges(conn, "faces", "face_id", _WHOLE_FACES, _FACE_COLS, self._params,
+                                                np.int32)
         return _fetch_by_ranges(conn, "points", "vertex_id", _WHOLE_POINTS, _POINT_COLS, self._params, np.float64)
 
     def result(self) -> tuple[MeshArrays, np.ndarray, np.ndarray] | None:
@@ -500,7 +511,10 @@ class TerrainRead:
         if hit is not None:
             self.source = "cache"
             return MeshArrays(hit.points, hit.faces), hit.vertex_ids, hit.face_ids
-        (faces, ids), (xyz, vids) = read, got
+        faces_read = read if read is not None else self._late_faces
+        self._late_faces = None
+        assert faces_read is not None and got is not None  # (no hit: both were read from the database)
+        (faces, ids), (xyz, vids) = faces_read, got
         mesh = _indexed(xyz, faces, vids)
         self.source = "database"
         if self._key is not None:
@@ -521,7 +535,7 @@ class TerrainRead:
         self._faces.discard()
         self._known.set()  # a points read waiting for the version must not wait forever
         self._points.discard()
-        self._hit = None
+        self._hit = self._late_faces = None
         self.wait_cached()
 
 

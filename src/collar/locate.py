@@ -11,6 +11,8 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from collar.jit import njit
+
 __all__ = ["PlanLocator", "face_gradient"]
 
 
@@ -29,7 +31,8 @@ class PlanLocator:
     Point location uses a uniform grid of buckets (cell ≈ the median face extent): each face is
     listed in every cell its bounding box meets, and a query point tests the faces of its cell.
     Building is one argsort over ~2–4 (face, cell) pairs per face, O(m log m) in numpy (~1 s for
-    2·10⁶ faces, where matplotlib's trapezoid map took 30 s); queries are vectorised. A face
+    2·10⁶ faces, where matplotlib's trapezoid map took 30 s); queries run in one compiled loop
+    (:func:`_find_in_cells`). A face
     contains a point when all three barycentric coordinates are ≥ −1e-10 (so a point on a shared
     edge, or rounded off it by an ulp, is never lost between two faces); of several faces the one
     with the largest smallest coordinate wins. Points outside every face give −1, like
@@ -42,7 +45,6 @@ class PlanLocator:
     """
 
     _BARY_TOL = 1e-10
-    _PAIRS_PER_CHUNK = 4_000_000
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, *, near: np.ndarray | None = None) -> None:
         faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
@@ -114,45 +116,9 @@ class PlanLocator:
         ok = np.asarray(np.isfinite(p).all(axis=1))
         i, j = self._cell_ij(np.where(ok[:, None], p, 0.0))
         cell = j * self._nx + i
-        start = self._cell_ptr[cell]
-        cnt = np.where(ok, self._cell_ptr[cell + 1] - start, 0)
-        # chunks of queries holding about _PAIRS_PER_CHUNK (point, face) candidate pairs each
-        csum = np.cumsum(cnt)
-        cuts = [0]
-        if csum[-1] > self._PAIRS_PER_CHUNK:
-            cuts += np.searchsorted(csum, np.arange(self._PAIRS_PER_CHUNK, csum[-1], self._PAIRS_PER_CHUNK)).tolist()
-        cuts.append(len(p))
-        for q0, q1 in zip(cuts[:-1], cuts[1:]):
-            if q1 > q0:
-                self._find_chunk(p, start, cnt, q0, q1, out)
+        _find_in_cells(np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1]), ok, cell, self._cell_ptr,
+                       self._cell_face, self._tri, self._det, self._BARY_TOL, out)
         return out
-
-    def _find_chunk(self, p: np.ndarray, start: np.ndarray, cnt: np.ndarray, q0: int, q1: int, out: np.ndarray) -> None:
-        c = cnt[q0:q1]
-        tot = int(c.sum())
-        if tot == 0:
-            return
-        q = np.repeat(np.arange(q0, q1, dtype=np.int64), c)
-        off = np.arange(tot, dtype=np.int64) - np.repeat(np.cumsum(c) - c, c)
-        fi = self._cell_face[start[q] + off]
-        t = self._tri[fi]  # (k, 6): ax ay bx by cx cy
-        px, py = p[q, 0], p[q, 1]
-        ax, ay, bx, by, cx, cy = t.T
-        # barycentric coordinates times det: orient(b, c, p), orient(c, a, p), orient(a, b, p)
-        l0 = (cx - bx) * (py - by) - (cy - by) * (px - bx)
-        l1 = (ax - cx) * (py - cy) - (ay - cy) * (px - cx)
-        l2 = (bx - ax) * (py - ay) - (by - ay) * (px - ax)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            score = np.minimum(np.minimum(l0, l1), l2) / self._det[fi]
-        hit = score >= -self._BARY_TOL  # False for NaN (degenerate faces)
-        if not hit.any():
-            return
-        q, fi, score = q[hit], fi[hit], score[hit]
-        # of several faces under a point (on an edge or a vertex) keep the one it is deepest in
-        best = np.full(q1 - q0, -np.inf)
-        np.maximum.at(best, q - q0, score)
-        keep = score == best[q - q0]
-        out[q[keep]] = fi[keep]
 
     def z(self, xy: np.ndarray, face_index: np.ndarray | None = None) -> NDArray[np.float64]:
         """Height (k,) float64 of the mesh at ``xy`` (k, 2) by barycentric interpolation; NaN outside.
@@ -178,6 +144,33 @@ class PlanLocator:
         ok = fi >= 0
         out[ok] = face_gradient(self.v, self.f[fi[ok]])
         return out
+
+
+@njit(cache=True, error_model="numpy")  # x/0 gives inf/NaN as in numpy (a degenerate face never hits)
+def _find_in_cells(px, py, ok, cell, cell_ptr, cell_face, tri, det, tol, out):  # pragma: no cover - compiled
+    """:meth:`PlanLocator.find` per point: the faces listed in its cell, the one it is deepest in.
+
+    The same arithmetic, in the same order, as the vectorised form it replaces (so the same
+    faces), and ties go to the later face in the cell's list as its scatter gave them. Compiled:
+    the numpy chain made ~15 temporaries per (point, face) candidate pair, 1.2 s for the ~10^6
+    points the blend checks ask at 1 M collar vertices, where this takes ~0.1 s."""
+    for k in range(px.shape[0]):
+        if not ok[k]:
+            continue
+        x, y = px[k], py[k]
+        best = -np.inf
+        found = -1
+        for s in range(cell_ptr[cell[k]], cell_ptr[cell[k] + 1]):
+            fi = cell_face[s]
+            ax, ay, bx, by, cx, cy = tri[fi, 0], tri[fi, 1], tri[fi, 2], tri[fi, 3], tri[fi, 4], tri[fi, 5]
+            l0 = (cx - bx) * (y - by) - (cy - by) * (x - bx)
+            l1 = (ax - cx) * (y - cy) - (ay - cy) * (x - cx)
+            l2 = (bx - ax) * (y - ay) - (by - ay) * (x - ax)
+            score = min(min(l0, l1), l2) / det[fi]
+            if score >= -tol and score >= best:  # False for NaN (degenerate faces)
+                best = score
+                found = fi
+        out[k] = found
 
 
 def face_gradient(vertices: np.ndarray, faces: np.ndarray) -> NDArray[np.float64]:

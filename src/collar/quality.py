@@ -1167,6 +1167,7 @@ def compile_kernels() -> None:
     _smallest_angles(v, f)
     _plan_area(v, f, 0.0, 0.0)
     faces_near(v, f, v[:, :2])
+    PlanLocator(v, f).z(v[:, :2])  # collar.locate's point location (the blend checks')
 # --------------------------------------------------------------------------------------------
 # a whole terrain (many objects integrated one after another)
 # --------------------------------------------------------------------------------------------

@@ -344,6 +344,29 @@ def test_plan_locator_is_exact_on_a_plane() -> None:
     assert np.isnan(loc.z(np.array([[0.0, 0.0]])))[0]
 
 
+def test_plan_locator_edges_vertices_degenerate_faces_and_nan() -> None:
+    """The compiled point location keeps the vectorised form's rules: a point on a shared edge or
+    vertex is found in a face holding it, a collinear (zero-area) face is never the answer, a
+    NaN or far point gives -1, and a face whose height is off is what the point reads."""
+    v = np.array([[0, 0, 0], [2, 0, 0], [2, 2, 0], [0, 2, 0], [1, 1, 0], [3, 1, 0]], dtype=np.float64) + [5e6, 5e6, 0]
+    f = np.array([[0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4], [1, 5, 2], [0, 1, 1]], dtype=np.int64)
+    v[4, 2] = 7.0  # the centre raised: heights tell which faces answered
+    loc = PlanLocator(v, f)
+    p = np.array([[1, 0.5], [1, 1], [2, 1], [0.5, 0.5], [0, 0], [9, 9], [np.nan, 1.0], [1.0, 0.0]]) + 5e6
+    got = loc.find(p)
+    assert got[5] == -1 and got[6] == -1
+    assert (got[[0, 1, 2, 3, 4, 7]] >= 0).all() and not (got == 5).any()  # the collinear face never answers
+    for k in (0, 1, 2, 3, 4, 7):  # each point is in (or on) the face given for it
+        a, b, c = v[f[got[k]], :2] - 5e6
+        x = p[k] - 5e6
+        def orient(u: np.ndarray, w: np.ndarray, y: np.ndarray) -> float:
+            return float((w[0] - u[0]) * (y[1] - u[1]) - (w[1] - u[1]) * (y[0] - u[0]))
+
+        assert min(orient(a, b, x), orient(b, c, x), orient(c, a, x)) >= -1e-12
+    assert loc.z(p[[1]])[0] == pytest.approx(7.0) and np.isnan(loc.z(p[[6]]))[0]
+    assert loc.z(p[[7]])[0] == pytest.approx(0.0)
+
+
 def test_split_lr_boundary_edge_is_not_a_crack() -> None:
     o = np.array([700000.0, 5800000.0, 50.0])
     lr = TriMesh(np.array([[0, 0, 0], [10, 0, 1], [0, 10, 2]], float) + o, np.array([[0, 1, 2]]))

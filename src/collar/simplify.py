@@ -571,6 +571,16 @@ def _heap_compact(hk, hv, hs, hn, stamp, keep):
 
 
 @njit(cache=True, inline="always")
+def _count_removal(acc, res):
+    """One removal done: count it and keep the largest excess and |dz| its evaluation found."""
+    acc[0] += 1
+    if res[1] > acc[2]:
+        acc[2] = res[1]
+    if res[2] > acc[3]:
+        acc[3] = res[2]
+
+
+@njit(cache=True, inline="always")
 def _memo(memo, v, res, on):
     """Keep a valid evaluation's choice (-1 ear clipping, else the fan's apex) and figures."""
     if on:
@@ -636,11 +646,7 @@ def _run(phase, budget, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vt
                           keep, head, nxt_l, sin_min, use_floor, floor, slack, maxsteps,
                           ring_v, ring_t, ring_i, px, py, fl, tris, diag, prv, nx, res, bc, fw, hit)
             if k > 0 and sweep:  # removed at once; the ring's infeasible vertices wait
-                acc[0] += 1
-                if res[1] > acc[2]:
-                    acc[2] = res[1]
-                if res[2] > acc[3]:
-                    acc[3] = res[2]
+                _count_removal(acc, res)
                 for j in range(k):
                     w = ring_v[j]
                     if removable[w] and seen[w] and not dirty[w]:
@@ -711,11 +717,7 @@ def _run(phase, budget, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vt
             _heap_push(hk, hv, hs, hn, res[0], v, stamp[v])
             continue
         done += 1
-        acc[0] += 1
-        if res[1] > acc[2]:
-            acc[2] = res[1]
-        if res[2] > acc[3]:
-            acc[3] = res[2]
+        _count_removal(acc, res)
         for j in range(k):
             w = ring_v[j]
             if not removable[w]:

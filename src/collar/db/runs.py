@@ -342,6 +342,13 @@ def fetch_lr_mesh(conn: psycopg.Connection, run: Run, *, local: bool) -> tuple[T
     return TriMesh(mesh.vertices, mesh.faces), vids.astype(np.int64), fids.astype(np.int64)
 
 
+def _terrain_params(conn: psycopg.Connection, run: Run) -> dict:
+    """The query parameters of a run's terrain version: its model, the run, and the version (the
+    run's, else the newest), fixed once rather than per row of a 10 M-face terrain."""
+    version = scalar(conn, "SELECT coalesce(%s, model._newest_version(%s))", (run.lr_version, run.lr_model_id))
+    return {"lr": run.lr_model_id, "run": run.run_id, "v": version}
+
+
 def fetch_lr_arrays(conn: psycopg.Connection, run: Run, *, local: bool) -> tuple[MeshArrays, np.ndarray, np.ndarray]:
     """:func:`fetch_lr_mesh` with int32 faces, vertex ids and face ids, as the tables hold them: a
     10 M-face terrain is 120 MB of face indices instead of 240 MB, and half the bytes on the wire.
@@ -349,9 +356,7 @@ def fetch_lr_arrays(conn: psycopg.Connection, run: Run, *, local: bool) -> tuple
     The whole terrain comes in id ranges (:func:`_fetch_by_ranges`): fetched in one piece, its
     packed faces and their parse were the peak of ``collar run --lr-model`` (1.38 GB at 1 M).
     """
-    # the version once, not per row (a 10 M-face terrain)
-    version = scalar(conn, "SELECT coalesce(%s, model._newest_version(%s))", (run.lr_version, run.lr_model_id))
-    params = {"lr": run.lr_model_id, "run": run.run_id, "v": version}
+    params = _terrain_params(conn, run)
     if local:
         faces, ids = _fetch_local_faces(conn, params)
         vids = np.unique(faces)
@@ -472,11 +477,11 @@ class TerrainRead:
 
     def _read_faces(self, conn: psycopg.Connection, run: Run) -> tuple[np.ndarray, np.ndarray] | None:
         try:
-            version = scalar(conn, "SELECT coalesce(%s, model._newest_version(%s))", (run.lr_version, run.lr_model_id))
+            params = _terrain_params(conn, run)
             if terrain_cache.cache_root() is not None:
-                self._key = terrain_key(conn, run.lr_model_id, version)
+                self._key = terrain_key(conn, run.lr_model_id, params["v"])
                 self._cached = self._key is not None and terrain_cache.holds(self._key)
-            self._params = {"lr": run.lr_model_id, "run": run.run_id, "v": version}
+            self._params = params
         finally:
             self._known.set()
         if self._cached:

@@ -29,6 +29,7 @@ from __future__ import annotations
 import numpy as np
 
 from collar._kernels import is_orig_edge, is_sliver, njit, orient, walk
+from collar.jit import PARALLEL_LOCK, prange
 
 # indices into the int64 state vector ``st``
 NTRI = 0  # triangles in use
@@ -505,80 +506,155 @@ def _fix_for(a, b, kept, tri_of, X, Y, P, T, slack, ins, ni, segs, nseg):
     return ni + 1, nseg
 
 
+#: outcome of one slot of :func:`_check_triangle` (slot 0: the sliver itself, 1-3: its edges)
+_PASS = 0
+_FIX = 1  # a crossing (a, b) broke the bound, or the floor / a sliver asks for refinement: _fix_for
+_ADD = 2  # insert vertex a (an original vertex on the edge that is off, or a sliver's worst point)
+_BROKEN = 3  # the edge cannot be traced through the original surface
+
+
 @njit(cache=True)
+def _check_triangle(t, j, X, Y, ZZ, EE, P, F0, N0, vt_ptr, vt_idx, maxsteps, T, N, dirty, kept, slack, sin_min,
+                    use_floor, floor, wv, code, pa, pb, accm, out, hit):
+    """The exact test of dirty triangle t (its edges walked through the original surface), the
+    density floor and the sliver angle; the outcome goes to row j of code / pa / pb, the largest
+    excess and |dz| of the edges that passed to accm[j]. Reads the mesh only, so the triangles of
+    one check run on all cores (:func:`_check_dirty`)."""
+    for s in range(4):
+        code[j, s] = _PASS
+    accm[j, 0] = -np.inf
+    accm[j, 1] = 0.0
+    sl = is_sliver(X[T[t, 0]], Y[T[t, 0]], X[T[t, 1]], Y[T[t, 1]], X[T[t, 2]], Y[T[t, 2]],
+                   orient(X[T[t, 0]], Y[T[t, 0]], X[T[t, 1]], Y[T[t, 1]], X[T[t, 2]], Y[T[t, 2]]),
+                   sin_min)
+    if sl and wv[t] >= 0:  # a new sliver holding points: its worst goes in
+        code[j, 0] = _ADD
+        pa[j, 0] = wv[t]
+        sl = False
+    for e in range(3):
+        o = N[t, e]
+        if o >= 0 and dirty[o] and o < t and not sl:
+            continue
+        p = T[t, e]
+        q = T[t, (e + 1) % 3]
+        if is_orig_edge(p, q, vt_ptr, vt_idx, F0):
+            continue
+        out[0] = -np.inf
+        out[1] = 0.0
+        out[2] = 0.0
+        ok = walk(p, q, X, Y, ZZ, EE, P, F0, N0, vt_ptr, vt_idx, slack, maxsteps, out, hit)
+        a = -1
+        b = -1
+        if ok:
+            accm[j, 0] = max(accm[j, 0], out[0])
+            accm[j, 1] = max(accm[j, 1], out[2])
+            if sl and hit[2] >= 0:  # an empty sliver: refine its edges
+                a = hit[2]
+                b = hit[3]
+            elif use_floor and hit[2] >= 0:
+                L = np.sqrt((X[p] - X[q]) ** 2 + (Y[p] - Y[q]) ** 2)
+                if L > max(floor[p], floor[q]):
+                    a = hit[2]
+                    b = hit[3]
+        elif hit[0] >= 0 and hit[1] < 0:  # an original vertex on the edge is off
+            if not kept[hit[0]]:
+                code[j, 1 + e] = _ADD
+                pa[j, 1 + e] = hit[0]
+                continue
+            code[j, 1 + e] = _BROKEN
+            return
+        elif hit[0] >= 0:
+            a = hit[0]
+            b = hit[1]
+        elif hit[2] >= 0:  # walk failure: refine where it was
+            a = hit[2]
+            b = hit[3]
+        else:
+            code[j, 1 + e] = _BROKEN
+            return
+        if a >= 0:
+            code[j, 1 + e] = _FIX
+            pa[j, 1 + e] = a
+            pb[j, 1 + e] = b
+
+
+@njit(cache=True, parallel=True)
+def _check_dirty(dl, X, Y, ZZ, EE, P, F0, N0, vt_ptr, vt_idx, maxsteps, T, N, dirty, kept, slack, sin_min,
+                 use_floor, floor, wv, code, pa, pb, accm):
+    """:func:`_check_triangle` for each triangle of ``dl``, in blocks of 256 over the cores.
+
+    Why parallel: the first check walks every edge of the refined surface through the original
+    one (~390 k edges at 1 M vertices, eps 0.063: 0.6-0.7 CPU s, the largest single step after
+    the insertion itself); each walk only reads."""
+    nd = dl.shape[0]
+    nblock = (nd + 255) // 256
+    for blk in prange(nblock):
+        out = np.empty(3)
+        hit = np.empty(4, dtype=np.int64)
+        for j in range(blk * 256, min(nd, (blk + 1) * 256)):
+            _check_triangle(dl[j], j, X, Y, ZZ, EE, P, F0, N0, vt_ptr, vt_idx, maxsteps, T, N, dirty, kept, slack,
+                            sin_min, use_floor, floor, wv, code, pa, pb, accm, out, hit)
+
+
+@njit(cache=True)
+def _dirty_list(dirty, ntri):
+    return np.flatnonzero(dirty[:ntri])
+
+
+@njit(cache=True)
+def _gather_fixes(dl, code, pa, pb, accm, kept, tri_of, X, Y, P, T, slack, dirty, ntri, ins, segs, acc):
+    """The fixes of :func:`_check_dirty`'s outcomes in triangle order (the serial check's order
+    before: the same fixes, the same result); the dirty flags reset but on the triangles whose
+    check asked for a fix. Returns (vertices to insert, segments to force) counts written to
+    ins / segs, or (-1 - t, 0) when an edge of triangle t cannot be traced."""
+    ni = 0
+    nseg = 0
+    nfail = 0
+    failed = np.empty(ins.shape[0], dtype=np.int64)
+    for j in range(dl.shape[0]):
+        t = dl[j]
+        acc[0] = max(acc[0], accm[j, 0])
+        acc[1] = max(acc[1], accm[j, 1])
+        for s in range(4):
+            c = code[j, s]
+            if c == _ADD:
+                ins[ni] = pa[j, s]
+                ni += 1
+            elif c == _FIX:
+                ni, nseg = _fix_for(pa[j, s], pb[j, s], kept, tri_of, X, Y, P, T, slack, ins, ni, segs, nseg)
+            elif c == _BROKEN:
+                return -1 - t, 0
+            if c != _PASS and s > 0:
+                failed[nfail] = t
+                nfail += 1
+    for t in range(ntri):
+        dirty[t] = False
+    for i in range(nfail):  # a fix need not touch the edge that asked for it: walk it again
+        dirty[failed[i]] = True
+    return ni, nseg
+
+
 def check_edges(X, Y, ZZ, EE, P, F0, N0, vt_ptr, vt_idx, maxsteps, T, N, dirty, st, kept, tri_of, wr,
                 slack, sin_min, use_floor, floor, wv, ins, segs, acc):
     """The exact test on the triangles changed since the last call (their edges walked through
     the original triangulation, see :func:`collar._kernels.walk`), plus the density floor
     and the sliver angle. Returns (vertices to insert, segments to force) counts written to
     ins / segs, or (-1 - t, 0) when an edge of triangle t cannot be traced. acc[0] = max
-    excess, acc[1] = max |dz| over the edges that passed."""
-    out = np.empty(3)
-    hit = np.empty(4, dtype=np.int64)
-    ni = 0
-    nseg = 0
-    nfail = 0
-    failed = np.empty(ins.shape[0], dtype=np.int64)
-    for t in range(st[NTRI]):
-        if not dirty[t]:
-            continue
-        sl = is_sliver(X[T[t, 0]], Y[T[t, 0]], X[T[t, 1]], Y[T[t, 1]], X[T[t, 2]], Y[T[t, 2]],
-                       orient(X[T[t, 0]], Y[T[t, 0]], X[T[t, 1]], Y[T[t, 1]], X[T[t, 2]], Y[T[t, 2]]),
-                       sin_min)
-        if sl and wv[t] >= 0:  # a new sliver holding points: its worst goes in
-            ins[ni] = wv[t]
-            ni += 1
-            sl = False
-        for e in range(3):
-            o = N[t, e]
-            if o >= 0 and dirty[o] and o < t and not sl:
-                continue
-            p = T[t, e]
-            q = T[t, (e + 1) % 3]
-            if is_orig_edge(p, q, vt_ptr, vt_idx, F0):
-                continue
-            out[0] = -np.inf
-            out[1] = 0.0
-            out[2] = 0.0
-            ok = walk(p, q, X, Y, ZZ, EE, P, F0, N0, vt_ptr, vt_idx, slack, maxsteps, out, hit)
-            a = -1
-            b = -1
-            if ok:
-                acc[0] = max(acc[0], out[0])
-                acc[1] = max(acc[1], out[2])
-                if sl and hit[2] >= 0:  # an empty sliver: refine its edges
-                    a = hit[2]
-                    b = hit[3]
-                elif use_floor and hit[2] >= 0:
-                    L = np.sqrt((X[p] - X[q]) ** 2 + (Y[p] - Y[q]) ** 2)
-                    if L > max(floor[p], floor[q]):
-                        a = hit[2]
-                        b = hit[3]
-            elif hit[0] >= 0 and hit[1] < 0:  # an original vertex on the edge is off
-                if not kept[hit[0]]:
-                    ins[ni] = hit[0]
-                    ni += 1
-                    failed[nfail] = t
-                    nfail += 1
-                    continue
-                return -1 - t, 0
-            elif hit[0] >= 0:
-                a = hit[0]
-                b = hit[1]
-            elif hit[2] >= 0:  # walk failure: refine where it was
-                a = hit[2]
-                b = hit[3]
-            else:
-                return -1 - t, 0
-            if a >= 0:
-                ni, nseg = _fix_for(a, b, kept, tri_of, X, Y, P, T, slack, ins, ni, segs, nseg)
-                failed[nfail] = t
-                nfail += 1
-    for t in range(st[NTRI]):
-        dirty[t] = False
-    for i in range(nfail):  # a fix need not touch the edge that asked for it: walk it again
-        dirty[failed[i]] = True
-    return ni, nseg
+    excess, acc[1] = max |dz| over the edges that passed.
+
+    The walks run on all cores (:func:`_check_dirty`), the fixes are gathered in triangle
+    order after them: the outcome is the serial check's, bit for bit."""
+    ntri = int(st[NTRI])
+    dl = _dirty_list(dirty, ntri)
+    nd = len(dl)
+    code = np.empty((nd, 4), np.int8)
+    pa = np.empty((nd, 4), np.int64)
+    pb = np.empty((nd, 4), np.int64)
+    accm = np.empty((nd, 2))
+    with PARALLEL_LOCK:
+        _check_dirty(dl, X, Y, ZZ, EE, P, F0, N0, vt_ptr, vt_idx, maxsteps, T, N, dirty, kept, slack, sin_min,
+                     use_floor, floor, wv, code, pa, pb, accm)
+    return _gather_fixes(dl, code, pa, pb, accm, kept, tri_of, X, Y, P, T, slack, dirty, ntri, ins, segs, acc)
 
 
 @njit(cache=True, inline="always")

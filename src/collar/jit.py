@@ -8,22 +8,44 @@ collar.jit`` pays it at install time instead: ``make venv`` and the Docker image
 user's first ``collar run`` starts simplifying at once.
 
 Without numba the same kernels run as plain Python (about two orders of magnitude slower).
+
+Parallel kernels (``parallel=True`` with :data:`prange`: the exact check's walks, the removal
+sweep's two halves) run on numba's ``workqueue`` threading layer unless
+``NUMBA_THREADING_LAYER`` says otherwise. Why that one: step 4 runs in a forked child of the
+worker (:func:`collar.worker.run_isolated`), and a process that forks after using GNU OpenMP
+(the ``omp`` layer numba would pick first here) kills the child; ``workqueue`` starts its
+threads again in a forked child. It must not be entered by two Python threads at once
+(numba aborts the process then): every call of a parallel kernel holds
+:data:`PARALLEL_LOCK`.
 """
 
 from __future__ import annotations
 
+import os
+import threading
 import time
 from typing import Any
 
 try:  # numba is optional: the same code runs as plain Python (slowly) without it
+    import numba as _numba
     from numba import njit as _numba_njit
+    from numba import prange as _numba_prange
 
     HAVE_NUMBA = True
+    if "NUMBA_THREADING_LAYER" not in os.environ:
+        _numba.config.THREADING_LAYER = "workqueue"
 except ImportError:  # pragma: no cover - exercised only where numba is missing
     HAVE_NUMBA = False
     _numba_njit = None  # type: ignore[assignment]
+    _numba_prange = None  # type: ignore[assignment]
 
-__all__ = ["HAVE_NUMBA", "njit", "compile_ahead"]
+__all__ = ["HAVE_NUMBA", "njit", "prange", "PARALLEL_LOCK", "compile_ahead"]
+
+#: ``numba.prange`` (iterations spread over the cores in a ``parallel=True`` kernel), else ``range``
+prange: Any = _numba_prange if _numba_prange is not None else range
+
+#: held around every call of a parallel kernel: the workqueue layer takes one caller at a time
+PARALLEL_LOCK = threading.Lock()
 
 
 def njit(*args: Any, **kwargs: Any) -> Any:

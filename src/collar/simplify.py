@@ -83,6 +83,7 @@ from collar._kernels import (
     walk,
 )
 from collar.errors import InputError
+from collar.jit import PARALLEL_LOCK, prange
 from collar.tolerance import DEFAULT, Tolerance
 
 __all__ = [
@@ -589,6 +590,31 @@ def _memo(memo, v, res, on):
         memo[v, 2] = res[2]
 
 
+@njit(cache=True, parallel=True)
+def _evaluate_many(vs, ks, rs, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vtri, keep, head, nxt_l,
+                   sin_min, use_floor, floor, slack, maxsteps):
+    """:func:`_evaluate` (no commit) of each kept vertex of ``vs``, in blocks of 64 over the
+    cores: ring size (or -1) to ``ks``, the figures (``res[:5]``) to ``rs``.
+
+    Why: the lazy greedy's waiting vertices (an infeasible vertex whose star changed) are
+    evaluated in one batch when the heap runs empty, and an evaluation only reads the mesh: at
+    1 M vertices, eps 0.063, 90 k of the pass's 257 k evaluations are these."""
+    nb = (vs.shape[0] + 63) // 64
+    for blk in prange(nb):
+        ring_v, ring_t, ring_i, px, py, fl, tris, diag, prv, nx, res, bc, fw, hit = _scratch()
+        for i in range(blk * 64, min(vs.shape[0], (blk + 1) * 64)):
+            v = vs[i]
+            ks[i] = -1
+            if not keep[v]:
+                continue
+            res[4] = -2.0
+            ks[i] = _evaluate(v, False, np.inf, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vtri,
+                              keep, head, nxt_l, sin_min, use_floor, floor, slack, maxsteps,
+                              ring_v, ring_t, ring_i, px, py, fl, tris, diag, prv, nx, res, bc, fw, hit)
+            for c in range(5):
+                rs[i, c] = res[c]
+
+
 @njit(cache=True)
 def _run(phase, budget, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vtri, keep, removable,
          head, nxt_l, stamp, dirty, lastkey, hk, hv, hs, hn, sin_min, use_floor, floor, slack,
@@ -601,13 +627,8 @@ def _run(phase, budget, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vt
     acc: [removed, evaluations, max_excess, max_abs_dz]. Returns the number of removals done
     (phase 1) and stops after `budget` removals so that the caller can report progress.
 
-    phase 2 (the refinement's pass, :mod:`collar.refine`, with ``defer``): instead of phase 0,
-    one sweep in index order that removes each vertex at once when the bound allows; the
-    ring vertices already passed wait in ``waiting[:nwait[0]]`` for phase 1. Why: on the
-    refined surface most vertices can go or not regardless of order, and cheapest-first only
-    costs a second evaluation per removal. Measured at 1 M vertices, eps 0.0632 m (output 10 %
-    of the input): 2.9 -> 1.55 CPU s for the pass and 199,670 -> 197,596 faces; at 100 k,
-    eps 0.05-0.5, 0.6-0.75x the CPU and 0.5-1.2 % fewer faces (bench/results_simplify.md).
+    The refinement's pass (:mod:`collar.refine`, with ``defer``) runs :func:`_sweep` instead of
+    phase 0; the ring vertices it passed wait in ``waiting[:nwait[0]]`` for phase 1.
 
     ``defer``: an infeasible vertex whose star changed waits in ``waiting`` and is evaluated
     once when the heap runs empty (not once per neighbour removed), and a vertex whose star
@@ -632,28 +653,17 @@ def _run(phase, budget, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vt
     hit = np.empty(4, dtype=np.int64)
     cap = hk.shape[0]
     done = 0
-    if phase == 0 or phase == 2:
-        sweep = phase == 2
+    if phase == 0:
         for i in range(order.shape[0]):
             v = order[i]
             if not removable[v] or not keep[v]:
                 continue
-            if sweep:
-                seen[v] = True
             acc[1] += 1
             res[4] = -2.0
-            k = _evaluate(v, sweep, np.inf, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vtri,
+            k = _evaluate(v, False, np.inf, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vtri,
                           keep, head, nxt_l, sin_min, use_floor, floor, slack, maxsteps,
                           ring_v, ring_t, ring_i, px, py, fl, tris, diag, prv, nx, res, bc, fw, hit)
-            if k > 0 and sweep:  # removed at once; the ring's infeasible vertices wait
-                _count_removal(acc, res)
-                for j in range(k):
-                    w = ring_v[j]
-                    if removable[w] and seen[w] and not dirty[w]:
-                        dirty[w] = True
-                        waiting[nwait[0]] = w
-                        nwait[0] += 1
-            elif k > 0:
+            if k > 0:
                 lastkey[v] = res[0]
                 _memo(memo, v, res, defer)
                 _heap_push(hk, hv, hs, hn, res[0], v, stamp[v])
@@ -668,19 +678,22 @@ def _run(phase, budget, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vt
         if hn[0] == 0:
             if nwait[0] == 0:
                 break
-            # the infeasible vertices whose star changed: evaluated once each, now
-            for i in range(nwait[0]):
+            # the infeasible vertices whose star changed: evaluated once each, now (on all cores)
+            nw = nwait[0]
+            wk = np.empty(nw, dtype=np.int64)
+            wres = np.empty((nw, 5))
+            _evaluate_many(waiting[:nw], wk, wres, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vtri,
+                           keep, head, nxt_l, sin_min, use_floor, floor, slack, maxsteps)
+            for i in range(nw):
                 v = waiting[i]
                 dirty[v] = False
                 if not keep[v]:
                     continue
                 acc[1] += 1
-                res[4] = -2.0
-                k = _evaluate(v, False, np.inf, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vtri,
-                              keep, head, nxt_l, sin_min, use_floor, floor, slack, maxsteps,
-                              ring_v, ring_t, ring_i, px, py, fl, tris, diag, prv, nx, res, bc, fw, hit)
                 stamp[v] += 1
-                if k > 0:
+                if wk[i] > 0:
+                    for c in range(5):
+                        res[c] = wres[i, c]
                     lastkey[v] = res[0]
                     _memo(memo, v, res, defer)
                     if hn[0] >= cap:
@@ -739,6 +752,145 @@ def _run(phase, budget, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vt
                 _heap_compact(hk, hv, hs, hn, stamp, keep)
             _heap_push(hk, hv, hs, hn, kk, w, stamp[w])
     return done
+
+
+@njit(cache=True)
+def _scratch():
+    """The per-caller scratch arrays of :func:`_evaluate` (one set per thread)."""
+    kmax = KMAX
+    return (np.empty(kmax, dtype=np.int64), np.empty(kmax, dtype=np.int64), np.empty(kmax, dtype=np.int64),
+            np.empty(kmax), np.empty(kmax), np.empty(kmax), np.empty((kmax, 3), dtype=np.int64),
+            np.empty((kmax, 2), dtype=np.int64), np.empty(kmax, dtype=np.int64), np.empty(kmax, dtype=np.int64),
+            np.empty(5), np.empty((kmax, 7)), np.empty(6), np.empty(4, dtype=np.int64))
+
+
+@njit(cache=True, inline="always")
+def _side(y, ymid):
+    """0 below the sweep's dividing line, 1 above it, 2 on it."""
+    return 0 if y < ymid else (1 if y > ymid else 2)
+
+
+@njit(cache=True)
+def _sweep_one(v, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vtri, keep, removable, head, nxt_l,
+               dirty, sin_min, use_floor, floor, slack, maxsteps, acc, waiting, nwait, seen, sc):
+    """The sweep's step at v: removed at once when the bound allows (the exact test of
+    :func:`_evaluate`); the ring vertices already passed then wait in ``waiting`` for the lazy
+    greedy (phase 1 of :func:`_run`)."""
+    ring_v, ring_t, ring_i, px, py, fl, tris, diag, prv, nx, res, bc, fw, hit = sc
+    seen[v] = True
+    acc[1] += 1
+    res[4] = -2.0
+    k = _evaluate(v, True, np.inf, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vtri,
+                  keep, head, nxt_l, sin_min, use_floor, floor, slack, maxsteps,
+                  ring_v, ring_t, ring_i, px, py, fl, tris, diag, prv, nx, res, bc, fw, hit)
+    if k > 0:
+        _count_removal(acc, res)
+        for j in range(k):
+            w = ring_v[j]
+            if removable[w] and seen[w] and not dirty[w]:
+                dirty[w] = True
+                waiting[nwait[0]] = w
+                nwait[0] += 1
+
+
+@njit(cache=True)
+def _ring_on_side(v, part, ymid, Y, CF, CN, vtri, ring_v, ring_t, ring_i):
+    """Whether v's star lies wholly on its side of the dividing line (v and every ring vertex)."""
+    k = ring(v, CF, CN, vtri, ring_v, ring_t, ring_i, ring_v.shape[0])
+    if k < 3:
+        return True  # _evaluate refuses it without touching the mesh
+    for j in range(k):
+        if _side(Y[ring_v[j]], ymid) != part:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _sweep_part(part, ymid, order, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vtri, keep, removable,
+                head, nxt_l, dirty, sin_min, use_floor, floor, slack, maxsteps, acc, waiting, nwait, seen,
+                later):
+    """The sweep over the vertices on side ``part`` whose star lies wholly on that side; the
+    others are marked ``later`` (:func:`_sweep`)."""
+    sc = _scratch()
+    for i in range(order.shape[0]):
+        v = order[i]
+        if not removable[v] or not keep[v] or _side(Y[v], ymid) != part:
+            continue
+        if not _ring_on_side(v, part, ymid, Y, CF, CN, vtri, sc[0], sc[1], sc[2]):
+            later[v] = True
+            continue
+        _sweep_one(v, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vtri, keep, removable, head, nxt_l,
+                   dirty, sin_min, use_floor, floor, slack, maxsteps, acc, waiting, nwait, seen, sc)
+
+
+@njit(cache=True, parallel=True)
+def _sweep_halves(ymid, order, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vtri, keep, removable,
+                  head, nxt_l, dirty, sin_min, use_floor, floor, slack, maxsteps, acc2, waiting2, nwait2, seen,
+                  later):
+    """:func:`_sweep_part` below and above the dividing line at once, one core each.
+
+    Race-free: a removal rewrites the triangles of its star and the adjacency slots of the
+    triangles across the star polygon's edges; a star wholly below the line and one wholly above
+    share no triangle, and a triangle across an edge of one has two vertices on that side, so
+    it is no star of the other side, nor across an edge of it. Each side's decisions depend on
+    its side of the mesh alone: the result does not depend on the threads' timing."""
+    for part in prange(2):
+        _sweep_part(part, ymid, order, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vtri, keep,
+                    removable, head, nxt_l, dirty, sin_min, use_floor, floor, slack, maxsteps, acc2[part],
+                    waiting2[part], nwait2[part:part + 1], seen, later)
+
+
+@njit(cache=True)
+def _sweep_rest(ymid, order, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vtri, keep, removable,
+                head, nxt_l, dirty, sin_min, use_floor, floor, slack, maxsteps, acc, waiting, nwait, seen, later,
+                acc2, waiting2, nwait2):
+    """After :func:`_sweep_halves`: the vertices on the line or with a star across it, in the
+    sweep's order; the halves' counts and waiting lists joined into ``acc`` / ``waiting``."""
+    for part in range(2):
+        acc[0] += acc2[part, 0]
+        acc[1] += acc2[part, 1]
+        acc[2] = max(acc[2], acc2[part, 2])
+        acc[3] = max(acc[3], acc2[part, 3])
+        for i in range(nwait2[part]):
+            waiting[nwait[0]] = waiting2[part, i]
+            nwait[0] += 1
+    sc = _scratch()
+    for i in range(order.shape[0]):
+        v = order[i]
+        if not removable[v] or not keep[v] or not (later[v] or _side(Y[v], ymid) == 2):
+            continue
+        _sweep_one(v, X, Y, Z, E, P, F0, N0, vt_ptr, vt_idx, CF, CN, alive, vtri, keep, removable, head, nxt_l,
+                   dirty, sin_min, use_floor, floor, slack, maxsteps, acc, waiting, nwait, seen, sc)
+
+
+def _sweep(tin: OriginalTIN, state: RemovalState, alive: NDArray[np.bool_], removable: NDArray[np.bool_],
+           dirty: NDArray[np.bool_], sin_min: float, acc: NDArray[np.float64], waiting: NDArray[np.int64],
+           nwait: NDArray[np.int64], seen: NDArray[np.bool_], order: NDArray[np.int64]) -> None:
+    """The refinement's removal sweep: each vertex of ``order`` removed at once where the bound
+    allows; the ring vertices already passed wait for the lazy greedy.
+
+    Why a sweep: on the refined surface most vertices can go or not regardless of order, and
+    cheapest-first only costs a second evaluation per removal. Measured at 1 M vertices, eps
+    0.0632 m (output 10 % of the input): 2.9 -> 1.55 CPU s for the pass and 199,670 -> 197,596
+    faces; at 100 k, eps 0.05-0.5, 0.6-0.75x the CPU and 0.5-1.2 % fewer faces
+    (bench/results_simplify.md).
+
+    Why in two halves: the two sides of a line through the median y of ``order`` are swept at
+    once, one core each (:func:`_sweep_halves`), then the stars across the line in order."""
+    ymid = float(np.median(tin.Y[order])) if len(order) else 0.0
+    m = len(order)
+    acc2 = np.zeros((2, 4))
+    acc2[:, 2] = -np.inf
+    waiting2 = np.empty((2, m), np.int64)
+    nwait2 = np.zeros(2, np.int64)
+    later = np.zeros(tin.n, bool)
+    args = (tin.X, tin.Y, tin.Z, tin.eps, tin.P, tin.faces, tin.N0, tin.vt.ptr, tin.vt.idx, state.CF, state.CN,
+            alive, state.vtri, state.keep, removable, state.head, state.nxt_l, dirty, sin_min, tin.use_floor,
+            tin.floor, tin.slack, tin.maxsteps)
+    with PARALLEL_LOCK:
+        _sweep_halves(ymid, order, *args, acc2, waiting2, nwait2, seen, later)
+    _sweep_rest(ymid, order, *args, acc, waiting, nwait, seen, later, acc2, waiting2, nwait2)
+
 
 
 # --------------------------------------------------------------------------------------------
@@ -882,18 +1034,24 @@ def remove_vertices(
     hn = np.zeros(1, dtype=np.int64)
     acc = np.array([0.0, 0.0, -np.inf, 0.0])
     sin_min = math.sin(math.radians(tol.sliver_angle_deg))
+    waiting = np.empty(n if defer else 1, dtype=np.int64)
+    nwait = np.zeros(1, dtype=np.int64)
+    seen = np.zeros(n if defer else 1, dtype=bool)
     args = (tin.X, tin.Y, tin.Z, tin.eps, tin.P, tin.faces, tin.N0, tin.vt.ptr, tin.vt.idx,
             state.CF, state.CN, alive, state.vtri, keep, removable, state.head, state.nxt_l, stamp,
             dirty, lastkey, hk, hv, hs, hn, sin_min, tin.use_floor, tin.floor, tin.slack,
-            tin.maxsteps, acc, defer, np.empty(n if defer else 1, dtype=np.int64), np.zeros(1, dtype=np.int64),
-            np.full((n if defer else 1, 3), -2.0), order, np.zeros(n if defer else 1, dtype=bool))
+            tin.maxsteps, acc, defer, waiting, nwait, np.full((n if defer else 1, 3), -2.0), order, seen)
     t_prep = time.perf_counter()
-    _run(2 if defer else 0, 0, *args)
+    if defer:
+        _sweep(tin, state, alive, removable, dirty, sin_min, acc, waiting, nwait, seen, order)
+    else:
+        _run(0, 0, *args)
     t_init = time.perf_counter()
     n_removable = int(removable.sum())
     budget = max(1000, n_removable // 50)
     while True:
-        done = _run(1, budget, *args)
+        with PARALLEL_LOCK:  # the lazy greedy's batches of evaluations run on all cores
+            done = _run(1, budget, *args)
         if progress is not None:
             progress(min(1.0, acc[0] / max(1, n_removable)))
         if done < budget:

@@ -27,17 +27,17 @@ import time
 from typing import Any
 
 try:  # numba is optional: the same code runs as plain Python (slowly) without it
-    import numba as _numba
+    from numba import config as _numba_config
     from numba import njit as _numba_njit
     from numba import prange as _numba_prange
 
     HAVE_NUMBA = True
     if "NUMBA_THREADING_LAYER" not in os.environ:
-        _numba.config.THREADING_LAYER = "workqueue"
+        setattr(_numba_config, "THREADING_LAYER", "workqueue")  # noqa: B010 (numba's config is untyped)
 except ImportError:  # pragma: no cover - exercised only where numba is missing
     HAVE_NUMBA = False
     _numba_njit = None  # type: ignore[assignment]
-    _numba_prange = None  # type: ignore[assignment]
+    _numba_prange = None  # type: ignore[assignment,misc]
 
 __all__ = ["HAVE_NUMBA", "njit", "prange", "PARALLEL_LOCK", "compile_ahead"]
 

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from collar.errors import MeshError
-from collar.jit import HAVE_NUMBA, njit
+from collar.jit import HAVE_NUMBA, PARALLEL_LOCK, njit, prange
 
 __all__ = [
     "HAVE_NUMBA", "njit", "KMAX", "FANMAX", "orient", "area2", "is_sliver", "edge_length", "ring", "ear_clip", "fan", "walk",
@@ -422,32 +422,42 @@ def is_orig_edge(p, q, vt_ptr, vt_idx, F0):
     return False
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def _adjacency_csr(faces, ptr, idx):
-    """Neighbour across each edge from the vertex-triangle CSR; -2 flags a repeated directed edge."""
+    """Neighbour across each edge from the vertex-triangle CSR, and the triangles that repeat a
+    directed edge of another (inconsistent orientation). Triangles in blocks of 4096 over the
+    cores: each block writes its own rows (0.13 CPU s at 2 M faces, the largest part of the
+    original surface's set-up in step 4)."""
     m = faces.shape[0]
     nbr = np.full((m, 3), -1, dtype=np.int64)
-    bad = -1
-    for t in range(m):
-        for e in range(3):
-            a = faces[t, e]
-            b = faces[t, (e + 1) % 3]
-            for s in range(ptr[b], ptr[b + 1]):
-                o = idx[s]
-                if o == t:
-                    continue
-                for e2 in range(3):
-                    if faces[o, e2] == a and faces[o, (e2 + 1) % 3] == b:
-                        bad = t
-                    if faces[o, e2] == b and faces[o, (e2 + 1) % 3] == a:
-                        nbr[t, e] = o
-    boundary = np.zeros(ptr.shape[0] - 1, dtype=np.bool_)
-    for t in range(m):
+    bad = np.zeros(m, dtype=np.bool_)
+    nb = (m + 4095) // 4096
+    for blk in prange(nb):
+        for t in range(blk * 4096, min(m, (blk + 1) * 4096)):
+            for e in range(3):
+                a = faces[t, e]
+                b = faces[t, (e + 1) % 3]
+                for s in range(ptr[b], ptr[b + 1]):
+                    o = idx[s]
+                    if o == t:
+                        continue
+                    for e2 in range(3):
+                        if faces[o, e2] == a and faces[o, (e2 + 1) % 3] == b:
+                            bad[t] = True
+                        if faces[o, e2] == b and faces[o, (e2 + 1) % 3] == a:
+                            nbr[t, e] = o
+    return nbr, bad
+
+
+@njit(cache=True)
+def _boundary_vertices(faces, nbr, n):
+    boundary = np.zeros(n, dtype=np.bool_)
+    for t in range(faces.shape[0]):
         for e in range(3):
             if nbr[t, e] < 0:
                 boundary[faces[t, e]] = True
                 boundary[faces[t, (e + 1) % 3]] = True
-    return nbr, bad, boundary
+    return boundary
 
 
 def adjacency(faces: NDArray[np.int64], n: int,
@@ -460,14 +470,15 @@ def adjacency(faces: NDArray[np.int64], n: int,
     """
     faces = np.ascontiguousarray(faces, dtype=np.int64)
     ptr, idx = vt_csr(faces, n) if csr is None else csr
-    nbr, bad, boundary = _adjacency_csr(faces, ptr, idx)
-    if bad >= 0:
+    with PARALLEL_LOCK:
+        nbr, bad = _adjacency_csr(faces, ptr, idx)
+    if bad.any():
         raise MeshError(
             "an edge is used twice in the same direction: faces are not consistently oriented "
-            f"or the surface is not a manifold (face {int(bad)})",
+            f"or the surface is not a manifold (face {int(np.flatnonzero(bad)[-1])})",
             hint="the transition surface must be a 2.5D manifold triangulation, CCW in plan",
         )
-    return nbr, boundary
+    return nbr, _boundary_vertices(faces, nbr, n)
 
 
 @njit(cache=True)

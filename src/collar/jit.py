@@ -45,7 +45,8 @@ __all__ = ["HAVE_NUMBA", "njit", "prange", "PARALLEL_LOCK", "compile_ahead"]
 prange: Any = _numba_prange if _numba_prange is not None else range
 
 #: held around every call of a parallel kernel: the workqueue layer takes one caller at a time
-PARALLEL_LOCK = threading.Lock()
+#: (re-entrant: a caller holding it may call a helper that takes it again)
+PARALLEL_LOCK = threading.RLock()
 
 
 def njit(*args: Any, **kwargs: Any) -> Any:

@@ -511,6 +511,8 @@ _PASS = 0
 _FIX = 1  # a crossing (a, b) broke the bound, or the floor / a sliver asks for refinement: _fix_for
 _ADD = 2  # insert vertex a (an original vertex on the edge that is off, or a sliver's worst point)
 _BROKEN = 3  # the edge cannot be traced through the original surface
+#: parts a parallel loop deals its blocks to (:func:`_check_dirty`)
+_PARTS = 64
 
 
 @njit(cache=True)
@@ -581,19 +583,23 @@ def _check_triangle(t, j, X, Y, ZZ, EE, P, F0, N0, vt_ptr, vt_idx, maxsteps, T, 
 @njit(cache=True, parallel=True)
 def _check_dirty(dl, X, Y, ZZ, EE, P, F0, N0, vt_ptr, vt_idx, maxsteps, T, N, dirty, kept, slack, sin_min,
                  use_floor, floor, wv, code, pa, pb, accm):
-    """:func:`_check_triangle` for each triangle of ``dl``, in blocks of 256 over the cores.
+    """:func:`_check_triangle` for each triangle of ``dl``, in blocks of 256 dealt round-robin
+    to :data:`_PARTS` parts (numba splits the parts into one contiguous run per core: dealt
+    round-robin, each core gets blocks from the whole index range, whose walks differ in
+    length from one region to the next).
 
     Why parallel: the first check walks every edge of the refined surface through the original
     one (~390 k edges at 1 M vertices, eps 0.063: 0.6-0.7 CPU s, the largest single step after
     the insertion itself); each walk only reads."""
     nd = dl.shape[0]
     nblock = (nd + 255) // 256
-    for blk in prange(nblock):
+    for part in prange(_PARTS):
         out = np.empty(3)
         hit = np.empty(4, dtype=np.int64)
-        for j in range(blk * 256, min(nd, (blk + 1) * 256)):
-            _check_triangle(dl[j], j, X, Y, ZZ, EE, P, F0, N0, vt_ptr, vt_idx, maxsteps, T, N, dirty, kept, slack,
-                            sin_min, use_floor, floor, wv, code, pa, pb, accm, out, hit)
+        for blk in range(part, nblock, _PARTS):
+            for j in range(blk * 256, min(nd, (blk + 1) * 256)):
+                _check_triangle(dl[j], j, X, Y, ZZ, EE, P, F0, N0, vt_ptr, vt_idx, maxsteps, T, N, dirty, kept,
+                                slack, sin_min, use_floor, floor, wv, code, pa, pb, accm, out, hit)
 
 
 @njit(cache=True)

@@ -228,29 +228,6 @@ def _drop_triangles(F, nbr, drop):
 
 
 @njit(cache=True)
-def _canonical_edges(F, nbr):
-    """Each undirected edge once: (a, b), its triangle and slot."""
-    m = F.shape[0]
-    cnt = 0
-    for t in range(m):
-        for e in range(3):
-            if nbr[t, e] < 0 or F[t, e] < F[t, (e + 1) % 3]:
-                cnt += 1
-    E2 = np.empty((cnt, 2), dtype=np.int64)
-    where = np.empty((cnt, 2), dtype=np.int64)
-    k = 0
-    for t in range(m):
-        for e in range(3):
-            if nbr[t, e] < 0 or F[t, e] < F[t, (e + 1) % 3]:
-                E2[k, 0] = F[t, e]
-                E2[k, 1] = F[t, (e + 1) % 3]
-                where[k, 0] = t
-                where[k, 1] = e
-                k += 1
-    return E2, where
-
-
-@njit(cache=True)
 def _boundary_half_edges(F, N):
     """The half-edges (a, b) of F with no neighbour (the mesh lies on their left)."""
     k = 0
@@ -287,10 +264,28 @@ def _constrained(F, N, keys, n):
 
 
 @njit(cache=True)
-def _canonical_orig_edges(F0, N0):
-    """Original edges, each once."""
-    E2, _ = _canonical_edges(F0, N0)
-    return E2
+def _edges_between(F0, N0, kept):
+    """The original edges whose two ends are kept, each once (the frozen segments). Why not
+    all edges then a mask: at 2 M faces that built 3 M edges to keep a few thousand (0.07 of
+    0.13 CPU s of the refinement's set-up)."""
+    cnt = 0
+    for t in range(F0.shape[0]):
+        for e in range(3):
+            a = F0[t, e]
+            b = F0[t, (e + 1) % 3]
+            if kept[a] and kept[b] and (N0[t, e] < 0 or a < b):
+                cnt += 1
+    out = np.empty((cnt, 2), dtype=np.int64)
+    k = 0
+    for t in range(F0.shape[0]):
+        for e in range(3):
+            a = F0[t, e]
+            b = F0[t, (e + 1) % 3]
+            if kept[a] and kept[b] and (N0[t, e] < 0 or a < b):
+                out[k, 0] = a
+                out[k, 1] = b
+                k += 1
+    return out
 
 
 @njit(cache=True)
@@ -361,8 +356,7 @@ class _Refiner:
         # constraints: the original edges between frozen vertices (borders, boundary of R, LR
         # pieces outside the outer border). Not those between inserted vertices: forcing them
         # would cost the Delaunay choice its freedom for nothing.
-        orig_edges = _canonical_orig_edges(f, tin.N0)
-        self.frozen_segs = orig_edges[self.kept[orig_edges[:, 0]] & self.kept[orig_edges[:, 1]]]
+        self.frozen_segs = _edges_between(f, tin.N0, self.kept)
         # original boundary half-edges (a, b), mesh on the left: (b, a) seeds the hole fill
         self.bnd_half = _boundary_half_edges(f, tin.N0)
         self.extra_seg = np.zeros((0, 2), dtype=np.int64)

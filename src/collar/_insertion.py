@@ -581,9 +581,9 @@ def _check_triangle(t, j, X, Y, ZZ, EE, P, F0, N0, vt_ptr, vt_idx, maxsteps, T, 
 
 
 @njit(cache=True, parallel=True)
-def _check_dirty(dl, X, Y, ZZ, EE, P, F0, N0, vt_ptr, vt_idx, maxsteps, T, N, dirty, kept, slack, sin_min,
+def _check_dirty(dl, walk_order, X, Y, ZZ, EE, P, F0, N0, vt_ptr, vt_idx, maxsteps, T, N, dirty, kept, slack, sin_min,
                  use_floor, floor, wv, code, pa, pb, accm):
-    """:func:`_check_triangle` for each triangle of ``dl``, in blocks of 256 dealt round-robin
+    """:func:`_check_triangle` for each triangle of ``dl`` (taken in ``walk_order``), in blocks of 256 dealt round-robin
     to :data:`_PARTS` parts (numba splits the parts into one contiguous run per core: dealt
     round-robin, each core gets blocks from the whole index range, whose walks differ in
     length from one region to the next).
@@ -597,7 +597,8 @@ def _check_dirty(dl, X, Y, ZZ, EE, P, F0, N0, vt_ptr, vt_idx, maxsteps, T, N, di
         out = np.empty(3)
         hit = np.empty(4, dtype=np.int64)
         for blk in range(part, nblock, _PARTS):
-            for j in range(blk * 256, min(nd, (blk + 1) * 256)):
+            for jj in range(blk * 256, min(nd, (blk + 1) * 256)):
+                j = walk_order[jj]
                 _check_triangle(dl[j], j, X, Y, ZZ, EE, P, F0, N0, vt_ptr, vt_idx, maxsteps, T, N, dirty, kept,
                                 slack, sin_min, use_floor, floor, wv, code, pa, pb, accm, out, hit)
 
@@ -657,8 +658,12 @@ def check_edges(X, Y, ZZ, EE, P, F0, N0, vt_ptr, vt_idx, maxsteps, T, N, dirty, 
     pa = np.empty((nd, 4), np.int64)
     pb = np.empty((nd, 4), np.int64)
     accm = np.empty((nd, 2))
+    # walked in the order of their first vertex: consecutive walks then read neighbouring parts of
+    # the original surface's arrays (the insertion appends triangles in no spatial order): at 1 M
+    # vertices, eps 0.063, 0.82-1.02 against 0.97-1.20 CPU s for the checks (side by side, load 4.8)
+    walk_order = np.argsort(T[dl, 0], kind="stable")
     with PARALLEL_LOCK:
-        _check_dirty(dl, X, Y, ZZ, EE, P, F0, N0, vt_ptr, vt_idx, maxsteps, T, N, dirty, kept, slack, sin_min,
+        _check_dirty(dl, walk_order, X, Y, ZZ, EE, P, F0, N0, vt_ptr, vt_idx, maxsteps, T, N, dirty, kept, slack, sin_min,
                      use_floor, floor, wv, code, pa, pb, accm)
     return _gather_fixes(dl, code, pa, pb, accm, kept, tri_of, X, Y, P, T, slack, dirty, ntri, ins, segs, acc)
 

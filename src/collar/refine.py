@@ -44,6 +44,15 @@ Recipe
    removable (``remove_vertices(sweep=...)``): at 1 M vertices and a 10 % output it costs
    half the CPU of the cheapest-first greedy and leaves 1 % fewer faces.
 
+Both cores (issue 14's 3 s at 1 M vertices): the exact check's walks
+(:func:`collar._insertion.check_edges`), the original surface's adjacency, the removal sweep
+(two halves of the plane at once, :func:`collar.simplify._sweep`) and the lazy greedy's
+batches of evaluations run in numba ``prange`` loops; each gives the result of the serial
+order (tests/unit/test_step4_parallel.py). At 1 M vertices, eps 0.0631 (10 % output), in the
+one quiet window of a shared machine: 3.36-3.40 s wall for 4.1-4.3 CPU s, the removal pass
+0.73-0.80 s wall against 1.87 s serial (bench/results.md, issue 14 branch refine4). The
+insertion itself stays serial: each insertion's flips may reach any triangle.
+
 Every output vertex is an input vertex with identical coordinates (indices into the input).
 """
 
@@ -657,6 +666,36 @@ class _Refiner:
         return float(mx), float(md)
 
 
+@njit(cache=True)
+def _in_vertex_order(T, N, head, vt):
+    """The triangles renumbered by their smallest vertex (neighbours, point lists and ``vt``
+    follow): the insertion appended them in no spatial order, and the removal pass visits the
+    stars in scanline order, reading their triangles. At 1 M vertices, eps 0.063, the pass
+    took 1.44-1.48 against 1.46-1.58 CPU s (side by side, load 6), the same faces."""
+    m = T.shape[0]
+    key = np.empty(m, dtype=np.int64)
+    for t in range(m):
+        key[t] = min(T[t, 0], min(T[t, 1], T[t, 2]))
+    perm = np.argsort(key, kind="mergesort")
+    inv = np.empty(m, dtype=np.int64)
+    for i in range(m):
+        inv[perm[i]] = i
+    T2 = np.empty((m, 3), dtype=np.int64)
+    N2 = np.empty((m, 3), dtype=np.int64)
+    h2 = np.empty(m, dtype=np.int64)
+    for i in range(m):
+        t = perm[i]
+        h2[i] = head[t]
+        for e in range(3):
+            T2[i, e] = T[t, e]
+            o = N[t, e]
+            N2[i, e] = inv[o] if o >= 0 else -1
+    for v in range(vt.shape[0]):
+        if vt[v] >= 0:
+            vt[v] = inv[vt[v]]
+    return T2, N2, h2
+
+
 def warm_up_insertion() -> None:
     """Compile (or load) the kernels of the exact check's fixes, which a tiny surface may never
     call: inserting a given list of points and forcing segments (empty lists suffice)."""
@@ -704,8 +743,9 @@ def refine(
     refined = int(r.kept.sum())
     keep = r.kept.copy()
     if removal_pass:
-        m = len(F)  # the incremental mesh is the removal's state as it is: no conversion, no copy
-        state = RemovalState(r.T[:m], r.N[:m], r.vt, keep, r.head[:m], r.nxt)
+        m = len(F)  # the incremental mesh is the removal's state, its triangles renumbered
+        CF, CN, head = _in_vertex_order(r.T[:m], r.N[:m], r.head[:m], r.vt)
+        state = RemovalState(CF, CN, r.vt, keep, head, r.nxt)
         order = r.sweep_order()
         res = remove_vertices(tin, state, progress=lambda f: report(0.7 + 0.3 * f), tol=tol, sweep=order)
         keep, F = res.keep, res.faces

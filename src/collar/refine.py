@@ -49,9 +49,10 @@ Both cores (issue 14's 3 s at 1 M vertices): the exact check's walks
 (two halves of the plane at once, :func:`collar.simplify._sweep`) and the lazy greedy's
 batches of evaluations run in numba ``prange`` loops; each gives the result of the serial
 order (tests/unit/test_step4_parallel.py). At 1 M vertices, eps 0.0631 (10 % output), in the
-one quiet window of a shared machine: 3.36-3.40 s wall for 4.1-4.3 CPU s, the removal pass
-0.73-0.80 s wall against 1.87 s serial (bench/results.md, issue 14 branch refine4). The
-insertion itself stays serial: each insertion's flips may reach any triangle.
+one calmer window of a shared machine (load 3): 3.36-3.40 s wall for 4.1-4.3 CPU s, the
+removal pass 0.73-0.80 s wall against 1.87 s serial; side by side with the serial code at load
+2, 0.91x its wall (bench/results.md, issue 14 branch refine4). The insertion itself stays
+serial: each insertion's flips may reach any triangle.
 
 Every output vertex is an input vertex with identical coordinates (indices into the input).
 """

@@ -127,10 +127,36 @@ class MeshArrays:
 CHUNK = 2_000_000
 
 
+#: a selection of rows in at most this many runs is streamed as slices of its source, no gather
+MAX_RUNS = 4096
+
+#: the integrated model's vertex indices (a PLY's are int32: 2^31 vertices is far beyond any terrain)
+INDEX = np.int32
+
+
 def _kept_chunks(faces: np.ndarray, keep: np.ndarray, chunk: int = CHUNK) -> Iterator[np.ndarray]:
-    """``faces[keep]`` in chunks, in order, without the whole selection in memory at once."""
+    """``faces[keep]`` in chunks, in order, without the whole selection in memory at once (a
+    chunk kept whole is a slice of ``faces``, not a copy)."""
     for i in range(0, len(faces), chunk):
-        yield faces[i:i + chunk][keep[i:i + chunk]]
+        k = keep[i:i + chunk]
+        yield faces[i:i + chunk] if k.all() else faces[i:i + chunk][k]
+
+
+def _kept_rows(src: np.ndarray, keep: np.ndarray, chunk: int = CHUNK) -> Iterator[np.ndarray]:
+    """``src[keep]`` as blocks, in order: slices of ``src`` when ``keep`` is at most
+    :data:`MAX_RUNS` runs, else gathered chunks.
+
+    Why: zone B's vertices are the terrain's minus those only the removed faces use, a few
+    hundred runs of a 5 M-point array (120 MB at 1 M collar vertices, memory-mapped from the
+    terrain cache); as slices they go from the mapping to the file with no copy in between."""
+    edges = np.flatnonzero(np.diff(keep.view(np.int8), prepend=np.int8(0), append=np.int8(0)))
+    if len(edges) // 2 <= MAX_RUNS:
+        for a, b in zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True):
+            yield src[a:b]
+        return
+    idx = np.flatnonzero(keep)
+    for i in range(0, len(idx), chunk):
+        yield src[idx[i:i + chunk]]
 
 
 @dataclass
@@ -226,18 +252,22 @@ class Integration:
     def vertex_parts(self) -> Iterator[np.ndarray]:
         """The integrated vertices in order, as (k, 3) float64 blocks: zone B, zone A, own."""
         for src, keep in ((self.lr.vertices, self.map_b >= 0), (self.hr.vertices, self.map_a >= 0), (self.txyz, self.own)):
-            idx = np.flatnonzero(keep)
-            for i in range(0, len(idx), CHUNK):
-                yield src[idx[i:i + CHUNK]]
+            yield from _kept_rows(src, keep)
+
+    def face_sources(self) -> Iterator[tuple[np.ndarray, np.ndarray, int]]:
+        """The integrated faces in order, as (corners in their part's numbering, the lookup to
+        the integrated numbering, part code) blocks: ``lookup[corners]`` are the faces."""
+        for f in _kept_chunks(self.lr.faces, self.keep_b):
+            yield f, self.map_b, PART_LR
+        for i in range(0, len(self.tf), CHUNK):
+            yield self.tf[i:i + CHUNK], self.tmap, PART_TRANSITION
+        for f in _kept_chunks(self.hr.faces, self.keep_a):
+            yield f, self.map_a, PART_HR
 
     def face_parts(self) -> Iterator[tuple[np.ndarray, int]]:
-        """The integrated faces in order, as ((k, 3) int64 block, part code) pairs."""
-        for f in _kept_chunks(self.lr.faces, self.keep_b):
-            yield self.map_b[f], PART_LR
-        for i in range(0, len(self.tf), CHUNK):
-            yield self.tmap[self.tf[i:i + CHUNK]], PART_TRANSITION
-        for f in _kept_chunks(self.hr.faces, self.keep_a):
-            yield self.map_a[f], PART_HR
+        """The integrated faces in order, as ((k, 3) int block, part code) pairs."""
+        for f, lookup, code in self.face_sources():
+            yield lookup[f], code
 
     def mesh(self) -> TriMesh:
         """The integrated model as one TriMesh (see :func:`integrate`)."""
@@ -253,30 +283,19 @@ class Integration:
 
     def write_ply(self, path: str | Path, *, comments: list[str] | None = None) -> None:
         """Write :meth:`mesh` without its ``vertex_data`` as a binary PLY, byte for byte what
-        :func:`collar.ply.write_ply` writes for it, streamed in chunks of :data:`CHUNK` rows.
+        :func:`collar.ply.write_ply` writes for it, streamed from the parts' own arrays by
+        :func:`collar.ply.write_ply_streamed`.
 
-        No (m, 3) int64 face array of the whole model exists: each chunk of face records is
-        remapped, coloured, written and dropped, so the cost is near a numpy write of the bytes.
+        No array of the whole model exists: zone B's vertices go to the file as slices of the
+        terrain's points (:func:`_kept_rows`), the faces chunk by chunk through their part's
+        lookup into one reused record buffer. At 1 M collar vertices in a 10 M-face terrain the
+        building is ~1 s of the export; the rest is the write (bench/results.md, issue 7 note).
         """
-        from collar.ply import ply_header
+        from collar.ply import write_ply_streamed
 
-        if self.n_vertices - 1 > np.iinfo(np.int32).max:
-            raise MeshError("too many vertices for int32 face indices")
-        fdt = np.dtype([("count", "u1"), ("vertex_indices", "<i4", (3,)), ("part", "u1"), ("red", "u1"),
-                        ("green", "u1"), ("blue", "u1")])
-        header = ply_header(self.n_vertices, [("x", "<f8"), ("y", "<f8"), ("z", "<f8")], self.n_faces,
-                            [(name, "u1") for name in ("part", "red", "green", "blue")], comments)
-        with open(path, "wb") as fh:
-            fh.write(header)
-            for block in self.vertex_parts():
-                fh.write(np.ascontiguousarray(block, dtype="<f8").tobytes())
-            for block, code in self.face_parts():
-                rec = np.empty(len(block), dtype=fdt)
-                rec["count"] = 3
-                rec["vertex_indices"] = block
-                rec["part"] = code
-                rec["red"], rec["green"], rec["blue"] = PART_COLOURS[code]
-                fh.write(rec.tobytes())
+        blocks = ((f, lookup, (code, *(int(c) for c in PART_COLOURS[code]))) for f, lookup, code in self.face_sources())
+        write_ply_streamed(path, self.n_vertices, self.vertex_parts(), self.n_faces, blocks,
+                           [(name, "u1") for name in ("part", "red", "green", "blue")], comments)
 
 
 @njit(cache=True)
@@ -318,7 +337,7 @@ def plan_integration(
     used_t = _used(tf, len(txyz)) if tf.size else np.zeros(len(txyz), dtype=bool)
     own = used_t & ~shared
     n_own = int(own.sum())
-    tmap[own] = nb + na + np.arange(n_own)
+    tmap[own] = nb + na + np.arange(n_own, dtype=INDEX)
     return Integration(lr, lr_keep_face, hr, hr_object_face, txyz, tf, map_b, map_a, tmap, own, nb, na, n_own,
                        int(lr_keep_face.sum()), int(hr_object_face.sum()))
 
@@ -326,6 +345,8 @@ def plan_integration(
 def _check_inputs(lr: MeshLike, lr_keep_face: np.ndarray, hr: MeshLike, hr_object_face: np.ndarray,
                   txyz: np.ndarray, tf: np.ndarray, origin: np.ndarray, src: np.ndarray) -> None:
     """Shapes, origin codes and source indices agree (MeshError saying which does not)."""
+    if lr.n_vertices + hr.n_vertices + len(txyz) > np.iinfo(INDEX).max:
+        raise MeshError("too many vertices for int32 vertex indices (a PLY's face indices are int32)")
     if lr_keep_face.shape != (lr.n_faces,):
         raise MeshError(f"lr_keep_face has shape {lr_keep_face.shape}, LR has {lr.n_faces} faces")
     if hr_object_face.shape != (hr.n_faces,):
@@ -343,26 +364,26 @@ def _check_inputs(lr: MeshLike, lr_keep_face: np.ndarray, hr: MeshLike, hr_objec
             raise MeshError(f"transition_source_index of {label} vertices outside 0..{mesh.n_vertices - 1}")
 
 
-def _compact_map(faces: np.ndarray, keep: np.ndarray, n: int, offset: int) -> tuple[NDArray[np.int64], int]:
+def _compact_map(faces: np.ndarray, keep: np.ndarray, n: int, offset: int) -> tuple[NDArray[np.int32], int]:
     """Old vertex index -> new (``offset`` + rank among the vertices ``faces[keep]`` use), −1 if unused."""
     used = np.zeros(n, dtype=bool)
     for f in _kept_chunks(faces, keep):
         used[f.ravel()] = True
     k = int(used.sum())
-    out = np.full(n, -1, dtype=np.int64)
-    out[used] = offset + np.arange(k)
+    out = np.full(n, -1, dtype=INDEX)
+    out[used] = offset + np.arange(k, dtype=INDEX)
     return out, k
 
 
 def _seam_map(lr: MeshLike, hr: MeshLike, map_b: np.ndarray, map_a: np.ndarray, txyz: np.ndarray,
-              origin: np.ndarray, src: np.ndarray, seam_tolerance: float) -> NDArray[np.int64]:
+              origin: np.ndarray, src: np.ndarray, seam_tolerance: float) -> NDArray[np.int32]:
     """Where each transition vertex goes: the zone A / zone B vertex it shares, else −1.
 
     Every shared vertex must have the coordinates of the one it is shared with (within
     ``seam_tolerance``): otherwise the integrated model would crack there, a MeshError.
     """
     n_t = len(txyz)
-    tmap = np.full(n_t, -1, dtype=np.int64)
+    tmap = np.full(n_t, -1, dtype=INDEX)
     is_hr, is_lr = origin == ORIGIN_HR, origin == ORIGIN_LR
     tmap[is_hr] = map_a[src[is_hr]]
     tmap[is_lr] = map_b[src[is_lr]]

@@ -25,7 +25,9 @@ True
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterable
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 import plyfile
@@ -140,8 +142,96 @@ def write_ply(path: str | Path, mesh: TriMesh, *, comments: list[str] | None = N
     header = ply_header(n, vfields, m, face_extras, comments)
     with open(path, "wb") as fh:
         fh.write(header)
-        fh.write(vbuf.tobytes())
-        fh.write(fbuf.tobytes())
+        fh.write(_raw(vbuf))  # (tobytes() would copy the body once more)
+        fh.write(_raw(fbuf))
+
+
+#: a block of faces for :func:`write_ply_streamed`: the (k, 3) corners, the lookup that maps them
+#: to the file's vertex indices (None: they are the indices), and one value per face extra
+#: (a scalar for the whole block, or a (k,) array)
+FaceBlock = tuple[np.ndarray, "np.ndarray | None", tuple]
+
+#: face records built at a time by :func:`write_ply_streamed` (one buffer, reused)
+STREAM_CHUNK = 2_000_000
+
+
+def write_ply_streamed(path: str | Path, n_vertices: int, vertex_blocks: Iterable[np.ndarray], n_faces: int,
+                       face_blocks: Iterable[FaceBlock], face_extras: list[tuple[str, str]],
+                       comments: list[str] | None = None) -> None:
+    """Write a binary PLY from blocks, byte for byte what :func:`write_ply` writes for the mesh
+    they concatenate to (``double x, y, z`` vertices, no vertex extras; triangles with
+    ``face_extras``), without that mesh ever existing.
+
+    Why: ``integrated.ply`` of a 1 M-vertex object in a 10 M-face terrain is 290 MB, most of it
+    the terrain, which the caller holds already (memory-mapped from the terrain cache). Vertex
+    blocks ((k, 3) float64, C order: slices of the terrain's points) go to the file as they are,
+    no copy; face blocks are gathered through their lookup into one reused buffer of
+    :data:`STREAM_CHUNK` records. So the cost is that of writing the bytes (measured in
+    ``bench/bench_perobject.py``: 1.5 s of 5.7 s at 1 M under a full dirty-page pool; see
+    docs/performance.md for why writing is most of it). A block count that disagrees with
+    ``n_vertices`` / ``n_faces`` raises MeshError and removes the file (no half-written PLY).
+    """
+    if n_vertices - 1 > np.iinfo(np.int32).max:
+        raise MeshError("too many vertices for int32 face indices")
+    vfields = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")]
+    fdt = np.dtype([("count", "u1"), ("vertex_indices", "<i4", (3,)), *face_extras])
+    path = Path(path)
+    try:
+        with open(path, "wb") as fh:
+            fh.write(ply_header(n_vertices, vfields, n_faces, face_extras, comments))
+            wrote_v = _write_vertex_blocks(fh, vertex_blocks)
+            wrote_f = _write_face_blocks(fh, face_blocks, fdt, [name for name, _ in face_extras])
+        if (wrote_v, wrote_f) != (n_vertices, n_faces):
+            raise MeshError(f"{path}: the blocks held {wrote_v} vertices and {wrote_f} faces, the header "
+                            f"says {n_vertices} and {n_faces}")
+    except BaseException:
+        path.unlink(missing_ok=True)
+        raise
+
+
+def _write_vertex_blocks(fh: BinaryIO, blocks: Iterable[np.ndarray]) -> int:
+    """Each (k, 3) block's float64 bytes, written from the block itself; returns the rows."""
+    rows = 0
+    for block in blocks:
+        b = np.ascontiguousarray(block, dtype="<f8")
+        if b.ndim != 2 or b.shape[1] != 3:
+            raise MeshError(f"a vertex block has shape {b.shape}, not (k, 3)")
+        fh.write(_raw(b))
+        rows += len(b)
+    return rows
+
+
+def _write_face_blocks(fh: BinaryIO, blocks: Iterable[FaceBlock], fdt: np.dtype, extras: list[str]) -> int:
+    """Each block's face records, built in one reused buffer; returns the faces written.
+
+    The count byte is set once for the buffer, and a scalar extra (for the whole buffer) only
+    when it changes: the integrated model's parts are long blocks of one part and one colour."""
+    buf = np.empty(STREAM_CHUNK, dtype=fdt)
+    buf["count"] = 3
+    idx = buf["vertex_indices"]
+    last: tuple | None = None
+    rows = 0
+    for faces, lookup, values in blocks:
+        for i in range(0, len(faces), STREAM_CHUNK):
+            f = faces[i:i + STREAM_CHUNK]
+            k = len(f)
+            idx[:k] = lookup[f] if lookup is not None else f
+            scalars = all(np.ndim(v) == 0 for v in values)
+            if not (scalars and values == last):
+                for name, v in zip(extras, values, strict=True):
+                    if np.ndim(v) == 0:
+                        buf[name] = v
+                    else:
+                        buf[name][:k] = v[i:i + k]
+                last = values if scalars else None
+            fh.write(_raw(buf[:k]))
+            rows += k
+    return rows
+
+
+def _raw(a: np.ndarray) -> memoryview:
+    """The bytes of a C-contiguous array, without copying them."""
+    return a.reshape(-1).view(np.uint8).data
 
 
 def ply_header(n_vertices: int, vertex_fields: list[tuple[str, str]], n_faces: int,

@@ -12,7 +12,8 @@ in the same run on the same rows, because the machine is shared:
   classify vs scipy connected components over the same HR faces, z projection in points/s,
   fetch vs a bare COPY out of the same HR rows, CDT vs Triangle alone on the very input the stage
   passes to it, write vs a bare COPY in of the same transition rows, export vs writing the same
-  bytes with numpy, pictures (target 3 s absolute).
+  bytes to fresh files in the export's conditions (:func:`export_baseline` says why those),
+  pictures (target 3 s absolute).
 
 Sizes: ``BENCH_SIZES=10k,100k,1M`` (default), ``10M`` is opt-in. Results per size are kept in
 ``$BENCH_WORK`` (default /tmp/collar-bench-perobject) and reused by a later run unless
@@ -162,16 +163,94 @@ def classify_baseline(hr, border_loops: list[np.ndarray]) -> float:
     return time.perf_counter() - t
 
 
-def export_baseline(out: Path) -> float:
-    """Writing the bytes of the run's PLYs with numpy (no formatting): what export cannot beat."""
-    t = 0.0
-    for name in ("transition.ply", "integrated.ply"):
-        data = np.fromfile(out / name, dtype=np.uint8)
+#: PLY files ``collar run`` exports, in the order it writes them
+EXPORTED = ("transition.ply", "integrated.ply")
+#: how long the export baseline waits for the machine's dirty-page pool to drain to its level
+#: at the export's start (other engineers' writes may keep it full: then it measures anyway)
+DRAIN_WAIT_S = 60.0
+DRAIN_SLACK_MB = 64.0
+
+
+def dirty_mb() -> float:
+    """The machine's page-cache pool of written-but-not-yet-on-disk pages (Dirty + Writeback), MB."""
+    got = {}
+    with open("/proc/meminfo") as fh:
+        for line in fh:
+            key, _, rest = line.partition(":")
+            if key in ("Dirty", "Writeback"):
+                got[key] = int(rest.split()[0]) / 1024
+    return sum(got.values())
+
+
+class ExportWatch:
+    """Samples the dirty-page pool and the exported files' presence every 0.1 s during ``collar
+    run``, to know the pool's level when the export began (transition.ply appearing)."""
+
+    def __init__(self, out: Path) -> None:
+        import threading
+
+        self.out = out
+        self.samples: list[tuple[float, float, bool]] = []  # (seconds, dirty MB, transition.ply exists)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, daemon=True)
+
+    def __enter__(self) -> ExportWatch:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+
+    def _loop(self) -> None:
         t0 = time.perf_counter()
-        data.tofile(out / f"{name}.raw")
-        t += time.perf_counter() - t0
-        (out / f"{name}.raw").unlink()
-    return t
+        while not self._stop.wait(0.1):
+            self.samples.append((time.perf_counter() - t0, dirty_mb(), (self.out / EXPORTED[0]).exists()))
+
+    def dirty_at_export_start(self) -> float | None:
+        return next((d for _, d, began in self.samples if began), None)
+
+
+def export_baseline(out: Path, dirty_at_start: float | None, repeat: int = 3) -> dict:
+    """What the export cannot beat: the bytes of the run's PLYs, already in memory, written to
+    fresh files beside them (same filesystem), kept until both are written as the export's are,
+    no fsync (the export does none), from a dirty-page pool no fuller than the export's was when
+    it began. Median of ``repeat``; the files are removed after each (their dirty pages go too).
+
+    Why so, measured on this machine (2 cores, 24 GB, ext4 on a virtual disk): writes into the
+    page cache go at ~3 GB/s until the machine's pool of dirty pages reaches the kernel's
+    background threshold (~1.9 GB here, 10 % of the dirtyable memory), then at the disk's
+    write-back speed (60-100 MB/s, each writer throttled). The engineers' benches keep the pool
+    near that threshold, so the 290 MB of integrated.ply at 1 M went at disk speed (6-7 s of the
+    export) and its 34 MB at 100 k mostly did not: that, not the code, was export's 27x growth.
+    The former baseline (numpy reading each PLY back and rewriting it, one file removed before
+    the next, taken after the other baselines' tens of seconds, once) met whatever pool it found
+    then: 0.082 s at 100 k and 0.098 s at 1 M (1.19x for 10x the bytes), so it compared a
+    disk-bound export with a memory-speed write. Waiting for the pool to drain to the export's
+    level (:data:`DRAIN_WAIT_S`) gives the baseline the export's conditions, not better ones;
+    the pool levels are kept with the figure."""
+    blobs = [np.fromfile(out / name, dtype=np.uint8) for name in EXPORTED]
+    waited = _drain(dirty_at_start)
+    times, pools = [], []
+    for _ in range(repeat):
+        pools.append(dirty_mb())
+        t = time.perf_counter()
+        for name, blob in zip(EXPORTED, blobs, strict=True):
+            with open(out / f"{name}.baseline", "wb") as fh:
+                fh.write(blob.data)
+        times.append(time.perf_counter() - t)
+        for name in EXPORTED:
+            (out / f"{name}.baseline").unlink()
+    return {"s": float(np.median(times)), "all_s": times, "bytes": int(sum(b.size for b in blobs)),
+            "dirty_mb_at_export_start": dirty_at_start, "dirty_mb_at_baseline_starts": pools, "drain_wait_s": waited}
+
+
+def _drain(level: float | None) -> float:
+    """Wait (at most :data:`DRAIN_WAIT_S`) for the dirty pool to fall to ``level`` + slack; seconds waited."""
+    t = time.perf_counter()
+    while level is not None and dirty_mb() > level + DRAIN_SLACK_MB and time.perf_counter() - t < DRAIN_WAIT_S:
+        time.sleep(0.2)
+    return time.perf_counter() - t
 
 
 def run_baselines(conn, run_id: int, hr) -> dict:
@@ -241,12 +320,18 @@ def bench_size(conn, dsn: str, label: str) -> dict:
     del lp, lf, lr
     load_db_s = load["wall_s"] - startup - read_lr_s
     out_dir = folder / "out"
-    run = timed_cli(["run", "--hr", str(folder / "hr.ply"), "--lr-model", name, "--borders", str(folder / "borders.geojson"),
-                     "--out", str(out_dir), "--eps-strategy", "none", "--hr-name", f"object_{label}"], dsn)
+    shutil.rmtree(out_dir, ignore_errors=True)  # (the watch sees the export begin by its first file)
+    with ExportWatch(out_dir) as watch:
+        run = timed_cli(["run", "--hr", str(folder / "hr.ply"), "--lr-model", name, "--borders",
+                         str(folder / "borders.geojson"), "--out", str(out_dir), "--eps-strategy", "none",
+                         "--hr-name", f"object_{label}"], dsn)
+    # beside the export, before the other baselines' database work changes the machine's state
+    export_base = export_baseline(out_dir, watch.dirty_at_export_start())
     report = json.loads((out_dir / "report.json").read_text())
     hr = read_ply(folder / "hr.ply")
     base = run_baselines(conn, int(report["run_id"]), hr)
-    base["export_numpy_write_s"] = export_baseline(out_dir)
+    base["export_same_bytes_s"] = export_base["s"]
+    base["export_same_bytes"] = export_base
     conn.commit()  # (the baselines' reads hold locks the next run's replace of the HR object waits for)
     # the same run with the terrain cache off (integrated.ply's terrain read from the database),
     # after the baselines: its --hr-name replaces the first run's object and so that run
@@ -271,7 +356,7 @@ def bench_size(conn, dsn: str, label: str) -> dict:
         # the GiST indexes of the results and layers, built after the write's commit while the
         # command exports (seconds on their own connection, overlapping export and pictures)
         "layer_indexes_after_commit": (float(ct.get("layer_indexes_s", float("nan"))), None),
-        "export": (float(ct["export_s"]), base["export_numpy_write_s"]),
+        "export": (float(ct["export_s"]), base["export_same_bytes_s"]),
         "pictures": (float(ct["pictures_s"]), None),
         "run_total": (run["wall_s"], base["triangle_alone_s"]),
     }
@@ -356,12 +441,25 @@ def table(cases: dict[str, dict]) -> list[str]:
         f"{cases[k]['run']['rss_kb_per_collar_vertex']:.3g} ({cases[k]['run']['max_rss_kb'] / 1e6:.2f} GB)" for k in labels) + tail)
     lines.append("| run, terrain from the database (cache off): wall s (export s) | " + " | ".join(
         _uncached_cell(cases[k]) for k in labels) + tail)
+    lines.append("| export: MB written; machine's dirty pool MB at its start / the baseline's | " + " | ".join(
+        _pool_cell(cases[k]) for k in labels) + tail)
     lines.append("| LR faces loaded (load ratio to bare COPY) | " + " | ".join(
         f"{cases[k]['case']['lr_faces']:,} ({cases[k]['load_lr']['ratio']:.2f}x)" for k in labels) + tail)
     lines.append("| measured at (load average) | " + " | ".join(
         f"{cases[k].get('measured_at', '?')} ({', '.join(f'{x:.1f}' for x in cases[k].get('loadavg', []))})"
         for k in labels) + tail)
     return lines
+
+
+def _pool_cell(case: dict) -> str:
+    """The export baseline's bytes and the dirty-page pool the export and the baseline met
+    (absent from results saved before the baseline measured them)."""
+    e = case["baselines"].get("export_same_bytes")
+    if not e:
+        return "-"
+    start = e["dirty_mb_at_export_start"]
+    return (f"{e['bytes'] / 1e6:.0f}; {start:.0f}" if start is not None else f"{e['bytes'] / 1e6:.0f}; ?") + \
+        f" / {np.median(e['dirty_mb_at_baseline_starts']):.0f}"
 
 
 def _uncached_cell(case: dict) -> str:

@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from collar.errors import MeshError
-from collar.jit import njit
+from collar.jit import HAVE_NUMBA, njit
 from collar.mesh import ORIGIN_CROSSING, ORIGIN_HR, ORIGIN_LR, TriMesh
 
 __all__ = ["PART_COLOURS", "PART_HR", "PART_LR", "PART_TRANSITION", "Integration", "MeshArrays", "MeshLike", "integrate",
@@ -299,6 +299,16 @@ class Integration:
 
 
 @njit(cache=True)
+def _mark_used(faces, keep, used):  # pragma: no cover - compiled
+    """``used[faces[keep]] = True`` without selecting the kept faces first."""
+    for i in range(faces.shape[0]):
+        if keep[i]:
+            used[faces[i, 0]] = True
+            used[faces[i, 1]] = True
+            used[faces[i, 2]] = True
+
+
+@njit(cache=True)
 def _boxes_meet(vx, vy, faces, x0, y0, x1, y1):  # pragma: no cover - compiled
     """(m,) bool: faces whose plan box meets the box (x0, y0)..(x1, y1) (one pass, no (m, 3) gathers)."""
     out = np.zeros(faces.shape[0], dtype=np.bool_)
@@ -365,10 +375,16 @@ def _check_inputs(lr: MeshLike, lr_keep_face: np.ndarray, hr: MeshLike, hr_objec
 
 
 def _compact_map(faces: np.ndarray, keep: np.ndarray, n: int, offset: int) -> tuple[NDArray[np.int32], int]:
-    """Old vertex index -> new (``offset`` + rank among the vertices ``faces[keep]`` use), −1 if unused."""
+    """Old vertex index -> new (``offset`` + rank among the vertices ``faces[keep]`` use), −1 if unused.
+
+    The vertices are marked in one compiled pass over the faces (a 10 M-face terrain: 0.03 s;
+    numpy's chunked selection and scatter took 0.3-0.5 s of the export)."""
     used = np.zeros(n, dtype=bool)
-    for f in _kept_chunks(faces, keep):
-        used[f.ravel()] = True
+    if HAVE_NUMBA:
+        _mark_used(np.ascontiguousarray(faces), np.ascontiguousarray(keep, dtype=bool), used)
+    else:  # pragma: no cover - numba is a dependency; this is its plain fallback
+        for f in _kept_chunks(faces, keep):
+            used[f.ravel()] = True
     k = int(used.sum())
     out = np.full(n, -1, dtype=INDEX)
     out[used] = offset + np.arange(k, dtype=INDEX)
@@ -406,7 +422,12 @@ def _seam_map(lr: MeshLike, hr: MeshLike, map_b: np.ndarray, map_a: np.ndarray, 
 
 
 def compile_kernels() -> None:
-    """Compile (or load from numba's cache) the window selection for int32 and int64 faces (``python -m collar.jit``)."""
+    """Compile (or load from numba's cache) the window selection, the used-vertex marking and the
+    PLY's corner gather for int32 and int64 faces (``python -m collar.jit``)."""
+    from collar import ply
+
     v = np.zeros(3)
     for dtype in (np.int32, np.int64):
         _boxes_meet(v, v, np.array([[0, 1, 2]], dtype=dtype), 0.0, 0.0, 1.0, 1.0)
+        _mark_used(np.array([[0, 1, 2]], dtype=dtype), np.ones(1, dtype=bool), np.zeros(3, dtype=bool))
+    ply.compile_kernels()  # integrated.ply's corner gather

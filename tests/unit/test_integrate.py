@@ -261,14 +261,19 @@ def test_integrate_bundled_sample_parts_only() -> None:
     assert (m.vertices[: case.lr.n_vertices] == case.lr.vertices).all()
 
 
-def test_streamed_ply_is_the_assembled_mesh_byte_for_byte(toy: Toy, tmp_path, monkeypatch) -> None:
-    """The streamed export (chunks smaller than every part) writes what write_ply writes for
-    the assembled mesh (without its vertex parts, as collar run exports it)."""
+@pytest.mark.parametrize("max_runs", [0, 10**6], ids=["gathered", "slices"])
+def test_streamed_ply_is_the_assembled_mesh_byte_for_byte(toy: Toy, tmp_path, monkeypatch, max_runs: int) -> None:
+    """The streamed export (chunks and record buffers smaller than every part; zone B's vertices
+    gathered, or written as slices of the LR's) writes what write_ply writes for the assembled
+    mesh (without its vertex parts, as collar run exports it)."""
     import collar.integrate as integ
+    import collar.ply as ply
     from collar.integrate import plan_integration
     from collar.ply import read_ply, write_ply
 
     monkeypatch.setattr(integ, "CHUNK", 7)
+    monkeypatch.setattr(integ, "MAX_RUNS", max_runs)
+    monkeypatch.setattr(ply, "STREAM_CHUNK", 5)
     plan = plan_integration(toy.lr, toy.lr_keep_face, toy.hr, toy.hr_object_face, toy.xyz, toy.faces, toy.origin,
                             toy.source)
     m = plan.mesh()
@@ -278,6 +283,20 @@ def test_streamed_ply_is_the_assembled_mesh_byte_for_byte(toy: Toy, tmp_path, mo
     assert (tmp_path / "a.ply").read_bytes() == (tmp_path / "b.ply").read_bytes()
     back = read_ply(tmp_path / "b.ply")
     assert back.n_faces == toy.lr_keep_face.sum() + len(toy.faces) + toy.hr_object_face.sum()
+    runs = np.flatnonzero(np.diff(np.r_[0, plan.map_b >= 0, 0]))
+    assert 2 < len(runs) // 2  # zone B's vertices are several runs of the LR's: both paths matter
+
+
+def test_streamed_ply_refuses_blocks_the_header_does_not_count(tmp_path) -> None:
+    """Blocks that hold fewer faces than the header says: a MeshError, and no file left behind."""
+    from collar.errors import MeshError
+    from collar.ply import write_ply_streamed
+
+    v = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    path = tmp_path / "short.ply"
+    with pytest.raises(MeshError, match="held 3 vertices and 1 faces, the header says 3 and 2"):
+        write_ply_streamed(path, 3, [v], 2, [(np.array([[0, 1, 2]]), None, (0,))], [("part", "u1")])
+    assert not path.exists()
 
 
 def test_window_mesh_keeps_the_collar_and_the_terrain_around_it(toy: Toy) -> None:

@@ -137,7 +137,7 @@ def one_shot(*, hr_file: Path, lr_file: Path | None, borders_file: Path | AutoBo
     terrain, read_terrain = q.read_terrain_aside(url) if lr is None else (None, None)
     warm = _WarmUp()
     try:
-        row, result = _work(conn, url, run_id, job.out_dir, hr, read_terrain, terrain, warm)
+        row, worked = _work(conn, url, run_id, job.out_dir, hr, read_terrain, terrain, warm)
     except BaseException:
         if terrain is not None:  # its connection ends before the command's error does
             terrain.discard()
@@ -152,9 +152,11 @@ def one_shot(*, hr_file: Path, lr_file: Path | None, borders_file: Path | AutoBo
 
     try:
         t = time.perf_counter()
-        vertices, faces = (result.vertices, result.faces) if result is not None else fetch_transition(conn, run_id)
-        del result
-        plan = _export(conn, row, job.out_dir, vertices, faces, hr=hr, lr=lr, terrain=terrain)
+        vertices, faces = (worked[0].vertices, worked[0].faces) if worked is not None else fetch_transition(conn, run_id)
+        zones = worked[1] if worked is not None else None
+        del worked
+        plan = _export(conn, row, job.out_dir, vertices, faces, hr=hr, lr=lr, terrain=terrain, zones=zones)
+        del zones
         timings["export_s"] = time.perf_counter() - t
         # the plan holds what it needs of the inputs (the HR scan's faces are 48 MB at 1 M); the
         # pictures need four of the transition's eleven vertex columns
@@ -254,16 +256,17 @@ def _store_borders(conn, job: _Job, hr: TriMesh) -> str:
 
 
 def _work(conn, url: str, run_id: int, out_dir: Path, hr: TriMesh, on_writing: Callable[[q.Run], None] | None = None,
-          terrain: q.TerrainRead | None = None, warm: _WarmUp | None = None) -> tuple[dict, TransitionResult | None]:
+          terrain: q.TerrainRead | None = None, warm: _WarmUp | None = None,
+          ) -> tuple[dict, tuple[TransitionResult, q.RunZones] | None]:
     """Work the run here (or wait for the worker that took it); the finished row, and the result
-    when it was worked here (so the export needs not read it back). ``on_writing``: called as the
+    with the run's zones when it was worked here (so the export needs not read them back). ``on_writing``: called as the
     worker begins writing (starts the export's read of the whole terrain, which then overlaps the
     write; ``terrain``, when given, then reads the points once the write is done). ``warm``:
     started once the worker's compute child has been forked (its first progress message), so the
     pictures' warm-up overlaps the compute and the checks. The layers' indexes are left to the caller."""
     name = worker_name()
     run = q.claim(conn, name, run_id)
-    kept: list[TransitionResult] = []
+    kept: list[tuple[TransitionResult, q.RunZones]] = []
     if run is not None:  # nobody else took it: work it here
         with progress_display() as show:
             def shown(step: str, frac: float) -> None:
@@ -272,7 +275,7 @@ def _work(conn, url: str, run_id: int, out_dir: Path, hr: TriMesh, on_writing: C
                     warm.start()
 
             process_run(url, run, name, progress=shown, curve_png=out_dir / "simplification_curve.png", hr_mesh=hr,
-                        on_written=lambda r: _written(r, kept, terrain), on_writing=on_writing,
+                        on_written=lambda r, z: _written(r, z, kept, terrain), on_writing=on_writing,
                         layer_indexes=False)
     else:
         _wait(conn, run_id)
@@ -284,26 +287,32 @@ def _work(conn, url: str, run_id: int, out_dir: Path, hr: TriMesh, on_writing: C
     return row, (kept[0] if kept else None)
 
 
-def _written(result: TransitionResult, kept: list[TransitionResult], terrain: q.TerrainRead | None) -> None:
-    """The worker wrote the run: keep its result for the export, start the terrain's points."""
-    kept.append(result)
+def _written(result: TransitionResult, zones: q.RunZones, kept: list[tuple[TransitionResult, q.RunZones]],
+             terrain: q.TerrainRead | None) -> None:
+    """The worker wrote the run: keep its result and zones for the export, start the terrain's points."""
+    kept.append((result, zones))
     if terrain is not None:
         terrain.start_points()
 
 
 def _export(conn, row: dict, out_dir: Path, vertices: dict, faces, *, hr: TriMesh, lr: TriMesh | None,
-            terrain: q.TerrainRead | None = None) -> Integration:
+            terrain: q.TerrainRead | None = None, zones: q.RunZones | None = None) -> Integration:
     """transition.ply, and integrated.ply streamed from the arrays this command holds (the HR
-    scan, the transition, the LR when it came from ``--lr``; a terrain named by ``--lr-model`` is
-    read once, with int32 indices, by ``terrain`` while the run was written, or here when the
-    run was worked elsewhere). Returns the integration plan, for the pictures."""
+    scan, the transition and the run's zones as the checks read them, the LR when it came from
+    ``--lr``; a terrain named by ``--lr-model`` from the terrain cache, or read once, with int32
+    indices, by ``terrain`` while the run was written, or here when the run was worked
+    elsewhere). Returns the integration plan, for the pictures.
+
+    What it costs (bench/results.md, issue 7 note): at 1 M collar vertices in a 10 M-face
+    terrain it writes 430 MB; the building is ~1 s, the rest is the write, which goes at the
+    disk's speed when the machine's dirty-page pool is full (docs/performance.md)."""
     run_id = row["run_id"]
     write_ply(out_dir / "transition.ply", transition_mesh(vertices, faces), comments=[f"collar run {run_id}"])
     if terrain is not None and not terrain.started:  # the run was worked elsewhere: read it now
         terrain.start(q.Run.from_row(row))
     ahead = terrain.result() if terrain is not None else None
     plan, *_ = plan_integrated(conn, q.Run.from_row(row), vertices, faces, lr_scope="all", hr_mesh=hr, lr_mesh=lr,
-                               lr_arrays=ahead)
+                               lr_arrays=ahead, zones=zones)
     del ahead
     plan.write_ply(out_dir / "integrated.ply", comments=[f"collar run {run_id}", "part: 0 LR, 1 transition, 2 HR"])
     if terrain is not None:

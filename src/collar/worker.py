@@ -141,13 +141,14 @@ def _report_quietly(report: Callable[[str, float], None], step: str, frac: float
 
 def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None = None,
                 curve_png: Path | None = None, hr_mesh: TriMesh | None = None,
-                on_written: Callable[[TransitionResult], None] | None = None,
+                on_written: Callable[[TransitionResult, q.RunZones], None] | None = None,
                 on_writing: Callable[[q.Run], None] | None = None, layer_indexes: bool = True) -> bool:
     """Work one claimed run to ``done`` (True) or ``failed``/``cancelled`` (False).
 
     ``hr_mesh``: the run's HR model as loaded, when the caller holds it (``collar run``), so the
-    checks do not read it back (2 M faces: ~9 s). ``on_written`` gets the result once it is
-    written, so the caller can export it without reading it back either; ``on_writing`` the run
+    checks do not read it back (2 M faces: ~9 s). ``on_written`` gets the result and the run's
+    zones (:class:`collar.db.runs.RunZones`, as the checks read them) once it is written, so
+    the caller can export it without reading either back; ``on_writing`` the run
     as the write begins (:func:`collar.db.runs.read_terrain_aside`); ``layer_indexes``: see
     :func:`collar.db.runs.write_results`.
     """
@@ -205,13 +206,13 @@ def process_run(dsn: str, run: q.Run, worker: str, *, progress: Progress | None 
 
 def _check_and_write(conn: psycopg.Connection, run: q.Run, worker: str, data: q.StepOneData, result: TransitionResult,
                      report: Progress, beat: _Beat, thread: threading.Thread, *, progress: Progress | None,
-                     hr_mesh: TriMesh | None, on_written: Callable[[TransitionResult], None] | None,
+                     hr_mesh: TriMesh | None, on_written: Callable[[TransitionResult, q.RunZones], None] | None,
                      on_writing: Callable[[q.Run], None] | None, layer_indexes: bool) -> bool:
     """The invariants checked, then the result written in one transaction (a failed invariant is
     written as the run's failure); True when the run is ``done``."""
     report("check", 0.0)
     t = time.perf_counter()
-    checks = check_result(conn, run, result, data, hr_mesh=hr_mesh, progress=lambda f: report("check", f))
+    checks, zones = check_result(conn, run, result, data, hr_mesh=hr_mesh, progress=lambda f: report("check", f))
     result.timings["check_s"] = time.perf_counter() - t
     report("write", 0.0)
     # write_results holds the run row until it commits: a heartbeat could only queue behind it
@@ -233,7 +234,7 @@ def _check_and_write(conn: psycopg.Connection, run: q.Run, worker: str, data: q.
         return False
     log.info("run %s done: %d transition faces", run.run_id, len(result.faces))
     if on_written is not None:
-        on_written(result)
+        on_written(result, zones)
     return True
 
 
@@ -388,9 +389,10 @@ def _kill_group(proc: BaseProcess) -> None:
 
 
 def check_result(conn: psycopg.Connection, run: q.Run, result: TransitionResult, data: q.StepOneData, *,
-                 hr_mesh: TriMesh | None = None, progress: Callable[[float], None] | None = None) -> list[dict]:
+                 hr_mesh: TriMesh | None = None, progress: Callable[[float], None] | None = None,
+                 ) -> tuple[list[dict], q.RunZones]:
     """The checks of docs/design.md §5 on the integrated model around the collar (``progress``:
-    fraction done).
+    fraction done), and the run's zones they read (the export of ``collar run`` reuses them).
 
     The model around the collar is read and assembled in a side thread (on ``conn``, which this
     thread leaves alone meanwhile) while the checks that need the transition alone run here:
@@ -408,8 +410,7 @@ def check_result(conn: psycopg.Connection, run: q.Run, result: TransitionResult,
     stats = dict(result.simplify_stats) or None
     origin, on_border = result.vertices["origin"], (mesh.on_outer_border | mesh.on_inner_border)[kept]
     with ThreadPoolExecutor(1, thread_name_prefix="check-read") as pool:
-        around = pool.submit(assemble_integrated, conn, run, result.vertices, result.faces, lr_scope="local",
-                             hr_mesh=hr_mesh)
+        around = pool.submit(_read_around, conn, run, result, hr_mesh)
         try:
             surface = surface_checks(txyz, result.faces, n_inner_borders=len(data.inner_loops), simplify_stats=stats,
                                      eps_max=eps, origin=origin, on_border=on_border)
@@ -417,18 +418,27 @@ def check_result(conn: psycopg.Connection, run: q.Run, result: TransitionResult,
         except BaseException:
             around.cancel()
             raise
-        integrated, lr, lr_keep, hr, hr_object = around.result()
+        zones, (integrated, lr, lr_keep, hr, hr_object) = around.result()
     say(0.4)
     # the outer border as step 2 realised it: the user's border with the crossings and the LR
     # vertices on it (a face under a crossing rounded 1e-10 off the border line is on its side)
     outer_xy = mesh.xyz[mesh.outer_chain, :2]
-    return run_checks(
+    checks = run_checks(
         integrated, lr=lr, lr_keep_face=lr_keep, hr=hr, hr_object_face=hr_object,
         transition_xyz=txyz, transition_faces=result.faces, n_inner_borders=len(data.inner_loops),
         outer_border_xy=outer_xy, d_n=result.vertices["d_n"], unsimplified=result.unsimplified,
         simplify_stats=stats, eps_max=eps, origin=origin, on_border=on_border, surface=surface,
         progress=lambda f: say(0.4 + 0.6 * f),
     )
+    return checks, zones
+
+
+def _read_around(conn: psycopg.Connection, run: q.Run, result: TransitionResult, hr_mesh: TriMesh | None,
+                 ) -> tuple[q.RunZones, tuple[TriMesh, TriMesh, np.ndarray, TriMesh, np.ndarray]]:
+    """The run's zones, and the integrated model around the collar made with them (the checks' reads)."""
+    zones = q.fetch_zones(conn, run.run_id)
+    return zones, assemble_integrated(conn, run, result.vertices, result.faces, lr_scope="local", hr_mesh=hr_mesh,
+                                      zones=zones)
 
 
 def invariant_error(checks: list[dict]) -> str | None:
@@ -444,8 +454,8 @@ def invariant_error(checks: list[dict]) -> str | None:
 
 
 def assemble_integrated(conn: psycopg.Connection, run: q.Run, vertices: dict[str, np.ndarray], faces: np.ndarray, *,
-                        lr_scope: str = "local", hr_mesh: TriMesh | None = None,
-                        lr_mesh: TriMesh | None = None) -> tuple[TriMesh, TriMesh, np.ndarray, TriMesh, np.ndarray]:
+                        lr_scope: str = "local", hr_mesh: TriMesh | None = None, lr_mesh: TriMesh | None = None,
+                        zones: q.RunZones | None = None) -> tuple[TriMesh, TriMesh, np.ndarray, TriMesh, np.ndarray]:
     """Integrated model + the inputs it was made of: (integrated, lr, lr_keep_face, hr, hr_object_face).
 
     ``vertices`` needs x, y, z, origin, source_vertex_id (N,) arrays; ``faces`` (F, 3) indexes them.
@@ -454,24 +464,27 @@ def assemble_integrated(conn: psycopg.Connection, run: q.Run, vertices: dict[str
     caller still holds them (vertex and face ids are their indices), so they are not read back.
     """
     plan, lr, lr_keep, hr, hr_object = plan_integrated(conn, run, vertices, faces, lr_scope=lr_scope, hr_mesh=hr_mesh,
-                                                      lr_mesh=lr_mesh)
+                                                      lr_mesh=lr_mesh, zones=zones)
     return plan.mesh(), TriMesh(lr.vertices, lr.faces), lr_keep, TriMesh(hr.vertices, hr.faces), hr_object
 
 
 def plan_integrated(conn: psycopg.Connection, run: q.Run, vertices: dict[str, np.ndarray], faces: np.ndarray, *,
                     lr_scope: str = "local", hr_mesh: TriMesh | None = None, lr_mesh: TriMesh | None = None,
                     lr_arrays: tuple[MeshArrays, np.ndarray, np.ndarray] | None = None,
+                    zones: q.RunZones | None = None,
                     ) -> tuple[Integration, MeshLike, np.ndarray, MeshLike, np.ndarray]:
     """:func:`assemble_integrated` without assembling: the :class:`Integration` plan (which streams
     the model to a PLY) and its inputs. ``lr_scope='all'`` fetches the terrain with int32 faces
     (:func:`collar.db.runs.fetch_lr_arrays`) when the caller does not hold it, as the mesh or
-    as ``lr_arrays`` (what that function returned for the run, read ahead)."""
+    as ``lr_arrays`` (what that function returned for the run, read ahead); ``zones`` are
+    read when the caller does not hold them (the checks' :func:`check_result` returns them)."""
     full_hr = hr_mesh if hr_mesh is not None else export_mesh_by_id(conn, "hr", run.hr_model_id)
+    zones = zones if zones is not None else q.fetch_zones(conn, run.run_id)
     # HR faces in neither zone (outside a user-given outer border, or not connected to the
-    # object or the collar) are not part of the result; the ids come sorted, so masks do
-    # what union1d/isin did by hashing (10 s for 2 M faces)
-    is_object = _id_mask(q.fetch_face_ids(conn, run.run_id, "run_hr_faces", "A"), full_hr.n_faces)
-    used = np.flatnonzero(is_object | _id_mask(q.fetch_face_ids(conn, run.run_id, "run_hr_faces", "C"), full_hr.n_faces))
+    # object or the collar) are not part of the result; masks do what union1d/isin did by
+    # hashing (10 s for 2 M faces)
+    is_object = _id_mask(zones.hr_a, full_hr.n_faces)
+    used = np.flatnonzero(is_object | _id_mask(zones.hr_c, full_hr.n_faces))
     hr = MeshArrays(full_hr.vertices, full_hr.faces[used])
     hr_object = is_object[used]
     lr: MeshLike
@@ -481,7 +494,7 @@ def plan_integrated(conn: psycopg.Connection, run: q.Run, vertices: dict[str, np
         lr, lr_vertex_ids, lr_face_ids = lr_arrays
     else:
         lr, lr_vertex_ids, lr_face_ids = q.fetch_lr_arrays(conn, run, local=lr_scope == "local")
-    imported = q.fetch_face_ids(conn, run.run_id, "run_lr_faces")
+    imported = zones.lr_imported
     lr_keep = np.ones(len(lr_face_ids), dtype=bool)
     imported = imported.astype(lr_face_ids.dtype)  # (searchsorted would copy 10 M int32 ids to int64)
     at = np.searchsorted(lr_face_ids, imported)

@@ -536,7 +536,7 @@ def _indexes(db: psycopg.Connection, table: str) -> set[str]:
 def test_results_are_indexed_after_the_commit_and_styled_from_the_arrays(case_db: psycopg.Connection, dsn: str) -> None:
     """The worker builds the GiST indexes of the results and layers right after its commit (no
     partitioned geom index on the parent any more), and the styles' figures it took from its
-    arrays are those of the rows it wrote."""
+    arrays are those of the rows it wrote; the zones it hands over are the run's rows."""
     from collar.db.layers import RunStats
 
     (r,) = queue(case_db)
@@ -544,14 +544,18 @@ def test_results_are_indexed_after_the_commit_and_styled_from_the_arrays(case_db
     assert run is not None
     case_db.commit()
     written: list = []
-    assert process_run(dsn, run, "w", on_written=written.append)
+    assert process_run(dsn, run, "w", on_written=lambda res, zones: written.append((res, zones)))
     assert _indexes(case_db, f"transition_faces_r{r}") == {
         f"transition_faces_r{r}_pkey", f"transition_faces_r{r}_geom_idx", f"transition_faces_r{r}_layer_geom_idx"}
     assert _indexes(case_db, f"transition_points_r{r}") == {
         f"transition_points_r{r}_pkey", f"transition_points_r{r}_layer_geom_idx"}
     assert _indexes(case_db, "transition_faces") == {"transition_faces_pkey"}
-    res = written[0]
+    res, zones = written[0]
     assert RunStats.of(res.vertices, len(res.faces)) == RunStats.stored(case_db, r)
+    # the zones handed to the caller (collar run's export reuses them) are the run's rows
+    stored = runs.fetch_zones(case_db, r)
+    for got, want in ((zones.hr_a, stored.hr_a), (zones.hr_c, stored.hr_c), (zones.lr_imported, stored.lr_imported)):
+        assert len(want) and np.array_equal(np.sort(got), np.sort(want))
     case_db.commit()
 
 

@@ -331,6 +331,24 @@ def fetch_face_ids(conn: psycopg.Connection, run_id: int, table: str, zone: str 
     return copy_out(conn, q, [("id", "int4")])["id"].astype(np.int64)
 
 
+@dataclass(frozen=True)
+class RunZones:
+    """Step 1's zones of a run as face ids, in no order: the HR object (zone A), the HR collar
+    (zone C) and the LR faces it imported (zone B is the LR's others). The checks read them;
+    ``collar run`` hands the same arrays to its export, which then reads nothing of them again
+    (the three reads were 1.2 s of the export at 1 M collar vertices, load 5)."""
+
+    hr_a: np.ndarray
+    hr_c: np.ndarray
+    lr_imported: np.ndarray
+
+
+def fetch_zones(conn: psycopg.Connection, run_id: int) -> RunZones:
+    """The :class:`RunZones` of a run (step 1 wrote them; they do not change after)."""
+    return RunZones(fetch_face_ids(conn, run_id, "run_hr_faces", "A"), fetch_face_ids(conn, run_id, "run_hr_faces", "C"),
+                    fetch_face_ids(conn, run_id, "run_lr_faces"))
+
+
 def fetch_lr_mesh(conn: psycopg.Connection, run: Run, *, local: bool) -> tuple[TriMesh, np.ndarray, np.ndarray]:
     """The run's LR model as a compacted mesh, with its vertex ids and face ids (both sorted).
 

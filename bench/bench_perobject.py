@@ -165,10 +165,6 @@ def classify_baseline(hr, border_loops: list[np.ndarray]) -> float:
 
 #: PLY files ``collar run`` exports, in the order it writes them
 EXPORTED = ("transition.ply", "integrated.ply")
-#: how long the export baseline waits for the machine's dirty-page pool to drain to its level
-#: at the export's start (other engineers' writes may keep it full: then it measures anyway)
-DRAIN_WAIT_S = 60.0
-DRAIN_SLACK_MB = 64.0
 
 
 def dirty_mb() -> float:
@@ -182,55 +178,24 @@ def dirty_mb() -> float:
     return sum(got.values())
 
 
-class ExportWatch:
-    """Samples the dirty-page pool and the exported files' presence every 0.1 s during ``collar
-    run``, to know the pool's level when the export began (transition.ply appearing)."""
-
-    def __init__(self, out: Path) -> None:
-        import threading
-
-        self.out = out
-        self.samples: list[tuple[float, float, bool]] = []  # (seconds, dirty MB, transition.ply exists)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._loop, daemon=True)
-
-    def __enter__(self) -> ExportWatch:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._stop.set()
-        self._thread.join()
-
-    def _loop(self) -> None:
-        t0 = time.perf_counter()
-        while not self._stop.wait(0.1):
-            self.samples.append((time.perf_counter() - t0, dirty_mb(), (self.out / EXPORTED[0]).exists()))
-
-    def dirty_at_export_start(self) -> float | None:
-        return next((d for _, d, began in self.samples if began), None)
-
-
-def export_baseline(out: Path, dirty_at_start: float | None, repeat: int = 3) -> dict:
+def export_baseline(out: Path, repeat: int = 3) -> dict:
     """What the export cannot beat: the bytes of the run's PLYs, already in memory, written to
-    fresh files beside them (same filesystem), kept until both are written as the export's are,
-    no fsync (the export does none), from a dirty-page pool no fuller than the export's was when
-    it began. Median of ``repeat``; the files are removed after each (their dirty pages go too).
+    fresh files beside them (same filesystem), both kept until both are written as the export's
+    are, no fsync (the export does none), right after the run (seconds after its export), the
+    median of ``repeat``; each repeat's files are removed after it.
 
-    Why so, measured on this machine (2 cores, 24 GB, ext4 on a virtual disk): writes into the
-    page cache go at ~3 GB/s until the machine's pool of dirty pages reaches the kernel's
-    background threshold (~1.9 GB here, 10 % of the dirtyable memory), then at the disk's
-    write-back speed (60-100 MB/s, each writer throttled). The engineers' benches keep the pool
-    near that threshold, so the 290 MB of integrated.ply at 1 M went at disk speed (6-7 s of the
-    export) and its 34 MB at 100 k mostly did not: that, not the code, was export's 27x growth.
-    The former baseline (numpy reading each PLY back and rewriting it, one file removed before
-    the next, taken after the other baselines' tens of seconds, once) met whatever pool it found
-    then: 0.082 s at 100 k and 0.098 s at 1 M (1.19x for 10x the bytes), so it compared a
-    disk-bound export with a memory-speed write. Waiting for the pool to drain to the export's
-    level (:data:`DRAIN_WAIT_S`) gives the baseline the export's conditions, not better ones;
-    the pool levels are kept with the figure."""
+    Why so, measured on this machine (a 2-core virtual machine, ext4 on a virtual disk, shared):
+    a write into the page cache costs from 0.3 ms to 10-20 ms per MB, changing within a minute
+    (30 MB writes in one loop: 0.016 s, then 0.40-0.77 s, then 0.02 s), as kernel CPU time (sys
+    ≈ half the wall at ~half a core; no voluntary waits, no direct reclaim, the dirty pool at
+    0.3-0.5 GB, far below the kernel's thresholds of 1.9 / 3.9 GB). The export's 430 MB at 1 M
+    met the slow state (4-7 s of it), its 43 MB at 100 k mostly did not: that, not the code, made
+    export grow 27x. The former baseline (numpy reading each PLY back and rewriting it, each file
+    removed before the next, after the other baselines' tens of seconds of database work, once)
+    met whatever state it found then: 0.082 s at 100 k and 0.098 s at 1 M, 1.19x for 10x the
+    bytes, so it set a disk-cold export beside a memory-speed write. The same bytes written in the
+    export's minute meet its state; the dirty pool at each repeat is kept beside the figure."""
     blobs = [np.fromfile(out / name, dtype=np.uint8) for name in EXPORTED]
-    waited = _drain(dirty_at_start)
     times, pools = [], []
     for _ in range(repeat):
         pools.append(dirty_mb())
@@ -242,15 +207,7 @@ def export_baseline(out: Path, dirty_at_start: float | None, repeat: int = 3) ->
         for name in EXPORTED:
             (out / f"{name}.baseline").unlink()
     return {"s": float(np.median(times)), "all_s": times, "bytes": int(sum(b.size for b in blobs)),
-            "dirty_mb_at_export_start": dirty_at_start, "dirty_mb_at_baseline_starts": pools, "drain_wait_s": waited}
-
-
-def _drain(level: float | None) -> float:
-    """Wait (at most :data:`DRAIN_WAIT_S`) for the dirty pool to fall to ``level`` + slack; seconds waited."""
-    t = time.perf_counter()
-    while level is not None and dirty_mb() > level + DRAIN_SLACK_MB and time.perf_counter() - t < DRAIN_WAIT_S:
-        time.sleep(0.2)
-    return time.perf_counter() - t
+            "dirty_mb_at_starts": pools}
 
 
 def run_baselines(conn, run_id: int, hr) -> dict:
@@ -320,13 +277,9 @@ def bench_size(conn, dsn: str, label: str) -> dict:
     del lp, lf, lr
     load_db_s = load["wall_s"] - startup - read_lr_s
     out_dir = folder / "out"
-    shutil.rmtree(out_dir, ignore_errors=True)  # (the watch sees the export begin by its first file)
-    with ExportWatch(out_dir) as watch:
-        run = timed_cli(["run", "--hr", str(folder / "hr.ply"), "--lr-model", name, "--borders",
-                         str(folder / "borders.geojson"), "--out", str(out_dir), "--eps-strategy", "none",
-                         "--hr-name", f"object_{label}"], dsn)
-    # beside the export, before the other baselines' database work changes the machine's state
-    export_base = export_baseline(out_dir, watch.dirty_at_export_start())
+    run = timed_cli(["run", "--hr", str(folder / "hr.ply"), "--lr-model", name, "--borders", str(folder / "borders.geojson"),
+                     "--out", str(out_dir), "--eps-strategy", "none", "--hr-name", f"object_{label}"], dsn)
+    export_base = export_baseline(out_dir)  # in the export's minute, before the other baselines
     report = json.loads((out_dir / "report.json").read_text())
     hr = read_ply(folder / "hr.ply")
     base = run_baselines(conn, int(report["run_id"]), hr)
@@ -441,7 +394,7 @@ def table(cases: dict[str, dict]) -> list[str]:
         f"{cases[k]['run']['rss_kb_per_collar_vertex']:.3g} ({cases[k]['run']['max_rss_kb'] / 1e6:.2f} GB)" for k in labels) + tail)
     lines.append("| run, terrain from the database (cache off): wall s (export s) | " + " | ".join(
         _uncached_cell(cases[k]) for k in labels) + tail)
-    lines.append("| export: MB written; machine's dirty pool MB at its start / the baseline's | " + " | ".join(
+    lines.append("| export baseline: bytes; its repeats; the machine's dirty pool at each | " + " | ".join(
         _pool_cell(cases[k]) for k in labels) + tail)
     lines.append("| LR faces loaded (load ratio to bare COPY) | " + " | ".join(
         f"{cases[k]['case']['lr_faces']:,} ({cases[k]['load_lr']['ratio']:.2f}x)" for k in labels) + tail)
@@ -452,14 +405,13 @@ def table(cases: dict[str, dict]) -> list[str]:
 
 
 def _pool_cell(case: dict) -> str:
-    """The export baseline's bytes and the dirty-page pool the export and the baseline met
-    (absent from results saved before the baseline measured them)."""
+    """The export baseline's bytes, its repeats and the dirty-page pool they met (absent from
+    results saved before the baseline measured them)."""
     e = case["baselines"].get("export_same_bytes")
     if not e:
         return "-"
-    start = e["dirty_mb_at_export_start"]
-    return (f"{e['bytes'] / 1e6:.0f}; {start:.0f}" if start is not None else f"{e['bytes'] / 1e6:.0f}; ?") + \
-        f" / {np.median(e['dirty_mb_at_baseline_starts']):.0f}"
+    return (f"{e['bytes'] / 1e6:.0f} MB; " + "/".join(f"{t:.3g}" for t in e["all_s"]) + " s; "
+            + "/".join(f"{d:.0f}" for d in e["dirty_mb_at_starts"]) + " MB")
 
 
 def _uncached_cell(case: dict) -> str:

@@ -162,13 +162,14 @@ def write_ply_streamed(path: str | Path, n_vertices: int, vertex_blocks: Iterabl
     they concatenate to (``double x, y, z`` vertices, no vertex extras; triangles with
     ``face_extras``), without that mesh ever existing.
 
-    Why: ``integrated.ply`` of a 1 M-vertex object in a 10 M-face terrain is 290 MB, most of it
+    Why: ``integrated.ply`` of a 1 M-vertex object in a 10 M-face terrain is 348 MB, most of it
     the terrain, which the caller holds already (memory-mapped from the terrain cache). Vertex
     blocks ((k, 3) float64, C order: slices of the terrain's points) go to the file as they are,
     no copy; face blocks are gathered through their lookup into one reused buffer of
-    :data:`STREAM_CHUNK` records. So the cost is that of writing the bytes (measured in
-    ``bench/bench_perobject.py``: 1.5 s of 5.7 s at 1 M under a full dirty-page pool; see
-    docs/performance.md for why writing is most of it). A block count that disagrees with
+    :data:`STREAM_CHUNK` records. So the cost is that of writing the bytes: profiled at that
+    size, building the records took 0.21 s and gathering their corners 0.08 s, the write calls
+    0.6 s when the machine's page cache took bytes fast and 7 s when it did not (see
+    docs/performance.md, "Export"). A block count that disagrees with
     ``n_vertices`` / ``n_faces`` raises MeshError and removes the file (no half-written PLY).
     """
     if n_vertices - 1 > np.iinfo(np.int32).max:

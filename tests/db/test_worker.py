@@ -559,6 +559,29 @@ def test_results_are_indexed_after_the_commit_and_styled_from_the_arrays(case_db
     case_db.commit()
 
 
+def test_the_export_from_handed_zones_writes_what_one_reading_them_writes(case_db: psycopg.Connection, dsn: str,
+                                                                          tmp_path) -> None:
+    """collar run exports integrated.ply from the zones the checks read; a run worked by another
+    worker is exported from zones read back: the two PLYs are the same bytes, the whole terrain."""
+    from collar.ply import read_ply
+
+    (r,) = queue(case_db)
+    run = runs.claim(case_db, "w", r)
+    assert run is not None
+    case_db.commit()
+    written: list = []
+    assert process_run(dsn, run, "w", on_written=lambda res, zones: written.append((res, zones)))
+    res, zones = written[0]
+    done = runs.Run.from_row(run_row(case_db, r))
+    for name, given in (("handed.ply", zones), ("read.ply", None)):
+        plan, *_ = worker.plan_integrated(case_db, done, res.vertices, res.faces, lr_scope="all", zones=given)
+        plan.write_ply(tmp_path / name)
+    assert (tmp_path / "handed.ply").read_bytes() == (tmp_path / "read.ply").read_bytes()
+    lr_faces = case_db.execute("SELECT count(*) FROM lr_model.faces WHERE model_id = %s", (done.lr_model_id,)).fetchone()
+    assert read_ply(tmp_path / "read.ply").n_faces == lr_faces[0] - len(zones.lr_imported) + len(res.faces) + len(zones.hr_a)
+    case_db.commit()
+
+
 def test_layer_indexes_left_to_the_caller_are_built_once(case_db: psycopg.Connection, dsn: str) -> None:
     """``layer_indexes=False`` (collar run builds them while it exports): the run is done with
     its keys only; model.index_run_layers then builds the three, and again is a no-op."""

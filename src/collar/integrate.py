@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from collar.errors import MeshError
-from collar.jit import HAVE_NUMBA, njit
+from collar.jit import COMPILED_FROM, HAVE_NUMBA, njit
 from collar.mesh import ORIGIN_CROSSING, ORIGIN_HR, ORIGIN_LR, TriMesh
 
 __all__ = ["PART_COLOURS", "PART_HR", "PART_LR", "PART_TRANSITION", "Integration", "MeshArrays", "MeshLike", "integrate",
@@ -380,9 +380,9 @@ def _compact_map(faces: np.ndarray, keep: np.ndarray, n: int, offset: int) -> tu
     The vertices are marked in one compiled pass over the faces (a 10 M-face terrain: 0.03 s;
     numpy's chunked selection and scatter took 0.3-0.5 s of the export)."""
     used = np.zeros(n, dtype=bool)
-    if HAVE_NUMBA:
+    if HAVE_NUMBA and len(faces) >= COMPILED_FROM:
         _mark_used(np.ascontiguousarray(faces), np.ascontiguousarray(keep, dtype=bool), used)
-    else:  # pragma: no cover - numba is a dependency; this is its plain fallback
+    else:
         for f in _kept_chunks(faces, keep):
             used[f.ravel()] = True
     k = int(used.sum())

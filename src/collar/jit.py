@@ -23,7 +23,14 @@ except ImportError:  # pragma: no cover - exercised only where numba is missing
     HAVE_NUMBA = False
     _numba_njit = None  # type: ignore[assignment]
 
-__all__ = ["HAVE_NUMBA", "njit", "compile_ahead"]
+__all__ = ["COMPILED_FROM", "HAVE_NUMBA", "njit", "compile_ahead"]
+
+#: rows below which a one-pass kernel over an array is left to numpy: the first call of a
+#: cached kernel in a process loads its machine code (0.1-0.4 s here, more when another thread
+#: loads at the same time), which numpy's few milliseconds on such an array do not repay
+#: (``collar run`` at 10 k: export 0.9 s with the kernels, 0.08 s without; at 10 M faces the
+#: kernels save 0.5 s and the pictures' warm-up has loaded them by then)
+COMPILED_FROM = 2_000_000
 
 
 def njit(*args: Any, **kwargs: Any) -> Any:

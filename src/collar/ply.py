@@ -232,26 +232,28 @@ def _write_face_blocks(fh: BinaryIO, blocks: Iterable[FaceBlock], fdt: np.dtype,
 
 def _put_corners(out: np.ndarray, faces: np.ndarray, lookup: np.ndarray | None) -> None:
     """``out[:] = lookup[faces]`` (or ``faces``) into the records' corner column: in one compiled
-    pass when numba is there (10 M faces: 0.03 s against 0.15 s for numpy's gather into a
-    temporary and its strided copy, measured on this machine)."""
-    from collar.jit import HAVE_NUMBA
+    pass for a chunk of :data:`collar.jit.COMPILED_FROM` faces or more (10 M faces: 0.03 s
+    against 0.15 s for numpy's gather into a temporary and its strided copy, measured here)."""
+    from collar.jit import COMPILED_FROM, HAVE_NUMBA
 
     if lookup is None:
         out[:] = faces
-    elif HAVE_NUMBA:
+    elif HAVE_NUMBA and len(faces) >= COMPILED_FROM:
         from collar._ply_records import gather_corners
 
         gather_corners(lookup, np.ascontiguousarray(faces), out)
-    else:  # pragma: no cover - numba is a dependency; this is its plain fallback
+    else:
         out[:] = lookup[faces]
 
 
 def compile_kernels() -> None:
     """Compile (or load from numba's cache) the corner gather for int32 and int64 faces into
     integrated.ply's records (``python -m collar.jit``)."""
+    from collar._ply_records import gather_corners
+
     buf = np.zeros(1, dtype=[("count", "u1"), ("vertex_indices", "<i4", (3,)), *((c, "u1") for c in ("part", "red", "green", "blue"))])
     for dtype in (np.int32, np.int64):
-        _put_corners(buf["vertex_indices"], np.array([[0, 1, 2]], dtype=dtype), np.zeros(3, dtype=np.int32))
+        gather_corners(np.zeros(3, dtype=np.int32), np.array([[0, 1, 2]], dtype=dtype), buf["vertex_indices"])
 
 
 def _raw(a: np.ndarray) -> memoryview:

@@ -261,12 +261,16 @@ def test_integrate_bundled_sample_parts_only() -> None:
     assert (m.vertices[: case.lr.n_vertices] == case.lr.vertices).all()
 
 
+@pytest.mark.parametrize("compiled", [False, True], ids=["numpy", "kernels"])
 @pytest.mark.parametrize("max_runs", [0, 10**6], ids=["gathered", "slices"])
-def test_streamed_ply_is_the_assembled_mesh_byte_for_byte(toy: Toy, tmp_path, monkeypatch, max_runs: int) -> None:
+def test_streamed_ply_is_the_assembled_mesh_byte_for_byte(toy: Toy, tmp_path, monkeypatch, max_runs: int,
+                                                          compiled: bool) -> None:
     """The streamed export (chunks and record buffers smaller than every part; zone B's vertices
-    gathered, or written as slices of the LR's) writes what write_ply writes for the assembled
-    mesh (without its vertex parts, as collar run exports it)."""
+    gathered, or written as slices of the LR's; marking and corners by numpy or by the compiled
+    kernels) writes what write_ply writes for the assembled mesh (without its vertex parts, as
+    collar run exports it)."""
     import collar.integrate as integ
+    import collar.jit
     import collar.ply as ply
     from collar.integrate import plan_integration
     from collar.ply import read_ply, write_ply
@@ -274,6 +278,8 @@ def test_streamed_ply_is_the_assembled_mesh_byte_for_byte(toy: Toy, tmp_path, mo
     monkeypatch.setattr(integ, "CHUNK", 7)
     monkeypatch.setattr(integ, "MAX_RUNS", max_runs)
     monkeypatch.setattr(ply, "STREAM_CHUNK", 5)
+    monkeypatch.setattr(integ, "COMPILED_FROM", 0 if compiled else 10**9)
+    monkeypatch.setattr(collar.jit, "COMPILED_FROM", 0 if compiled else 10**9)
     plan = plan_integration(toy.lr, toy.lr_keep_face, toy.hr, toy.hr_object_face, toy.xyz, toy.faces, toy.origin,
                             toy.source)
     m = plan.mesh()

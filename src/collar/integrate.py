@@ -378,17 +378,36 @@ def _compact_map(faces: np.ndarray, keep: np.ndarray, n: int, offset: int) -> tu
     """Old vertex index -> new (``offset`` + rank among the vertices ``faces[keep]`` use), −1 if unused.
 
     The vertices are marked in one compiled pass over the faces (a 10 M-face terrain: 0.03 s;
-    numpy's chunked selection and scatter took 0.3-0.5 s of the export)."""
+    numpy's chunked selection and scatter took 0.3-0.5 s of the export) and ranked in another:
+    numpy's ``full`` and ``arange`` of the ranks touch two fresh arrays, which took 0.27 and
+    0.44 s at 5 M vertices when the machine was slow to hand out pages (docs/performance.md)."""
     used = np.zeros(n, dtype=bool)
-    if HAVE_NUMBA and len(faces) >= COMPILED_FROM:
+    compiled = HAVE_NUMBA and len(faces) >= COMPILED_FROM
+    if compiled:
         _mark_used(np.ascontiguousarray(faces), np.ascontiguousarray(keep, dtype=bool), used)
     else:
         for f in _kept_chunks(faces, keep):
             used[f.ravel()] = True
+    out = np.empty(n, dtype=INDEX)
+    if compiled:
+        return out, int(_rank_used(used, offset, out))
     k = int(used.sum())
-    out = np.full(n, -1, dtype=INDEX)
+    out.fill(-1)
     out[used] = offset + np.arange(k, dtype=INDEX)
     return out, k
+
+
+@njit(cache=True)
+def _rank_used(used, offset, out):  # pragma: no cover - compiled
+    """``out[i]`` = ``offset`` + rank of ``i`` among the used, −1 where unused; returns the used count."""
+    r = 0
+    for i in range(used.shape[0]):
+        if used[i]:
+            out[i] = offset + r
+            r += 1
+        else:
+            out[i] = -1
+    return r
 
 
 def _seam_map(lr: MeshLike, hr: MeshLike, map_b: np.ndarray, map_a: np.ndarray, txyz: np.ndarray,
@@ -422,12 +441,13 @@ def _seam_map(lr: MeshLike, hr: MeshLike, map_b: np.ndarray, map_a: np.ndarray, 
 
 
 def compile_kernels() -> None:
-    """Compile (or load from numba's cache) the window selection, the used-vertex marking and the
-    PLY's corner gather for int32 and int64 faces (``python -m collar.jit``)."""
+    """Compile (or load from numba's cache) the window selection, the used-vertex marking and
+    ranking and the PLY's corner gather for int32 and int64 faces (``python -m collar.jit``)."""
     from collar import ply
 
     v = np.zeros(3)
     for dtype in (np.int32, np.int64):
         _boxes_meet(v, v, np.array([[0, 1, 2]], dtype=dtype), 0.0, 0.0, 1.0, 1.0)
         _mark_used(np.array([[0, 1, 2]], dtype=dtype), np.ones(1, dtype=bool), np.zeros(3, dtype=bool))
+    _rank_used(np.ones(3, dtype=bool), 0, np.zeros(3, dtype=INDEX))
     ply.compile_kernels()  # integrated.ply's corner gather

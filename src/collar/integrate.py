@@ -289,7 +289,8 @@ class Integration:
         No array of the whole model exists: zone B's vertices go to the file as slices of the
         terrain's points (:func:`_kept_rows`), the faces chunk by chunk through their part's
         lookup into one reused record buffer. At 1 M collar vertices in a 10 M-face terrain the
-        building is ~1 s of the export; the rest is the write (bench/results.md, issue 7 note).
+        records' building is 0.3 s (profiled, quiet state) to 1.7 s (load 6.8); the rest is the
+        write calls (bench/results.md, issue 7 note of branch ``export2``).
         """
         from collar.ply import write_ply_streamed
 

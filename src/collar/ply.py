@@ -25,7 +25,7 @@ True
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import BinaryIO
 
@@ -128,22 +128,37 @@ def write_ply(path: str | Path, mesh: TriMesh, *, comments: list[str] | None = N
         raise MeshError("too many vertices for int32 face indices")
     vfields = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")]
     vfields += [(k, "<" + np.asarray(v).dtype.str[1:]) for k, v in mesh.vertex_data.items()]
-    vbuf = np.empty(n, dtype=vfields)
-    vbuf["x"], vbuf["y"], vbuf["z"] = mesh.vertices.T
-    for k, v in mesh.vertex_data.items():
-        vbuf[k] = v
     face_extras = [(k, "<" + np.asarray(v).dtype.str[1:]) for k, v in mesh.face_data.items()]
-    fbuf = np.empty(m, dtype=[("count", "u1"), ("vertex_indices", "<i4", (3,)), *face_extras])
-    fbuf["count"] = 3
-    fbuf["vertex_indices"] = mesh.faces
-    for k, v in mesh.face_data.items():
-        fbuf[k] = v
-
-    header = ply_header(n, vfields, m, face_extras, comments)
+    fdt = np.dtype([("count", "u1"), ("vertex_indices", "<i4", (3,)), *face_extras])
     with open(path, "wb") as fh:
-        fh.write(header)
-        fh.write(_raw(vbuf))  # (tobytes() would copy the body once more)
-        fh.write(_raw(fbuf))
+        fh.write(ply_header(n, vfields, m, face_extras, comments))
+        for buf, a, b in _buffered(fh, np.dtype(vfields), n):
+            buf["x"], buf["y"], buf["z"] = mesh.vertices[a:b].T
+            for k, v in mesh.vertex_data.items():
+                buf[k] = np.asarray(v)[a:b]
+        for buf, a, b in _buffered(fh, fdt, m):
+            buf["count"] = 3
+            buf["vertex_indices"] = mesh.faces[a:b]
+            for k, v in mesh.face_data.items():
+                buf[k] = np.asarray(v)[a:b]
+
+
+#: bytes of records :func:`write_ply` builds at a time, in one reused buffer: a whole body built
+#: at once (transition.ply at 1 M collar vertices: 57 MB of vertices, 23 MB of faces) touched
+#: that much fresh memory, 0.6-1.2 s of the export when the machine was slow to hand out pages
+WRITE_BUFFER_BYTES = 16 << 20
+
+
+def _buffered(fh: BinaryIO, dtype: np.dtype, n: int) -> Iterator[tuple[np.ndarray, int, int]]:
+    """(buffer, a, b) for rows a..b of ``n`` records, in order; each buffer, once the caller has
+    filled it, is written to ``fh`` before the next is handed out."""
+    rows = max(1, WRITE_BUFFER_BYTES // dtype.itemsize)
+    whole = np.empty(min(n, rows), dtype=dtype)
+    for a in range(0, n, rows):
+        b = min(a + rows, n)
+        buf = whole[:b - a]
+        yield buf, a, b
+        fh.write(_raw(buf))
 
 
 #: a block of faces for :func:`write_ply_streamed`: the (k, 3) corners, the lookup that maps them

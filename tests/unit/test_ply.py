@@ -68,6 +68,23 @@ def test_write_then_read_is_exact_with_colours(tmp_path: Path) -> None:
     assert data["vertex"].count == 4 and data["face"].count == 2
 
 
+def test_write_in_small_buffers_writes_the_same_bytes(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """write_ply builds its records a buffer at a time: buffers of one and three records write
+    the bytes one buffer for everything writes, and they read back exactly."""
+    import collar.ply as ply
+
+    mesh = TriMesh(GEO, TRIS, {"red": np.array([1, 2, 3, 4], np.uint8), "nx": np.linspace(0, 1, 4).astype(np.float32)},
+                   {"red": np.array([7, 8], np.uint8)})
+    write_ply(tmp_path / "whole.ply", mesh, comments=["c"])
+    for records in (1, 3):
+        monkeypatch.setattr(ply, "WRITE_BUFFER_BYTES", records * 13)  # 13 B: one face record here
+        write_ply(tmp_path / f"by{records}.ply", mesh, comments=["c"])
+        assert (tmp_path / f"by{records}.ply").read_bytes() == (tmp_path / "whole.ply").read_bytes()
+    back = read_ply(tmp_path / "by1.ply")
+    assert (back.vertices == mesh.vertices).all() and (back.faces == mesh.faces).all()
+    assert (back.vertex_data["nx"] == mesh.vertex_data["nx"]).all() and (back.face_data["red"] == [7, 8]).all()
+
+
 def test_colours_from_other_writers_are_kept(tmp_path: Path) -> None:
     p = tmp_path / "m.ply"
     _plyfile_write(p, GEO, TRIS.tolist(), colours=True)

@@ -442,13 +442,21 @@ def _seam_map(lr: MeshLike, hr: MeshLike, map_b: np.ndarray, map_a: np.ndarray, 
 
 
 def compile_kernels() -> None:
-    """Compile (or load from numba's cache) the window selection, the used-vertex marking and
-    ranking and the PLY's corner gather for int32 and int64 faces (``python -m collar.jit``)."""
-    from collar import ply
-
+    """Compile (or load from numba's cache) the window selection for int32 and int64 faces (``python -m collar.jit``)."""
     v = np.zeros(3)
     for dtype in (np.int32, np.int64):
         _boxes_meet(v, v, np.array([[0, 1, 2]], dtype=dtype), 0.0, 0.0, 1.0, 1.0)
+
+
+def compile_export_kernels() -> None:
+    """Compile (or load from numba's cache) the export's kernels: the used-vertex marking and
+    ranking and the PLY's corner gather (``python -m collar.jit``). Not part of the pictures'
+    warm-up (:func:`compile_kernels`): loading them in that thread while a small export ran
+    held the interpreter (10 k: export 0.56 s against 0.19 s on main, load 5-6); a large export
+    loads them at its first call, 0.1-0.4 s against the 0.5-1.5 s they save there."""
+    from collar import ply
+
+    for dtype in (np.int32, np.int64):
         _mark_used(np.array([[0, 1, 2]], dtype=dtype), np.ones(1, dtype=bool), np.zeros(3, dtype=bool))
     _rank_used(np.ones(3, dtype=bool), 0, np.zeros(3, dtype=INDEX))
-    ply.compile_kernels()  # integrated.ply's corner gather
+    ply.compile_kernels()

@@ -29,7 +29,7 @@ __all__ = ["COMPILED_FROM", "HAVE_NUMBA", "njit", "compile_ahead"]
 #: cached kernel in a process loads its machine code (0.1-0.4 s here, more when another thread
 #: loads at the same time), which numpy's few milliseconds on such an array do not repay
 #: (``collar run`` at 10 k: export 0.9 s with the kernels, 0.08 s without; at 10 M faces the
-#: kernels save 0.5 s and the pictures' warm-up has loaded them by then)
+#: kernels save 0.5-1.5 s)
 COMPILED_FROM = 2_000_000
 
 
@@ -78,6 +78,7 @@ def compile_ahead() -> float:
     quality.compile_kernels()  # the checks and the pictures of every run
     plots.compile_kernels()
     integrate.compile_kernels()
+    integrate.compile_export_kernels()
     return time.perf_counter() - t
 
 

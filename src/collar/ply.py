@@ -196,7 +196,7 @@ def write_ply_streamed(path: str | Path, n_vertices: int, vertex_blocks: Iterabl
         with open(path, "wb") as fh:
             fh.write(ply_header(n_vertices, vfields, n_faces, face_extras, comments))
             wrote_v = _write_vertex_blocks(fh, vertex_blocks)
-            wrote_f = _write_face_blocks(fh, face_blocks, fdt, [name for name, _ in face_extras])
+            wrote_f = _write_face_blocks(fh, face_blocks, fdt, [name for name, _ in face_extras], n_faces)
         if (wrote_v, wrote_f) != (n_vertices, n_faces):
             raise MeshError(f"{path}: the blocks held {wrote_v} vertices and {wrote_f} faces, the header "
                             f"says {n_vertices} and {n_faces}")
@@ -217,29 +217,35 @@ def _write_vertex_blocks(fh: BinaryIO, blocks: Iterable[np.ndarray]) -> int:
     return rows
 
 
-def _write_face_blocks(fh: BinaryIO, blocks: Iterable[FaceBlock], fdt: np.dtype, extras: list[str]) -> int:
-    """Each block's face records, built in one reused buffer; returns the faces written.
+def _write_face_blocks(fh: BinaryIO, blocks: Iterable[FaceBlock], fdt: np.dtype, extras: list[str], n_faces: int) -> int:
+    """Each block's face records, built in one reused buffer (of at most ``n_faces`` records);
+    returns the faces written.
 
-    The count byte is set once for the buffer, and a scalar extra (for the whole buffer) only
-    when it changes: the integrated model's parts are long blocks of one part and one colour."""
-    buf = np.empty(STREAM_CHUNK, dtype=fdt)
-    buf["count"] = 3
+    Only the rows a block uses are touched: the count byte once per row of the buffer, a scalar
+    extra again only when it changes (the integrated model's parts are long blocks of one part
+    and one colour). Filling the whole 34 MB buffer for a 10 k model's 0.1 M faces cost 0.14 s
+    profiled and 0.6 s of its export at load 5 (fresh pages came slowly)."""
+    buf = np.empty(min(STREAM_CHUNK, n_faces), dtype=fdt)
     idx = buf["vertex_indices"]
+    counted = 0  # leading rows whose count byte is set
+    same = 0  # leading rows holding the scalar extras ``last``
     last: tuple | None = None
     rows = 0
     for faces, lookup, values in blocks:
+        scalars = all(np.ndim(v) == 0 for v in values)
+        if not scalars or values != last:
+            same, last = 0, (values if scalars else None)
         for i in range(0, len(faces), STREAM_CHUNK):
             f = faces[i:i + STREAM_CHUNK]
             k = len(f)
-            _put_corners(idx[:k], f, lookup)
-            scalars = all(np.ndim(v) == 0 for v in values)
-            if not (scalars and values == last):
+            if k > counted:
+                buf["count"][counted:k] = 3
+                counted = k
+            if k > same:
                 for name, v in zip(extras, values, strict=True):
-                    if np.ndim(v) == 0:
-                        buf[name] = v
-                    else:
-                        buf[name][:k] = v[i:i + k]
-                last = values if scalars else None
+                    buf[name][same:k] = v if np.ndim(v) == 0 else v[i + same:i + k]
+                same = k if scalars else 0
+            _put_corners(idx[:k], f, lookup)
             fh.write(_raw(buf[:k]))
             rows += k
     return rows

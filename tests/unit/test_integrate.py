@@ -293,6 +293,22 @@ def test_streamed_ply_is_the_assembled_mesh_byte_for_byte(toy: Toy, tmp_path, mo
     assert 2 < len(runs) // 2  # zone B's vertices are several runs of the LR's: both paths matter
 
 
+def test_streamed_ply_with_per_face_extras_is_write_plys(tmp_path, monkeypatch) -> None:
+    """Blocks whose extras are (k,) arrays, beside a block of scalars, across record buffers
+    smaller than a block: the bytes write_ply writes for the same faces and colours."""
+    import collar.ply as ply
+    from collar.ply import write_ply, write_ply_streamed
+
+    monkeypatch.setattr(ply, "STREAM_CHUNK", 2)
+    v = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 1.0]])
+    f = np.array([[0, 1, 2], [1, 3, 2], [0, 1, 3], [0, 3, 2], [2, 1, 0]])
+    red = np.array([5, 6, 7, 8, 9], np.uint8)
+    write_ply(tmp_path / "a.ply", TriMesh(v, f, face_data={"red": red}))
+    write_ply_streamed(tmp_path / "b.ply", 4, [v[:1], v[1:]], 5, [(f[:3], None, (red[:3],)), (f[3:4], None, (8,)),
+                                                                   (f[4:], None, (red[4:],))], [("red", "u1")])
+    assert (tmp_path / "a.ply").read_bytes() == (tmp_path / "b.ply").read_bytes()
+
+
 def test_streamed_ply_refuses_blocks_the_header_does_not_count(tmp_path) -> None:
     """Blocks that hold fewer faces than the header says: a MeshError, and no file left behind."""
     from collar.errors import MeshError

@@ -283,8 +283,7 @@ def bench_size(conn, dsn: str, label: str) -> dict:
     report = json.loads((out_dir / "report.json").read_text())
     hr = read_ply(folder / "hr.ply")
     base = run_baselines(conn, int(report["run_id"]), hr)
-    base["export_same_bytes_s"] = export_base["s"]
-    base["export_same_bytes"] = export_base
+    base |= {"export_same_bytes_s": export_base["s"], "export_same_bytes": export_base}
     conn.commit()  # (the baselines' reads hold locks the next run's replace of the HR object waits for)
     # the same run with the terrain cache off (integrated.ply's terrain read from the database),
     # after the baselines: its --hr-name replaces the first run's object and so that run

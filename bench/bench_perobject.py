@@ -12,7 +12,8 @@ in the same run on the same rows, because the machine is shared:
   classify vs scipy connected components over the same HR faces, z projection in points/s,
   fetch vs a bare COPY out of the same HR rows, CDT vs Triangle alone on the very input the stage
   passes to it, write vs a bare COPY in of the same transition rows, export vs writing the same
-  bytes with numpy, pictures (target 3 s absolute).
+  bytes to fresh files in the export's conditions (:func:`export_baseline` says why those),
+  pictures (target 3 s absolute).
 
 Sizes: ``BENCH_SIZES=10k,100k,1M`` (default), ``10M`` is opt-in. Results per size are kept in
 ``$BENCH_WORK`` (default /tmp/collar-bench-perobject) and reused by a later run unless
@@ -162,16 +163,51 @@ def classify_baseline(hr, border_loops: list[np.ndarray]) -> float:
     return time.perf_counter() - t
 
 
-def export_baseline(out: Path) -> float:
-    """Writing the bytes of the run's PLYs with numpy (no formatting): what export cannot beat."""
-    t = 0.0
-    for name in ("transition.ply", "integrated.ply"):
-        data = np.fromfile(out / name, dtype=np.uint8)
-        t0 = time.perf_counter()
-        data.tofile(out / f"{name}.raw")
-        t += time.perf_counter() - t0
-        (out / f"{name}.raw").unlink()
-    return t
+#: PLY files ``collar run`` exports, in the order it writes them
+EXPORTED = ("transition.ply", "integrated.ply")
+
+
+def dirty_mb() -> float:
+    """The machine's page-cache pool of written-but-not-yet-on-disk pages (Dirty + Writeback), MB."""
+    got = {}
+    with open("/proc/meminfo") as fh:
+        for line in fh:
+            key, _, rest = line.partition(":")
+            if key in ("Dirty", "Writeback"):
+                got[key] = int(rest.split()[0]) / 1024
+    return sum(got.values())
+
+
+def export_baseline(out: Path, repeat: int = 3) -> dict:
+    """What the export cannot beat: the bytes of the run's PLYs, already in memory, written to
+    fresh files beside them (same filesystem), both kept until both are written as the export's
+    are, no fsync (the export does none), right after the run (seconds after its export), the
+    median of ``repeat``; each repeat's files are removed after it.
+
+    Why so, measured on this machine (a 2-core virtual machine, ext4 on a virtual disk, shared):
+    a write into the page cache costs from 0.3 ms to 10-20 ms per MB, changing within a minute
+    (30 MB writes in one loop: 0.016 s, then 0.40-0.77 s, then 0.02 s), as kernel CPU time (sys
+    ≈ half the wall at ~half a core; no voluntary waits, no direct reclaim, the dirty pool at
+    0.3-0.5 GB, far below the kernel's thresholds of 1.9 / 3.9 GB). The export's 430 MB at 1 M
+    met the slow state (4-7 s of it), its 43 MB at 100 k mostly did not: that, not the code, made
+    export grow 27x. The former baseline (numpy reading each PLY back and rewriting it, each file
+    removed before the next, after the other baselines' tens of seconds of database work, once)
+    met whatever state it found then: 0.082 s at 100 k and 0.098 s at 1 M, 1.19x for 10x the
+    bytes, so it set a disk-cold export beside a memory-speed write. The same bytes written in the
+    export's minute meet its state; the dirty pool at each repeat is kept beside the figure."""
+    blobs = [np.fromfile(out / name, dtype=np.uint8) for name in EXPORTED]
+    times, pools = [], []
+    for _ in range(repeat):
+        pools.append(dirty_mb())
+        t = time.perf_counter()
+        for name, blob in zip(EXPORTED, blobs, strict=True):
+            with open(out / f"{name}.baseline", "wb") as fh:
+                fh.write(blob.data)
+        times.append(time.perf_counter() - t)
+        for name in EXPORTED:
+            (out / f"{name}.baseline").unlink()
+    return {"s": float(np.median(times)), "all_s": times, "bytes": int(sum(b.size for b in blobs)),
+            "dirty_mb_at_starts": pools}
 
 
 def run_baselines(conn, run_id: int, hr) -> dict:
@@ -243,10 +279,11 @@ def bench_size(conn, dsn: str, label: str) -> dict:
     out_dir = folder / "out"
     run = timed_cli(["run", "--hr", str(folder / "hr.ply"), "--lr-model", name, "--borders", str(folder / "borders.geojson"),
                      "--out", str(out_dir), "--eps-strategy", "none", "--hr-name", f"object_{label}"], dsn)
+    export_base = export_baseline(out_dir)  # in the export's minute, before the other baselines
     report = json.loads((out_dir / "report.json").read_text())
     hr = read_ply(folder / "hr.ply")
     base = run_baselines(conn, int(report["run_id"]), hr)
-    base["export_numpy_write_s"] = export_baseline(out_dir)
+    base |= {"export_same_bytes_s": export_base["s"], "export_same_bytes": export_base}
     conn.commit()  # (the baselines' reads hold locks the next run's replace of the HR object waits for)
     # the same run with the terrain cache off (integrated.ply's terrain read from the database),
     # after the baselines: its --hr-name replaces the first run's object and so that run
@@ -271,7 +308,7 @@ def bench_size(conn, dsn: str, label: str) -> dict:
         # the GiST indexes of the results and layers, built after the write's commit while the
         # command exports (seconds on their own connection, overlapping export and pictures)
         "layer_indexes_after_commit": (float(ct.get("layer_indexes_s", float("nan"))), None),
-        "export": (float(ct["export_s"]), base["export_numpy_write_s"]),
+        "export": (float(ct["export_s"]), base["export_same_bytes_s"]),
         "pictures": (float(ct["pictures_s"]), None),
         "run_total": (run["wall_s"], base["triangle_alone_s"]),
     }
@@ -356,12 +393,24 @@ def table(cases: dict[str, dict]) -> list[str]:
         f"{cases[k]['run']['rss_kb_per_collar_vertex']:.3g} ({cases[k]['run']['max_rss_kb'] / 1e6:.2f} GB)" for k in labels) + tail)
     lines.append("| run, terrain from the database (cache off): wall s (export s) | " + " | ".join(
         _uncached_cell(cases[k]) for k in labels) + tail)
+    lines.append("| export baseline: bytes; its repeats; the machine's dirty pool at each | " + " | ".join(
+        _pool_cell(cases[k]) for k in labels) + tail)
     lines.append("| LR faces loaded (load ratio to bare COPY) | " + " | ".join(
         f"{cases[k]['case']['lr_faces']:,} ({cases[k]['load_lr']['ratio']:.2f}x)" for k in labels) + tail)
     lines.append("| measured at (load average) | " + " | ".join(
         f"{cases[k].get('measured_at', '?')} ({', '.join(f'{x:.1f}' for x in cases[k].get('loadavg', []))})"
         for k in labels) + tail)
     return lines
+
+
+def _pool_cell(case: dict) -> str:
+    """The export baseline's bytes, its repeats and the dirty-page pool they met (absent from
+    results saved before the baseline measured them)."""
+    e = case["baselines"].get("export_same_bytes")
+    if not e:
+        return "-"
+    return (f"{e['bytes'] / 1e6:.0f} MB; " + "/".join(f"{t:.3g}" for t in e["all_s"]) + " s; "
+            + "/".join(f"{d:.0f}" for d in e["dirty_mb_at_starts"]) + " MB")
 
 
 def _uncached_cell(case: dict) -> str:

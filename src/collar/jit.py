@@ -39,7 +39,7 @@ except ImportError:  # pragma: no cover - exercised only where numba is missing
     _numba_njit = None  # type: ignore[assignment]
     _numba_prange = None  # type: ignore[assignment,misc]
 
-__all__ = ["HAVE_NUMBA", "njit", "prange", "PARALLEL_LOCK", "compile_ahead"]
+__all__ = ["COMPILED_FROM", "HAVE_NUMBA", "njit", "prange", "PARALLEL_LOCK", "compile_ahead"]
 
 #: ``numba.prange`` (iterations spread over the cores in a ``parallel=True`` kernel), else ``range``
 prange: Any = _numba_prange if _numba_prange is not None else range
@@ -47,6 +47,13 @@ prange: Any = _numba_prange if _numba_prange is not None else range
 #: held around every call of a parallel kernel: the workqueue layer takes one caller at a time
 #: (re-entrant: a caller holding it may call a helper that takes it again)
 PARALLEL_LOCK = threading.RLock()
+
+#: rows below which a one-pass kernel over an array is left to numpy: the first call of a
+#: cached kernel in a process loads its machine code (0.1-0.4 s here, more when another thread
+#: loads at the same time), which numpy's few milliseconds on such an array do not repay
+#: (``collar run`` at 10 k: export 0.9 s with the kernels, 0.08 s without; at 10 M faces the
+#: kernels save 0.5-1.5 s)
+COMPILED_FROM = 2_000_000
 
 
 def njit(*args: Any, **kwargs: Any) -> Any:
@@ -94,6 +101,7 @@ def compile_ahead() -> float:
     quality.compile_kernels()  # the checks and the pictures of every run
     plots.compile_kernels()
     integrate.compile_kernels()
+    integrate.compile_export_kernels()
     return time.perf_counter() - t
 
 

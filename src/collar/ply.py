@@ -25,7 +25,9 @@ True
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterable, Iterator
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 import plyfile
@@ -126,22 +128,158 @@ def write_ply(path: str | Path, mesh: TriMesh, *, comments: list[str] | None = N
         raise MeshError("too many vertices for int32 face indices")
     vfields = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")]
     vfields += [(k, "<" + np.asarray(v).dtype.str[1:]) for k, v in mesh.vertex_data.items()]
-    vbuf = np.empty(n, dtype=vfields)
-    vbuf["x"], vbuf["y"], vbuf["z"] = mesh.vertices.T
-    for k, v in mesh.vertex_data.items():
-        vbuf[k] = v
     face_extras = [(k, "<" + np.asarray(v).dtype.str[1:]) for k, v in mesh.face_data.items()]
-    fbuf = np.empty(m, dtype=[("count", "u1"), ("vertex_indices", "<i4", (3,)), *face_extras])
-    fbuf["count"] = 3
-    fbuf["vertex_indices"] = mesh.faces
-    for k, v in mesh.face_data.items():
-        fbuf[k] = v
-
-    header = ply_header(n, vfields, m, face_extras, comments)
+    fdt = np.dtype([("count", "u1"), ("vertex_indices", "<i4", (3,)), *face_extras])
     with open(path, "wb") as fh:
-        fh.write(header)
-        fh.write(vbuf.tobytes())
-        fh.write(fbuf.tobytes())
+        fh.write(ply_header(n, vfields, m, face_extras, comments))
+        for buf, a, b in _buffered(fh, np.dtype(vfields), n):
+            buf["x"], buf["y"], buf["z"] = mesh.vertices[a:b].T
+            for k, v in mesh.vertex_data.items():
+                buf[k] = np.asarray(v)[a:b]
+        for buf, a, b in _buffered(fh, fdt, m):
+            buf["count"] = 3
+            buf["vertex_indices"] = mesh.faces[a:b]
+            for k, v in mesh.face_data.items():
+                buf[k] = np.asarray(v)[a:b]
+
+
+#: bytes of records :func:`write_ply` builds at a time, in one reused buffer: a whole body built
+#: at once (transition.ply at 1 M collar vertices: 57 MB of vertices, 23 MB of faces) touched
+#: that much fresh memory, 0.6-1.2 s of the export when the machine was slow to hand out pages
+WRITE_BUFFER_BYTES = 16 << 20
+
+
+def _buffered(fh: BinaryIO, dtype: np.dtype, n: int) -> Iterator[tuple[np.ndarray, int, int]]:
+    """(buffer, a, b) for rows a..b of ``n`` records, in order; each buffer, once the caller has
+    filled it, is written to ``fh`` before the next is handed out."""
+    rows = max(1, WRITE_BUFFER_BYTES // dtype.itemsize)
+    whole = np.empty(min(n, rows), dtype=dtype)
+    for a in range(0, n, rows):
+        b = min(a + rows, n)
+        buf = whole[:b - a]
+        yield buf, a, b
+        fh.write(_raw(buf))
+
+
+#: a block of faces for :func:`write_ply_streamed`: the (k, 3) corners, the lookup that maps them
+#: to the file's vertex indices (None: they are the indices), and one value per face extra
+#: (a scalar for the whole block, or a (k,) array)
+FaceBlock = tuple[np.ndarray, "np.ndarray | None", tuple]
+
+#: face records built at a time by :func:`write_ply_streamed` (one buffer, reused)
+STREAM_CHUNK = 2_000_000
+
+
+def write_ply_streamed(path: str | Path, n_vertices: int, vertex_blocks: Iterable[np.ndarray], n_faces: int,
+                       face_blocks: Iterable[FaceBlock], face_extras: list[tuple[str, str]],
+                       comments: list[str] | None = None) -> None:
+    """Write a binary PLY from blocks, byte for byte what :func:`write_ply` writes for the mesh
+    they concatenate to (``double x, y, z`` vertices, no vertex extras; triangles with
+    ``face_extras``), without that mesh ever existing.
+
+    Why: ``integrated.ply`` of a 1 M-vertex object in a 10 M-face terrain is 348 MB, most of it
+    the terrain, which the caller holds already (memory-mapped from the terrain cache). Vertex
+    blocks ((k, 3) float64, C order: slices of the terrain's points) go to the file as they are,
+    no copy; face blocks are gathered through their lookup into one reused buffer of
+    :data:`STREAM_CHUNK` records. So the cost is that of writing the bytes: profiled at that
+    size, building the records took 0.21 s and gathering their corners 0.08 s, the write calls
+    0.6 s when the machine's page cache took bytes fast and 7 s when it did not (see
+    docs/performance.md, "Export"). A block count that disagrees with
+    ``n_vertices`` / ``n_faces`` raises MeshError and removes the file (no half-written PLY).
+    """
+    if n_vertices - 1 > np.iinfo(np.int32).max:
+        raise MeshError("too many vertices for int32 face indices")
+    vfields = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")]
+    fdt = np.dtype([("count", "u1"), ("vertex_indices", "<i4", (3,)), *face_extras])
+    path = Path(path)
+    try:
+        with open(path, "wb") as fh:
+            fh.write(ply_header(n_vertices, vfields, n_faces, face_extras, comments))
+            wrote_v = _write_vertex_blocks(fh, vertex_blocks)
+            wrote_f = _write_face_blocks(fh, face_blocks, fdt, [name for name, _ in face_extras], n_faces)
+        if (wrote_v, wrote_f) != (n_vertices, n_faces):
+            raise MeshError(f"{path}: the blocks held {wrote_v} vertices and {wrote_f} faces, the header "
+                            f"says {n_vertices} and {n_faces}")
+    except BaseException:
+        path.unlink(missing_ok=True)
+        raise
+
+
+def _write_vertex_blocks(fh: BinaryIO, blocks: Iterable[np.ndarray]) -> int:
+    """Each (k, 3) block's float64 bytes, written from the block itself; returns the rows."""
+    rows = 0
+    for block in blocks:
+        b = np.ascontiguousarray(block, dtype="<f8")
+        if b.ndim != 2 or b.shape[1] != 3:
+            raise MeshError(f"a vertex block has shape {b.shape}, not (k, 3)")
+        fh.write(_raw(b))
+        rows += len(b)
+    return rows
+
+
+def _write_face_blocks(fh: BinaryIO, blocks: Iterable[FaceBlock], fdt: np.dtype, extras: list[str], n_faces: int) -> int:
+    """Each block's face records, built in one reused buffer (of at most ``n_faces`` records);
+    returns the faces written.
+
+    Only the rows a block uses are touched: the count byte once per row of the buffer, a scalar
+    extra again only when it changes (the integrated model's parts are long blocks of one part
+    and one colour). Filling the whole 34 MB buffer for a 10 k model's 0.1 M faces cost 0.14 s
+    profiled and 0.6 s of its export at load 5 (fresh pages came slowly)."""
+    buf = np.empty(min(STREAM_CHUNK, n_faces), dtype=fdt)
+    idx = buf["vertex_indices"]
+    counted = 0  # leading rows whose count byte is set
+    same = 0  # leading rows holding the scalar extras ``last``
+    last: tuple | None = None
+    rows = 0
+    for faces, lookup, values in blocks:
+        scalars = all(np.ndim(v) == 0 for v in values)
+        if not scalars or values != last:
+            same, last = 0, (values if scalars else None)
+        for i in range(0, len(faces), STREAM_CHUNK):
+            f = faces[i:i + STREAM_CHUNK]
+            k = len(f)
+            if k > counted:
+                buf["count"][counted:k] = 3
+                counted = k
+            if k > same:
+                for name, v in zip(extras, values, strict=True):
+                    buf[name][same:k] = v if np.ndim(v) == 0 else v[i + same:i + k]
+                same = k if scalars else 0
+            _put_corners(idx[:k], f, lookup)
+            fh.write(_raw(buf[:k]))
+            rows += k
+    return rows
+
+
+def _put_corners(out: np.ndarray, faces: np.ndarray, lookup: np.ndarray | None) -> None:
+    """``out[:] = lookup[faces]`` (or ``faces``) into the records' corner column: in one compiled
+    pass for a chunk of :data:`collar.jit.COMPILED_FROM` faces or more (10 M faces: 0.03 s
+    against 0.15 s for numpy's gather into a temporary and its strided copy, measured here)."""
+    from collar.jit import COMPILED_FROM, HAVE_NUMBA
+
+    if lookup is None:
+        out[:] = faces
+    elif HAVE_NUMBA and len(faces) >= COMPILED_FROM:
+        from collar._ply_records import gather_corners
+
+        gather_corners(lookup, np.ascontiguousarray(faces), out)
+    else:
+        out[:] = lookup[faces]
+
+
+def compile_kernels() -> None:
+    """Compile (or load from numba's cache) the corner gather for int32 and int64 faces into
+    integrated.ply's records (``python -m collar.jit``)."""
+    from collar._ply_records import gather_corners
+
+    buf = np.zeros(1, dtype=[("count", "u1"), ("vertex_indices", "<i4", (3,)), *((c, "u1") for c in ("part", "red", "green", "blue"))])
+    for dtype in (np.int32, np.int64):
+        gather_corners(np.zeros(3, dtype=np.int32), np.array([[0, 1, 2]], dtype=dtype), buf["vertex_indices"])
+
+
+def _raw(a: np.ndarray) -> memoryview:
+    """The bytes of a C-contiguous array, without copying them."""
+    return a.reshape(-1).view(np.uint8).data
 
 
 def ply_header(n_vertices: int, vertex_fields: list[tuple[str, str]], n_faces: int,

@@ -138,7 +138,7 @@ END $$;
 -- the collar side of a border edge. Measured at 1M HR vertices (2M faces): 35 s for the former
 -- fill over all faces, see bench/results.md for this one.
 CREATE OR REPLACE FUNCTION model._classify_hr_faces(p_run_id bigint) RETURNS void
-LANGUAGE plpgsql SET jit = off SET client_min_messages = warning AS $$
+LANGUAGE plpgsql SET jit = off SET client_min_messages = warning SET work_mem = '256MB' AS $$
 DECLARE
   r model.runs;
   hr_srid integer;
@@ -170,23 +170,30 @@ BEGIN
 
   PERFORM model._step_progress(0.05);
 
-  -- the window: the inner borders' plan box plus a margin
+  -- the window: the inner borders' plan box plus a margin. The object's faces lie in that box
+  -- unless they overhang the border, so any margin keeps them off the rim; 2 % leaves room for
+  -- eaves and the like before the window has to grow. (The former 10 % made the window 427k
+  -- faces for an object of 254k at 1M HR vertices: 290k with 2 %, and every statement up to
+  -- the fill scales with it.)
   EXECUTE format($q$
   SELECT min(p.x) AS x0, min(p.y) AS y0, max(p.x) AS x1, max(p.y) AS y1
     FROM (SELECT DISTINCT u FROM _border_edge WHERE role = 'inner') be
     JOIN hr_model.points p ON p.model_id = %1$s AND p.vertex_id = be.u
   $q$, r.hr_model_id) INTO win;
-  margin := 0.1 * greatest(win.x1 - win.x0, win.y1 - win.y0) + 1e-6;
+  margin := 0.02 * greatest(win.x1 - win.x0, win.y1 - win.y0) + 1e-6;
   LOOP
     attempt := attempt + 1;
     DROP TABLE IF EXISTS _k;
-    DROP TABLE IF EXISTS _kedge;
     DROP TABLE IF EXISTS _adj;
     DROP TABLE IF EXISTS _fill;
     -- after four doublings the window is the whole model (no rim)
     EXECUTE format($q$
     CREATE TEMP TABLE _k ON COMMIT DROP AS
       SELECT f.face_id, f.v1, f.v2, f.v3,
+             least(f.v1, f.v2)::int8 * 2654435761 + greatest(f.v1, f.v2) AS k1,
+             least(f.v2, f.v3)::int8 * 2654435761 + greatest(f.v2, f.v3) AS k2,
+             least(f.v3, f.v1)::int8 * 2654435761 + greatest(f.v3, f.v1) AS k3,
+             (f.ax + f.bx + f.cx) / 3 AS gx, (f.ay + f.by + f.cy) / 3 AS gy,
              %6$s AND NOT (least(f.ax, f.bx, f.cx) > %2$s AND greatest(f.ax, f.bx, f.cx) < %4$s
                            AND least(f.ay, f.by, f.cy) > %3$s AND greatest(f.ay, f.by, f.cy) < %5$s) AS rim
         FROM hr_model.faces f
@@ -195,11 +202,9 @@ BEGIN
     -- face adjacency across non-border edges inside the window, built once set-based (one
     -- index probe per face in the fill instead of six); an edge is one int8 key, a Knuth
     -- multiplier keeping it unique and its hash spread (int8 hashing folds the two 32-bit
-    -- halves together: a key a << 32 | b collided for neighbouring ids, 11 s for 130k edges)
-    CREATE TEMP TABLE _kedge ON COMMIT DROP AS
-      SELECT least(e.u, e.v)::int8 * 2654435761 + greatest(e.u, e.v) AS key, k.face_id
-        FROM _k k, LATERAL (VALUES (k.v1, k.v2), (k.v2, k.v3), (k.v3, k.v1)) AS e(u, v);
-    ANALYZE _kedge;
+    -- halves together: a key a << 32 | b collided for neighbouring ids, 11 s for 130k edges).
+    -- The window's half-edges are a stream over _k's three keys, read twice (seeds, pairs),
+    -- not a table of their own (writing 1.28M rows cost 0.7 s at 1M HR vertices).
     -- seeds: for each directed border edge u->v the face u,v,w with w to its left is on the
     -- loop's inside (loops run counter-clockwise); on an inner border a face with w straight
     -- above the edge (the foot of a vertical wall) is the object's too. A: inside an inner
@@ -215,7 +220,7 @@ BEGIN
       SELECT DISTINCT CASE WHEN be.role = 'inner' AND t.turn >= 0 THEN 'A'
                            WHEN be.role = 'outer' AND t.turn < 0 THEN 'O' ELSE 'C' END AS zone, f.face_id
         FROM _border_edge be
-        JOIN _kedge e ON e.key = be.key
+        JOIN (SELECT k.face_id, e.key FROM _k k, LATERAL (VALUES (k.k1), (k.k2), (k.k3)) AS e(key)) e ON e.key = be.key
         JOIN hr_model.faces f ON f.model_id = %1$s AND f.face_id = e.face_id
         JOIN hr_model.points pu ON pu.model_id = %1$s AND pu.vertex_id = be.u
         JOIN hr_model.points pv ON pv.model_id = %1$s AND pv.vertex_id = be.v
@@ -226,18 +231,27 @@ BEGIN
         CROSS JOIN LATERAL (SELECT (pv.x - pu.x) * (w.y - pu.y) - (pv.y - pu.y) * (w.x - pu.x) AS turn) t
        WHERE t.turn <> 0 OR be.role = 'inner'
     $q$, r.hr_model_id);
+    -- the edges two window faces share (an edge of three or more faces joins none of them)
+    DROP TABLE IF EXISTS _pair;
+    CREATE TEMP TABLE _pair ON COMMIT DROP AS
+      SELECT e.key, min(k.face_id) AS f1, max(k.face_id) AS f2
+        FROM _k k, LATERAL (VALUES (k.k1), (k.k2), (k.k3)) AS e(key)
+       WHERE NOT EXISTS (SELECT 1 FROM _border_edge be WHERE be.key = e.key)
+       GROUP BY e.key HAVING count(*) = 2;
+    ANALYZE _pair;
     -- one row per face with its neighbours as an array: the fill probes the index once per face
     -- and reads one heap tuple (a row per neighbour pair read three, the temp table's visibility
-    -- map being unset; the fill was 4.7-10 s of step 1 at 1M that way)
+    -- map being unset; the fill was 4.7-10 s of step 1 at 1M that way). Each face's three edges
+    -- looked up among the pairs (three hash joins) rather than the pairs grouped by face: that
+    -- array_agg spilled to disk and took 2.8 s of step 1 at 1M HR vertices.
     CREATE TEMP TABLE _adj ON COMMIT DROP AS
-      WITH pair AS (
-        SELECT min(e.face_id) AS f1, max(e.face_id) AS f2
-          FROM _kedge e
-         WHERE NOT EXISTS (SELECT 1 FROM _border_edge be WHERE be.key = e.key)
-         GROUP BY e.key HAVING count(*) = 2)
-      SELECT x.face_id, array_agg(x.nbr) AS nbrs
-        FROM (SELECT f1 AS face_id, f2 AS nbr FROM pair UNION ALL SELECT f2, f1 FROM pair) x
-       GROUP BY x.face_id;
+      SELECT k.face_id, array_remove(ARRAY[CASE WHEN p1.f1 = k.face_id THEN p1.f2 ELSE p1.f1 END,
+                                           CASE WHEN p2.f1 = k.face_id THEN p2.f2 ELSE p2.f1 END,
+                                           CASE WHEN p3.f1 = k.face_id THEN p3.f2 ELSE p3.f1 END], NULL) AS nbrs
+        FROM _k k
+        LEFT JOIN _pair p1 ON p1.key = k.k1
+        LEFT JOIN _pair p2 ON p2.key = k.k2
+        LEFT JOIN _pair p3 ON p3.key = k.k3;
     CREATE INDEX ON _adj (face_id);
     ANALYZE _adj;
     CREATE TEMP TABLE _fill ON COMMIT DROP AS
@@ -282,16 +296,16 @@ BEGIN
   DROP TABLE IF EXISTS _not_c;
   EXECUTE format($q$
   CREATE TEMP TABLE _not_c ON COMMIT DROP AS
-    SELECT k.face_id, k.v1, k.v2, k.v3 FROM _fill x JOIN _k k ON k.face_id = x.face_id
-    UNION ALL
-    -- the fill left out before the point-in-polygon test (it ran on every face in the inner
-    -- borders' box, the fill's 254k included, at 1M HR vertices)
-    SELECT i.face_id, i.v1, i.v2, i.v3
-      FROM (SELECT f.face_id, f.v1, f.v2, f.v3, (f.ax + f.bx + f.cx) / 3 AS x, (f.ay + f.by + f.cy) / 3 AS y
-              FROM hr_model.faces f
-             WHERE f.model_id = %1$s AND f.geom && $1
-               AND NOT EXISTS (SELECT 1 FROM _fill x WHERE x.face_id = f.face_id) OFFSET 0) i
-     WHERE ST_Intersects($1, ST_SetSRID(ST_Point(i.x, i.y), %2$s))
+    -- the fill, and the faces the fill left out whose centroid lies inside an inner border, in
+    -- one pass over the window (which holds every face with its centroid in the inner borders'
+    -- box); the point-in-polygon test only for the faces not filled (30k of 290k at 1M HR
+    -- vertices; the former bitmap scan of the inner borders' box in hr_model.faces read 284k
+    -- rows of the big table again)
+    SELECT k.face_id, k.v1, k.v2, k.v3
+      FROM _k k LEFT JOIN _fill x ON x.face_id = k.face_id
+     WHERE CASE WHEN x.face_id IS NOT NULL THEN true
+                WHEN k.gx < ST_XMin($1) OR k.gx > ST_XMax($1) OR k.gy < ST_YMin($1) OR k.gy > ST_YMax($1) THEN false
+                ELSE ST_Intersects($1, ST_SetSRID(ST_Point(k.gx, k.gy), %2$s)) END
     UNION ALL
     -- faces outside the outer border, through the geometry index: inside the outer border's box
     -- padded by a tenth, the centroids of the faces in the cells (64 x 64) that meet the band

@@ -90,7 +90,11 @@ $$;
 -- the outer border into zone C (or cut the island along no mesh edge), so the input is refused
 -- rather than guessed. Faces vertical in plan are left to the 2.5D check (a wall standing on
 -- the border edge meets its segment, but crosses nothing). One index probe per outer border
--- edge (like the seeds), not a pass over the faces.
+-- edge (like the seeds), not a pass over the faces. The index's boxes are float4: at
+-- georeferenced y ~ 5,150,000 m a step of 0.5 m, so a 5 cm border edge drew ~117 candidate faces
+-- (a band of rows of the mesh) where ~6 overlap it; the exact float8 box test on the corner
+-- columns drops the rest before the side tests (CL033 1.35/0.92 -> 0.36/0.57 s at 1M HR vertices,
+-- interleaved runs at load 3.5).
 CREATE OR REPLACE FUNCTION model._refuse_faces_over_outer_border(hr_id bigint) RETURNS void
 LANGUAGE plpgsql AS $$
 DECLARE
@@ -105,6 +109,8 @@ BEGIN
       CROSS JOIN LATERAL (SELECT ST_MakeLine(ST_Force2D(pu.geom), ST_Force2D(pv.geom)) AS seg) s
       JOIN hr_model.faces f ON f.model_id = %1$s AND f.geom && s.seg
      WHERE be.role = 'outer'
+       AND greatest(f.ax, f.bx, f.cx) >= least(pu.x, pv.x) AND least(f.ax, f.bx, f.cx) <= greatest(pu.x, pv.x)
+       AND greatest(f.ay, f.by, f.cy) >= least(pu.y, pv.y) AND least(f.ay, f.by, f.cy) <= greatest(pu.y, pv.y)
        AND NOT EXISTS (SELECT 1 FROM _fill x WHERE x.face_id = f.face_id)
        AND (f.bx - f.ax) * (f.cy - f.ay) - (f.by - f.ay) * (f.cx - f.ax) <> 0
        AND CASE WHEN model._beside_segment(f.v1, f.ax, f.ay, f.v2, f.bx, f.by, f.v3, f.cx, f.cy, be.u, pu.x, pu.y, be.v, pv.x, pv.y)

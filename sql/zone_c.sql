@@ -143,8 +143,10 @@ END $$;
 -- A leak (the inner borders do not close the object off) shows as the fill reaching a face on
 -- the collar side of a border edge. Measured at 1M HR vertices (2M faces): 35 s for the former
 -- fill over all faces, see bench/results.md for this one.
+-- work_mem: the shared-edge pairs of the window (440k at 1M HR vertices) are grouped in memory;
+-- parallel_tuple_cost / parallel_setup_cost: see zone C's pass below.
 CREATE OR REPLACE FUNCTION model._classify_hr_faces(p_run_id bigint) RETURNS void
-LANGUAGE plpgsql SET jit = off SET client_min_messages = warning SET work_mem = '256MB' AS $$
+LANGUAGE plpgsql SET jit = off SET client_min_messages = warning SET work_mem = '256MB' SET parallel_tuple_cost = 0.001 SET parallel_setup_cost = 10 AS $$
 DECLARE
   r model.runs;
   hr_srid integer;
@@ -343,14 +345,18 @@ BEGIN
 
   -- zone C in one pass over the faces, kept as a temp table for the projection
   -- (model._project_heights reads _collar_faces: going back from model.run_hr_faces to the
-  -- faces cost one primary-key probe per collar face, 5 s at 1.7M faces)
+  -- faces cost one primary-key probe per collar face, 5 s at 1.7M faces). The faces left out
+  -- are one array constant (a hashed <> ALL) rather than an anti-join with _not_c: a temp
+  -- table is parallel-restricted, a constant is not, so the scan of the 2M faces runs in
+  -- parallel workers (the function's parallel_tuple_cost lets the planner pass the 1.74M rows
+  -- through the Gather): 3.7/4.5 -> 1.7/1.8 s at 1M HR vertices, interleaved runs at load 4.7.
   DROP TABLE IF EXISTS _collar_faces;
   EXECUTE format($q$
   CREATE TEMP TABLE _collar_faces ON COMMIT DROP AS
     SELECT f.face_id, f.v1, f.v2, f.v3, (f.bx - f.ax) * (f.cy - f.ay) - (f.by - f.ay) * (f.cx - f.ax) AS t
       FROM hr_model.faces f
-     WHERE f.model_id = %1$s AND NOT EXISTS (SELECT 1 FROM _not_c n WHERE n.face_id = f.face_id)
-  $q$, r.hr_model_id);
+     WHERE f.model_id = %1$s AND f.face_id <> ALL ($1)
+  $q$, r.hr_model_id) USING (SELECT array_agg(n.face_id) FROM _not_c n);
   PERFORM model._step_progress(0.55);
   -- the turns of the collar faces in plan: a 2.5D collar has every face turning the same way;
   -- a flipped or vertical face is a fold

@@ -143,7 +143,7 @@ END $$;
 -- A leak (the inner borders do not close the object off) shows as the fill reaching a face on
 -- the collar side of a border edge. Measured at 1M HR vertices (2M faces): 35 s for the former
 -- fill over all faces, see bench/results.md for this one.
--- work_mem: the shared-edge pairs of the window (440k at 1M HR vertices) are grouped in memory;
+-- work_mem: the shared-edge pairs of the window (454k from 910k half-edges at 1M HR vertices) are grouped in memory;
 -- parallel_tuple_cost / parallel_setup_cost: see zone C's pass below.
 CREATE OR REPLACE FUNCTION model._classify_hr_faces(p_run_id bigint) RETURNS void
 LANGUAGE plpgsql SET jit = off SET client_min_messages = warning SET work_mem = '256MB' SET parallel_tuple_cost = 0.001 SET parallel_setup_cost = 10 AS $$
@@ -181,7 +181,7 @@ BEGIN
   -- the window: the inner borders' plan box plus a margin. The object's faces lie in that box
   -- unless they overhang the border, so any margin keeps them off the rim; 2 % leaves room for
   -- eaves and the like before the window has to grow. (The former 10 % made the window 427k
-  -- faces for an object of 254k at 1M HR vertices: 290k with 2 %, and every statement up to
+  -- faces for an object of 254k at 1M HR vertices: 304k with 2 %, and every statement up to
   -- the fill scales with it.)
   EXECUTE format($q$
   SELECT min(p.x) AS x0, min(p.y) AS y0, max(p.x) AS x1, max(p.y) AS y1
@@ -251,7 +251,8 @@ BEGIN
     -- and reads one heap tuple (a row per neighbour pair read three, the temp table's visibility
     -- map being unset; the fill was 4.7-10 s of step 1 at 1M that way). Each face's three edges
     -- looked up among the pairs (three hash joins) rather than the pairs grouped by face: that
-    -- array_agg spilled to disk and took 2.8 s of step 1 at 1M HR vertices.
+    -- array_agg spilled to disk (5 batches at work_mem 64MB and 256MB alike) and took 2.2 s at
+    -- 1M HR vertices, 0.9 s this way (load 3).
     CREATE TEMP TABLE _adj ON COMMIT DROP AS
       SELECT k.face_id, array_remove(ARRAY[CASE WHEN p1.f1 = k.face_id THEN p1.f2 ELSE p1.f1 END,
                                            CASE WHEN p2.f1 = k.face_id THEN p2.f2 ELSE p2.f1 END,
@@ -306,7 +307,7 @@ BEGIN
   CREATE TEMP TABLE _not_c ON COMMIT DROP AS
     -- the fill, and the faces the fill left out whose centroid lies inside an inner border, in
     -- one pass over the window (which holds every face with its centroid in the inner borders'
-    -- box); the point-in-polygon test only for the faces not filled (30k of 290k at 1M HR
+    -- box); the point-in-polygon test only for the faces not filled (50k of 304k at 1M HR
     -- vertices; the former bitmap scan of the inner borders' box in hr_model.faces read 284k
     -- rows of the big table again)
     SELECT k.face_id, k.v1, k.v2, k.v3

@@ -143,7 +143,8 @@ END $$;
 -- A leak (the inner borders do not close the object off) shows as the fill reaching a face on
 -- the collar side of a border edge. Measured at 1M HR vertices (2M faces): 35 s for the former
 -- fill over all faces, see bench/results.md for this one.
--- work_mem: the shared-edge pairs of the window (454k from 910k half-edges at 1M HR vertices) are grouped in memory;
+-- work_mem: the sorts of the window's 910k half-edges (the shared-edge pairs, then the neighbour arrays:
+-- 67-74 MB each at 1M HR vertices) stay in memory;
 -- parallel_tuple_cost / parallel_setup_cost: see zone C's pass below.
 CREATE OR REPLACE FUNCTION model._classify_hr_faces(p_run_id bigint) RETURNS void
 LANGUAGE plpgsql SET jit = off SET client_min_messages = warning SET work_mem = '256MB' SET parallel_tuple_cost = 0.001 SET parallel_setup_cost = 10 AS $$
@@ -162,6 +163,7 @@ DECLARE
   cell float8;
   flipped record;
   turns record;
+  hashagg text;
 BEGIN
   SELECT * INTO r FROM model.runs WHERE run_id = p_run_id;
   SELECT m.srid INTO hr_srid FROM hr_model.models m WHERE m.model_id = r.hr_model_id;
@@ -249,18 +251,18 @@ BEGIN
     ANALYZE _pair;
     -- one row per face with its neighbours as an array: the fill probes the index once per face
     -- and reads one heap tuple (a row per neighbour pair read three, the temp table's visibility
-    -- map being unset; the fill was 4.7-10 s of step 1 at 1M that way). Each face's three edges
-    -- looked up among the pairs (three hash joins) rather than the pairs grouped by face: that
-    -- array_agg spilled to disk (5 batches at work_mem 64MB and 256MB alike) and took 2.2 s at
-    -- 1M HR vertices, 0.9 s this way (load 3).
+    -- map being unset; the fill was 4.7-10 s of step 1 at 1M that way). Grouped by sorting, not
+    -- hashing: a hash aggregate of array_agg spilled to disk (5 batches at work_mem 64MB and
+    -- 256MB alike, the planner estimating 200 groups) and took 2.2 s at 1M HR vertices (910k
+    -- rows); three hash joins of each face's keys with the pairs took 1.8-1.9 s, the sort
+    -- 0.5-1.1 s (interleaved runs at load 4.8).
+    hashagg := current_setting('enable_hashagg');
+    PERFORM set_config('enable_hashagg', 'off', true);
     CREATE TEMP TABLE _adj ON COMMIT DROP AS
-      SELECT k.face_id, array_remove(ARRAY[CASE WHEN p1.f1 = k.face_id THEN p1.f2 ELSE p1.f1 END,
-                                           CASE WHEN p2.f1 = k.face_id THEN p2.f2 ELSE p2.f1 END,
-                                           CASE WHEN p3.f1 = k.face_id THEN p3.f2 ELSE p3.f1 END], NULL) AS nbrs
-        FROM _k k
-        LEFT JOIN _pair p1 ON p1.key = k.k1
-        LEFT JOIN _pair p2 ON p2.key = k.k2
-        LEFT JOIN _pair p3 ON p3.key = k.k3;
+      SELECT x.face_id, array_agg(x.nbr) AS nbrs
+        FROM (SELECT f1 AS face_id, f2 AS nbr FROM _pair UNION ALL SELECT f2, f1 FROM _pair) x
+       GROUP BY x.face_id;
+    PERFORM set_config('enable_hashagg', hashagg, true);
     CREATE INDEX ON _adj (face_id);
     ANALYZE _adj;
     CREATE TEMP TABLE _fill ON COMMIT DROP AS

@@ -359,7 +359,7 @@ BEGIN
     SELECT f.face_id, f.v1, f.v2, f.v3, (f.bx - f.ax) * (f.cy - f.ay) - (f.by - f.ay) * (f.cx - f.ax) AS t
       FROM hr_model.faces f
      WHERE f.model_id = %1$s AND f.face_id <> ALL ($1)
-  $q$, r.hr_model_id) USING (SELECT array_agg(n.face_id) FROM _not_c n);
+  $q$, r.hr_model_id) USING (SELECT coalesce(array_agg(n.face_id), '{}') FROM _not_c n);  -- (<> ALL (NULL) is NULL)
   PERFORM model._step_progress(0.55);
   -- the turns of the collar faces in plan: a 2.5D collar has every face turning the same way;
   -- a flipped or vertical face is a fold

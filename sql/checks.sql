@@ -3,15 +3,23 @@
 --   CL001 unknown SRID             (partition CHECK constraints pin each model's SRID)
 --   CL010 model not found          CL011 HR and LR SRIDs differ
 
+-- The SRID check of a registry row, callable before the row exists: collar load asks it before
+-- its COPY (the row itself is inserted only when the loaded model is published).
+CREATE OR REPLACE FUNCTION model._require_srid(p_srid integer, p_name text) RETURNS void
+LANGUAGE plpgsql STABLE AS $$
+BEGIN
+  IF p_srid <> 0 AND NOT EXISTS (SELECT 1 FROM spatial_ref_sys WHERE srid = p_srid) THEN
+    RAISE EXCEPTION 'unknown SRID % for model "%"', p_srid, p_name
+      USING ERRCODE = 'CL001',
+            DETAIL = format('SRID %s is not in spatial_ref_sys.', p_srid),
+            HINT = 'Use an EPSG code PostGIS knows (e.g. 25832), 0 for local coordinates, or insert the CRS into spatial_ref_sys first.';
+  END IF;
+END $$;
+
 CREATE OR REPLACE FUNCTION model._check_srid() RETURNS trigger
 LANGUAGE plpgsql AS $$
 BEGIN
-  IF NEW.srid <> 0 AND NOT EXISTS (SELECT 1 FROM spatial_ref_sys WHERE srid = NEW.srid) THEN
-    RAISE EXCEPTION 'unknown SRID % for model "%"', NEW.srid, NEW.name
-      USING ERRCODE = 'CL001',
-            DETAIL = format('SRID %s is not in spatial_ref_sys.', NEW.srid),
-            HINT = 'Use an EPSG code PostGIS knows (e.g. 25832), 0 for local coordinates, or insert the CRS into spatial_ref_sys first.';
-  END IF;
+  PERFORM model._require_srid(NEW.srid, NEW.name);
   RETURN NEW;
 END $$;
 
@@ -91,3 +99,33 @@ BEGIN
 END $$;
 COMMENT ON FUNCTION model.drop_model(text, text, boolean) IS
   'Remove an HR (kind => ''hr'') or LR (kind => ''lr'') model, its points, faces and borders. A model with runs is refused (CL012) unless cascade => true deletes them too; never while a run on it is queued or running (CL013).';
+
+-- Drop the tables of loads that died between their COPY and their publication (collar.db.meshes:
+-- a load fills points_mN / faces_mN unattached and committed, indexes them on two connections,
+-- then registers and attaches them in one transaction). A load in progress holds the session
+-- advisory lock (25453, hashtext('<kind>:<model_id>')) from before its tables exist until they
+-- are attached or dropped (25453 = 0x636D, collar.db.meshes._STAGE_LOCK_CLASS), so a table whose
+-- lock is free, that is no partition and has no registry row, belongs to no live load.
+CREATE OR REPLACE FUNCTION model.drop_abandoned_loads(kind text) RETURNS integer
+LANGUAGE plpgsql SET client_min_messages = warning AS $$
+DECLARE s text := kind || '_model'; t record; n integer := 0; registered boolean;
+BEGIN
+  IF kind NOT IN ('hr', 'lr') THEN
+    RAISE EXCEPTION 'model kind must be hr or lr, got %', kind USING ERRCODE = '22023';
+  END IF;
+  FOR t IN SELECT c.relname, substring(c.relname FROM '_m([0-9]+)$')::bigint AS id
+             FROM pg_class c
+            WHERE c.relnamespace = s::regnamespace AND c.relkind = 'r' AND NOT c.relispartition
+              AND c.relname ~ '^(points|faces)_m[0-9]+$'
+            ORDER BY c.relname
+  LOOP
+    CONTINUE WHEN pg_try_advisory_xact_lock(25453, hashtext(kind || ':' || t.id)) IS NOT TRUE;
+    EXECUTE format('SELECT EXISTS (SELECT 1 FROM %I.models WHERE model_id = $1)', s) INTO registered USING t.id;
+    CONTINUE WHEN registered;
+    EXECUTE format('DROP TABLE %I.%I', s, t.relname);
+    n := n + 1;
+  END LOOP;
+  RETURN n;
+END $$;
+COMMENT ON FUNCTION model.drop_abandoned_loads(text) IS
+  'Drop the unattached points_mN / faces_mN tables a killed collar load left behind (no registry row, no live load holding them); returns how many. Every load calls it first.';

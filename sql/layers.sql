@@ -233,8 +233,16 @@ BEGIN
   END IF;
   EXECUTE format('SELECT srid FROM %I.models WHERE model_id = $1', kind || '_model') INTO srid USING model_id;
   IF srid IS NOT NULL AND to_regclass(format('%I.%I', kind || '_model', 'faces_m' || model_id)) IS NOT NULL THEN
-    PERFORM model._layer_index(kind || '_model', 'faces_m' || model_id, 'PolygonZ', srid);
+    PERFORM model._index_faces_layer(kind, model_id, srid);
   END IF;
+END $$;
+
+-- The faces layer's index on the table of a model not registered yet: collar load builds it on
+-- the table it filled, beside the other index builds, before the model is published.
+CREATE OR REPLACE FUNCTION model._index_faces_layer(kind text, model_id bigint, srid integer) RETURNS void
+LANGUAGE plpgsql SET client_min_messages = warning AS $$
+BEGIN
+  PERFORM model._layer_index(kind || '_model', 'faces_m' || model_id, 'PolygonZ', srid);
 END $$;
 COMMENT ON FUNCTION model.index_layers(text, bigint) IS
   'Build the spatial index the faces layer (and the run layers) of a model draw through; collar load does it for LR models, collar qgis for the models of its run.';

@@ -41,7 +41,7 @@ BEGIN
   FOR f IN SELECT p.oid::regprocedure FROM pg_proc p
             WHERE p.pronamespace = 'model'::regnamespace
               AND p.proname IN ('attach_partition', 'build_transition', 'cancel_run', 'delete_run', 'drop_model',
-                                'create_run_layers', 'create_model_layers', 'index_layers', 'run_step_one',
+                                'drop_abandoned_loads', 'create_run_layers', 'create_model_layers', 'index_layers', 'run_step_one',
                                 '_run_layer_views', 'index_run_layers',
                                 '_apply_run', 'apply_run', 'revert_model', '_version_one')
   LOOP
@@ -51,7 +51,7 @@ BEGIN
   FOR f IN SELECT p.oid::regprocedure FROM pg_proc p
             WHERE p.pronamespace = 'model'::regnamespace
               AND p.proname IN ('attach_partition', 'build_transition', 'cancel_run', 'delete_run', 'drop_model',
-                                'apply_run', 'revert_model', 'create_model_layers', 'index_layers', 'index_run_layers')
+                                'drop_abandoned_loads', 'apply_run', 'revert_model', 'create_model_layers', 'index_layers', 'index_run_layers')
   LOOP
     EXECUTE format('GRANT EXECUTE ON FUNCTION %s TO collar_writer', f);
   END LOOP;
@@ -72,6 +72,15 @@ GRANT INSERT, UPDATE ON hr_model.models, lr_model.models TO collar_writer;
 GRANT INSERT, UPDATE, DELETE ON hr_model.borders TO collar_writer;
 GRANT INSERT ON hr_model.mesh_problems TO collar_writer;  -- a load records where its mesh problems are
 GRANT CREATE ON SCHEMA hr_model, lr_model TO collar_writer;
+-- a load reserves its model id before its COPY and registers the model with it at the end
+-- (collar.db.meshes): nextval on the registries' identity sequences
+DO $$
+DECLARE s text;
+BEGIN
+  FOREACH s IN ARRAY ARRAY['hr_model', 'lr_model'] LOOP
+    EXECUTE format('GRANT USAGE ON SEQUENCE %s TO collar_writer', pg_get_serial_sequence(s || '.models', 'model_id'));
+  END LOOP;
+END $$;
 -- worker: the run rows (claim, heartbeat, finish, requeue), the result slot, its result
 -- partitions; the step-1 selections (step 1 runs under the worker's claim)
 GRANT UPDATE ON model.runs TO collar_worker;

@@ -1,23 +1,27 @@
 """Meshes in and out of ``hr_model`` / ``lr_model``: registry row, points and faces by binary COPY.
 
-A load is one transaction: a failure leaves no half-loaded model behind.
+A load is published in one transaction (its tables filled and indexed before it): a reader sees
+the whole model or none of it, and a failure leaves no half-loaded model behind.
 """
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
+import threading
+from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
 import psycopg
-from psycopg import sql
+from psycopg import pq, sql
 
 from collar.db.bulk import attach_partition, copy_in, copy_out, new_partition
 from collar.db.connect import scalar, translate
 from collar.db.geometry import pointz_ewkb, trianglez_ewkb
 from collar.db.layers import create_model_layers
+from collar.db.parallel import SideConnection
 from collar.db.problems import store_mesh_problems
 from collar.errors import InputError, MeshError, ModelBusyError, ModelExistsError, ModelNotFoundError
 from collar.mesh import ProblemSites, TriMesh, log_mesh_problems, mesh_problem_sites
@@ -51,19 +55,24 @@ def schema(kind: str) -> str:
     return f"{kind}_model"
 
 
-#: session settings of a load (SET LOCAL: they end with its transaction). The sorted GiST build
-#: of gist_geometry_ops_2d and the primary keys sort in maintenance_work_mem: the GiST sort of a
-#: 10M-face LR holds ~560 MB, so at 512 MB it spilled 280 MB to disk (24.5 s against 20.8 s at
-#: 1.5 GB, same table, load average 4); 1 GB keeps it in memory, and is only taken while an index
-#: sorts. Fresh partitions filled in the same transaction are not WAL-logged row by row only with
-#: wal_level=minimal, a cluster-wide choice (db/cluster.py); synchronous_commit=off spares the one
-#: fsync wait at commit.
+#: session settings of a load (per transaction on the caller's connection, for the session on the
+#: second one, which is the load's own). The sorted GiST build of gist_geometry_ops_2d and the
+#: keys sort in maintenance_work_mem: the GiST sort of a 10M-face LR holds ~560 MB, so at 512 MB
+#: it spilled 280 MB to disk (24.5 s against 20.8 s at 1.5 GB, same table, load average 4); 1 GB
+#: keeps it in memory, and is only taken while an index sorts (two at once during a load's index
+#: phase: ~1.2 GB). Tables and indexes made in the transaction that fills them are not WAL-logged
+#: row by row only with wal_level=minimal, a cluster-wide choice (db/cluster.py);
+#: synchronous_commit=off spares the fsync wait at each of the load's commits.
 LOAD_SETTINGS = {"maintenance_work_mem": "1GB", "synchronous_commit": "off"}
+
+#: faces from which a load builds its indexes on a second connection (below, the second backend
+#: and its connection, ~10-20 ms, are more than the builds it would overlap)
+PARALLEL_MIN_FACES = 100_000
 
 # shares of a load's time, for the progress callback (measured at 10M LR faces, load average
 # 3.8: points' COPY 5.1 s, faces' 27.8 s, keys 7.8 s, the two GiST indexes 18.6 + 11.0 s,
-# attach 2.4 s, ANALYZE 1.3 s)
-_LOAD_SHARES = {"points": 0.07, "faces": 0.38, "indexes": 0.53, "analyze": 0.02}
+# attach 2.4 s, ANALYZE 1.3 s; the index builds run two at a time, so their phase is shorter)
+_LOAD_SHARES = {"points": 0.08, "faces": 0.46, "indexes": 0.38, "publish": 0.08}
 
 Fraction = Callable[[float], None]
 
@@ -80,85 +89,215 @@ def load_mesh(
     cascade: bool = False,
     progress: Fraction | None = None,
 ) -> ModelInfo:
-    """Store ``mesh`` as model ``name`` in one transaction and return its registry row.
+    """Store ``mesh`` as model ``name`` and return its registry row; readers see all of it or nothing.
+
+    Staged (see docs/performance.md, "collar load"): the points and the faces are copied into
+    tables of their own (``points_mN`` / ``faces_mN`` for a model id N reserved up front, not
+    attached, readable by their owner only), each committed; their keys and GiST indexes are
+    built two at a time, on ``conn`` and on a second connection like it, and the tables analysed;
+    then one transaction registers the model (dropping the one it replaces), attaches the tables
+    and makes the layers. Until that commit no reader sees the model, or a replaced model change;
+    a failure at any step drops the staged tables, and a load killed meanwhile leaves tables that
+    the next load of the kind drops (``model.drop_abandoned_loads``).
 
     ``replace`` drops a model of that name first; one with runs only with ``cascade`` (which
     deletes the runs too), never one with a queued or running run (``model.drop_model``).
-    ``progress`` gets the fraction of the load done (rows copied, indexes built).
+    ``progress`` gets the fraction of the load done (rows copied, indexes built). The load
+    commits what ``conn`` had open first (its tables are committed before they are indexed).
     """
-    s = sql.Identifier(schema(kind))
     check_name(f"{kind.upper()} model", name)
+    schema(kind)
     mesh.validate()
     if mesh.n_faces == 0:
         raise MeshError(f"{kind.upper()} model {name!r} has no faces ({mesh.n_vertices} vertices only)",
                         hint="collar needs a triangle mesh; a point cloud must be triangulated first")
     vprops = [k for k in _VERTEX_EXTRA_KIND if k in mesh.vertex_data]
     fprops = [k for k in _FACE_EXTRA_KIND if k in mesh.face_data]
-    report = _phases(progress)
+    if not conn.autocommit and conn.info.transaction_status != pq.TransactionStatus.IDLE:
+        conn.commit()
+    load = _Load(conn, kind, name, srid, progress)
     # the defect scan (sorts of 3 edge keys per face: ~9 s of a 10M-face load at load average 2)
     # runs in a thread while the rows are copied; numpy's sorts release the GIL, and the COPY's
     # cost is mostly the server's parsing of the geometries on another core
     # (a failed load does not wait for it)
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="collar-mesh-problems")
     try:
+        load.begin(replace)
         scan = pool.submit(mesh_problem_sites, mesh)
-        info = _load_rows(conn, kind, mesh, name, srid=srid, source_file=source_file, replace=replace, cascade=cascade,
-                          vprops=vprops, fprops=fprops, scan=scan, report=report)
-    finally:
-        pool.shutdown(wait=False, cancel_futures=True)
-    table = [sql.SQL("{}.{}").format(s, sql.Identifier(f"{t}_m{info.model_id}")) for t in ("points", "faces")]
-    for i, part in enumerate(table):
-        conn.execute(sql.SQL("ANALYZE {}").format(part))
-        report("analyze")((i + 1) / 2)
-    if not conn.autocommit:
-        conn.commit()
-    return info
-
-
-def _load_rows(conn: psycopg.Connection, kind: str, mesh: TriMesh, name: str, *, srid: int, source_file: str | None,
-               replace: bool, cascade: bool, vprops: list[str], fprops: list[str], scan: Future[ProblemSites],
-               report: Callable[[str], Fraction]) -> ModelInfo:
-    """The load's one transaction: registry row, filled partitions, their indexes, attach, layers."""
-    s = sql.Identifier(schema(kind))
-    try:
-        with conn.transaction():
-            _lock_for_load(conn, kind, name)
-            for key, value in LOAD_SETTINGS.items():
-                conn.execute("SELECT set_config(%s, %s, true)", (key, value))
-            old = conn.execute(sql.SQL("SELECT model_id FROM {}.models WHERE name = %s FOR UPDATE").format(s), (name,)).fetchone()
-            if old and not replace:
-                raise ModelExistsError(
-                    f"{kind.upper()} model {name!r} is already loaded",
-                    hint="pass --replace to overwrite it, or choose another --name",
-                )
-            if old:
-                conn.execute("SELECT model.drop_model(%s, %s, cascade => %s)", (kind, name, cascade))
-            model_id = scalar(
-                conn,
-                sql.SQL("INSERT INTO {}.models (name, srid, source_file, properties) VALUES (%s, %s, %s, %s) RETURNING model_id").format(s),
-                (name, srid, source_file, vprops + [f"face_{p}" for p in fprops]),
-            )
-            points = new_partition(conn, s, "points", f"m{model_id}", "model_id", model_id)
-            _copy_points(conn, points, model_id, mesh, srid, vprops, report("points"))
-            faces = new_partition(conn, s, "faces", f"m{model_id}", "model_id", model_id)
-            if kind == "lr":
-                _changed_faces_index(conn, faces)
-            _copy_faces(conn, faces, model_id, mesh, srid, fprops, report("faces"))
-            sites = scan.result()
-            log_mesh_problems(f"{kind.upper()} model {name!r}", sites)
-            _build_indexes(conn, kind, model_id, points, faces, srid, report("indexes"))
-            attach_partition(conn, s, "points", points, model_id)
-            attach_partition(conn, s, "faces", faces, model_id)
-            if kind == "hr":  # where they are: a build refuses those in its collar (CL032)
-                store_mesh_problems(conn, model_id, srid, sites)
-            conn.execute(
-                sql.SQL("UPDATE {}.models SET n_points = %s, n_faces = %s WHERE model_id = %s").format(s),
-                (mesh.n_vertices, mesh.n_faces, model_id),
-            )
-            create_model_layers(conn, kind, model_id, mesh.n_faces, mesh.n_vertices, mesh.vertices[:, :2])
+        side = SideConnection(conn, LOAD_SETTINGS, role=load.role, inline=mesh.n_faces < PARALLEL_MIN_FACES)
+        try:
+            load.stage(mesh, vprops, fprops, side)
+        except psycopg.errors.QueryCanceled:  # by the side connection, on its own failure: say that one
+            if side.error is not None:
+                raise side.error from None
+            raise
+        finally:
+            side.close()
+        sites = scan.result()
+        log_mesh_problems(f"{kind.upper()} model {name!r}", sites)
+        load.publish(mesh, source_file, vprops + [f"face_{p}" for p in fprops], sites, replace, cascade)
     except psycopg.Error as exc:
         raise translate(exc) from exc
-    return ModelInfo(model_id, name, srid, mesh.n_vertices, mesh.n_faces, source_file)
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
+        load.end()
+    return ModelInfo(load.model_id, name, srid, mesh.n_vertices, mesh.n_faces, source_file)
+
+
+class _Load:
+    """One model load's steps on the caller's connection (see :func:`load_mesh`)."""
+
+    def __init__(self, conn: psycopg.Connection, kind: str, name: str, srid: int, progress: Fraction | None) -> None:
+        self.conn, self.kind, self.name, self.srid = conn, kind, name, srid
+        self.s = sql.Identifier(schema(kind))
+        self.model_id = 0
+        self.role = ""
+        self.published = False
+        self._locks: list[tuple[int, str]] = []
+        self.report = _phases(progress)
+        self.points: sql.Composed = sql.Composed([])
+        self.faces: sql.Composed = sql.Composed([])
+
+    def begin(self, replace: bool) -> None:
+        """Refuse at once what the load would be refused at its end; reserve the model id."""
+        conn = self.conn
+        with conn.transaction():
+            self._lock(_LOAD_LOCK_CLASS, f"{self.kind}:{self.name}", busy=True)
+            self.role = str(scalar(conn, "SELECT current_user"))
+            conn.execute("SELECT model.drop_abandoned_loads(%s)", (self.kind,))
+            old = conn.execute(sql.SQL("SELECT model_id FROM {}.models WHERE name = %s").format(self.s), (self.name,)).fetchone()
+            if old and not replace:
+                raise _exists(self.kind, self.name)
+            conn.execute("SELECT model._require_srid(%s, %s)", (self.srid, self.name))
+            self.model_id = int(scalar(conn, "SELECT nextval(pg_get_serial_sequence(%s, 'model_id'))",
+                                       (f"{schema(self.kind)}.models",)))
+            self._lock(_STAGE_LOCK_CLASS, f"{self.kind}:{self.model_id}")
+        self.points, self.faces = (sql.SQL("{}.{}").format(self.s, sql.Identifier(f"{t}_m{self.model_id}"))
+                                   for t in ("points", "faces"))
+
+    def stage(self, mesh: TriMesh, vprops: list[str], fprops: list[str], side: SideConnection) -> None:
+        """Both tables filled and committed, their indexes built two at a time, analysed."""
+        conn, points, faces = self.conn, self.points, self.faces
+        steps = _index_steps(self.kind, self.model_id, points, faces, self.srid)
+        indexed = _Progress(self.report("indexes"), sum(w for *_, w in steps))
+        with self._transaction():
+            self._new_table("points")
+            _copy_points(conn, points, self.model_id, mesh, self.srid, vprops, self.report("points"))
+            self._srid_check(points)
+        # the points' key on the side while the faces are copied here
+        for where, stmt, w in steps:
+            if where == "points":
+                side.submit(stmt, indexed.add(w))
+        with self._transaction():
+            self._new_table("faces")
+            if self.kind == "lr":
+                _changed_faces_index(conn, faces)
+            _copy_faces(conn, faces, self.model_id, mesh, self.srid, fprops, self.report("faces"))
+            self._srid_check(faces)
+        for where, stmt, w in steps:
+            if where == "faces":
+                side.submit(stmt, indexed.add(w))
+        side.drain()
+        with self._transaction():
+            conn.execute(sql.SQL("ANALYZE {}").format(faces))
+
+    def publish(self, mesh: TriMesh, source_file: str | None, properties: list[str], sites: ProblemSites,
+                replace: bool, cascade: bool) -> None:
+        """The one transaction readers see: old model dropped, registry row, keys, attach, layers."""
+        conn, s, model_id = self.conn, self.s, self.model_id
+        with self._transaction():
+            conn.execute("SELECT pg_advisory_xact_lock(%s, hashtext(%s))", (_LOAD_LOCK_CLASS, f"{self.kind}:*"))
+            old = conn.execute(sql.SQL("SELECT model_id FROM {}.models WHERE name = %s FOR UPDATE").format(s), (self.name,)).fetchone()
+            if old and not replace:
+                raise _exists(self.kind, self.name)
+            if old:
+                conn.execute("SELECT model.drop_model(%s, %s, cascade => %s)", (self.kind, self.name, cascade))
+            conn.execute(
+                sql.SQL("INSERT INTO {}.models (model_id, name, srid, source_file, properties, n_points, n_faces) "
+                        "OVERRIDING SYSTEM VALUE VALUES (%s, %s, %s, %s, %s, %s, %s)").format(s),
+                (model_id, self.name, self.srid, source_file, properties, mesh.n_vertices, mesh.n_faces))
+            for table, part in (("points", self.points), ("faces", self.faces)):
+                key = sql.Identifier(f"{table}_m{model_id}_pkey")
+                conn.execute(sql.SQL("ALTER TABLE {} ADD CONSTRAINT {} PRIMARY KEY USING INDEX {}").format(part, key, key))
+                attach_partition(conn, s, table, part, model_id)
+            if self.kind == "hr":  # where they are: a build refuses those in its collar (CL032)
+                store_mesh_problems(conn, model_id, self.srid, sites)
+            create_model_layers(conn, self.kind, model_id, mesh.n_faces, mesh.n_vertices, mesh.vertices[:, :2])
+        self.published = True
+        self.report("publish")(1.0)
+
+    def end(self) -> None:
+        """Drop the staged tables of a load that did not publish; release the load's locks."""
+        conn = self.conn
+        if conn.closed:
+            return  # the server released the locks; the next load drops the tables
+        try:
+            if conn.info.transaction_status == pq.TransactionStatus.INERROR or not conn.autocommit:
+                conn.rollback()
+            if self.model_id and not self.published:
+                with conn.transaction():
+                    conn.execute(sql.SQL("DROP TABLE IF EXISTS {}, {}").format(self.points, self.faces))
+            for cls, key in reversed(self._locks):
+                conn.execute("SELECT pg_advisory_unlock(%s, hashtext(%s))", (cls, key))
+            if not conn.autocommit:
+                conn.commit()
+        except psycopg.Error as exc:  # the load's own error is the one to report
+            log.warning("could not clean up after the load of %s model %r (%s); the next load does", self.kind, self.name, exc)
+
+    def _lock(self, cls: int, key: str, *, busy: bool = False) -> None:
+        """A session lock held until :meth:`end` (the load spans several transactions)."""
+        row = self.conn.execute("SELECT pg_try_advisory_lock(%s, hashtext(%s))", (cls, key)).fetchone()
+        if not (row and row[0]):
+            if busy:
+                raise ModelBusyError(
+                    f"{self.kind.upper()} model {self.name!r} is being loaded by another session",
+                    hint="wait for that load to finish (then --replace if you mean to overwrite it), or choose another --name",
+                )
+            raise ModelBusyError(f"{self.kind.upper()} model id {self.model_id} is held by another session",
+                                 hint="retry the load")
+        self._locks.append((cls, key))
+
+    def _srid_check(self, table: sql.Composed) -> None:
+        """The SRID check of a filled table, in the transaction that filled it (an ALTER TABLE
+        there waited 1.8 s for the other connection's index build on the table, at 1M faces).
+        Added NOT VALID: every row of the load was just written with that SRID by
+        :func:`pointz_ewkb` / :func:`trianglez_ewkb`, and validating re-read the table (a full scan
+        with a detoast of each geometry); rows added later (an apply) are checked all the same."""
+        self.conn.execute(sql.SQL("ALTER TABLE {} ADD CHECK (ST_SRID(geom) = {}) NOT VALID").format(table, sql.Literal(self.srid)))
+
+    def _new_table(self, table: str) -> None:
+        part = new_partition(self.conn, self.s, table, f"m{self.model_id}", "model_id", self.model_id)
+        # the schema's default privileges let readers see every table its owner makes; this one
+        # only once it is attached (model.attach_partition grants it then)
+        self.conn.execute(sql.SQL("REVOKE ALL ON {} FROM collar_reader").format(part))
+
+    @contextmanager
+    def _transaction(self) -> Iterator[None]:
+        """A transaction of the load, with its settings (SET LOCAL: they end with it)."""
+        with self.conn.transaction():
+            for key, value in LOAD_SETTINGS.items():
+                self.conn.execute("SELECT set_config(%s, %s, true)", (key, value))
+            yield
+
+
+def _exists(kind: str, name: str) -> ModelExistsError:
+    return ModelExistsError(f"{kind.upper()} model {name!r} is already loaded",
+                            hint="pass --replace to overwrite it, or choose another --name")
+
+
+class _Progress:
+    """The index phase's fraction, from weights of the builds done on either connection."""
+
+    def __init__(self, report: Fraction, total: float) -> None:
+        self._report, self._total, self._done = report, total, 0.0
+        self._lock = threading.Lock()
+
+    def add(self, weight: float) -> Callable[[], None]:
+        def done() -> None:
+            with self._lock:  # the side connection's thread reports too
+                self._done += weight
+                self._report(self._done / self._total if self._total else 1.0)
+        return done
 
 
 def _changed_faces_index(conn: psycopg.Connection, faces: sql.Composable) -> None:
@@ -171,27 +310,17 @@ def _changed_faces_index(conn: psycopg.Connection, faces: sql.Composable) -> Non
     conn.execute(sql.SQL("CREATE INDEX ON {} (model_id, born, died) WHERE born > 1 OR died IS NOT NULL").format(faces))
 
 
-#: first key of collar's two-key advisory locks on loads (any constant; "cl")
+#: first key of collar's two-key advisory locks on loads (any constant; "cl"): (class, "<kind>:<name>")
+#: held by a load of that name, (class, "<kind>:*") by the transaction attaching (model.drop_model
+#: takes it too). Two loads attaching partitions to the same parents deadlocked (each held the
+#: RowExclusive lock of its registry insert while the other's ATTACH asked for ShareRowExclusive
+#: on the registry, through the partitions' foreign key): 3 of 4 parallel loads failed. Only the
+#: publication attaches, so the COPY and the index builds of loads of other names stay parallel.
 _LOAD_LOCK_CLASS = 0x636C
-
-
-def _lock_for_load(conn: psycopg.Connection, kind: str, name: str) -> None:
-    """Serialise loads of one kind; refuse at once a second load of the same name.
-
-    Two loads attaching partitions to the same parents deadlocked (each held the RowExclusive
-    lock of its registry insert while the other's ATTACH asked for ShareRowExclusive on the
-    registry, through the partitions' foreign key): 3 of 4 parallel loads failed. One
-    transaction-scoped advisory lock per kind, taken before the registry is touched, orders
-    them; the mesh parsing, the bulk of a load's time, stays parallel.
-    """
-    key = f"{kind}:{name}"
-    row = conn.execute("SELECT pg_try_advisory_xact_lock(%s, hashtext(%s))", (_LOAD_LOCK_CLASS, key)).fetchone()
-    if not (row and row[0]):
-        raise ModelBusyError(
-            f"{kind.upper()} model {name!r} is being loaded by another session",
-            hint="wait for that load to finish (then --replace if you mean to overwrite it), or choose another --name",
-        )
-    conn.execute("SELECT pg_advisory_xact_lock(%s, hashtext(%s))", (_LOAD_LOCK_CLASS, f"{kind}:*"))
+#: (class, "<kind>:<model id>"): held by a load from the reservation of its model id until its
+#: tables are attached or dropped; model.drop_abandoned_loads (sql/checks.sql) drops the tables of
+#: ids nobody holds ("cm")
+_STAGE_LOCK_CLASS = 0x636D
 
 
 def _phases(progress: Fraction | None) -> Callable[[str], Fraction]:
@@ -210,32 +339,33 @@ def _phases(progress: Fraction | None) -> Callable[[str], Fraction]:
     return phase
 
 
-def _build_indexes(conn: psycopg.Connection, kind: str, model_id: int, points: sql.Composable, faces: sql.Composable,
-                   srid: int, progress: Fraction) -> None:
-    """Keys, SRID checks and the faces' GiST indexes, each built once over the filled table.
+def _index_steps(kind: str, model_id: int, points: sql.Composable, faces: sql.Composable,
+                 srid: int) -> list[tuple[str, sql.Composed, float]]:
+    """The keys, GiST indexes and statistics of a staged load: (table, statement, measured
+    seconds at 10M LR faces), longest build first. The points' run on the second connection while
+    the faces are copied; the faces' on both connections once the faces are committed, each
+    taking the next as it comes free (the GiST on ``geom``, 18.6 s, on one; the layer's GiST and
+    the faces' key, 11.0 + 4.8 s, on the other, on a quiet machine).
 
-    The GiST indexes use gist_geometry_ops_2d, whose sortsupport gives a sorted bottom-up build
-    (the box opclass, without one, took 5x as long per face). An LR model also gets the index
-    its QGIS layer filters on (``model.index_layers``, on ``geom`` cast to the layer's type)
-    here, so the progress moves while it is built (~a third of a 10M-face load's indexing).
-    The SRID checks are added NOT VALID: every row of the load was just written with that
-    SRID by :func:`pointz_ewkb` / :func:`trianglez_ewkb`, and validating re-read both tables (a
-    full scan with a detoast of each geometry); rows added later (an apply) are checked all
-    the same."""
-    steps: list[tuple[sql.Composed, float]] = [  # with the measured seconds at 10M LR faces
-        (sql.SQL("ALTER TABLE {} ADD PRIMARY KEY (model_id, vertex_id)").format(points), 2.9),
-        (sql.SQL("ALTER TABLE {} ADD CHECK (ST_SRID(geom) = {}) NOT VALID").format(points, sql.Literal(srid)), 0.01),
-        (sql.SQL("ALTER TABLE {} ADD PRIMARY KEY (model_id, face_id)").format(faces), 4.8),
-        (sql.SQL("ALTER TABLE {} ADD CHECK (ST_SRID(geom) = {}) NOT VALID").format(faces, sql.Literal(srid)), 0.01),
-        (sql.SQL("CREATE INDEX ON {} USING gist (geom)").format(faces), 18.6)]
+    Each build runs once over the filled table. The GiST indexes use gist_geometry_ops_2d, whose
+    sortsupport gives a sorted bottom-up build (the box opclass, without one, took 5x as long per
+    face). An LR model also gets the index its QGIS layer filters on (``geom`` cast to the layer's
+    type). The keys are built as unique indexes (CREATE INDEX takes a SHARE lock, so builds on one
+    table run at once; ADD PRIMARY KEY takes ACCESS EXCLUSIVE) and become the primary keys at
+    publication (``USING INDEX``: no scan). The B-tree builds may also use parallel workers
+    (``max_parallel_maintenance_workers``, db/cluster.py); the GiST builds cannot.
+    """
+    steps: list[tuple[str, sql.Composed, float]] = [
+        ("points", sql.SQL("CREATE UNIQUE INDEX {} ON {} (model_id, vertex_id)").format(
+            sql.Identifier(f"points_m{model_id}_pkey"), points), 2.9),
+        ("points", sql.SQL("ANALYZE {}").format(points), 0.4),
+        ("faces", sql.SQL("CREATE INDEX ON {} USING gist (geom)").format(faces), 18.6)]
     if kind == "lr":
-        steps.append((sql.SQL("SELECT model.index_layers({}, {})").format(sql.Literal(kind), sql.Literal(model_id)), 11.0))
-    total = sum(w for _, w in steps)
-    done = 0.0
-    for step, w in steps:
-        conn.execute(step)
-        done += w
-        progress(done / total)
+        steps.append(("faces", sql.SQL("SELECT model._index_faces_layer({}, {}, {})").format(
+            sql.Literal(kind), sql.Literal(model_id), sql.Literal(srid)), 11.0))
+    steps.append(("faces", sql.SQL("CREATE UNIQUE INDEX {} ON {} (model_id, face_id)").format(
+        sql.Identifier(f"faces_m{model_id}_pkey"), faces), 4.8))
+    return steps
 
 
 def _copy_points(conn: psycopg.Connection, table: sql.Composable, model_id: int, mesh: TriMesh, srid: int,

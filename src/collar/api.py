@@ -113,7 +113,8 @@ def _psycopg(bind: Bind) -> Iterator[psycopg.Connection]:
 
 def load_model(bind: Bind, kind: str, path: str | Path, name: str, *, srid: int = 0, replace: bool = False,
                drop_degenerate: bool = False) -> int:
-    """Load a PLY as HR or LR model ``name`` in one transaction; returns its model id."""
+    """Load a PLY as HR or LR model ``name`` (published in one transaction, see
+    ``collar.db.meshes.load_mesh``); returns its model id."""
     from collar.db.meshes import load_mesh
     from collar.ply import read_ply
 

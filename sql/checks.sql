@@ -59,22 +59,19 @@ END $$;
 -- The model row is locked first, so no run can be queued on it meanwhile, then its runs' rows,
 -- so no worker can claim one meanwhile.
 DROP FUNCTION IF EXISTS model.drop_model(text, text);
-CREATE OR REPLACE FUNCTION model.drop_model(kind text, model_name text, cascade boolean DEFAULT false) RETURNS void
+-- The runs of a model that forbid dropping it (CL013: queued or running, even with cascade; CL012:
+-- any, without cascade), raised; else its runs' ids (NULL: none). drop_model asks it with lock
+-- (the runs' rows locked, so no worker claims one meanwhile); collar load asks it without, before
+-- its COPY, so a --replace that would be refused at the end is refused at once.
+CREATE OR REPLACE FUNCTION model._runs_in_the_way(kind text, id bigint, model_name text, cascade boolean,
+                                                  lock boolean DEFAULT false) RETURNS bigint[]
 LANGUAGE plpgsql AS $$
-DECLARE id bigint := model._model_id(kind, model_name);
-        s text := kind || '_model';
-        all_runs bigint[];
+DECLARE all_runs bigint[];
         active bigint[];
 BEGIN
-  IF cascade IS NULL THEN
-    RAISE EXCEPTION 'cascade must be true or false, not NULL' USING ERRCODE = '22004';
-  END IF;
-  -- the lock every load of this kind takes (collar.db.meshes._lock_for_load): partitions are
-  -- dropped and attached in one order
-  PERFORM pg_advisory_xact_lock(25452, hashtext(kind || ':*'));  -- 25452 = 0x636C
-  EXECUTE format('SELECT 1 FROM %I.models WHERE model_id = $1 FOR UPDATE', s) USING id;
   EXECUTE format('SELECT array_agg(run_id ORDER BY run_id), array_agg(run_id ORDER BY run_id) FILTER (WHERE status IN (''queued'', ''running''))
-                    FROM (SELECT run_id, status FROM model.runs WHERE %I = $1 ORDER BY run_id FOR UPDATE) r', kind || '_model_id')
+                    FROM (SELECT run_id, status FROM model.runs WHERE %I = $1 ORDER BY run_id %s) r', kind || '_model_id',
+                 CASE WHEN lock THEN 'FOR UPDATE' ELSE '' END)
     INTO all_runs, active USING id;
   IF active IS NOT NULL THEN
     RAISE EXCEPTION '% model "%" has % queued or running run(s): %', upper(kind), model_name, cardinality(active),
@@ -91,6 +88,23 @@ BEGIN
             HINT = format('To delete them with the model: collar load %s ... --replace --cascade, or SELECT model.drop_model(%L, %L, cascade => true);',
                           kind, kind, model_name);
   END IF;
+  RETURN all_runs;
+END $$;
+
+CREATE OR REPLACE FUNCTION model.drop_model(kind text, model_name text, cascade boolean DEFAULT false) RETURNS void
+LANGUAGE plpgsql AS $$
+DECLARE id bigint := model._model_id(kind, model_name);
+        s text := kind || '_model';
+        all_runs bigint[];
+BEGIN
+  IF cascade IS NULL THEN
+    RAISE EXCEPTION 'cascade must be true or false, not NULL' USING ERRCODE = '22004';
+  END IF;
+  -- the lock every load of this kind takes to attach (collar.db.meshes._LOAD_LOCK_CLASS):
+  -- partitions are dropped and attached in one order
+  PERFORM pg_advisory_xact_lock(25452, hashtext(kind || ':*'));  -- 25452 = 0x636C
+  EXECUTE format('SELECT 1 FROM %I.models WHERE model_id = $1 FOR UPDATE', s) USING id;
+  all_runs := model._runs_in_the_way(kind, id, model_name, cascade, lock => true);
   IF all_runs IS NOT NULL THEN
     DELETE FROM model.runs WHERE run_id = ANY (all_runs);  -- the trigger drops results and views
   END IF;

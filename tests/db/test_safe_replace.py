@@ -67,6 +67,22 @@ def test_replace_of_a_model_with_runs_is_refused_with_the_run_ids(db: psycopg.Co
     assert _counts(db) == before
 
 
+def test_a_refused_replace_is_refused_before_any_row_is_copied(db: psycopg.Connection, done_run: int,
+                                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    """The load's copy comes after its checks: CL012 (and CL013) are raised before the COPY, not
+    after minutes of it at the publication."""
+    from collar.db import meshes
+
+    def copied(*args: object, **kwargs: object) -> None:
+        raise AssertionError("rows copied for a load that is refused")
+
+    monkeypatch.setattr(meshes, "_copy_points", copied)
+    hr, _, _ = _case()
+    with pytest.raises(ModelBusyError) as info:
+        load_mesh(db, "hr", hr, "case_hr", srid=SRID, replace=True)
+    assert info.value.sqlstate == "CL012"  # type: ignore[attr-defined]
+
+
 def test_drop_model_sql_refuses_then_cascades(db: psycopg.Connection, done_run: int) -> None:
     with pytest.raises(psycopg.Error) as info:
         db.execute("SELECT model.drop_model('lr', 'case_lr')")

@@ -122,7 +122,7 @@ def load_mesh(
     # (a failed load does not wait for it)
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="collar-mesh-problems")
     try:
-        load.begin(replace)
+        load.begin(replace, cascade)
         scan = pool.submit(mesh_problem_sites, mesh)
         side = SideConnection(conn, LOAD_SETTINGS, role=load.role, inline=mesh.n_faces < PARALLEL_MIN_FACES)
         try:
@@ -158,7 +158,7 @@ class _Load:
         self.points: sql.Composed = sql.Composed([])
         self.faces: sql.Composed = sql.Composed([])
 
-    def begin(self, replace: bool) -> None:
+    def begin(self, replace: bool, cascade: bool) -> None:
         """Refuse at once what the load would be refused at its end; reserve the model id."""
         conn = self.conn
         with conn.transaction():
@@ -168,6 +168,8 @@ class _Load:
             old = conn.execute(sql.SQL("SELECT model_id FROM {}.models WHERE name = %s").format(self.s), (self.name,)).fetchone()
             if old and not replace:
                 raise _exists(self.kind, self.name)
+            if old:  # what model.drop_model refuses at the publication, refused before the COPY
+                conn.execute("SELECT model._runs_in_the_way(%s, %s, %s, %s)", (self.kind, old[0], self.name, cascade))
             conn.execute("SELECT model._require_srid(%s, %s)", (self.srid, self.name))
             self.model_id = int(scalar(conn, "SELECT nextval(pg_get_serial_sequence(%s, 'model_id'))",
                                        (f"{schema(self.kind)}.models",)))

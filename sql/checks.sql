@@ -118,7 +118,7 @@ COMMENT ON FUNCTION model.drop_model(text, text, boolean) IS
 -- a load fills points_mN / faces_mN unattached and committed, indexes them on two connections,
 -- then registers and attaches them in one transaction). A load in progress holds the session
 -- advisory lock (25453, hashtext('<kind>:<model_id>')) from before its tables exist until they
--- are attached or dropped (25453 = 0x636D, collar.db.meshes._STAGE_LOCK_CLASS), so a table whose
+-- are attached or dropped (25453 = 0x636D, collar.db.meshes.STAGE_LOCK_CLASS), so a table whose
 -- lock is free, that is no partition and has no registry row, belongs to no live load.
 CREATE OR REPLACE FUNCTION model.drop_abandoned_loads(kind text) RETURNS integer
 LANGUAGE plpgsql SET client_min_messages = warning AS $$

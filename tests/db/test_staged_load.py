@@ -87,12 +87,12 @@ def test_failure_during_the_index_phase_leaves_no_trace(db: psycopg.Connection, 
     registry row, no table, no lock is left, the model it was to replace is untouched, and the
     name loads again."""
     first = load_mesh(db, "lr", _grid(6), "idx", srid=SRID)
-    steps = meshes._index_steps
+    steps = meshes.index_steps
 
     def failing(*args: object, **kwargs: object) -> list:
         return [*steps(*args, **kwargs), (table, sql.SQL("SELECT 1 / (SELECT count(*) - count(*) FROM pg_class)"), 1.0)]  # type: ignore[arg-type]
 
-    monkeypatch.setattr(meshes, "_index_steps", failing)
+    monkeypatch.setattr(meshes, "index_steps", failing)
     with pytest.raises(CollarError, match="division by zero"):
         load_mesh(db, "lr", _grid(12), "idx", srid=SRID, replace=True)
     db.rollback()
@@ -100,7 +100,7 @@ def test_failure_during_the_index_phase_leaves_no_trace(db: psycopg.Connection, 
     assert db.execute("SELECT count(*) FROM lr_model.faces").fetchone()[0] == 50
     assert _staged_tables(db) == [f"faces_m{first.model_id}", f"points_m{first.model_id}"]
     assert _advisory_locks(db) == 0
-    monkeypatch.setattr(meshes, "_index_steps", steps)
+    monkeypatch.setattr(meshes, "index_steps", steps)
     assert load_mesh(db, "lr", _grid(12), "idx", srid=SRID, replace=True).n_faces == 2 * 11 * 11
 
 
@@ -136,7 +136,7 @@ def test_tables_of_a_killed_load_are_dropped_by_the_next_load(dsn: str, db: psyc
             sql.Identifier(table), sql.Identifier(table.split("_")[0])))
     db.commit()
     with psycopg.connect(dsn, autocommit=True) as running:
-        running.execute("SELECT pg_advisory_lock(%s, hashtext('lr:900002'))", (meshes._STAGE_LOCK_CLASS,))
+        running.execute("SELECT pg_advisory_lock(%s, hashtext('lr:900002'))", (meshes.STAGE_LOCK_CLASS,))
         info = load_mesh(db, "lr", _grid(5), "after", srid=SRID)
         assert "faces_m900001" not in _staged_tables(db) and "points_m900002" in _staged_tables(db)
     load_mesh(db, "lr", _grid(5), "again", srid=SRID)

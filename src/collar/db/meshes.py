@@ -173,14 +173,14 @@ class _Load:
             conn.execute("SELECT model._require_srid(%s, %s)", (self.srid, self.name))
             self.model_id = int(scalar(conn, "SELECT nextval(pg_get_serial_sequence(%s, 'model_id'))",
                                        (f"{schema(self.kind)}.models",)))
-            self._lock(_STAGE_LOCK_CLASS, f"{self.kind}:{self.model_id}")
+            self._lock(STAGE_LOCK_CLASS, f"{self.kind}:{self.model_id}")
         self.points, self.faces = (sql.SQL("{}.{}").format(self.s, sql.Identifier(f"{t}_m{self.model_id}"))
                                    for t in ("points", "faces"))
 
     def stage(self, mesh: TriMesh, vprops: list[str], fprops: list[str], side: SideConnection) -> None:
         """Both tables filled and committed, their indexes built two at a time, analysed."""
         conn, points, faces = self.conn, self.points, self.faces
-        steps = _index_steps(self.kind, self.model_id, points, faces, self.srid)
+        steps = index_steps(self.kind, self.model_id, points, faces, self.srid)
         indexed = _Progress(self.report("indexes"), sum(w for *_, w in steps))
         with self._transaction():
             self._new_table("points")
@@ -322,7 +322,7 @@ _LOAD_LOCK_CLASS = 0x636C
 #: (class, "<kind>:<model id>"): held by a load from the reservation of its model id until its
 #: tables are attached or dropped; model.drop_abandoned_loads (sql/checks.sql) drops the tables of
 #: ids nobody holds ("cm")
-_STAGE_LOCK_CLASS = 0x636D
+STAGE_LOCK_CLASS = 0x636D
 
 
 def _phases(progress: Fraction | None) -> Callable[[str], Fraction]:
@@ -341,7 +341,7 @@ def _phases(progress: Fraction | None) -> Callable[[str], Fraction]:
     return phase
 
 
-def _index_steps(kind: str, model_id: int, points: sql.Composable, faces: sql.Composable,
+def index_steps(kind: str, model_id: int, points: sql.Composable, faces: sql.Composable,
                  srid: int) -> list[tuple[str, sql.Composed, float]]:
     """The keys, GiST indexes and statistics of a staged load: (table, statement, measured
     seconds at 10M LR faces), longest build first. The points' run on the second connection while

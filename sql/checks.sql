@@ -3,15 +3,23 @@
 --   CL001 unknown SRID             (partition CHECK constraints pin each model's SRID)
 --   CL010 model not found          CL011 HR and LR SRIDs differ
 
+-- The SRID check of a registry row, callable before the row exists: collar load asks it before
+-- its COPY (the row itself is inserted only when the loaded model is published).
+CREATE OR REPLACE FUNCTION model._require_srid(p_srid integer, p_name text) RETURNS void
+LANGUAGE plpgsql STABLE AS $$
+BEGIN
+  IF p_srid <> 0 AND NOT EXISTS (SELECT 1 FROM spatial_ref_sys WHERE srid = p_srid) THEN
+    RAISE EXCEPTION 'unknown SRID % for model "%"', p_srid, p_name
+      USING ERRCODE = 'CL001',
+            DETAIL = format('SRID %s is not in spatial_ref_sys.', p_srid),
+            HINT = 'Use an EPSG code PostGIS knows (e.g. 25832), 0 for local coordinates, or insert the CRS into spatial_ref_sys first.';
+  END IF;
+END $$;
+
 CREATE OR REPLACE FUNCTION model._check_srid() RETURNS trigger
 LANGUAGE plpgsql AS $$
 BEGIN
-  IF NEW.srid <> 0 AND NOT EXISTS (SELECT 1 FROM spatial_ref_sys WHERE srid = NEW.srid) THEN
-    RAISE EXCEPTION 'unknown SRID % for model "%"', NEW.srid, NEW.name
-      USING ERRCODE = 'CL001',
-            DETAIL = format('SRID %s is not in spatial_ref_sys.', NEW.srid),
-            HINT = 'Use an EPSG code PostGIS knows (e.g. 25832), 0 for local coordinates, or insert the CRS into spatial_ref_sys first.';
-  END IF;
+  PERFORM model._require_srid(NEW.srid, NEW.name);
   RETURN NEW;
 END $$;
 
@@ -51,22 +59,19 @@ END $$;
 -- The model row is locked first, so no run can be queued on it meanwhile, then its runs' rows,
 -- so no worker can claim one meanwhile.
 DROP FUNCTION IF EXISTS model.drop_model(text, text);
-CREATE OR REPLACE FUNCTION model.drop_model(kind text, model_name text, cascade boolean DEFAULT false) RETURNS void
+-- The runs of a model that forbid dropping it (CL013: queued or running, even with cascade; CL012:
+-- any, without cascade), raised; else its runs' ids (NULL: none). drop_model asks it with lock
+-- (the runs' rows locked, so no worker claims one meanwhile); collar load asks it without, before
+-- its COPY, so a --replace that would be refused at the end is refused at once.
+CREATE OR REPLACE FUNCTION model._runs_in_the_way(kind text, id bigint, model_name text, cascade boolean,
+                                                  lock boolean DEFAULT false) RETURNS bigint[]
 LANGUAGE plpgsql AS $$
-DECLARE id bigint := model._model_id(kind, model_name);
-        s text := kind || '_model';
-        all_runs bigint[];
+DECLARE all_runs bigint[];
         active bigint[];
 BEGIN
-  IF cascade IS NULL THEN
-    RAISE EXCEPTION 'cascade must be true or false, not NULL' USING ERRCODE = '22004';
-  END IF;
-  -- the lock every load of this kind takes (collar.db.meshes._lock_for_load): partitions are
-  -- dropped and attached in one order
-  PERFORM pg_advisory_xact_lock(25452, hashtext(kind || ':*'));  -- 25452 = 0x636C
-  EXECUTE format('SELECT 1 FROM %I.models WHERE model_id = $1 FOR UPDATE', s) USING id;
   EXECUTE format('SELECT array_agg(run_id ORDER BY run_id), array_agg(run_id ORDER BY run_id) FILTER (WHERE status IN (''queued'', ''running''))
-                    FROM (SELECT run_id, status FROM model.runs WHERE %I = $1 ORDER BY run_id FOR UPDATE) r', kind || '_model_id')
+                    FROM (SELECT run_id, status FROM model.runs WHERE %I = $1 ORDER BY run_id %s) r', kind || '_model_id',
+                 CASE WHEN lock THEN 'FOR UPDATE' ELSE '' END)
     INTO all_runs, active USING id;
   IF active IS NOT NULL THEN
     RAISE EXCEPTION '% model "%" has % queued or running run(s): %', upper(kind), model_name, cardinality(active),
@@ -83,6 +88,23 @@ BEGIN
             HINT = format('To delete them with the model: collar load %s ... --replace --cascade, or SELECT model.drop_model(%L, %L, cascade => true);',
                           kind, kind, model_name);
   END IF;
+  RETURN all_runs;
+END $$;
+
+CREATE OR REPLACE FUNCTION model.drop_model(kind text, model_name text, cascade boolean DEFAULT false) RETURNS void
+LANGUAGE plpgsql AS $$
+DECLARE id bigint := model._model_id(kind, model_name);
+        s text := kind || '_model';
+        all_runs bigint[];
+BEGIN
+  IF cascade IS NULL THEN
+    RAISE EXCEPTION 'cascade must be true or false, not NULL' USING ERRCODE = '22004';
+  END IF;
+  -- the lock every load of this kind takes to attach (collar.db.meshes._LOAD_LOCK_CLASS):
+  -- partitions are dropped and attached in one order
+  PERFORM pg_advisory_xact_lock(25452, hashtext(kind || ':*'));  -- 25452 = 0x636C
+  EXECUTE format('SELECT 1 FROM %I.models WHERE model_id = $1 FOR UPDATE', s) USING id;
+  all_runs := model._runs_in_the_way(kind, id, model_name, cascade, lock => true);
   IF all_runs IS NOT NULL THEN
     DELETE FROM model.runs WHERE run_id = ANY (all_runs);  -- the trigger drops results and views
   END IF;
@@ -91,3 +113,33 @@ BEGIN
 END $$;
 COMMENT ON FUNCTION model.drop_model(text, text, boolean) IS
   'Remove an HR (kind => ''hr'') or LR (kind => ''lr'') model, its points, faces and borders. A model with runs is refused (CL012) unless cascade => true deletes them too; never while a run on it is queued or running (CL013).';
+
+-- Drop the tables of loads that died between their COPY and their publication (collar.db.meshes:
+-- a load fills points_mN / faces_mN unattached and committed, indexes them on two connections,
+-- then registers and attaches them in one transaction). A load in progress holds the session
+-- advisory lock (25453, hashtext('<kind>:<model_id>')) from before its tables exist until they
+-- are attached or dropped (25453 = 0x636D, collar.db.meshes.STAGE_LOCK_CLASS), so a table whose
+-- lock is free, that is no partition and has no registry row, belongs to no live load.
+CREATE OR REPLACE FUNCTION model.drop_abandoned_loads(kind text) RETURNS integer
+LANGUAGE plpgsql SET client_min_messages = warning AS $$
+DECLARE s text := kind || '_model'; t record; n integer := 0; registered boolean;
+BEGIN
+  IF kind NOT IN ('hr', 'lr') THEN
+    RAISE EXCEPTION 'model kind must be hr or lr, got %', kind USING ERRCODE = '22023';
+  END IF;
+  FOR t IN SELECT c.relname, substring(c.relname FROM '_m([0-9]+)$')::bigint AS id
+             FROM pg_class c
+            WHERE c.relnamespace = s::regnamespace AND c.relkind = 'r' AND NOT c.relispartition
+              AND c.relname ~ '^(points|faces)_m[0-9]+$'
+            ORDER BY c.relname
+  LOOP
+    CONTINUE WHEN pg_try_advisory_xact_lock(25453, hashtext(kind || ':' || t.id)) IS NOT TRUE;
+    EXECUTE format('SELECT EXISTS (SELECT 1 FROM %I.models WHERE model_id = $1)', s) INTO registered USING t.id;
+    CONTINUE WHEN registered;
+    EXECUTE format('DROP TABLE %I.%I', s, t.relname);
+    n := n + 1;
+  END LOOP;
+  RETURN n;
+END $$;
+COMMENT ON FUNCTION model.drop_abandoned_loads(text) IS
+  'Drop the unattached points_mN / faces_mN tables a killed collar load left behind (no registry row, no live load holding them); returns how many. Every load calls it first.';

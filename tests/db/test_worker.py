@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import threading
 import time
+from typing import Any
 
 import numpy as np
 import psycopg
@@ -533,24 +534,30 @@ def _indexes(db: psycopg.Connection, table: str) -> set[str]:
     return got
 
 
-def test_results_are_indexed_after_the_commit_and_styled_from_the_arrays(case_db: psycopg.Connection, dsn: str) -> None:
-    """The worker builds the GiST indexes of the results and layers right after its commit (no
-    partitioned geom index on the parent any more), and the styles' figures it took from its
-    arrays are those of the rows it wrote; the zones it hands over are the run's rows."""
-    from collar.db.layers import RunStats
-
+def _work_one_run(case_db: psycopg.Connection, dsn: str) -> tuple[int, runs.Run, Any, runs.RunZones]:
+    """Queue, claim and work one run: its id, its claimed row, and the result and zones handed over."""
     (r,) = queue(case_db)
     run = runs.claim(case_db, "w", r)
     assert run is not None
     case_db.commit()
     written: list = []
     assert process_run(dsn, run, "w", on_written=lambda res, zones: written.append((res, zones)))
+    res, zones = written[0]
+    return r, run, res, zones
+
+
+def test_results_are_indexed_after_the_commit_and_styled_from_the_arrays(case_db: psycopg.Connection, dsn: str) -> None:
+    """The worker builds the GiST indexes of the results and layers right after its commit (no
+    partitioned geom index on the parent any more), and the styles' figures it took from its
+    arrays are those of the rows it wrote; the zones it hands over are the run's rows."""
+    from collar.db.layers import RunStats
+
+    r, _, res, zones = _work_one_run(case_db, dsn)
     assert _indexes(case_db, f"transition_faces_r{r}") == {
         f"transition_faces_r{r}_pkey", f"transition_faces_r{r}_geom_idx", f"transition_faces_r{r}_layer_geom_idx"}
     assert _indexes(case_db, f"transition_points_r{r}") == {
         f"transition_points_r{r}_pkey", f"transition_points_r{r}_layer_geom_idx"}
     assert _indexes(case_db, "transition_faces") == {"transition_faces_pkey"}
-    res, zones = written[0]
     assert RunStats.of(res.vertices, len(res.faces)) == RunStats.stored(case_db, r)
     # the zones handed to the caller (collar run's export reuses them) are the run's rows
     stored = runs.fetch_zones(case_db, r)
@@ -565,13 +572,7 @@ def test_the_export_from_handed_zones_writes_what_one_reading_them_writes(case_d
     worker is exported from zones read back: the two PLYs are the same bytes, the whole terrain."""
     from collar.ply import read_ply
 
-    (r,) = queue(case_db)
-    run = runs.claim(case_db, "w", r)
-    assert run is not None
-    case_db.commit()
-    written: list = []
-    assert process_run(dsn, run, "w", on_written=lambda res, zones: written.append((res, zones)))
-    res, zones = written[0]
+    r, run, res, zones = _work_one_run(case_db, dsn)
     done = runs.Run.from_row(run_row(case_db, r))
     for name, given in (("handed.ply", zones), ("read.ply", None)):
         plan, *_ = worker.plan_integrated(case_db, done, res.vertices, res.faces, lr_scope="all", zones=given)

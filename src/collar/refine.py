@@ -273,6 +273,15 @@ def _constrained(F, N, keys, n):
     return C
 
 
+@njit(cache=True, inline="always")
+def _is_kept_edge(F0, N0, kept, t, e):
+    """Edge e of face t has both ends kept and is listed by this face alone (a border edge, or
+    the face holding it as a < b)."""
+    a = F0[t, e]
+    b = F0[t, (e + 1) % 3]
+    return kept[a] and kept[b] and (N0[t, e] < 0 or a < b)
+
+
 @njit(cache=True)
 def _edges_between(F0, N0, kept):
     """The original edges whose two ends are kept, each once (the frozen segments). Why not
@@ -281,19 +290,15 @@ def _edges_between(F0, N0, kept):
     cnt = 0
     for t in range(F0.shape[0]):
         for e in range(3):
-            a = F0[t, e]
-            b = F0[t, (e + 1) % 3]
-            if kept[a] and kept[b] and (N0[t, e] < 0 or a < b):
+            if _is_kept_edge(F0, N0, kept, t, e):
                 cnt += 1
     out = np.empty((cnt, 2), dtype=np.int64)
     k = 0
     for t in range(F0.shape[0]):
         for e in range(3):
-            a = F0[t, e]
-            b = F0[t, (e + 1) % 3]
-            if kept[a] and kept[b] and (N0[t, e] < 0 or a < b):
-                out[k, 0] = a
-                out[k, 1] = b
+            if _is_kept_edge(F0, N0, kept, t, e):
+                out[k, 0] = F0[t, e]
+                out[k, 1] = F0[t, (e + 1) % 3]
                 k += 1
     return out
 
